@@ -1,0 +1,144 @@
+"""The MuJoCo model of a scene: the robot built from its kinematic chain and meshes, plus floor, sky and lights.
+
+MuJoCo's world frame is the robot's base frame, so a camera pose ``T_cam_base`` is a world pose. The robot's
+bodies mirror ``Robot.chain`` frame by frame (same origins, same axes), so MuJoCo's kinematics and robloc's
+are the same model; a test checks that they agree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from robloc.render.gl import import_mujoco
+from robloc.robots import Robot
+from robloc.robots.meshes import DEFAULT_FACE_BUDGET, visual_meshes
+
+ROBOT_GEOM_PREFIX = "robot/"
+
+
+@dataclass
+class Light:
+    pos: tuple[float, float, float]
+    dir: tuple[float, float, float]
+    diffuse: tuple[float, float, float] = (0.7, 0.7, 0.7)
+    directional: bool = True
+
+
+@dataclass
+class SceneConfig:
+    """A plain scene around the robot. Dataset presets randomise on top of it."""
+
+    floor: bool = True
+    floor_rgb: tuple[float, float, float] = (0.55, 0.55, 0.52)
+    sky_top_rgb: tuple[float, float, float] = (0.85, 0.88, 0.92)
+    sky_bottom_rgb: tuple[float, float, float] = (0.45, 0.47, 0.50)
+    ambient: tuple[float, float, float] = (0.3, 0.3, 0.3)
+    lights: list[Light] = field(
+        default_factory=lambda: [
+            Light(pos=(2.0, 2.0, 4.0), dir=(-0.4, -0.4, -1.0), diffuse=(0.6, 0.6, 0.6)),
+            Light(pos=(-2.0, 1.0, 3.0), dir=(0.5, -0.2, -1.0), diffuse=(0.35, 0.35, 0.38)),
+        ]
+    )
+    headlight: float = 0.15  # a light at the camera, so nothing facing the camera is black
+    srgb_robot_colours: bool = True  # the DAE colours are linear (Blender); MuJoCo shades without gamma
+    face_budget: int = DEFAULT_FACE_BUDGET
+
+
+def linear_to_srgb(c: np.ndarray) -> np.ndarray:
+    c = np.clip(np.asarray(c, dtype=np.float64), 0.0, 1.0)
+    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1 / 2.4) - 0.055)
+
+
+def _quat(R: np.ndarray) -> list[float]:
+    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    return [w, x, y, z]  # MuJoCo's order
+
+
+def build_spec(robot: Robot, config: SceneConfig, width: int, height: int):
+    """An ``MjSpec`` of the robot in a plain scene, with an offscreen buffer of ``width`` x ``height``."""
+    mujoco = import_mujoco()
+    spec = mujoco.MjSpec()
+    spec.modelname = f"robloc_{robot.name}"
+    spec.visual.global_.offwidth = int(width)
+    spec.visual.global_.offheight = int(height)
+    # No multisampling: antialiased edges would blend segmentation ids and make the mask inexact.
+    spec.visual.quality.offsamples = 0
+    spec.visual.headlight.active = 1 if config.headlight > 0 else 0
+    spec.visual.headlight.diffuse = [config.headlight] * 3
+    spec.visual.headlight.ambient = list(config.ambient)
+    spec.visual.headlight.specular = [0.0, 0.0, 0.0]
+    spec.stat.extent = 4.0
+    spec.stat.center = [0.0, 0.0, 0.5]
+
+    _add_robot(spec, robot, config, mujoco)
+
+    sky = spec.add_texture(
+        name="sky",
+        type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
+        rgb1=list(config.sky_top_rgb),
+        rgb2=list(config.sky_bottom_rgb),
+        width=64,
+        height=64,
+    )
+    del sky
+    if config.floor:
+        spec.worldbody.add_geom(
+            name="floor",
+            # A thin box, not a plane: MuJoCo draws a plane as a grid of small quads (160k triangles at 20 m),
+            # which costs Mesa's software rasteriser more than the robot itself.
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[20.0, 20.0, 0.01],
+            pos=[0.0, 0.0, -0.011],  # top face a hair below the base so the base's underside never z-fights
+            rgba=[*config.floor_rgb, 1.0],
+            contype=0,
+            conaffinity=0,
+        )
+    for i, light in enumerate(config.lights):
+        spec.worldbody.add_light(
+            name=f"light{i}",
+            pos=list(light.pos),
+            dir=list(light.dir),
+            diffuse=list(light.diffuse),
+            specular=[0.1, 0.1, 0.1],
+            castshadow=False,
+            type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL if light.directional else mujoco.mjtLightType.mjLIGHT_SPOT,
+        )
+    return spec
+
+
+def _add_robot(spec, robot: Robot, config: SceneConfig, mujoco) -> None:
+    meshes_by_link: dict[str, list] = {}
+    for i, vm in enumerate(visual_meshes(robot, config.face_budget)):
+        name = f"{ROBOT_GEOM_PREFIX}mesh{i}"
+        spec.add_mesh(name=name, file=str(vm.file), inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL)
+        meshes_by_link.setdefault(vm.link, []).append((name, vm))
+    bodies = []
+    for f in robot.chain.frames:
+        parent = spec.worldbody if f.parent < 0 else bodies[f.parent]
+        body = parent.add_body(name=f"{ROBOT_GEOM_PREFIX}{f.name}", pos=list(f.p_parent_frame), quat=_quat(f.R_parent_frame))
+        # Explicit inertia: nothing is simulated, and decimated meshes need not be watertight.
+        body.explicitinertial = True
+        body.mass = 1.0
+        body.inertia = [0.01, 0.01, 0.01]
+        if f.joint >= 0:
+            body.add_joint(
+                name=f"{ROBOT_GEOM_PREFIX}{robot.joint_names[f.joint]}",
+                type=mujoco.mjtJoint.mjJNT_HINGE,
+                axis=list(f.axis),
+            )
+        for name, vm in meshes_by_link.get(f.name, []):
+            rgb = linear_to_srgb(vm.rgba[:3]) if config.srgb_robot_colours else np.asarray(vm.rgba[:3])
+            body.add_geom(
+                name=name,
+                type=mujoco.mjtGeom.mjGEOM_MESH,
+                meshname=name,
+                rgba=[*rgb.tolist(), 1.0],
+                contype=0,
+                conaffinity=0,
+                density=0.0,
+            )
+        bodies.append(body)
