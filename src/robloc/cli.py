@@ -36,9 +36,8 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def cmd_render(args: argparse.Namespace) -> None:
-    from robloc.render.sample import render_sample
-
     from robloc.camera import Intrinsics
+    from robloc.render.sample import render_sample
     from robloc.robots import load_robot
 
     robot = load_robot(args.robot)
@@ -50,10 +49,10 @@ def cmd_render(args: argparse.Namespace) -> None:
     eye = _floats(args.eye, 3, "--eye") if args.eye else None
     target = _floats(args.target, 3, "--target") if args.target else None
     labels = render_sample(robot, Path(args.out), q=q, intrinsics=intrinsics, camera=camera, eye=eye, target=target)
-    seen = int(labels.in_image.sum())
+    seen, total = int(labels.in_image.sum()), len(labels.in_image)
     print(
         f"{robot.name}: wrote {args.out}/rgb.png, mask.png, labels.json, overlay.png "
-        f"(robot covers {100 * labels.mask_fraction:.1f} % of the image, {seen}/{len(labels.in_image)} keypoints in view)"
+        f"(robot covers {100 * labels.mask_fraction:.1f} % of the image, {seen}/{total} keypoints in view)"
     )
 
 

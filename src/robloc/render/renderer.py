@@ -8,6 +8,7 @@ is seen. (Three passes, as MuJoCo's ``Renderer`` does it for colour, depth and s
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import cv2
@@ -100,10 +101,9 @@ class Renderer:
         self.close()
 
     def __del__(self) -> None:
-        try:
+        # At interpreter shutdown the GL bindings may be torn down already.
+        with contextlib.suppress(Exception):
             self.close()
-        except Exception:  # interpreter shutdown may have torn down the GL bindings already
-            pass
 
     # -- rendering ------------------------------------------------------------------------------------------
     def set_pose(self, q: np.ndarray) -> None:

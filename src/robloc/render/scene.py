@@ -119,7 +119,9 @@ def _add_robot(spec, robot: Robot, config: SceneConfig, mujoco) -> None:
     bodies = []
     for f in robot.chain.frames:
         parent = spec.worldbody if f.parent < 0 else bodies[f.parent]
-        body = parent.add_body(name=f"{ROBOT_GEOM_PREFIX}{f.name}", pos=list(f.p_parent_frame), quat=_quat(f.R_parent_frame))
+        body = parent.add_body(
+            name=f"{ROBOT_GEOM_PREFIX}{f.name}", pos=list(f.p_parent_frame), quat=_quat(f.R_parent_frame)
+        )
         # Explicit inertia: nothing is simulated, and decimated meshes need not be watertight.
         body.explicitinertial = True
         body.mass = 1.0

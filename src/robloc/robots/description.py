@@ -113,9 +113,9 @@ def _urdf_text(spec: dict[str, Any], desc_path: Path) -> tuple[str, Path, list[P
         found = importlib.util.find_spec(src["python_package"])
         if found is None or not found.submodule_search_locations:
             raise InputError(
-                f"robot {spec['name']!r} needs the Python package {src['python_package']!r}: pip install rtb-data==1.1.0"
+                f"robot {spec['name']!r} needs the Python package {src['python_package']!r}: pip install it"
             )
-        package_root = Path(list(found.submodule_search_locations)[0]) / src["package_dir"]
+        package_root = Path(next(iter(found.submodule_search_locations))) / src["package_dir"]
     else:
         package_root = (desc_path.parent / src["package_dir"]).resolve()
     file = package_root / src.get("xacro", src.get("urdf", ""))

@@ -1,0 +1,41 @@
+# Set-up and the main jobs. On a fresh machine `make demo` and `make test` do all the set-up themselves.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+OUT    ?= out/demo
+
+.PHONY: setup demo test lint format bench clean
+
+# torch first, pinned: `pip install torch==2.13.0` takes the CPU build from this machine's disk; any other
+# spec would download a multi-GB CUDA build. The project's own range (<=2.13.0) then keeps what is there.
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $@
+
+setup: $(STAMP)
+
+demo: $(STAMP)  ## render one sample scene per robot: rgb, mask, labels and overlay pictures in out/demo/
+	$(BIN)/robloc render --robot ur3 --out $(OUT)/ur3
+	$(BIN)/robloc render --robot ur5 --out $(OUT)/ur5
+	$(BIN)/robloc render --robot ur10 --out $(OUT)/ur10
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+format: $(STAMP)
+	$(BIN)/ruff format .
+	$(BIN)/ruff check --fix .
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/render_speed.py
+
+clean:
+	rm -rf $(VENV) out .pytest_cache .ruff_cache
