@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -56,6 +57,63 @@ def cmd_render(args: argparse.Namespace) -> None:
     )
 
 
+def cmd_generate(args: argparse.Namespace) -> None:
+    from robloc.dataset.generate import generate, parse_shard
+    from robloc.dataset.presets import preset_config
+
+    cfg = preset_config(args.preset, frames=args.frames, size=_size(args.size) if args.size else None)
+    shard = parse_shard(args.shard)
+    root = generate(
+        cfg,
+        args.out,
+        seed=args.seed,
+        workers=args.workers,
+        photos_dir=args.backgrounds,
+        shard=shard,
+        overwrite=args.overwrite,
+    )
+    part = f" (shard {shard[0]}/{shard[1]})" if shard else ""
+    print(f"{cfg.preset}: {root} holds {cfg.frames} frames{part}, complete")
+
+
+def cmd_dataset_check(args: argparse.Namespace) -> int:
+    from robloc.dataset.check import check_dataset
+
+    report = check_dataset(args.dir)
+    print("\n".join(report.summary))
+    if report.ok:
+        print("check: OK")
+        return 0
+    shown = report.problems[:50]
+    print(f"check: {len(report.problems)} problem(s)", *shown, sep="\n  ")
+    if len(report.problems) > len(shown):
+        print(f"  ... and {len(report.problems) - len(shown)} more")
+    return 1
+
+
+def cmd_dataset_show(args: argparse.Namespace) -> None:
+    from robloc.dataset.show import contact_sheet
+
+    out = contact_sheet(args.dir, args.out or Path(args.dir) / "contact_sheet.png", n=args.n, seed=args.seed)
+    print(f"wrote {out}")
+
+
+def cmd_dataset_import(args: argparse.Namespace) -> None:
+    from robloc.dataset.importer import import_recording
+
+    root = import_recording(
+        args.robot, args.images, args.joints, args.extrinsics, args.intrinsics, args.out, overwrite=args.overwrite
+    )
+    print(f"imported {args.images} into {root}")
+
+
+def cmd_dataset_merge(args: argparse.Namespace) -> None:
+    from robloc.dataset.generate import merge_shards
+
+    root = merge_shards(args.shards, args.out, overwrite=args.overwrite)
+    print(f"merged {len(args.shards)} shards into {root}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="robloc", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -70,20 +128,59 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", help="image size WxH; scales the intrinsics (e.g. 256x212)")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("generate", help="generate a synthetic data set (presets: paper, freecam, tiny)")
+    p.add_argument("--preset", required=True, help="paper (the nine recordings of Table I), freecam, or tiny")
+    p.add_argument("--out", required=True, help="data set folder (an unfinished one is continued)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="worker processes")
+    p.add_argument("--frames", type=int, help="number of frames (paper: scales the nine recordings alike)")
+    p.add_argument("--size", help="image size WxH (default 512x424, the Kinect V2's)")
+    p.add_argument("--backgrounds", help="folder of photos for backdrops and surface textures")
+    p.add_argument("--shard", help="K/N: make only shard K of N (join them with `robloc dataset merge`)")
+    p.add_argument("--overwrite", action="store_true", help="replace a data set made with another config")
+    p.set_defaults(func=cmd_generate)
+
+    ds = sub.add_parser("dataset", help="check, show, import or merge data sets").add_subparsers(
+        dest="dataset_command", required=True, parser_class=_Parser
+    )
+    p = ds.add_parser("check", help="validate a data set and print its summary (exit status 1 on problems)")
+    p.add_argument("dir")
+    p.set_defaults(func=cmd_dataset_check)
+    p = ds.add_parser("show", help="write a contact sheet of frames with their overlays")
+    p.add_argument("dir")
+    p.add_argument("--n", type=int, default=16)
+    p.add_argument("--seed", type=int, default=0, help="which frames are picked")
+    p.add_argument("--out", help="PNG file (default: DIR/contact_sheet.png)")
+    p.set_defaults(func=cmd_dataset_show)
+    p = ds.add_parser("import", help="make a data set from a real recording (images + joint states + calibration)")
+    p.add_argument("--robot", required=True)
+    p.add_argument("--images", required=True, help="folder of the recording's images")
+    p.add_argument("--joints", required=True, help="CSV: image,<joint angles in radians>, with a header line")
+    p.add_argument("--extrinsics", required=True, help="YAML with T_cam_base (the robot base in the camera frame)")
+    p.add_argument("--intrinsics", required=True, help="camera_info YAML")
+    p.add_argument("--out", required=True)
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=cmd_dataset_import)
+    p = ds.add_parser("merge", help="join the shards of one data set")
+    p.add_argument("shards", nargs="+")
+    p.add_argument("--out", required=True)
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=cmd_dataset_merge)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        args.func(args)
+        status = args.func(args)
     except RoblocError as e:
         print(f"robloc: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("robloc: interrupted", file=sys.stderr)
         return 130
-    return 0
+    return status or 0
 
 
 if __name__ == "__main__":

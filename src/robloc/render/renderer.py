@@ -18,7 +18,7 @@ from scipy.spatial import ConvexHull
 from robloc.camera import Intrinsics, check_transform, invert_transform
 from robloc.errors import InputError
 from robloc.render.gl import create_context, import_mujoco
-from robloc.render.scene import ROBOT_GEOM_PREFIX, SceneConfig, build_spec
+from robloc.render.scene import ROBOT_PREFIX, SceneConfig, compile_scene
 from robloc.robots import Robot
 from robloc.robots.meshes import visual_meshes
 
@@ -54,7 +54,7 @@ class Renderer:
         # MuJoCo draws square pixels only; a camera with fx != fy is drawn at fy and resized across.
         self._draw = _square_pixel_intrinsics(intrinsics)
         w, h = self._draw.width, self._draw.height
-        self.model = build_spec(robot, self.scene_config, w, h).compile()
+        self.model = compile_scene(robot, self.scene_config, w, h)
         self.data = mujoco.MjData(self.model)
         self._ctx = create_context(w, h)
         self._con = mujoco.MjrContext(self.model, mujoco.mjtFontScale.mjFONTSCALE_100)
@@ -72,17 +72,51 @@ class Renderer:
         self._zbuf = np.empty((h, w), np.float32)
         self._qpos_index = np.array(
             [
-                self.model.jnt_qposadr[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, ROBOT_GEOM_PREFIX + n)]
+                self.model.jnt_qposadr[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, ROBOT_PREFIX + n)]
                 for n in robot.joint_names
             ]
         )
         # geom id -> robot link index (-1: not the robot)
-        frame_index = {ROBOT_GEOM_PREFIX + name: i for i, name in enumerate(robot.chain.frame_names)}
+        frame_index = {ROBOT_PREFIX + name: i for i, name in enumerate(robot.chain.frame_names)}
         body_link = np.array(
             [frame_index.get(self.model.body(b).name, -1) for b in range(self.model.nbody)], dtype=np.int16
         )
         self._geom_link = body_link[self.model.geom_bodyid]
         self._hulls = _link_hulls(robot, self.scene_config)
+
+    # -- scene edits between frames ---------------------------------------------------------------------------
+    def upload_texture(self, index: int, pixels: np.ndarray) -> None:
+        """Repaint texture slot ``index`` with ``pixels`` (S, S, 3) uint8, S = ``SceneConfig.texture_size``."""
+        mj = self._mj
+        texid = mj.mj_name2id(self.model, mj.mjtObj.mjOBJ_TEXTURE, f"tex{index}")
+        if texid < 0:
+            raise IndexError(f"no texture slot {index}: the scene has {self.scene_config.textures}")
+        adr = self.model.tex_adr[texid]
+        size = self.model.tex_width[texid] * self.model.tex_height[texid] * self.model.tex_nchannel[texid]
+        self.model.tex_data[adr : adr + size] = np.ascontiguousarray(pixels, dtype=np.uint8).ravel()
+        self._ctx.make_current()
+        mj.mjr_uploadTexture(self.model, self._con, texid)
+
+    def robot_contacts(self) -> list[tuple[str, str]]:
+        """Pairs (robot link, other) in contact at the current pose: self-collision, floor, props.
+
+        Needs ``SceneConfig(collision=True)``; call after ``set_pose``.
+        """
+        mj = self._mj
+        mj.mj_collision(self.model, self.data)
+        pairs = []
+        for c in self.data.contact[: self.data.ncon]:
+            if c.dist > 0:
+                continue
+            n1 = self.model.body(self.model.geom_bodyid[c.geom1]).name
+            n2 = self.model.body(self.model.geom_bodyid[c.geom2]).name
+            g1, g2 = self.model.geom(c.geom1).name, self.model.geom(c.geom2).name
+            if n1.startswith(ROBOT_PREFIX) or n2.startswith(ROBOT_PREFIX):
+                a = n1 if n1.startswith(ROBOT_PREFIX) else n2
+                b = n2 if a is n1 else n1
+                other = b[len(ROBOT_PREFIX) :] if b.startswith(ROBOT_PREFIX) else (g2 if a is n1 else g1)
+                pairs.append((a[len(ROBOT_PREFIX) :], other))
+        return pairs
 
     # -- lifetime -------------------------------------------------------------------------------------------
     def close(self) -> None:

@@ -1,8 +1,13 @@
-"""The MuJoCo model of a scene: the robot built from its kinematic chain and meshes, plus floor, sky and lights.
+"""The MuJoCo model of a scene: the robot built from its kinematic chain and meshes, plus floor, sky and lights,
+and pools of spare objects, lights and textures that domain randomisation moves and repaints between frames.
 
 MuJoCo's world frame is the robot's base frame, so a camera pose ``T_cam_base`` is a world pose. The robot's
 bodies mirror ``Robot.chain`` frame by frame (same origins, same axes), so MuJoCo's kinematics and robloc's
 are the same model; a test checks that they agree.
+
+Everything a frame may change lives in the compiled model's arrays (geom type, size, pose, colour, material;
+light pose and colour; texture pixels), so a data set of thousands of varied scenes is rendered from one model
+per robot, never rebuilt. Spare objects are hidden (alpha 0) until used.
 """
 
 from __future__ import annotations
@@ -14,9 +19,19 @@ from scipy.spatial.transform import Rotation
 
 from robloc.render.gl import import_mujoco
 from robloc.robots import Robot
+from robloc.robots.description import rpy_matrix
 from robloc.robots.meshes import DEFAULT_FACE_BUDGET, visual_meshes
 
-ROBOT_GEOM_PREFIX = "robot/"
+ROBOT_PREFIX = "robot/"
+PROP_PREFIX = "prop"
+FLOOR = "floor"
+ROBOT_MATERIAL = "robot_material"
+
+# Contact filter bits: robot collision shapes collide with each other and with the floor and props;
+# props never collide with each other (they are placed, not simulated).
+_ROBOT_BITS = (1, 3)  # contype, conaffinity
+_PROP_BITS = (2, 1)
+COLLISION_GROUP = 3  # geom group of robot collision shapes; not drawn (MuJoCo hides groups 3-5 by default)
 
 
 @dataclass
@@ -29,7 +44,7 @@ class Light:
 
 @dataclass
 class SceneConfig:
-    """A plain scene around the robot. Dataset presets randomise on top of it."""
+    """A plain scene around the robot, and how many spare parts randomisation may use."""
 
     floor: bool = True
     floor_rgb: tuple[float, float, float] = (0.55, 0.55, 0.52)
@@ -45,6 +60,11 @@ class SceneConfig:
     headlight: float = 0.15  # a light at the camera, so nothing facing the camera is black
     srgb_robot_colours: bool = True  # the DAE colours are linear (Blender); MuJoCo shades without gamma
     face_budget: int = DEFAULT_FACE_BUDGET
+    collision: bool = False  # add the robot's collision shapes (for self- and scene-collision checks)
+    spare_props: int = 0  # hidden primitive objects randomisation can place (walls, tables, distractors)
+    spare_lights: int = 0  # extra lights randomisation can switch on
+    textures: int = 0  # texture slots (each with its own material) randomisation can repaint
+    texture_size: int = 128
 
 
 def linear_to_srgb(c: np.ndarray) -> np.ndarray:
@@ -58,7 +78,7 @@ def _quat(R: np.ndarray) -> list[float]:
 
 
 def build_spec(robot: Robot, config: SceneConfig, width: int, height: int):
-    """An ``MjSpec`` of the robot in a plain scene, with an offscreen buffer of ``width`` x ``height``."""
+    """An ``MjSpec`` of the robot in the scene, with an offscreen buffer of ``width`` x ``height``."""
     mujoco = import_mujoco()
     spec = mujoco.MjSpec()
     spec.modelname = f"robloc_{robot.name}"
@@ -66,16 +86,16 @@ def build_spec(robot: Robot, config: SceneConfig, width: int, height: int):
     spec.visual.global_.offheight = int(height)
     # No multisampling: antialiased edges would blend segmentation ids and make the mask inexact.
     spec.visual.quality.offsamples = 0
-    spec.visual.headlight.active = 1 if config.headlight > 0 else 0
+    spec.visual.headlight.active = 1
     spec.visual.headlight.diffuse = [config.headlight] * 3
     spec.visual.headlight.ambient = list(config.ambient)
     spec.visual.headlight.specular = [0.0, 0.0, 0.0]
     spec.stat.extent = 4.0
     spec.stat.center = [0.0, 0.0, 0.5]
 
+    spec.add_material(name=ROBOT_MATERIAL, specular=0.3, shininess=0.4, rgba=[1, 1, 1, 1])
     _add_robot(spec, robot, config, mujoco)
-
-    sky = spec.add_texture(
+    spec.add_texture(
         name="sky",
         type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
         builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
@@ -84,20 +104,41 @@ def build_spec(robot: Robot, config: SceneConfig, width: int, height: int):
         width=64,
         height=64,
     )
-    del sky
-    if config.floor:
-        spec.worldbody.add_geom(
-            name="floor",
-            # A thin box, not a plane: MuJoCo draws a plane as a grid of small quads (160k triangles at 20 m),
-            # which costs Mesa's software rasteriser more than the robot itself.
-            type=mujoco.mjtGeom.mjGEOM_BOX,
-            size=[20.0, 20.0, 0.01],
-            pos=[0.0, 0.0, -0.011],  # top face a hair below the base so the base's underside never z-fights
-            rgba=[*config.floor_rgb, 1.0],
-            contype=0,
-            conaffinity=0,
+    for i in range(config.textures):
+        spec.add_texture(
+            name=f"tex{i}",
+            type=mujoco.mjtTexture.mjTEXTURE_2D,
+            builtin=mujoco.mjtBuiltin.mjBUILTIN_FLAT,
+            rgb1=[0.5, 0.5, 0.5],
+            width=config.texture_size,
+            height=config.texture_size,
         )
-    for i, light in enumerate(config.lights):
+        material = spec.add_material(name=f"mat{i}", rgba=[1, 1, 1, 1])
+        material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = f"tex{i}"
+    contype, conaffinity = _PROP_BITS
+    # A thin box, not a plane: MuJoCo draws a plane as a grid of small quads (160k triangles at 20 m),
+    # which costs Mesa's software rasteriser more than the robot itself.
+    spec.worldbody.add_geom(
+        name=FLOOR,
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[20.0, 20.0, 0.01],
+        pos=[0.0, 0.0, -0.011],  # top face a hair below the base so the base's underside never z-fights
+        rgba=[*config.floor_rgb, 1.0 if config.floor else 0.0],
+        contype=contype,
+        conaffinity=conaffinity,
+    )
+    for i in range(config.spare_props):
+        spec.worldbody.add_geom(
+            name=f"{PROP_PREFIX}{i}",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[0.1, 0.1, 0.1],
+            pos=[0.0, 0.0, -50.0],
+            rgba=[0.5, 0.5, 0.5, 0.0],
+            contype=contype,
+            conaffinity=conaffinity,
+        )
+    lights = list(config.lights) + [Light((0, 0, 3), (0, 0, -1), (0, 0, 0))] * config.spare_lights
+    for i, light in enumerate(lights):
         spec.worldbody.add_light(
             name=f"light{i}",
             pos=list(light.pos),
@@ -105,30 +146,61 @@ def build_spec(robot: Robot, config: SceneConfig, width: int, height: int):
             diffuse=list(light.diffuse),
             specular=[0.1, 0.1, 0.1],
             castshadow=False,
+            active=i < len(config.lights),
             type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL if light.directional else mujoco.mjtLightType.mjLIGHT_SPOT,
         )
     return spec
 
 
+def compile_scene(robot: Robot, config: SceneConfig, width: int, height: int):
+    """Build and compile the scene. With collision shapes, pairs of links that already touch in the zero pose
+    (neighbours whose convex hulls overlap by construction) are excluded, as MoveIt's SRDF does for the URs."""
+    mujoco = import_mujoco()
+    spec = build_spec(robot, config, width, height)
+    model = spec.compile()
+    if not config.collision:
+        return model
+    data = mujoco.MjData(model)
+    mujoco.mj_fwdPosition(model, data)
+    touching = set()
+    for c in data.contact[: data.ncon]:
+        b1, b2 = int(model.geom_bodyid[c.geom1]), int(model.geom_bodyid[c.geom2])
+        n1, n2 = model.body(b1).name, model.body(b2).name
+        if n1.startswith(ROBOT_PREFIX) and n2.startswith(ROBOT_PREFIX):
+            touching.add(tuple(sorted((n1, n2))))
+    for n1, n2 in sorted(touching):
+        spec.add_exclude(bodyname1=n1, bodyname2=n2)
+    return spec.compile() if touching else model
+
+
 def _add_robot(spec, robot: Robot, config: SceneConfig, mujoco) -> None:
     meshes_by_link: dict[str, list] = {}
     for i, vm in enumerate(visual_meshes(robot, config.face_budget)):
-        name = f"{ROBOT_GEOM_PREFIX}mesh{i}"
+        name = f"{ROBOT_PREFIX}mesh{i}"
         spec.add_mesh(name=name, file=str(vm.file), inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL)
         meshes_by_link.setdefault(vm.link, []).append((name, vm))
+    collisions_by_link: dict[str, list] = {}
+    if config.collision:
+        for i, c in enumerate(robot.description.collisions):
+            name = f"{ROBOT_PREFIX}collision{i}"
+            spec.add_mesh(
+                name=name,
+                file=str(c.mesh_file),
+                scale=list(c.scale),
+                inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL,
+            )
+            collisions_by_link.setdefault(c.link, []).append((name, c))
     bodies = []
     for f in robot.chain.frames:
         parent = spec.worldbody if f.parent < 0 else bodies[f.parent]
-        body = parent.add_body(
-            name=f"{ROBOT_GEOM_PREFIX}{f.name}", pos=list(f.p_parent_frame), quat=_quat(f.R_parent_frame)
-        )
+        body = parent.add_body(name=f"{ROBOT_PREFIX}{f.name}", pos=list(f.p_parent_frame), quat=_quat(f.R_parent_frame))
         # Explicit inertia: nothing is simulated, and decimated meshes need not be watertight.
         body.explicitinertial = True
         body.mass = 1.0
         body.inertia = [0.01, 0.01, 0.01]
         if f.joint >= 0:
             body.add_joint(
-                name=f"{ROBOT_GEOM_PREFIX}{robot.joint_names[f.joint]}",
+                name=f"{ROBOT_PREFIX}{robot.joint_names[f.joint]}",
                 type=mujoco.mjtJoint.mjJNT_HINGE,
                 axis=list(f.axis),
             )
@@ -138,9 +210,22 @@ def _add_robot(spec, robot: Robot, config: SceneConfig, mujoco) -> None:
                 name=name,
                 type=mujoco.mjtGeom.mjGEOM_MESH,
                 meshname=name,
+                material=ROBOT_MATERIAL,
                 rgba=[*rgb.tolist(), 1.0],
                 contype=0,
                 conaffinity=0,
+                density=0.0,
+            )
+        for name, c in collisions_by_link.get(f.name, []):
+            body.add_geom(
+                name=name,
+                type=mujoco.mjtGeom.mjGEOM_MESH,
+                meshname=name,
+                pos=list(c.xyz),
+                quat=_quat(rpy_matrix(c.rpy)),
+                group=COLLISION_GROUP,
+                contype=_ROBOT_BITS[0],
+                conaffinity=_ROBOT_BITS[1],
                 density=0.0,
             )
         bodies.append(body)

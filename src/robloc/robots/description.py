@@ -59,6 +59,7 @@ class Description:
     links: list[str]
     joints: list[UrdfJoint]
     visuals: list[UrdfVisual]
+    collisions: list[UrdfVisual]  # collision meshes (the same fields; colours unused)
     source_files: list[Path]  # everything the description depends on, for cache keys
 
 
@@ -80,7 +81,7 @@ def read_description(name_or_path: str | Path) -> Description:
     except (OSError, yaml.YAMLError) as e:
         raise InputError(f"cannot read robot description {path}: {e}") from None
     urdf_text, package_root, source_files = _urdf_text(spec, path)
-    links, joints, visuals = parse_urdf(urdf_text, package_root)
+    links, joints, visuals, collisions = parse_urdf(urdf_text, package_root)
     keypoints = spec["keypoints"]
     desc = Description(
         name=spec["name"],
@@ -93,6 +94,7 @@ def read_description(name_or_path: str | Path) -> Description:
         links=links,
         joints=joints,
         visuals=visuals,
+        collisions=collisions,
         source_files=[path, *source_files, *(v.mesh_file for v in visuals)],
     )
     known = set(links)
@@ -147,8 +149,8 @@ def _resolve_mesh_path(uri: str, package_root: Path) -> Path:
     return Path(uri)
 
 
-def parse_urdf(text: str, package_root: Path) -> tuple[list[str], list[UrdfJoint], list[UrdfVisual]]:
-    """Links, joints and mesh visuals of a URDF document."""
+def parse_urdf(text: str, package_root: Path) -> tuple[list[str], list[UrdfJoint], list[UrdfVisual], list[UrdfVisual]]:
+    """Links, joints, mesh visuals and mesh collision shapes of a URDF document."""
     root = ET.fromstring(text)
     links = [link.get("name") for link in root.findall("link")]
     joints = []
@@ -175,23 +177,24 @@ def parse_urdf(text: str, package_root: Path) -> tuple[list[str], list[UrdfJoint
                 upper=upper,
             )
         )
-    visuals = []
+    shapes: dict[str, list[UrdfVisual]] = {"visual": [], "collision": []}
     for link in root.findall("link"):
-        for vis in link.findall("visual"):
-            mesh = vis.find("geometry/mesh")
-            if mesh is None:
-                continue  # only mesh visuals are rendered; primitives are rare in vendor URDFs
-            origin = vis.find("origin")
-            visuals.append(
-                UrdfVisual(
-                    link=link.get("name"),
-                    mesh_file=_resolve_mesh_path(mesh.get("filename"), package_root),
-                    xyz=_floats(origin.get("xyz") if origin is not None else None, 3),
-                    rpy=_floats(origin.get("rpy") if origin is not None else None, 3),
-                    scale=_floats(mesh.get("scale"), 3, default=1.0),
+        for kind, found in shapes.items():
+            for element in link.findall(kind):
+                mesh = element.find("geometry/mesh")
+                if mesh is None:
+                    continue  # only meshes are used; primitives are rare in vendor URDFs
+                origin = element.find("origin")
+                found.append(
+                    UrdfVisual(
+                        link=link.get("name"),
+                        mesh_file=_resolve_mesh_path(mesh.get("filename"), package_root),
+                        xyz=_floats(origin.get("xyz") if origin is not None else None, 3),
+                        rpy=_floats(origin.get("rpy") if origin is not None else None, 3),
+                        scale=_floats(mesh.get("scale"), 3, default=1.0),
+                    )
                 )
-            )
-    return links, joints, visuals
+    return links, joints, shapes["visual"], shapes["collision"]
 
 
 def _root_link(links: list[str], joints: list[UrdfJoint]) -> str:

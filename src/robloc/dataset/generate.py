@@ -1,0 +1,332 @@
+"""Generating a synthetic data set: fast (worker processes), reproducible (each frame follows from the seed and
+its id alone) and crash-safe (a frame counts as done only when all its files are whole; run the same command
+again and it goes on where it stopped).
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from robloc.camera import look_at, transform_points
+from robloc.dataset.format import (
+    META,
+    PARTS,
+    SPLITS,
+    DatasetWriter,
+    make_meta,
+    read_labels,
+    read_meta,
+    write_frame,
+    write_labels,
+)
+from robloc.dataset.presets import GeneratorConfig, PlannedFrame, frame_plan, make_splits, recordings_summary
+from robloc.errors import InputError
+from robloc.fileio import atomic_path, write_json
+from robloc.groundtruth import frame_labels
+from robloc.render.randomise import Room, SceneRandomiser, camera_effects, composite_backdrop, sample_room
+from robloc.render.renderer import Renderer
+from robloc.render.sample import orbit_eye
+from robloc.render.textures import PhotoLibrary
+from robloc.robots import Robot, load_robot
+from robloc.robots.meshes import visual_meshes
+
+MAX_ATTEMPTS = 40  # scene draws per frame before giving up (a valid frame is found within a few)
+_SURFACE_POINTS_PER_LINK = 60
+
+
+@dataclass
+class _RecordingSetup:
+    room: Room
+    T_cam_base: np.ndarray
+    frequencies: np.ndarray
+    phases: np.ndarray
+    step: float
+    points_of_interest: np.ndarray
+
+
+class FrameMaker:
+    """Makes the frames of one data set in one process, with one renderer per robot built on first use."""
+
+    def __init__(self, cfg: GeneratorConfig, seed: int, photos: PhotoLibrary | None = None):
+        self.cfg = cfg
+        self.seed = seed
+        self.photos = photos
+        self.intrinsics = cfg.intrinsics
+        self._scenes: dict[str, tuple[Renderer, SceneRandomiser, dict[int, np.ndarray]]] = {}
+        self._recordings: dict[int, _RecordingSetup] = {}
+
+    def close(self) -> None:
+        for renderer, _, _ in self._scenes.values():
+            renderer.close()
+        self._scenes.clear()
+
+    def _scene(self, robot: Robot) -> tuple[Renderer, SceneRandomiser, dict[int, np.ndarray]]:
+        if robot.name not in self._scenes:
+            rcfg = self.cfg.randomisation
+            renderer = Renderer(robot, self.intrinsics, rcfg.scene_config())
+            points: dict[int, np.ndarray] = {}
+            import trimesh
+
+            for vm in visual_meshes(robot, renderer.scene_config.face_budget):
+                v = trimesh.load(vm.file).vertices
+                step = max(1, len(v) // _SURFACE_POINTS_PER_LINK)
+                link = robot.chain.index(vm.link)
+                points[link] = np.concatenate([points.get(link, np.zeros((0, 3))), v[::step]])
+            self._scenes[robot.name] = (renderer, SceneRandomiser(renderer, rcfg, self.photos), points)
+        return self._scenes[robot.name]
+
+    # -- pieces of a frame -------------------------------------------------------------------------------------
+    def view_share(self, robot: Robot, points: dict[int, np.ndarray], q: np.ndarray, T_cam_base: np.ndarray) -> float:
+        """Share of the robot's surface (sampled mesh vertices) that projects into the image."""
+        R, p = robot.frame_poses(q)
+        world = np.concatenate([p[i] + pts @ R[i].T for i, pts in points.items()])
+        px = self.intrinsics.project(transform_points(T_cam_base, world))
+        return float(self.intrinsics.in_image(px).mean())
+
+    def _free_pose(self, rng: np.random.Generator, renderer: Renderer) -> np.ndarray | None:
+        lo, hi = np.asarray(self.cfg.q_low), np.asarray(self.cfg.q_high)
+        for _ in range(30):
+            q = rng.uniform(lo, hi)
+            renderer.set_pose(q)
+            if not renderer.robot_contacts():
+                return q
+        return None
+
+    def _free_camera(
+        self, rng: np.random.Generator, robot: Robot, points, q: np.ndarray, randomiser: SceneRandomiser
+    ) -> np.ndarray | None:
+        c = self.cfg.camera
+        for _ in range(20):
+            target = np.array([0.0, 0.0, 0.3 * robot.reach]) + rng.uniform(-1, 1, 3) * c.target_jitter
+            eye = orbit_eye(target, rng.uniform(*c.azimuth), rng.uniform(*c.elevation), rng.uniform(*c.distance))
+            if eye[2] < randomiser.floor_z + c.min_height or randomiser.inside_prop(eye):
+                continue
+            T = look_at(eye, target, roll=math.radians(rng.uniform(*c.roll)))
+            if self.view_share(robot, points, q, T) >= self.cfg.min_in_view:
+                return T
+        return None
+
+    def _recording(self, index: int, robot: Robot) -> _RecordingSetup:
+        if index not in self._recordings:
+            rng = np.random.default_rng([self.seed, 1_000_003, index])
+            cfg = self.cfg
+            room = sample_room(rng, cfg.randomisation)
+            dist = rng.uniform(*cfg.tripod_distance.get(robot.name, (1.0, 3.5)))
+            target = np.array([0.0, 0.0, 0.3 * robot.reach]) + rng.uniform(-0.15, 0.15, 3)
+            eye = orbit_eye(target, rng.uniform(0, 360), rng.uniform(*cfg.tripod_elevation), dist)
+            eye[2] = max(eye[2], -room.height + 0.5)
+            T = look_at(eye, target, roll=math.radians(rng.uniform(-3, 3)))
+            frequencies = rng.permutation(np.array([1.0, 1.37, 1.71, 2.23, 2.89, 3.41]))
+            phases = rng.uniform(0, 2 * np.pi, 6)
+            rec = cfg.recordings[index]
+            step = rng.uniform(0.7, 1.3) / max(1, rec.frames)  # a recording-specific step along the sweep
+            mid = self._sweep(frequencies, phases, 0.5)
+            self._recordings[index] = _RecordingSetup(room, T, frequencies, phases, step, robot.keypoints(mid))
+        return self._recordings[index]
+
+    def _sweep(self, frequencies: np.ndarray, phases: np.ndarray, t: float) -> np.ndarray:
+        """Every joint through its range, in combination: incommensurate sines over the sampling range."""
+        lo, hi = np.asarray(self.cfg.q_low), np.asarray(self.cfg.q_high)
+        return lo + (hi - lo) * (0.5 + 0.5 * np.sin(2 * np.pi * frequencies * t + phases))
+
+    def _sweep_pose(
+        self, rec: _RecordingSetup, k: int, attempt: int, renderer: Renderer, robot: Robot, points
+    ) -> np.ndarray | None:
+        # Frame k sits at t = k * step; a pose that collides or leaves the view moves on by sub-steps.
+        for sub in range(8):
+            t = (k + (attempt * 8 + sub) / 64.0) * rec.step
+            q = self._sweep(rec.frequencies, rec.phases, t)
+            renderer.set_pose(q)
+            if renderer.robot_contacts():
+                continue
+            if self.view_share(robot, points, q, rec.T_cam_base) >= self.cfg.min_in_view:
+                return q
+        return None
+
+    # -- a whole frame -------------------------------------------------------------------------------------------
+    def make(self, planned: PlannedFrame) -> tuple[np.ndarray, np.ndarray, dict[str, Any], int]:
+        """(rgb, mask, label record, JPEG quality) of one planned frame."""
+        cfg, rcfg = self.cfg, self.cfg.randomisation
+        robot = load_robot(planned.robot)
+        renderer, randomiser, points = self._scene(robot)
+        rng = np.random.default_rng([self.seed, planned.id])
+        per_recording = cfg.camera_mode == "per_recording"
+        rec = self._recording(planned.recording_index, robot) if per_recording else None
+        for attempt in range(MAX_ATTEMPTS):
+            room = rec.room if rec else sample_room(rng, rcfg)
+            randomiser.set_room(room)
+            if rec:
+                q = self._sweep_pose(rec, planned.index, attempt, renderer, robot, points)
+                if q is None:
+                    continue
+                T = rec.T_cam_base
+                # a static lab: the same surroundings in every frame of a recording
+                geometry_rng = np.random.default_rng([self.seed, 2_000_003, planned.recording_index])
+                interest = rec.points_of_interest
+            else:
+                q = self._free_pose(rng, renderer)
+                if q is None:
+                    continue
+                T = self._free_camera(rng, robot, points, q, randomiser)
+                if T is None:
+                    continue
+                geometry_rng, interest = rng, robot.keypoints(q)
+            renderer.set_pose(q)
+            randomiser.place_surroundings(geometry_rng, room, T, interest, robot.reach)
+            randomiser.set_looks(rng)
+            try:
+                frame = renderer.render(q, T)
+            except InputError:  # the camera ended up inside the robot: draw again
+                continue
+            labels = frame_labels(robot, q, T, self.intrinsics, frame)
+            if labels.mask_fraction >= cfg.min_mask_fraction:
+                break
+        else:
+            raise RuntimeError(f"no valid scene for frame {planned.id} after {MAX_ATTEMPTS} draws: loosen the preset")
+        rgb = composite_backdrop(frame.rgb, frame.depth, rng, self.photos)
+        rgb = camera_effects(rgb, rng, rcfg)
+        quality = int(rng.integers(rcfg.jpeg_quality[0], rcfg.jpeg_quality[1] + 1))
+        record = labels.to_json()
+        del record["keypoint_names"]  # in meta.json, once
+        return rgb, frame.mask, {"recording": planned.recording, **record}, quality
+
+
+# -- running it -----------------------------------------------------------------------------------------------
+def parse_shard(text: str | None) -> tuple[int, int] | None:
+    if text is None:
+        return None
+    try:
+        k, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise InputError(f"--shard must look like K/N (e.g. 0/4), got {text!r}") from None
+    if n < 1 or not 0 <= k < n:
+        raise InputError(f"--shard {text}: need 0 <= K < N")
+    return k, n
+
+
+def dataset_meta(
+    cfg: GeneratorConfig, seed: int, photos: PhotoLibrary | None, shard: tuple[int, int] | None
+) -> dict[str, Any]:
+    robot0 = load_robot(cfg.robots[0])
+    return make_meta(
+        preset=cfg.preset,
+        seed=seed,
+        robots=list(dict.fromkeys(f.robot for f in frame_plan(cfg))),
+        keypoint_names=robot0.keypoint_names,
+        intrinsics=cfg.intrinsics,
+        frames=cfg.frames,
+        recordings=recordings_summary(cfg),
+        config=cfg.to_dict(),
+        backgrounds=None if photos is None else {"photos": len(photos), "sha256": cfg.backgrounds_sha256},
+        shard=shard,
+    )
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(cfg_dict: dict, seed: int, photos_dir: str | None, root: str, threads: int) -> None:
+    os.environ["LP_NUM_THREADS"] = str(threads)  # Mesa's rasteriser threads, before any GL context exists
+    photos = PhotoLibrary(photos_dir) if photos_dir else None
+    _WORKER["maker"] = FrameMaker(GeneratorConfig.from_dict(cfg_dict), seed, photos)
+    _WORKER["root"] = Path(root)
+
+
+def _work(planned: PlannedFrame) -> int:
+    rgb, mask, record, quality = _WORKER["maker"].make(planned)
+    write_frame(_WORKER["root"], planned.id, rgb, mask, record, quality)
+    return planned.id
+
+
+def generate(
+    cfg: GeneratorConfig,
+    out: str | Path,
+    seed: int = 0,
+    workers: int = 1,
+    photos_dir: str | Path | None = None,
+    shard: tuple[int, int] | None = None,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> Path:
+    """Generate (or finish) the data set ``cfg`` with ``seed`` in ``out``; returns ``out``."""
+    if workers < 1:
+        raise InputError(f"--workers must be at least 1, got {workers}")
+    photos = PhotoLibrary(photos_dir) if photos_dir else None
+    if photos is not None and cfg.backgrounds_sha256 is None:
+        cfg.backgrounds_sha256 = photos.content_hash()
+    meta = dataset_meta(cfg, seed, photos, shard)
+    writer = DatasetWriter(out, meta, overwrite=overwrite)
+    plan = frame_plan(cfg)
+    if shard is not None:
+        plan = [f for f in plan if f.id % shard[1] == shard[0]]
+    todo = [f for f in plan if not writer.is_done(f.id)]
+    bar = tqdm(total=len(plan), initial=len(plan) - len(todo), unit="frame", desc=f"{cfg.preset}", disable=not progress)
+    try:
+        if workers == 1 or len(todo) <= 1:
+            maker = FrameMaker(cfg, seed, photos)
+            try:
+                for f in todo:
+                    rgb, mask, record, quality = maker.make(f)
+                    write_frame(writer.root, f.id, rgb, mask, record, quality)
+                    bar.update()
+            finally:
+                maker.close()
+        else:
+            threads = max(1, (os.cpu_count() or 1) // workers)
+            args = (cfg.to_dict(), seed, str(photos_dir) if photos_dir else None, str(writer.root), threads)
+            with mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=args) as pool:
+                for _ in pool.imap_unordered(_work, todo, chunksize=4):
+                    bar.update()
+    finally:
+        bar.close()
+    splits = make_splits(cfg, seed) if shard is None else None
+    writer.finalize([f.id for f in plan], splits)
+    return writer.root
+
+
+def merge_shards(shard_dirs: list[str | Path], out: str | Path, overwrite: bool = False) -> Path:
+    """Join the shards of one data set (``--shard K/N`` runs) into the data set a single run would have made."""
+    if not shard_dirs:
+        raise InputError("give the shard folders to merge")
+    metas = [read_meta(Path(d)) for d in shard_dirs]
+    for d, m in zip(shard_dirs, metas, strict=True):
+        if m.get("shard") is None:
+            raise InputError(f"{d} is not a shard (it was not made with --shard)")
+        if not m.get("complete"):
+            raise InputError(f"shard {d} is not complete: run its generate command again")
+    core = [{k: v for k, v in m.items() if k != "shard"} for m in metas]
+    if any(c != core[0] for c in core[1:]):
+        raise InputError("the shards were made with different configs or seeds; they cannot be merged")
+    n = metas[0]["shard"][1]
+    ks = sorted(m["shard"][0] for m in metas)
+    if ks != list(range(n)):
+        missing = sorted(set(range(n)) - set(ks))
+        raise InputError(f"shards of {n}: have {ks}; missing {missing or 'none'}, or some given twice")
+    meta = {**core[0], "shard": None, "complete": False}
+    cfg = GeneratorConfig.from_dict(meta["config"])
+    writer = DatasetWriter(out, meta, overwrite=overwrite)
+    records = []
+    for d in shard_dirs:
+        d = Path(d)
+        for r in read_labels(d):
+            for key in ("rgb", "mask"):
+                with atomic_path(writer.root / r[key]) as tmp:
+                    shutil.copyfile(d / r[key], tmp)
+            records.append(r)
+    records.sort(key=lambda r: r["id"])
+    if [r["id"] for r in records] != [f.id for f in frame_plan(cfg)]:
+        raise InputError("the shards' frames do not add up to the whole data set")
+    write_labels(writer.root, records)
+    write_json(writer.root / SPLITS, make_splits(cfg, meta["seed"]))
+    write_json(writer.root / META, {**meta, "complete": True})
+    shutil.rmtree(writer.root / PARTS, ignore_errors=True)
+    return writer.root

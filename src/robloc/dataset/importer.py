@@ -1,0 +1,137 @@
+"""Importing a real recording: images, joint states and a calibrated camera, labelled the way the paper made
+its ground truth (encoders + hand-eye calibration + robot model), into the same data set format."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from PIL import Image
+from scipy.spatial.transform import Rotation
+from tqdm import tqdm
+
+from robloc.camera import Intrinsics, check_transform
+from robloc.dataset.format import DatasetWriter, make_meta
+from robloc.dataset.presets import json_safe
+from robloc.errors import InputError
+from robloc.groundtruth import frame_labels
+from robloc.render.renderer import Renderer
+from robloc.render.scene import SceneConfig
+from robloc.robots import load_robot
+
+
+def read_extrinsics(path: str | Path) -> np.ndarray:
+    """``T_cam_base`` from YAML: ``T_cam_base: [[4x4]]``, ``{rows: 4, cols: 4, data: [16]}``, or
+    ``translation: [x, y, z]`` with ``rotation`` as a quaternion ``[x, y, z, w]`` (the robot base in the camera)."""
+    path = Path(path)
+    try:
+        d = yaml.safe_load(path.read_text())
+    except OSError as e:
+        raise InputError(f"cannot read extrinsics file {path}: {e.strerror or e}") from None
+    except yaml.YAMLError as e:
+        raise InputError(f"extrinsics file {path} is not valid YAML: {str(e).splitlines()[0]}") from None
+    if isinstance(d, dict) and "T_cam_base" in d:
+        d = d["T_cam_base"]
+    try:
+        if isinstance(d, dict) and "data" in d:
+            T = np.asarray(d["data"], dtype=np.float64).reshape(4, 4)
+        elif isinstance(d, dict) and "translation" in d:
+            T = np.eye(4)
+            T[:3, :3] = Rotation.from_quat(np.asarray(d.get("rotation", d.get("quaternion")), float)).as_matrix()
+            T[:3, 3] = np.asarray(d["translation"], dtype=np.float64)
+        else:
+            T = np.asarray(d, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise InputError(f"extrinsics file {path}: cannot read a 4x4 T_cam_base ({e})") from None
+    try:
+        return check_transform(T, "T_cam_base")
+    except InputError as e:
+        raise InputError(f"extrinsics file {path}: {e}") from None
+
+
+def read_joints(path: str | Path, n_joints: int) -> list[tuple[str, np.ndarray]]:
+    """Rows of ``image,<6 joint angles in radians>`` with a header line; the first column names the image file."""
+    path = Path(path)
+    try:
+        with path.open(newline="") as f:
+            rows = list(csv.reader(f))
+    except OSError as e:
+        raise InputError(f"cannot read joints file {path}: {e.strerror or e}") from None
+    if len(rows) < 2:
+        raise InputError(f"joints file {path} needs a header line and at least one row")
+    header, body = rows[0], [r for r in rows[1:] if r]
+    if len(header) != n_joints + 1:
+        raise InputError(f"joints file {path}: header has {len(header)} columns, need image + {n_joints} joints")
+    out = []
+    for n, row in enumerate(body, 2):
+        if len(row) != n_joints + 1:
+            raise InputError(f"joints file {path} line {n}: {len(row)} columns, need {n_joints + 1}")
+        try:
+            q = np.array([float(x) for x in row[1:]])
+        except ValueError:
+            raise InputError(f"joints file {path} line {n}: joint angles must be numbers") from None
+        if not np.all(np.isfinite(q)):
+            raise InputError(f"joints file {path} line {n}: joint angles must be finite")
+        out.append((row[0].strip(), q))
+    return out
+
+
+def import_recording(
+    robot_name: str,
+    images: str | Path,
+    joints: str | Path,
+    extrinsics: str | Path,
+    intrinsics: str | Path,
+    out: str | Path,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> Path:
+    """Build a data set from a real recording: each frame's labels and robot-model mask from its joint angles."""
+    robot = load_robot(robot_name)
+    images = Path(images)
+    if not images.is_dir():
+        raise InputError(f"--images {images} is not a folder")
+    K = Intrinsics.from_yaml(intrinsics)
+    T = read_extrinsics(extrinsics)
+    rows = read_joints(joints, robot.n_joints)
+    for name, _ in rows:
+        if not (images / name).is_file():
+            raise InputError(f"joints file names {name!r}, which is not in {images}")
+    source: dict[str, Any] = {"images": str(images), "joints": str(joints), "extrinsics": str(extrinsics)}
+    meta = make_meta(
+        preset="import",
+        seed=None,
+        robots=[robot.name],
+        keypoint_names=robot.keypoint_names,
+        intrinsics=K,
+        frames=len(rows),
+        recordings=[{"name": images.name, "robot": robot.name, "frames": len(rows)}],
+        config={"source": source, "T_cam_base": json_safe(T.tolist())},
+    )
+    writer = DatasetWriter(out, meta, overwrite=overwrite)
+    with Renderer(robot, K, SceneConfig(floor=False)) as renderer:
+        for fid, (name, q) in enumerate(tqdm(rows, desc="importing", unit="frame", disable=not progress)):
+            try:
+                with Image.open(images / name) as im:
+                    rgb = np.asarray(im.convert("RGB"))
+            except OSError as e:
+                raise InputError(f"{images / name} is not a readable image ({e})") from None
+            if (rgb.shape[1], rgb.shape[0]) != K.size:
+                raise InputError(f"{name} is {rgb.shape[1]}x{rgb.shape[0]}, the intrinsics say {K.width}x{K.height}")
+            frame = renderer.render(q, T)
+            labels = frame_labels(robot, q, T, K, frame)
+            record = labels.to_json()
+            del record["keypoint_names"]
+            writer.write_frame(fid, rgb, frame.mask, {"recording": images.name, "source_image": name, **record})
+    rng = np.random.default_rng(0)
+    order = rng.permutation(len(rows))
+    n_train = round(0.8 * len(rows))
+    splits = {
+        "random": {"train": sorted(order[:n_train].tolist()), "test": sorted(order[n_train:].tolist())},
+        "all": {"test": list(range(len(rows)))},
+    }
+    writer.finalize(list(range(len(rows))), splits)
+    return writer.root

@@ -1,0 +1,197 @@
+"""Generation presets: the paper's nine recordings, a free-moving camera, and a tiny set for tests.
+
+A preset is a ``GeneratorConfig``; the frame plan (which frame shows which robot in which recording) and the
+splits follow from the config and the seed alone, before anything is rendered.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from robloc.camera import Intrinsics
+from robloc.errors import InputError
+from robloc.render.randomise import RandomisationConfig
+
+# Table I of the paper: (recording, robot, frames).
+PAPER_RECORDINGS = (
+    ("rec1", "ur3", 211),
+    ("rec2", "ur3", 252),
+    ("rec3", "ur3", 463),
+    ("rec4", "ur5", 252),
+    ("rec5", "ur5", 756),
+    ("rec6", "ur5", 1512),
+    ("rec7", "ur10", 112),
+    ("rec8", "ur10", 278),
+    ("rec9", "ur10", 514),
+)
+PRESETS = ("paper", "freecam", "tiny")
+
+
+@dataclass
+class CameraRanges:
+    """Where a free camera may be: around a look-at point near the robot (degrees, metres)."""
+
+    azimuth: tuple[float, float] = (0.0, 360.0)
+    elevation: tuple[float, float] = (0.0, 70.0)
+    distance: tuple[float, float] = (1.0, 4.0)
+    roll: tuple[float, float] = (-10.0, 10.0)
+    target_jitter: float = 0.3  # look-at point: up to this far from the middle of the robot's workspace
+    min_height: float = 0.3  # above the floor
+
+
+@dataclass
+class Recording:
+    name: str
+    robot: str
+    frames: int
+
+
+@dataclass
+class GeneratorConfig:
+    """Everything that decides a data set's content, but the seed. Stored whole in meta.json."""
+
+    preset: str
+    robots: tuple[str, ...] = ("ur3", "ur5", "ur10")
+    frames: int = 0
+    image_size: tuple[int, int] = (512, 424)
+    camera_mode: str = "per_frame"  # or "per_recording" (a fixed tripod per recording, as in the paper)
+    recordings: list[Recording] = field(default_factory=list)
+    camera: CameraRanges = field(default_factory=CameraRanges)
+    # Tripod distance to the robot per robot type (paper): 1-3.5 m depending on its size.
+    tripod_distance: dict[str, tuple[float, float]] = field(
+        default_factory=lambda: {"ur3": (1.0, 1.8), "ur5": (1.5, 2.6), "ur10": (2.2, 3.5)}
+    )
+    tripod_elevation: tuple[float, float] = (10.0, 40.0)
+    # Joint angles drawn within the limits, shoulder lift kept above the base (radians).
+    q_low: tuple[float, ...] = (-np.pi, -np.pi, -np.pi, -np.pi, -np.pi, -np.pi)
+    q_high: tuple[float, ...] = (np.pi, 0.0, np.pi, np.pi, np.pi, np.pi)
+    min_in_view: float = 0.7  # share of the robot's surface that must project into the image
+    min_mask_fraction: float = 0.002  # and of the image the visible robot must cover
+    split: str = "frame"  # "paper": random 80/20 + held-out recordings; "frame": train/val/test by frame
+    split_fractions: tuple[float, ...] = (0.8, 0.1, 0.1)
+    randomisation: RandomisationConfig = field(default_factory=RandomisationConfig)
+    backgrounds_sha256: str | None = None  # which photos, if any (their folder may differ between machines)
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        return Intrinsics.kinect_v2().scaled(*self.image_size)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["intrinsics"] = self.intrinsics.to_dict()
+        return json_safe(d)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> GeneratorConfig:
+        d = dict(d)
+        d.pop("intrinsics", None)
+        d["robots"] = tuple(d["robots"])
+        d["image_size"] = tuple(d["image_size"])
+        d["recordings"] = [Recording(**r) for r in d["recordings"]]
+        d["camera"] = CameraRanges(**{k: tuple(v) if isinstance(v, list) else v for k, v in d["camera"].items()})
+        d["tripod_distance"] = {k: tuple(v) for k, v in d["tripod_distance"].items()}
+        for k in ("tripod_elevation", "q_low", "q_high", "split_fractions"):
+            d[k] = tuple(d[k])
+        d["randomisation"] = RandomisationConfig.from_dict(d["randomisation"])
+        return cls(**d)
+
+
+def json_safe(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        return round(float(obj), 12)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+def preset_config(name: str, frames: int | None = None, size: tuple[int, int] | None = None) -> GeneratorConfig:
+    """The named preset, with ``frames`` and ``size`` overriding its defaults."""
+    if name not in PRESETS:
+        raise InputError(f"unknown preset {name!r}: choose one of {', '.join(PRESETS)}")
+    if frames is not None and frames < 1:
+        raise InputError(f"--frames must be at least 1, got {frames}")
+    if name == "paper":
+        recordings = [Recording(n, r, f) for n, r, f in PAPER_RECORDINGS]
+        if frames is not None:  # keep the nine recordings and their proportions
+            total = sum(r.frames for r in recordings)
+            recordings = [replace(r, frames=max(1, round(r.frames * frames / total))) for r in recordings]
+        cfg = GeneratorConfig(
+            preset="paper",
+            camera_mode="per_recording",
+            recordings=recordings,
+            frames=sum(r.frames for r in recordings),
+            split="paper",
+            min_in_view=0.9,
+            randomisation=RandomisationConfig(occluder_probability=0.15),
+        )
+    elif name == "freecam":
+        cfg = GeneratorConfig(preset="freecam", frames=frames or 20_000)
+    else:
+        cfg = GeneratorConfig(preset="tiny", frames=frames or 24, image_size=(128, 106), min_mask_fraction=0.001)
+    if size is not None:
+        cfg = replace(cfg, image_size=size)
+    return cfg
+
+
+@dataclass(frozen=True)
+class PlannedFrame:
+    id: int
+    robot: str
+    recording: str
+    recording_index: int  # which recording (-1 for per-frame cameras)
+    index: int  # frame number within its recording
+
+
+def frame_plan(cfg: GeneratorConfig) -> list[PlannedFrame]:
+    """Which robot and recording each frame id belongs to."""
+    if cfg.camera_mode == "per_recording":
+        plan, fid = [], 0
+        for r_index, rec in enumerate(cfg.recordings):
+            for k in range(rec.frames):
+                plan.append(PlannedFrame(fid, rec.robot, rec.name, r_index, k))
+                fid += 1
+        return plan
+    n = len(cfg.robots)
+    # types balanced: frame i shows robot i mod n
+    return [PlannedFrame(i, cfg.robots[i % n], cfg.preset, -1, i) for i in range(cfg.frames)]
+
+
+def recordings_summary(cfg: GeneratorConfig) -> list[dict[str, Any]]:
+    if cfg.camera_mode == "per_recording":
+        return [{"name": r.name, "robot": r.robot, "frames": r.frames} for r in cfg.recordings]
+    counts = {robot: 0 for robot in cfg.robots}
+    for f in frame_plan(cfg):
+        counts[f.robot] += 1
+    return [{"name": cfg.preset, "robot": robot, "frames": c} for robot, c in counts.items()]
+
+
+def make_splits(cfg: GeneratorConfig, seed: int) -> dict[str, dict[str, list[int]]]:
+    """The data set's splits: for the paper, its random 80/20 over all frames and a split holding out one whole
+    recording per robot; otherwise train/val/test by frame."""
+    plan = frame_plan(cfg)
+    ids = np.array([f.id for f in plan])
+    rng = np.random.default_rng([seed, 7_000_001])
+    order = rng.permutation(ids)
+    if cfg.split == "paper":
+        n_train = round(0.8 * len(ids))
+        random = {"train": sorted(order[:n_train].tolist()), "test": sorted(order[n_train:].tolist())}
+        held_out = []
+        for robot in dict.fromkeys(r.robot for r in cfg.recordings):
+            names = [r.name for r in cfg.recordings if r.robot == robot]
+            held_out.append(names[int(rng.integers(len(names)))])
+        recording = {
+            "train": [f.id for f in plan if f.recording not in held_out],
+            "test": [f.id for f in plan if f.recording in held_out],
+        }
+        return {"random": random, "recording": recording}
+    fractions = np.asarray(cfg.split_fractions, dtype=np.float64)
+    bounds = np.round(np.cumsum(fractions / fractions.sum()) * len(ids)).astype(int)
+    parts = np.split(order, bounds[:-1])
+    return {"frame": {name: sorted(p.tolist()) for name, p in zip(("train", "val", "test"), parts, strict=False)}}

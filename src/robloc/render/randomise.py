@@ -1,0 +1,479 @@
+"""Domain randomisation: what stands under and around the robot, the light, the robot's look, and the camera.
+
+Every knob is a field of ``RandomisationConfig`` with its range; a preset sets them. All draws come from the
+frame's own random generator, in a fixed order, and every pooled part of the scene (objects, lights,
+textures) is set or hidden on every frame, so a frame depends on its seed alone, never on the frame before.
+
+Scale cues are deliberate: the robot stands on the floor, a pedestal, a table or a mobile cart of ordinary
+height, among walls and furniture of ordinary size, so that a UR3 and a UR10 at the same image size can be
+told apart by their surroundings, as in a real lab.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from robloc.camera import invert_transform
+from robloc.render.renderer import Renderer
+from robloc.render.scene import FLOOR, PROP_PREFIX, ROBOT_MATERIAL, ROBOT_PREFIX, SceneConfig
+from robloc.render.textures import PhotoLibrary, backdrop, procedural_texture, random_colour
+
+Range = tuple[float, float]
+
+
+@dataclass
+class RandomisationConfig:
+    """The knobs of domain randomisation, each a range or a probability."""
+
+    # What the robot stands on, and its height (m, floor to the robot's base).
+    support_kinds: tuple[str, ...] = ("floor", "pedestal", "table", "cart")
+    support_weights: tuple[float, ...] = (0.15, 0.3, 0.3, 0.25)
+    pedestal_height: Range = (0.3, 0.9)
+    table_height: Range = (0.7, 0.95)
+    cart_height: Range = (0.5, 1.0)
+    # Walls behind the robot (as seen from the camera): how many, how far from the base (m).
+    walls: tuple[int, int] = (0, 3)
+    wall_distance: Range = (1.5, 5.0)
+    # Furniture of ordinary size (cabinets, shelves, desks: 0.7-2 m tall) around the robot.
+    furniture: tuple[int, int] = (0, 4)
+    # Small objects on the support and the floor, and objects between camera and robot (partial occlusion).
+    distractors: tuple[int, int] = (1, 8)
+    occluder_probability: float = 0.35
+    occluders: tuple[int, int] = (1, 2)
+    # Surfaces: share of textured (not plain) surfaces; share of textures cut from photos when given.
+    textured_share: float = 0.6
+    photo_share: float = 0.6
+    # Light: directional lights, their intensity and colour spread; ambient and camera headlight.
+    lights: tuple[int, int] = (1, 4)
+    light_intensity: Range = (0.15, 0.8)
+    light_tint: float = 0.15  # per-channel spread around white
+    ambient: Range = (0.05, 0.45)
+    headlight: Range = (0.0, 0.3)
+    # The robot's own look around the real UR colours.
+    robot_brightness: Range = (0.85, 1.15)
+    robot_tint: float = 0.04
+    robot_specular: Range = (0.1, 0.6)
+    robot_shininess: Range = (0.1, 0.8)
+    # Camera effects, applied to the finished image (JPEG quality is applied when the image is stored).
+    exposure: Range = (0.65, 1.5)  # gain, drawn log-uniformly
+    gamma: Range = (0.8, 1.25)
+    white_balance: float = 0.08  # per-channel gain spread
+    glare_probability: float = 0.2  # a bright bloom, like sun through a window
+    overexposure_probability: float = 0.08  # a frame blown out towards white
+    blur_probability: float = 0.3
+    blur_sigma: Range = (0.3, 1.5)  # pixels at 512 wide
+    noise_sigma: Range = (0.0, 6.0)  # 8-bit units
+    jpeg_quality: tuple[int, int] = (60, 95)
+    # Spare capacity of the scene model (the most any frame may use).
+    max_props: int = 32
+    max_lights: int = 4
+    texture_slots: int = 8
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> RandomisationConfig:
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+    def scene_config(self) -> SceneConfig:
+        """The scene model these knobs need: collision shapes and the pools."""
+        return SceneConfig(
+            lights=[],
+            collision=True,
+            spare_props=self.max_props,
+            spare_lights=self.max_lights,
+            textures=self.texture_slots,
+        )
+
+
+@dataclass
+class Prop:
+    kind: str  # box, cylinder, sphere, capsule
+    size: tuple[float, float, float]  # MuJoCo sizes (half-sizes for boxes)
+    pos: tuple[float, float, float]
+    quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    role: str = "distractor"  # support, wall, furniture, distractor, occluder
+
+
+@dataclass
+class Room:
+    """What does not depend on the camera: the support under the robot and the floor height."""
+
+    support: str
+    height: float  # floor z = -height
+    props: list[Prop] = field(default_factory=list)
+    top: tuple[float, float, float, float] | None = None  # x0, x1, y0, y1 of a free top surface at z = 0
+
+
+_GEOM_TYPES = {"box": 6, "cylinder": 5, "sphere": 2, "capsule": 3}  # mjtGeom values
+
+
+def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
+    return (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+
+
+def _uniform(rng: np.random.Generator, r: Range) -> float:
+    return float(rng.uniform(r[0], r[1]))
+
+
+def _count(rng: np.random.Generator, r: tuple[int, int]) -> int:
+    return int(rng.integers(r[0], r[1] + 1))
+
+
+def sample_room(rng: np.random.Generator, cfg: RandomisationConfig) -> Room:
+    """The support under the robot (floor, pedestal, table or cart) with its parts."""
+    weights = np.asarray(cfg.support_weights, dtype=np.float64)
+    kind = cfg.support_kinds[int(rng.choice(len(weights), p=weights / weights.sum()))]
+    if kind == "floor":
+        return Room("floor", 0.0)
+    if kind == "pedestal":
+        h = _uniform(rng, cfg.pedestal_height)
+        r = rng.uniform(0.1, 0.2)
+        column = (
+            Prop("cylinder", (r, h / 2, 0), (0, 0, -h / 2 - 0.02), role="support")
+            if rng.uniform() < 0.5
+            else Prop("box", (r, r, h / 2), (0, 0, -h / 2 - 0.02), _yaw_quat(rng.uniform(0, np.pi)), "support")
+        )
+        plate = rng.uniform(0.15, 0.3)
+        return Room("pedestal", h, [column, Prop("box", (plate, plate, 0.01), (0, 0, -0.011), role="support")])
+    if kind == "table":
+        h = _uniform(rng, cfg.table_height)
+        hx, hy, t = rng.uniform(0.4, 0.8), rng.uniform(0.3, 0.5), rng.uniform(0.015, 0.025)
+        cx, cy = rng.uniform(-(hx - 0.15), hx - 0.15), rng.uniform(-(hy - 0.15), hy - 0.15)
+        props = [Prop("box", (hx, hy, t), (cx, cy, -0.001 - t), role="support")]
+        leg = rng.uniform(0.02, 0.03)
+        leg_h = (h - 2 * t) / 2
+        for sx in (-1, 1):
+            for sy in (-1, 1):
+                pos = (cx + sx * (hx - 0.05), cy + sy * (hy - 0.05), -h + leg_h)
+                props.append(Prop("box", (leg, leg, leg_h), pos, role="support"))
+        return Room("table", h, props, top=(cx - hx, cx + hx, cy - hy, cy + hy))
+    # a mobile cart: a body on four wheels, with a push handle at one end
+    h = _uniform(rng, cfg.cart_height)
+    hx, hy = rng.uniform(0.3, 0.45), rng.uniform(0.25, 0.4)
+    cx, cy = rng.uniform(-(hx - 0.15), hx - 0.15), rng.uniform(-(hy - 0.15), hy - 0.15)
+    wheel = rng.uniform(0.05, 0.08)
+    clearance = wheel * 2 + rng.uniform(0.0, 0.05)
+    body_h = (h - clearance) / 2
+    props = [Prop("box", (hx, hy, body_h), (cx, cy, -0.001 - body_h), role="support")]
+    wheel_quat = tuple(Rotation.from_euler("x", 90, degrees=True).as_quat()[[3, 0, 1, 2]])
+    for sx in (-1, 1):
+        for sy in (-1, 1):
+            pos = (cx + sx * (hx - wheel), cy + sy * (hy - 0.02), -h + wheel)
+            props.append(Prop("cylinder", (wheel, 0.02, 0), pos, wheel_quat, "support"))
+    side = rng.choice([-1, 1])
+    handle_z = rng.uniform(0.1, 0.35)
+    hx_pos = cx + side * (hx + 0.03)
+    for sy in (-1, 1):
+        props.append(
+            Prop("cylinder", (0.012, handle_z / 2, 0), (hx_pos, cy + sy * 0.8 * hy, handle_z / 2), role="support")
+        )
+    bar_quat = wheel_quat
+    props.append(Prop("cylinder", (0.015, 0.8 * hy, 0), (hx_pos, cy, handle_z), bar_quat, "support"))
+    return Room("cart", h, props, top=(cx - hx, cx + hx, cy - hy, cy + hy))
+
+
+class SceneRandomiser:
+    """Applies rooms, surroundings, light and looks to one renderer's scene model."""
+
+    def __init__(self, renderer: Renderer, cfg: RandomisationConfig, photos: PhotoLibrary | None = None):
+        mj = renderer._mj
+        self.renderer = renderer
+        self.cfg = cfg
+        self.photos = photos
+        m = renderer.model
+        self._mj = mj
+        self._props = [mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, f"{PROP_PREFIX}{i}") for i in range(cfg.max_props)]
+        self._floor = mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, FLOOR)
+        self._robot_geoms = np.array(
+            [
+                g
+                for g in range(m.ngeom)
+                if m.body(m.geom_bodyid[g]).name.startswith(ROBOT_PREFIX) and m.geom_group[g] == 0
+            ]
+        )
+        self._robot_rgba = m.geom_rgba[self._robot_geoms].copy()
+        self._robot_material = mj.mj_name2id(m, mj.mjtObj.mjOBJ_MATERIAL, ROBOT_MATERIAL)
+        self._materials = [mj.mj_name2id(m, mj.mjtObj.mjOBJ_MATERIAL, f"mat{i}") for i in range(cfg.texture_slots)]
+        for mat in self._materials:
+            m.mat_texuniform[mat] = 1
+        self._used: list[tuple[int, Prop]] = []
+        self.floor_z = 0.0
+
+    # -- the room -------------------------------------------------------------------------------------------
+    def set_room(self, room: Room) -> None:
+        """Hide every prop, then place the room's support and floor."""
+        m = self.renderer.model
+        for g in self._props:
+            m.geom_rgba[g, 3] = 0.0
+            m.geom_pos[g] = (0.0, 0.0, -50.0)
+        self._used = []
+        self.floor_z = -room.height
+        m.geom_pos[self._floor] = (0.0, 0.0, self.floor_z - 0.011)
+        for p in room.props:
+            self._place(p)
+
+    def _place(self, p: Prop) -> int | None:
+        if len(self._used) >= len(self._props):
+            return None
+        g = self._props[len(self._used)]
+        m = self.renderer.model
+        m.geom_type[g] = _GEOM_TYPES[p.kind]
+        m.geom_size[g] = p.size
+        m.geom_pos[g] = p.pos
+        m.geom_quat[g] = p.quat
+        m.geom_rgba[g] = (0.5, 0.5, 0.5, 1.0)
+        m.geom_matid[g] = -1
+        # Collision uses the bounding sphere and box: keep them right after changing the shape.
+        r, a, _ = p.size
+        half = {"box": p.size, "cylinder": (r, r, a), "sphere": (r, r, r), "capsule": (r, r, a + r)}[p.kind]
+        m.geom_aabb[g] = (0.0, 0.0, 0.0, *half)
+        m.geom_rbound[g] = float(np.linalg.norm(half))
+        self._used.append((g, p))
+        return g
+
+    def inside_prop(self, point: np.ndarray, margin: float = 0.05) -> bool:
+        """Whether ``point`` (base frame) lies inside, or within ``margin`` of, a placed prop's bounding box."""
+        m = self.renderer.model
+        for g, _ in self._used:
+            if m.geom_rgba[g, 3] == 0.0:
+                continue
+            R = Rotation.from_quat(np.roll(m.geom_quat[g], -1)).as_matrix()  # MuJoCo's w-first to scipy's w-last
+            local = R.T @ (np.asarray(point) - m.geom_pos[g])
+            if np.all(np.abs(local) <= m.geom_aabb[g, 3:] + margin):
+                return True
+        return False
+
+    # -- around the robot, given the camera --------------------------------------------------------------------
+    def place_surroundings(
+        self,
+        rng: np.random.Generator,
+        room: Room,
+        T_cam_base: np.ndarray,
+        points_of_interest: np.ndarray,
+        reach: float,
+    ) -> None:
+        """Walls, furniture, distractors and occluders placed for this camera: none between camera and robot
+        but the occluders, which are placed on lines of sight to ``points_of_interest`` (N, 3). Props the
+        robot passes through are hidden. Call after ``set_room`` and ``Renderer.set_pose``."""
+        cfg = self.cfg
+        eye = invert_transform(T_cam_base)[:3, 3]
+        away = math.atan2(-eye[1], -eye[0])  # horizontal direction from the camera past the robot
+        floor = self.floor_z
+        for _ in range(_count(rng, cfg.walls)):
+            angle = away + math.radians(rng.uniform(-75, 75))
+            d = max(reach + 0.3, _uniform(rng, cfg.wall_distance))
+            half_h = rng.uniform(1.2, 1.8)
+            pos = (d * math.cos(angle), d * math.sin(angle), floor + half_h)
+            self._place(Prop("box", (0.05, rng.uniform(3, 6), half_h), pos, _yaw_quat(angle), "wall"))
+        for _ in range(_count(rng, cfg.furniture)):
+            angle = away + math.radians(rng.uniform(-110, 110))
+            d = reach + rng.uniform(0.5, 3.5)
+            size = (rng.uniform(0.2, 0.6), rng.uniform(0.2, 0.4), rng.uniform(0.35, 1.0))
+            pos = np.array([d * math.cos(angle), d * math.sin(angle), floor + size[2]])
+            if _segment_distance(pos, eye, np.zeros(3)) > np.linalg.norm(size[:2]) + 0.2:
+                self._place(Prop("box", size, tuple(pos), _yaw_quat(rng.uniform(0, np.pi)), "furniture"))
+        for _ in range(_count(rng, cfg.distractors)):
+            self._place(self._distractor(rng, room, reach))
+        if rng.uniform() < cfg.occluder_probability:
+            for _ in range(_count(rng, cfg.occluders)):
+                p = self._occluder(rng, eye, points_of_interest[rng.integers(len(points_of_interest))])
+                if p is not None:
+                    self._place(p)
+        self._drop_props_touching_robot()
+
+    def set_looks(self, rng: np.random.Generator) -> None:
+        """Surfaces (textures, colours), light, and the robot's own colours and shine."""
+        self._surfaces(rng)
+        self._lights(rng)
+        self._robot_look(rng)
+
+    def _distractor(self, rng: np.random.Generator, room: Room, reach: float) -> Prop:
+        kind = ("box", "cylinder", "sphere", "capsule")[rng.integers(4)]
+        s = rng.uniform(0.03, 0.2)
+        size = {
+            "box": (s, rng.uniform(0.03, 0.2), rng.uniform(0.03, 0.2)),
+            "cylinder": (s, rng.uniform(0.03, 0.2), 0),
+            "sphere": (s, 0, 0),
+            "capsule": (s * 0.5, rng.uniform(0.03, 0.15), 0),
+        }[kind]
+        half_h = {"box": size[2], "cylinder": size[1], "sphere": size[0], "capsule": size[0] + size[1]}[kind]
+        if room.top is not None and rng.uniform() < 0.5:
+            x0, x1, y0, y1 = room.top
+            x, y, z = rng.uniform(x0, x1), rng.uniform(y0, y1), half_h
+        else:
+            angle, d = rng.uniform(0, 2 * np.pi), rng.uniform(0.3, reach + 1.5)
+            x, y, z = d * math.cos(angle), d * math.sin(angle), self.floor_z + half_h
+        return Prop(kind, size, (x, y, z), _yaw_quat(rng.uniform(0, 2 * np.pi)), "distractor")
+
+    def _occluder(self, rng: np.random.Generator, eye: np.ndarray, point: np.ndarray) -> Prop | None:
+        t = rng.uniform(0.35, 0.75)
+        x = eye + t * (point - eye)
+        view = (point - eye) / max(1e-6, np.linalg.norm(point - eye))
+        side = np.cross(view, [0.0, 0.0, 1.0])
+        side /= max(1e-6, np.linalg.norm(side))
+        if rng.uniform() < 0.5:  # a floating object
+            s = rng.uniform(0.04, 0.18)
+            x = x + side * rng.uniform(-1.5, 1.5) * s
+            kind = ("box", "sphere", "cylinder")[rng.integers(3)]
+            size = {"box": (s, s * rng.uniform(0.5, 1.5), s), "sphere": (s, 0, 0), "cylinder": (s, s, 0)}[kind]
+            prop = Prop(kind, size, tuple(x), _yaw_quat(rng.uniform(0, 2 * np.pi)), "occluder")
+        else:  # a post standing on the floor, up to a little above the line of sight
+            r = rng.uniform(0.03, 0.12)
+            x = x + side * rng.uniform(-1.5, 1.5) * r
+            top = x[2] + rng.uniform(-0.2, 0.4)
+            if top <= self.floor_z + 0.05:
+                return None
+            half = (top - self.floor_z) / 2
+            prop = Prop("cylinder", (r, half, 0), (x[0], x[1], self.floor_z + half), role="occluder")
+        if np.linalg.norm(np.asarray(prop.pos) - eye) < max(prop.size) + 0.15:
+            return None  # too close to the lens
+        return prop
+
+    def _drop_props_touching_robot(self) -> None:
+        """Hide surroundings the robot passes through (the pose is fixed; supports were checked with it)."""
+        names = {self.renderer.model.geom(g).name: g for g, _ in self._used}
+        for _, other in self.renderer.robot_contacts():
+            g = names.get(other)
+            if g is not None:
+                self.renderer.model.geom_rgba[g, 3] = 0.0
+                self.renderer.model.geom_pos[g] = (0.0, 0.0, -50.0)
+
+    # -- looks --------------------------------------------------------------------------------------------------
+    def _surfaces(self, rng: np.random.Generator) -> None:
+        """Colours and textures: first which surface shows which texture slot, then paint only the slots in use
+        (a slot no surface shows this frame keeps old pixels, which nothing sees)."""
+        cfg, m, r = self.cfg, self.renderer.model, self.renderer
+        used_slots: set[int] = set()
+        floor_slot = 0 if rng.uniform() < 0.8 else -1
+        m.geom_rgba[self._floor] = (*random_colour(rng, (0.0, 0.3)), 1.0)
+        m.geom_matid[self._floor] = self._materials[floor_slot] if floor_slot >= 0 else -1
+        if floor_slot >= 0:
+            m.geom_rgba[self._floor] = (1.0, 1.0, 1.0, 1.0)
+            used_slots.add(floor_slot)
+        slots_by_role = {
+            "wall": (1, 2),
+            "support": (3,),
+            "furniture": (4, 5),
+            "distractor": (5, 6, 7),
+            "occluder": (6, 7),
+        }
+        for g, p in self._used:
+            if m.geom_rgba[g, 3] == 0.0:
+                continue
+            metal = p.role == "support" and rng.uniform() < 0.5
+            colour = np.full(3, rng.uniform(0.35, 0.8)) if metal else random_colour(rng)
+            m.geom_rgba[g] = (*colour, 1.0)
+            m.geom_matid[g] = -1
+            choices = [c for c in slots_by_role[p.role] if c < cfg.texture_slots]
+            if choices and rng.uniform() < cfg.textured_share:
+                slot = choices[int(rng.integers(len(choices)))]
+                m.geom_matid[g] = self._materials[slot]
+                m.geom_rgba[g] = (1.0, 1.0, 1.0, 1.0)
+                used_slots.add(slot)
+        size = r.scene_config.texture_size
+        for slot in sorted(used_slots):
+            if self.photos is not None and rng.uniform() < cfg.photo_share:
+                pixels = self.photos.crop(rng, size, size)
+            else:
+                pixels = procedural_texture(rng, size)
+            r.upload_texture(slot, pixels)
+            m.mat_texrepeat[self._materials[slot]] = rng.uniform(0.3, 2.5, 2)
+
+    def _lights(self, rng: np.random.Generator) -> None:
+        cfg, m = self.cfg, self.renderer.model
+        n = min(_count(rng, cfg.lights), m.nlight)
+        for i in range(m.nlight):
+            m.light_active[i] = i < n
+            if i >= n:
+                continue
+            az, el = rng.uniform(0, 2 * np.pi), math.radians(rng.uniform(20, 90))
+            direction = -np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+            m.light_dir[i] = direction
+            m.light_pos[i] = -3 * direction
+            tint = 1 + rng.uniform(-cfg.light_tint, cfg.light_tint, 3)
+            m.light_diffuse[i] = np.clip(_uniform(rng, cfg.light_intensity) * tint, 0, 1)
+            m.light_specular[i] = rng.uniform(0.05, 0.4)
+        ambient = _uniform(rng, cfg.ambient) * (1 + rng.uniform(-cfg.light_tint, cfg.light_tint, 3))
+        m.vis.headlight.ambient[:] = np.clip(ambient, 0, 1)
+        m.vis.headlight.diffuse[:] = _uniform(rng, cfg.headlight)
+        self._mj.mj_camlight(m, self.renderer.data)
+
+    def _robot_look(self, rng: np.random.Generator) -> None:
+        cfg, m = self.cfg, self.renderer.model
+        gain = _uniform(rng, cfg.robot_brightness) * (1 + rng.normal(0, cfg.robot_tint, 3))
+        rgba = self._robot_rgba.copy()
+        rgba[:, :3] = np.clip(rgba[:, :3] * gain, 0, 1)
+        m.geom_rgba[self._robot_geoms] = rgba
+        m.mat_specular[self._robot_material] = _uniform(rng, cfg.robot_specular)
+        m.mat_shininess[self._robot_material] = _uniform(rng, cfg.robot_shininess)
+
+
+def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    ab = b - a
+    t = np.clip(np.dot(p - a, ab) / max(1e-12, np.dot(ab, ab)), 0.0, 1.0)
+    return float(np.linalg.norm(p - (a + t * ab)))
+
+
+# -- the finished image -----------------------------------------------------------------------------------------
+def composite_backdrop(
+    rgb: np.ndarray, depth: np.ndarray, rng: np.random.Generator, photos: PhotoLibrary | None
+) -> np.ndarray:
+    """Fill the pixels where nothing was drawn (the sky) with a photo or a procedural backdrop."""
+    empty = ~np.isfinite(depth)
+    if not empty.any():
+        return rgb
+    h, w = depth.shape
+    out = rgb.copy()
+    out[empty] = backdrop(rng, w, h, photos)[empty]
+    return out
+
+
+def camera_effects(rgb: np.ndarray, rng: np.random.Generator, cfg: RandomisationConfig) -> np.ndarray:
+    """Exposure, white balance and gamma (one lookup table), glare, blur and sensor noise, in that order."""
+    h, w = rgb.shape[:2]
+    gain = math.exp(rng.uniform(math.log(cfg.exposure[0]), math.log(cfg.exposure[1])))
+    if rng.uniform() < cfg.overexposure_probability:
+        gain *= rng.uniform(1.5, 2.2)
+    balance = 1 + rng.uniform(-cfg.white_balance, cfg.white_balance, 3)
+    gamma = _uniform(rng, cfg.gamma)
+    levels = np.arange(256, dtype=np.float64)[:, None] / 255.0
+    lut = (np.clip(levels * gain * balance, 0, 1) ** gamma * 255 + 0.5).astype(np.uint8)
+    img = cv2.LUT(np.ascontiguousarray(rgb, dtype=np.uint8), lut.reshape(256, 1, 3))
+    if rng.uniform() < cfg.glare_probability:  # a bloom, drawn small and enlarged (it is smooth anyway)
+        sh, sw = max(2, h // 8), max(2, w // 8)
+        cy, cx = rng.uniform(-0.1, 1.1) * sh, rng.uniform(-0.1, 1.1) * sw
+        radius = rng.uniform(0.1, 0.5) * sw
+        yy, xx = np.mgrid[0:sh, 0:sw].astype(np.float32)
+        bloom = np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / (2 * radius**2)) * (255 * rng.uniform(0.3, 1.0))
+        bloom = cv2.resize(bloom, (w, h), interpolation=cv2.INTER_LINEAR)
+        tint = np.array([1.0, 0.98, 0.92], np.float32)
+        img = cv2.add(img, np.clip(bloom[..., None] * tint, 0, 255).astype(np.uint8))
+    if rng.uniform() < cfg.blur_probability:
+        img = cv2.GaussianBlur(img, (0, 0), _uniform(rng, cfg.blur_sigma) * w / 512)
+    sigma = _uniform(rng, cfg.noise_sigma)
+    if sigma > 0.5:
+        bank = _noise_bank(h, w)
+        dy, dx = int(rng.integers(0, h)), int(rng.integers(0, w))
+        noise = cv2.multiply(bank[dy : dy + h, dx : dx + w], sigma / _BANK_SCALE, dtype=cv2.CV_16S)
+        img = np.clip(cv2.add(img.astype(np.int16), noise, dtype=cv2.CV_16S), 0, 255).astype(np.uint8)
+    return img
+
+
+_BANK_SCALE = 32.0
+_BANKS: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _noise_bank(h: int, w: int) -> np.ndarray:
+    """Gaussian noise twice the image size, made once per process from a fixed seed; a frame takes a window at a
+    random offset. Drawing 650k normal numbers per 512x424 frame would cost 7 ms, more than the rest together."""
+    if (h, w) not in _BANKS:
+        normal = np.random.default_rng(20181).standard_normal((2 * h, 2 * w, 3))
+        _BANKS[(h, w)] = np.clip(normal * _BANK_SCALE, -32767, 32767).astype(np.int16)
+    return _BANKS[(h, w)]
