@@ -29,7 +29,7 @@ from robloc.dataset.format import (
     write_labels,
 )
 from robloc.dataset.presets import GeneratorConfig, PlannedFrame, frame_plan, make_splits, recordings_summary
-from robloc.errors import InputError
+from robloc.errors import InputError, RoblocError
 from robloc.fileio import atomic_path, write_json
 from robloc.groundtruth import frame_labels
 from robloc.render.randomise import Room, SceneRandomiser, camera_effects, composite_backdrop, sample_room
@@ -41,6 +41,10 @@ from robloc.robots.meshes import visual_meshes
 
 MAX_ATTEMPTS = 40  # scene draws per frame before giving up (a valid frame is found within a few)
 _SURFACE_POINTS_PER_LINK = 60
+
+
+class GenerationError(RoblocError):
+    """A frame could not be made within the preset's limits."""
 
 
 @dataclass
@@ -139,12 +143,18 @@ class FrameMaker:
         return lo + (hi - lo) * (0.5 + 0.5 * np.sin(2 * np.pi * frequencies * t + phases))
 
     def _sweep_pose(
-        self, rec: _RecordingSetup, k: int, attempt: int, renderer: Renderer, robot: Robot, points
+        self, rec: _RecordingSetup, k: int, rng: np.random.Generator, renderer: Renderer, robot: Robot, points
     ) -> np.ndarray | None:
-        # Frame k sits at t = k * step; a pose that collides or leaves the view moves on by sub-steps.
-        for sub in range(8):
-            t = (k + (attempt * 8 + sub) / 64.0) * rec.step
-            q = self._sweep(rec.frequencies, rec.phases, t)
+        """Frame k's pose on the recording's sweep (t = k * step). Where that pose collides or leaves the view,
+        the programmed motion would have gone round: keep the sweep's base and shoulder and redraw the rest, and
+        failing that, redraw every joint."""
+        q_sweep = self._sweep(rec.frequencies, rec.phases, k * rec.step)
+        lo, hi = np.asarray(self.cfg.q_low), np.asarray(self.cfg.q_high)
+        for attempt in range(60):
+            q = q_sweep.copy()
+            if attempt:
+                first = 2 if attempt < 30 else 0
+                q[first:] = rng.uniform(lo[first:], hi[first:])
             renderer.set_pose(q)
             if renderer.robot_contacts():
                 continue
@@ -161,11 +171,12 @@ class FrameMaker:
         rng = np.random.default_rng([self.seed, planned.id])
         per_recording = cfg.camera_mode == "per_recording"
         rec = self._recording(planned.recording_index, robot) if per_recording else None
-        for attempt in range(MAX_ATTEMPTS):
+        best = None  # (mask fraction, frame, labels): what to keep if no draw reaches min_mask_fraction
+        for _ in range(MAX_ATTEMPTS):
             room = rec.room if rec else sample_room(rng, rcfg)
             randomiser.set_room(room)
             if rec:
-                q = self._sweep_pose(rec, planned.index, attempt, renderer, robot, points)
+                q = self._sweep_pose(rec, planned.index, rng, renderer, robot, points)
                 if q is None:
                     continue
                 T = rec.T_cam_base
@@ -188,10 +199,15 @@ class FrameMaker:
             except InputError:  # the camera ended up inside the robot: draw again
                 continue
             labels = frame_labels(robot, q, T, self.intrinsics, frame)
+            if best is None or labels.mask_fraction > best[0]:
+                best = (labels.mask_fraction, frame, labels)
             if labels.mask_fraction >= cfg.min_mask_fraction:
                 break
-        else:
-            raise RuntimeError(f"no valid scene for frame {planned.id} after {MAX_ATTEMPTS} draws: loosen the preset")
+        if best is None or best[0] == 0.0:
+            raise GenerationError(
+                f"no valid scene for frame {planned.id} after {MAX_ATTEMPTS} draws: loosen the preset's limits"
+            )
+        _, frame, labels = best
         rgb = composite_backdrop(frame.rgb, frame.depth, rng, self.photos)
         rgb = camera_effects(rgb, rng, rcfg)
         quality = int(rng.integers(rcfg.jpeg_quality[0], rcfg.jpeg_quality[1] + 1))
@@ -311,7 +327,7 @@ def merge_shards(shard_dirs: list[str | Path], out: str | Path, overwrite: bool 
     if ks != list(range(n)):
         missing = sorted(set(range(n)) - set(ks))
         raise InputError(f"shards of {n}: have {ks}; missing {missing or 'none'}, or some given twice")
-    meta = {**core[0], "shard": None, "complete": False}
+    meta = {**metas[0], "shard": None, "complete": False}  # same keys in the same order as a single run
     cfg = GeneratorConfig.from_dict(meta["config"])
     writer = DatasetWriter(out, meta, overwrite=overwrite)
     records = []

@@ -128,7 +128,7 @@ def preset_config(name: str, frames: int | None = None, size: tuple[int, int] | 
             recordings=recordings,
             frames=sum(r.frames for r in recordings),
             split="paper",
-            min_in_view=0.9,
+            min_in_view=0.85,
             randomisation=RandomisationConfig(occluder_probability=0.15),
         )
     elif name == "freecam":

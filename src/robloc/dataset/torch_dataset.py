@@ -104,7 +104,9 @@ def _photometric(image: np.ndarray, rng: np.random.Generator, a: Augment) -> np.
     hsv[..., 1] = np.clip(hsv[..., 1] * (1 + rng.uniform(-a.saturation, a.saturation)), 0, 1)
     image = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
     mean = image.mean()
-    image = (image - mean) * (1 + rng.uniform(-a.contrast, a.contrast)) + mean + rng.uniform(-a.brightness, a.brightness)
+    image = (
+        (image - mean) * (1 + rng.uniform(-a.contrast, a.contrast)) + mean + rng.uniform(-a.brightness, a.brightness)
+    )
     if rng.uniform() < a.blur_probability:
         image = cv2.GaussianBlur(image, (0, 0), rng.uniform(0.3, 1.2))
     image = image + rng.normal(0, rng.uniform(0, a.noise), image.shape).astype(np.float32)

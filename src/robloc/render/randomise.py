@@ -313,26 +313,29 @@ class SceneRandomiser:
         return Prop(kind, size, (x, y, z), _yaw_quat(rng.uniform(0, 2 * np.pi)), "distractor")
 
     def _occluder(self, rng: np.random.Generator, eye: np.ndarray, point: np.ndarray) -> Prop | None:
+        """Something on the line of sight to ``point``, small enough in the image (at most about 7 degrees
+        across) to hide part of the robot, not all of it."""
         t = rng.uniform(0.35, 0.75)
         x = eye + t * (point - eye)
+        distance = float(np.linalg.norm(x - eye))
         view = (point - eye) / max(1e-6, np.linalg.norm(point - eye))
         side = np.cross(view, [0.0, 0.0, 1.0])
         side /= max(1e-6, np.linalg.norm(side))
+        s = rng.uniform(0.3, 1.0) * 0.12 * distance  # half-size
         if rng.uniform() < 0.5:  # a floating object
-            s = rng.uniform(0.04, 0.18)
             x = x + side * rng.uniform(-1.5, 1.5) * s
             kind = ("box", "sphere", "cylinder")[rng.integers(3)]
             size = {"box": (s, s * rng.uniform(0.5, 1.5), s), "sphere": (s, 0, 0), "cylinder": (s, s, 0)}[kind]
             prop = Prop(kind, size, tuple(x), _yaw_quat(rng.uniform(0, 2 * np.pi)), "occluder")
         else:  # a post standing on the floor, up to a little above the line of sight
-            r = rng.uniform(0.03, 0.12)
+            r = 0.5 * s
             x = x + side * rng.uniform(-1.5, 1.5) * r
             top = x[2] + rng.uniform(-0.2, 0.4)
             if top <= self.floor_z + 0.05:
                 return None
             half = (top - self.floor_z) / 2
             prop = Prop("cylinder", (r, half, 0), (x[0], x[1], self.floor_z + half), role="occluder")
-        if np.linalg.norm(np.asarray(prop.pos) - eye) < max(prop.size) + 0.15:
+        if distance < s + 0.15:
             return None  # too close to the lens
         return prop
 

@@ -1,0 +1,277 @@
+"""Data sets: presets and splits, reproducible and resumable generation, shards, checks, import, torch Dataset."""
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+from PIL import Image
+
+from robloc.camera import Intrinsics, look_at
+from robloc.dataset.check import check_dataset
+from robloc.dataset.format import Dataset
+from robloc.dataset.generate import generate, merge_shards
+from robloc.dataset.presets import PAPER_RECORDINGS, frame_plan, make_splits, preset_config
+from robloc.dataset.torch_dataset import Augment, RobotImageDataset
+from robloc.errors import InputError
+from robloc.render import Renderer, SceneConfig
+from robloc.robots import load_robot
+
+TINY_ARGS = ["--preset", "tiny", "--frames", "9", "--size", "96x80", "--seed", "11"]
+
+
+def tiny_config():
+    return preset_config("tiny", frames=9, size=(96, 80))
+
+
+def run_cli(*args, **kwargs):
+    return subprocess.run(
+        [sys.executable, "-m", "robloc.cli", *args], capture_output=True, text=True, timeout=300, **kwargs
+    )
+
+
+def files_of(root: Path) -> dict[str, bytes]:
+    """Every file that defines a data set's content, by relative path."""
+    names = ["meta.json", "labels.jsonl", "splits.json"]
+    names += [str(p.relative_to(root)) for p in sorted((root / "mask").glob("*.png"))]
+    names += [str(p.relative_to(root)) for p in sorted((root / "rgb").glob("*.jpg"))]
+    return {n: (root / n).read_bytes() for n in names if (root / n).exists()}
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("tiny") / "ds"
+    generate(tiny_config(), root, seed=11, workers=1, progress=False)
+    return root
+
+
+def test_paper_preset_counts_and_splits():
+    cfg = preset_config("paper")
+    plan = frame_plan(cfg)
+    counts = {}
+    for f in plan:
+        counts[f.recording] = counts.get(f.recording, 0) + 1
+    assert counts == {name: n for name, _, n in PAPER_RECORDINGS}
+    assert [f.id for f in plan] == list(range(4350))
+    splits = make_splits(cfg, seed=0)
+    assert set(splits) == {"random", "recording"}
+    random = splits["random"]
+    assert len(random["train"]) == 3480 and len(random["test"]) == 870
+    assert set(random["train"]).isdisjoint(random["test"])
+    held = {plan[i].recording for i in splits["recording"]["test"]}
+    robots_of = {name: robot for name, robot, _ in PAPER_RECORDINGS}
+    assert sorted(robots_of[r] for r in held) == ["ur10", "ur3", "ur5"]  # one whole recording per robot
+    assert set(splits["recording"]["train"]) | set(splits["recording"]["test"]) == set(range(4350))
+    assert make_splits(cfg, seed=0) == splits and make_splits(cfg, seed=1) != splits
+
+
+def test_freecam_preset_balanced():
+    cfg = preset_config("freecam")
+    assert cfg.frames == 20_000 and cfg.image_size == (512, 424)
+    plan = frame_plan(cfg)
+    robots = [f.robot for f in plan]
+    assert {r: robots.count(r) for r in set(robots)} == {"ur3": 6667, "ur5": 6667, "ur10": 6666}
+    parts = make_splits(cfg, seed=3)["frame"]
+    assert sum(len(p) for p in parts.values()) == 20_000
+    with pytest.raises(InputError, match="unknown preset"):
+        preset_config("nope")
+
+
+def test_tiny_dataset_is_complete_and_checks(tiny):
+    ds = Dataset(tiny)
+    assert len(ds) == 9 and ds.meta["complete"] and ds.meta["image_size"] == [96, 80]
+    assert ds.keypoint_names[0] == "base" and len(ds.keypoint_names) == 8
+    frame = ds.frames[0]
+    assert ds.rgb(frame).shape == (80, 96, 3) and ds.mask(frame).shape == (80, 96)
+    assert frame.mask_fraction == pytest.approx(ds.mask(frame).mean(), abs=1e-6)
+    report = check_dataset(tiny, progress=False)
+    assert report.ok, report.problems
+    assert any("frames per robot" in line for line in report.summary)
+    assert not (tiny / ".parts").exists()
+
+
+def test_same_seed_same_bytes_for_one_and_two_workers(tiny, tmp_path):
+    two = tmp_path / "two"
+    generate(tiny_config(), two, seed=11, workers=2, progress=False)
+    a, b = files_of(tiny), files_of(two)
+    assert a.keys() == b.keys() and len(a) == 3 + 2 * 9
+    assert a == b
+
+
+def test_killed_run_resumes_to_the_same_data_set(tiny, tmp_path):
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "robloc.cli", "generate", *TINY_ARGS, "--workers", "1", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list((out / ".parts").glob("*.json"))) < 3:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = len(list((out / ".parts").glob("*.json")))
+    assert 3 <= done < 9, "the run should have been killed part-way"
+    with pytest.raises(InputError, match="not complete"):
+        Dataset(out)
+    result = run_cli("generate", *TINY_ARGS, "--workers", "1", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert files_of(out) == files_of(tiny)
+
+
+def test_shards_merge_into_the_single_run(tiny, tmp_path):
+    shards = []
+    for k in range(2):
+        shard = tmp_path / f"shard{k}"
+        generate(tiny_config(), shard, seed=11, workers=1, shard=(k, 2), progress=False)
+        shards.append(shard)
+    merged = merge_shards(shards, tmp_path / "merged")
+    assert files_of(merged) == files_of(tiny)
+    with pytest.raises(InputError, match="missing"):
+        merge_shards(shards[:1], tmp_path / "half")
+
+
+def test_check_finds_broken_frames(tiny, tmp_path):
+    broken = tmp_path / "broken"
+    shutil.copytree(tiny, broken)
+    (broken / "rgb" / "000001.jpg").unlink()
+    jpg = broken / "rgb" / "000002.jpg"
+    jpg.write_bytes(jpg.read_bytes()[: len(jpg.read_bytes()) // 3])
+    lines = (broken / "labels.jsonl").read_text().splitlines()
+    record = json.loads(lines[3])
+    record["mask_fraction"] = record["mask_fraction"] + 0.05
+    lines[3] = json.dumps(record)
+    (broken / "labels.jsonl").write_text("\n".join(lines) + "\n")
+    report = check_dataset(broken, progress=False)
+    text = "\n".join(report.problems)
+    assert "frame 1: rgb/000001.jpg is missing" in text
+    assert "frame 2: rgb/000002.jpg is missing or unreadable" in text
+    assert "frame 3: mask_fraction" in text
+    result = run_cli("dataset", "check", str(broken))
+    assert result.returncode == 1 and "3 problem(s)" in result.stdout
+
+
+def test_refuses_another_config_and_loses_nothing(tiny, tmp_path):
+    out = tmp_path / "kept"
+    shutil.copytree(tiny, out)
+    before = files_of(out)
+    other = [a if a != "11" else "12" for a in TINY_ARGS]
+    result = run_cli("generate", *other, "--out", str(out))
+    assert result.returncode == 2 and "another config" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert files_of(out) == before
+    (out / "meta.json").write_text("{ not json")
+    result = run_cli("generate", *TINY_ARGS, "--out", str(out))
+    assert result.returncode == 2 and "corrupt" in result.stderr
+    assert all((out / n).read_bytes() == b for n, b in before.items() if n != "meta.json")
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--preset", "nope"], "unknown preset"),
+        (["--preset", "tiny", "--frames", "0"], "at least 1"),
+        (["--preset", "tiny", "--workers", "0"], "at least 1"),
+        (["--preset", "tiny", "--shard", "3/2"], "0 <= K < N"),
+        (["--preset", "tiny", "--backgrounds", "/nonexistent"], "not a folder"),
+    ],
+)
+def test_generate_bad_input(tmp_path, args, message):
+    result = run_cli("generate", *args, "--out", str(tmp_path / "o"))
+    assert result.returncode == 2 and message in result.stderr, result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_unwritable_output(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    result = run_cli("generate", *TINY_ARGS, "--out", str(blocker))
+    assert result.returncode == 2 and "not a folder" in result.stderr
+    assert blocker.read_text() == "x"
+    result = run_cli("generate", *TINY_ARGS, "--out", str(blocker / "sub"))
+    assert result.returncode == 2 and "cannot write" in result.stderr
+
+
+def test_backgrounds_recorded(tmp_path):
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(3):
+        Image.fromarray(rng.integers(0, 255, (40, 50, 3), dtype=np.uint8)).save(photos / f"p{i}.jpg")
+    out = generate(preset_config("tiny", frames=3, size=(64, 53)), tmp_path / "bg", photos_dir=photos, progress=False)
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["backgrounds"]["photos"] == 3 and len(meta["backgrounds"]["sha256"]) == 64
+
+
+def test_contact_sheet(tiny, tmp_path):
+    result = run_cli("dataset", "show", str(tiny), "--n", "4", "--out", str(tmp_path / "sheet.png"))
+    assert result.returncode == 0, result.stderr
+    sheet = np.asarray(Image.open(tmp_path / "sheet.png"))
+    assert sheet.shape[1] == 2 * 256 and sheet.std() > 10
+
+
+def test_import_real_recording(tmp_path):
+    """A recording made the real way (images + joint states + calibration) imports with consistent labels."""
+    robot = load_robot("ur5")
+    K = Intrinsics(fx=160.0, fy=159.5, cx=80.0, cy=60.0, width=160, height=120)
+    T = look_at([1.6, 1.1, 1.0], [0.0, 0.0, 0.3])
+    images = tmp_path / "images"
+    images.mkdir()
+    rows = ["image,shoulder_pan,shoulder_lift,elbow,wrist_1,wrist_2,wrist_3"]
+    qs = [np.array([0.1 * i, -1.2, 1.3, -1.0, -1.57, 0.2]) for i in range(3)]
+    with Renderer(robot, K, SceneConfig()) as r:
+        for i, q in enumerate(qs):
+            Image.fromarray(r.render(q, T).rgb).save(images / f"frame{i}.png")
+            rows.append(f"frame{i}.png," + ",".join(f"{v:.6f}" for v in q))
+    (tmp_path / "joints.csv").write_text("\n".join(rows) + "\n")
+    (tmp_path / "T_cam_base.yaml").write_text(yaml.safe_dump({"T_cam_base": T.tolist()}))
+    K.to_yaml(tmp_path / "camera.yaml")
+    out = tmp_path / "real"
+    result = run_cli(
+        "dataset", "import", "--robot", "ur5", "--images", str(images), "--joints", str(tmp_path / "joints.csv"),
+        "--extrinsics", str(tmp_path / "T_cam_base.yaml"), "--intrinsics", str(tmp_path / "camera.yaml"),
+        "--out", str(out),
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert check_dataset(out, progress=False).ok
+    ds = Dataset(out)
+    assert len(ds) == 3 and ds.meta["preset"] == "import"
+    np.testing.assert_allclose(ds.frames[2].q, qs[2], atol=1e-6)
+    assert ds.frames[0].mask_fraction > 0.005
+    (tmp_path / "bad.csv").write_text("image,a,b\nframe0.png,1,2\n")
+    result = run_cli(
+        "dataset", "import", "--robot", "ur5", "--images", str(images), "--joints", str(tmp_path / "bad.csv"),
+        "--extrinsics", str(tmp_path / "T_cam_base.yaml"), "--intrinsics", str(tmp_path / "camera.yaml"),
+        "--out", str(tmp_path / "bad"),
+    )  # fmt: skip
+    assert result.returncode == 2 and "columns" in result.stderr
+
+
+def test_torch_dataset_shapes_and_label_preserving_crop(tiny):
+    plain = RobotImageDataset(tiny, part="train")
+    item = plain[0]
+    assert item["image"].shape == (3, 212, 256) and item["image"].dtype == torch.float32
+    assert float(item["image"].min()) >= 0.0 and float(item["image"].max()) <= 1.0
+    assert item["mask"].shape == (212, 256) and item["keypoints_cam"].shape == (8, 3)
+    assert item["robot_type"].item() in (0, 1, 2)
+    torch.manual_seed(0)
+    cropped = RobotImageDataset(tiny, part="train", augment=Augment(crop=0.3))
+    for i in range(len(cropped)):
+        a, b = plain[i], cropped[i]
+        torch.testing.assert_close(a["keypoints_cam"], b["keypoints_cam"])  # 3D stays in the camera frame
+        K = b["K"].double().numpy()
+        proj = (K @ b["keypoints_cam"].double().numpy().T).T
+        np.testing.assert_allclose(proj[:, :2] / proj[:, 2:], b["keypoints_px"].numpy(), atol=1e-3)
+    loader = torch.utils.data.DataLoader(plain, batch_size=3)
+    batch = next(iter(loader))
+    assert batch["image"].shape == (3, 3, 212, 256)
+
+
+def test_scenes_vary(tiny):
+    ds = Dataset(tiny)
+    means = [ds.rgb(f).reshape(-1, 3).mean(0) for f in ds.frames]
+    assert np.std(means, axis=0).max() > 5  # backgrounds and light differ from frame to frame
