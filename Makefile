@@ -18,10 +18,13 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
-demo: $(STAMP)  ## render one sample scene per robot: rgb, mask, labels and overlay pictures in out/demo/
+demo: $(STAMP)  ## sample renders per robot, and a small free-camera data set with its contact sheet, in out/demo/
 	$(BIN)/robloc render --robot ur3 --out $(OUT)/ur3
 	$(BIN)/robloc render --robot ur5 --out $(OUT)/ur5
 	$(BIN)/robloc render --robot ur10 --out $(OUT)/ur10
+	$(BIN)/robloc generate --preset freecam --frames 48 --seed 2026 --out $(OUT)/freecam --overwrite
+	$(BIN)/robloc dataset check $(OUT)/freecam
+	$(BIN)/robloc dataset show $(OUT)/freecam --n 16 --out $(OUT)/freecam_contact_sheet.png
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
@@ -36,6 +39,7 @@ format: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/render_speed.py
+	$(BIN)/python benchmarks/generate_speed.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache

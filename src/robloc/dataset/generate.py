@@ -9,7 +9,7 @@ import math
 import multiprocessing as mp
 import os
 import shutil
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -278,7 +278,7 @@ def generate(
         raise InputError(f"--workers must be at least 1, got {workers}")
     photos = PhotoLibrary(photos_dir) if photos_dir else None
     if photos is not None and cfg.backgrounds_sha256 is None:
-        cfg.backgrounds_sha256 = photos.content_hash()
+        cfg = replace(cfg, backgrounds_sha256=photos.content_hash())
     meta = dataset_meta(cfg, seed, photos, shard)
     writer = DatasetWriter(out, meta, overwrite=overwrite)
     plan = frame_plan(cfg)

@@ -17,6 +17,7 @@ import torch
 
 from robloc.camera import Intrinsics
 from robloc.dataset.format import Dataset, Frame
+from robloc.robots import ROBOT_NAMES
 
 NETWORK_SIZE = (256, 212)  # the paper's input: the Kinect V2's 512x424, halved
 
@@ -50,7 +51,7 @@ class RobotImageDataset(torch.utils.data.Dataset):
         self.frames: list[Frame] = self.data.split(split, part)
         self.size = size
         self.augment = augment
-        self.robots = robots or ["ur3", "ur5", "ur10"]
+        self.robots = list(robots or ROBOT_NAMES)  # class index of each robot type
         self.intrinsics = self.data.intrinsics.scaled(*size)
 
     def __len__(self) -> int:
