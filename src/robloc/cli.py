@@ -114,6 +114,22 @@ def cmd_dataset_merge(args: argparse.Namespace) -> None:
     print(f"merged {len(args.shards)} shards into {root}")
 
 
+def cmd_train(args: argparse.Namespace) -> None:
+    from robloc.train.config import TrainConfig
+    from robloc.train.loop import train
+
+    overrides = {
+        k: v
+        for k, v in {"steps": args.steps, "batch_size": args.batch_size, "model": args.model, "seed": args.seed}.items()
+        if v is not None
+    }
+    cfg = TrainConfig.from_file(args.config, overrides) if args.config else TrainConfig.from_dict(overrides)
+    if not Path(args.data).is_dir():
+        raise InputError(f"--data {args.data} is not a folder")
+    run = train(cfg, args.data, args.out, resume=args.resume, init=args.init)
+    print(f"trained {cfg.model} for {cfg.steps} steps: {run}/model (best on validation: {run}/best)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="robloc", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -140,6 +156,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--shard", help="K/N: make only shard K of N (join them with `robloc dataset merge`)")
     p.add_argument("--overwrite", action="store_true", help="replace a data set made with another config")
     p.set_defaults(func=cmd_generate)
+
+    p = sub.add_parser("train", help="train a model (the paper's schedule by default)")
+    p.add_argument("--data", required=True, help="data set folder")
+    p.add_argument("--out", required=True, help="run folder")
+    p.add_argument("--config", help="TOML, YAML or JSON file of training options (robloc.train.config.TrainConfig)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.add_argument("--init", help="start from a trained model's weights (a model folder or a run folder)")
+    p.add_argument("--model", help="named model config (mocnn, mocnn_tiny); overrides the config file")
+    p.add_argument("--steps", type=int, help="overrides the config file")
+    p.add_argument("--batch-size", type=int, help="overrides the config file")
+    p.add_argument("--seed", type=int, help="overrides the config file")
+    p.set_defaults(func=cmd_train)
 
     ds = sub.add_parser("dataset", help="check, show, import or merge data sets").add_subparsers(
         dest="dataset_command", required=True, parser_class=_Parser

@@ -57,18 +57,24 @@ class RobotImageDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.frames)
 
-    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+    def resized(self, index: int, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray, Intrinsics]:
+        """The paper's preprocessing of frame ``index``: (rgb uint8 (h, w, 3), mask uint8 (h, w), intrinsics),
+        resized to the network size (after a random crop if ``rng`` is given and cropping is on)."""
         frame = self.frames[index]
         rgb = self.data.rgb(frame)
         mask = self.data.mask(frame)
         K = self.data.intrinsics
-        rng = np.random.default_rng(int(torch.randint(0, 2**31 - 1, (1,)).item())) if self.augment else None
-        if rng is not None and self.augment.crop > 0:
+        if rng is not None and self.augment is not None and self.augment.crop > 0:
             rgb, mask, K = _random_crop(rgb, mask, K, rng, self.augment.crop)
         w, h = self.size
         rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
         mask = cv2.resize(mask.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST)
-        K = K.scaled(w, h)
+        return rgb, mask, K.scaled(w, h)
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        frame = self.frames[index]
+        rng = np.random.default_rng(int(torch.randint(0, 2**31 - 1, (1,)).item())) if self.augment else None
+        rgb, mask, K = self.resized(index, rng)
         image = rgb.astype(np.float32) / 255.0
         if rng is not None:
             image = _photometric(image, rng, self.augment)

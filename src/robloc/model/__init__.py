@@ -1,0 +1,137 @@
+"""Networks, built by name from a config dataclass, and saved as safetensors weights beside a JSON config.
+
+A model file says everything needed to rebuild and feed it (architecture and widths, input size, the camera it
+was trained for, robot types, keypoint names): ``load_model(path)`` needs nothing else and unpickles nothing.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from robloc.camera import Intrinsics
+from robloc.errors import InputError
+from robloc.fileio import atomic_path, write_json
+from robloc.model.mocnn import MocnnWidths, MultiObjectiveCNN
+from robloc.robots import ROBOT_NAMES
+
+MODEL_FORMAT = "robloc-model"
+MODEL_VERSION = 1
+NETWORK_SIZE = (256, 212)
+
+
+@dataclass
+class ModelConfig:
+    """What builds a network and what it expects: rebuilt from ``model.json``."""
+
+    arch: str = "mocnn"
+    widths: dict[str, Any] = field(default_factory=dict)  # architecture-specific (mocnn: MocnnWidths fields)
+    input_size: tuple[int, int] = NETWORK_SIZE  # width, height
+    intrinsics: dict[str, Any] = field(default_factory=lambda: Intrinsics.kinect_v2().scaled(*NETWORK_SIZE).to_dict())
+    robots: tuple[str, ...] = ROBOT_NAMES
+    keypoint_names: tuple[str, ...] = (
+        "base", "shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3", "flange",
+    )  # fmt: skip
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
+        for k in ("input_size", "robots", "keypoint_names"):
+            if k in known:
+                known[k] = tuple(known[k])
+        if "widths" in known:  # JSON turns tuples into lists; keep configs comparable after a round trip
+            known["widths"] = {k: tuple(v) if isinstance(v, list) else v for k, v in known["widths"].items()}
+        return cls(**known)
+
+
+def _build_mocnn(cfg: ModelConfig) -> nn.Module:
+    w = MocnnWidths(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.widths.items()})
+    return MultiObjectiveCNN(w, n_joints=len(cfg.keypoint_names) - 1, n_types=len(cfg.robots))
+
+
+ARCHITECTURES: dict[str, Callable[[ModelConfig], nn.Module]] = {"mocnn": _build_mocnn}
+
+# Named configs: "mocnn" is the paper's network; "mocnn_tiny" is the same network, narrow, for tests.
+MODELS: dict[str, ModelConfig] = {
+    "mocnn": ModelConfig(arch="mocnn"),
+    "mocnn_tiny": ModelConfig(
+        arch="mocnn",
+        widths={"shared": (8, 8), "mask": 8, "regression": (8, 16, 16), "fc": 32, "grid": (4, 4)},
+    ),
+}
+
+
+def model_config(name: str) -> ModelConfig:
+    if name not in MODELS:
+        raise InputError(f"unknown model {name!r}: choose one of {', '.join(MODELS)}")
+    return ModelConfig.from_dict(MODELS[name].to_dict())
+
+
+def create_model(config: ModelConfig | str) -> nn.Module:
+    """The network of ``config`` (or of a named config), freshly initialised."""
+    cfg = model_config(config) if isinstance(config, str) else config
+    if cfg.arch not in ARCHITECTURES:
+        raise InputError(f"unknown architecture {cfg.arch!r}: choose one of {', '.join(ARCHITECTURES)}")
+    model = ARCHITECTURES[cfg.arch](cfg)
+    model.config = cfg  # travels with the module, for saving
+    return model
+
+
+def save_model(model: nn.Module, folder: str | Path, extra: dict[str, Any] | None = None) -> Path:
+    """Write ``folder/model.safetensors`` and ``folder/model.json`` (config plus ``extra``), atomically."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    module = model.module if hasattr(model, "module") else model  # DDP wraps the network
+    state = {k: v.detach().to("cpu").contiguous() for k, v in module.state_dict().items()}
+    with atomic_path(folder / "model.safetensors") as tmp:
+        save_file(state, str(tmp), metadata={"format": MODEL_FORMAT, "version": str(MODEL_VERSION)})
+    write_json(
+        folder / "model.json",
+        {"format": MODEL_FORMAT, "version": MODEL_VERSION, "config": module.config.to_dict(), **(extra or {})},
+    )
+    return folder
+
+
+def read_model_json(folder: Path) -> dict[str, Any]:
+    path = folder / "model.json"
+    try:
+        meta = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{folder} holds no model.json: not a robloc model") from None
+    except (OSError, json.JSONDecodeError) as e:
+        raise InputError(f"{path} is corrupt: {e}") from None
+    if not isinstance(meta, dict) or meta.get("format") != MODEL_FORMAT:
+        raise InputError(f"{path} is not a robloc model file")
+    return meta
+
+
+def load_model(path: str | Path, map_location: str = "cpu") -> nn.Module:
+    """Rebuild a saved model from its folder (or its ``model.safetensors`` / ``model.json``)."""
+    path = Path(path)
+    folder = path.parent if path.suffix in (".safetensors", ".json") else path
+    if (folder / "model" / "model.json").is_file() and not (folder / "model.json").is_file():
+        folder = folder / "model"  # a training run folder: its final model
+    meta = read_model_json(folder)
+    model = create_model(ModelConfig.from_dict(meta["config"]))
+    try:
+        state = load_file(str(folder / "model.safetensors"), device=map_location)
+    except FileNotFoundError:
+        raise InputError(f"{folder} has model.json but no model.safetensors") from None
+    except (SafetensorError, OSError, ValueError) as e:
+        raise InputError(f"{folder / 'model.safetensors'} is corrupt: {e}") from None
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as e:
+        first = str(e).splitlines()[0]
+        raise InputError(f"{folder}: the weights do not fit the {model.config.arch} it describes ({first})") from None
+    return model

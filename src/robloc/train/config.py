@@ -1,0 +1,95 @@
+"""Training configuration: a dataclass with the paper's schedule as defaults, read from a TOML, YAML or JSON
+file, with command-line flags over it; the resolved config is written into the run folder."""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from robloc.errors import InputError
+from robloc.train.losses import LossWeights
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+
+@dataclass
+class TrainConfig:
+    """Defaults are the paper's (Section IV): batch 64, Adam, learning rate 1e-3 decaying to 1e-6, 8000 steps,
+    loss weights 1.0, 1.5, 1.5, 0.3."""
+
+    model: str = "mocnn"  # a named model config (robloc.model.MODELS)
+    model_overrides: dict[str, Any] = field(default_factory=dict)  # fields of ModelConfig to change
+    steps: int = 8000
+    batch_size: int = 64  # the global batch, split over processes
+    lr: float = 1e-3
+    lr_end: float = 1e-6  # exponential decay from lr to lr_end over the steps
+    weight_decay: float = 0.0
+    loss_weights: LossWeights = field(default_factory=LossWeights)
+    split: str | None = None  # the data set's split to use (None: its first)
+    train_part: str = "train"
+    val_part: str = "val"  # if the split has no such part, val_fraction of train is held out instead
+    val_fraction: float = 0.05
+    val_every: int = 500
+    val_max_frames: int = 512
+    checkpoint_every: int = 500
+    log_every: int = 10
+    augment: float = 1.0  # strength of the photometric augmentation (0: off)
+    precision: str = "auto"  # auto, fp32, bf16, fp16 (auto: bf16 on CPUs with native bf16 and on CUDA)
+    seed: int = 0
+    deterministic: bool = False  # torch.use_deterministic_algorithms, for bit-exact resumes
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise InputError(f"unknown training option(s) {', '.join(unknown)}; known: {', '.join(sorted(names))}")
+        d = dict(d)
+        if isinstance(d.get("loss_weights"), dict):
+            try:
+                d["loss_weights"] = LossWeights(**d["loss_weights"])
+            except TypeError as e:
+                raise InputError(f"loss_weights: {e}") from None
+        cfg = cls(**d)
+        cfg.validate()
+        return cfg
+
+    def validate(self) -> None:
+        if self.steps < 1 or self.batch_size < 1:
+            raise InputError(f"steps and batch_size must be at least 1 (got {self.steps}, {self.batch_size})")
+        if not (self.lr > 0 and self.lr_end > 0):
+            raise InputError("lr and lr_end must be positive")
+        if self.precision not in ("auto", "fp32", "bf16", "fp16"):
+            raise InputError(f"precision must be auto, fp32, bf16 or fp16, got {self.precision!r}")
+
+    @classmethod
+    def from_file(cls, path: str | Path, overrides: dict[str, Any] | None = None) -> TrainConfig:
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as e:
+            raise InputError(f"cannot read config {path}: {e.strerror or e}") from None
+        try:
+            if path.suffix == ".toml":
+                d = tomllib.loads(text)
+            elif path.suffix == ".json":
+                d = json.loads(text)
+            else:
+                d = yaml.safe_load(text) or {}
+        except (tomllib.TOMLDecodeError, json.JSONDecodeError, yaml.YAMLError) as e:
+            raise InputError(f"config {path} is malformed: {str(e).splitlines()[0]}") from None
+        if not isinstance(d, dict):
+            raise InputError(f"config {path} must hold a table of options")
+        d = d.get("train", d)  # a file may keep its training options under [train]
+        return cls.from_dict({**d, **(overrides or {})})

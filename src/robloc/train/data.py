@@ -1,0 +1,126 @@
+"""Training data that keeps the cores training rather than decoding.
+
+Each split part is decoded once, at the network size, into uint8 arrays in memory-mapped ``.npy`` files (20,000
+frames at 256x212 are about 3.3 GB of images and 1.1 GB of masks), kept in a cache folder keyed by the data
+set's hash, so the next run starts at once. A batch is then a fancy index into those arrays, and augmentation is
+a few vectorised tensor operations on the batch.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from robloc.dataset.format import Dataset, meta_hash
+from robloc.dataset.torch_dataset import RobotImageDataset
+from robloc.robots.meshes import cache_root
+
+
+class DecodedSplit:
+    """One split part of a data set at the network size: ``images`` (N, H, W, 3) uint8, ``masks`` (N, H, W)
+    uint8, ``keypoints`` (N, K, 3) float32, ``types`` (N,) int64, ``ids`` (N,) int64."""
+
+    def __init__(
+        self,
+        data: Dataset,
+        split: str | None,
+        part: str,
+        size: tuple[int, int],
+        robots: list[str],
+        frame_ids: list[int] | None = None,
+        cache_dir: Path | None = None,
+        progress: bool = True,
+    ):
+        source = RobotImageDataset(data, split, part, size=size, robots=robots)
+        if frame_ids is not None:
+            wanted = set(frame_ids)
+            source.frames = [f for f in source.frames if f.id in wanted]
+        ids = [f.id for f in source.frames]
+        key_text = json.dumps([meta_hash(data.meta), str(data.root.resolve()), ids, list(size), robots])
+        key = f"{meta_hash(data.meta)}-{hashlib.sha256(key_text.encode()).hexdigest()[:12]}-{size[0]}x{size[1]}"
+        folder = (cache_dir or cache_root() / "decoded") / key
+        if not (folder / "done.json").is_file():
+            _decode(source, folder, progress)
+        self.folder = folder
+        self.images = np.load(folder / "images.npy", mmap_mode="r")
+        self.masks = np.load(folder / "masks.npy", mmap_mode="r")
+        self.keypoints = np.load(folder / "keypoints.npy")
+        self.types = np.load(folder / "types.npy")
+        self.ids = np.load(folder / "ids.npy")
+        self.intrinsics = source.intrinsics
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def batch(self, indices: np.ndarray) -> dict[str, torch.Tensor]:
+        """Tensors of the frames at ``indices`` (sorted first: memory maps read faster in order)."""
+        indices = np.asarray(indices)
+        kp = torch.from_numpy(self.keypoints[indices])
+        images = torch.from_numpy(np.ascontiguousarray(self.images[indices])).permute(0, 3, 1, 2)
+        return {
+            "image": images.float().div_(255.0).contiguous(memory_format=torch.channels_last),
+            "mask": torch.from_numpy(np.ascontiguousarray(self.masks[indices])).float(),
+            "keypoints_cam": kp,
+            "base_cam": kp[:, 0],
+            "robot_type": torch.from_numpy(self.types[indices]),
+            "id": torch.from_numpy(self.ids[indices]),
+        }
+
+
+def _decode(source: RobotImageDataset, folder: Path, progress: bool) -> None:
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}-", dir=folder.parent))
+    try:
+        n = len(source)
+        w, h = source.size
+        images = np.lib.format.open_memmap(tmp / "images.npy", mode="w+", dtype=np.uint8, shape=(n, h, w, 3))
+        masks = np.lib.format.open_memmap(tmp / "masks.npy", mode="w+", dtype=np.uint8, shape=(n, h, w))
+        keypoints = np.zeros((n, len(source.data.keypoint_names), 3), np.float32)
+        types = np.zeros(n, np.int64)
+        for i in tqdm(range(n), desc="decoding", unit="frame", disable=not progress):
+            rgb, mask, _ = source.resized(i)
+            images[i], masks[i] = rgb, mask
+            frame = source.frames[i]
+            keypoints[i] = frame.keypoints_cam
+            types[i] = source.robots.index(frame.robot)
+        images.flush()
+        masks.flush()
+        del images, masks
+        np.save(tmp / "keypoints.npy", keypoints)
+        np.save(tmp / "types.npy", types)
+        np.save(tmp / "ids.npy", np.array([f.id for f in source.frames], np.int64))
+        (tmp / "done.json").write_text(json.dumps({"frames": n, "size": [w, h]}))
+        try:
+            os.replace(tmp, folder)
+        except OSError:  # another process decoded the same split first
+            if not (folder / "done.json").is_file():
+                raise
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def photometric(images: torch.Tensor, generator: torch.Generator, strength: float = 1.0) -> torch.Tensor:
+    """Label-preserving colour changes per image, vectorised: brightness, contrast, saturation, noise."""
+    if strength <= 0:
+        return images
+    b = images.shape[0]
+
+    def uniform(lo: float, hi: float) -> torch.Tensor:
+        return (lo + (hi - lo) * torch.rand(b, 1, 1, 1, generator=generator)).to(images.dtype)
+
+    s = strength
+    grey = images.mean(1, keepdim=True)
+    images = grey + (images - grey) * uniform(1 - 0.3 * s, 1 + 0.3 * s)  # saturation
+    mean = images.mean((1, 2, 3), keepdim=True)
+    images = mean + (images - mean) * uniform(1 - 0.25 * s, 1 + 0.25 * s)  # contrast
+    images = images + uniform(-0.15 * s, 0.15 * s)  # brightness
+    noise = torch.randn(images.shape, generator=generator, dtype=images.dtype) * uniform(0, 0.02 * s)
+    return (images + noise).clamp_(0, 1).contiguous(memory_format=torch.channels_last)

@@ -1,0 +1,343 @@
+"""The training loop: one engine for one CPU, several processes (``torchrun``, gloo) and GPUs (NCCL).
+
+Every batch follows from ``(seed, step)`` alone (which frames, which augmentation), so a run resumed from a
+checkpoint takes the same steps as one that never stopped, whatever the number of processes. Rank 0 writes
+the run folder: ``config.json`` (the resolved config and the data it trained on), ``log.csv`` (every loss),
+``val.csv`` (validation metrics), TensorBoard events in ``tb/``, ``checkpoint.safetensors`` (the last one),
+``best/`` (the best model on validation) and ``model/`` (the final model).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from contextlib import nullcontext
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from tqdm import tqdm
+
+from robloc.dataset.format import Dataset, meta_hash
+from robloc.errors import InputError, RoblocError
+from robloc.evaluate.metrics import Predictions, Targets, paper_metrics
+from robloc.fileio import write_json
+from robloc.model import ModelConfig, create_model, load_model, model_config, save_model
+from robloc.train.checkpoint import load_checkpoint, save_checkpoint
+from robloc.train.config import TrainConfig
+from robloc.train.data import DecodedSplit, photometric
+from robloc.train.losses import total_loss
+
+LOSS_NAMES = ("total", "mask", "joints", "base", "type")
+
+
+class TrainingError(RoblocError):
+    """Training stopped: the loss became NaN or infinite."""
+
+
+@dataclass
+class Environment:
+    rank: int
+    world: int
+    device: torch.device
+    precision: str
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def native_bf16_cpu() -> bool:
+    """Whether this CPU computes bf16 natively (AVX512-BF16 or AMX); elsewhere bf16 is emulated and slow."""
+    checks = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
+    return any(getattr(torch.cpu, name, lambda: False)() for name in checks)
+
+
+def pick_precision(requested: str, device: torch.device) -> str:
+    if requested != "auto":
+        return requested
+    if device.type == "cuda":
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp16"
+    return "bf16" if native_bf16_cpu() else "fp32"
+
+
+def _setup(cfg: TrainConfig) -> Environment:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    if torch.cuda.is_available():
+        local = int(os.environ.get("LOCAL_RANK", "0"))
+        device = torch.device("cuda", local)
+        torch.cuda.set_device(device)
+    else:
+        device = torch.device("cpu")
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
+    if cfg.deterministic:
+        torch.use_deterministic_algorithms(True)
+    return Environment(rank, world, device, pick_precision(cfg.precision, device))
+
+
+def _autocast(env: Environment):
+    if env.precision == "fp32":
+        return nullcontext()
+    dtype = torch.bfloat16 if env.precision == "bf16" else torch.float16
+    return torch.autocast(env.device.type, dtype=dtype)
+
+
+def _lr(cfg: TrainConfig, step: int) -> float:
+    """Exponential decay from ``lr`` at step 0 to ``lr_end`` at the last step."""
+    t = step / max(1, cfg.steps - 1)
+    return cfg.lr * (cfg.lr_end / cfg.lr) ** t
+
+
+def _check_fit(model_cfg: ModelConfig, data: Dataset) -> None:
+    """Refuse data the model cannot learn from, before any work is done."""
+    if tuple(data.keypoint_names) != tuple(model_cfg.keypoint_names):
+        raise InputError(
+            f"the data's keypoints {list(data.keypoint_names)} differ from the model's {list(model_cfg.keypoint_names)}"
+        )
+    w, h = data.meta["image_size"]
+    mw, mh = model_cfg.input_size
+    if abs((w / h) / (mw / mh) - 1) > 0.01:
+        raise InputError(f"the data's images are {w}x{h}; the model takes {mw}x{mh}, another aspect ratio")
+    missing = sorted(set(data.meta["robots"]) - set(model_cfg.robots))
+    if missing:
+        raise InputError(f"the data has robots {missing} the model does not know (it knows {list(model_cfg.robots)})")
+
+
+def _split_parts(cfg: TrainConfig, data: Dataset) -> tuple[str | None, list[int], str | None, list[int]]:
+    """(split, train ids, validation part, validation ids): a ``val`` part if the split has one, else a held-out
+    share of ``train`` drawn with the seed."""
+    split = cfg.split or (next(iter(data.splits)) if data.splits else None)
+    train_ids = [f.id for f in data.split(split, cfg.train_part)]
+    parts = data.splits.get(split, {}) if split else {}
+    if cfg.val_part in parts:
+        return split, train_ids, cfg.val_part, [f.id for f in data.split(split, cfg.val_part)]
+    rng = np.random.default_rng([cfg.seed, 99])
+    n_val = max(1, round(cfg.val_fraction * len(train_ids))) if len(train_ids) > 1 else 0
+    held = set(rng.choice(train_ids, size=n_val, replace=False).tolist()) if n_val else set()
+    return split, [i for i in train_ids if i not in held], cfg.train_part, sorted(held)
+
+
+def _prepare_run(out: Path, record: dict[str, Any], resume: bool) -> None:
+    cfg_path = out / "config.json"
+    if resume:
+        if not cfg_path.is_file():
+            raise InputError(f"{out} holds no training run to resume (no config.json)")
+        try:
+            old = json.loads(cfg_path.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise InputError(f"{cfg_path} is corrupt: {e}") from None
+        if old != json.loads(json.dumps(record)):  # compare as stored: JSON has lists, not tuples
+            raise InputError(f"{out} was made with another config or other data: resume it with the same ones")
+        return
+    if (out / "checkpoint.safetensors").exists() or cfg_path.exists():
+        raise InputError(f"{out} already holds a training run: pass --resume to continue it, or choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(cfg_path, record)
+
+
+def _validate(
+    model: torch.nn.Module, val: DecodedSplit, env: Environment, batch_size: int, max_frames: int
+) -> dict[str, float]:
+    model.eval()
+    n = min(len(val), max_frames)
+    masks, types, bases, joints = [], [], [], []
+    with torch.no_grad(), _autocast(env):
+        for start in range(0, n, batch_size):
+            b = val.batch(np.arange(start, min(n, start + batch_size)))
+            out = model(b["image"].to(env.device))
+            masks.append((out["mask_logits"][:, 0] > 0).cpu().numpy())
+            types.append(out["type_logits"].argmax(1).cpu().numpy())
+            bases.append(out["base"].float().cpu().numpy())
+            joints.append(out["joints"].float().cpu().numpy())
+    model.train()
+    pred = Predictions(np.concatenate(masks), np.concatenate(types), np.concatenate(bases), np.concatenate(joints))
+    gt = Targets(val.masks[:n] > 0, val.types[:n], val.keypoints[:n, 0], val.keypoints[:n, 1:])
+    return paper_metrics(pred, gt)
+
+
+def train(
+    cfg: TrainConfig,
+    data_dir: str | Path,
+    out: str | Path,
+    resume: bool = False,
+    init: str | Path | None = None,
+    progress: bool = True,
+) -> Path:
+    """Train (or resume) a model on the data set in ``data_dir``; returns the run folder."""
+    cfg.validate()
+    out = Path(out)
+    data = Dataset(data_dir)
+    env = _setup(cfg)
+    torch.manual_seed(cfg.seed)
+    if init is not None:
+        model = load_model(init)
+        model_cfg = model.config
+    else:
+        model_cfg = ModelConfig.from_dict({**model_config(cfg.model).to_dict(), **cfg.model_overrides})
+        model = create_model(model_cfg)
+    _check_fit(model_cfg, data)
+    split, train_ids, val_part, val_ids = _split_parts(cfg, data)
+    if not train_ids:
+        raise InputError(f"{data_dir}: split {split!r} part {cfg.train_part!r} has no frames to train on")
+    record = {
+        "train": cfg.to_dict(),
+        "model": model_cfg.to_dict(),
+        "init": str(init) if init else None,
+        "data": {"path": str(Path(data_dir).resolve()), "meta_hash": meta_hash(data.meta), "split": split},
+    }
+    if env.main:
+        _prepare_run(out, record, resume)
+    if env.world > 1:
+        dist.barrier()
+    robots = list(model_cfg.robots)
+    size = tuple(model_cfg.input_size)
+    train_set = DecodedSplit(data, split, cfg.train_part, size, robots, train_ids, progress=progress and env.main)
+    val_set = (
+        DecodedSplit(data, split, val_part, size, robots, val_ids, progress=progress and env.main) if val_ids else None
+    )
+
+    model = model.to(env.device).to(memory_format=torch.channels_last)
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    start, best = 0, math.inf
+    if resume:
+        meta = load_checkpoint(out / "checkpoint.safetensors", model, optimizer)
+        start, best = int(meta["step"]), float(meta["extra"].get("best", math.inf))
+    net = torch.nn.parallel.DistributedDataParallel(model) if env.world > 1 else model
+    scaler = torch.amp.GradScaler(enabled=env.precision == "fp16")
+    logs = _Logs(out, env.main, start)
+    per_rank = max(1, cfg.batch_size // env.world)
+    bar = tqdm(total=cfg.steps, initial=start, unit="step", desc="train", disable=not (progress and env.main))
+    t_last, images_seen = time.perf_counter(), 0
+    try:
+        for step in range(start, cfg.steps):
+            rng = np.random.default_rng([cfg.seed, step])
+            picks = rng.choice(len(train_set), size=cfg.batch_size, replace=len(train_set) < cfg.batch_size)
+            mine = np.sort(picks[env.rank * per_rank : (env.rank + 1) * per_rank])
+            batch = train_set.batch(mine)
+            generator = torch.Generator().manual_seed(int(rng.integers(2**62)))
+            batch["image"] = photometric(batch["image"], generator, cfg.augment)
+            batch = {k: v.to(env.device, non_blocking=True) for k, v in batch.items()}
+            for group in optimizer.param_groups:
+                group["lr"] = _lr(cfg, step)
+            with _autocast(env):
+                outputs = net(batch["image"])
+            losses = total_loss(outputs, batch, cfg.loss_weights)
+            finite = torch.isfinite(losses["total"]).float()
+            if env.world > 1:
+                dist.all_reduce(finite, op=dist.ReduceOp.MIN)
+            if finite.item() < 1:
+                raise TrainingError(
+                    f"the loss became {losses['total'].item()} at step {step}: stopped; the last good checkpoint "
+                    f"is {out / 'checkpoint.safetensors'} (lower lr, or check the data)"
+                )
+            optimizer.zero_grad(set_to_none=True)
+            scaler.scale(losses["total"]).backward()
+            scaler.step(optimizer)
+            scaler.update()
+            images_seen += len(mine) * env.world
+            done = step + 1
+            if env.main and (done % cfg.log_every == 0 or done == cfg.steps):
+                now = time.perf_counter()
+                rate = images_seen / max(1e-9, now - t_last)
+                t_last, images_seen = now, 0
+                values = {k: float(losses[k].detach()) for k in LOSS_NAMES}
+                logs.train(done, _lr(cfg, step), values, rate)
+                bar.set_postfix(loss=f"{values['total']:.3f}", joints=f"{values['joints']:.3f}", img_s=f"{rate:.0f}")
+            if val_set is not None and (done % cfg.val_every == 0 or done == cfg.steps):
+                if env.main:
+                    metrics = _validate(model, val_set, env, per_rank, cfg.val_max_frames)
+                    logs.val(done, metrics)
+                    score = metrics["joint_error_cm"] + metrics["base_error_cm"]
+                    if score < best:
+                        best = score
+                        save_model(model, out / "best", extra={"step": done, "val": metrics, "data": record["data"]})
+                if env.world > 1:
+                    dist.barrier()
+            if env.main and (done % cfg.checkpoint_every == 0 or done == cfg.steps):
+                save_checkpoint(out / "checkpoint.safetensors", model, optimizer, done, {"best": best})
+            bar.update()
+    finally:
+        bar.close()
+        logs.close()
+    if env.main:
+        save_model(model, out / "model", extra={"step": cfg.steps, "data": record["data"]})
+    if env.world > 1:
+        dist.barrier()
+        dist.destroy_process_group()
+    return out
+
+
+class _Logs:
+    """CSV files (every loss; validation metrics) and TensorBoard events, on rank 0 only."""
+
+    def __init__(self, out: Path, active: bool, start: int):
+        self.active = active
+        self._tb = None
+        if not active:
+            return
+        self._train = self._open(out / "log.csv", start, ["step", "lr", *LOSS_NAMES, "images_per_s"])
+        self._val = self._open(
+            out / "val.csv",
+            start,
+            ["step", "mask_accuracy", "mask_iou", "type_accuracy", "joint_error_cm", "base_error_cm"],
+        )
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._tb = SummaryWriter(str(out / "tb"), purge_step=start or None)
+        except ImportError:  # TensorBoard is optional: the CSV files hold the same numbers
+            self._tb = None
+
+    @staticmethod
+    def _open(path: Path, start: int, header: list[str]):
+        rows = []
+        if path.exists() and start > 0:  # keep what was logged before the checkpoint, drop what came after
+            with path.open(newline="") as f:
+                rows = [r for r in csv.DictReader(f) if int(r["step"]) <= start]
+        f = path.open("w", newline="")
+        writer = csv.DictWriter(f, fieldnames=header)
+        writer.writeheader()
+        writer.writerows(rows)
+        f.flush()
+        return f, writer
+
+    def train(self, step: int, lr: float, losses: dict[str, float], rate: float) -> None:
+        f, w = self._train
+        w.writerow(
+            {
+                "step": step,
+                "lr": f"{lr:.3e}",
+                **{k: f"{v:.6f}" for k, v in losses.items()},
+                "images_per_s": f"{rate:.1f}",
+            }
+        )
+        f.flush()
+        if self._tb:
+            for k, v in losses.items():
+                self._tb.add_scalar(f"loss/{k}", v, step)
+            self._tb.add_scalar("lr", lr, step)
+            self._tb.add_scalar("images_per_s", rate, step)
+
+    def val(self, step: int, metrics: dict[str, float]) -> None:
+        f, w = self._val
+        w.writerow({"step": step, **{k: f"{v:.6f}" for k, v in metrics.items()}})
+        f.flush()
+        if self._tb:
+            for k, v in metrics.items():
+                self._tb.add_scalar(f"val/{k}", v, step)
+
+    def close(self) -> None:
+        if not self.active:
+            return
+        self._train[0].close()
+        self._val[0].close()
+        if self._tb:
+            self._tb.close()

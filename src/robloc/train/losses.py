@@ -1,0 +1,84 @@
+"""The paper's four losses and their weighted sum (Eq. 1-8), one function per equation.
+
+Shapes: ``mask_logits`` (B, 1, H, W) or (B, H, W), ``mask`` the same with 0/1; ``joints`` (B, J, 3);
+``base`` (B, 3); ``type_logits`` (B, T), ``robot_type`` (B,) class indices.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+_EPS = 1e-12  # under the square root, so that a perfect prediction still has a finite gradient
+
+
+def class_weights(mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Eq. 1-2 per image: w_fg = 1 / P(fg), w_bg = 1 / P(bg), P the share of pixels of each class.
+
+    The shares are clipped to one pixel at least (the paper clips to avoid a division by zero), which only
+    matters for an image without robot (or all robot), where the weight's class has no pixels anyway.
+    """
+    m = mask.flatten(1).float()
+    n = m.shape[1]
+    p_fg = m.mean(1).clamp(min=1.0 / n)
+    p_bg = (1 - m).mean(1).clamp(min=1.0 / n)
+    return 1.0 / p_fg, 1.0 / p_bg
+
+
+def mask_loss(mask_logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Eq. 3-4: class-weighted binary cross-entropy, normalised by the pixel count, averaged over the batch.
+
+    Eq. 3 as printed puts the estimate and the ground truth the wrong way round inside the logarithms
+    (-w_fg i_est log(i_gt) - ...), which is infinite wherever the ground truth is 0 or 1; this is the standard
+    weighted cross-entropy it means: -w_fg i_gt log(i_est) - w_bg (1 - i_gt) log(1 - i_est), computed from logits
+    (log(sigmoid(x)) = -softplus(-x)) for stability.
+    """
+    x = mask_logits.flatten(1).float()
+    y = mask.flatten(1).float()
+    w_fg, w_bg = class_weights(y)
+    per_pixel = w_fg[:, None] * y * F.softplus(-x) + w_bg[:, None] * (1 - y) * F.softplus(x)
+    return per_pixel.mean(1).mean()
+
+
+def joints_loss(joints: torch.Tensor, joints_gt: torch.Tensor) -> torch.Tensor:
+    """Eq. 5: Euclidean distance averaged over the joints (and the batch)."""
+    return torch.sqrt(((joints.float() - joints_gt.float()) ** 2).sum(-1) + _EPS).mean()
+
+
+def base_loss(base: torch.Tensor, base_gt: torch.Tensor) -> torch.Tensor:
+    """Eq. 6: Euclidean distance of the base position (averaged over the batch)."""
+    return torch.sqrt(((base.float() - base_gt.float()) ** 2).sum(-1) + _EPS).mean()
+
+
+def type_loss(type_logits: torch.Tensor, robot_type: torch.Tensor) -> torch.Tensor:
+    """Eq. 7: categorical cross-entropy of the robot type."""
+    return F.cross_entropy(type_logits.float(), robot_type)
+
+
+@dataclass
+class LossWeights:
+    """Eq. 8's weights, the paper's by default."""
+
+    mask: float = 1.0
+    joints: float = 1.5
+    base: float = 1.5
+    type: float = 0.3
+
+
+def total_loss(
+    outputs: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], weights: LossWeights | None = None
+) -> dict[str, torch.Tensor]:
+    """Eq. 8: the weighted sum, with each term (``total``, ``mask``, ``joints``, ``base``, ``type``)."""
+    w = weights or LossWeights()
+    terms = {
+        "mask": mask_loss(outputs["mask_logits"], batch["mask"]),
+        "joints": joints_loss(outputs["joints"], batch["keypoints_cam"][:, 1:]),
+        "base": base_loss(outputs["base"], batch["base_cam"]),
+        "type": type_loss(outputs["type_logits"], batch["robot_type"]),
+    }
+    terms["total"] = (
+        w.mask * terms["mask"] + w.joints * terms["joints"] + w.base * terms["base"] + w.type * terms["type"]
+    )
+    return terms

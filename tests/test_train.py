@@ -1,0 +1,248 @@
+"""Model, losses and training: hand-computed losses, gradients, overfitting, resume, torchrun, guards."""
+
+import json
+import math
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors import safe_open
+
+from robloc.dataset.generate import generate
+from robloc.dataset.presets import preset_config
+from robloc.errors import InputError
+from robloc.evaluate.metrics import Predictions, Targets, paper_metrics
+from robloc.model import ModelConfig, create_model, load_model, model_config, save_model
+from robloc.train.config import TrainConfig
+from robloc.train.loop import TrainingError, pick_precision, train
+from robloc.train.losses import LossWeights, base_loss, joints_loss, mask_loss, total_loss, type_loss
+
+
+def run_cli(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "robloc.cli", *args], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("train") / "tiny"
+    generate(preset_config("tiny", frames=12, size=(128, 106)), root, seed=5, progress=False)
+    return root
+
+
+def tiny_cfg(**kw) -> TrainConfig:
+    base = dict(model="mocnn_tiny", steps=20, batch_size=4, val_every=10, checkpoint_every=10, log_every=1, augment=0.0)
+    return TrainConfig.from_dict({**base, **kw})
+
+
+# -- losses ---------------------------------------------------------------------------------------------------
+def test_mask_loss_hand_computed():
+    gt = torch.tensor([[[1.0, 0.0], [0.0, 0.0]]])
+    # p = 0.5 everywhere: w_fg = 4, w_bg = 4/3; (4 ln 2 + 3 * 4/3 ln 2) / 4 = 2 ln 2
+    assert mask_loss(torch.zeros(1, 1, 2, 2), gt).item() == pytest.approx(2 * math.log(2), rel=1e-6)
+    # p = 0.75 on the robot, 0.25 elsewhere: the weights make it mean_fg(-ln .75) + mean_bg(-ln .75)
+    logits = torch.tensor([[[math.log(3), -math.log(3)], [-math.log(3), -math.log(3)]]])
+    assert mask_loss(logits, gt).item() == pytest.approx(-2 * math.log(0.75), rel=1e-6)
+    # an image without robot: only the background term, clipped weight of the empty class harmless
+    assert mask_loss(torch.zeros(1, 2, 2), torch.zeros(1, 2, 2)).item() == pytest.approx(math.log(2), rel=1e-6)
+
+
+def test_regression_and_type_losses_hand_computed():
+    gt = torch.tensor([[[3.0, 4.0, 0.0], [0.0, 0.0, 1.0]]])
+    assert joints_loss(torch.zeros(1, 2, 3), gt).item() == pytest.approx(3.0, rel=1e-6)  # (5 + 1) / 2
+    assert base_loss(torch.zeros(2, 3), torch.tensor([[1.0, 2.0, 2.0], [0.0, 0.0, 0.0]])).item() == pytest.approx(1.5)
+    assert type_loss(torch.zeros(1, 3), torch.tensor([2])).item() == pytest.approx(math.log(3), rel=1e-6)
+
+
+def test_total_loss_weights():
+    outputs = {
+        "mask_logits": torch.zeros(1, 1, 2, 2),
+        "joints": torch.zeros(1, 2, 3),
+        "base": torch.zeros(1, 3),
+        "type_logits": torch.zeros(1, 3),
+    }
+    batch = {
+        "mask": torch.tensor([[[1.0, 0.0], [0.0, 0.0]]]),
+        "keypoints_cam": torch.tensor([[[1.0, 2.0, 2.0], [3.0, 4.0, 0.0], [0.0, 0.0, 1.0]]]),
+        "base_cam": torch.tensor([[1.0, 2.0, 2.0]]),
+        "robot_type": torch.tensor([0]),
+    }
+    t = total_loss(outputs, batch)
+    expected = 1.0 * 2 * math.log(2) + 1.5 * 3.0 + 1.5 * 3.0 + 0.3 * math.log(3)
+    assert t["total"].item() == pytest.approx(expected, rel=1e-6)
+    t2 = total_loss(outputs, batch, LossWeights(mask=0, joints=1, base=0, type=0))
+    assert t2["total"].item() == pytest.approx(3.0, rel=1e-6)
+
+
+def test_perfect_prediction_has_finite_gradients():
+    pred = torch.zeros(2, 7, 3, requires_grad=True)
+    joints_loss(pred, torch.zeros(2, 7, 3)).backward()
+    assert torch.isfinite(pred.grad).all()
+
+
+# -- the model ------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["mocnn_tiny", "mocnn"])
+def test_shapes_and_every_parameter_gets_a_gradient(name):
+    torch.manual_seed(0)
+    model = create_model(name)
+    x = torch.rand(2, 3, 212, 256)
+    out = model(x)
+    assert out["mask_logits"].shape == (2, 1, 212, 256)
+    assert out["base"].shape == (2, 3) and out["joints"].shape == (2, 7, 3) and out["type_logits"].shape == (2, 3)
+    batch = {
+        "mask": (torch.rand(2, 212, 256) > 0.9).float(),
+        "keypoints_cam": torch.randn(2, 8, 3),
+        "base_cam": torch.randn(2, 3),
+        "robot_type": torch.tensor([0, 2]),
+    }
+    total_loss(out, batch)["total"].backward()
+    missing = [n for n, p in model.named_parameters() if p.grad is None or not torch.any(p.grad != 0)]
+    assert not missing
+
+
+def test_default_model_size():
+    n = sum(p.numel() for p in create_model("mocnn").parameters())
+    assert n * 4 < 20e6  # ships under 20 MB in float32
+
+
+def test_save_load_round_trip(tmp_path):
+    model = create_model("mocnn_tiny").eval()
+    save_model(model, tmp_path / "m")
+    again = load_model(tmp_path / "m").eval()
+    x = torch.rand(1, 3, 212, 256)
+    with torch.no_grad():
+        a, b = model(x), again(x)
+    for k in a:
+        torch.testing.assert_close(a[k], b[k])
+    assert again.config == model.config
+    (tmp_path / "m" / "model.safetensors").write_bytes(b"not a tensor file")
+    with pytest.raises(InputError, match="corrupt"):
+        load_model(tmp_path / "m")
+    with pytest.raises(InputError, match="unknown architecture"):
+        create_model(ModelConfig(arch="resnet9000"))
+    with pytest.raises(InputError, match="unknown model"):
+        model_config("nope")
+
+
+def test_metrics_on_known_predictions():
+    gt = Targets(
+        mask=np.array([[[True, False], [False, False]]]),
+        robot_type=np.array([1]),
+        base=np.zeros((1, 3)),
+        joints=np.zeros((1, 7, 3)),
+    )
+    perfect = paper_metrics(Predictions(gt.mask.copy(), gt.robot_type.copy(), gt.base.copy(), gt.joints.copy()), gt)
+    assert perfect == {"mask_accuracy": 1.0, "mask_iou": 1.0, "type_accuracy": 1.0, "joint_error_cm": 0.0,
+                       "base_error_cm": 0.0}  # fmt: skip
+    shifted = Predictions(np.zeros_like(gt.mask), np.array([0]), gt.base + [0.03, 0.04, 0], gt.joints + [0, 0, 0.02])
+    m = paper_metrics(shifted, gt)
+    assert m["mask_accuracy"] == 0.75 and m["mask_iou"] == 0.0 and m["type_accuracy"] == 0.0
+    assert m["base_error_cm"] == pytest.approx(5.0) and m["joint_error_cm"] == pytest.approx(2.0)
+
+
+def test_precision_choice():
+    assert pick_precision("fp32", torch.device("cpu")) == "fp32"
+    assert pick_precision("auto", torch.device("cpu")) in ("fp32", "bf16")
+
+
+# -- training -------------------------------------------------------------------------------------------------
+def test_tiny_model_overfits_a_handful_of_frames(data, tmp_path):
+    cfg = tiny_cfg(steps=150, lr=3e-3, lr_end=3e-3, batch_size=4, log_every=5, val_every=150, checkpoint_every=150)
+    run = train(cfg, data, tmp_path / "run", progress=False)
+    rows = (run / "log.csv").read_text().splitlines()[1:]
+    totals = [float(r.split(",")[2]) for r in rows]
+    assert np.mean(totals[-3:]) < 0.5 * np.mean(totals[:3])
+    for name in ("config.json", "log.csv", "val.csv", "checkpoint.safetensors", "model/model.json", "best/model.json"):
+        assert (run / name).exists(), name
+    record = json.loads((run / "config.json").read_text())
+    assert record["data"]["meta_hash"] and record["train"]["steps"] == 150
+    assert list((run / "tb").glob("events.out.tfevents.*"))
+    assert load_model(run).config.arch == "mocnn"
+
+
+def _weights(path: Path) -> dict[str, torch.Tensor]:
+    with safe_open(str(path / "model" / "model.safetensors"), framework="pt") as f:
+        return {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
+
+
+def test_killed_and_resumed_equals_uninterrupted(data, tmp_path):
+    args = ["--model", "mocnn_tiny", "--steps", "60", "--batch-size", "8", "--seed", "3"]
+    config = tmp_path / "train.toml"
+    config.write_text("checkpoint_every = 10\nval_every = 30\naugment = 0.5\ndeterministic = true\n")
+    clean = tmp_path / "clean"
+    result = run_cli("train", "--data", str(data), "--out", str(clean), "--config", str(config), *args)
+    assert result.returncode == 0, result.stderr
+    killed = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "robloc.cli", "train", "--data", str(data), "--out", str(killed), "--config",
+           str(config), *args]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and not (killed / "checkpoint.safetensors").exists():
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    with safe_open(str(killed / "checkpoint.safetensors"), framework="pt") as f:
+        step = json.loads(f.metadata()["robloc"])["step"]
+    assert step < 60 and not (killed / "model").exists()
+    result = run_cli("train", "--data", str(data), "--out", str(killed), "--config", str(config), *args, "--resume")
+    assert result.returncode == 0, result.stderr
+    a, b = _weights(clean), _weights(killed)
+    assert a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert (killed / "log.csv").read_text().count("\n60,") == 1
+
+
+def test_two_process_torchrun(data, tmp_path):
+    torchrun = Path(sys.executable).parent / "torchrun"
+    if not torchrun.exists():
+        pytest.skip("torchrun is not installed beside this Python")
+    out = tmp_path / "ddp"
+    result = subprocess.run(
+        [str(torchrun), "--standalone", "--nproc_per_node", "2", "-m", "robloc.cli", "train", "--data", str(data),
+         "--out", str(out), "--model", "mocnn_tiny", "--steps", "6", "--batch-size", "4"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert (out / "model" / "model.safetensors").exists()
+    rows = (out / "log.csv").read_text().splitlines()
+    assert rows[0].startswith("step,") and [r.split(",")[0] for r in rows[1:]] == ["6"]  # rank 0 logs, once
+
+
+def test_nan_stops_the_run_and_keeps_the_checkpoint(data, tmp_path):
+    cfg = tiny_cfg(steps=200, lr=1e9, lr_end=1e9, checkpoint_every=1, val_every=1000)
+    with pytest.raises(TrainingError, match="became") as e:
+        train(cfg, data, tmp_path / "nan", progress=False)
+    assert "checkpoint" in str(e.value)
+    with safe_open(str(tmp_path / "nan" / "checkpoint.safetensors"), framework="pt") as f:
+        assert all(torch.isfinite(f.get_tensor(k)).all() for k in f.keys() if k.startswith("model/"))  # noqa: SIM118
+
+
+def test_bad_input(data, tmp_path):
+    r = run_cli("train", "--data", str(tmp_path / "missing"), "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "not a folder" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = run_cli("train", "--data", str(data), "--out", str(tmp_path / "o"), "--model", "nope")
+    assert r.returncode == 2 and "unknown model" in r.stderr
+    other = tmp_path / "other"
+    shutil.copytree(data, other)
+    meta = json.loads((other / "meta.json").read_text())
+    meta["keypoint_names"] = meta["keypoint_names"][:-1] + ["tool_tip"]
+    (other / "meta.json").write_text(json.dumps(meta))
+    r = run_cli("train", "--data", str(other), "--out", str(tmp_path / "o2"), "--model", "mocnn_tiny")
+    assert r.returncode == 2 and "keypoints" in r.stderr
+    run = tmp_path / "run"
+    r = run_cli("train", "--data", str(data), "--out", str(run), "--model", "mocnn_tiny", "--steps", "2")
+    assert r.returncode == 0, r.stderr
+    (run / "checkpoint.safetensors").write_bytes(b"\x00" * 100)
+    r = run_cli("train", "--data", str(data), "--out", str(run), "--model", "mocnn_tiny", "--steps", "2", "--resume")
+    assert r.returncode == 2 and "corrupt" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = run_cli("train", "--data", str(data), "--out", str(run), "--model", "mocnn_tiny", "--steps", "2")
+    assert r.returncode == 2 and "--resume" in r.stderr
+    bad = tmp_path / "bad.toml"
+    bad.write_text("stepz = 3\n")
+    r = run_cli("train", "--data", str(data), "--out", str(tmp_path / "o3"), "--config", str(bad))
+    assert r.returncode == 2 and "unknown training option" in r.stderr
