@@ -199,10 +199,18 @@ def train(
         dist.barrier()
     robots = list(model_cfg.robots)
     size = tuple(model_cfg.input_size)
-    train_set = DecodedSplit(data, split, cfg.train_part, size, robots, train_ids, progress=progress and env.main)
-    val_set = (
-        DecodedSplit(data, split, val_part, size, robots, val_ids, progress=progress and env.main) if val_ids else None
-    )
+
+    def decoded() -> tuple[DecodedSplit, DecodedSplit | None]:
+        show = progress and env.main
+        train_set = DecodedSplit(data, split, cfg.train_part, size, robots, train_ids, progress=show)
+        val_set = DecodedSplit(data, split, val_part, size, robots, val_ids, progress=show) if val_ids else None
+        return train_set, val_set
+
+    if env.world > 1 and not env.main:
+        dist.barrier()  # rank 0 decodes into the shared cache first; the others then just open it
+    train_set, val_set = decoded()
+    if env.world > 1 and env.main:
+        dist.barrier()
 
     model = model.to(env.device).to(memory_format=torch.channels_last)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
