@@ -27,7 +27,7 @@ from PIL import Image
 from robloc import __version__
 from robloc.camera import Intrinsics
 from robloc.errors import InputError
-from robloc.fileio import atomic_path, write_json
+from robloc.fileio import atomic_path, read_json, write_json
 
 FORMAT_NAME = "robloc-dataset"
 FORMAT_VERSION = 1
@@ -88,12 +88,7 @@ def meta_hash(meta: dict[str, Any]) -> str:
 
 def read_meta(root: Path) -> dict[str, Any]:
     path = Path(root) / META
-    try:
-        meta = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{root} is not a robloc data set: it has no {META}") from None
-    except (OSError, json.JSONDecodeError) as e:
-        raise InputError(f"{path} is corrupt ({e}); regenerate it, or write elsewhere") from None
+    meta = read_json(path, f"{root} is not a robloc data set: it has no {META}")
     if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
         raise InputError(f"{path} is not a robloc data set's meta.json")
     if meta.get("version") != FORMAT_VERSION:

@@ -6,7 +6,6 @@ was trained for, robot types, keypoint names): ``load_model(path)`` needs nothin
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -18,7 +17,7 @@ from torch import nn
 
 from robloc.camera import Intrinsics
 from robloc.errors import InputError
-from robloc.fileio import atomic_path, write_json
+from robloc.fileio import atomic_path, read_json, write_json
 from robloc.model.mocnn import MocnnWidths, MultiObjectiveCNN
 from robloc.robots import ROBOT_NAMES
 
@@ -104,12 +103,7 @@ def save_model(model: nn.Module, folder: str | Path, extra: dict[str, Any] | Non
 
 def read_model_json(folder: Path) -> dict[str, Any]:
     path = folder / "model.json"
-    try:
-        meta = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{folder} holds no model.json: not a robloc model") from None
-    except (OSError, json.JSONDecodeError) as e:
-        raise InputError(f"{path} is corrupt: {e}") from None
+    meta = read_json(path, f"{folder} holds no model.json: not a robloc model")
     if not isinstance(meta, dict) or meta.get("format") != MODEL_FORMAT:
         raise InputError(f"{path} is not a robloc model file")
     return meta

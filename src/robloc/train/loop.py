@@ -27,7 +27,7 @@ from tqdm import tqdm
 from robloc.dataset.format import Dataset, meta_hash
 from robloc.errors import InputError, RoblocError
 from robloc.evaluate.metrics import Predictions, Targets, paper_metrics
-from robloc.fileio import write_json
+from robloc.fileio import read_json, write_json
 from robloc.model import ModelConfig, create_model, load_model, model_config, save_model
 from robloc.train.checkpoint import load_checkpoint, save_checkpoint
 from robloc.train.config import TrainConfig
@@ -128,12 +128,7 @@ def _split_parts(cfg: TrainConfig, data: Dataset) -> tuple[str | None, list[int]
 def _prepare_run(out: Path, record: dict[str, Any], resume: bool) -> None:
     cfg_path = out / "config.json"
     if resume:
-        if not cfg_path.is_file():
-            raise InputError(f"{out} holds no training run to resume (no config.json)")
-        try:
-            old = json.loads(cfg_path.read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise InputError(f"{cfg_path} is corrupt: {e}") from None
+        old = read_json(cfg_path, f"{out} holds no training run to resume (no config.json)")
         if old != json.loads(json.dumps(record)):  # compare as stored: JSON has lists, not tuples
             raise InputError(f"{out} was made with another config or other data: resume it with the same ones")
         return
