@@ -130,6 +130,28 @@ def cmd_train(args: argparse.Namespace) -> None:
     print(f"trained {cfg.model} for {cfg.steps} steps: {run}/model (best on validation: {run}/best)")
 
 
+def cmd_evaluate(args: argparse.Namespace) -> None:
+    from robloc.evaluate import evaluate
+
+    if not Path(args.data).is_dir():
+        raise InputError(f"--data {args.data} is not a folder")
+    m = evaluate(args.model, args.data, args.out, part=args.split, protocol=args.protocol)
+    print(
+        f"{m['frames']} frames: mask {100 * m['mask_accuracy']:.1f} %, type {100 * m['type_accuracy']:.1f} %, "
+        f"joints {m['joint_error_cm']:.2f} cm, base {m['base_error_cm']:.2f} cm, ADD AUC {m['add_auc']:.3f}, "
+        f"PCK AUC {m['pck_auc']:.3f}; report in {args.out}/report.md"
+    )
+
+
+def cmd_compare(args: argparse.Namespace) -> None:
+    from robloc.evaluate.report import compare_reports
+
+    table = compare_reports(args.reports)
+    print(table)
+    if args.out:
+        Path(args.out).write_text(table + "\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="robloc", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -168,6 +190,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, help="overrides the config file")
     p.add_argument("--seed", type=int, help="overrides the config file")
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", help="evaluate a model on a data set: metrics.json, report.md, figures")
+    p.add_argument("--model", required=True, help="a training run folder or a model folder")
+    p.add_argument("--data", required=True, help="data set folder")
+    p.add_argument("--split", default="test", help="which part of the split to evaluate on (default: test)")
+    p.add_argument("--protocol", help="which named split (paper data: random or recording; default: the first)")
+    p.add_argument("--out", required=True, help="report folder")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("compare", help="put several evaluation reports side by side")
+    p.add_argument("reports", nargs="+", help="report folders (or their metrics.json)")
+    p.add_argument("--out", help="also write the table to this markdown file")
+    p.set_defaults(func=cmd_compare)
 
     ds = sub.add_parser("dataset", help="check, show, import or merge data sets").add_subparsers(
         dest="dataset_command", required=True, parser_class=_Parser

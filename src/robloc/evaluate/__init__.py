@@ -1,0 +1,77 @@
+"""Evaluation: the paper's metrics and the field's, one definition each (``metrics``), run on a split part of a
+data set (``predict``), written up with figures beside the paper's numbers (``report``, ``plots``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from robloc.dataset.format import Dataset
+from robloc.errors import InputError
+from robloc.evaluate import plots
+from robloc.evaluate.metrics import Targets, joint_errors
+from robloc.evaluate.predict import run_model
+from robloc.evaluate.report import baselines, compute_metrics, hardware, read_training_logs, write_report
+from robloc.model import load_model
+
+
+def evaluate(
+    model_path: str | Path,
+    data_dir: str | Path,
+    out: str | Path,
+    part: str = "test",
+    protocol: str | None = None,
+    progress: bool = True,
+) -> dict:
+    """Evaluate a model (run folder or model folder) on ``protocol``/``part`` of a data set; write the report
+    (``metrics.json``, ``report.md``, figures) to ``out`` and return the metrics."""
+    model_path = Path(model_path)
+    model = load_model(model_path)
+    data = Dataset(data_dir)
+    if protocol is not None and protocol not in data.splits:
+        raise InputError(f"{data_dir} has no split {protocol!r}: it has {', '.join(data.splits) or 'none'}")
+    protocol = protocol or (next(iter(data.splits)) if data.splits else None)
+    ev = run_model(model, data, protocol, part, progress=progress)
+    cfg = model.config
+    robots, names = list(cfg.robots), list(cfg.keypoint_names)
+    metrics = compute_metrics(ev, data, robots, names)
+    train_targets = None
+    if protocol and "train" in data.splits.get(protocol, {}) and part != "train":
+        frames = data.split(protocol, "train")
+        kp = np.stack([f.keypoints_cam for f in frames])
+        types = np.array([robots.index(f.robot) for f in frames])
+        train_targets = Targets(np.zeros((0,)), types, kp[:, 0], kp[:, 1:])
+    base = baselines(ev, train_targets, len(robots))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    figures = [("fig6a_objectives.png", "errors per objective"), ("fig6b_keypoints.png", "error per keypoint")]
+    plots.objectives_boxplot(ev, out / figures[0][0])
+    plots.joints_boxplot(ev, names, out / figures[1][0])
+    logs = read_training_logs(model_path)
+    if logs is not None and logs[0]:
+        plots.loss_curves(*logs, out / "fig6c_training.png")
+        figures.append(("fig6c_training.png", "training loss and validation errors"))
+    intrinsics = data.intrinsics.scaled(*cfg.input_size)
+    rng = np.random.default_rng(0)
+    sample = sorted(rng.choice(len(ev.ids), size=min(12, len(ev.ids)), replace=False).tolist())
+    plots.overlay_grid(ev, sample, intrinsics, out / "fig7_overlays.png")
+    worst = np.argsort(-joint_errors(ev.pred.joints, ev.gt.joints).mean(1))[:8].tolist()
+    plots.overlay_grid(ev, worst, intrinsics, out / "worst_frames.png")
+    figures += [("fig7_overlays.png", "overlays (green: truth, red: joints, magenta: base)"),
+                ("worst_frames.png", "the 8 frames with the largest joint error")]  # fmt: skip
+    context = {
+        "model": str(model_path),
+        "architecture": cfg.arch,
+        "data": str(data_dir),
+        "preset": data.meta.get("preset"),
+        "protocol": protocol,
+        "part": part,
+        "image_size": "x".join(str(v) for v in data.meta["image_size"]),
+        "input_size": "x".join(str(v) for v in cfg.input_size),
+        "hardware": hardware(),
+        "threads": ev.threads,
+        "worst_frame_ids": [int(ev.ids[i]) for i in worst],
+    }
+    write_report(out, metrics, base, context, figures)
+    return metrics

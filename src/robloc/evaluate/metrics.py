@@ -71,3 +71,49 @@ def paper_metrics(pred: Predictions, gt: Targets) -> dict[str, float]:
         "joint_error_cm": float(joint_errors(pred.joints, gt.joints).mean() * 100),
         "base_error_cm": float(base_errors(pred.base, gt.base).mean() * 100),
     }
+
+
+# -- beyond the paper -------------------------------------------------------------------------------------------
+ADD_MAX_M = 0.10  # DREAM: ADD accuracy curve from 0 to 10 cm
+PCK_MAX_PX = 20.0  # DREAM: PCK curve from 0 to 20 px
+
+
+def distribution_cm(errors_m: np.ndarray) -> dict[str, float]:
+    """Mean, median and 95th percentile of errors given in metres, in cm."""
+    e = np.asarray(errors_m, np.float64) * 100
+    return {"mean": float(e.mean()), "median": float(np.median(e)), "p95": float(np.percentile(e, 95))}
+
+
+def auc(values: np.ndarray, max_threshold: float, steps: int = 1000) -> float:
+    """Area under the accuracy-threshold curve (share of values below t, for t from 0 to max), normalised to 0-1.
+
+    This is DREAM's definition for ADD (mean 3D keypoint distance per image, 0-10 cm) and PCK (2D keypoint
+    distance, 0-20 px).
+    """
+    v = np.sort(np.asarray(values, np.float64).ravel())
+    if len(v) == 0:
+        return float("nan")
+    t = np.linspace(0.0, max_threshold, steps)
+    accuracy = np.searchsorted(v, t, side="right") / len(v)
+    return float(np.trapezoid(accuracy, t) / max_threshold)
+
+
+def add_auc(pred_kp: np.ndarray, gt_kp: np.ndarray) -> float:
+    """ADD AUC over all keypoints (N, K, 3) in metres: per image the mean 3D distance over the K keypoints
+    (robloc: all 8, base included), then the AUC from 0 to 10 cm."""
+    return auc(joint_errors(pred_kp, gt_kp).mean(axis=1), ADD_MAX_M)
+
+
+def pck_auc(pred_px: np.ndarray, gt_px: np.ndarray, in_image: np.ndarray) -> float:
+    """PCK AUC over the keypoints whose ground truth lies inside the image (N, K, 2 pixels at the data set's
+    image size; a prediction behind the camera counts as infinitely far), from 0 to 20 px."""
+    d = np.linalg.norm(np.asarray(pred_px, np.float64) - np.asarray(gt_px, np.float64), axis=-1)
+    d = np.where(np.isfinite(d), d, np.inf)
+    return auc(d[np.asarray(in_image, bool)], PCK_MAX_PX)
+
+
+def confusion_matrix(pred: np.ndarray, gt: np.ndarray, n_classes: int) -> np.ndarray:
+    """(T, T) counts: rows true type, columns predicted type."""
+    m = np.zeros((n_classes, n_classes), np.int64)
+    np.add.at(m, (np.asarray(gt, int), np.asarray(pred, int)), 1)
+    return m

@@ -1,0 +1,245 @@
+"""The evaluation report: the paper's Table II and Figures 6-7 for our model, beside the paper's numbers, with
+the field's metrics (ADD AUC, PCK AUC), honest baselines and the speed; and a table comparing reports."""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import os
+import platform
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robloc.dataset.format import Dataset
+from robloc.errors import InputError
+from robloc.evaluate.metrics import (
+    Predictions,
+    Targets,
+    add_auc,
+    base_errors,
+    confusion_matrix,
+    distribution_cm,
+    joint_errors,
+    mask_iou,
+    paper_metrics,
+    pck_auc,
+)
+from robloc.evaluate.predict import Evaluated
+from robloc.fileio import read_json, write_json
+
+PAPER = {  # Table II of the paper
+    "MO-CNN (paper)": {"mask_accuracy": 0.98, "type_accuracy": 0.983, "joint_error_cm": 3.16, "base_error_cm": 2.74},
+    "C-CNN (paper)": {"mask_accuracy": 0.946, "type_accuracy": None, "joint_error_cm": 3.32, "base_error_cm": 2.97},
+}
+DISTANCE_BINS = (0.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 5.0, np.inf)  # metres from the camera to the robot base
+
+
+def _keypoints(pred: Predictions | Targets) -> np.ndarray:
+    return np.concatenate([pred.base[:, None], pred.joints], axis=1)
+
+
+def _subset(x: Predictions | Targets, keep: np.ndarray):
+    return type(x)(x.mask[keep], x.robot_type[keep], x.base[keep], x.joints[keep])
+
+
+def compute_metrics(ev: Evaluated, data: Dataset, robots: list[str], keypoint_names: list[str]) -> dict[str, Any]:
+    """Every number of the report, from one evaluated split part."""
+    pred, gt = ev.pred, ev.gt
+    m: dict[str, Any] = paper_metrics(pred, gt)
+    pred_kp, gt_kp = _keypoints(pred), _keypoints(gt)
+    m["add_auc"] = add_auc(pred_kp, gt_kp)
+    frames = [data.frame(int(i)) for i in ev.ids]
+    K = data.intrinsics
+    gt_px = np.stack([f.keypoints_px for f in frames])
+    in_image = np.stack([f.in_image for f in frames])
+    pred_px = K.project(pred_kp)
+    m["pck_auc"] = pck_auc(pred_px, gt_px, in_image)
+    px_err = np.linalg.norm(pred_px - gt_px, axis=-1)[in_image]
+    m["keypoint_error_px"] = float(np.mean(px_err[np.isfinite(px_err)])) if np.isfinite(px_err).any() else None
+    m["frames"] = len(ev.ids)
+    errors = joint_errors(pred_kp, gt_kp)
+    m["per_keypoint_cm"] = {name: distribution_cm(errors[:, k]) for k, name in enumerate(keypoint_names)}
+    m["per_robot"] = {}
+    for t, robot in enumerate(robots):
+        keep = gt.robot_type == t
+        if keep.any():
+            m["per_robot"][robot] = {"frames": int(keep.sum()), **paper_metrics(_subset(pred, keep), _subset(gt, keep))}
+    m["type_confusion"] = {"robots": robots, "rows_true_columns_predicted": confusion_matrix(
+        pred.robot_type, gt.robot_type, len(robots)).tolist()}  # fmt: skip
+    distance = np.linalg.norm(gt.base, axis=1)
+    m["by_camera_distance"] = []
+    for lo, hi in itertools.pairwise(DISTANCE_BINS):
+        keep = (distance >= lo) & (distance < hi)
+        if keep.any():
+            m["by_camera_distance"].append({
+                "from_m": lo, "to_m": None if np.isinf(hi) else hi, "frames": int(keep.sum()),
+                "joint_error_cm": float(joint_errors(pred.joints[keep], gt.joints[keep]).mean() * 100),
+                "base_error_cm": float(base_errors(pred.base[keep], gt.base[keep]).mean() * 100),
+            })  # fmt: skip
+    m["ms_per_image"] = ev.ms_per_image
+    return m
+
+
+def baselines(ev: Evaluated, train: Targets | None, n_types: int) -> dict[str, dict[str, float]]:
+    """What guessing gets: an all-background mask, the training set's majority type, its mean positions."""
+    gt = ev.gt
+    out: dict[str, dict[str, float]] = {
+        "all-background mask": {
+            "mask_accuracy": float((~gt.mask).mean()),
+            "mask_iou": mask_iou(np.zeros_like(gt.mask), gt.mask),
+        }
+    }
+    if train is not None and len(train.base):
+        majority = int(np.bincount(train.robot_type, minlength=n_types).argmax())
+        out["majority type"] = {"type_accuracy": float((gt.robot_type == majority).mean())}
+        n = len(gt.base)
+        mean_base = np.broadcast_to(train.base.mean(0), (n, 3))
+        mean_joints = np.broadcast_to(train.joints.mean(0), (n, *train.joints.shape[1:]))
+        guess = Targets(gt.mask, gt.robot_type, mean_base, mean_joints)
+        out["mean positions"] = {
+            "joint_error_cm": float(joint_errors(mean_joints, gt.joints).mean() * 100),
+            "base_error_cm": float(base_errors(mean_base, gt.base).mean() * 100),
+            "add_auc": add_auc(_keypoints(guess), _keypoints(gt)),
+        }
+    return out
+
+
+def hardware() -> str:
+    cpu = platform.processor() or "unknown CPU"
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return f"{cpu}, {os.cpu_count()} cores"
+
+
+def _fmt(v: Any, kind: str) -> str:
+    if v is None:
+        return "-"
+    if kind == "%":
+        return f"{100 * v:.1f} %"
+    if kind == "cm":
+        return f"{v:.2f} cm"
+    return f"{v:.3f}"
+
+
+def write_report(
+    out: Path,
+    metrics: dict[str, Any],
+    base: dict[str, dict[str, float]],
+    context: dict[str, Any],
+    figures: list[tuple[str, str]],
+) -> None:
+    """``metrics.json`` and ``report.md`` in ``out``."""
+    write_json(out / "metrics.json", {**metrics, "baselines": base, "context": context})
+    rows = [
+        ("mask_accuracy", "Mask accuracy", "%"),
+        ("type_accuracy", "Robot type accuracy", "%"),
+        ("joint_error_cm", "Joint position error (mean)", "cm"),
+        ("base_error_cm", "Base position error (mean)", "cm"),
+    ]
+    lines = [
+        f"# robloc evaluation: {context['model']}",
+        "",
+        f"Data: `{context['data']}` ({context['preset']} preset), protocol `{context['protocol']}`, part "
+        f"`{context['part']}`, {metrics['frames']} frames. The paper's numbers come from its own recordings "
+        "(random 80/20 over nine fixed-camera recordings); ours from the data and split named here.",
+        "",
+        "| Measure | robloc | MO-CNN (paper) | C-CNN (paper) |",
+        "|---|---|---|---|",
+    ]
+    for key, label, kind in rows:
+        paper = [_fmt(PAPER[p][key], kind) for p in PAPER]
+        lines.append(f"| {label} | {_fmt(metrics[key], kind)} | {paper[0]} | {paper[1]} |")
+    lines += [
+        "",
+        "## The field's metrics",
+        "",
+        f"- mask IoU {metrics['mask_iou']:.3f}",
+        f"- ADD AUC (all 8 keypoints, base included; mean 3D distance per image, 0-10 cm): {metrics['add_auc']:.3f}",
+        f"- PCK AUC (2D, keypoints inside the image, 0-20 px at {context['image_size']}): {metrics['pck_auc']:.3f}",
+        f"- mean 2D keypoint error: {_fmt(metrics['keypoint_error_px'], 'f')} px",
+        "",
+        "## Baselines (what guessing gets)",
+        "",
+        "| baseline | " + " | ".join(sorted({k for b in base.values() for k in b})) + " |",
+    ]
+    keys = sorted({k for b in base.values() for k in b})
+    lines.append("|---" * (len(keys) + 1) + "|")
+    for name, b in base.items():
+        lines.append(f"| {name} | " + " | ".join(_fmt(b.get(k), "f") for k in keys) + " |")
+    lines += ["", "## Per keypoint (cm)", "", "| keypoint | mean | median | 95th percentile |", "|---|---|---|---|"]
+    for name, d in metrics["per_keypoint_cm"].items():
+        lines.append(f"| {name} | {d['mean']:.2f} | {d['median']:.2f} | {d['p95']:.2f} |")
+    lines += ["", "## Per robot", "", "| robot | frames | mask | type | joints | base |", "|---|---|---|---|---|---|"]
+    for robot, r in metrics["per_robot"].items():
+        lines.append(
+            f"| {robot} | {r['frames']} | {_fmt(r['mask_accuracy'], '%')} | {_fmt(r['type_accuracy'], '%')} | "
+            f"{_fmt(r['joint_error_cm'], 'cm')} | {_fmt(r['base_error_cm'], 'cm')} |"
+        )
+    conf = metrics["type_confusion"]
+    lines += ["", "## Type confusion (rows: true, columns: predicted)", "",
+              "| | " + " | ".join(conf["robots"]) + " |", "|---" * (len(conf["robots"]) + 1) + "|"]  # fmt: skip
+    for robot, row in zip(conf["robots"], conf["rows_true_columns_predicted"], strict=True):
+        lines.append(f"| {robot} | " + " | ".join(str(v) for v in row) + " |")
+    lines += [
+        "",
+        "## Errors against camera distance",
+        "",
+        "| distance (m) | frames | joints | base |",
+        "|---|---|---|---|",
+    ]
+    for b in metrics["by_camera_distance"]:
+        to = "..." if b["to_m"] is None else f"{b['to_m']:.1f}"
+        lines.append(
+            f"| {b['from_m']:.1f}-{to} | {b['frames']} | {b['joint_error_cm']:.2f} cm | {b['base_error_cm']:.2f} cm |"
+        )
+    lines += [
+        "",
+        "## Speed",
+        "",
+        f"Forward pass, batch 1, {context['input_size']}: {metrics['ms_per_image']:.1f} ms per image on "
+        f"{context['hardware']} ({context['threads']} torch threads); the paper: 15 ms on a GTX 1080.",
+        "",
+        "## Figures",
+        "",
+    ]
+    lines += [f"![{title}]({name})\n" for name, title in figures]
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+
+
+def compare_reports(paths: list[str | Path]) -> str:
+    """A markdown table of several reports' headline numbers, one row per report."""
+    keys = ["mask_accuracy", "mask_iou", "type_accuracy", "joint_error_cm", "base_error_cm", "add_auc", "pck_auc"]
+    lines = ["| report | protocol | frames | " + " | ".join(keys) + " |", "|---" * (len(keys) + 3) + "|"]
+    for p in paths:
+        p = Path(p)
+        path = p / "metrics.json" if p.is_dir() else p
+        m = read_json(path, f"{p} holds no metrics.json: not a robloc evaluation report")
+        if not isinstance(m, dict) or "context" not in m:
+            raise InputError(f"{path} is not a robloc evaluation report")
+        ctx = m["context"]
+        values = [_fmt(m.get(k), "f") for k in keys]
+        lines.append(
+            f"| {p} | {ctx.get('protocol')}/{ctx.get('part')} | {m.get('frames')} | " + " | ".join(values) + " |"
+        )
+    for name, paper in PAPER.items():
+        lines.append(f"| {name} | paper | - | " + " | ".join(_fmt(paper.get(k), "f") for k in keys) + " |")
+    return "\n".join(lines)
+
+
+def read_training_logs(model_path: Path) -> tuple[list[dict], list[dict]] | None:
+    """The run's ``log.csv`` and ``val.csv``, if the model came from a training run folder."""
+    for folder in (model_path, model_path.parent):
+        if (folder / "log.csv").is_file():
+            with (folder / "log.csv").open(newline="") as f:
+                train = list(csv.DictReader(f))
+            val = []
+            if (folder / "val.csv").is_file():
+                with (folder / "val.csv").open(newline="") as f:
+                    val = list(csv.DictReader(f))
+            return train, val
+    return None

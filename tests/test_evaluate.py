@@ -1,0 +1,115 @@
+"""Evaluation: metrics on hand-made predictions, the report with its figures, comparison, bad input."""
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from robloc.dataset.generate import generate
+from robloc.dataset.presets import preset_config
+from robloc.evaluate.metrics import add_auc, auc, confusion_matrix, mask_accuracy, mask_iou, pck_auc
+from robloc.train.config import TrainConfig
+from robloc.train.loop import train
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "robloc.cli", *args], capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("eval")
+    data = generate(preset_config("tiny", frames=12, size=(128, 106)), root / "data", seed=8, progress=False)
+    cfg = TrainConfig.from_dict(dict(model="mocnn_tiny", steps=12, batch_size=4, val_every=6, log_every=2))
+    run = train(cfg, data, root / "run", progress=False)
+    return data, run
+
+
+def test_auc_and_add_on_known_errors():
+    gt = np.zeros((4, 8, 3))
+    assert add_auc(gt, gt) == pytest.approx(1.0, abs=1e-3)
+    shifted = gt + [0.0, 0.03, 0.04]  # every keypoint 5 cm off: accuracy is 1 from 5 cm on
+    assert add_auc(shifted, gt) == pytest.approx(0.5, abs=2e-3)
+    assert add_auc(gt + [0.2, 0, 0], gt) == 0.0
+    assert auc(np.array([0.0, 0.1]), 0.1) == pytest.approx(0.5, abs=2e-3)  # half the images are right at 0 cm
+
+
+def test_pck_counts_only_keypoints_in_the_image():
+    gt_px = np.zeros((1, 3, 2))
+    pred = gt_px + [[[3.0, 4.0], [0.0, 0.0], [500.0, 0.0]]]
+    in_image = np.array([[True, True, False]])  # the third is outside the image: not counted
+    # errors 5 px and 0 px over 0-20 px: (0.75 + 1.0) / 2
+    assert pck_auc(pred, gt_px, in_image) == pytest.approx(0.875, abs=2e-3)
+    behind = pred.copy()
+    behind[0, 0] = np.nan  # a prediction behind the camera counts as a miss
+    assert pck_auc(behind, gt_px, in_image) == pytest.approx(0.5, abs=2e-3)
+
+
+def test_mask_metrics_and_confusion():
+    gt = np.zeros((2, 2, 2), bool)
+    gt[0, 0, 0] = True
+    empty = np.zeros_like(gt)
+    assert mask_accuracy(empty, gt) == 7 / 8
+    assert mask_iou(empty, gt) == pytest.approx(0.5)  # image 0: 0, image 1 (both empty): 1
+    assert mask_iou(gt, gt) == 1.0
+    m = confusion_matrix(np.array([0, 1, 1]), np.array([0, 0, 1]), 3)
+    assert m.tolist() == [[1, 1, 0], [0, 1, 0], [0, 0, 0]]
+
+
+def test_report_with_every_file(trained, tmp_path):
+    data, run = trained
+    out = tmp_path / "report"
+    result = run_cli("evaluate", "--model", str(run), "--data", str(data), "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    for key in ("mask_accuracy", "mask_iou", "type_accuracy", "joint_error_cm", "base_error_cm", "add_auc", "pck_auc"):
+        assert isinstance(metrics[key], float), key
+    assert set(metrics["per_keypoint_cm"]) >= {"base", "flange"} and metrics["per_robot"]
+    assert {"all-background mask", "majority type", "mean positions"} <= set(metrics["baselines"])
+    assert metrics["ms_per_image"] > 0 and metrics["context"]["hardware"]
+    report = (out / "report.md").read_text()
+    assert "MO-CNN (paper)" in report and "3.16 cm" in report and "protocol `frame`" in report
+    for name in ("fig6a_objectives.png", "fig6b_keypoints.png", "fig6c_training.png", "fig7_overlays.png",
+                 "worst_frames.png"):  # fmt: skip
+        with Image.open(out / name) as im:
+            pixels = np.asarray(im.convert("RGB"))
+        assert pixels.shape[0] > 100 and pixels.std() > 5, name
+        assert name in report
+    second = tmp_path / "report2"
+    assert run_cli("evaluate", "--model", str(run / "best"), "--data", str(data), "--out", str(second),
+                   "--split", "val").returncode == 0  # fmt: skip
+    table = run_cli("compare", str(out), str(second), "--out", str(tmp_path / "table.md"))
+    assert table.returncode == 0 and str(second) in table.stdout and "C-CNN (paper)" in table.stdout
+    assert (tmp_path / "table.md").read_text().count("\n") >= 5
+
+
+def test_bad_input(trained, tmp_path):
+    data, run = trained
+    r = run_cli(
+        "evaluate", "--model", str(run), "--data", str(data), "--out", str(tmp_path / "a"), "--protocol", "nope"
+    )
+    assert r.returncode == 2 and "no split 'nope'" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = run_cli("evaluate", "--model", str(run), "--data", str(data), "--out", str(tmp_path / "b"), "--split", "nope")
+    assert r.returncode == 2 and "no part 'nope'" in r.stderr
+    empty = tmp_path / "empty"
+    shutil.copytree(data, empty)
+    splits = json.loads((empty / "splits.json").read_text())
+    splits["frame"]["train"] += splits["frame"]["test"]
+    splits["frame"]["test"] = []
+    (empty / "splits.json").write_text(json.dumps(splits))
+    r = run_cli("evaluate", "--model", str(run), "--data", str(empty), "--out", str(tmp_path / "c"))
+    assert r.returncode == 2 and "no frames" in r.stderr
+    other = tmp_path / "other_model"
+    shutil.copytree(run / "model", other)
+    meta = json.loads((other / "model.json").read_text())
+    meta["config"]["keypoint_names"][-1] = "tool_tip"
+    (other / "model.json").write_text(json.dumps(meta))
+    r = run_cli("evaluate", "--model", str(other), "--data", str(data), "--out", str(tmp_path / "d"))
+    assert r.returncode == 2 and "keypoints" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = run_cli("compare", str(tmp_path / "nothing"))
+    assert r.returncode == 2 and "metrics.json" in r.stderr
