@@ -37,7 +37,7 @@ from robloc.render.renderer import Renderer
 from robloc.render.sample import orbit_eye
 from robloc.render.textures import PhotoLibrary
 from robloc.robots import Robot, load_robot
-from robloc.robots.meshes import visual_meshes
+from robloc.robots.meshes import link_vertices
 
 MAX_ATTEMPTS = 40  # scene draws per frame before giving up (a valid frame is found within a few)
 _SURFACE_POINTS_PER_LINK = 60
@@ -77,14 +77,10 @@ class FrameMaker:
         if robot.name not in self._scenes:
             rcfg = self.cfg.randomisation
             renderer = Renderer(robot, self.intrinsics, rcfg.scene_config())
-            points: dict[int, np.ndarray] = {}
-            import trimesh
-
-            for vm in visual_meshes(robot, renderer.scene_config.face_budget):
-                v = trimesh.load(vm.file).vertices
-                step = max(1, len(v) // _SURFACE_POINTS_PER_LINK)
-                link = robot.chain.index(vm.link)
-                points[link] = np.concatenate([points.get(link, np.zeros((0, 3))), v[::step]])
+            points = {
+                robot.chain.index(link): v[:: max(1, len(v) // _SURFACE_POINTS_PER_LINK)]
+                for link, v in link_vertices(robot, renderer.scene_config.face_budget).items()
+            }
             self._scenes[robot.name] = (renderer, SceneRandomiser(renderer, rcfg, self.photos), points)
         return self._scenes[robot.name]
 

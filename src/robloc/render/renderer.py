@@ -20,7 +20,7 @@ from robloc.errors import InputError
 from robloc.render.gl import create_context, import_mujoco
 from robloc.render.scene import ROBOT_PREFIX, SceneConfig, compile_scene
 from robloc.robots import Robot
-from robloc.robots.meshes import visual_meshes
+from robloc.robots.meshes import link_vertices
 
 NEAR = 0.02  # metres; the clipping planes of every render
 FAR = 100.0
@@ -243,13 +243,8 @@ def _square_pixel_intrinsics(k: Intrinsics) -> Intrinsics:
 
 def _link_hulls(robot: Robot, config: SceneConfig) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """Convex hull (A, b with A x + b <= 0 inside) of each link's visual meshes, in the link frame."""
-    import trimesh
-
-    points: dict[int, list] = {}
-    for vm in visual_meshes(robot, config.face_budget):
-        points.setdefault(robot.chain.index(vm.link), []).append(trimesh.load(vm.file).vertices)
     hulls = {}
-    for index, pts in points.items():
-        hull = ConvexHull(np.concatenate(pts))
-        hulls[index] = (hull.equations[:, :3], hull.equations[:, 3])
+    for link, vertices in link_vertices(robot, config.face_budget).items():
+        hull = ConvexHull(vertices)
+        hulls[robot.chain.index(link)] = (hull.equations[:, :3], hull.equations[:, 3])
     return hulls

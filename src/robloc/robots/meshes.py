@@ -62,6 +62,16 @@ def visual_meshes(robot, face_budget: int = DEFAULT_FACE_BUDGET) -> list[VisualM
     return [VisualMesh(e["link"], folder / e["file"], tuple(e["rgba"]), e["faces"]) for e in entries]
 
 
+def link_vertices(robot, face_budget: int = DEFAULT_FACE_BUDGET) -> dict[str, np.ndarray]:
+    """Every visual vertex of each link, in the link's frame: (N, 3) per link name."""
+    import trimesh
+
+    out: dict[str, list[np.ndarray]] = {}
+    for vm in visual_meshes(robot, face_budget):
+        out.setdefault(vm.link, []).append(trimesh.load(vm.file).vertices)
+    return {link: np.concatenate(v) for link, v in out.items()}
+
+
 def _convert(robot, face_budget: int, folder: Path) -> None:
     import trimesh  # imported here: only the first load of a robot converts meshes
 
