@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import time
 
 import numpy as np
@@ -19,17 +18,7 @@ from robloc.camera import Intrinsics, look_at
 from robloc.render import Renderer, SceneConfig
 from robloc.render.sample import orbit_eye
 from robloc.robots import load_robot
-
-
-def cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
+from robloc.system import cpu_name
 
 
 def workload(robot, n: int, seed: int = 0):

@@ -16,6 +16,7 @@ from contextlib import nullcontext
 import torch
 
 from robloc.model import create_model
+from robloc.system import cpu_name
 from robloc.train.loop import native_bf16_cpu
 from robloc.train.losses import total_loss
 
@@ -57,12 +58,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=12)
     parser.add_argument("--model", default="mocnn")
     args = parser.parse_args()
-    cpu = "unknown CPU"
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
+    cpu = cpu_name()
     print(
         f"train benchmark: {args.model}, 256x212, batch {args.batch}; {cpu}, {os.cpu_count()} cores, "
         f"{torch.get_num_threads()} torch threads, native bf16: {'yes' if native_bf16_cpu() else 'no (emulated)'}"

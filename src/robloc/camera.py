@@ -159,6 +159,11 @@ class Intrinsics:
         Path(path).write_text(yaml.safe_dump(d, sort_keys=False, default_flow_style=None))
 
 
+def pixels_to_json(px: np.ndarray, digits: int = 3) -> list[list[float | None]]:
+    """Pixels (K, 2) as JSON lists, ``None`` where a point had no pixel (behind the camera)."""
+    return [[None if not np.isfinite(v) else round(float(v), digits) for v in row] for row in np.asarray(px)]
+
+
 def _check_last_dim(a: np.ndarray, n: int, name: str) -> None:
     if a.ndim == 0 or a.shape[-1] != n:
         raise InputError(f"{name} must have shape (..., {n}), got {a.shape}")

@@ -152,6 +152,54 @@ def cmd_compare(args: argparse.Namespace) -> None:
         Path(args.out).write_text(table + "\n")
 
 
+def _localiser(model: str | None, backend: str):
+    from robloc.infer import Localiser
+
+    if model is None:
+        raise InputError("no default model is shipped yet: pass --model with a training run or model folder")
+    return Localiser.load(model, backend=backend)
+
+
+def cmd_predict(args: argparse.Namespace) -> int:
+    from robloc.camera import Intrinsics
+    from robloc.infer import predict_files
+
+    intrinsics = Intrinsics.from_yaml(args.intrinsics) if args.intrinsics else None
+    loc = _localiser(args.model, args.backend)
+    errors = predict_files(loc, args.inputs, args.out, intrinsics)
+    return 2 if errors else 0
+
+
+def cmd_export(args: argparse.Namespace) -> None:
+    from robloc.infer import export_onnx
+
+    loc = _localiser(args.model, "torch")
+    path = export_onnx(loc.model, args.onnx)
+    print(f"wrote {path}")
+
+
+def cmd_bench(args: argparse.Namespace) -> None:
+    import tempfile
+
+    from robloc.infer import Localiser, benchmark, export_onnx
+
+    loc = _localiser(args.model, "torch")
+    backends = ["torch", "onnx"] if args.backend == "both" else [args.backend]
+    with tempfile.TemporaryDirectory() as tmp:
+        for backend in backends:
+            if backend == "onnx":
+                path = export_onnx(loc.model, Path(tmp) / "model.onnx")
+                runner = Localiser(loc.model, backend="onnx", onnx_path=path)
+            else:
+                runner = loc
+            r = benchmark(runner, repeats=args.repeats)
+            print(
+                f"{backend:5s} {r['image']}: {r['median_ms']:.2f} ms median, {r['p95_ms']:.2f} ms p95 per image "
+                f"(batch 1, preprocessing included); {r['throughput_per_s']:.0f} images/s at batch {r['batch']}; "
+                f"{r['cpu']}, {r['cores']} cores, {r['threads']} torch threads"
+            )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="robloc", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -203,6 +251,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("reports", nargs="+", help="report folders (or their metrics.json)")
     p.add_argument("--out", help="also write the table to this markdown file")
     p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("predict", help="find the robot in images or videos: an overlay and JSON per image")
+    p.add_argument("inputs", nargs="+", help="image files or videos")
+    p.add_argument("--out", required=True)
+    p.add_argument("--intrinsics", help="camera_info YAML of the camera (default: assume the canonical view)")
+    p.add_argument("--model", help="a training run or model folder")
+    p.add_argument("--backend", choices=["torch", "onnx"], default="torch")
+    p.set_defaults(func=cmd_predict)
+
+    p = sub.add_parser("export", help="write a model as ONNX")
+    p.add_argument("--model", help="a training run or model folder")
+    p.add_argument("--onnx", required=True, help="output file")
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("bench", help="latency and throughput of a model, both back ends")
+    p.add_argument("--model", help="a training run or model folder")
+    p.add_argument("--backend", choices=["torch", "onnx", "both"], default="both")
+    p.add_argument("--repeats", type=int, default=100)
+    p.set_defaults(func=cmd_bench)
 
     ds = sub.add_parser("dataset", help="check, show, import or merge data sets").add_subparsers(
         dest="dataset_command", required=True, parser_class=_Parser

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from robloc.camera import Intrinsics, check_transform, transform_points
+from robloc.camera import Intrinsics, check_transform, pixels_to_json, transform_points
 from robloc.render.renderer import RenderResult
 from robloc.robots import Robot
 
@@ -44,7 +44,6 @@ class FrameLabels:
         def rounded(a: np.ndarray, digits: int) -> list:
             return np.where(np.isfinite(a), np.round(a, digits), np.nan).tolist()
 
-        px = [[None if not np.isfinite(v) else round(float(v), 3) for v in row] for row in self.keypoints_px]
         return {
             "robot": self.robot,
             "q": rounded(self.q, 6),
@@ -52,7 +51,7 @@ class FrameLabels:
             "base_cam": rounded(self.base_cam, 6),
             "keypoint_names": list(self.keypoint_names),
             "keypoints_cam": rounded(self.keypoints_cam, 6),
-            "keypoints_px": px,
+            "keypoints_px": pixels_to_json(self.keypoints_px),
             "in_image": [bool(x) for x in self.in_image],
             "occluded": [bool(x) for x in self.occluded],
             "mask_fraction": None if self.mask_fraction is None else round(float(self.mask_fraction), 6),

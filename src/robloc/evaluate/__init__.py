@@ -12,8 +12,9 @@ from robloc.errors import InputError
 from robloc.evaluate import plots
 from robloc.evaluate.metrics import Targets, joint_errors
 from robloc.evaluate.predict import run_model
-from robloc.evaluate.report import baselines, compute_metrics, hardware, read_training_logs, write_report
+from robloc.evaluate.report import baselines, compute_metrics, read_training_logs, write_report
 from robloc.model import load_model
+from robloc.system import describe
 
 
 def evaluate(
@@ -69,7 +70,7 @@ def evaluate(
         "part": part,
         "image_size": "x".join(str(v) for v in data.meta["image_size"]),
         "input_size": "x".join(str(v) for v in cfg.input_size),
-        "hardware": hardware(),
+        "hardware": describe(),
         "threads": ev.threads,
         "worst_frame_ids": [int(ev.ids[i]) for i in worst],
     }

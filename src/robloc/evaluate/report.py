@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import csv
 import itertools
-import os
-import platform
 from pathlib import Path
 from typing import Any
 
@@ -104,16 +102,6 @@ def baselines(ev: Evaluated, train: Targets | None, n_types: int) -> dict[str, d
             "add_auc": add_auc(_keypoints(guess), _keypoints(gt)),
         }
     return out
-
-
-def hardware() -> str:
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    return f"{cpu}, {os.cpu_count()} cores"
 
 
 def _fmt(v: Any, kind: str) -> str:

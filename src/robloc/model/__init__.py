@@ -55,7 +55,7 @@ class ModelConfig:
 
 def _build_mocnn(cfg: ModelConfig) -> nn.Module:
     w = MocnnWidths(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.widths.items()})
-    return MultiObjectiveCNN(w, n_joints=len(cfg.keypoint_names) - 1, n_types=len(cfg.robots))
+    return MultiObjectiveCNN(w, tuple(cfg.input_size), n_joints=len(cfg.keypoint_names) - 1, n_types=len(cfg.robots))
 
 
 ARCHITECTURES: dict[str, Callable[[ModelConfig], nn.Module]] = {"mocnn": _build_mocnn}
@@ -65,7 +65,7 @@ MODELS: dict[str, ModelConfig] = {
     "mocnn": ModelConfig(arch="mocnn"),
     "mocnn_tiny": ModelConfig(
         arch="mocnn",
-        widths={"shared": (8, 8), "mask": 8, "regression": (8, 16, 16), "fc": 32, "grid": (4, 4)},
+        widths={"shared": (8, 8), "mask": 8, "regression": (8, 16, 16), "fc": 32},
     ),
 }
 

@@ -10,16 +10,17 @@ Structure (the paper's words in quotes):
   per-pixel robot probability.
 - The regression branch, "a number of max pooling and dilated convolutional layers with fully connected layers
   at the end": three stages of 2x2 max pooling and a 3x3 convolution (dilation 2, 2, 1) down to 1/32 of the
-  input, pooled to a fixed 7x8 grid and flattened (keeping where in the image things are, which 3D position
+  input (a 6x8 grid for 256x212), flattened (keeping where in the image things are, which 3D position
   needs), then two fully connected layers and three linear heads: base position (3), the 7 keypoints after
   the base (7x3, camera frame, metres) and the robot type (3 logits).
 - "a branch starting from the 4th convolutional layer of robot mask task to the end of the blue branch using
-  summing of fully connected layers": the mask branch's 4th convolution, pooled to the same 7x8 grid, through
-  a fully connected layer whose output is added to the regression branch's first fully connected layer.
+  summing of fully connected layers": the mask branch's 4th convolution, average-pooled by 8 to the same grid,
+  through a fully connected layer whose output is added to the regression branch's first fully connected
+  layer. (Fixed pooling, not adaptive: it exports to ONNX.)
 
 Choices the paper leaves open, and why: widths 32 (shared), 32 (mask), 64-128 (regression) and fully connected
 layers of 256 keep the network small enough to train at tens of images per second on a 2-core CPU and to ship
-under 20 MB (about 3.3 M parameters, 13 MB in float32); ReLU after every convolution with batch norm, which
+under 20 MB (2.3 M parameters, 9.3 MB in float32); ReLU after every convolution with batch norm, which
 trains stably at the paper's learning rate of 1e-3; no activation on the regression heads (metres are signed).
 The depth head predicts metres directly, as the paper does; no camera model enters the network.
 """
@@ -39,7 +40,6 @@ class MocnnWidths:
     mask: int = 32
     regression: tuple[int, int, int] = (64, 128, 128)
     fc: int = 256
-    grid: tuple[int, int] = (7, 8)  # rows, columns of the pooled map fed to the fully connected layers
 
 
 def _conv(c_in: int, c_out: int, stride: int = 1, dilation: int = 1) -> nn.Sequential:
@@ -53,7 +53,9 @@ def _conv(c_in: int, c_out: int, stride: int = 1, dilation: int = 1) -> nn.Seque
 class MultiObjectiveCNN(nn.Module):
     """Image (B, 3, H, W) in [0, 1] -> mask logits (B, 1, H, W), base (B, 3), joints (B, J, 3), type (B, T)."""
 
-    def __init__(self, widths: MocnnWidths, n_joints: int = 7, n_types: int = 3):
+    def __init__(
+        self, widths: MocnnWidths, input_size: tuple[int, int] = (256, 212), n_joints: int = 7, n_types: int = 3
+    ):
         super().__init__()
         w = widths
         self.n_joints = n_joints
@@ -69,8 +71,9 @@ class MultiObjectiveCNN(nn.Module):
             nn.MaxPool2d(2), _conv(r[0], r[1], dilation=2),
             nn.MaxPool2d(2), _conv(r[1], r[2]),
         )  # fmt: skip
-        self.grid = w.grid
-        cells = w.grid[0] * w.grid[1]
+        with torch.no_grad():  # the grid the regression branch ends in, for this input size
+            probe = self.regression(self.shared(torch.zeros(1, 3, input_size[1], input_size[0])))
+        cells = probe.shape[2] * probe.shape[3]
         self.fc1 = nn.Linear(r[2] * cells, w.fc)
         self.fc_from_mask = nn.Linear(w.mask * cells, w.fc)  # the paper's green branch
         self.fc2 = nn.Linear(w.fc, w.fc)
@@ -89,8 +92,8 @@ class MultiObjectiveCNN(nn.Module):
     def forward_head(
         self, mask_small: torch.Tensor, reg: torch.Tensor, mask4: torch.Tensor, size: tuple[int, int]
     ) -> dict[str, torch.Tensor]:
-        pooled = F.adaptive_avg_pool2d(reg, self.grid).flatten(1)
-        pooled_mask = F.adaptive_avg_pool2d(mask4, self.grid).flatten(1)
+        pooled = reg.flatten(1)
+        pooled_mask = F.avg_pool2d(mask4, 8).flatten(1)  # the regression branch's 3 poolings of 2
         h = F.relu(self.fc1(pooled) + self.fc_from_mask(pooled_mask))
         h = F.relu(self.fc2(h))
         return {

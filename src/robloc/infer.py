@@ -1,0 +1,363 @@
+"""The public API: load a model, give it photos from any calibrated camera, get the robot back.
+
+>>> loc = Localiser.load("runs/freecam")
+>>> p = loc.predict("photo.jpg", intrinsics=Intrinsics.from_yaml("camera.yaml"))
+>>> p.robot_type, p.base_cam, p.keypoints_cam, p.keypoints_px, p.mask
+
+The network was trained for one camera (its ``model.json`` says which: the Kinect V2 model at 256x212). A
+user's image is warped into that canonical camera first: both are pinhole cameras at the same place looking
+the same way, so the warp is a scale and a shift per axis, padding with grey where the user's field of view
+is smaller. The 3D answers are then already in the user's camera frame; pixels and the mask are mapped back
+into the user's image.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from PIL import Image, UnidentifiedImageError
+from tqdm import tqdm
+
+from robloc.camera import Intrinsics, pixels_to_json
+from robloc.errors import InputError
+from robloc.fileio import atomic_path, write_image, write_json
+from robloc.model import load_model
+from robloc.system import cpu_name
+
+MAX_IMAGE_PIXELS = 50_000_000  # refuse larger images (a 8K photo has 33 M)
+MIN_IMAGE_SIDE = 16
+PAD_GREY = 128
+
+
+@dataclass
+class Prediction:
+    """What the model says about one image; arrays in the user's camera frame (metres) and pixels."""
+
+    robot_type: str
+    type_probs: dict[str, float]
+    mask: np.ndarray  # (H, W) bool, at the input image's resolution
+    base_cam: np.ndarray  # (3,)
+    keypoints_cam: np.ndarray  # (K, 3), base first
+    keypoints_px: np.ndarray  # (K, 2) in the user's image
+    keypoint_names: list[str]
+    time_ms: float
+    intrinsics: Intrinsics
+    intrinsics_assumed: bool  # no intrinsics given: the canonical field of view was assumed
+    source: str | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "source": self.source,
+            "robot_type": self.robot_type,
+            "type_probs": {k: round(v, 6) for k, v in self.type_probs.items()},
+            "base_cam": np.round(self.base_cam, 6).tolist(),
+            "keypoint_names": list(self.keypoint_names),
+            "keypoints_cam": np.round(self.keypoints_cam, 6).tolist(),
+            "keypoints_px": pixels_to_json(self.keypoints_px),
+            "mask_fraction": round(float(self.mask.mean()), 6),
+            "time_ms": round(self.time_ms, 3),
+            "intrinsics": self.intrinsics.to_dict(),
+            "intrinsics_assumed": self.intrinsics_assumed,
+            **self.extra,
+        }
+
+
+def read_image(image: Any) -> np.ndarray:
+    """A path, a PIL image or an (H, W, 3) uint8 array -> (H, W, 3) uint8 RGB; clear errors for anything else."""
+    if isinstance(image, (str, Path)):
+        path = Path(image)
+        try:
+            with Image.open(path) as im:
+                if im.width * im.height > MAX_IMAGE_PIXELS:
+                    raise InputError(f"{path} is {im.width}x{im.height}: larger than {MAX_IMAGE_PIXELS} pixels")
+                image = _from_pil(im, str(path))
+        except FileNotFoundError:
+            raise InputError(f"{path} does not exist") from None
+        except (UnidentifiedImageError, OSError) as e:
+            raise InputError(f"{path} is not a readable image ({str(e).splitlines()[0]})") from None
+    elif isinstance(image, Image.Image):
+        image = _from_pil(image, "image")
+    else:
+        image = np.asarray(image)
+        if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+            raise InputError(f"an image array must be (H, W, 3) uint8 RGB, got {image.shape} {image.dtype}")
+    h, w = image.shape[:2]
+    if min(h, w) < MIN_IMAGE_SIDE:
+        raise InputError(f"the image is {w}x{h}: too small to find a robot in (at least {MIN_IMAGE_SIDE} px a side)")
+    if h * w > MAX_IMAGE_PIXELS:
+        raise InputError(f"the image is {w}x{h}: larger than {MAX_IMAGE_PIXELS} pixels")
+    return np.ascontiguousarray(image)
+
+
+def _from_pil(im: Image.Image, name: str) -> np.ndarray:
+    im.load()  # decode it all: a truncated file fails here, not later
+    if im.mode in ("I;16", "I;16B", "I;16L", "I"):  # 16-bit grey: scale to 8 bits
+        a = np.asarray(im, dtype=np.float64)
+        top = a.max() if a.max() > 0 else 1.0
+        return np.repeat((a / top * 255).astype(np.uint8)[..., None], 3, axis=2)
+    return np.asarray(im.convert("RGB"))
+
+
+def canonical_warp(user: Intrinsics, canonical: Intrinsics) -> np.ndarray:
+    """The 2x3 affine map from canonical pixels to the user's pixels (same camera centre and orientation)."""
+    sx, sy = user.fx / canonical.fx, user.fy / canonical.fy
+    return np.array([[sx, 0.0, user.cx - sx * canonical.cx], [0.0, sy, user.cy - sy * canonical.cy]])
+
+
+class Localiser:
+    """A loaded model and everything needed to run it on images from any calibrated camera."""
+
+    def __init__(self, model: torch.nn.Module, backend: str = "torch", onnx_path: str | Path | None = None):
+        self.model = model.eval()
+        self.config = model.config
+        self.canonical = Intrinsics.from_dict(self.config.intrinsics)
+        self.keypoint_names = list(self.config.keypoint_names)
+        self.robots = list(self.config.robots)
+        if backend not in ("torch", "onnx"):
+            raise InputError(f"backend must be torch or onnx, got {backend!r}")
+        self.backend = backend
+        self._session = None
+        if backend == "onnx":
+            self._session = _onnx_session(onnx_path)
+
+    @classmethod
+    def load(cls, path: str | Path, backend: str = "torch") -> Localiser:
+        """A training run folder or a model folder; with ``backend="onnx"``, the folder's ``model.onnx``
+        (written by ``robloc export``) runs under onnxruntime."""
+        path = Path(path)
+        model = load_model(path)
+        onnx_path = None
+        if backend == "onnx":
+            folder = path if (path / "model.json").is_file() else path / "model"
+            onnx_path = folder / "model.onnx"
+            if not onnx_path.is_file():
+                raise InputError(f"{folder} has no model.onnx: write it with `robloc export --model {path}`")
+        return cls(model, backend=backend, onnx_path=onnx_path)
+
+    # -- the network ----------------------------------------------------------------------------------------
+    def preprocess(self, rgb: np.ndarray, intrinsics: Intrinsics | None) -> tuple[np.ndarray, Intrinsics, bool]:
+        """(network input (3, h, w) float32, the user's intrinsics, whether they were assumed)."""
+        h, w = rgb.shape[:2]
+        assumed = intrinsics is None
+        if intrinsics is None:
+            intrinsics = self.canonical.scaled(w, h)
+        elif intrinsics.size != (w, h):
+            raise InputError(f"the image is {w}x{h} but the intrinsics are for {intrinsics.width}x{intrinsics.height}")
+        A = canonical_warp(intrinsics, self.canonical)
+        size = (self.canonical.width, self.canonical.height)
+        # Shrinking a lot aliases: first an area filter to about the target scale (as the training's resize),
+        # then the exact affine warp from there. Pixel centres: u' = s u + (s - 1) / 2.
+        src = rgb
+        scale = min(1.0 / A[0, 0], 1.0 / A[1, 1])
+        if scale < 0.5:
+            src = cv2.resize(rgb, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
+            sx, sy = src.shape[1] / w, src.shape[0] / h
+            A = np.array([[sx], [sy]]) * A
+            A[:, 2] += [(sx - 1) / 2, (sy - 1) / 2]
+        warped = cv2.warpAffine(
+            src, A, size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_CONSTANT, borderValue=(PAD_GREY,) * 3,
+        )  # fmt: skip
+        return warped.transpose(2, 0, 1).astype(np.float32) / 255.0, intrinsics, assumed
+
+    def forward(self, batch: np.ndarray) -> dict[str, np.ndarray]:
+        """Network outputs for a batch (B, 3, h, w) float32."""
+        if self._session is not None:
+            names = [o.name for o in self._session.get_outputs()]
+            values = self._session.run(None, {"image": batch})
+            return dict(zip(names, values, strict=True))
+        with torch.no_grad():
+            x = torch.from_numpy(batch).contiguous(memory_format=torch.channels_last)
+            return {k: v.float().numpy() for k, v in self.model(x).items()}
+
+    # -- the public call --------------------------------------------------------------------------------------
+    def predict(self, image: Any, intrinsics: Intrinsics | None = None) -> Prediction | list[Prediction]:
+        """Predict for one image (path, array or PIL image) or a list of them (one ``Prediction`` each)."""
+        if isinstance(image, (list, tuple)):
+            return [self.predict(im, intrinsics) for im in image]
+        t0 = time.perf_counter()
+        rgb = read_image(image)
+        x, user, assumed = self.preprocess(rgb, intrinsics)
+        out = self.forward(x[None])
+        probs = _softmax(out["type_logits"][0])
+        kp_cam = np.concatenate([out["base"][0][None], out["joints"][0]]).astype(np.float64)
+        mask_canonical = (out["mask_logits"][0, 0] > 0).astype(np.uint8)
+        A = canonical_warp(user, self.canonical)
+        mask = cv2.warpAffine(
+            mask_canonical, A, (user.width, user.height), flags=cv2.INTER_NEAREST, borderValue=0
+        ).astype(bool)
+        return Prediction(
+            robot_type=self.robots[int(probs.argmax())],
+            type_probs={r: float(p) for r, p in zip(self.robots, probs, strict=True)},
+            mask=mask,
+            base_cam=kp_cam[0],
+            keypoints_cam=kp_cam,
+            keypoints_px=user.project(kp_cam),
+            keypoint_names=self.keypoint_names,
+            time_ms=(time.perf_counter() - t0) * 1000,
+            intrinsics=user,
+            intrinsics_assumed=assumed,
+            source=str(image) if isinstance(image, (str, Path)) else None,
+        )
+
+
+def _softmax(x: np.ndarray) -> np.ndarray:
+    e = np.exp(x - x.max())
+    return e / e.sum()
+
+
+def export_onnx(model: torch.nn.Module, path: str | Path) -> Path:
+    """Write the network as ONNX (batch size free), inputs ``image`` (B, 3, h, w) in [0, 1]."""
+    w, h = model.config.input_size
+    dummy = torch.rand(1, 3, h, w)
+    names = ["mask_logits", "base", "joints", "type_logits"]
+
+    class _Tuple(torch.nn.Module):
+        def __init__(self, net: torch.nn.Module):
+            super().__init__()
+            self.net = net
+
+        def forward(self, image: torch.Tensor):
+            out = self.net(image)
+            return tuple(out[n] for n in names)
+
+    path = Path(path)
+    # Export a copy: tracing runs the network, and must not touch the caller's batch-norm statistics.
+    with atomic_path(path) as tmp:
+        torch.onnx.export(
+            _Tuple(copy.deepcopy(model).eval()), (dummy,), str(tmp), input_names=["image"], output_names=names,
+            dynamic_axes={"image": {0: "batch"}, **{n: {0: "batch"} for n in names}}, opset_version=17,
+            dynamo=False,
+        )  # fmt: skip
+    return path
+
+
+def _onnx_session(path: str | Path | None):
+    try:
+        import onnxruntime as ort
+    except ImportError:
+        raise InputError("the onnx back end needs onnxruntime: pip install onnxruntime") from None
+    options = ort.SessionOptions()
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    try:
+        return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    except Exception as e:  # onnxruntime raises its own exception types for unreadable models
+        raise InputError(f"{path} is not a readable ONNX model ({str(e).splitlines()[0]})") from None
+
+
+# -- files in, files out (the `robloc predict` command) ------------------------------------------------------------
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm")
+
+
+def overlay_prediction(rgb: np.ndarray, p: Prediction) -> np.ndarray:
+    """The image with the predicted mask tinted, joints as red circles and the base magenta."""
+    from robloc.visualize import draw_overlay
+
+    return draw_overlay(rgb, p.mask, predicted_px=p.keypoints_px[1:], base_px=p.keypoints_px[0], tint=0.35)
+
+
+def summary_line(name: str, p: Prediction) -> str:
+    b = p.base_cam
+    assumed = " (intrinsics assumed)" if p.intrinsics_assumed else ""
+    return (
+        f"{name}: {p.robot_type} ({100 * p.type_probs[p.robot_type]:.0f} %), base at ({b[0]:+.2f}, {b[1]:+.2f}, "
+        f"{b[2]:.2f}) m, robot covers {100 * p.mask.mean():.1f} % of the image, {p.time_ms:.1f} ms{assumed}"
+    )
+
+
+def predict_files(
+    loc: Localiser, inputs: list[str | Path], out: str | Path, intrinsics: Intrinsics | None = None
+) -> list[str]:
+    """Run on image and video files, writing an overlay and a JSON file per image (an annotated video and a
+    JSON-lines file per video); returns the one-line errors of the inputs that failed (the rest are done)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    errors = []
+    for item in inputs:
+        path = Path(item)
+        try:
+            if path.suffix.lower() in VIDEO_SUFFIXES:
+                _predict_video(loc, path, out, intrinsics)
+                print(f"{path.name}: wrote {out / path.stem}.annotated.mp4 and {path.stem}.jsonl")
+                continue
+            rgb = read_image(path)
+            p = loc.predict(rgb, intrinsics)
+            p.source = str(path)
+            write_image(out / f"{path.stem}.overlay.png", overlay_prediction(rgb, p))
+            write_json(out / f"{path.stem}.json", p.to_json())
+            print(summary_line(path.name, p))
+        except InputError as e:
+            errors.append(str(e))
+            print(f"robloc: error: {e}", file=sys.stderr)
+    return errors
+
+
+def _predict_video(loc: Localiser, path: Path, out: Path, intrinsics: Intrinsics | None) -> None:
+    capture = cv2.VideoCapture(str(path))
+    if not capture.isOpened():
+        raise InputError(f"{path} is not a readable video")
+    fps = capture.get(cv2.CAP_PROP_FPS) or 25.0
+    total = int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) or None
+    video_path, lines_path = out / f"{path.stem}.annotated.mp4", out / f"{path.stem}.jsonl"
+    with atomic_path(video_path) as video_tmp, atomic_path(lines_path) as lines_tmp:
+        writer = None
+        with lines_tmp.open("w") as lines:
+            for index in tqdm(range(total or 10**9), total=total, unit="frame", desc=path.name):
+                ok, bgr = capture.read()
+                if not ok:
+                    break
+                rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+                p = loc.predict(rgb, intrinsics)
+                lines.write(json.dumps({"frame": index, **p.to_json()}) + "\n")
+                if writer is None:
+                    h, w = rgb.shape[:2]
+                    writer = cv2.VideoWriter(str(video_tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+                writer.write(cv2.cvtColor(overlay_prediction(rgb, p), cv2.COLOR_RGB2BGR))
+        if writer is not None:
+            writer.release()
+    capture.release()
+
+
+# -- speed (the `robloc bench` command) ---------------------------------------------------------------------------
+def benchmark(loc: Localiser, size: tuple[int, int] = (256, 212), repeats: int = 100, batch: int = 16) -> dict:
+    """Latency per image at batch 1 (median, 95th percentile; reading an array, warping, the network, mapping
+    back) and throughput of the network at ``batch``."""
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 255, (size[1], size[0], 3), dtype=np.uint8)
+    intrinsics = loc.canonical.scaled(*size)
+    for _ in range(5):
+        loc.predict(image, intrinsics)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        loc.predict(image, intrinsics)
+        times.append((time.perf_counter() - t0) * 1000)
+    x = np.stack([loc.preprocess(image, intrinsics)[0]] * batch)
+    loc.forward(x)
+    t0 = time.perf_counter()
+    rounds = max(2, repeats // batch)
+    for _ in range(rounds):
+        loc.forward(x)
+    throughput = batch * rounds / (time.perf_counter() - t0)
+    return {
+        "backend": loc.backend,
+        "image": f"{size[0]}x{size[1]}",
+        "median_ms": float(np.median(times)),
+        "p95_ms": float(np.percentile(times, 95)),
+        "throughput_per_s": throughput,
+        "batch": batch,
+        "cpu": cpu_name(),
+        "threads": torch.get_num_threads(),
+        "cores": os.cpu_count(),
+    }

@@ -1,0 +1,141 @@
+"""Inference: any calibrated camera, the torch and ONNX back ends, the predict command and its bad input."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from robloc.camera import Intrinsics, look_at, transform_points
+from robloc.errors import InputError
+from robloc.infer import Localiser, canonical_warp, export_onnx, read_image
+from robloc.model import create_model, save_model
+from robloc.render import Renderer
+from robloc.robots import load_robot
+
+CANONICAL = Intrinsics.kinect_v2().scaled(256, 212)
+# a 1280x720 camera with fx = 922, at a quarter of its resolution (the same field of view, a faster test)
+WIDE = Intrinsics(fx=922 / 4, fy=922 / 4, cx=640 / 4 - 0.375, cy=360 / 4 - 0.375, width=320, height=180)
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "robloc.cli", *args], capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("model") / "m"
+    save_model(create_model("mocnn_tiny"), folder)
+    export_onnx(create_model("mocnn_tiny"), folder / "unused.onnx")  # exporting twice is harmless
+    return folder
+
+
+def test_onnx_equals_torch(model_dir):
+    loc = Localiser.load(model_dir)
+    export_onnx(loc.model, model_dir / "model.onnx")
+    onx = Localiser.load(model_dir, backend="onnx")
+    x = np.random.default_rng(0).random((3, 3, 212, 256), dtype=np.float32)
+    a, b = loc.forward(x), onx.forward(x)
+    for k in a:
+        np.testing.assert_allclose(a[k], b[k], atol=1e-3, err_msg=k)
+    image = np.random.default_rng(1).integers(0, 255, (180, 320, 3), dtype=np.uint8)
+    pa, pb = loc.predict(image, WIDE), onx.predict(image, WIDE)
+    np.testing.assert_allclose(pa.keypoints_cam, pb.keypoints_cam, atol=1e-3)
+    assert pa.mask.shape == (180, 320)
+
+
+def test_other_camera_is_warped_into_the_canonical_one(model_dir):
+    """The same scene seen by another lens, warped into the canonical camera, looks like the canonical render."""
+    robot = load_robot("ur5")
+    q = np.array([0.3, -1.2, 1.4, -1.2, -1.57, 0.0])
+    T = look_at([1.8, 1.1, 1.0], [0.0, 0.0, 0.35])
+    with Renderer(robot, CANONICAL) as r:
+        canonical = r.render(q, T)
+    with Renderer(robot, WIDE) as r:
+        wide = r.render(q, T)
+    loc = Localiser.load(model_dir)
+    x, user, assumed = loc.preprocess(wide.rgb, WIDE)
+    assert user == WIDE and not assumed
+    warped = (x.transpose(1, 2, 0) * 255).astype(np.float64)
+    # the wide camera sees less vertically: the rows it covers in the canonical image match the canonical render
+    A = canonical_warp(WIDE, CANONICAL)
+    rows = np.arange(CANONICAL.height)
+    source_row = A[1, 1] * rows + A[1, 2]
+    covered = (source_row >= 2) & (source_row <= WIDE.height - 3)
+    diff = np.abs(warped[covered] - canonical.rgb[covered].astype(np.float64)).mean()
+    assert diff < 12, diff
+    outside = (source_row < -1) | (source_row > WIDE.height)
+    assert outside.sum() > 40 and np.allclose(warped[outside], 128, atol=1)  # grey where the lens sees nothing
+    # keypoints: the canonical pixel of a point maps to the user's pixel of the same point
+    kp = transform_points(T, robot.keypoints(q))
+    c_px, u_px = CANONICAL.project(kp), WIDE.project(kp)
+    mapped = c_px @ A[:, :2].T + A[:, 2]
+    np.testing.assert_allclose(mapped, u_px, atol=1e-9)
+
+
+def test_prediction_fields_and_json(model_dir, tmp_path):
+    loc = Localiser.load(model_dir)
+    image = np.random.default_rng(2).integers(0, 255, (106, 128, 3), dtype=np.uint8)
+    p = loc.predict(image)
+    assert p.intrinsics_assumed and p.intrinsics.size == (128, 106)
+    assert p.robot_type in ("ur3", "ur5", "ur10") and abs(sum(p.type_probs.values()) - 1) < 1e-5
+    assert p.keypoints_cam.shape == (8, 3) and p.keypoints_px.shape == (8, 2) and p.mask.shape == (106, 128)
+    np.testing.assert_allclose(p.base_cam, p.keypoints_cam[0])
+    d = p.to_json()
+    assert set(d) >= {"robot_type", "type_probs", "base_cam", "keypoints_cam", "keypoints_px", "keypoint_names"}
+    json.dumps(d)
+    batch = loc.predict([image, Image.fromarray(image)])
+    assert len(batch) == 2
+
+
+def test_predict_command_and_bad_input(model_dir, tmp_path):
+    good = tmp_path / "good.png"
+    Image.fromarray(np.random.default_rng(3).integers(0, 255, (120, 160, 3), dtype=np.uint8)).save(good)
+    not_image = tmp_path / "notes.jpg"
+    not_image.write_text("hello")
+    empty = tmp_path / "empty.png"
+    empty.write_bytes(b"")
+    truncated = tmp_path / "truncated.jpg"
+    Image.fromarray(np.zeros((200, 200, 3), np.uint8) + 90).save(tmp_path / "full.jpg")
+    truncated.write_bytes((tmp_path / "full.jpg").read_bytes()[:300])
+    tiny = tmp_path / "tiny.png"
+    Image.fromarray(np.zeros((1, 1, 3), np.uint8)).save(tiny)
+    out = tmp_path / "out"
+    r = run_cli("predict", str(good), str(not_image), str(empty), str(truncated), str(tiny), "--model", str(model_dir),
+                "--out", str(out))  # fmt: skip
+    assert r.returncode == 2
+    assert (out / "good.json").is_file() and (out / "good.overlay.png").is_file()  # the good one is done
+    assert r.stdout.startswith("good.png: ")
+    errors = r.stderr.strip().splitlines()
+    assert len(errors) == 4 and all(e.startswith("robloc: error: ") for e in errors)
+    assert "Traceback" not in r.stderr and "too small" in r.stderr
+    bad_yaml = tmp_path / "bad.yaml"
+    bad_yaml.write_text("image_width: [\n")
+    r = run_cli("predict", str(good), "--model", str(model_dir), "--out", str(out), "--intrinsics", str(bad_yaml))
+    assert r.returncode == 2 and "not valid YAML" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = run_cli("predict", str(good), "--model", str(tmp_path / "nomodel"), "--out", str(out))
+    assert r.returncode == 2 and "model.json" in r.stderr
+    wrong = tmp_path / "cam.yaml"
+    Intrinsics(fx=100, fy=100, cx=50, cy=40, width=100, height=80).to_yaml(wrong)
+    r = run_cli("predict", str(good), "--model", str(model_dir), "--out", str(out), "--intrinsics", str(wrong))
+    assert r.returncode == 2 and "160x120" in r.stderr
+
+
+def test_read_image_conversions():
+    grey = Image.fromarray(np.full((40, 50), 100, np.uint8))
+    assert read_image(grey).shape == (40, 50, 3)
+    rgba = Image.fromarray(np.full((40, 50, 4), 100, np.uint8))
+    assert read_image(rgba).shape == (40, 50, 3)
+    deep = Image.fromarray(np.full((40, 50), 40000, np.uint16))
+    assert read_image(deep).max() == 255
+    with pytest.raises(InputError, match="uint8"):
+        read_image(np.zeros((40, 50, 3), np.float32))
+
+
+def test_bench_command(model_dir):
+    r = run_cli("bench", "--model", str(model_dir), "--repeats", "5")
+    assert r.returncode == 0, r.stderr
+    assert "torch" in r.stdout and "onnx" in r.stdout and "ms median" in r.stdout and "cores" in r.stdout
