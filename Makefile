@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 
-.PHONY: setup demo test lint format bench clean
+.PHONY: setup demo test lint format bench paper clean
 
 # torch first, pinned: `pip install torch==2.13.0` takes the CPU build from this machine's disk; any other
 # spec would download a multi-GB CUDA build. The project's own range (<=2.13.0) then keeps what is there.
@@ -41,6 +41,16 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/render_speed.py
 	$(BIN)/python benchmarks/generate_speed.py
 	$(BIN)/python benchmarks/train_speed.py
+
+# The paper's reproduction: its nine recordings, its random 80/20 split, its schedule (8000 x 64). About 2.5 h on
+# a 2-core CPU. BACKGROUNDS=DIR adds a folder of photos to the scene randomisation.
+PAPER ?= out/paper
+paper: $(STAMP)
+	$(BIN)/robloc generate --preset paper --out $(PAPER)/data --seed 0 $(if $(BACKGROUNDS),--backgrounds $(BACKGROUNDS))
+	$(BIN)/robloc train --data $(PAPER)/data --out $(PAPER)/run --config configs/paper.toml
+	$(BIN)/robloc evaluate --model $(PAPER)/run --data $(PAPER)/data --protocol random --out $(PAPER)/report-random
+	$(BIN)/robloc evaluate --model $(PAPER)/run --data $(PAPER)/data --protocol recording --out $(PAPER)/report-recording
+	$(BIN)/robloc compare $(PAPER)/report-random $(PAPER)/report-recording --out $(PAPER)/comparison.md
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache
