@@ -42,14 +42,17 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/generate_speed.py
 	$(BIN)/python benchmarks/train_speed.py
 
-# The paper's reproduction: its nine recordings, its random 80/20 split, its schedule (8000 x 64). About 2.5 h on
-# a 2-core CPU. BACKGROUNDS=DIR adds a folder of photos to the scene randomisation.
+# The paper's reproduction: its nine recordings, its random 80/20 split, its schedule (8000 x 64); and the same
+# schedule trained without one whole recording per robot, scored on those. About 2 x 2.2 h on a 2-core CPU.
+# BACKGROUNDS=DIR adds a folder of photos to the scene randomisation.
 PAPER ?= out/paper
 paper: $(STAMP)
 	$(BIN)/robloc generate --preset paper --out $(PAPER)/data --seed 0 $(if $(BACKGROUNDS),--backgrounds $(BACKGROUNDS))
 	$(BIN)/robloc train --data $(PAPER)/data --out $(PAPER)/run --config configs/paper.toml
 	$(BIN)/robloc evaluate --model $(PAPER)/run --data $(PAPER)/data --protocol random --out $(PAPER)/report-random
-	$(BIN)/robloc evaluate --model $(PAPER)/run --data $(PAPER)/data --protocol recording --out $(PAPER)/report-recording
+	$(BIN)/robloc train --data $(PAPER)/data --out $(PAPER)/run-recording --config configs/paper.toml --split recording
+	$(BIN)/robloc evaluate --model $(PAPER)/run-recording --data $(PAPER)/data --protocol recording \
+		--out $(PAPER)/report-recording
 	$(BIN)/robloc compare $(PAPER)/report-random $(PAPER)/report-recording --out $(PAPER)/comparison.md
 
 clean:

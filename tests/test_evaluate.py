@@ -111,5 +111,7 @@ def test_bad_input(trained, tmp_path):
     (other / "model.json").write_text(json.dumps(meta))
     r = run_cli("evaluate", "--model", str(other), "--data", str(data), "--out", str(tmp_path / "d"))
     assert r.returncode == 2 and "keypoints" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = run_cli("evaluate", "--model", str(run), "--data", str(data), "--out", str(tmp_path / "e"), "--split", "train")
+    assert r.returncode == 2 and "frames of frame/train" in r.stderr  # never score a model on what it trained on
     r = run_cli("compare", str(tmp_path / "nothing"))
     assert r.returncode == 2 and "metrics.json" in r.stderr

@@ -120,7 +120,13 @@ def cmd_train(args: argparse.Namespace) -> None:
 
     overrides = {
         k: v
-        for k, v in {"steps": args.steps, "batch_size": args.batch_size, "model": args.model, "seed": args.seed}.items()
+        for k, v in {
+            "steps": args.steps,
+            "batch_size": args.batch_size,
+            "model": args.model,
+            "seed": args.seed,
+            "split": args.split,
+        }.items()
         if v is not None
     }
     cfg = TrainConfig.from_file(args.config, overrides) if args.config else TrainConfig.from_dict(overrides)
@@ -237,6 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, help="overrides the config file")
     p.add_argument("--batch-size", type=int, help="overrides the config file")
     p.add_argument("--seed", type=int, help="overrides the config file")
+    p.add_argument("--split", help="the data set's split to train on (paper data: random or recording)")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="evaluate a model on a data set: metrics.json, report.md, figures")

@@ -7,14 +7,33 @@ from pathlib import Path
 
 import numpy as np
 
-from robloc.dataset.format import Dataset
+from robloc.dataset.format import Dataset, meta_hash
 from robloc.errors import InputError
 from robloc.evaluate import plots
 from robloc.evaluate.metrics import Targets, joint_errors
 from robloc.evaluate.predict import run_model
 from robloc.evaluate.report import baselines, compute_metrics, read_training_logs, write_report
-from robloc.model import load_model
+from robloc.model import load_model, read_model_json
 from robloc.system import describe
+
+
+def _refuse_seen_frames(model_path: Path, data: Dataset, protocol: str | None, part: str) -> None:
+    """A model trained on this very data set must not be scored on frames it trained on (for instance the paper's
+    held-out recordings, with a model trained on its random 80/20 split)."""
+    folder = model_path if (model_path / "model.json").is_file() else model_path / "model"
+    try:
+        trained_on = read_model_json(folder).get("data") or {}
+    except InputError:
+        return
+    if trained_on.get("meta_hash") != meta_hash(data.meta) or trained_on.get("split") not in data.splits:
+        return
+    seen = {f.id for f in data.split(trained_on["split"], "train")}
+    overlap = seen & {f.id for f in data.split(protocol, part)}
+    if overlap:
+        raise InputError(
+            f"the model trained on split {trained_on['split']!r} of this data set, whose train part holds "
+            f"{len(overlap)} frames of {protocol}/{part}: train on split {protocol!r} to evaluate on it"
+        )
 
 
 def evaluate(
@@ -33,6 +52,7 @@ def evaluate(
     if protocol is not None and protocol not in data.splits:
         raise InputError(f"{data_dir} has no split {protocol!r}: it has {', '.join(data.splits) or 'none'}")
     protocol = protocol or (next(iter(data.splits)) if data.splits else None)
+    _refuse_seen_frames(model_path, data, protocol, part)
     ev = run_model(model, data, protocol, part, progress=progress)
     cfg = model.config
     robots, names = list(cfg.robots), list(cfg.keypoint_names)
