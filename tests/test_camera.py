@@ -105,3 +105,17 @@ def test_bad_intrinsics():
         Intrinsics(fx=300, fy=300, cx=10, cy=10, width=0, height=20)
     with pytest.raises(InputError, match="cannot read"):
         Intrinsics.from_yaml("/nonexistent/camera.yaml")
+
+
+def test_distorted_camera_info_uses_the_projection_matrix(tmp_path):
+    path = tmp_path / "ros.yaml"
+    path.write_text(
+        "image_width: 640\nimage_height: 480\n"
+        "camera_matrix: {rows: 3, cols: 3, data: [500, 0, 320, 0, 501, 240, 0, 0, 1]}\n"
+        "distortion_coefficients: {rows: 1, cols: 5, data: [0.1, -0.05, 0, 0, 0]}\n"
+        "projection_matrix: {rows: 3, cols: 4, data: [480, 0, 318, 0, 0, 482, 238, 0, 0, 0, 1, 0]}\n"
+    )
+    assert Intrinsics.from_yaml(path) == Intrinsics(480, 482, 318, 238, 640, 480)  # what rectified images follow
+    path.write_text(path.read_text().replace("[0.1, -0.05", "[x, -0.05"))
+    with pytest.raises(InputError, match="distortion coefficients must be numbers"):
+        Intrinsics.from_yaml(path)

@@ -121,6 +121,9 @@ def test_killed_run_resumes_to_the_same_data_set(tiny, tmp_path):
     result = run_cli("generate", *TINY_ARGS, "--workers", "1", "--out", str(out))
     assert result.returncode == 0, result.stderr
     assert files_of(out) == files_of(tiny)
+    stamp = (out / "rgb" / "000000.jpg").stat().st_mtime_ns
+    assert run_cli("generate", *TINY_ARGS, "--workers", "1", "--out", str(out)).returncode == 0
+    assert (out / "rgb" / "000000.jpg").stat().st_mtime_ns == stamp  # a finished data set: nothing redone
 
 
 def test_shards_merge_into_the_single_run(tiny, tmp_path):

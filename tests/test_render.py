@@ -123,7 +123,8 @@ def test_depth_is_metric():
         kp_cam = transform_points(T, r.robot.keypoints(q))
         u, v = np.round(SMALL.project(kp_cam[1])).astype(int)
         assert kp_cam[1, 2] - 0.1 < frame.depth[v, u] < kp_cam[1, 2]
-        assert np.isfinite(frame.depth).all()  # the floor fills everything below the horizon
+        assert np.isfinite(frame.depth[-1]).all()  # the floor at the bottom of the image
+        assert np.isinf(frame.depth[0]).all()  # the sky at the top is no surface: infinitely far
     finally:
         r.close()
 
@@ -151,3 +152,24 @@ def test_backend_choice(monkeypatch):
     monkeypatch.setenv("PYOPENGL_PLATFORM", "osmesa")
     with pytest.raises(RenderBackendError, match="conflicts"):
         gl.configure_backend()
+
+
+def test_props_moved_after_compiling_still_collide():
+    """Randomisation moves props after the model is built; the contact check must see them where they are."""
+    try:
+        r = Renderer(load_robot("ur5"), SMALL, SceneConfig(collision=True, spare_props=2))
+    except RenderBackendError as e:
+        pytest.skip(f"no OpenGL back end: {e}")
+    with r:
+        import mujoco
+
+        q = np.array([0.0, -1.2, 1.2, -1.0, -1.57, 0.0])
+        r.set_pose(q)
+        assert not r.robot_contacts()
+        elbow = r.robot.keypoints(q)[r.robot.keypoint_names.index("elbow")]
+        g = mujoco.mj_name2id(r.model, mujoco.mjtObj.mjOBJ_GEOM, "prop0")
+        r.model.geom_pos[g] = elbow
+        r.model.geom_size[g] = (0.1, 0.1, 0.1)
+        r.model.geom_aabb[g] = (0, 0, 0, 0.1, 0.1, 0.1)
+        r.model.geom_rbound[g] = 0.18
+        assert any(other == "prop0" for _, other in r.robot_contacts())

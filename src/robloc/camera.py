@@ -217,13 +217,21 @@ def _intrinsics_from_camera_info(d: dict[str, Any]) -> Intrinsics:
         k = _matrix_values(K, "camera_matrix", 9)
         fx, fy, cx, cy = k[0], k[4], k[2], k[5]
     dist = _first(d, "distortion_coefficients", "D", "d", "dist_coeffs")
-    if dist is not None:
-        data = dist.get("data") if isinstance(dist, dict) else dist
-        if isinstance(data, (list, tuple)) and any(abs(float(x)) > 1e-12 for x in data):
-            warnings.warn(
-                "the camera has lens distortion; robloc assumes rectified images: undistort them first",
-                stacklevel=3,
-            )
+    data = dist.get("data") if isinstance(dist, dict) else dist
+    distorted = False
+    if isinstance(data, (list, tuple)):
+        try:
+            distorted = any(abs(float(x)) > 1e-12 for x in data)
+        except (TypeError, ValueError):
+            raise InputError("distortion coefficients must be numbers") from None
+    P = _first(d, "projection_matrix", "P", "p")
+    if distorted and P is not None:  # rectified images follow the projection matrix, not K
+        p = _matrix_values(P, "projection_matrix", 12)
+        fx, fy, cx, cy = p[0], p[5], p[2], p[6]
+    elif distorted:
+        warnings.warn(
+            "the camera has lens distortion; robloc assumes rectified images: undistort them first", stacklevel=3
+        )
     try:
         return Intrinsics(fx=float(fx), fy=float(fy), cx=float(cx), cy=float(cy), width=width, height=height)
     except (TypeError, ValueError) as e:

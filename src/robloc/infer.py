@@ -308,12 +308,14 @@ def _predict_video(loc: Localiser, path: Path, out: Path, intrinsics: Intrinsics
     if not capture.isOpened():
         raise InputError(f"{path} is not a readable video")
     fps = capture.get(cv2.CAP_PROP_FPS) or 25.0
-    total = int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) or None
+    count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))  # an estimate: only for the progress bar
     video_path, lines_path = out / f"{path.stem}.annotated.mp4", out / f"{path.stem}.jsonl"
-    with atomic_path(video_path) as video_tmp, atomic_path(lines_path) as lines_tmp:
-        writer = None
-        with lines_tmp.open("w") as lines:
-            for index in tqdm(range(total or 10**9), total=total, unit="frame", desc=path.name):
+    writer = None
+    try:
+        with atomic_path(video_path) as video_tmp, atomic_path(lines_path) as lines_tmp, lines_tmp.open("w") as lines:
+            bar = tqdm(total=count if count > 0 else None, unit="frame", desc=path.name)
+            index = 0
+            while True:
                 ok, bgr = capture.read()
                 if not ok:
                     break
@@ -324,9 +326,17 @@ def _predict_video(loc: Localiser, path: Path, out: Path, intrinsics: Intrinsics
                     h, w = rgb.shape[:2]
                     writer = cv2.VideoWriter(str(video_tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
                 writer.write(cv2.cvtColor(overlay_prediction(rgb, p), cv2.COLOR_RGB2BGR))
+                index += 1
+                bar.update()
+            bar.close()
+            if index == 0:
+                raise InputError(f"{path} holds no frames that could be read")
+            writer.release()
+            writer = None
+    finally:
         if writer is not None:
             writer.release()
-    capture.release()
+        capture.release()
 
 
 # -- speed (the `robloc bench` command) ---------------------------------------------------------------------------

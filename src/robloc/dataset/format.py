@@ -106,6 +106,7 @@ class DatasetWriter:
 
     def _prepare(self, overwrite: bool) -> None:
         root = self.root
+        self.already_complete = False
         if root.exists() and not root.is_dir():
             raise InputError(f"--out {root} exists and is not a folder")
         if (root / META).exists() and not overwrite:
@@ -113,6 +114,7 @@ class DatasetWriter:
                 old = read_meta(root)
             except InputError as e:
                 raise InputError(f"{e}; pass --overwrite to replace it") from None
+            self.already_complete = bool(old.get("complete"))
             if meta_hash(old) != meta_hash(self.meta):
                 raise InputError(
                     f"{root} holds a data set made with another config (preset {old.get('preset')!r}, "

@@ -277,6 +277,8 @@ def generate(
         cfg = replace(cfg, backgrounds_sha256=photos.content_hash())
     meta = dataset_meta(cfg, seed, photos, shard)
     writer = DatasetWriter(out, meta, overwrite=overwrite)
+    if writer.already_complete:  # the same command again on a finished data set: nothing to do
+        return writer.root
     plan = frame_plan(cfg)
     if shard is not None:
         plan = [f for f in plan if f.id % shard[1] == shard[0]]

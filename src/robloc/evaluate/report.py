@@ -56,6 +56,7 @@ def compute_metrics(ev: Evaluated, data: Dataset, robots: list[str], keypoint_na
     m["pck_auc"] = pck_auc(pred_px, gt_px, in_image)
     px_err = np.linalg.norm(pred_px - gt_px, axis=-1)[in_image]
     m["keypoint_error_px"] = float(np.mean(px_err[np.isfinite(px_err)])) if np.isfinite(px_err).any() else None
+    m["keypoints_predicted_behind_camera"] = int((~np.isfinite(px_err)).sum())  # left out of the mean above
     m["frames"] = len(ev.ids)
     errors = joint_errors(pred_kp, gt_kp)
     m["per_keypoint_cm"] = {name: distribution_cm(errors[:, k]) for k, name in enumerate(keypoint_names)}

@@ -55,6 +55,9 @@ class Renderer:
         self._draw = _square_pixel_intrinsics(intrinsics)
         w, h = self._draw.width, self._draw.height
         self.model = compile_scene(robot, self.scene_config, w, h)
+        # The mid-phase's bounding-volume trees are built at compile time; props move afterwards, so collision
+        # checks must test the geoms themselves.
+        self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
         self.data = mujoco.MjData(self.model)
         self._ctx = create_context(w, h)
         self._con = mujoco.MjrContext(self.model, mujoco.mjtFontScale.mjFONTSCALE_100)
@@ -103,6 +106,7 @@ class Renderer:
         Needs ``SceneConfig(collision=True)``; call after ``set_pose``.
         """
         mj = self._mj
+        mj.mj_kinematics(self.model, self.data)  # props may have moved since the pose was set
         mj.mj_collision(self.model, self.data)
         pairs = []
         for c in self.data.contact[: self.data.ncon]:
@@ -183,11 +187,12 @@ class Renderer:
             if g.objtype == mj.mjtObj.mjOBJ_GEOM and g.segid >= 0:
                 lut[g.segid + 1] = self._geom_link[g.objid]
         link = lut[np.clip(segid, 0, self._scene.ngeom)]
+        depth[segid == 0] = np.inf  # only the sky is drawn there, and the sky is not a surface
         if self._draw.width != self.intrinsics.width:
             size = (self.intrinsics.width, self.intrinsics.height)
             rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_LINEAR)
-            depth = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST)
-            link = cv2.resize(link, size, interpolation=cv2.INTER_NEAREST)
+            depth = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST_EXACT)
+            link = cv2.resize(link, size, interpolation=cv2.INTER_NEAREST_EXACT)
         return RenderResult(rgb=rgb, mask=link >= 0, depth=depth, link=link)
 
     def _set_gl_camera(self, T_cam_base: np.ndarray) -> None:

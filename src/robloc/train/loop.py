@@ -24,6 +24,7 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
+from robloc.camera import Intrinsics
 from robloc.dataset.format import Dataset, meta_hash
 from robloc.errors import InputError, RoblocError
 from robloc.evaluate.metrics import Predictions, Targets, paper_metrics
@@ -106,6 +107,15 @@ def _check_fit(model_cfg: ModelConfig, data: Dataset) -> None:
     mw, mh = model_cfg.input_size
     if abs((w / h) / (mw / mh) - 1) > 0.01:
         raise InputError(f"the data's images are {w}x{h}; the model takes {mw}x{mh}, another aspect ratio")
+    ours = Intrinsics.from_dict(model_cfg.intrinsics)
+    theirs = data.intrinsics.scaled(*model_cfg.input_size)
+    if any(abs(a - b) > 0.01 * ours.fx for a, b in zip(
+        (ours.fx, ours.fy, ours.cx, ours.cy), (theirs.fx, theirs.fy, theirs.cx, theirs.cy), strict=True
+    )):  # fmt: skip
+        raise InputError(
+            f"the data's camera ({theirs.fx:.1f}, {theirs.fy:.1f}, {theirs.cx:.1f}, {theirs.cy:.1f} at the model's "
+            f"size) is not the model's ({ours.fx:.1f}, {ours.fy:.1f}, {ours.cx:.1f}, {ours.cy:.1f}): start a new model"
+        )
     missing = sorted(set(data.meta["robots"]) - set(model_cfg.robots))
     if missing:
         raise InputError(f"the data has robots {missing} the model does not know (it knows {list(model_cfg.robots)})")
@@ -177,6 +187,9 @@ def train(
         model_cfg = model.config
     else:
         model_cfg = ModelConfig.from_dict({**model_config(cfg.model).to_dict(), **cfg.model_overrides})
+        _check_fit(model_cfg, data)
+        # the network learns this data's camera: that is the canonical camera inference warps images into
+        model_cfg.intrinsics = data.intrinsics.scaled(*model_cfg.input_size).to_dict()
         model = create_model(model_cfg)
     _check_fit(model_cfg, data)
     split, train_ids, val_part, val_ids = _split_parts(cfg, data)
@@ -209,12 +222,17 @@ def train(
 
     model = model.to(env.device).to(memory_format=torch.channels_last)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    start, best = 0, math.inf
+    start, best, scaler_state = 0, math.inf, None
     if resume:
         meta = load_checkpoint(out / "checkpoint.safetensors", model, optimizer)
         start, best = int(meta["step"]), float(meta["extra"].get("best", math.inf))
+        scaler_state = meta["extra"].get("scaler")
+    if cfg.batch_size % env.world:
+        raise InputError(f"batch_size {cfg.batch_size} does not split evenly over {env.world} processes")
     net = torch.nn.parallel.DistributedDataParallel(model) if env.world > 1 else model
     scaler = torch.amp.GradScaler(enabled=env.precision == "fp16")
+    if resume and scaler_state:
+        scaler.load_state_dict(scaler_state)
     logs = _Logs(out, env.main, start)
     per_rank = max(1, cfg.batch_size // env.world)
     bar = tqdm(total=cfg.steps, initial=start, unit="step", desc="train", disable=not (progress and env.main))
@@ -265,7 +283,8 @@ def train(
                 if env.world > 1:
                     dist.barrier()
             if env.main and (done % cfg.checkpoint_every == 0 or done == cfg.steps):
-                save_checkpoint(out / "checkpoint.safetensors", model, optimizer, done, {"best": best})
+                extra = {"best": best, "scaler": scaler.state_dict() if scaler.is_enabled() else None}
+                save_checkpoint(out / "checkpoint.safetensors", model, optimizer, done, extra)
             bar.update()
     finally:
         bar.close()
