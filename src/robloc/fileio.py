@@ -15,7 +15,6 @@ from PIL import Image
 
 from robloc.errors import InputError
 
-
 _UMASK = os.umask(0)
 os.umask(_UMASK)  # reading the umask means setting it: put it straight back
 
