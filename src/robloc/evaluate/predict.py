@@ -12,6 +12,7 @@ from torch import nn
 from robloc.dataset.format import Dataset
 from robloc.errors import InputError
 from robloc.evaluate.metrics import Predictions, Targets
+from robloc.model import check_data_fits
 from robloc.train.data import DecodedSplit
 
 
@@ -28,22 +29,11 @@ class Evaluated:
     threads: int
 
 
-def check_model_fits(model: nn.Module, data: Dataset) -> None:
-    cfg = model.config
-    if tuple(data.keypoint_names) != tuple(cfg.keypoint_names):
-        raise InputError(
-            f"the model's keypoints {list(cfg.keypoint_names)} differ from the data's {list(data.keypoint_names)}"
-        )
-    unknown = sorted(set(data.meta["robots"]) - set(cfg.robots))
-    if unknown:
-        raise InputError(f"the data has robots {unknown} that the model does not know ({list(cfg.robots)})")
-
-
 def run_model(
     model: nn.Module, data: Dataset, protocol: str | None, part: str, batch_size: int = 32, progress: bool = True
 ) -> Evaluated:
     """The model's outputs on every frame of ``protocol``/``part``, and its forward time per image."""
-    check_model_fits(model, data)
+    check_data_fits(model.config, data.keypoint_names, data.meta["robots"])
     frames = data.split(protocol, part)
     if not frames:
         raise InputError(f"split {protocol or '(first)'} part {part!r} of {data.root} has no frames")

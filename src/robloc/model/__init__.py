@@ -129,3 +129,14 @@ def load_model(path: str | Path, map_location: str = "cpu") -> nn.Module:
         first = str(e).splitlines()[0]
         raise InputError(f"{folder}: the weights do not fit the {model.config.arch} it describes ({first})") from None
     return model
+
+
+def check_data_fits(cfg: ModelConfig, keypoint_names: list[str], robots: list[str]) -> None:
+    """Refuse data whose keypoints or robots the model does not predict (training and evaluation alike)."""
+    if tuple(keypoint_names) != tuple(cfg.keypoint_names):
+        raise InputError(
+            f"the data's keypoints {list(keypoint_names)} differ from the model's {list(cfg.keypoint_names)}"
+        )
+    unknown = sorted(set(robots) - set(cfg.robots))
+    if unknown:
+        raise InputError(f"the data has robots {unknown} that the model does not know (it knows {list(cfg.robots)})")

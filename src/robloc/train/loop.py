@@ -29,7 +29,7 @@ from robloc.dataset.format import Dataset, meta_hash
 from robloc.errors import InputError, RoblocError
 from robloc.evaluate.metrics import Predictions, Targets, paper_metrics
 from robloc.fileio import read_json, write_json
-from robloc.model import ModelConfig, create_model, load_model, model_config, save_model
+from robloc.model import ModelConfig, check_data_fits, create_model, load_model, model_config, save_model
 from robloc.train.checkpoint import load_checkpoint, save_checkpoint
 from robloc.train.config import TrainConfig
 from robloc.train.data import DecodedSplit, photometric
@@ -99,10 +99,7 @@ def _lr(cfg: TrainConfig, step: int) -> float:
 
 def _check_fit(model_cfg: ModelConfig, data: Dataset) -> None:
     """Refuse data the model cannot learn from, before any work is done."""
-    if tuple(data.keypoint_names) != tuple(model_cfg.keypoint_names):
-        raise InputError(
-            f"the data's keypoints {list(data.keypoint_names)} differ from the model's {list(model_cfg.keypoint_names)}"
-        )
+    check_data_fits(model_cfg, data.keypoint_names, data.meta["robots"])
     w, h = data.meta["image_size"]
     mw, mh = model_cfg.input_size
     if abs((w / h) / (mw / mh) - 1) > 0.01:
@@ -116,9 +113,6 @@ def _check_fit(model_cfg: ModelConfig, data: Dataset) -> None:
             f"the data's camera ({theirs.fx:.1f}, {theirs.fy:.1f}, {theirs.cx:.1f}, {theirs.cy:.1f} at the model's "
             f"size) is not the model's ({ours.fx:.1f}, {ours.fy:.1f}, {ours.cx:.1f}, {ours.cy:.1f}): start a new model"
         )
-    missing = sorted(set(data.meta["robots"]) - set(model_cfg.robots))
-    if missing:
-        raise InputError(f"the data has robots {missing} the model does not know (it knows {list(model_cfg.robots)})")
 
 
 def _split_parts(cfg: TrainConfig, data: Dataset) -> tuple[str | None, list[int], str | None, list[int]]:
@@ -187,7 +181,6 @@ def train(
         model_cfg = model.config
     else:
         model_cfg = ModelConfig.from_dict({**model_config(cfg.model).to_dict(), **cfg.model_overrides})
-        _check_fit(model_cfg, data)
         # the network learns this data's camera: that is the canonical camera inference warps images into
         model_cfg.intrinsics = data.intrinsics.scaled(*model_cfg.input_size).to_dict()
         model = create_model(model_cfg)
