@@ -161,9 +161,7 @@ def cmd_compare(args: argparse.Namespace) -> None:
 def _localiser(model: str | None, backend: str):
     from robloc.infer import Localiser
 
-    if model is None:
-        raise InputError("no default model is shipped yet: pass --model with a training run or model folder")
-    return Localiser.load(model, backend=backend)
+    return Localiser.load(model or "default", backend=backend)
 
 
 def cmd_predict(args: argparse.Namespace) -> int:
@@ -204,6 +202,9 @@ def cmd_bench(args: argparse.Namespace) -> None:
                 f"(batch 1, preprocessing included); {r['throughput_per_s']:.0f} images/s at batch {r['batch']}; "
                 f"{r['cpu']}, {r['cores']} cores, {r['threads']} torch threads"
             )
+
+
+MODEL_HELP = "a training run or model folder, or a shipped model's name (default: the shipped model 'default')"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -247,7 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="evaluate a model on a data set: metrics.json, report.md, figures")
-    p.add_argument("--model", required=True, help="a training run folder or a model folder")
+    p.add_argument("--model", required=True, help="a training run or model folder, or a shipped model (default)")
     p.add_argument("--data", required=True, help="data set folder")
     p.add_argument("--split", default="test", help="which part of the split to evaluate on (default: test)")
     p.add_argument("--protocol", help="which named split (paper data: random or recording; default: the first)")
@@ -263,17 +264,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("inputs", nargs="+", help="image files or videos")
     p.add_argument("--out", required=True)
     p.add_argument("--intrinsics", help="camera_info YAML of the camera (default: assume the canonical view)")
-    p.add_argument("--model", help="a training run or model folder")
+    p.add_argument("--model", help=MODEL_HELP)
     p.add_argument("--backend", choices=["torch", "onnx"], default="torch")
     p.set_defaults(func=cmd_predict)
 
     p = sub.add_parser("export", help="write a model as ONNX")
-    p.add_argument("--model", help="a training run or model folder")
+    p.add_argument("--model", help=MODEL_HELP)
     p.add_argument("--onnx", required=True, help="output file")
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("bench", help="latency and throughput of a model, both back ends")
-    p.add_argument("--model", help="a training run or model folder")
+    p.add_argument("--model", help=MODEL_HELP)
     p.add_argument("--backend", choices=["torch", "onnx", "both"], default="both")
     p.add_argument("--repeats", type=int, default=100)
     p.set_defaults(func=cmd_bench)

@@ -60,3 +60,10 @@ def write_image(path: str | Path, array: np.ndarray, **save_kwargs: Any) -> None
     with atomic_path(path) as tmp:
         fmt = {".jpg": "JPEG", ".jpeg": "JPEG", ".png": "PNG"}.get(Path(path).suffix.lower(), "PNG")
         Image.fromarray(a).save(tmp, format=fmt, **save_kwargs)
+
+
+def cache_root() -> Path:
+    """Where derived files are kept between runs (mesh cache, decoded images, ONNX exports):
+    ``$ROBLOC_CACHE`` or ``~/.cache/robloc``."""
+    env = os.environ.get("ROBLOC_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "robloc"

@@ -14,6 +14,7 @@ into the user's image.
 from __future__ import annotations
 
 import copy
+import hashlib
 import json
 import os
 import sys
@@ -29,9 +30,9 @@ from PIL import Image, UnidentifiedImageError
 from tqdm import tqdm
 
 from robloc.camera import Intrinsics, pixels_to_json
-from robloc.errors import InputError
-from robloc.fileio import atomic_path, write_image, write_json
-from robloc.model import load_model
+from robloc.errors import InputError, RoblocError
+from robloc.fileio import atomic_path, cache_root, write_image, write_json
+from robloc.model import WEIGHTS_DIR, load_model, model_folder, shipped_model_dir
 from robloc.system import cpu_name
 
 MAX_IMAGE_PIXELS = 50_000_000  # refuse larger images (a 8K photo has 33 M)
@@ -74,7 +75,12 @@ class Prediction:
 
 
 def read_image(image: Any) -> np.ndarray:
-    """A path, a PIL image or an (H, W, 3) uint8 array -> (H, W, 3) uint8 RGB; clear errors for anything else."""
+    """A path, a PIL image or an (H, W, 3) uint8 array -> (H, W, 3) uint8 RGB.
+
+    The network saw 8-bit colour photographs only, so anything else is refused with an ``InputError`` that
+    says what it is, rather than guessed at: grey (one channel), an alpha channel (what is behind a transparent
+    pixel?), 16-bit or float samples (which range is white?). Palette and CMYK images are colour and converted.
+    """
     if isinstance(image, (str, Path)):
         path = Path(image)
         try:
@@ -84,10 +90,12 @@ def read_image(image: Any) -> np.ndarray:
                 image = _from_pil(im, str(path))
         except FileNotFoundError:
             raise InputError(f"{path} does not exist") from None
-        except (UnidentifiedImageError, OSError) as e:
+        except IsADirectoryError:
+            raise InputError(f"{path} is a folder, not an image") from None
+        except (UnidentifiedImageError, OSError, Image.DecompressionBombError) as e:
             raise InputError(f"{path} is not a readable image ({str(e).splitlines()[0]})") from None
     elif isinstance(image, Image.Image):
-        image = _from_pil(image, "image")
+        image = _from_pil(image, "the image")
     else:
         image = np.asarray(image)
         if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
@@ -100,12 +108,33 @@ def read_image(image: Any) -> np.ndarray:
     return np.ascontiguousarray(image)
 
 
+_REFUSED_MODES = {
+    "1": "a black-and-white (1-bit) image",
+    "L": "a grayscale image",
+    "LA": "a grayscale image with alpha",
+    "I": "a 32-bit integer (grey) image",
+    "F": "a floating-point (grey) image",
+    "RGBA": "an RGBA image (it has an alpha channel)",
+    "RGBa": "an RGBA image (it has an alpha channel)",
+    "PA": "a palette image with alpha",
+    "La": "a grayscale image with alpha",
+}
+
+
 def _from_pil(im: Image.Image, name: str) -> np.ndarray:
+    mode = im.mode
+    if mode.startswith("I;16") or mode in ("RGB;16", "BGR;16"):
+        what = "a 16-bit image"
+    elif mode == "P" and "transparency" in im.info:
+        what = "a palette image with transparency"
+    else:
+        what = _REFUSED_MODES.get(mode)
+    if what is not None:
+        raise InputError(
+            f"{name} is {what} (mode {mode}): robloc needs 8-bit colour (RGB); convert it first, "
+            "for example with PIL: Image.open(path).convert('RGB')"
+        )
     im.load()  # decode it all: a truncated file fails here, not later
-    if im.mode in ("I;16", "I;16B", "I;16L", "I"):  # 16-bit grey: scale to 8 bits
-        a = np.asarray(im, dtype=np.float64)
-        top = a.max() if a.max() > 0 else 1.0
-        return np.repeat((a / top * 255).astype(np.uint8)[..., None], 3, axis=2)
     return np.asarray(im.convert("RGB"))
 
 
@@ -133,17 +162,24 @@ class Localiser:
 
     @classmethod
     def load(cls, path: str | Path, backend: str = "torch") -> Localiser:
-        """A training run folder or a model folder; with ``backend="onnx"``, the folder's ``model.onnx``
-        (written by ``robloc export``) runs under onnxruntime."""
-        path = Path(path)
-        model = load_model(path)
+        """A training run folder, a model folder or a shipped model's name; with ``backend="onnx"``, the
+        folder's ``model.onnx`` (written by ``robloc export``) runs under onnxruntime. A shipped model has none:
+        it is exported once into the cache (``~/.cache/robloc/onnx``)."""
+        folder = model_folder(path)
+        model = load_model(folder)
         onnx_path = None
         if backend == "onnx":
-            folder = path if (path / "model.json").is_file() else path / "model"
             onnx_path = folder / "model.onnx"
+            if not onnx_path.is_file() and folder.resolve().parent == WEIGHTS_DIR:
+                onnx_path = _cached_onnx(model, folder)
             if not onnx_path.is_file():
                 raise InputError(f"{folder} has no model.onnx: write it with `robloc export --model {path}`")
         return cls(model, backend=backend, onnx_path=onnx_path)
+
+    @classmethod
+    def from_pretrained(cls, name: str = "default", backend: str = "torch") -> Localiser:
+        """The model shipped inside the package (no download): ``default`` is described in its MODEL_CARD.md."""
+        return cls.load(shipped_model_dir(name), backend=backend)
 
     # -- the network ----------------------------------------------------------------------------------------
     def preprocess(self, rgb: np.ndarray, intrinsics: Intrinsics | None) -> tuple[np.ndarray, Intrinsics, bool]:
@@ -182,10 +218,21 @@ class Localiser:
             return {k: v.float().numpy() for k, v in self.model(x).items()}
 
     # -- the public call --------------------------------------------------------------------------------------
-    def predict(self, image: Any, intrinsics: Intrinsics | None = None) -> Prediction | list[Prediction]:
-        """Predict for one image (path, array or PIL image) or a list of them (one ``Prediction`` each)."""
+    def predict(self, image: Any, intrinsics: Intrinsics | None = None) -> Prediction | list[Prediction | RoblocError]:
+        """Predict for one image (a path, an (H, W, 3) uint8 array or a PIL image).
+
+        One image: its ``Prediction``, or an ``InputError`` raised for bad input (see ``read_image``).
+        A list of images: a list as long, holding a ``Prediction`` per good image and, in the place of a bad one,
+        the ``RoblocError`` it raised (nothing is lost to one bad file; check with ``isinstance``).
+        """
         if isinstance(image, (list, tuple)):
-            return [self.predict(im, intrinsics) for im in image]
+            results: list[Prediction | RoblocError] = []
+            for im in image:
+                try:
+                    results.append(self.predict(im, intrinsics))
+                except RoblocError as e:
+                    results.append(e)
+            return results
         t0 = time.perf_counter()
         rgb = read_image(image)
         x, user, assumed = self.preprocess(rgb, intrinsics)
@@ -254,6 +301,16 @@ def _onnx_session(path: str | Path | None):
         return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
     except Exception as e:  # onnxruntime raises its own exception types for unreadable models
         raise InputError(f"{path} is not a readable ONNX model ({str(e).splitlines()[0]})") from None
+
+
+def _cached_onnx(model: torch.nn.Module, folder: Path) -> Path:
+    """The ONNX export of a shipped model, made once per weights file (keyed by its hash)."""
+    digest = hashlib.sha256((folder / "model.safetensors").read_bytes()).hexdigest()[:16]
+    path = cache_root() / "onnx" / f"{digest}.onnx"
+    if not path.is_file():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        export_onnx(model, path)
+    return path
 
 
 # -- files in, files out (the `robloc predict` command) ------------------------------------------------------------

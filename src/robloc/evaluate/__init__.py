@@ -13,16 +13,15 @@ from robloc.evaluate import plots
 from robloc.evaluate.metrics import Targets, joint_errors
 from robloc.evaluate.predict import run_model
 from robloc.evaluate.report import baselines, compute_metrics, read_training_logs, write_report
-from robloc.model import load_model, read_model_json
+from robloc.model import load_model, model_folder, read_model_json
 from robloc.system import describe
 
 
 def _refuse_seen_frames(model_path: Path, data: Dataset, protocol: str | None, part: str) -> None:
     """A model trained on this very data set must not be scored on frames it trained on (for instance the paper's
     held-out recordings, with a model trained on its random 80/20 split)."""
-    folder = model_path if (model_path / "model.json").is_file() else model_path / "model"
     try:
-        trained_on = read_model_json(folder).get("data") or {}
+        trained_on = read_model_json(model_folder(model_path)).get("data") or {}
     except InputError:
         return
     if trained_on.get("meta_hash") != meta_hash(data.meta) or trained_on.get("split") not in data.splits:

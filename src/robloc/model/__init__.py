@@ -109,12 +109,35 @@ def read_model_json(folder: Path) -> dict[str, Any]:
     return meta
 
 
-def load_model(path: str | Path, map_location: str = "cpu") -> nn.Module:
-    """Rebuild a saved model from its folder (or its ``model.safetensors`` / ``model.json``)."""
+SHIPPED_MODELS = ("default",)  # in the package: robloc/weights/NAME (see its MODEL_CARD.md)
+WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
+
+
+def shipped_model_dir(name: str = "default") -> Path:
+    """The folder of a model that ships inside the package."""
+    if name not in SHIPPED_MODELS:
+        raise InputError(f"no shipped model is called {name!r}: the package has {', '.join(SHIPPED_MODELS)}")
+    folder = WEIGHTS_DIR / name
+    if not (folder / "model.json").is_file():
+        raise InputError(f"the shipped model {name!r} is missing from this installation ({folder})")
+    return folder
+
+
+def model_folder(path: str | Path) -> Path:
+    """The model folder meant by ``path``: a model folder, one of its files, a training run folder (its final
+    model), or the name of a shipped model (``default``) where no such file or folder exists."""
     path = Path(path)
+    if not path.exists() and str(path) in SHIPPED_MODELS:
+        return shipped_model_dir(str(path))
     folder = path.parent if path.suffix in (".safetensors", ".json") else path
     if (folder / "model" / "model.json").is_file() and not (folder / "model.json").is_file():
         folder = folder / "model"  # a training run folder: its final model
+    return folder
+
+
+def load_model(path: str | Path, map_location: str = "cpu") -> nn.Module:
+    """Rebuild a saved model from ``model_folder(path)``."""
+    folder = model_folder(path)
     meta = read_model_json(folder)
     model = create_model(ModelConfig.from_dict(meta["config"]))
     try:

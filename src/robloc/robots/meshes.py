@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from robloc.fileio import cache_root
 from robloc.robots.description import rpy_matrix
 
 CACHE_FORMAT = 1
@@ -35,12 +36,6 @@ class VisualMesh:
     file: Path  # binary STL
     rgba: tuple[float, float, float, float]  # the DAE's diffuse colour (linear RGB, as Blender wrote it)
     faces: int
-
-
-def cache_root() -> Path:
-    """``$ROBLOC_CACHE`` or ``~/.cache/robloc``."""
-    env = os.environ.get("ROBLOC_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "robloc"
 
 
 def _cache_key(robot, face_budget: int) -> str:

@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from robloc.dataset.format import Dataset, meta_hash
 from robloc.dataset.torch_dataset import RobotImageDataset
-from robloc.robots.meshes import cache_root
+from robloc.fileio import cache_root
 
 
 class DecodedSplit:

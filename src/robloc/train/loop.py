@@ -30,6 +30,7 @@ from robloc.errors import InputError, RoblocError
 from robloc.evaluate.metrics import Predictions, Targets, paper_metrics
 from robloc.fileio import read_json, write_json
 from robloc.model import ModelConfig, check_data_fits, create_model, load_model, model_config, save_model
+from robloc.system import describe
 from robloc.train.checkpoint import load_checkpoint, save_checkpoint
 from robloc.train.config import TrainConfig
 from robloc.train.data import DecodedSplit, photometric
@@ -230,6 +231,7 @@ def train(
     per_rank = max(1, cfg.batch_size // env.world)
     bar = tqdm(total=cfg.steps, initial=start, unit="step", desc="train", disable=not (progress and env.main))
     t_last, images_seen = time.perf_counter(), 0
+    t_start = t_last
     try:
         for step in range(start, cfg.steps):
             rng = np.random.default_rng([cfg.seed, step])
@@ -283,7 +285,10 @@ def train(
         bar.close()
         logs.close()
     if env.main:
-        save_model(model, out / "model", extra={"step": cfg.steps, "data": record["data"]})
+        hardware = describe() if env.device.type == "cpu" else torch.cuda.get_device_name(env.device)
+        trained = {"wall_s": round(time.perf_counter() - t_start, 1), "hardware": hardware, "processes": env.world,
+                   "precision": env.precision, "resumed_at": start if resume else None}  # fmt: skip
+        save_model(model, out / "model", extra={"step": cfg.steps, "data": record["data"], "trained": trained})
     if env.world > 1:
         dist.barrier()
         dist.destroy_process_group()
