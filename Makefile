@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 
-.PHONY: setup demo test lint format bench paper clean
+.PHONY: setup demo test lint format bench model paper clean
 
 # torch first, pinned: `pip install torch==2.13.0` takes the CPU build from this machine's disk; any other
 # spec would download a multi-GB CUDA build. The project's own range (<=2.13.0) then keeps what is there.
@@ -18,13 +18,20 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
-demo: $(STAMP)  ## sample renders per robot, and a small free-camera data set with its contact sheet, in out/demo/
+# The first command on a fresh machine: sample renders per robot, then a small free-camera test set with a seed no
+# training saw, the shipped default model run on it (overlays, JSON) and its evaluation report, all in out/demo/.
+demo: $(STAMP)
 	$(BIN)/robloc render --robot ur3 --out $(OUT)/ur3
 	$(BIN)/robloc render --robot ur5 --out $(OUT)/ur5
 	$(BIN)/robloc render --robot ur10 --out $(OUT)/ur10
-	$(BIN)/robloc generate --preset freecam --frames 48 --seed 2026 --out $(OUT)/freecam --overwrite
+	$(BIN)/robloc render --robot ur5 --intrinsics examples/camera_info_1280x720.yaml --out $(OUT)/ur5_720p
+	$(BIN)/robloc generate --preset freecam --frames 60 --size 256x212 --seed 2026 --out $(OUT)/freecam --overwrite
 	$(BIN)/robloc dataset check $(OUT)/freecam
 	$(BIN)/robloc dataset show $(OUT)/freecam --n 16 --out $(OUT)/freecam_contact_sheet.png
+	$(BIN)/robloc predict $(OUT)/ur5_720p/rgb.png --intrinsics $(OUT)/ur5_720p/camera.yaml --out $(OUT)/predict
+	$(BIN)/robloc predict $$(ls $(OUT)/freecam/rgb/*.jpg | head -n 6) --out $(OUT)/predict
+	$(BIN)/robloc evaluate --model default --data $(OUT)/freecam --split all --out $(OUT)/report
+	@echo "open $(OUT)/report/report.md (figures beside it) and the overlays in $(OUT)/predict/"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
@@ -41,6 +48,23 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/render_speed.py
 	$(BIN)/python benchmarks/generate_speed.py
 	$(BIN)/python benchmarks/train_speed.py
+
+# The shipped default model (src/robloc/weights/default, MODEL_CARD.md): free-camera data with the background
+# photos where they are (MODEL_PHOTOS=), the training in configs/default.toml (about 1 h on a 2-core CPU), a test
+# set with a seed training never saw, its evaluation, and the model folder with its card.
+MODEL_OUT ?= out/model
+MODEL_PHOTOS ?= $(wildcard ../shared/backgrounds/grocery)
+PHOTOS_FLAG = $(if $(MODEL_PHOTOS),--backgrounds $(MODEL_PHOTOS))
+model: $(STAMP)
+	$(BIN)/robloc generate --preset freecam --frames 20000 --size 256x212 --seed 1 --workers 2 $(PHOTOS_FLAG) \
+		--out $(MODEL_OUT)/data
+	rm -rf $(MODEL_OUT)/run
+	$(BIN)/robloc train --data $(MODEL_OUT)/data --out $(MODEL_OUT)/run --config configs/default.toml
+	$(BIN)/robloc generate --preset freecam --frames 1000 --size 256x212 --seed 7 --workers 2 $(PHOTOS_FLAG) \
+		--out $(MODEL_OUT)/test
+	$(BIN)/robloc evaluate --model $(MODEL_OUT)/run --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report
+	$(BIN)/robloc model-card --run $(MODEL_OUT)/run --report $(MODEL_OUT)/report --out src/robloc/weights/default \
+		--command "make model"
 
 # The paper's reproduction: its nine recordings, its random 80/20 split, its schedule (8000 x 64); and the same
 # schedule trained without one whole recording per robot, scored on those. About 2 x 2.2 h on a 2-core CPU.

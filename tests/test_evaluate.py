@@ -115,3 +115,26 @@ def test_bad_input(trained, tmp_path):
     assert r.returncode == 2 and "frames of frame/train" in r.stderr  # never score a model on what it trained on
     r = run_cli("compare", str(tmp_path / "nothing"))
     assert r.returncode == 2 and "metrics.json" in r.stderr
+
+
+def test_model_card_is_written_from_the_records(trained, tmp_path):
+    from robloc.evaluate import evaluate
+    from robloc.infer import Localiser
+    from robloc.model.card import write_model_card
+
+    _, run = trained
+    test = generate(preset_config("tiny", frames=6, size=(128, 106)), tmp_path / "test", seed=99, progress=False)
+    metrics = evaluate(run, test, tmp_path / "report", part="all", progress=False)
+    out = write_model_card(run, tmp_path / "report", tmp_path / "shipped", command="make model")
+    card = (out / "MODEL_CARD.md").read_text()
+    assert "`make model`" in card and "seed 8" in card and "seed 99" in card and "12 frames" in card
+    assert f"{100 * metrics['type_accuracy']:.1f} %" in card and "Wall time:" in card and "not recorded" not in card
+    meta = json.loads((out / "model.json").read_text())
+    assert meta["card"]["evaluation"]["joint_error_cm"] == metrics["joint_error_cm"]
+    assert meta["card"]["test_data"]["seed"] == 99 and meta["card"]["trained"]["wall_s"] > 0
+    assert Localiser.load(out).predict(np.zeros((106, 128, 3), np.uint8)).keypoints_cam.shape == (8, 3)
+    again = generate(preset_config("tiny", frames=6, size=(128, 106)), tmp_path / "again", seed=8, progress=False)
+    evaluate(run, again, tmp_path / "seen", part="all", progress=False)  # the training data's seed, regenerated
+    r = run_cli("model-card", "--run", str(run), "--report", str(tmp_path / "seen"), "--out", str(tmp_path / "x"),
+                "--command", "make model")  # fmt: skip
+    assert r.returncode == 2 and "not unseen data" in r.stderr

@@ -1,6 +1,7 @@
 """Inference: any calibrated camera, the torch and ONNX back ends, the predict command and its bad input."""
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -9,9 +10,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from robloc.camera import Intrinsics, look_at, transform_points
-from robloc.errors import InputError
-from robloc.infer import Localiser, canonical_warp, export_onnx, read_image
+from robloc.camera import Intrinsics, canonical_warp, look_at, transform_points
+from robloc.errors import InputError, RoblocError
+from robloc.infer import Localiser, Prediction, export_onnx, read_image
 from robloc.model import create_model, save_model
 from robloc.render import Renderer
 from robloc.robots import load_robot
@@ -96,43 +97,78 @@ def test_predict_command_and_bad_input(model_dir, tmp_path):
     Image.fromarray(np.random.default_rng(3).integers(0, 255, (120, 160, 3), dtype=np.uint8)).save(good)
     not_image = tmp_path / "notes.jpg"
     not_image.write_text("hello")
-    empty = tmp_path / "empty.png"
-    empty.write_bytes(b"")
-    truncated = tmp_path / "truncated.jpg"
+    (tmp_path / "empty.png").write_bytes(b"")
     Image.fromarray(np.zeros((200, 200, 3), np.uint8) + 90).save(tmp_path / "full.jpg")
-    truncated.write_bytes((tmp_path / "full.jpg").read_bytes()[:300])
-    tiny = tmp_path / "tiny.png"
-    Image.fromarray(np.zeros((1, 1, 3), np.uint8)).save(tiny)
+    (tmp_path / "truncated.jpg").write_bytes((tmp_path / "full.jpg").read_bytes()[:300])
+    Image.fromarray(np.zeros((1, 1, 3), np.uint8)).save(tmp_path / "tiny.png")
+    Image.fromarray(np.full((120, 160), 100, np.uint8)).save(tmp_path / "grey.png")
+    Image.fromarray(np.full((120, 160, 4), 100, np.uint8)).save(tmp_path / "rgba.png")
+    Image.fromarray(np.full((120, 160), 40000, np.uint16)).save(tmp_path / "deep.png")
+    Image.new("RGB", (8000, 7000)).save(tmp_path / "huge.png")  # 56 M pixels: over the limit
+    expected = {
+        "notes.jpg": "not a readable image",
+        "empty.png": "not a readable image",
+        "truncated.jpg": "not a readable image",
+        "tiny.png": "too small",
+        "grey.png": "grayscale",
+        "rgba.png": "alpha",
+        "deep.png": "16-bit",
+        "huge.png": "larger than",
+    }
+    inputs = [str(tmp_path / n) for n in expected]
     out = tmp_path / "out"
-    r = run_cli("predict", str(good), str(not_image), str(empty), str(truncated), str(tiny), "--model", str(model_dir),
-                "--out", str(out))  # fmt: skip
+    r = run_cli("predict", str(good), *inputs, "--model", str(model_dir), "--out", str(out))
     assert r.returncode == 2
     assert (out / "good.json").is_file() and (out / "good.overlay.png").is_file()  # the good one is done
     assert r.stdout.startswith("good.png: ")
     errors = r.stderr.strip().splitlines()
-    assert len(errors) == 4 and all(e.startswith("robloc: error: ") for e in errors)
-    assert "Traceback" not in r.stderr and "too small" in r.stderr
+    assert "Traceback" not in r.stderr and len(errors) == len(expected), r.stderr
+    for line, (name, words) in zip(errors, expected.items(), strict=True):
+        assert line.startswith("robloc: error: ") and name in line and words in line, line
     bad_yaml = tmp_path / "bad.yaml"
     bad_yaml.write_text("image_width: [\n")
     r = run_cli("predict", str(good), "--model", str(model_dir), "--out", str(out), "--intrinsics", str(bad_yaml))
     assert r.returncode == 2 and "not valid YAML" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = run_cli("predict", str(good), "--model", str(model_dir), "--out", str(out), "--intrinsics", "missing.yaml")
+    assert r.returncode == 2 and "missing.yaml" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     r = run_cli("predict", str(good), "--model", str(tmp_path / "nomodel"), "--out", str(out))
     assert r.returncode == 2 and "model.json" in r.stderr
     wrong = tmp_path / "cam.yaml"
     Intrinsics(fx=100, fy=100, cx=50, cy=40, width=100, height=80).to_yaml(wrong)
     r = run_cli("predict", str(good), "--model", str(model_dir), "--out", str(out), "--intrinsics", str(wrong))
     assert r.returncode == 2 and "160x120" in r.stderr
+    corrupt = tmp_path / "corrupt"
+    shutil.copytree(model_dir, corrupt)
+    (corrupt / "model.safetensors").write_bytes(b"\x00" * 64)
+    other_arch = tmp_path / "other_arch"
+    shutil.copytree(model_dir, other_arch)
+    meta = json.loads((other_arch / "model.json").read_text())
+    meta["config"]["arch"] = "transformer"
+    (other_arch / "model.json").write_text(json.dumps(meta))
+    other_widths = tmp_path / "other_widths"
+    save_model(create_model("mocnn"), other_widths)
+    (other_widths / "model.safetensors").write_bytes((model_dir / "model.safetensors").read_bytes())
+    for folder, words in ((corrupt, "corrupt"), (other_arch, "unknown architecture"), (other_widths, "do not fit")):
+        r = run_cli("predict", str(good), "--model", str(folder), "--out", str(out))
+        assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 
-def test_read_image_conversions():
-    grey = Image.fromarray(np.full((40, 50), 100, np.uint8))
-    assert read_image(grey).shape == (40, 50, 3)
-    rgba = Image.fromarray(np.full((40, 50, 4), 100, np.uint8))
-    assert read_image(rgba).shape == (40, 50, 3)
-    deep = Image.fromarray(np.full((40, 50), 40000, np.uint16))
-    assert read_image(deep).max() == 255
-    with pytest.raises(InputError, match="uint8"):
-        read_image(np.zeros((40, 50, 3), np.float32))
+def test_api_refuses_what_the_network_never_saw_and_a_batch_goes_on(model_dir):
+    loc = Localiser.load(model_dir)
+    colour = np.random.default_rng(4).integers(0, 255, (106, 128, 3), dtype=np.uint8)
+    refused = {
+        "grayscale": Image.fromarray(colour[..., 0]),
+        "alpha": Image.fromarray(np.dstack([colour, colour[..., :1]])),
+        "16-bit": Image.fromarray(colour[..., 0].astype(np.uint16) * 200),
+        "uint8": colour.astype(np.float32),
+    }
+    for words, image in refused.items():
+        with pytest.raises(InputError, match=words):
+            loc.predict(image)
+    assert read_image(Image.fromarray(colour).convert("P")).shape == colour.shape  # palette: colour, converted
+    results = loc.predict([colour, refused["grayscale"], Image.fromarray(colour)])
+    assert isinstance(results[0], Prediction) and isinstance(results[2], Prediction)
+    assert isinstance(results[1], RoblocError) and "grayscale" in str(results[1])
 
 
 def test_bench_command(model_dir):

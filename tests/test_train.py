@@ -246,3 +246,21 @@ def test_bad_input(data, tmp_path):
     bad.write_text("stepz = 3\n")
     r = run_cli("train", "--data", str(data), "--out", str(tmp_path / "o3"), "--config", str(bad))
     assert r.returncode == 2 and "unknown training option" in r.stderr
+
+
+def test_field_of_view_bands_are_the_grey_of_the_canonical_warp():
+    from robloc.camera import PAD_GREY
+    from robloc.train.data import field_of_view_bands
+
+    images = torch.rand(64, 3, 53, 64) * 0.2  # dark: never the pad grey
+    same = field_of_view_bands(images, torch.Generator().manual_seed(0), 0.0)
+    assert torch.equal(same, images)
+    banded = field_of_view_bands(images, torch.Generator().manual_seed(0), 0.5)
+    grey = (banded - PAD_GREY / 255).abs().lt(1e-6).all(1)  # (B, H, W): every channel grey
+    share = grey.float().mean((1, 2))
+    touched = share > 0
+    assert 16 < touched.sum() < 48 and share.max() <= 0.56  # about half the images; at least 45 % kept
+    for g in grey[touched]:  # whole rows or whole columns: a narrower lens, not holes
+        rows, cols = g.all(1), g.all(0)
+        assert torch.equal(g, rows[:, None].expand_as(g)) or torch.equal(g, cols[None, :].expand_as(g))
+    assert torch.equal(banded[~touched], images[~touched])

@@ -52,7 +52,7 @@ def cmd_render(args: argparse.Namespace) -> None:
     labels = render_sample(robot, Path(args.out), q=q, intrinsics=intrinsics, camera=camera, eye=eye, target=target)
     seen, total = int(labels.in_image.sum()), len(labels.in_image)
     print(
-        f"{robot.name}: wrote {args.out}/rgb.png, mask.png, labels.json, overlay.png "
+        f"{robot.name}: wrote {args.out}/rgb.png, mask.png, labels.json, overlay.png, camera.yaml "
         f"(robot covers {100 * labels.mask_fraction:.1f} % of the image, {seen}/{total} keypoints in view)"
     )
 
@@ -182,6 +182,13 @@ def cmd_export(args: argparse.Namespace) -> None:
     print(f"wrote {path}")
 
 
+def cmd_model_card(args: argparse.Namespace) -> None:
+    from robloc.model.card import write_model_card
+
+    out = write_model_card(args.run, args.report, args.out, args.command)
+    print(f"wrote {out}/model.safetensors, model.json and MODEL_CARD.md")
+
+
 def cmd_bench(args: argparse.Namespace) -> None:
     import tempfile
 
@@ -272,6 +279,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", help=MODEL_HELP)
     p.add_argument("--onnx", required=True, help="output file")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("model-card", help="a model folder with its model card, from a training run and its report")
+    p.add_argument("--run", required=True, help="the training run folder")
+    p.add_argument("--report", required=True, help="a `robloc evaluate` report on a test set the run never saw")
+    p.add_argument("--out", required=True, help="the model folder to write")
+    p.add_argument("--command", required=True, help="the command that makes it all, for the card")
+    p.set_defaults(func=cmd_model_card)
 
     p = sub.add_parser("bench", help="latency and throughput of a model, both back ends")
     p.add_argument("--model", help=MODEL_HELP)

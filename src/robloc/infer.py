@@ -29,7 +29,7 @@ import torch
 from PIL import Image, UnidentifiedImageError
 from tqdm import tqdm
 
-from robloc.camera import Intrinsics, pixels_to_json
+from robloc.camera import PAD_GREY, Intrinsics, canonical_warp, pixels_to_json
 from robloc.errors import InputError, RoblocError
 from robloc.fileio import atomic_path, cache_root, write_image, write_json
 from robloc.model import WEIGHTS_DIR, load_model, model_folder, shipped_model_dir
@@ -37,7 +37,6 @@ from robloc.system import cpu_name
 
 MAX_IMAGE_PIXELS = 50_000_000  # refuse larger images (a 8K photo has 33 M)
 MIN_IMAGE_SIDE = 16
-PAD_GREY = 128
 
 
 @dataclass
@@ -81,8 +80,10 @@ def read_image(image: Any) -> np.ndarray:
     says what it is, rather than guessed at: grey (one channel), an alpha channel (what is behind a transparent
     pixel?), 16-bit or float samples (which range is white?). Palette and CMYK images are colour and converted.
     """
+    name = "the image"
     if isinstance(image, (str, Path)):
         path = Path(image)
+        name = str(path)
         try:
             with Image.open(path) as im:
                 if im.width * im.height > MAX_IMAGE_PIXELS:
@@ -102,9 +103,9 @@ def read_image(image: Any) -> np.ndarray:
             raise InputError(f"an image array must be (H, W, 3) uint8 RGB, got {image.shape} {image.dtype}")
     h, w = image.shape[:2]
     if min(h, w) < MIN_IMAGE_SIDE:
-        raise InputError(f"the image is {w}x{h}: too small to find a robot in (at least {MIN_IMAGE_SIDE} px a side)")
+        raise InputError(f"{name} is {w}x{h}: too small to find a robot in (at least {MIN_IMAGE_SIDE} px a side)")
     if h * w > MAX_IMAGE_PIXELS:
-        raise InputError(f"the image is {w}x{h}: larger than {MAX_IMAGE_PIXELS} pixels")
+        raise InputError(f"{name} is {w}x{h}: larger than {MAX_IMAGE_PIXELS} pixels")
     return np.ascontiguousarray(image)
 
 
@@ -136,12 +137,6 @@ def _from_pil(im: Image.Image, name: str) -> np.ndarray:
         )
     im.load()  # decode it all: a truncated file fails here, not later
     return np.asarray(im.convert("RGB"))
-
-
-def canonical_warp(user: Intrinsics, canonical: Intrinsics) -> np.ndarray:
-    """The 2x3 affine map from canonical pixels to the user's pixels (same camera centre and orientation)."""
-    sx, sy = user.fx / canonical.fx, user.fy / canonical.fy
-    return np.array([[sx, 0.0, user.cx - sx * canonical.cx], [0.0, sy, user.cy - sy * canonical.cy]])
 
 
 class Localiser:

@@ -33,7 +33,8 @@ def render_sample(
     eye: np.ndarray | None = None,
     target: np.ndarray | None = None,
 ) -> FrameLabels:
-    """Render ``robot`` at ``q`` and write ``rgb.png``, ``mask.png``, ``labels.json`` and ``overlay.png``."""
+    """Render ``robot`` at ``q`` and write ``rgb.png``, ``mask.png``, ``labels.json``, ``overlay.png`` and the
+    camera as ``camera.yaml`` (a ROS camera_info, for ``robloc predict --intrinsics``)."""
     q = DEFAULT_Q if q is None else q
     intrinsics = intrinsics or Intrinsics.kinect_v2()
     target = np.array([0.0, 0.0, 0.35 * robot.reach]) if target is None else target
@@ -48,6 +49,7 @@ def render_sample(
     write_image(out / "rgb.png", frame.rgb)
     write_image(out / "mask.png", frame.mask)
     write_json(out / "labels.json", {"intrinsics": intrinsics.to_dict(), **labels.to_json()})
+    intrinsics.to_yaml(out / "camera.yaml")
     overlay = draw_overlay(
         frame.rgb, frame.mask, labels.keypoints_px, base_px=labels.keypoints_px[0], occluded=labels.occluded
     )

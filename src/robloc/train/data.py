@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from robloc.camera import PAD_GREY
 from robloc.dataset.format import Dataset, meta_hash
 from robloc.dataset.torch_dataset import RobotImageDataset
 from robloc.fileio import cache_root
@@ -124,3 +125,26 @@ def photometric(images: torch.Tensor, generator: torch.Generator, strength: floa
     images = images + uniform(-0.15 * s, 0.15 * s)  # brightness
     noise = torch.randn(images.shape, generator=generator, dtype=images.dtype) * uniform(0, 0.02 * s)
     return (images + noise).clamp_(0, 1).contiguous(memory_format=torch.channels_last)
+
+
+def field_of_view_bands(images: torch.Tensor, generator: torch.Generator, probability: float) -> torch.Tensor:
+    """Grey bands where a user's camera would see nothing: a lens narrower than the canonical one (a 16:9 camera
+    seen through the Kinect's 6:5 frame) reaches the network as the canonical image with grey rows or columns
+    (``robloc.infer``). Labels stay: the robot is where it is, seen or not. Per image, with ``probability``:
+    rows or columns, keeping 45-100 % of the frame, placed anywhere."""
+    if probability <= 0:
+        return images
+    b, _, h, w = images.shape
+    u = torch.rand(b, 4, generator=generator)
+    on = u[:, 0] < probability
+    rows = u[:, 1] < 0.7  # wide cameras (16:9) are the common case: bands above and below
+    keep = 0.45 + 0.55 * u[:, 2]
+    start = (1 - keep) * u[:, 3]
+    y = (torch.arange(h) + 0.5) / h
+    x = (torch.arange(w) + 0.5) / w
+    out_y = (y[None] < start[:, None]) | (y[None] > (start + keep)[:, None])  # (b, h)
+    out_x = (x[None] < start[:, None]) | (x[None] > (start + keep)[:, None])  # (b, w)
+    band = torch.where(rows[:, None, None], out_y[:, :, None].expand(b, h, w), out_x[:, None, :].expand(b, h, w))
+    band &= on[:, None, None]
+    grey = torch.tensor(PAD_GREY / 255.0, dtype=images.dtype)
+    return torch.where(band[:, None], grey, images).contiguous(memory_format=torch.channels_last)

@@ -33,7 +33,7 @@ from robloc.model import ModelConfig, check_data_fits, create_model, load_model,
 from robloc.system import describe
 from robloc.train.checkpoint import load_checkpoint, save_checkpoint
 from robloc.train.config import TrainConfig
-from robloc.train.data import DecodedSplit, photometric
+from robloc.train.data import DecodedSplit, field_of_view_bands, photometric
 from robloc.train.losses import total_loss
 
 LOSS_NAMES = ("total", "mask", "joints", "base", "type")
@@ -240,6 +240,7 @@ def train(
             batch = train_set.batch(mine)
             generator = torch.Generator().manual_seed(int(rng.integers(2**62)))
             batch["image"] = photometric(batch["image"], generator, cfg.augment)
+            batch["image"] = field_of_view_bands(batch["image"], generator, cfg.fov_bands)
             batch = {k: v.to(env.device, non_blocking=True) for k, v in batch.items()}
             for group in optimizer.param_groups:
                 group["lr"] = _lr(cfg, step)

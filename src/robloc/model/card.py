@@ -1,0 +1,117 @@
+"""A model folder ready to hand to someone: the trained weights, and a model card written from the records the
+run and its evaluation left behind (never typed by hand), so that re-running the command that made it gives the
+same card with the same numbers."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Any
+
+from robloc.errors import InputError
+from robloc.fileio import atomic_path, read_json, write_json
+from robloc.model import model_folder, read_model_json
+
+
+def _read(path: Path, what: str) -> dict[str, Any]:
+    d = read_json(path, f"{path.parent} holds no {path.name}: not {what}")
+    if not isinstance(d, dict):
+        raise InputError(f"{path} is not {what}")
+    return d
+
+
+def _hours(seconds: float) -> str:
+    return f"{seconds / 3600:.2f} h" if seconds >= 3600 else f"{seconds / 60:.1f} min"
+
+
+def write_model_card(run: str | Path, report: str | Path, out: str | Path, command: str) -> Path:
+    """Copy the final model of training run ``run`` into ``out`` with ``MODEL_CARD.md``; ``report`` is the
+    ``robloc evaluate`` report on a test set the run never saw, and ``command`` the one that reproduces it all."""
+    run, report, out = Path(run), Path(report), Path(out)
+    record = _read(run / "config.json", "a robloc training run")
+    folder = model_folder(run)
+    meta = read_model_json(folder)
+    metrics = _read(report / "metrics.json", "a robloc evaluation report")
+    train_data = _read(Path(record["data"]["path"]) / "meta.json", "a robloc data set")
+    test_data = _read(Path(metrics["context"]["data"]) / "meta.json", "a robloc data set")
+    if test_data.get("seed") == train_data.get("seed") and test_data.get("preset") == train_data.get("preset"):
+        raise InputError(f"the test set {metrics['context']['data']} has the training data's seed: not unseen data")
+    trained = meta.get("trained") or {}
+    cfg = record["train"]
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out / "model.safetensors") as tmp:
+        shutil.copyfile(folder / "model.safetensors", tmp)
+    headline = ("mask_accuracy", "mask_iou", "type_accuracy", "joint_error_cm", "base_error_cm", "add_auc", "pck_auc")
+    card = {
+        "command": command,
+        "train_data": _data_summary(train_data, record["data"]["split"]),
+        "test_data": _data_summary(test_data, metrics["context"]["part"]),
+        "steps": cfg["steps"],
+        "batch_size": cfg["batch_size"],
+        "trained": trained,
+        "evaluation": {k: metrics[k] for k in headline},
+    }
+    write_json(out / "model.json", {**{k: v for k, v in meta.items() if k != "card"}, "card": card})
+    (out / "MODEL_CARD.md").write_text(_card_markdown(card, cfg, meta, (report / "report.md").read_text()))
+    return out
+
+
+def _data_summary(meta: dict[str, Any], part: str) -> dict[str, Any]:
+    photos = meta.get("backgrounds")
+    return {
+        "preset": meta["preset"],
+        "seed": meta["seed"],
+        "frames": meta["frames"],
+        "image_size": meta["image_size"],
+        "part": part,
+        "photos": photos,
+    }
+
+
+def _photos(d: dict[str, Any]) -> str:
+    p = d["photos"]
+    return "none (procedural textures only)" if not p else f"{p['photos']} photos, sha256 `{p['sha256'][:16]}...`"
+
+
+def _card_markdown(card: dict[str, Any], cfg: dict[str, Any], meta: dict[str, Any], report_md: str) -> str:
+    tr, te, t = card["train_data"], card["test_data"], card["trained"]
+    model = meta["config"]
+    body = report_md.split("\n", 1)[1] if report_md.startswith("# ") else report_md
+    body = body.split("\n## Figures")[0].replace("\n## ", "\n### ")  # the figures stay with the report
+    wall = _hours(t["wall_s"]) if "wall_s" in t else "not recorded"
+    lines = [
+        "# Model card: robloc default model",
+        "",
+        f"The paper's multi-objective CNN (`{model['arch']}`, input {model['input_size'][0]}x{model['input_size'][1]}, "
+        f"the Kinect V2 camera model scaled to it), for {', '.join(model['robots'])}. It predicts the robot mask, "
+        "the robot type, and the 3D positions of the base and of the 7 keypoints after it, in the camera frame. "
+        "Any other calibrated camera is served by warping its image into this one (`robloc.infer`).",
+        "",
+        "## How it was made",
+        "",
+        f"- Command: `{card['command']}`",
+        f"- Training data: `{tr['preset']}` preset, seed {tr['seed']}, {tr['frames']} frames at "
+        f"{tr['image_size'][0]}x{tr['image_size'][1]}, its split `{tr['part']}`: trained on its train part, "
+        "validation only logged (the final weights are shipped, not the best on validation)",
+        f"- Background photos: {_photos(tr)}",
+        f"- Schedule: {card['steps']} steps of batch {card['batch_size']}, Adam, learning rate {cfg['lr']:g} decaying "
+        f"exponentially to {cfg['lr_end']:g}; loss weights {cfg['loss_weights']}; photometric augmentation "
+        f"{cfg['augment']}; seed {cfg['seed']}",
+        f"- Wall time: {wall} on {t.get('hardware', 'unknown hardware')} ({t.get('processes', 1)} process, "
+        f"{t.get('precision', '?')})",
+        "",
+        "## Evaluation on unseen data",
+        "",
+        f"`robloc evaluate` on a `{te['preset']}` test set generated with seed {te['seed']} (training never saw "
+        f"it): {te['frames']} frames at {te['image_size'][0]}x{te['image_size'][1]}, photos: {_photos(te)}.",
+        "",
+        body.strip(),
+        "",
+        "## Limits",
+        "",
+        "- Trained on renders only; real photographs differ (see the sim-to-real measurements in the docs).",
+        "- Direct 3D regression from one image: depth comes from apparent size, so errors grow with distance.",
+        "- UR3, UR5 and UR10 only, on the keypoints named in `model.json`.",
+        "",
+    ]
+    return "\n".join(lines)
