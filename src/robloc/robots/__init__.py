@@ -39,7 +39,12 @@ class Robot:
         by_name = {j.name: j for j in description.joints}
         self.joint_limits = np.array([[by_name[n].lower, by_name[n].upper] for n in self.joint_names])
         self.chain = _build_chain(description)
-        self._keypoint_index = [self.chain.index(f) for f in description.keypoint_frames]
+        n = len(self.joint_names)
+        self.keypoint_frames = [self.chain.index(f) for f in description.keypoint_frames]  # chain frame indices
+        self.joint_frames = [next(i for i, f in enumerate(self.chain.frames) if f.joint == j) for j in range(n)]
+        # moved_by_joint[j][k]: joint j turns keypoint k (its frame lies below joint j's frame)
+        below = [self._descendants(f) for f in self.joint_frames]
+        self.moved_by_joint = np.array([[k in b for k in self.keypoint_frames] for b in below])
 
     @property
     def n_joints(self) -> int:
@@ -79,7 +84,14 @@ class Robot:
         Works on numpy arrays and torch tensors alike (batched, differentiable, any float dtype).
         """
         _, p = self.chain.poses(q)
-        return p[..., self._keypoint_index, :]
+        return p[..., self.keypoint_frames, :]
+
+    def _descendants(self, frame: int) -> set[int]:
+        out: set[int] = set()
+        for i, f in enumerate(self.chain.frames):  # parents come before their children
+            if f.parent == frame or f.parent in out:
+                out.add(i)
+        return out
 
 
 @cache

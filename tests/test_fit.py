@@ -1,0 +1,102 @@
+"""The kinematic fit: exact keypoints give back the robot, noise degrades it smoothly, given angles give the camera."""
+
+import itertools
+
+import numpy as np
+import pytest
+from conftest import random_q
+
+from robloc.camera import Intrinsics, look_at, transform_points
+from robloc.errors import InputError
+from robloc.fit import Observation, fit_camera, fit_robot, gauge_fixed
+from robloc.robots import load_robot
+
+K = Intrinsics.kinect_v2().scaled(256, 212)
+
+
+def _scene(robot, rng):
+    q = random_q(robot, rng)
+    q[1] = rng.uniform(-np.pi, 0.0)  # the upper arm above the mounting plane, as the generator keeps it
+    eye = rng.normal(size=3)
+    eye = eye / np.linalg.norm(eye) * rng.uniform(1.5, 3.0) * robot.reach
+    eye[2] = abs(eye[2]) + 0.3
+    T = look_at(eye, [0.0, 0.0, 0.3 * robot.reach])
+    return q, T, transform_points(T, robot.keypoints(q))
+
+
+def _angle_deg(Ra, Rb):
+    return np.degrees(np.arccos(np.clip((np.trace(Ra.T @ Rb) - 1) / 2, -1, 1)))
+
+
+@pytest.mark.parametrize("name", ["ur3", "ur5", "ur10"])
+def test_exact_keypoints_give_back_the_angles_and_the_pose(name, rng):
+    robot = load_robot(name)
+    for _ in range(15):
+        q, T, kp = _scene(robot, rng)
+        fit = fit_robot(robot, Observation.from_points(kp, K), K)
+        q_gauge, T_gauge = gauge_fixed(robot, q, T)
+        np.testing.assert_allclose(np.angle(np.exp(1j * (fit.q - q_gauge))), 0, atol=1e-4)
+        np.testing.assert_allclose(fit.T_cam_base, T_gauge, atol=1e-4)
+        np.testing.assert_allclose(fit.keypoints_cam, kp, atol=1e-5)
+        assert fit.residual_px < 1e-3 and not fit.q_given
+
+
+def test_error_grows_smoothly_with_noise(rng):
+    robot = load_robot("ur5")
+    scenes = [_scene(robot, rng) for _ in range(12)]
+    errors = []
+    for sigma in (0.0, 0.005, 0.01, 0.02, 0.04):
+        noise = np.random.default_rng(7)
+        e = []
+        for _, _, kp in scenes:
+            noisy = kp + noise.normal(0, sigma, kp.shape)
+            fit = fit_robot(robot, Observation.from_points(noisy, K), K)
+            e.append(np.linalg.norm(fit.keypoints_cam - kp, axis=1).mean())
+        errors.append(np.median(e))
+    assert errors[0] < 1e-6
+    assert all(a < b for a, b in itertools.pairwise(errors)), errors  # monotone ...
+    assert errors[-1] < 2.5 * 0.04, errors  # ... and of the noise's order: no jumps to another solution
+    # a fitted robot is at least as close as the raw noisy points (the chain's constraints remove noise)
+    assert errors[2] < 0.01 * np.sqrt(3)
+
+
+def test_given_joint_angles_give_the_camera_from_one_image_or_several(rng):
+    robot = load_robot("ur10")
+    _, T, _ = _scene(robot, rng)
+    qs = [random_q(robot, rng) for _ in range(6)]
+    for q in qs:
+        q[1] = rng.uniform(-np.pi, 0.0)
+    exact = [Observation.from_points(transform_points(T, robot.keypoints(q)), K) for q in qs]
+    one = fit_robot(robot, exact[0], K, q=qs[0])
+    assert one.q_given and np.allclose(one.q, qs[0])
+    np.testing.assert_allclose(one.T_cam_base, T, atol=1e-6)  # with the angles, the yaw is observable too
+    noise = np.random.default_rng(3)
+    noisy = [
+        Observation.from_points(transform_points(T, robot.keypoints(q)) + noise.normal(0, 0.02, (8, 3)), K) for q in qs
+    ]
+    single = [fit_robot(robot, o, K, q=q) for o, q in zip(noisy, qs, strict=True)]
+    many = fit_camera(robot, noisy, K, qs)
+    single_t = np.median([np.linalg.norm(f.T_cam_base[:3, 3] - T[:3, 3]) for f in single])
+    single_r = np.median([_angle_deg(f.T_cam_base[:3, :3], T[:3, :3]) for f in single])
+    assert np.linalg.norm(many.T_cam_base[:3, 3] - T[:3, 3]) < single_t
+    assert _angle_deg(many.T_cam_base[:3, :3], T[:3, :3]) < single_r
+
+
+def test_low_confidence_outliers_are_ignored_and_bad_input_refused(rng):
+    robot = load_robot("ur5")
+    _, _, kp = _scene(robot, rng)
+    wrong = kp.copy()
+    wrong[6] += [0.5, 0.0, 0.0]  # one keypoint half a metre off ...
+    c = np.ones(8)
+    c[6] = 0.0  # ... that the network was not sure of
+    fit = fit_robot(robot, Observation.from_points(wrong, K, c), K)
+    others = [0, 1, 2, 3, 4, 5, 7]  # wrist 3 itself may turn about the line from wrist 2 to the flange
+    np.testing.assert_allclose(fit.keypoints_cam[others], kp[others], atol=1e-4)
+    robust = fit_robot(robot, Observation.from_points(wrong, K), K)  # sure of it: the robust loss still copes
+    assert np.linalg.norm(robust.keypoints_cam - kp, axis=1)[[0, 1, 2, 3, 4]].max() < 0.02
+    with pytest.raises(InputError, match="at least 3"):
+        fit_robot(robot, Observation.from_points(kp, K, np.zeros(8)), K)
+    with pytest.raises(InputError, match=r"\(8, 2\)"):
+        fit_robot(robot, Observation(kp[:5, :2], kp[:5, 2], np.ones(5)), K)
+    with pytest.raises(InputError, match="joint angles"):
+        fit_robot(robot, Observation.from_points(kp, K), K, q=np.zeros(5))
