@@ -264,3 +264,42 @@ def test_field_of_view_bands_are_the_grey_of_the_canonical_warp():
         rows, cols = g.all(1), g.all(0)
         assert torch.equal(g, rows[:, None].expand_as(g)) or torch.equal(g, cols[None, :].expand_as(g))
     assert torch.equal(banded[~touched], images[~touched])
+
+
+def test_kpnet_lifts_its_pixels_with_the_camera_model_and_trains(tmp_path):
+    from robloc.camera import Intrinsics
+    from robloc.infer import Localiser, export_onnx
+
+    model = create_model("kpnet_tiny").eval()
+    k = Intrinsics.from_dict(model.config.intrinsics)
+    x = torch.rand(2, 3, 212, 256)
+    with torch.no_grad():
+        out = model(x)
+    assert out["mask_logits"].shape == (2, 1, 212, 256) and out["joints"].shape == (2, 7, 3)
+    points = torch.cat([out["base"][:, None], out["joints"]], 1).numpy()
+    np.testing.assert_allclose(k.project(points), out["keypoints_px"].numpy(), atol=1e-3)  # lifted, not regressed
+    np.testing.assert_allclose(points[..., 2], out["keypoint_depth"].numpy(), rtol=1e-6)
+    c = out["keypoint_confidence"].numpy()
+    assert c.shape == (2, 8) and (c > 0).all() and (c <= 1).all()
+    save_model(model, tmp_path / "m")
+    export_onnx(model, tmp_path / "m" / "model.onnx")
+    a = Localiser.load(tmp_path / "m").forward(x.numpy())
+    b = Localiser.load(tmp_path / "m", backend="onnx").forward(x.numpy())
+    for name in a:
+        np.testing.assert_allclose(a[name], b[name], atol=1e-3, err_msg=name)
+    # the pixel term trains: a batch's loss falls
+    target = {"keypoints_cam": torch.tensor(points[:1]).repeat(4, 1, 1) * 0 + torch.tensor([0.1, 0.05, 2.0])}
+    cam = torch.tensor([k.fx, k.fy, k.cx, k.cy, k.width, k.height])
+    from robloc.train.losses import pixel_loss
+
+    model.train()
+    opt = torch.optim.Adam(model.parameters(), 1e-2)
+    img = torch.rand(4, 3, 212, 256)
+    first = None
+    for _ in range(15):
+        loss = pixel_loss(model(img)["keypoints_px"], target["keypoints_cam"], cam)
+        first = first if first is not None else float(loss)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert float(loss) < 0.5 * first

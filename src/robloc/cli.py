@@ -169,8 +169,9 @@ def cmd_predict(args: argparse.Namespace) -> int:
     from robloc.infer import predict_files
 
     intrinsics = Intrinsics.from_yaml(args.intrinsics) if args.intrinsics else None
+    q = _floats(args.joint_angles, 6, "--joint-angles") if args.joint_angles else None
     loc = _localiser(args.model, args.backend)
-    errors = predict_files(loc, args.inputs, args.out, intrinsics)
+    errors = predict_files(loc, args.inputs, args.out, intrinsics, joint_angles=q, fit=not args.no_fit)
     return 2 if errors else 0
 
 
@@ -205,9 +206,10 @@ def cmd_bench(args: argparse.Namespace) -> None:
                 runner = loc
             r = benchmark(runner, repeats=args.repeats)
             print(
-                f"{backend:5s} {r['image']}: {r['median_ms']:.2f} ms median, {r['p95_ms']:.2f} ms p95 per image "
-                f"(batch 1, preprocessing included); {r['throughput_per_s']:.0f} images/s at batch {r['batch']}; "
-                f"{r['cpu']}, {r['cores']} cores, {r['threads']} torch threads"
+                f"{r['arch']} {backend:5s} {r['image']}: {r['median_ms']:.2f} ms median, {r['p95_ms']:.2f} ms p95 "
+                f"per image (batch 1, preprocessing included); with the kinematic fit {r['fit_median_ms']:.2f} ms "
+                f"median, {r['fit_p95_ms']:.2f} ms p95; {r['throughput_per_s']:.0f} images/s at batch {r['batch']} "
+                f"(network only); {r['cpu']}, {r['cores']} cores, {r['threads']} torch threads"
             )
 
 
@@ -273,6 +275,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--intrinsics", help="camera_info YAML of the camera (default: assume the canonical view)")
     p.add_argument("--model", help=MODEL_HELP)
     p.add_argument("--backend", choices=["torch", "onnx"], default="torch")
+    p.add_argument(
+        "--joint-angles",
+        help="the robot's 6 joint angles in radians, comma-separated, from its controller: the fit then solves "
+        "only for the camera-to-base pose (every image of this call is taken to show these angles)",
+    )
+    p.add_argument("--no-fit", action="store_true", help="report the network's raw output, without the kinematic fit")
     p.set_defaults(func=cmd_predict)
 
     p = sub.add_parser("export", help="write a model as ONNX")

@@ -27,12 +27,15 @@ import cv2
 import numpy as np
 import torch
 from PIL import Image, UnidentifiedImageError
+from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from robloc.camera import PAD_GREY, Intrinsics, canonical_warp, pixels_to_json
 from robloc.errors import InputError, RoblocError
 from robloc.fileio import atomic_path, cache_root, write_image, write_json
+from robloc.fit import Observation, fit_robot
 from robloc.model import WEIGHTS_DIR, load_model, model_folder, shipped_model_dir
+from robloc.robots import load_robot
 from robloc.system import cpu_name
 
 MAX_IMAGE_PIXELS = 50_000_000  # refuse larger images (a 8K photo has 33 M)
@@ -41,7 +44,14 @@ MIN_IMAGE_SIDE = 16
 
 @dataclass
 class Prediction:
-    """What the model says about one image; arrays in the user's camera frame (metres) and pixels."""
+    """What the model says about one image; arrays in the user's camera frame (metres) and pixels.
+
+    ``keypoints_cam``, ``base_cam`` and ``keypoints_px`` are the kinematic fit's (``robloc.fit``): a robot the
+    chain can actually make, with ``joint_angles`` and ``T_cam_base``; the network's own guesses are kept in
+    ``raw_keypoints_cam`` and ``raw_keypoints_px``. Without given joint angles, q1 and q6 are 0 and the shoulder
+    pan is in ``T_cam_base``'s yaw (keypoints cannot tell them apart; see ``robloc.fit``). With ``fit=False`` the
+    fitted fields are the raw ones and ``joint_angles`` / ``T_cam_base`` are None.
+    """
 
     robot_type: str
     type_probs: dict[str, float]
@@ -53,11 +63,18 @@ class Prediction:
     time_ms: float
     intrinsics: Intrinsics
     intrinsics_assumed: bool  # no intrinsics given: the canonical field of view was assumed
+    keypoint_confidence: np.ndarray  # (K,) in [0, 1] (1 for networks that do not say)
+    raw_keypoints_cam: np.ndarray  # (K, 3) the network's output
+    raw_keypoints_px: np.ndarray  # (K, 2)
+    joint_angles: np.ndarray | None = None  # (6,) radians
+    T_cam_base: np.ndarray | None = None  # (4, 4): base frame -> camera frame
+    fit_residual_px: float | None = None  # RMS reprojection error of the fit: large means do not trust it
+    joint_angles_given: bool = False
     source: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        d = {
             "source": self.source,
             "robot_type": self.robot_type,
             "type_probs": {k: round(v, 6) for k, v in self.type_probs.items()},
@@ -65,12 +82,26 @@ class Prediction:
             "keypoint_names": list(self.keypoint_names),
             "keypoints_cam": np.round(self.keypoints_cam, 6).tolist(),
             "keypoints_px": pixels_to_json(self.keypoints_px),
+            "keypoint_confidence": np.round(self.keypoint_confidence, 4).tolist(),
+            "joint_angles": None if self.joint_angles is None else np.round(self.joint_angles, 6).tolist(),
+            "joint_angles_given": self.joint_angles_given,
+            "T_cam_base": None if self.T_cam_base is None else np.round(self.T_cam_base, 6).tolist(),
+            "T_cam_base_translation": None,
+            "T_cam_base_quaternion_xyzw": None,
+            "fit_residual_px": None if self.fit_residual_px is None else round(self.fit_residual_px, 3),
+            "raw_keypoints_cam": np.round(self.raw_keypoints_cam, 6).tolist(),
+            "raw_keypoints_px": pixels_to_json(self.raw_keypoints_px),
             "mask_fraction": round(float(self.mask.mean()), 6),
             "time_ms": round(self.time_ms, 3),
             "intrinsics": self.intrinsics.to_dict(),
             "intrinsics_assumed": self.intrinsics_assumed,
             **self.extra,
         }
+        if self.T_cam_base is not None:
+            d["T_cam_base_translation"] = np.round(self.T_cam_base[:3, 3], 6).tolist()
+            quat = Rotation.from_matrix(self.T_cam_base[:3, :3]).as_quat()
+            d["T_cam_base_quaternion_xyzw"] = np.round(quat, 6).tolist()
+        return d
 
 
 def read_image(image: Any) -> np.ndarray:
@@ -213,8 +244,17 @@ class Localiser:
             return {k: v.float().numpy() for k, v in self.model(x).items()}
 
     # -- the public call --------------------------------------------------------------------------------------
-    def predict(self, image: Any, intrinsics: Intrinsics | None = None) -> Prediction | list[Prediction | RoblocError]:
+    def predict(
+        self,
+        image: Any,
+        intrinsics: Intrinsics | None = None,
+        joint_angles: np.ndarray | None = None,
+        fit: bool = True,
+    ) -> Prediction | list[Prediction | RoblocError]:
         """Predict for one image (a path, an (H, W, 3) uint8 array or a PIL image).
+
+        ``joint_angles`` (radians, read from the robot's controller) make the fit solve only for ``T_cam_base``:
+        marker-free hand-eye calibration from one image. ``fit=False`` skips the kinematic fit (raw network output).
 
         One image: its ``Prediction``, or an ``InputError`` raised for bad input (see ``read_image``).
         A list of images: a list as long, holding a ``Prediction`` per good image and, in the place of a bad one,
@@ -224,7 +264,7 @@ class Localiser:
             results: list[Prediction | RoblocError] = []
             for im in image:
                 try:
-                    results.append(self.predict(im, intrinsics))
+                    results.append(self.predict(im, intrinsics, joint_angles, fit))
                 except RoblocError as e:
                     results.append(e)
             return results
@@ -233,23 +273,40 @@ class Localiser:
         x, user, assumed = self.preprocess(rgb, intrinsics)
         out = self.forward(x[None])
         probs = _softmax(out["type_logits"][0])
-        kp_cam = np.concatenate([out["base"][0][None], out["joints"][0]]).astype(np.float64)
+        robot_type = self.robots[int(probs.argmax())]
+        raw = np.concatenate([out["base"][0][None], out["joints"][0]]).astype(np.float64)
+        confidence = out.get("keypoint_confidence", np.ones((1, len(raw))))[0].astype(np.float64)
         mask_canonical = (out["mask_logits"][0, 0] > 0).astype(np.uint8)
         A = canonical_warp(user, self.canonical)
         mask = cv2.warpAffine(
             mask_canonical, A, (user.width, user.height), flags=cv2.INTER_NEAREST, borderValue=0
         ).astype(bool)
+        raw_px = user.project(raw)
+        kp_cam, kp_px, q, T, residual = raw, raw_px, None, None, None
+        if fit:
+            robot = load_robot(robot_type)
+            result = fit_robot(robot, Observation.from_points(raw, user, confidence), user, q=joint_angles)
+            kp_cam, kp_px, q, T, residual = (
+                result.keypoints_cam, result.keypoints_px, result.q, result.T_cam_base, result.residual_px,
+            )  # fmt: skip
         return Prediction(
-            robot_type=self.robots[int(probs.argmax())],
+            robot_type=robot_type,
             type_probs={r: float(p) for r, p in zip(self.robots, probs, strict=True)},
             mask=mask,
             base_cam=kp_cam[0],
             keypoints_cam=kp_cam,
-            keypoints_px=user.project(kp_cam),
+            keypoints_px=kp_px,
             keypoint_names=self.keypoint_names,
             time_ms=(time.perf_counter() - t0) * 1000,
             intrinsics=user,
             intrinsics_assumed=assumed,
+            keypoint_confidence=confidence,
+            raw_keypoints_cam=raw,
+            raw_keypoints_px=raw_px,
+            joint_angles=q,
+            T_cam_base=T,
+            fit_residual_px=residual,
+            joint_angles_given=joint_angles is not None,
             source=str(image) if isinstance(image, (str, Path)) else None,
         )
 
@@ -263,7 +320,9 @@ def export_onnx(model: torch.nn.Module, path: str | Path) -> Path:
     """Write the network as ONNX (batch size free), inputs ``image`` (B, 3, h, w) in [0, 1]."""
     w, h = model.config.input_size
     dummy = torch.rand(1, 3, h, w)
-    names = ["mask_logits", "base", "joints", "type_logits"]
+    net = copy.deepcopy(model).eval()  # tracing runs the network: the caller's batch-norm statistics stay
+    with torch.no_grad():
+        names = list(net(dummy))  # every output the architecture has
 
     class _Tuple(torch.nn.Module):
         def __init__(self, net: torch.nn.Module):
@@ -275,10 +334,9 @@ def export_onnx(model: torch.nn.Module, path: str | Path) -> Path:
             return tuple(out[n] for n in names)
 
     path = Path(path)
-    # Export a copy: tracing runs the network, and must not touch the caller's batch-norm statistics.
     with atomic_path(path) as tmp:
         torch.onnx.export(
-            _Tuple(copy.deepcopy(model).eval()), (dummy,), str(tmp), input_names=["image"], output_names=names,
+            _Tuple(net), (dummy,), str(tmp), input_names=["image"], output_names=names,
             dynamic_axes={"image": {0: "batch"}, **{n: {0: "batch"} for n in names}}, opset_version=17,
             dynamo=False,
         )  # fmt: skip
@@ -322,14 +380,20 @@ def overlay_prediction(rgb: np.ndarray, p: Prediction) -> np.ndarray:
 def summary_line(name: str, p: Prediction) -> str:
     b = p.base_cam
     assumed = " (intrinsics assumed)" if p.intrinsics_assumed else ""
+    fit = "" if p.fit_residual_px is None else f", fit residual {p.fit_residual_px:.1f} px"
     return (
         f"{name}: {p.robot_type} ({100 * p.type_probs[p.robot_type]:.0f} %), base at ({b[0]:+.2f}, {b[1]:+.2f}, "
-        f"{b[2]:.2f}) m, robot covers {100 * p.mask.mean():.1f} % of the image, {p.time_ms:.1f} ms{assumed}"
+        f"{b[2]:.2f}) m, robot covers {100 * p.mask.mean():.1f} % of the image{fit}, {p.time_ms:.1f} ms{assumed}"
     )
 
 
 def predict_files(
-    loc: Localiser, inputs: list[str | Path], out: str | Path, intrinsics: Intrinsics | None = None
+    loc: Localiser,
+    inputs: list[str | Path],
+    out: str | Path,
+    intrinsics: Intrinsics | None = None,
+    joint_angles: np.ndarray | None = None,
+    fit: bool = True,
 ) -> list[str]:
     """Run on image and video files, writing an overlay and a JSON file per image (an annotated video and a
     JSON-lines file per video); returns the one-line errors of the inputs that failed (the rest are done)."""
@@ -340,11 +404,11 @@ def predict_files(
         path = Path(item)
         try:
             if path.suffix.lower() in VIDEO_SUFFIXES:
-                _predict_video(loc, path, out, intrinsics)
+                _predict_video(loc, path, out, intrinsics, joint_angles, fit)
                 print(f"{path.name}: wrote {out / path.stem}.annotated.mp4 and {path.stem}.jsonl")
                 continue
             rgb = read_image(path)
-            p = loc.predict(rgb, intrinsics)
+            p = loc.predict(rgb, intrinsics, joint_angles, fit)
             p.source = str(path)
             write_image(out / f"{path.stem}.overlay.png", overlay_prediction(rgb, p))
             write_json(out / f"{path.stem}.json", p.to_json())
@@ -355,7 +419,9 @@ def predict_files(
     return errors
 
 
-def _predict_video(loc: Localiser, path: Path, out: Path, intrinsics: Intrinsics | None) -> None:
+def _predict_video(
+    loc: Localiser, path: Path, out: Path, intrinsics: Intrinsics | None, joint_angles: np.ndarray | None, fit: bool
+) -> None:
     capture = cv2.VideoCapture(str(path))
     if not capture.isOpened():
         raise InputError(f"{path} is not a readable video")
@@ -372,7 +438,7 @@ def _predict_video(loc: Localiser, path: Path, out: Path, intrinsics: Intrinsics
                 if not ok:
                     break
                 rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-                p = loc.predict(rgb, intrinsics)
+                p = loc.predict(rgb, intrinsics, joint_angles, fit)
                 lines.write(json.dumps({"frame": index, **p.to_json()}) + "\n")
                 if writer is None:
                     h, w = rgb.shape[:2]
@@ -394,17 +460,20 @@ def _predict_video(loc: Localiser, path: Path, out: Path, intrinsics: Intrinsics
 # -- speed (the `robloc bench` command) ---------------------------------------------------------------------------
 def benchmark(loc: Localiser, size: tuple[int, int] = (256, 212), repeats: int = 100, batch: int = 16) -> dict:
     """Latency per image at batch 1 (median, 95th percentile; reading an array, warping, the network, mapping
-    back) and throughput of the network at ``batch``."""
+    back, with and without the kinematic fit) and throughput of the network at ``batch``."""
     rng = np.random.default_rng(0)
     image = rng.integers(0, 255, (size[1], size[0], 3), dtype=np.uint8)
     intrinsics = loc.canonical.scaled(*size)
-    for _ in range(5):
-        loc.predict(image, intrinsics)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        loc.predict(image, intrinsics)
-        times.append((time.perf_counter() - t0) * 1000)
+    latency = {}
+    for fit in (False, True):
+        for _ in range(5):
+            loc.predict(image, intrinsics, fit=fit)
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            loc.predict(image, intrinsics, fit=fit)
+            times.append((time.perf_counter() - t0) * 1000)
+        latency[fit] = (float(np.median(times)), float(np.percentile(times, 95)))
     x = np.stack([loc.preprocess(image, intrinsics)[0]] * batch)
     loc.forward(x)
     t0 = time.perf_counter()
@@ -414,9 +483,12 @@ def benchmark(loc: Localiser, size: tuple[int, int] = (256, 212), repeats: int =
     throughput = batch * rounds / (time.perf_counter() - t0)
     return {
         "backend": loc.backend,
+        "arch": loc.config.arch,
         "image": f"{size[0]}x{size[1]}",
-        "median_ms": float(np.median(times)),
-        "p95_ms": float(np.percentile(times, 95)),
+        "median_ms": latency[False][0],
+        "p95_ms": latency[False][1],
+        "fit_median_ms": latency[True][0],
+        "fit_p95_ms": latency[True][1],
         "throughput_per_s": throughput,
         "batch": batch,
         "cpu": cpu_name(),

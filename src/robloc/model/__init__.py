@@ -18,6 +18,7 @@ from torch import nn
 from robloc.camera import Intrinsics
 from robloc.errors import InputError
 from robloc.fileio import atomic_path, read_json, write_json
+from robloc.model.kpnet import KeypointNet, KpnetWidths
 from robloc.model.mocnn import MocnnWidths, MultiObjectiveCNN
 from robloc.robots import ROBOT_NAMES
 
@@ -58,15 +59,23 @@ def _build_mocnn(cfg: ModelConfig) -> nn.Module:
     return MultiObjectiveCNN(w, tuple(cfg.input_size), n_joints=len(cfg.keypoint_names) - 1, n_types=len(cfg.robots))
 
 
-ARCHITECTURES: dict[str, Callable[[ModelConfig], nn.Module]] = {"mocnn": _build_mocnn}
+def _build_kpnet(cfg: ModelConfig) -> nn.Module:
+    w = KpnetWidths(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.widths.items()})
+    return KeypointNet(w, cfg.intrinsics, tuple(cfg.input_size), len(cfg.keypoint_names), len(cfg.robots))
 
-# Named configs: "mocnn" is the paper's network; "mocnn_tiny" is the same network, narrow, for tests.
+
+ARCHITECTURES: dict[str, Callable[[ModelConfig], nn.Module]] = {"mocnn": _build_mocnn, "kpnet": _build_kpnet}
+
+# Named configs: "mocnn" is the paper's network, "kpnet" the keypoint network lifted by the camera model;
+# the "_tiny" ones are the same networks, narrow, for tests.
 MODELS: dict[str, ModelConfig] = {
     "mocnn": ModelConfig(arch="mocnn"),
     "mocnn_tiny": ModelConfig(
         arch="mocnn",
         widths={"shared": (8, 8), "mask": 8, "regression": (8, 16, 16), "fc": 32},
     ),
+    "kpnet": ModelConfig(arch="kpnet"),
+    "kpnet_tiny": ModelConfig(arch="kpnet", widths={"stem": 8, "encoder": (8, 16, 16), "decoder": 8, "fc": 16}),
 }
 
 

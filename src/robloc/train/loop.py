@@ -36,7 +36,7 @@ from robloc.train.config import TrainConfig
 from robloc.train.data import DecodedSplit, field_of_view_bands, photometric
 from robloc.train.losses import total_loss
 
-LOSS_NAMES = ("total", "mask", "joints", "base", "type")
+LOSS_NAMES = ("total", "mask", "joints", "base", "type", "pixels")  # pixels: kpnet only (empty for mocnn)
 
 
 class TrainingError(RoblocError):
@@ -230,6 +230,8 @@ def train(
     logs = _Logs(out, env.main, start)
     per_rank = max(1, cfg.batch_size // env.world)
     bar = tqdm(total=cfg.steps, initial=start, unit="step", desc="train", disable=not (progress and env.main))
+    k = model_cfg.intrinsics
+    camera = torch.tensor([k["fx"], k["fy"], k["cx"], k["cy"], k["width"], k["height"]], device=env.device)
     t_last, images_seen = time.perf_counter(), 0
     t_start = t_last
     try:
@@ -246,7 +248,7 @@ def train(
                 group["lr"] = _lr(cfg, step)
             with _autocast(env):
                 outputs = net(batch["image"])
-            losses = total_loss(outputs, batch, cfg.loss_weights)
+            losses = total_loss(outputs, batch, cfg.loss_weights, camera)
             finite = torch.isfinite(losses["total"]).float()
             if env.world > 1:
                 dist.all_reduce(finite, op=dist.ReduceOp.MIN)
@@ -265,7 +267,7 @@ def train(
                 now = time.perf_counter()
                 rate = images_seen / max(1e-9, now - t_last)
                 t_last, images_seen = now, 0
-                values = {k: float(losses[k].detach()) for k in LOSS_NAMES}
+                values = {k: float(losses[k].detach()) for k in LOSS_NAMES if k in losses}
                 logs.train(done, _lr(cfg, step), values, rate)
                 bar.set_postfix(loss=f"{values['total']:.3f}", joints=f"{values['joints']:.3f}", img_s=f"{rate:.0f}")
             if val_set is not None and (done % cfg.val_every == 0 or done == cfg.steps):

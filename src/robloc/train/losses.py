@@ -65,10 +65,14 @@ class LossWeights:
     joints: float = 1.5
     base: float = 1.5
     type: float = 0.3
+    pixels: float = 0.05  # networks that find keypoints in the image (kpnet): L1 in heatmap cells, not Eq. 8
 
 
 def total_loss(
-    outputs: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], weights: LossWeights | None = None
+    outputs: dict[str, torch.Tensor],
+    batch: dict[str, torch.Tensor],
+    weights: LossWeights | None = None,
+    intrinsics: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
     """Eq. 8: the weighted sum, with each term (``total``, ``mask``, ``joints``, ``base``, ``type``)."""
     w = weights or LossWeights()
@@ -81,4 +85,20 @@ def total_loss(
     terms["total"] = (
         w.mask * terms["mask"] + w.joints * terms["joints"] + w.base * terms["base"] + w.type * terms["type"]
     )
+    if "keypoints_px" in outputs and intrinsics is not None:
+        terms["pixels"] = pixel_loss(outputs["keypoints_px"], batch["keypoints_cam"], intrinsics)
+        terms["total"] = terms["total"] + w.pixels * terms["pixels"]
     return terms
+
+
+def pixel_loss(keypoints_px: torch.Tensor, keypoints_cam: torch.Tensor, intrinsics: torch.Tensor) -> torch.Tensor:
+    """L1 distance (in cells of 4 pixels) of predicted keypoint pixels to the true ones, over the keypoints that
+    are in the image; ``intrinsics`` is (fx, fy, cx, cy, width, height) of the network's camera."""
+    fx, fy, cx, cy, w, h = intrinsics.to(keypoints_cam.dtype)
+    gt = keypoints_cam.float()
+    z = gt[..., 2].clamp(min=1e-6)
+    u = fx * gt[..., 0] / z + cx
+    v = fy * gt[..., 1] / z + cy
+    seen = (gt[..., 2] > 1e-6) & (u > -0.5) & (u < w - 0.5) & (v > -0.5) & (v < h - 0.5)
+    err = (keypoints_px.float()[..., 0] - u).abs() + (keypoints_px.float()[..., 1] - v).abs()
+    return (err * seen).sum() / seen.sum().clamp(min=1) / 4.0

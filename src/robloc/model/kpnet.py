@@ -1,0 +1,117 @@
+"""kpnet: keypoints found where they are in the image, then lifted to 3D with the camera model.
+
+The paper's network regresses 3D coordinates from fully connected layers, so it has to memorise where its
+training cameras were. kpnet instead predicts, per keypoint, a heatmap over the image (where is it?) and a
+depth map (how far is it, read at that place), both at a quarter of the input resolution:
+
+- the pixel is the soft-argmax of the heatmap (the expectation under its spatial softmax: sub-pixel, and
+  differentiable, so the 3D loss trains it too); the depth is the depth map's expectation under the same weights;
+- the 3D point is that pixel and depth lifted through the network camera's intrinsics (``ModelConfig.intrinsics``):
+  X = (u - cx) z / fx, Y = (v - cy) z / fy, Z = z. A robot seen elsewhere in the image is the same pattern
+  elsewhere (convolutions are translation-equivariant); the camera model, not memory, turns it into metres;
+- each keypoint's confidence comes from its heatmap's spread (a sharp peak: sure; a spread-out one: unsure,
+  typically a keypoint hidden or outside the image), for the kinematic fit (``robloc.fit``) to weigh them;
+- the mask and the robot type come from the same features, as in the paper.
+
+Backbone, chosen for a 2-core CPU: plain 3x3 convolutions with batch norm and ReLU (they run fastest on CPUs in
+channels-last, fp32 and bf16 alike; depthwise convolutions did not pay here), an encoder to 1/16 with dilated
+convolutions for context, and a light decoder with skip connections back to 1/4: 0.7 M parameters, about twice
+the paper network's multiply-adds (most of them at 1/4 resolution, where the keypoints are found).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from robloc.model.mocnn import _conv
+
+CONFIDENCE_SPREAD_PX = 8.0  # a heatmap spread (std. dev., network pixels) of this much gives confidence 1/e
+DEPTH_PRIOR_M = 2.5  # the depth maps predict log(z / DEPTH_PRIOR_M)
+
+
+@dataclass
+class KpnetWidths:
+    stem: int = 24
+    encoder: tuple[int, int, int] = (48, 96, 128)
+    decoder: int = 48
+    fc: int = 128
+
+
+class KeypointNet(nn.Module):
+    """Image (B, 3, H, W) in [0, 1] -> the same outputs as ``mocnn`` (mask logits, base, joints, type logits)
+    plus ``keypoints_px`` (B, K, 2) in the network's pixels, ``keypoint_depth`` (B, K) and
+    ``keypoint_confidence`` (B, K)."""
+
+    def __init__(
+        self,
+        widths: KpnetWidths,
+        intrinsics: dict,
+        input_size: tuple[int, int] = (256, 212),
+        n_keypoints: int = 8,
+        n_types: int = 3,
+    ):
+        super().__init__()
+        w = widths
+        e1, e2, e3 = w.encoder
+        self.n_keypoints = n_keypoints
+        self.stem = _conv(3, w.stem, stride=2)  # 1/2
+        self.enc1 = nn.Sequential(_conv(w.stem, e1, stride=2), _conv(e1, e1))  # 1/4
+        self.enc2 = nn.Sequential(_conv(e1, e2, stride=2), _conv(e2, e2))  # 1/8
+        self.enc3 = nn.Sequential(_conv(e2, e3, stride=2), _conv(e3, e3, dilation=2), _conv(e3, e3, dilation=4))
+        self.lat2 = nn.Conv2d(e2, w.decoder, 1)
+        self.lat1 = nn.Conv2d(e1, w.decoder, 1)
+        self.top = nn.Conv2d(e3, w.decoder, 1)
+        self.dec2 = _conv(w.decoder, w.decoder)
+        self.dec1 = _conv(w.decoder, w.decoder)
+        self.heatmaps = nn.Conv2d(w.decoder, n_keypoints, 1)
+        self.depths = nn.Conv2d(w.decoder, n_keypoints, 1)
+        self.mask_out = nn.Conv2d(w.decoder, 1, 1)
+        self.type_fc = nn.Sequential(nn.Linear(2 * e3, w.fc), nn.ReLU(inplace=True), nn.Linear(w.fc, n_types))
+        nn.init.zeros_(self.depths.weight)
+        nn.init.zeros_(self.depths.bias)  # start at the prior depth everywhere
+        with torch.no_grad():
+            probe = self.enc1(self.stem(torch.zeros(1, 3, input_size[1], input_size[0])))
+        h4, w4 = probe.shape[2:]
+        W, H = input_size
+        sx, sy = W / w4, H / h4  # heatmap cell size in input pixels
+        self.register_buffer("grid_u", (torch.arange(w4) + 0.5) * sx - 0.5, persistent=False)
+        self.register_buffer("grid_v", (torch.arange(h4) + 0.5) * sy - 0.5, persistent=False)
+        k = intrinsics
+        self.register_buffer(
+            "camera", torch.tensor([k["fx"], k["fy"], k["cx"], k["cy"]], dtype=torch.float32), persistent=False
+        )
+
+    def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
+        x2 = self.stem(image)
+        x4 = self.enc1(x2)
+        x8 = self.enc2(x4)
+        x16 = self.enc3(x8)
+        d8 = self.dec2(self.lat2(x8) + F.interpolate(self.top(x16), size=x8.shape[2:], mode="bilinear"))
+        d4 = self.dec1(self.lat1(x4) + F.interpolate(d8, size=x4.shape[2:], mode="bilinear"))
+        logits = self.heatmaps(d4).float().flatten(2)  # (B, K, h*w)
+        p = torch.softmax(logits, -1)
+        h4, w4 = d4.shape[2:]
+        gu = self.grid_u.repeat(h4)  # (h*w,) row-major: u varies fastest
+        gv = self.grid_v.repeat_interleave(w4)
+        u = (p * gu).sum(-1)
+        v = (p * gv).sum(-1)
+        spread = torch.sqrt(((p * gu**2).sum(-1) - u**2).clamp(min=0) + ((p * gv**2).sum(-1) - v**2).clamp(min=0))
+        log_z = self.depths(d4).float().flatten(2)
+        z = DEPTH_PRIOR_M * torch.exp((p * log_z).sum(-1).clamp(-4.0, 3.0))
+        fx, fy, cx, cy = self.camera[0], self.camera[1], self.camera[2], self.camera[3]
+        points = torch.stack([(u - cx) / fx * z, (v - cy) / fy * z, z], -1)  # (B, K, 3)
+        pooled = torch.cat([x16.float().mean((2, 3)), x16.float().amax((2, 3))], 1)
+        mask_small = self.mask_out(d4)
+        return {
+            "mask_logits": F.interpolate(mask_small, size=image.shape[-2:], mode="bilinear", align_corners=False),
+            "base": points[:, 0],
+            "joints": points[:, 1:],
+            "type_logits": self.type_fc(pooled),
+            "keypoints_px": torch.stack([u, v], -1),
+            "keypoint_depth": z,
+            "keypoint_confidence": torch.exp(-spread / CONFIDENCE_SPREAD_PX),
+        }
