@@ -252,6 +252,23 @@ def test_import_real_recording(tmp_path):
         "--out", str(tmp_path / "bad"),
     )  # fmt: skip
     assert result.returncode == 2 and "columns" in result.stderr
+    # the same recording as a labels file, the camera pose per frame (a camera that moves between frames)
+    Ts = [T, look_at([1.5, -1.2, 1.1], [0.0, 0.0, 0.3]), T]
+    frames = [{"image": f"frame{i}.png", "robot_type": "ur5", "q": q.tolist(), "T_cam_base": Ts[i].tolist()}
+              for i, q in enumerate(qs)]  # fmt: skip
+    (tmp_path / "labels.json").write_text(json.dumps({"frames": frames}))
+    labelled = tmp_path / "labelled"
+    result = run_cli("dataset", "import", "--labels", str(tmp_path / "labels.json"), "--images", str(images),
+                     "--intrinsics", str(tmp_path / "camera.yaml"), "--out", str(labelled))  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    ds2 = Dataset(labelled)
+    np.testing.assert_allclose(ds2.frames[0].keypoints_cam, ds.frames[0].keypoints_cam, atol=1e-6)
+    np.testing.assert_allclose(ds2.frames[1].T_cam_base, Ts[1], atol=1e-6)
+    frames[1]["robot_type"] = "ur10"
+    (tmp_path / "mixed.json").write_text(json.dumps({"frames": frames}))
+    result = run_cli("dataset", "import", "--labels", str(tmp_path / "mixed.json"), "--images", str(images),
+                     "--intrinsics", str(tmp_path / "camera.yaml"), "--out", str(tmp_path / "mixed"))  # fmt: skip
+    assert result.returncode == 2 and "same robot_type" in result.stderr
 
 
 def test_torch_dataset_shapes_and_label_preserving_crop(tiny):
@@ -278,3 +295,20 @@ def test_scenes_vary(tiny):
     ds = Dataset(tiny)
     means = [ds.rgb(f).reshape(-1, 3).mean(0) for f in ds.frames]
     assert np.std(means, axis=0).max() > 5  # backgrounds and light differ from frame to frame
+
+
+def test_data_from_another_camera_is_warped_into_the_network_camera(tiny):
+    from robloc.warp import PAD_GREY, warp_image
+
+    network = Intrinsics.kinect_v2().scaled(256, 212)
+    same = RobotImageDataset(tiny, part="all", size=(256, 212), camera=network)
+    assert same.camera is None  # the data's own camera, scaled: a plain resize, as in training
+    data = Dataset(tiny)
+    narrow = Intrinsics(fx=100.0, fy=100.0, cx=47.5, cy=39.5, width=96, height=80)  # a longer lens than the Kinect
+    data.intrinsics = narrow  # what another camera's data set would say
+    warped = RobotImageDataset(data, part="all", size=(256, 212), camera=network)
+    rgb, mask, camera = warped.resized(0)
+    assert camera == network and rgb.shape == (212, 256, 3) and mask.shape == (212, 256)
+    np.testing.assert_array_equal(rgb, warp_image(data.rgb(warped.frames[0]), narrow, network))
+    assert (rgb[0] == PAD_GREY).all() and (rgb[:, 0] == PAD_GREY).all()  # grey where the narrow lens saw nothing
+    assert mask[0].max() == 0

@@ -249,8 +249,8 @@ def test_bad_input(data, tmp_path):
 
 
 def test_field_of_view_bands_are_the_grey_of_the_canonical_warp():
-    from robloc.camera import PAD_GREY
     from robloc.train.data import field_of_view_bands
+    from robloc.warp import PAD_GREY
 
     images = torch.rand(64, 3, 53, 64) * 0.2  # dark: never the pad grey
     same = field_of_view_bands(images, torch.Generator().manual_seed(0), 0.0)

@@ -159,16 +159,6 @@ class Intrinsics:
         Path(path).write_text(yaml.safe_dump(d, sort_keys=False, default_flow_style=None))
 
 
-PAD_GREY = 128  # what a canonical image holds where the user's camera saw nothing (8-bit)
-
-
-def canonical_warp(user: Intrinsics, canonical: Intrinsics) -> np.ndarray:
-    """The 2x3 affine map from canonical pixels to the user's pixels: two pinhole cameras at the same place,
-    looking the same way, differ by a scale and a shift per axis."""
-    sx, sy = user.fx / canonical.fx, user.fy / canonical.fy
-    return np.array([[sx, 0.0, user.cx - sx * canonical.cx], [0.0, sy, user.cy - sy * canonical.cy]])
-
-
 def pixels_to_json(px: np.ndarray, digits: int = 3) -> list[list[float | None]]:
     """Pixels (K, 2) as JSON lists, ``None`` where a point had no pixel (behind the camera)."""
     return [[None if not np.isfinite(v) else round(float(v), digits) for v in row] for row in np.asarray(px)]

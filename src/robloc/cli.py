@@ -102,8 +102,9 @@ def cmd_dataset_import(args: argparse.Namespace) -> None:
     from robloc.dataset.importer import import_recording
 
     root = import_recording(
-        args.robot, args.images, args.joints, args.extrinsics, args.intrinsics, args.out, overwrite=args.overwrite
-    )
+        args.robot, args.images, args.joints, args.extrinsics, args.intrinsics, args.out,
+        overwrite=args.overwrite, labels=args.labels,
+    )  # fmt: skip
     print(f"imported {args.images} into {root}")
 
 
@@ -314,10 +315,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="PNG file (default: DIR/contact_sheet.png)")
     p.set_defaults(func=cmd_dataset_show)
     p = ds.add_parser("import", help="make a data set from a real recording (images + joint states + calibration)")
-    p.add_argument("--robot", required=True)
+    p.add_argument("--robot", help="ur3, ur5 or ur10 (a labels file says it itself)")
     p.add_argument("--images", required=True, help="folder of the recording's images")
-    p.add_argument("--joints", required=True, help="CSV: image,<joint angles in radians>, with a header line")
-    p.add_argument("--extrinsics", required=True, help="YAML with T_cam_base (the robot base in the camera frame)")
+    p.add_argument("--joints", help="CSV: image,<joint angles in radians>, with a header line")
+    p.add_argument("--extrinsics", help="YAML with T_cam_base (the robot base in the camera frame), fixed camera")
+    p.add_argument(
+        "--labels", help="instead of --joints/--extrinsics: JSON with image, robot_type, q, T_cam_base per frame"
+    )
     p.add_argument("--intrinsics", required=True, help="camera_info YAML")
     p.add_argument("--out", required=True)
     p.add_argument("--overwrite", action="store_true")

@@ -30,13 +30,14 @@ from PIL import Image, UnidentifiedImageError
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
-from robloc.camera import PAD_GREY, Intrinsics, canonical_warp, pixels_to_json
+from robloc.camera import Intrinsics, pixels_to_json
 from robloc.errors import InputError, RoblocError
 from robloc.fileio import atomic_path, cache_root, write_image, write_json
 from robloc.fit import Observation, fit_robot
 from robloc.model import WEIGHTS_DIR, load_model, model_folder, shipped_model_dir
 from robloc.robots import load_robot
 from robloc.system import cpu_name
+from robloc.warp import unwarp_mask, warp_image
 
 MAX_IMAGE_PIXELS = 50_000_000  # refuse larger images (a 8K photo has 33 M)
 MIN_IMAGE_SIDE = 16
@@ -216,21 +217,7 @@ class Localiser:
             intrinsics = self.canonical.scaled(w, h)
         elif intrinsics.size != (w, h):
             raise InputError(f"the image is {w}x{h} but the intrinsics are for {intrinsics.width}x{intrinsics.height}")
-        A = canonical_warp(intrinsics, self.canonical)
-        size = (self.canonical.width, self.canonical.height)
-        # Shrinking a lot aliases: first an area filter to about the target scale (as the training's resize),
-        # then the exact affine warp from there. Pixel centres: u' = s u + (s - 1) / 2.
-        src = rgb
-        scale = min(1.0 / A[0, 0], 1.0 / A[1, 1])
-        if scale < 0.5:
-            src = cv2.resize(rgb, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
-            sx, sy = src.shape[1] / w, src.shape[0] / h
-            A = np.array([[sx], [sy]]) * A
-            A[:, 2] += [(sx - 1) / 2, (sy - 1) / 2]
-        warped = cv2.warpAffine(
-            src, A, size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-            borderMode=cv2.BORDER_CONSTANT, borderValue=(PAD_GREY,) * 3,
-        )  # fmt: skip
+        warped = warp_image(rgb, intrinsics, self.canonical)
         return warped.transpose(2, 0, 1).astype(np.float32) / 255.0, intrinsics, assumed
 
     def forward(self, batch: np.ndarray) -> dict[str, np.ndarray]:
@@ -277,10 +264,7 @@ class Localiser:
         raw = np.concatenate([out["base"][0][None], out["joints"][0]]).astype(np.float64)
         confidence = out.get("keypoint_confidence", np.ones((1, len(raw))))[0].astype(np.float64)
         mask_canonical = (out["mask_logits"][0, 0] > 0).astype(np.uint8)
-        A = canonical_warp(user, self.canonical)
-        mask = cv2.warpAffine(
-            mask_canonical, A, (user.width, user.height), flags=cv2.INTER_NEAREST, borderValue=0
-        ).astype(bool)
+        mask = unwarp_mask(mask_canonical, user, self.canonical)
         raw_px = user.project(raw)
         kp_cam, kp_px, q, T, residual = raw, raw_px, None, None, None
         if fit:

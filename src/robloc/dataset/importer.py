@@ -17,6 +17,7 @@ from robloc.camera import Intrinsics, check_transform
 from robloc.dataset.format import DatasetWriter, make_meta
 from robloc.dataset.presets import json_safe
 from robloc.errors import InputError
+from robloc.fileio import read_json
 from robloc.groundtruth import frame_labels
 from robloc.render.renderer import Renderer
 from robloc.render.scene import SceneConfig
@@ -79,28 +80,68 @@ def read_joints(path: str | Path, n_joints: int) -> list[tuple[str, np.ndarray]]
     return out
 
 
+def read_labels(path: str | Path) -> tuple[str, list[tuple[str, np.ndarray, np.ndarray]]]:
+    """A labels JSON, ``{"frames": [{"image", "robot_type", "q", "T_cam_base"}, ...]}`` (joint angles in radians,
+    the base in the camera frame per frame): (robot, rows of (image, q, T_cam_base)). Other fields are ignored:
+    keypoints and masks are made again from q and T_cam_base, by the same code as for renders."""
+    path = Path(path)
+    d = read_json(path, f"labels file {path} does not exist")
+    frames = d.get("frames") if isinstance(d, dict) else None
+    if not isinstance(frames, list) or not frames:
+        raise InputError(f"labels file {path} needs a non-empty list 'frames'")
+    robots = {str(f.get("robot_type", "")).lower() for f in frames if isinstance(f, dict)}
+    if len(robots) != 1 or "" in robots:
+        raise InputError(f"labels file {path}: every frame needs the same robot_type, got {sorted(robots)}")
+    rows = []
+    for n, f in enumerate(frames):
+        try:
+            q = np.asarray(f["q"], dtype=np.float64)
+            T = check_transform(np.asarray(f["T_cam_base"], dtype=np.float64), "T_cam_base")
+            rows.append((str(f["image"]), q, T))
+        except (KeyError, TypeError, ValueError) as e:
+            raise InputError(f"labels file {path} frame {n}: needs image, q and a 4x4 T_cam_base ({e})") from None
+        except InputError as e:
+            raise InputError(f"labels file {path} frame {n}: {e}") from None
+    return robots.pop(), rows
+
+
 def import_recording(
-    robot_name: str,
+    robot_name: str | None,
     images: str | Path,
-    joints: str | Path,
-    extrinsics: str | Path,
+    joints: str | Path | None,
+    extrinsics: str | Path | None,
     intrinsics: str | Path,
     out: str | Path,
     overwrite: bool = False,
     progress: bool = True,
+    labels: str | Path | None = None,
 ) -> Path:
-    """Build a data set from a real recording: each frame's labels and robot-model mask from its joint angles."""
-    robot = load_robot(robot_name)
+    """Build a data set from a real recording: each frame's labels and robot-model mask from its joint angles and
+    the camera pose, given as a joints CSV with one extrinsics file (a fixed camera), or as a labels JSON with
+    both per frame (``read_labels``)."""
     images = Path(images)
     if not images.is_dir():
         raise InputError(f"--images {images} is not a folder")
     K = Intrinsics.from_yaml(intrinsics)
-    T = read_extrinsics(extrinsics)
-    rows = read_joints(joints, robot.n_joints)
-    for name, _ in rows:
+    if labels is not None:
+        if joints is not None or extrinsics is not None:
+            raise InputError("give either --labels, or --joints with --extrinsics, not both")
+        labelled, rows = read_labels(labels)
+        if robot_name is not None and robot_name.lower() != labelled:
+            raise InputError(f"--robot {robot_name} but the labels say {labelled}")
+        robot = load_robot(labelled)
+        source: dict[str, Any] = {"images": str(images), "labels": str(labels)}
+    else:
+        if robot_name is None or joints is None or extrinsics is None:
+            raise InputError("an import needs --labels, or --robot with --joints and --extrinsics")
+        robot = load_robot(robot_name)
+        T = read_extrinsics(extrinsics)
+        rows = [(name, q, T) for name, q in read_joints(joints, robot.n_joints)]
+        source = {"images": str(images), "joints": str(joints), "extrinsics": str(extrinsics)}
+    for name, q, _ in rows:
+        robot.check_q(q)
         if not (images / name).is_file():
-            raise InputError(f"joints file names {name!r}, which is not in {images}")
-    source: dict[str, Any] = {"images": str(images), "joints": str(joints), "extrinsics": str(extrinsics)}
+            raise InputError(f"the recording names {name!r}, which is not in {images}")
     meta = make_meta(
         preset="import",
         seed=None,
@@ -109,11 +150,11 @@ def import_recording(
         intrinsics=K,
         frames=len(rows),
         recordings=[{"name": images.name, "robot": robot.name, "frames": len(rows)}],
-        config={"source": source, "T_cam_base": json_safe(T.tolist())},
+        config={"source": source, "T_cam_base": json_safe([T.tolist() for _, _, T in rows])},
     )
     writer = DatasetWriter(out, meta, overwrite=overwrite)
     with Renderer(robot, K, SceneConfig(floor=False)) as renderer:
-        for fid, (name, q) in enumerate(tqdm(rows, desc="importing", unit="frame", disable=not progress)):
+        for fid, (name, q, T) in enumerate(tqdm(rows, desc="importing", unit="frame", disable=not progress)):
             try:
                 with Image.open(images / name) as im:
                     rgb = np.asarray(im.convert("RGB"))

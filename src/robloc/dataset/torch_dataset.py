@@ -17,7 +17,9 @@ import torch
 
 from robloc.camera import Intrinsics
 from robloc.dataset.format import Dataset, Frame
+from robloc.errors import InputError
 from robloc.robots import ROBOT_NAMES
+from robloc.warp import same_camera, warp_image
 
 NETWORK_SIZE = (256, 212)  # the paper's input: the Kinect V2's 512x424, halved
 
@@ -46,6 +48,7 @@ class RobotImageDataset(torch.utils.data.Dataset):
         size: tuple[int, int] = NETWORK_SIZE,
         augment: Augment | None = None,
         robots: list[str] | None = None,
+        camera: Intrinsics | None = None,
     ):
         self.data = data if isinstance(data, Dataset) else Dataset(data)
         self.frames: list[Frame] = self.data.split(split, part)
@@ -53,17 +56,26 @@ class RobotImageDataset(torch.utils.data.Dataset):
         self.augment = augment
         self.robots = list(robots or ROBOT_NAMES)  # class index of each robot type
         self.intrinsics = self.data.intrinsics.scaled(*size)
+        # another camera than the network's: warp into the network's camera instead of resizing (robloc.warp)
+        self.camera = camera if camera is not None and not same_camera(camera, self.intrinsics) else None
+        if self.camera is not None:
+            if self.camera.size != tuple(size):
+                raise InputError(f"the network camera is {self.camera.size}, the network size {tuple(size)}")
+            self.intrinsics = self.camera
 
     def __len__(self) -> int:
         return len(self.frames)
 
     def resized(self, index: int, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray, Intrinsics]:
         """The paper's preprocessing of frame ``index``: (rgb uint8 (h, w, 3), mask uint8 (h, w), intrinsics),
-        resized to the network size (after a random crop if ``rng`` is given and cropping is on)."""
+        resized to the network size (after a random crop if ``rng`` is given and cropping is on), or warped into
+        the network's camera if the data came from another one."""
         frame = self.frames[index]
         rgb = self.data.rgb(frame)
         mask = self.data.mask(frame)
         K = self.data.intrinsics
+        if self.camera is not None:
+            return warp_image(rgb, K, self.camera), warp_image(mask.astype(np.uint8), K, self.camera, True), self.camera
         if rng is not None and self.augment is not None and self.augment.crop > 0:
             rgb, mask, K = _random_crop(rgb, mask, K, rng, self.augment.crop)
         w, h = self.size

@@ -72,7 +72,7 @@ def evaluate(
     if logs is not None and logs[0]:
         plots.loss_curves(*logs, out / "fig6c_training.png")
         figures.append(("fig6c_training.png", "training loss and validation errors"))
-    intrinsics = data.intrinsics.scaled(*cfg.input_size)
+    intrinsics = ev.images.intrinsics
     rng = np.random.default_rng(0)
     sample = sorted(rng.choice(len(ev.ids), size=min(12, len(ev.ids)), replace=False).tolist())
     plots.overlay_grid(ev, sample, intrinsics, out / "fig7_overlays.png")

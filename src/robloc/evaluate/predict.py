@@ -9,6 +9,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from robloc.camera import Intrinsics
 from robloc.dataset.format import Dataset
 from robloc.errors import InputError
 from robloc.evaluate.metrics import Predictions, Targets
@@ -38,9 +39,11 @@ def run_model(
     if not frames:
         raise InputError(f"split {protocol or '(first)'} part {part!r} of {data.root} has no frames")
     cfg = model.config
+    camera = Intrinsics.from_dict(cfg.intrinsics)  # data from another camera is warped into the network's
     images = DecodedSplit(
-        data, protocol, part, tuple(cfg.input_size), list(cfg.robots), [f.id for f in frames], progress=progress
-    )
+        data, protocol, part, tuple(cfg.input_size), list(cfg.robots), [f.id for f in frames], progress=progress,
+        camera=camera,
+    )  # fmt: skip
     model = model.eval().to(memory_format=torch.channels_last)
     masks, types, probs, bases, joints = [], [], [], [], []
     with torch.no_grad():

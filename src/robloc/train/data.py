@@ -19,10 +19,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from robloc.camera import PAD_GREY
+from robloc.camera import Intrinsics
 from robloc.dataset.format import Dataset, meta_hash
 from robloc.dataset.torch_dataset import RobotImageDataset
 from robloc.fileio import cache_root
+from robloc.warp import PAD_GREY
 
 
 class DecodedSplit:
@@ -39,18 +40,22 @@ class DecodedSplit:
         frame_ids: list[int] | None = None,
         cache_dir: Path | None = None,
         progress: bool = True,
+        camera: Intrinsics | None = None,
     ):
-        source = RobotImageDataset(data, split, part, size=size, robots=robots)
+        source = RobotImageDataset(data, split, part, size=size, robots=robots, camera=camera)
         if frame_ids is not None:
             wanted = set(frame_ids)
             source.frames = [f for f in source.frames if f.id in wanted]
         ids = [f.id for f in source.frames]
-        key_text = json.dumps([meta_hash(data.meta), str(data.root.resolve()), ids, list(size), robots])
+        warped = source.camera.to_dict() if source.camera is not None else None
+        key_text = [meta_hash(data.meta), str(data.root.resolve()), ids, list(size), robots]
+        key_text = json.dumps(key_text + ([warped] if warped else []))  # as before for the network's own camera
         key = f"{meta_hash(data.meta)}-{hashlib.sha256(key_text.encode()).hexdigest()[:12]}-{size[0]}x{size[1]}"
         folder = (cache_dir or cache_root() / "decoded") / key
         if not (folder / "done.json").is_file():
             _decode(source, folder, progress)
         self.folder = folder
+        self.intrinsics = source.intrinsics  # the camera of the decoded images (the network's)
         self.images = np.load(folder / "images.npy", mmap_mode="r")
         self.masks = np.load(folder / "masks.npy", mmap_mode="r")
         self.keypoints = np.load(folder / "keypoints.npy")

@@ -1,0 +1,56 @@
+"""The canonical-camera warp: how an image from any calibrated camera becomes one the network knows.
+
+A network is trained for one camera (its ``model.json`` says which). Another pinhole camera at the same place
+looking the same way sees the same rays, sampled elsewhere: the two images differ by a scale and a shift per
+axis. So a user's image is resampled into the canonical camera (grey where the user's lens saw nothing), the
+network's 3D answers need no change at all (same camera frame), and its pixels and mask map back with the
+inverse. Inference, evaluation on other cameras and real recordings all use these functions.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from robloc.camera import Intrinsics
+
+PAD_GREY = 128  # what a canonical image holds where the user's camera saw nothing (8-bit)
+
+
+def canonical_warp(user: Intrinsics, canonical: Intrinsics) -> np.ndarray:
+    """The 2x3 affine map from canonical pixels to the user's pixels."""
+    sx, sy = user.fx / canonical.fx, user.fy / canonical.fy
+    return np.array([[sx, 0.0, user.cx - sx * canonical.cx], [0.0, sy, user.cy - sy * canonical.cy]])
+
+
+def same_camera(a: Intrinsics, b: Intrinsics, tolerance_px: float = 0.05) -> bool:
+    """Whether two cameras sample the same pixels (then a warp is the identity)."""
+    return a.size == b.size and np.allclose([a.fx, a.fy, a.cx, a.cy], [b.fx, b.fy, b.cx, b.cy], atol=tolerance_px)
+
+
+def warp_image(image: np.ndarray, user: Intrinsics, canonical: Intrinsics, nearest: bool = False) -> np.ndarray:
+    """The user's image (H, W[, C]) as the canonical camera would have seen it: PAD_GREY outside the user's view
+    (0 for a mask, ``nearest=True``)."""
+    A = canonical_warp(user, canonical)
+    size = (canonical.width, canonical.height)
+    h, w = image.shape[:2]
+    src = image
+    scale = min(1.0 / A[0, 0], 1.0 / A[1, 1])
+    if scale < 0.5 and not nearest:
+        # Shrinking a lot aliases: first an area filter to about the target scale (as the training's resize),
+        # then the exact affine warp from there. Pixel centres: u' = s u + (s - 1) / 2.
+        src = cv2.resize(image, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
+        sx, sy = src.shape[1] / w, src.shape[0] / h
+        A = np.array([[sx], [sy]]) * A
+        A[:, 2] += [(sx - 1) / 2, (sy - 1) / 2]
+    flags = (cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR) | cv2.WARP_INVERSE_MAP
+    fill = 0 if nearest else PAD_GREY
+    border = (fill,) * (image.shape[2] if image.ndim == 3 else 1)
+    return cv2.warpAffine(src, A, size, flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=border)
+
+
+def unwarp_mask(mask: np.ndarray, user: Intrinsics, canonical: Intrinsics) -> np.ndarray:
+    """A canonical-camera mask (h, w) back in the user's image (H, W), bool."""
+    A = canonical_warp(user, canonical)
+    out = cv2.warpAffine(mask.astype(np.uint8), A, user.size, flags=cv2.INTER_NEAREST, borderValue=0)
+    return out.astype(bool)
