@@ -74,6 +74,13 @@ def test_report_with_every_file(trained, tmp_path):
     assert metrics["ms_per_image"] > 0 and metrics["context"]["hardware"]
     report = (out / "report.md").read_text()
     assert "MO-CNN (paper)" in report and "3.16 cm" in report and "protocol `frame`" in report
+    fitted = metrics["fitted"]  # the kinematic fit, beside the raw output
+    assert {"joint_error_cm", "base_error_cm", "add_auc", "base_rotation_error_deg", "joint_angle_error_deg"} <= set(
+        fitted
+    )
+    assert fitted["joint_angle_error_deg"]["q1 (pan)"] is None and fitted["joint_angle_error_deg"]["q3 (elbow)"]
+    assert fitted["given_joint_angles"]["rotation_error_deg"]["median"] >= 0
+    assert "Raw network output and the kinematic fit" in report
     for name in ("fig6a_objectives.png", "fig6b_keypoints.png", "fig6c_training.png", "fig7_overlays.png",
                  "worst_frames.png"):  # fmt: skip
         with Image.open(out / name) as im:
@@ -85,6 +92,7 @@ def test_report_with_every_file(trained, tmp_path):
                    "--split", "val").returncode == 0  # fmt: skip
     table = run_cli("compare", str(out), str(second), "--out", str(tmp_path / "table.md"))
     assert table.returncode == 0 and str(second) in table.stdout and "C-CNN (paper)" in table.stdout
+    assert "| fitted |" in table.stdout and "| raw |" in table.stdout
     assert (tmp_path / "table.md").read_text().count("\n") >= 5
 
 

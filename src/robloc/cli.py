@@ -142,11 +142,18 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
 
     if not Path(args.data).is_dir():
         raise InputError(f"--data {args.data} is not a folder")
-    m = evaluate(args.model, args.data, args.out, part=args.split, protocol=args.protocol)
+    m = evaluate(args.model, args.data, args.out, part=args.split, protocol=args.protocol, fit=not args.no_fit)
+    fitted = ""
+    if "fitted" in m:
+        f = m["fitted"]
+        fitted = (
+            f"; fitted: joints {f['joint_error_cm']:.2f} cm, base {f['base_error_cm']:.2f} cm, base rotation "
+            f"{f['base_rotation_error_deg']['median']:.1f} deg median"
+        )
     print(
         f"{m['frames']} frames: mask {100 * m['mask_accuracy']:.1f} %, type {100 * m['type_accuracy']:.1f} %, "
         f"joints {m['joint_error_cm']:.2f} cm, base {m['base_error_cm']:.2f} cm, ADD AUC {m['add_auc']:.3f}, "
-        f"PCK AUC {m['pck_auc']:.3f}; report in {args.out}/report.md"
+        f"PCK AUC {m['pck_auc']:.3f}{fitted}; report in {args.out}/report.md"
     )
 
 
@@ -263,6 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", default="test", help="which part of the split to evaluate on (default: test)")
     p.add_argument("--protocol", help="which named split (paper data: random or recording; default: the first)")
     p.add_argument("--out", required=True, help="report folder")
+    p.add_argument("--no-fit", action="store_true", help="score the raw network output only (faster)")
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("compare", help="put several evaluation reports side by side")

@@ -277,8 +277,8 @@ class _Problem:
         kp_cam = self.robot.keypoints(q_best) @ R[best].T + t[best]
         px = self.K.project(kp_cam)
         res = np.linalg.norm(px - self.px[0], axis=-1)
-        c = self.c[0]
-        rms = float(np.sqrt((c * res**2).sum() / max(c.sum(), 1e-9)))
+        c = np.where(np.isfinite(res), self.c[0], 0.0)  # a fitted point behind the camera has no pixel
+        rms = float(np.sqrt((c * np.nan_to_num(res) ** 2).sum() / c.sum())) if c.sum() > 0 else float("inf")
         return FitResult(q_best, T, kp_cam, px, rms, self.q_given is not None, it)
 
     def _irls_weights(self, r: np.ndarray) -> np.ndarray:

@@ -10,9 +10,10 @@ import numpy as np
 from robloc.dataset.format import Dataset, meta_hash
 from robloc.errors import InputError
 from robloc.evaluate import plots
+from robloc.evaluate.fitted import fit_split
 from robloc.evaluate.metrics import Targets, joint_errors
 from robloc.evaluate.predict import run_model
-from robloc.evaluate.report import baselines, compute_metrics, read_training_logs, write_report
+from robloc.evaluate.report import baselines, compute_metrics, fitted_metrics, read_training_logs, write_report
 from robloc.model import load_model, model_folder, read_model_json
 from robloc.system import describe
 
@@ -42,6 +43,7 @@ def evaluate(
     part: str = "test",
     protocol: str | None = None,
     progress: bool = True,
+    fit: bool = True,
 ) -> dict:
     """Evaluate a model (run folder or model folder) on ``protocol``/``part`` of a data set; write the report
     (``metrics.json``, ``report.md``, figures) to ``out`` and return the metrics."""
@@ -56,6 +58,10 @@ def evaluate(
     cfg = model.config
     robots, names = list(cfg.robots), list(cfg.keypoint_names)
     metrics = compute_metrics(ev, data, robots, names)
+    if fit:
+        raw = np.concatenate([ev.pred.base[:, None], ev.pred.joints], 1)
+        fitted = fit_split(raw, ev.confidence, ev.pred.robot_type, ev.ids, data, robots, ev.images.intrinsics, progress)
+        metrics["fitted"] = fitted_metrics(fitted, ev, names)
     train_targets = None
     if protocol and "train" in data.splits.get(protocol, {}) and part != "train":
         frames = data.split(protocol, "train")

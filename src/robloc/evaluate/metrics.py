@@ -7,7 +7,9 @@ The paper's four (Section V, Table II):
 - joint position error: Euclidean distance in cm, averaged over the 7 keypoints after the base (shoulder_pan
   .. flange) and over the images;
 - base position error: Euclidean distance of the base in cm, averaged over the images.
-Plus mask IoU (intersection over union of robot pixels, per image, averaged; 1 where both are empty).
+Plus mask IoU (intersection over union of robot pixels, per image, averaged; 1 where both are empty), and for
+the kinematic fit: the angle of the rotation between the fitted and the true base orientation (degrees), and the
+wrapped difference of joint angles (degrees).
 """
 
 from __future__ import annotations
@@ -117,3 +119,14 @@ def confusion_matrix(pred: np.ndarray, gt: np.ndarray, n_classes: int) -> np.nda
     m = np.zeros((n_classes, n_classes), np.int64)
     np.add.at(m, (np.asarray(gt, int), np.asarray(pred, int)), 1)
     return m
+
+
+def rotation_errors_deg(R_pred: np.ndarray, R_gt: np.ndarray) -> np.ndarray:
+    """Angle (degrees) of the rotation taking each predicted orientation (..., 3, 3) to the true one."""
+    c = (np.einsum("...ji,...ji->...", R_pred, R_gt) - 1.0) / 2.0  # trace(R_pred^T R_gt) = cos(angle) * 2 + 1
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def angle_errors_deg(q_pred: np.ndarray, q_gt: np.ndarray) -> np.ndarray:
+    """Joint angle differences (degrees), wrapped to [0, 180]."""
+    return np.degrees(np.abs(np.angle(np.exp(1j * (np.asarray(q_pred) - np.asarray(q_gt))))))

@@ -28,6 +28,7 @@ class Evaluated:
     images: DecodedSplit  # network-size images and masks, for pictures
     ms_per_image: float  # forward time per image, batch 1
     threads: int
+    confidence: np.ndarray  # (N, K) the network's keypoint confidences (1 where it gives none)
 
 
 def run_model(
@@ -45,7 +46,7 @@ def run_model(
         camera=camera,
     )  # fmt: skip
     model = model.eval().to(memory_format=torch.channels_last)
-    masks, types, probs, bases, joints = [], [], [], [], []
+    masks, types, probs, bases, joints, confidence = [], [], [], [], [], []
     with torch.no_grad():
         for start in range(0, len(images), batch_size):
             b = images.batch(np.arange(start, min(len(images), start + batch_size)))
@@ -56,6 +57,8 @@ def run_model(
             types.append(p.argmax(1))
             bases.append(out["base"].numpy())
             joints.append(out["joints"].numpy())
+            c = out.get("keypoint_confidence")
+            confidence.append(c.float().numpy() if c is not None else np.ones((len(p), len(cfg.keypoint_names))))
         one = images.batch(np.arange(1))["image"]
         for _ in range(3):
             model(one)
@@ -68,4 +71,7 @@ def run_model(
     gt = Targets(
         images.masks[:] > 0, images.types.copy(), images.keypoints[:, 0].copy(), images.keypoints[:, 1:].copy()
     )
-    return Evaluated(pred, gt, np.concatenate(probs), images.ids.copy(), images, ms, torch.get_num_threads())
+    return Evaluated(
+        pred, gt, np.concatenate(probs), images.ids.copy(), images, ms, torch.get_num_threads(),
+        np.concatenate(confidence),
+    )  # fmt: skip

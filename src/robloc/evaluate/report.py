@@ -12,6 +12,7 @@ import numpy as np
 
 from robloc.dataset.format import Dataset
 from robloc.errors import InputError
+from robloc.evaluate.fitted import Fitted
 from robloc.evaluate.metrics import (
     Predictions,
     Targets,
@@ -79,6 +80,38 @@ def compute_metrics(ev: Evaluated, data: Dataset, robots: list[str], keypoint_na
             })  # fmt: skip
     m["ms_per_image"] = ev.ms_per_image
     return m
+
+
+def fitted_metrics(fitted: Fitted, ev: Evaluated, keypoint_names: list[str]) -> dict[str, Any]:
+    """The kinematic fit's numbers: the same position errors as the raw output, and what only a fit gives."""
+    gt_kp = _keypoints(ev.gt)
+    kp = fitted.keypoints
+    joint_names = ["q1 (pan)", "q2 (shoulder)", "q3 (elbow)", "q4 (wrist 1)", "q5 (wrist 2)", "q6 (wrist 3)"]
+    angles = fitted.joint_angle_error_deg
+    ok = np.isfinite(kp).all((1, 2))  # frames the fit could not take keep the raw output's score
+    kp = np.where(ok[:, None, None], kp, _keypoints(ev.pred))
+    return {
+        "frames_not_fitted": fitted.failed,
+        "joint_error_cm": float(joint_errors(kp[:, 1:], gt_kp[:, 1:]).mean() * 100),
+        "base_error_cm": float(base_errors(kp[:, 0], gt_kp[:, 0]).mean() * 100),
+        "add_auc": add_auc(kp, gt_kp),
+        "base_rotation_error_deg": _stats(fitted.rotation_error_deg),
+        "joint_angle_error_deg": {name: _stats(angles[:, j]) for j, name in enumerate(joint_names)},
+        "fit_residual_px": _stats(fitted.residual_px),
+        "given_joint_angles": {
+            "rotation_error_deg": _stats(fitted.calibration_rotation_error_deg),
+            "translation_error_cm": _stats(fitted.calibration_translation_error_m * 100),
+        },
+    }
+
+
+def _stats(x: np.ndarray) -> dict[str, float] | None:
+    """Mean, median, 95th percentile over the finite values (None if there are none)."""
+    x = np.asarray(x, dtype=np.float64)
+    x = x[np.isfinite(x)]
+    if not len(x):
+        return None
+    return {"mean": float(np.mean(x)), "median": float(np.median(x)), "p95": float(np.percentile(x, 95))}
 
 
 def baselines(ev: Evaluated, train: Targets | None, n_types: int) -> dict[str, dict[str, float]]:
@@ -160,6 +193,8 @@ def write_report(
     lines.append("|---" * (len(keys) + 1) + "|")
     for name, b in base.items():
         lines.append(f"| {name} | " + " | ".join(_fmt(b.get(k), "f") for k in keys) + " |")
+    if "fitted" in metrics:
+        lines += _fitted_lines(metrics)
     lines += ["", "## Per keypoint (cm)", "", "| keypoint | mean | median | 95th percentile |", "|---|---|---|---|"]
     for name, d in metrics["per_keypoint_cm"].items():
         lines.append(f"| {name} | {d['mean']:.2f} | {d['median']:.2f} | {d['p95']:.2f} |")
@@ -200,10 +235,49 @@ def write_report(
     (out / "report.md").write_text("\n".join(lines) + "\n")
 
 
+def _fitted_lines(metrics: dict[str, Any]) -> list[str]:
+    f = metrics["fitted"]
+    g = f["given_joint_angles"]
+    lines = [
+        "",
+        "## Raw network output and the kinematic fit, side by side",
+        "",
+        "| Measure | raw | fitted |",
+        "|---|---|---|",
+        f"| Joint position error | {_fmt(metrics['joint_error_cm'], 'cm')} | {_fmt(f['joint_error_cm'], 'cm')} |",
+        f"| Base position error | {_fmt(metrics['base_error_cm'], 'cm')} | {_fmt(f['base_error_cm'], 'cm')} |",
+        f"| ADD AUC (0-10 cm) | {metrics['add_auc']:.3f} | {f['add_auc']:.3f} |",
+        f"| Base rotation error, mean / median (q1 gauge) | - | {_pair(f['base_rotation_error_deg'], 'deg')} |",
+        f"| Fit residual, mean / median | - | {_pair(f['fit_residual_px'], 'px')} |",
+        f"| Frames the fit could not take | - | {f['frames_not_fitted']} |",
+        "",
+        "Joint angle error, mean / median (degrees; q1 and q6 do not show in keypoints, see `robloc.fit`):",
+        "",
+        "| joint | mean | median | 95th percentile |",
+        "|---|---|---|---|",
+    ]
+    for name, d in f["joint_angle_error_deg"].items():
+        lines.append(f"| {name} | - | - | - |" if d is None else
+                     f"| {name} | {d['mean']:.1f} | {d['median']:.1f} | {d['p95']:.1f} |")  # fmt: skip
+    lines += [
+        "",
+        f"With the joint angles given (hand-eye calibration from one image), mean / median: base rotation error "
+        f"{_pair(g['rotation_error_deg'], 'deg')}, translation error {_pair(g['translation_error_cm'], 'cm')}.",
+    ]
+    return lines
+
+
+def _pair(d: dict[str, float] | None, unit: str) -> str:
+    return "-" if d is None else f"{d['mean']:.2f} / {d['median']:.2f} {unit}"
+
+
 def compare_reports(paths: list[str | Path]) -> str:
-    """A markdown table of several reports' headline numbers, one row per report."""
+    """A markdown table of several reports' headline numbers: per report its raw network output and, where the
+    report has it, the kinematic fit's."""
     keys = ["mask_accuracy", "mask_iou", "type_accuracy", "joint_error_cm", "base_error_cm", "add_auc", "pck_auc"]
-    lines = ["| report | protocol | frames | " + " | ".join(keys) + " |", "|---" * (len(keys) + 3) + "|"]
+    header = ["report", "model", "protocol", "frames", "output", *keys, "base_rotation_deg", "calib_rot_deg",
+              "calib_trans_cm"]  # fmt: skip
+    lines = ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
     for p in paths:
         p = Path(p)
         path = p / "metrics.json" if p.is_dir() else p
@@ -211,13 +285,25 @@ def compare_reports(paths: list[str | Path]) -> str:
         if not isinstance(m, dict) or "context" not in m:
             raise InputError(f"{path} is not a robloc evaluation report")
         ctx = m["context"]
-        values = [_fmt(m.get(k), "f") for k in keys]
-        lines.append(
-            f"| {p} | {ctx.get('protocol')}/{ctx.get('part')} | {m.get('frames')} | " + " | ".join(values) + " |"
-        )
+        first = [str(p), str(ctx.get("architecture", "-")), f"{ctx.get('protocol')}/{ctx.get('part')}",
+                 str(m.get("frames"))]  # fmt: skip
+        lines.append("| " + " | ".join([*first, "raw"] + [_fmt(m.get(k), "f") for k in keys] + ["-"] * 3) + " |")
+        f = m.get("fitted")
+        if f:
+            values = [_fmt(m.get(k), "f") if k not in f else _fmt(f[k], "f") for k in keys]
+            g = f["given_joint_angles"]
+            extra = [_median(f["base_rotation_error_deg"]), _median(g["rotation_error_deg"]),
+                     _median(g["translation_error_cm"])]  # fmt: skip
+            lines.append("| " + " | ".join([*first, "fitted", *values, *extra]) + " |")
     for name, paper in PAPER.items():
-        lines.append(f"| {name} | paper | - | " + " | ".join(_fmt(paper.get(k), "f") for k in keys) + " |")
+        cells = [name, "-", "paper", "-", "-"] + [_fmt(paper.get(k), "f") for k in keys] + ["-"] * 3
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "Rotation and calibration columns: medians in degrees and cm (base rotation in the fit's q1 gauge)."]
     return "\n".join(lines)
+
+
+def _median(d: dict[str, float] | None) -> str:
+    return "-" if d is None else f"{d['median']:.2f}"
 
 
 def read_training_logs(model_path: Path) -> tuple[list[dict], list[dict]] | None:
