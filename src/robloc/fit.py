@@ -88,8 +88,7 @@ def fit_robot(
         q = robot.check_q(q)
         return fit_camera(robot, [obs], intrinsics, [q], depth_weight, scale_px, iterations)
     problem = _Problem(robot, [obs], intrinsics, None, depth_weight, scale_px)
-    R0, t0 = problem.initial_pose(_gauge_zero(_starts(robot)))
-    return problem.solve(R0, t0, _gauge_zero(_starts(robot)), iterations)
+    return problem.solve(_gauge_zero(_starts(robot)), iterations)
 
 
 def fit_camera(
@@ -109,8 +108,7 @@ def fit_camera(
         o.check(robot.n_keypoints)
     q_all = np.stack([robot.check_q(q) for q in qs])
     problem = _Problem(robot, observations, intrinsics, q_all, depth_weight, scale_px)
-    R0, t0 = problem.initial_pose(q_all[:1])
-    return problem.solve(R0, t0, q_all[:1], iterations)
+    return problem.solve(q_all[:1], iterations)
 
 
 def gauge_fixed(robot: Robot, q: np.ndarray, T_cam_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -160,11 +158,21 @@ class _Problem:
         self.depth_weight = depth_weight
         self.scale = scale_px
         self.free = [] if q_given is not None else [j for j in range(6) if j not in GAUGE_JOINTS]
+        self._given_poses = None
 
-    # residuals of many candidate solutions at once: R (S, 3, 3), t (S, 3), q (S, 6) -> (S, N*K*3)
-    def residuals(self, R, t, q):
-        given = self.q_given is not None
-        kp = self.robot.keypoints(self.q_given)[None] if given else self.robot.keypoints(q)[:, None]  # S|1, N|1, K, 3
+    def poses(self, q):
+        """Frame poses of each candidate, (S|1, N|1, F, 3, 3) and (S|1, N|1, F, 3): computed once when the joint
+        angles are given, once per candidate otherwise (the one forward-kinematics call of an iteration)."""
+        if self.q_given is not None:
+            if self._given_poses is None:
+                Rf, pf = self.robot.frame_poses(self.q_given)
+                self._given_poses = Rf[None], pf[None]
+            return self._given_poses
+        return self.robot.frame_poses(q[:, None])
+
+    # residuals of many candidate solutions at once: R (S, 3, 3), t (S, 3), frame positions -> (S, N*K*3)
+    def residuals(self, R, t, pf):
+        kp = pf[..., self.robot.keypoint_frames, :]  # (S|1, N|1, K, 3)
         cam = np.einsum("sij,snkj->snki", R, kp) + t[:, None, None, :]
         z = np.maximum(cam[..., 2], 1e-3)
         u = self.K.fx * cam[..., 0] / z + self.K.cx
@@ -176,16 +184,19 @@ class _Problem:
         return np.stack([ru, rv, rz], -1).reshape(len(R), -1)
 
     def initial_pose(self, q_start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Rigid fit (Kabsch, confidence-weighted) of the start's keypoints to the lifted observations."""
+        """Rigid fits (Kabsch, confidence-weighted) of each start's keypoints (S, 6) to the first image's lifted
+        observations: (S, 3, 3), (S, 3)."""
         lifted = self.K.unproject(self.px[0], self.z[0])
-        model = self.robot.keypoints(q_start[0])
+        model = self.robot.keypoints(q_start)  # (S, K, 3)
         w = self.c[0] / self.c[0].sum()
-        mu_a, mu_b = w @ model, w @ lifted
-        H = ((model - mu_a) * w[:, None]).T @ (lifted - mu_b)
+        mu_a, mu_b = np.einsum("k,skc->sc", w, model), w @ lifted
+        H = np.einsum("skc,k,kd->scd", model - mu_a[:, None], w, lifted - mu_b)
         U, _, Vt = np.linalg.svd(H)
-        d = np.sign(np.linalg.det(Vt.T @ U.T))
-        R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
-        return R, mu_b - R @ mu_a
+        V, Ut = Vt.transpose(0, 2, 1), U.transpose(0, 2, 1)
+        fix = np.tile(np.eye(3), (len(q_start), 1, 1))
+        fix[:, 2, 2] = np.sign(np.linalg.det(V @ Ut))
+        R = V @ fix @ Ut
+        return R, mu_b - np.einsum("sij,sj->si", R, mu_a)
 
     def _apply(self, R, t, q, delta):
         """The candidates moved by ``delta`` (S, 6 + free): a rotation increment, a translation, free angles."""
@@ -195,14 +206,9 @@ class _Problem:
             q[:, self.free] += delta[:, 6:]
         return dR @ R, t + delta[:, 3:6], q
 
-    def jacobian(self, R, t, q):
+    def jacobian(self, R, t, Rf, pf):
         """Analytic Jacobian (S, M, 6 + free) of ``residuals``: rotation increment, translation, free angles."""
-        if self.q_given is not None:
-            qs = np.broadcast_to(self.q_given[None], (len(R), *self.q_given.shape))
-        else:
-            qs = q[:, None]
-        Rf, pf = self.robot.frame_poses(qs)  # (S, N, F, 3, 3), (S, N, F, 3)
-        kp = pf[..., self.robot.keypoint_frames, :]  # (S, N, K, 3)
+        kp = pf[..., self.robot.keypoint_frames, :]  # (S|1, N|1, K, 3)
         rp = np.einsum("sij,snkj->snki", R, kp)
         cam = rp + t[:, None, None, :]
         x, y = cam[..., 0], cam[..., 1]
@@ -220,32 +226,31 @@ class _Problem:
         skew[..., 1, 0], skew[..., 1, 2] = -rp[..., 2], rp[..., 0]
         skew[..., 2, 0], skew[..., 2, 1] = rp[..., 1], -rp[..., 0]
         blocks = [D @ skew, np.broadcast_to(D, D.shape)]
-        if self.free:
-            cols = []
-            for j in self.free:  # d p_k / d q_j = a_j x (p_k - o_j) below joint j, turned into the camera frame
-                f = self.robot.joint_frames[j]
-                a = np.einsum("snij,j->sni", Rf[..., f, :, :], self.robot.chain.frames[f].axis)
-                dp = np.cross(a[:, :, None, :], kp - pf[..., f, None, :]) * self.robot.moved_by_joint[j][:, None]
-                cols.append((D @ np.einsum("sij,snkj->snki", R, dp)[..., None])[..., 0])
-            blocks.append(np.stack(cols, -1))
+        if self.free:  # d p_k / d q_j = a_j x (p_k - o_j) below joint j, turned into the camera frame
+            frames = [self.robot.joint_frames[j] for j in self.free]
+            axes = np.stack([self.robot.chain.frames[f].axis for f in frames])  # (J, 3) in each joint's frame
+            a = np.einsum("snjab,jb->snja", Rf[..., frames, :, :], axes)[..., None, :]  # (S, N, J, 1, 3)
+            d = kp[..., None, :, :] - pf[..., frames, None, :]  # (S, N, J, K, 3)
+            dp = np.stack([a[..., 1] * d[..., 2] - a[..., 2] * d[..., 1], a[..., 2] * d[..., 0] - a[..., 0] * d[..., 2],
+                           a[..., 0] * d[..., 1] - a[..., 1] * d[..., 0]], -1)  # fmt: skip
+            dp = dp * self.robot.moved_by_joint[self.free][..., None]
+            dcam = np.einsum("sab,snjkb->snkja", R, dp)  # (S, N, K, J, 3)
+            blocks.append(np.einsum("snkrc,snkjc->snkrj", D, dcam))
         J = np.concatenate(blocks, -1)  # (S, N, K, 3, n)
         return J.reshape(len(R), -1, J.shape[-1])
 
-    def solve(self, R0, t0, q_starts, iterations) -> FitResult:
-        S = len(q_starts)
-        R = np.repeat(R0[None], S, 0)
-        t = np.repeat(t0[None], S, 0)
+    def solve(self, q_starts, iterations) -> FitResult:
+        """Levenberg-Marquardt from each start (its pose first fitted rigidly to its own arm shape)."""
         q = q_starts.astype(np.float64).copy()
-        if self.q_given is None:  # each start: re-anchor the pose to its own arm shape first
-            for s in range(S):
-                R[s], t[s] = self.initial_pose(q[s : s + 1])
+        R, t = self.initial_pose(q)
         n = 6 + len(self.free)
-        lam = np.full(S, 1e-3)
-        r = self.residuals(R, t, q)
+        lam = np.full(len(q), 1e-3)
+        Rf, pf = self.poses(q)
+        r = self.residuals(R, t, pf)
         cost = self._robust_cost(r)
         best_cost, stalled, it = np.inf, 0, 0
         for it in range(1, iterations + 1):
-            J = self.jacobian(R, t, q)  # (S, M, n)
+            J = self.jacobian(R, t, Rf, pf)  # (S, M, n)
             w = self._irls_weights(r)  # (S, M)
             JtW = J.transpose(0, 2, 1) * w[:, None, :]
             A = JtW @ J
@@ -254,17 +259,22 @@ class _Problem:
             A_damped = A + (lam[:, None] * np.maximum(diag, 1e-9))[..., None] * np.eye(n)[None]
             delta = -np.linalg.solve(A_damped, g[..., None])[..., 0]
             Rn, tn, qn = self._apply(R, t, q, delta)
-            rn = self.residuals(Rn, tn, qn)
+            Rfn, pfn = self.poses(qn)
+            rn = self.residuals(Rn, tn, pfn)
             cost_n = self._robust_cost(rn)
             better = cost_n < cost
             gain = np.where(better, cost - cost_n, 0.0)
             R[better], t[better], q[better], r[better], cost[better] = (
                 Rn[better], tn[better], qn[better], rn[better], cost_n[better],
             )  # fmt: skip
+            if self.q_given is None:
+                Rf[better], pf[better] = Rfn[better], pfn[better]
             lam = np.where(better, lam * 0.3, lam * 10.0).clip(1e-9, 1e7)
             if it == PRUNE_AFTER and len(R) > KEEP_STARTS:  # follow only the most promising starts further
                 keep = np.argsort(cost)[:KEEP_STARTS]
                 R, t, q, r, cost, lam, gain = R[keep], t[keep], q[keep], r[keep], cost[keep], lam[keep], gain[keep]
+                if self.q_given is None:
+                    Rf, pf = Rf[keep], pf[keep]
             now = float(cost.min())
             stalled = stalled + 1 if best_cost - now <= 1e-7 * (1.0 + now) else 0
             best_cost = now

@@ -52,7 +52,8 @@ def write_model_card(run: str | Path, report: str | Path, out: str | Path, comma
         "evaluation": {k: metrics[k] for k in headline},
     }
     write_json(out / "model.json", {**{k: v for k, v in meta.items() if k != "card"}, "card": card})
-    (out / "MODEL_CARD.md").write_text(_card_markdown(card, cfg, meta, (report / "report.md").read_text()))
+    real = _for_real_photos(train_data.get("config", {}).get("randomisation", {}), cfg)
+    (out / "MODEL_CARD.md").write_text(_card_markdown(card, cfg, meta, (report / "report.md").read_text(), real))
     return out
 
 
@@ -73,7 +74,33 @@ def _photos(d: dict[str, Any]) -> str:
     return "none (procedural textures only)" if not p else f"{p['photos']} photos, sha256 `{p['sha256'][:16]}...`"
 
 
-def _card_markdown(card: dict[str, Any], cfg: dict[str, Any], meta: dict[str, Any], report_md: str) -> str:
+def _for_real_photos(r: dict[str, Any], cfg: dict[str, Any]) -> list[str]:
+    """What the training data and augmentation did for real photographs, from their recorded settings."""
+    if not r:
+        return []
+
+    def span(key: str) -> str:
+        lo, hi = r[key]
+        return f"{lo:g}-{hi:g}"
+
+    return [
+        f"- Robot mounts: {', '.join(r['support_kinds'])} "
+        f"(weights {', '.join(f'{w:g}' for w in r['support_weights'])})",
+        f"- Clutter: {span('distractors')} distractor objects, {span('furniture')} pieces of furniture, "
+        f"{span('walls')} walls; an occluder in front of the robot in {100 * r['occluder_probability']:.0f} % of "
+        "frames",
+        f"- Surfaces: {100 * r['textured_share']:.0f} % textured, {100 * r['photo_share']:.0f} % of those with "
+        "the background photos; backdrops from the photos",
+        f"- Light and camera: {span('lights')} lights, exposure {span('exposure')}, gamma {span('gamma')}, glare "
+        f"in {100 * r['glare_probability']:.0f} % of frames, robot brightness {span('robot_brightness')}",
+        f"- Training: photometric augmentation {cfg['augment']:g}; grey field-of-view bands (what a 16:9 camera "
+        f"looks like after the warp) on {100 * cfg.get('fov_bands', 0.0):.0f} % of images",
+    ]
+
+
+def _card_markdown(
+    card: dict[str, Any], cfg: dict[str, Any], meta: dict[str, Any], report_md: str, real: list[str]
+) -> str:
     tr, te, t = card["train_data"], card["test_data"], card["trained"]
     model = meta["config"]
     body = report_md.split("\n", 1)[1] if report_md.startswith("# ") else report_md
@@ -99,6 +126,10 @@ def _card_markdown(card: dict[str, Any], cfg: dict[str, Any], meta: dict[str, An
         f"{cfg['augment']}; seed {cfg['seed']}",
         f"- Wall time: {wall} on {t.get('hardware', 'unknown hardware')} ({t.get('processes', 1)} process, "
         f"{t.get('precision', '?')})",
+        "",
+        "## For real photographs",
+        "",
+        *(real or ["- nothing recorded"]),
         "",
         "## Evaluation on unseen data",
         "",
