@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 
-.PHONY: setup demo test lint format bench model paper clean
+.PHONY: setup demo test lint format bench model compare paper clean
 
 # torch first, pinned: `pip install torch==2.13.0` takes the CPU build from this machine's disk; any other
 # spec would download a multi-GB CUDA build. The project's own range (<=2.13.0) then keeps what is there.
@@ -65,6 +65,24 @@ model: $(STAMP)
 	$(BIN)/robloc evaluate --model $(MODEL_OUT)/run --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report
 	$(BIN)/robloc model-card --run $(MODEL_OUT)/run --report $(MODEL_OUT)/report --out src/robloc/weights/default \
 		--command "make model"
+
+# The free-camera protocol, side by side: each model in COMPARE_MODELS (run or model folders, or `default`) on the
+# free-camera test set of `make model` (a seed training never saw) and, where REALDEV holds labelled real photos,
+# on those (imported with the same ground-truth code as renders; never trained on). Raw and fitted rows.
+REALDEV ?= ../shared/real-dev/ur10-lab
+COMPARE_MODELS ?= default
+COMPARE_OUT ?= out/compare
+compare: $(STAMP)
+	$(if $(wildcard $(REALDEV)/labels.json),$(BIN)/robloc dataset import --labels $(REALDEV)/labels.json \
+		--images $(REALDEV)/images --intrinsics $(REALDEV)/camera_info.yaml --out $(COMPARE_OUT)/realdev --overwrite)
+	set -e; reports=""; for m in $(COMPARE_MODELS); do \
+		name=$$(echo $$m | tr '/' '_'); \
+		$(BIN)/robloc evaluate --model $$m --data $(MODEL_OUT)/test --split all --out $(COMPARE_OUT)/$$name-freecam; \
+		reports="$$reports $(COMPARE_OUT)/$$name-freecam"; \
+		if [ -d $(COMPARE_OUT)/realdev ]; then \
+			$(BIN)/robloc evaluate --model $$m --data $(COMPARE_OUT)/realdev --split all --out $(COMPARE_OUT)/$$name-real; \
+			reports="$$reports $(COMPARE_OUT)/$$name-real"; fi; \
+	done; $(BIN)/robloc compare $$reports --out $(COMPARE_OUT)/table.md
 
 # The paper's reproduction: its nine recordings, its random 80/20 split, its schedule (8000 x 64); and the same
 # schedule trained without one whole recording per robot, scored on those. About 2 x 2.2 h on a 2-core CPU.
