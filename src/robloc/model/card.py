@@ -12,6 +12,11 @@ from robloc.errors import InputError
 from robloc.fileio import atomic_path, read_json, write_json
 from robloc.model import model_folder, read_model_json
 
+ARCH_WORDS = {
+    "mocnn": "The paper's multi-objective CNN",
+    "kpnet": "A keypoint network: per keypoint a heatmap and a depth map, lifted to 3D with the camera model",
+}
+
 
 def _read(path: Path, what: str) -> dict[str, Any]:
     d = read_json(path, f"{path.parent} holds no {path.name}: not {what}")
@@ -109,10 +114,11 @@ def _card_markdown(
     lines = [
         "# Model card: robloc default model",
         "",
-        f"The paper's multi-objective CNN (`{model['arch']}`, input {model['input_size'][0]}x{model['input_size'][1]}, "
-        f"the Kinect V2 camera model scaled to it), for {', '.join(model['robots'])}. It predicts the robot mask, "
-        "the robot type, and the 3D positions of the base and of the 7 keypoints after it, in the camera frame. "
-        "Any other calibrated camera is served by warping its image into this one (`robloc.infer`).",
+        f"{ARCH_WORDS.get(model['arch'], model['arch'])} (`{model['arch']}`, input {model['input_size'][0]}x"
+        f"{model['input_size'][1]}, the Kinect V2 camera model scaled to it), for {', '.join(model['robots'])}. It "
+        "predicts the robot mask, the robot type, and the 3D positions of the base and of the 7 keypoints after it, "
+        "in the camera frame; `robloc.fit` turns them into joint angles and the camera-to-base pose. Any other "
+        "calibrated camera is served by warping its image into this one (`robloc.warp`).",
         "",
         "## How it was made",
         "",
@@ -141,7 +147,8 @@ def _card_markdown(
         "## Limits",
         "",
         "- Trained on renders only; real photographs differ (see the sim-to-real measurements in the docs).",
-        "- Direct 3D regression from one image: depth comes from apparent size, so errors grow with distance.",
+        "- Depth from one image comes from apparent size, and a UR3 near looks like a UR10 far: the type and the "
+        "distance are confused together where the scene gives no scale.",
         "- UR3, UR5 and UR10 only, on the keypoints named in `model.json`.",
         "",
     ]
