@@ -86,13 +86,17 @@ compare: $(STAMP)
 
 # The paper's reproduction: its nine recordings, its random 80/20 split, its schedule (8000 x 64); and the same
 # schedule trained without one whole recording per robot, scored on those. About 2 x 2.2 h on a 2-core CPU.
-# BACKGROUNDS=DIR adds a folder of photos to the scene randomisation.
+# Every step continues where it stopped (data generation resumes, training resumes from its last checkpoint),
+# so an interrupted `make paper` is simply run again. BACKGROUNDS=DIR adds a folder of photos to the scenes.
 PAPER ?= out/paper
+# A run folder with a checkpoint is resumed; one stopped before its first checkpoint is started again.
+train_or_resume = if [ -f $(1)/checkpoint.safetensors ]; then resume=--resume; else rm -rf $(1); resume=; fi; \
+	$(BIN)/robloc train --data $(PAPER)/data --config configs/paper.toml --out $(1) $$resume
 paper: $(STAMP)
 	$(BIN)/robloc generate --preset paper --out $(PAPER)/data --seed 0 $(if $(BACKGROUNDS),--backgrounds $(BACKGROUNDS))
-	$(BIN)/robloc train --data $(PAPER)/data --out $(PAPER)/run --config configs/paper.toml
+	$(call train_or_resume,$(PAPER)/run)
 	$(BIN)/robloc evaluate --model $(PAPER)/run --data $(PAPER)/data --protocol random --out $(PAPER)/report-random
-	$(BIN)/robloc train --data $(PAPER)/data --out $(PAPER)/run-recording --config configs/paper.toml --split recording
+	$(call train_or_resume,$(PAPER)/run-recording) --split recording
 	$(BIN)/robloc evaluate --model $(PAPER)/run-recording --data $(PAPER)/data --protocol recording \
 		--out $(PAPER)/report-recording
 	$(BIN)/robloc compare $(PAPER)/report-random $(PAPER)/report-recording --out $(PAPER)/comparison.md
