@@ -54,3 +54,16 @@ def test_another_lens_gives_the_same_3d_answers_within_the_models_error(loc):
         fitted = loc.predict(b, HD, joint_angles=np.array(q))  # the controller's angles: only the camera pose
         assert fitted.joint_angles_given and fitted.T_cam_base.shape == (4, 4)
     assert np.mean(differences) < error_m, (differences, error_m)
+
+
+def test_the_onnx_back_end_of_the_shipped_model_is_exported_once_into_the_cache(loc, tmp_path, monkeypatch):
+    monkeypatch.setenv("ROBLOC_CACHE", str(tmp_path))
+    onnx = Localiser.from_pretrained(backend="onnx")
+    exported = list((tmp_path / "onnx").glob("*.onnx"))
+    assert len(exported) == 1
+    x = np.random.default_rng(0).random((2, 3, 212, 256), dtype=np.float32)
+    a, b = loc.forward(x), onnx.forward(x)
+    for name in a:
+        np.testing.assert_allclose(a[name], b[name], atol=1e-3, err_msg=name)
+    again = Localiser.from_pretrained(backend="onnx")  # the cached file is used, not written again
+    assert again.backend == "onnx" and list((tmp_path / "onnx").glob("*.onnx")) == exported
