@@ -303,3 +303,24 @@ def test_kpnet_lifts_its_pixels_with_the_camera_model_and_trains(tmp_path):
         loss.backward()
         opt.step()
     assert float(loss) < 0.5 * first
+
+
+def test_heatmap_loss_is_least_with_the_peak_on_the_true_pixel():
+    from robloc.train.losses import heatmap_loss
+
+    cam = torch.tensor([182.7, 182.7, 127.2, 102.4, 256.0, 212.0])
+    kp = torch.tensor([[[0.1, 0.05, 2.0], [5.0, 0.0, 1.0]]])  # the second is far outside the image
+    u, v = 182.7 * 0.1 / 2.0 + 127.2, 182.7 * 0.05 / 2.0 + 102.4
+    cells_u, cells_v = torch.arange(64.0), torch.arange(53.0)
+
+    def peak(at_u: float, at_v: float) -> torch.Tensor:
+        cu, cv = (at_u + 0.5) / 4.0 - 0.5, (at_v + 0.5) / 4.0 - 0.5
+        d2 = (cells_v[:, None] - cv) ** 2 + (cells_u[None, :] - cu) ** 2
+        return (-d2 / 2.0)[None, None].repeat(1, 2, 1, 1)
+
+    right = heatmap_loss(peak(u, v), kp, cam)
+    off = heatmap_loss(peak(u + 12, v), kp, cam)
+    assert right < off
+    garbage = peak(u, v)
+    garbage[0, 1] = torch.randn(53, 64) * 50  # the keypoint outside the image does not count
+    assert torch.isclose(heatmap_loss(garbage, kp, cam), right)

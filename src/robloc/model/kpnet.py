@@ -106,7 +106,7 @@ class KeypointNet(nn.Module):
         points = torch.stack([(u - cx) / fx * z, (v - cy) / fy * z, z], -1)  # (B, K, 3)
         pooled = torch.cat([x16.float().mean((2, 3)), x16.float().amax((2, 3))], 1)
         mask_small = self.mask_out(d4)
-        return {
+        out = {
             "mask_logits": F.interpolate(mask_small, size=image.shape[-2:], mode="bilinear", align_corners=False),
             "base": points[:, 0],
             "joints": points[:, 1:],
@@ -115,3 +115,6 @@ class KeypointNet(nn.Module):
             "keypoint_depth": z,
             "keypoint_confidence": torch.exp(-spread / CONFIDENCE_SPREAD_PX),
         }
+        if self.training:  # for the heatmap loss; not an output of the exported network
+            out["heatmap_logits"] = logits.view(logits.shape[0], logits.shape[1], h4, w4)
+        return out

@@ -36,7 +36,7 @@ from robloc.train.config import TrainConfig
 from robloc.train.data import DecodedSplit, field_of_view_bands, photometric
 from robloc.train.losses import total_loss
 
-LOSS_NAMES = ("total", "mask", "joints", "base", "type", "pixels")  # pixels: kpnet only (empty for mocnn)
+LOSS_NAMES = ("total", "mask", "joints", "base", "type", "pixels", "heatmap")  # the last two: kpnet only
 
 
 class TrainingError(RoblocError):

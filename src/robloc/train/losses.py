@@ -66,6 +66,7 @@ class LossWeights:
     base: float = 1.5
     type: float = 0.3
     pixels: float = 0.05  # networks that find keypoints in the image (kpnet): L1 in heatmap cells, not Eq. 8
+    heatmap: float = 0.0  # kpnet: cross-entropy of its heatmaps against a Gaussian at the true pixel, not Eq. 8
 
 
 def total_loss(
@@ -88,17 +89,48 @@ def total_loss(
     if "keypoints_px" in outputs and intrinsics is not None:
         terms["pixels"] = pixel_loss(outputs["keypoints_px"], batch["keypoints_cam"], intrinsics)
         terms["total"] = terms["total"] + w.pixels * terms["pixels"]
+    if "heatmap_logits" in outputs and intrinsics is not None and w.heatmap > 0:
+        terms["heatmap"] = heatmap_loss(outputs["heatmap_logits"], batch["keypoints_cam"], intrinsics)
+        terms["total"] = terms["total"] + w.heatmap * terms["heatmap"]
     return terms
 
 
-def pixel_loss(keypoints_px: torch.Tensor, keypoints_cam: torch.Tensor, intrinsics: torch.Tensor) -> torch.Tensor:
-    """L1 distance (in cells of 4 pixels) of predicted keypoint pixels to the true ones, over the keypoints that
-    are in the image; ``intrinsics`` is (fx, fy, cx, cy, width, height) of the network's camera."""
-    fx, fy, cx, cy, w, h = intrinsics.to(keypoints_cam.dtype)
+def _true_pixels(keypoints_cam: torch.Tensor, intrinsics: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """True pixels (B, K, 2) of the keypoints and whether each is in the image (B, K)."""
+    fx, fy, cx, cy, w, h = intrinsics.to(torch.float32)
     gt = keypoints_cam.float()
     z = gt[..., 2].clamp(min=1e-6)
     u = fx * gt[..., 0] / z + cx
     v = fy * gt[..., 1] / z + cy
     seen = (gt[..., 2] > 1e-6) & (u > -0.5) & (u < w - 0.5) & (v > -0.5) & (v < h - 0.5)
-    err = (keypoints_px.float()[..., 0] - u).abs() + (keypoints_px.float()[..., 1] - v).abs()
+    return torch.stack([u, v], -1), seen
+
+
+def heatmap_loss(
+    heatmap_logits: torch.Tensor, keypoints_cam: torch.Tensor, intrinsics: torch.Tensor, sigma_cells: float = 1.0
+) -> torch.Tensor:
+    """Cross-entropy of each heatmap's spatial softmax (B, K, h, w) against a Gaussian of ``sigma_cells`` at the
+    true pixel, over the keypoints in the image: it makes the peaks sharp, which the soft-argmax alone does not."""
+    b, k, hh, ww = heatmap_logits.shape
+    px, seen = _true_pixels(keypoints_cam, intrinsics)
+    sx, sy = intrinsics[4].float() / ww, intrinsics[5].float() / hh
+    cu = (px[..., 0] + 0.5) / sx - 0.5  # in cells
+    cv = (px[..., 1] + 0.5) / sy - 0.5
+    gu = torch.arange(ww, device=px.device, dtype=torch.float32)
+    gv = torch.arange(hh, device=px.device, dtype=torch.float32)
+    target = torch.exp(
+        -((gv[None, None, :, None] - cv[..., None, None]) ** 2 + (gu[None, None, None, :] - cu[..., None, None]) ** 2)
+        / (2 * sigma_cells**2)
+    )
+    target = target / target.flatten(2).sum(-1).clamp(min=1e-12)[..., None, None]
+    log_p = torch.log_softmax(heatmap_logits.float().flatten(2), -1).view(b, k, hh, ww)
+    ce = -(target * log_p).flatten(2).sum(-1)  # (B, K)
+    return (ce * seen).sum() / seen.sum().clamp(min=1)
+
+
+def pixel_loss(keypoints_px: torch.Tensor, keypoints_cam: torch.Tensor, intrinsics: torch.Tensor) -> torch.Tensor:
+    """L1 distance (in cells of 4 pixels) of predicted keypoint pixels to the true ones, over the keypoints that
+    are in the image; ``intrinsics`` is (fx, fy, cx, cy, width, height) of the network's camera."""
+    px, seen = _true_pixels(keypoints_cam, intrinsics)
+    err = (keypoints_px.float() - px).abs().sum(-1)
     return (err * seen).sum() / seen.sum().clamp(min=1) / 4.0
