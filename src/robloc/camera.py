@@ -17,6 +17,7 @@ import numpy as np
 import yaml
 
 from robloc.errors import InputError
+from robloc.fileio import read_text
 
 # libfreenect2's default IR intrinsics of the Kinect V2, the camera the paper recorded with.
 _KINECT_V2 = dict(fx=365.456, fy=365.456, cx=254.878, cy=205.395, width=512, height=424)
@@ -124,10 +125,7 @@ class Intrinsics:
         """Read a ROS ``camera_info`` YAML (as written by ``camera_calibration``, ROS 1 or ROS 2 field
         names) or an OpenCV FileStorage YAML with ``camera_matrix``/``K`` and the image size."""
         path = Path(path)
-        try:
-            text = path.read_text()
-        except OSError as e:
-            raise InputError(f"cannot read intrinsics file {path}: {e.strerror or e}") from None
+        text = read_text(path, "intrinsics file")
         try:
             d = _load_camera_yaml(text)
         except yaml.YAMLError as e:

@@ -36,6 +36,15 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         tmp_path.unlink(missing_ok=True)
 
 
+def read_text(path: str | Path, what: str) -> str:
+    """A text file a user named (``what`` says which, for the error: "config", "intrinsics file")."""
+    path = Path(path)
+    try:
+        return path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"cannot read {what} {path}: {getattr(e, 'strerror', None) or e}") from None
+
+
 def read_json(path: str | Path, missing: str) -> Any:
     """A JSON file's content; a missing file raises ``InputError(missing)``, a corrupt one says so."""
     path = Path(path)

@@ -12,6 +12,7 @@ from typing import Any
 import yaml
 
 from robloc.errors import InputError
+from robloc.fileio import read_text
 from robloc.train.losses import LossWeights
 
 if sys.version_info >= (3, 11):
@@ -77,10 +78,7 @@ class TrainConfig:
     @classmethod
     def from_file(cls, path: str | Path, overrides: dict[str, Any] | None = None) -> TrainConfig:
         path = Path(path)
-        try:
-            text = path.read_text()
-        except OSError as e:
-            raise InputError(f"cannot read config {path}: {e.strerror or e}") from None
+        text = read_text(path, "config")
         try:
             if path.suffix == ".toml":
                 d = tomllib.loads(text)
