@@ -93,7 +93,7 @@ PAPER ?= out/paper
 train_or_resume = if [ -f $(1)/checkpoint.safetensors ]; then resume=--resume; else rm -rf $(1); resume=; fi; \
 	$(BIN)/robloc train --data $(PAPER)/data --config configs/paper.toml --out $(1) $$resume
 paper: $(STAMP)
-	$(BIN)/robloc generate --preset paper --out $(PAPER)/data --seed 0 $(if $(BACKGROUNDS),--backgrounds $(BACKGROUNDS))
+	$(BIN)/robloc generate --preset paper --out $(PAPER)/data --seed 0 --workers 2 $(if $(BACKGROUNDS),--backgrounds $(BACKGROUNDS))
 	$(call train_or_resume,$(PAPER)/run)
 	$(BIN)/robloc evaluate --model $(PAPER)/run --data $(PAPER)/data --protocol random --out $(PAPER)/report-random
 	$(call train_or_resume,$(PAPER)/run-recording) --split recording

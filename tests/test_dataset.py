@@ -20,7 +20,7 @@ from robloc.dataset.format import Dataset
 from robloc.dataset.generate import generate, merge_shards
 from robloc.dataset.presets import PAPER_RECORDINGS, frame_plan, make_splits, preset_config
 from robloc.dataset.torch_dataset import Augment, RobotImageDataset
-from robloc.errors import InputError
+from robloc.errors import InputError, RenderBackendError
 from robloc.render import Renderer, SceneConfig
 from robloc.robots import load_robot
 
@@ -312,3 +312,53 @@ def test_data_from_another_camera_is_warped_into_the_network_camera(tiny):
     np.testing.assert_array_equal(rgb, warp_image(data.rgb(warped.frames[0]), narrow, network))
     assert (rgb[0] == PAD_GREY).all() and (rgb[:, 0] == PAD_GREY).all()  # grey where the narrow lens saw nothing
     assert mask[0].max() == 0
+
+
+def test_windows_lie_behind_the_robot_and_off_costs_no_draw():
+    from robloc.render.randomise import RandomisationConfig, bright_windows, window_light
+
+    h, w = 60, 80
+    depth = np.full((h, w), np.inf)
+    depth[:, :40] = 6.0  # a far wall
+    depth[20:50, 30:50] = 2.0  # the robot
+    depth[40:60, 0:20] = 1.0  # furniture in front of the robot
+    mask = depth == 2.0
+    lit = 0
+    for seed in range(20):
+        light = window_light(depth, mask, np.random.default_rng(seed))
+        assert light[mask].max() == 0 and light[depth == 1.0].max() == 0
+        lit += light.max() > 0.8
+    assert lit >= 10
+    rgb = np.full((h, w, 3), 90, np.uint8)
+    rng = np.random.default_rng(3)
+    assert bright_windows(rgb, depth, mask, rng, RandomisationConfig()) is rgb
+    assert rng.uniform() == np.random.default_rng(3).uniform()  # no draw when off: other presets' data unchanged
+    out = bright_windows(rgb, depth, mask, np.random.default_rng(3), RandomisationConfig(window_probability=1.0))
+    assert out.dtype == np.uint8 and out.shape == rgb.shape and out.max() > 220 and out.min() < 90
+
+
+def test_lab_preset_places_metal_racks():
+    from robloc.render.randomise import SceneRandomiser, sample_room
+
+    cfg = preset_config("lab", frames=4, size=(96, 80))
+    assert cfg.randomisation.window_probability > 0 and cfg.randomisation.racks[1] > 0
+    rcfg = cfg.randomisation
+    robot = load_robot("ur5")
+    q = np.array([0.0, -1.2, 1.2, -1.0, -1.57, 0.0])
+    T = look_at(np.array([2.5, 0.5, 1.0]), np.array([0.0, 0.0, 0.4]))
+    try:
+        r = Renderer(robot, cfg.intrinsics, rcfg.scene_config())
+    except RenderBackendError as e:
+        pytest.skip(f"no OpenGL back end: {e}")
+    with r:
+        randomiser = SceneRandomiser(r, rcfg)
+        racks = 0
+        for seed in range(6):
+            rng = np.random.default_rng(seed)
+            room = sample_room(rng, rcfg)
+            randomiser.set_room(room)
+            r.set_pose(q)
+            randomiser.place_surroundings(rng, room, T, robot.keypoints(q), robot.reach)
+            metal = [g for g, p in randomiser._used if p.metal and r.model.geom_rgba[g, 3] > 0]
+            racks += len(metal) >= 4
+        assert racks >= 2

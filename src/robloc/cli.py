@@ -239,8 +239,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=cmd_render)
 
-    p = sub.add_parser("generate", help="generate a synthetic data set (presets: paper, freecam, tiny)")
-    p.add_argument("--preset", required=True, help="paper (the nine recordings of Table I), freecam, or tiny")
+    p = sub.add_parser("generate", help="generate a synthetic data set (presets: paper, freecam, lab, tiny)")
+    p.add_argument(
+        "--preset",
+        required=True,
+        help="paper (the nine recordings of Table I), freecam (a free camera), lab (freecam in a lab by day), tiny",
+    )
     p.add_argument("--out", required=True, help="data set folder (an unfinished one is continued)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="worker processes")

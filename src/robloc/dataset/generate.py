@@ -32,7 +32,14 @@ from robloc.dataset.presets import GeneratorConfig, PlannedFrame, frame_plan, ma
 from robloc.errors import InputError, RoblocError
 from robloc.fileio import atomic_path, write_json
 from robloc.groundtruth import frame_labels
-from robloc.render.randomise import Room, SceneRandomiser, camera_effects, composite_backdrop, sample_room
+from robloc.render.randomise import (
+    Room,
+    SceneRandomiser,
+    bright_windows,
+    camera_effects,
+    composite_backdrop,
+    sample_room,
+)
 from robloc.render.renderer import Renderer
 from robloc.render.sample import orbit_eye
 from robloc.render.textures import PhotoLibrary
@@ -205,6 +212,7 @@ class FrameMaker:
             )
         _, frame, labels = best
         rgb = composite_backdrop(frame.rgb, frame.depth, rng, self.photos)
+        rgb = bright_windows(rgb, frame.depth, frame.mask, rng, rcfg)
         rgb = camera_effects(rgb, rng, rcfg)
         quality = int(rng.integers(rcfg.jpeg_quality[0], rcfg.jpeg_quality[1] + 1))
         record = labels.to_json()

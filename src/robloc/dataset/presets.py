@@ -1,4 +1,5 @@
-"""Generation presets: the paper's nine recordings, a free-moving camera, and a tiny set for tests.
+"""Generation presets: the paper's nine recordings, a free-moving camera, the free camera in a cluttered lab by
+day (what real photographs of robot cells show), and a tiny set for tests.
 
 A preset is a ``GeneratorConfig``; the frame plan (which frame shows which robot in which recording) and the
 splits follow from the config and the seed alone, before anything is rendered.
@@ -27,7 +28,7 @@ PAPER_RECORDINGS = (
     ("rec8", "ur10", 278),
     ("rec9", "ur10", 514),
 )
-PRESETS = ("paper", "freecam", "tiny")
+PRESETS = ("paper", "freecam", "lab", "tiny")
 
 
 @dataclass
@@ -133,6 +134,14 @@ def preset_config(name: str, frames: int | None = None, size: tuple[int, int] | 
         )
     elif name == "freecam":
         cfg = GeneratorConfig(preset="freecam", frames=frames or 20_000)
+    elif name == "lab":
+        lab = RandomisationConfig(
+            racks=(0, 2),
+            window_probability=0.4,
+            support_weights=(0.15, 0.2, 0.25, 0.4),  # floor, pedestal, table, cart: mobile bases are common
+            max_props=40,
+        )
+        cfg = GeneratorConfig(preset="lab", frames=frames or 20_000, randomisation=lab)
     else:
         cfg = GeneratorConfig(preset="tiny", frames=frames or 24, image_size=(128, 106), min_mask_fraction=0.001)
     if size is not None:

@@ -41,6 +41,10 @@ class RandomisationConfig:
     wall_distance: Range = (1.5, 5.0)
     # Furniture of ordinary size (cabinets, shelves, desks: 0.7-2 m tall) around the robot.
     furniture: tuple[int, int] = (0, 4)
+    # Open metal shelving (thin posts and shelves, as in most labs), and blown-out windows behind the robot:
+    # the lab clutter real photographs show and plain props do not. Off unless a preset turns them on.
+    racks: tuple[int, int] = (0, 0)
+    window_probability: float = 0.0
     # Small objects on the support and the floor, and objects between camera and robot (partial occlusion).
     distractors: tuple[int, int] = (1, 8)
     occluder_probability: float = 0.35
@@ -99,6 +103,7 @@ class Prop:
     pos: tuple[float, float, float]
     quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     role: str = "distractor"  # support, wall, furniture, distractor, occluder
+    metal: bool = False  # painted as bare metal (grey), never textured
 
 
 @dataclass
@@ -279,6 +284,9 @@ class SceneRandomiser:
             pos = np.array([d * math.cos(angle), d * math.sin(angle), floor + size[2]])
             if _segment_distance(pos, eye, np.zeros(3)) > np.linalg.norm(size[:2]) + 0.2:
                 self._place(Prop("box", size, tuple(pos), _yaw_quat(rng.uniform(0, np.pi)), "furniture"))
+        for _ in range(_count(rng, cfg.racks) if cfg.racks[1] > 0 else 0):
+            for p in self._rack(rng, eye, away, reach):
+                self._place(p)
         for _ in range(_count(rng, cfg.distractors)):
             self._place(self._distractor(rng, room, reach))
         if rng.uniform() < cfg.occluder_probability:
@@ -293,6 +301,37 @@ class SceneRandomiser:
         self._surfaces(rng)
         self._lights(rng)
         self._robot_look(rng)
+
+    def _rack(self, rng: np.random.Generator, eye: np.ndarray, away: float, reach: float) -> list[Prop]:
+        """Open metal shelving beside or behind the robot: four thin posts and two to four shelves, each shelf
+        a thin plate or a pair of bars. Nothing if it would stand on the line of sight to the robot."""
+        angle = away + math.radians(rng.uniform(-120, 120))
+        d = reach + rng.uniform(0.3, 2.5)
+        hx, hy, height = rng.uniform(0.3, 0.7), rng.uniform(0.2, 0.35), rng.uniform(1.2, 2.0)
+        centre = np.array([d * math.cos(angle), d * math.sin(angle), self.floor_z])
+        if _segment_distance(centre + [0, 0, height / 2], eye, np.zeros(3)) < math.hypot(hx, hy) + 0.2:
+            return []
+        yaw = rng.uniform(0, np.pi)
+        turn = Rotation.from_euler("z", yaw)
+        post = rng.uniform(0.008, 0.02)
+        props = []
+        for sx in (-1, 1):
+            for sy in (-1, 1):
+                x, y, _ = centre + turn.apply([sx * hx, sy * hy, 0.0])
+                props.append(Prop("cylinder", (post, height / 2, 0), (x, y, self.floor_z + height / 2), metal=True))
+        bar_quat = tuple((turn * Rotation.from_euler("y", 90, degrees=True)).as_quat()[[3, 0, 1, 2]])
+        plates = rng.uniform() < 0.5
+        for z in np.sort(rng.uniform(0.1, 0.97, int(rng.integers(2, 5)))) * height:
+            if plates:
+                pos = (centre[0], centre[1], self.floor_z + z)
+                props.append(Prop("box", (hx, hy, 0.008), pos, _yaw_quat(yaw), "furniture"))
+                continue
+            for sy in (-1, 1):
+                x, y, _ = centre + turn.apply([0.0, sy * hy, 0.0])
+                props.append(Prop("cylinder", (post, hx, 0), (x, y, self.floor_z + z), bar_quat, metal=True))
+        for p in props:
+            p.role = "furniture"
+        return props
 
     def _distractor(self, rng: np.random.Generator, room: Room, reach: float) -> Prop:
         kind = ("box", "cylinder", "sphere", "capsule")[rng.integers(4)]
@@ -370,10 +409,12 @@ class SceneRandomiser:
         for g, p in self._used:
             if m.geom_rgba[g, 3] == 0.0:
                 continue
-            metal = p.role == "support" and rng.uniform() < 0.5
+            metal = p.metal or (p.role == "support" and rng.uniform() < 0.5)
             colour = np.full(3, rng.uniform(0.35, 0.8)) if metal else random_colour(rng)
             m.geom_rgba[g] = (*colour, 1.0)
             m.geom_matid[g] = -1
+            if p.metal:
+                continue
             choices = [c for c in slots_by_role[p.role] if c < cfg.texture_slots]
             if choices and rng.uniform() < cfg.textured_share:
                 slot = choices[int(rng.integers(len(choices)))]
@@ -436,6 +477,53 @@ def composite_backdrop(
     out = rgb.copy()
     out[empty] = backdrop(rng, w, h, photos)[empty]
     return out
+
+
+def window_light(depth: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Brightness (0-1, HxW) of one to three windows with mullions on a plane beyond the robot's farthest pixel:
+    zero on the robot and on whatever stands in front of that plane."""
+    h, w = depth.shape
+    robot = mask & np.isfinite(depth)
+    plane = (float(depth[robot].max()) if robot.any() else 0.0) + rng.uniform(0.3, 3.0)
+    light = np.zeros((h, w), np.float32)
+    for _ in range(int(rng.integers(1, 4))):
+        ww, wh = rng.uniform(0.12, 0.5) * w, rng.uniform(0.25, 0.75) * h
+        x0, y0 = rng.uniform(-0.1 * w, w - 0.5 * ww), rng.uniform(-0.15 * h, 0.6 * h)
+        x1, y1, x2, y2 = int(max(0, x0)), int(max(0, y0)), int(min(w, x0 + ww)), int(min(h, y0 + wh))
+        if x2 <= x1 or y2 <= y1:
+            continue
+        pane = np.zeros((h, w), np.float32)
+        pane[y1:y2, x1:x2] = rng.uniform(0.85, 1.0)
+        bar = max(1, int(rng.uniform(0.01, 0.04) * ww))
+        for x in np.linspace(x0, x0 + ww, int(rng.integers(2, 6)))[1:-1]:
+            left = max(0, int(x) - bar // 2)
+            pane[y1:y2, left : left + bar] = 0
+        for y in np.linspace(y0, y0 + wh, int(rng.integers(1, 4)) + 1)[1:-1]:
+            top = max(0, int(y) - bar // 2)
+            pane[top : top + bar, x1:x2] = 0
+        light = np.maximum(light, pane)
+    light[~(depth > plane)] = 0  # inf (nothing drawn) is behind
+    light[mask] = 0
+    return light
+
+
+def bright_windows(
+    rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, rng: np.random.Generator, cfg: RandomisationConfig
+) -> np.ndarray:
+    """Sometimes, windows blown out to white behind the robot (``window_light``), with a glow that spills over
+    their edges and the rest of the room darker, as an auto-exposing camera sees a lab by day."""
+    if cfg.window_probability <= 0 or rng.uniform() >= cfg.window_probability:
+        return rgb
+    light = window_light(depth, mask, rng)
+    if not light.any():
+        return rgb
+    w = depth.shape[1]
+    room = rng.uniform(0.45, 0.9)  # the exposure the camera chose for the bright windows
+    glow = cv2.GaussianBlur(light, (0, 0), rng.uniform(0.01, 0.06) * w) * rng.uniform(0.3, 0.9)
+    tint = 1.0 - rng.uniform(0, 0.08) * np.array([0.6, 0.2, 0.0])  # daylight is bluish
+    out = rgb.astype(np.float32) * room + 255 * glow[..., None] * tint
+    out = np.where(light[..., None] > 0, 255 * (0.9 + 0.1 * light[..., None]) * tint, out)
+    return np.clip(out, 0, 255).astype(np.uint8)
 
 
 def camera_effects(rgb: np.ndarray, rng: np.random.Generator, cfg: RandomisationConfig) -> np.ndarray:
