@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 
-.PHONY: setup demo test lint format bench model compare paper clean
+.PHONY: setup demo test lint format bench model compare paper protocols clean
 
 # torch first, pinned: `pip install torch==2.13.0` takes the CPU build from this machine's disk; any other
 # spec would download a multi-GB CUDA build. The project's own range (<=2.13.0) then keeps what is there.
@@ -49,32 +49,41 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/generate_speed.py
 	$(BIN)/python benchmarks/train_speed.py
 
-# The shipped default model (src/robloc/weights/default, MODEL_CARD.md): free-camera data with the background
-# photos where they are (MODEL_PHOTOS=), the training in configs/default.toml (about 1 h on a 2-core CPU), a test
-# set with a seed training never saw, its evaluation, and the model folder with its card.
+# The shipped default model (src/robloc/weights/default, MODEL_CARD.md): `lab` data (the free camera in a cluttered
+# lab by day) with the background photos where they are (MODEL_PHOTOS=), the training in configs/default.toml
+# (about 40 min on a 2-core CPU with bf16), a free-camera test set with a seed training never saw, its evaluation,
+# the labelled real photographs where they are (REALDEV=; never trained on), and the model folder with its card.
 MODEL_OUT ?= out/model
+MODEL_PRESET ?= lab
+MODEL_FRAMES ?= 20000
+TEST_FRAMES ?= 1000
 MODEL_PHOTOS ?= $(wildcard ../shared/backgrounds/grocery)
 PHOTOS_FLAG = $(if $(MODEL_PHOTOS),--backgrounds $(MODEL_PHOTOS))
+REALDEV ?= ../shared/real-dev/ur10-lab
+HAVE_REALDEV = $(wildcard $(REALDEV)/labels.json)
+import_realdev = $(BIN)/robloc dataset import --labels $(REALDEV)/labels.json --images $(REALDEV)/images \
+	--intrinsics $(REALDEV)/camera_info.yaml --out $(1) --overwrite
 model: $(STAMP)
-	$(BIN)/robloc generate --preset freecam --frames 20000 --size 256x212 --seed 1 --workers 2 $(PHOTOS_FLAG) \
+	$(BIN)/robloc generate --preset $(MODEL_PRESET) --frames $(MODEL_FRAMES) --size 256x212 --seed 1 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/data
 	rm -rf $(MODEL_OUT)/run
 	$(BIN)/robloc train --data $(MODEL_OUT)/data --out $(MODEL_OUT)/run --config configs/default.toml
-	$(BIN)/robloc generate --preset freecam --frames 1000 --size 256x212 --seed 7 --workers 2 $(PHOTOS_FLAG) \
+	$(BIN)/robloc generate --preset freecam --frames $(TEST_FRAMES) --size 256x212 --seed 7 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/test
 	$(BIN)/robloc evaluate --model $(MODEL_OUT)/run --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report
+	$(if $(HAVE_REALDEV),$(call import_realdev,$(MODEL_OUT)/realdev))
+	$(if $(HAVE_REALDEV),$(BIN)/robloc evaluate --model $(MODEL_OUT)/run --data $(MODEL_OUT)/realdev --split all \
+		--out $(MODEL_OUT)/report-real)
 	$(BIN)/robloc model-card --run $(MODEL_OUT)/run --report $(MODEL_OUT)/report --out src/robloc/weights/default \
-		--command "make model"
+		--command "make model" $(if $(HAVE_REALDEV),--real-report $(MODEL_OUT)/report-real)
 
 # The free-camera protocol, side by side: each model in COMPARE_MODELS (run or model folders, or `default`) on the
 # free-camera test set of `make model` (a seed training never saw) and, where REALDEV holds labelled real photos,
 # on those (imported with the same ground-truth code as renders; never trained on). Raw and fitted rows.
-REALDEV ?= ../shared/real-dev/ur10-lab
 COMPARE_MODELS ?= default
 COMPARE_OUT ?= out/compare
 compare: $(STAMP)
-	$(if $(wildcard $(REALDEV)/labels.json),$(BIN)/robloc dataset import --labels $(REALDEV)/labels.json \
-		--images $(REALDEV)/images --intrinsics $(REALDEV)/camera_info.yaml --out $(COMPARE_OUT)/realdev --overwrite)
+	$(if $(HAVE_REALDEV),$(call import_realdev,$(COMPARE_OUT)/realdev))
 	set -e; reports=""; for m in $(COMPARE_MODELS); do \
 		name=$$(echo $$m | tr '/' '_'); \
 		$(BIN)/robloc evaluate --model $$m --data $(MODEL_OUT)/test --split all --out $(COMPARE_OUT)/$$name-freecam; \
@@ -89,17 +98,54 @@ compare: $(STAMP)
 # Every step continues where it stopped (data generation resumes, training resumes from its last checkpoint),
 # so an interrupted `make paper` is simply run again. BACKGROUNDS=DIR adds a folder of photos to the scenes.
 PAPER ?= out/paper
-# A run folder with a checkpoint is resumed; one stopped before its first checkpoint is started again.
+PAPER_FRAMES ?=
+PAPER_FRAMES_FLAG = $(if $(PAPER_FRAMES),--frames $(PAPER_FRAMES))
+# A run folder $(1) with a checkpoint is resumed; one stopped before its first checkpoint is started again.
+# $(2): the rest of `robloc train`'s arguments.
 train_or_resume = if [ -f $(1)/checkpoint.safetensors ]; then resume=--resume; else rm -rf $(1); resume=; fi; \
-	$(BIN)/robloc train --data $(PAPER)/data --config configs/paper.toml --out $(1) $$resume
+	$(BIN)/robloc train --out $(1) $(2) $$resume
 paper: $(STAMP)
-	$(BIN)/robloc generate --preset paper --out $(PAPER)/data --seed 0 --workers 2 $(if $(BACKGROUNDS),--backgrounds $(BACKGROUNDS))
-	$(call train_or_resume,$(PAPER)/run)
+	$(BIN)/robloc generate --preset paper $(PAPER_FRAMES_FLAG) --out $(PAPER)/data --seed 0 --workers 2 $(if $(BACKGROUNDS),--backgrounds $(BACKGROUNDS))
+	$(call train_or_resume,$(PAPER)/run,--data $(PAPER)/data --config configs/paper.toml)
 	$(BIN)/robloc evaluate --model $(PAPER)/run --data $(PAPER)/data --protocol random --out $(PAPER)/report-random
-	$(call train_or_resume,$(PAPER)/run-recording) --split recording
+	$(call train_or_resume,$(PAPER)/run-recording,--data $(PAPER)/data --config configs/paper.toml --split recording)
 	$(BIN)/robloc evaluate --model $(PAPER)/run-recording --data $(PAPER)/data --protocol recording \
 		--out $(PAPER)/report-recording
 	$(BIN)/robloc compare $(PAPER)/report-random $(PAPER)/report-recording --out $(PAPER)/comparison.md
+
+# The three protocols side by side, for both architectures, raw and fitted (docs/evaluation.md): the paper's random
+# 80/20 and its held-out recordings (`make paper`'s data), and the free camera (`make model`'s training data, scored
+# on its seed-7 free-camera test set and on the real photographs where REALDEV has them). Every cell is trained with
+# configs/protocols.toml; the data are made if missing and every training resumes, like `make paper`.
+PROTOCOLS ?= out/protocols
+ARCHS ?= mocnn kpnet
+PROTOCOL_STEPS ?=
+PROTOCOL_FLAGS = --config configs/protocols.toml $(if $(PROTOCOL_STEPS),--steps $(PROTOCOL_STEPS))
+protocols: $(STAMP)
+	$(BIN)/robloc generate --preset paper $(PAPER_FRAMES_FLAG) --out $(PAPER)/data --seed 0 --workers 2
+	$(BIN)/robloc generate --preset $(MODEL_PRESET) --frames $(MODEL_FRAMES) --size 256x212 --seed 1 --workers 2 \
+		$(PHOTOS_FLAG) --out $(MODEL_OUT)/data
+	$(BIN)/robloc generate --preset freecam --frames $(TEST_FRAMES) --size 256x212 --seed 7 --workers 2 $(PHOTOS_FLAG) \
+		--out $(MODEL_OUT)/test
+	$(if $(HAVE_REALDEV),$(call import_realdev,$(PROTOCOLS)/realdev))
+	set -e; reports=""; for arch in $(ARCHS); do \
+		for protocol in random recording; do \
+			$(call train_or_resume,$(PROTOCOLS)/$$arch-$$protocol,--data $(PAPER)/data --model $$arch \
+				$(PROTOCOL_FLAGS) --split $$protocol); \
+			$(BIN)/robloc evaluate --model $(PROTOCOLS)/$$arch-$$protocol --data $(PAPER)/data --protocol $$protocol \
+				--out $(PROTOCOLS)/report-$$arch-$$protocol; \
+			reports="$$reports $(PROTOCOLS)/report-$$arch-$$protocol"; \
+		done; \
+		$(call train_or_resume,$(PROTOCOLS)/$$arch-freecam,--data $(MODEL_OUT)/data --model $$arch \
+			$(PROTOCOL_FLAGS) --split frame); \
+		$(BIN)/robloc evaluate --model $(PROTOCOLS)/$$arch-freecam --data $(MODEL_OUT)/test --split all \
+			--out $(PROTOCOLS)/report-$$arch-freecam; \
+		reports="$$reports $(PROTOCOLS)/report-$$arch-freecam"; \
+		if [ -d $(PROTOCOLS)/realdev ]; then \
+			$(BIN)/robloc evaluate --model $(PROTOCOLS)/$$arch-freecam --data $(PROTOCOLS)/realdev --split all \
+				--out $(PROTOCOLS)/report-$$arch-real; \
+			reports="$$reports $(PROTOCOLS)/report-$$arch-real"; fi; \
+	done; $(BIN)/robloc compare $$reports --out $(PROTOCOLS)/comparison.md
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache

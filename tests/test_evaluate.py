@@ -133,8 +133,13 @@ def test_model_card_is_written_from_the_records(trained, tmp_path):
     _, run = trained
     test = generate(preset_config("tiny", frames=6, size=(128, 106)), tmp_path / "test", seed=99, progress=False)
     metrics = evaluate(run, test, tmp_path / "report", part="all", progress=False)
-    out = write_model_card(run, tmp_path / "report", tmp_path / "shipped", command="make model")
+    photos = generate(preset_config("tiny", frames=4, size=(128, 106)), tmp_path / "photos", seed=98, progress=False)
+    real = evaluate(run, photos, tmp_path / "real", part="all", progress=False)  # stands in for real photographs
+    out = write_model_card(
+        run, tmp_path / "report", tmp_path / "shipped", command="make model", real_report=tmp_path / "real"
+    )
     card = (out / "MODEL_CARD.md").read_text()
+    assert "## On real photographs" in card and f"| {real['joint_error_cm']:.2f} |" in card
     assert "`make model`" in card and "seed 8" in card and "seed 99" in card and "12 frames" in card
     assert f"{100 * metrics['type_accuracy']:.1f} %" in card and "Wall time:" in card and "not recorded" not in card
     meta = json.loads((out / "model.json").read_text())

@@ -194,7 +194,7 @@ def cmd_export(args: argparse.Namespace) -> None:
 def cmd_model_card(args: argparse.Namespace) -> None:
     from robloc.model.card import write_model_card
 
-    out = write_model_card(args.run, args.report, args.out, args.command)
+    out = write_model_card(args.run, args.report, args.out, args.command, args.real_report)
     print(f"wrote {out}/model.safetensors, model.json and MODEL_CARD.md")
 
 
@@ -261,7 +261,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="TOML, YAML or JSON file of training options (robloc.train.config.TrainConfig)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     p.add_argument("--init", help="start from a trained model's weights (a model folder or a run folder)")
-    p.add_argument("--model", help="named model config (mocnn, mocnn_tiny); overrides the config file")
+    p.add_argument(
+        "--model", help="named model config (mocnn, mocnn_tiny, kpnet, kpnet_tiny); overrides the config file"
+    )
     p.add_argument("--steps", type=int, help="overrides the config file")
     p.add_argument("--batch-size", type=int, help="overrides the config file")
     p.add_argument("--seed", type=int, help="overrides the config file")
@@ -306,6 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--report", required=True, help="a `robloc evaluate` report on a test set the run never saw")
     p.add_argument("--out", required=True, help="the model folder to write")
     p.add_argument("--command", required=True, help="the command that makes it all, for the card")
+    p.add_argument("--real-report", help="a `robloc evaluate` report on labelled real photographs (optional)")
     p.set_defaults(func=cmd_model_card)
 
     p = sub.add_parser("bench", help="latency and throughput of a model, both back ends")

@@ -36,6 +36,14 @@ def _refuse_seen_frames(model_path: Path, data: Dataset, protocol: str | None, p
         )
 
 
+def _training_summary(model_path: Path) -> str:
+    """How the model was trained, in a few words for the comparison table: its split and steps."""
+    meta = read_model_json(model_folder(model_path))
+    data = meta.get("data") or {}
+    steps = meta.get("step")
+    return f"{data.get('split', '?')} split, {steps if steps is not None else '?'} steps"
+
+
 def evaluate(
     model_path: str | Path,
     data_dir: str | Path,
@@ -89,6 +97,7 @@ def evaluate(
     context = {
         "model": str(model_path),
         "architecture": cfg.arch,
+        "trained": _training_summary(model_path),
         "data": str(data_dir),
         "preset": data.meta.get("preset"),
         "protocol": protocol,

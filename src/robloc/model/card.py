@@ -29,9 +29,12 @@ def _hours(seconds: float) -> str:
     return f"{seconds / 3600:.2f} h" if seconds >= 3600 else f"{seconds / 60:.1f} min"
 
 
-def write_model_card(run: str | Path, report: str | Path, out: str | Path, command: str) -> Path:
+def write_model_card(
+    run: str | Path, report: str | Path, out: str | Path, command: str, real_report: str | Path | None = None
+) -> Path:
     """Copy the final model of training run ``run`` into ``out`` with ``MODEL_CARD.md``; ``report`` is the
-    ``robloc evaluate`` report on a test set the run never saw, and ``command`` the one that reproduces it all."""
+    ``robloc evaluate`` report on a test set the run never saw, ``real_report`` (optional) one on labelled real
+    photographs, and ``command`` the one that reproduces it all."""
     run, report, out = Path(run), Path(report), Path(out)
     record = _read(run / "config.json", "a robloc training run")
     folder = model_folder(run)
@@ -56,6 +59,15 @@ def write_model_card(run: str | Path, report: str | Path, out: str | Path, comma
         "trained": trained,
         "evaluation": {k: metrics[k] for k in headline},
     }
+    if real_report is not None:
+        real_metrics = _read(Path(real_report) / "metrics.json", "a robloc evaluation report")
+        real_data = _read(Path(real_metrics["context"]["data"]) / "meta.json", "a robloc data set")
+        card["real_photos"] = {
+            "data": Path(real_metrics["context"]["data"]).name,
+            "frames": real_data["frames"],
+            "image_size": real_data["image_size"],
+            **{k: real_metrics[k] for k in headline},
+        }
     write_json(out / "model.json", {**{k: v for k, v in meta.items() if k != "card"}, "card": card})
     real = _for_real_photos(train_data.get("config", {}).get("randomisation", {}), cfg)
     (out / "MODEL_CARD.md").write_text(_card_markdown(card, cfg, meta, (report / "report.md").read_text(), real))
@@ -96,10 +108,36 @@ def _for_real_photos(r: dict[str, Any], cfg: dict[str, Any]) -> list[str]:
         "frames",
         f"- Surfaces: {100 * r['textured_share']:.0f} % textured, {100 * r['photo_share']:.0f} % of those with "
         "the background photos; backdrops from the photos",
+        *(
+            [
+                f"- Lab clutter: {span('racks')} open metal racks; blown-out windows with mullions and glow behind "
+                f"the robot, the rest of the room darkened, in {100 * r['window_probability']:.0f} % of frames"
+            ]
+            if r.get("racks", (0, 0))[1] > 0 or r.get("window_probability", 0) > 0
+            else []
+        ),
         f"- Light and camera: {span('lights')} lights, exposure {span('exposure')}, gamma {span('gamma')}, glare "
         f"in {100 * r['glare_probability']:.0f} % of frames, robot brightness {span('robot_brightness')}",
         f"- Training: photometric augmentation {cfg['augment']:g}; grey field-of-view bands (what a 16:9 camera "
         f"looks like after the warp) on {100 * cfg.get('fov_bands', 0.0):.0f} % of images",
+    ]
+
+
+def _real_section(real: dict[str, Any] | None) -> list[str]:
+    if not real:
+        return []
+    w, h = real["image_size"]
+    return [
+        "## On real photographs",
+        "",
+        f"`robloc evaluate` on `{real['data']}`: {real['frames']} labelled real photographs at {w}x{h} (never "
+        "trained on; warped into the model's camera like any user's image).",
+        "",
+        "| mask acc. | mask IoU | type | joints cm | base cm | PCK AUC |",
+        "|---|---|---|---|---|---|",
+        f"| {100 * real['mask_accuracy']:.1f} % | {real['mask_iou']:.3f} | {100 * real['type_accuracy']:.1f} % | "
+        f"{real['joint_error_cm']:.2f} | {real['base_error_cm']:.2f} | {real['pck_auc']:.3f} |",
+        "",
     ]
 
 
@@ -144,6 +182,7 @@ def _card_markdown(
         "",
         body.strip(),
         "",
+        *_real_section(card.get("real_photos")),
         "## Limits",
         "",
         "- Trained on renders only; real photographs differ (see the sim-to-real measurements in the docs).",
