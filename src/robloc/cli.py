@@ -214,7 +214,8 @@ def cmd_bench(args: argparse.Namespace) -> None:
                 runner = loc
             r = benchmark(runner, repeats=args.repeats)
             print(
-                f"{r['arch']} {backend:5s} {r['image']}: {r['median_ms']:.2f} ms median, {r['p95_ms']:.2f} ms p95 "
+                f"{r['arch']} {backend:5s} {r['image']} ({r['content']}): {r['median_ms']:.2f} ms median, "
+                f"{r['p95_ms']:.2f} ms p95 "
                 f"per image (batch 1, preprocessing included); with the kinematic fit {r['fit_median_ms']:.2f} ms "
                 f"median, {r['fit_p95_ms']:.2f} ms p95; {r['throughput_per_s']:.0f} images/s at batch {r['batch']} "
                 f"(network only); {r['cpu']}, {r['cores']} cores, {r['threads']} torch threads"

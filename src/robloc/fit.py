@@ -30,6 +30,9 @@ from robloc.robots import Robot
 
 GAUGE_JOINTS = (0, 5)  # q1 and q6: not observable from the keypoints (see the module's docstring)
 PRUNE_AFTER, KEEP_STARTS = 4, 3  # LM iterations on every start, then only on the best few
+# Stop once the best cost improves by less than this share for STALL_STEPS iterations running: sub-pixel steps
+# by then, far below the keypoints' own error.
+STALL_TOLERANCE, STALL_STEPS = 1e-4, 2
 
 
 @dataclass
@@ -276,9 +279,9 @@ class _Problem:
                 if self.q_given is None:
                     Rf, pf = Rf[keep], pf[keep]
             now = float(cost.min())
-            stalled = stalled + 1 if best_cost - now <= 1e-7 * (1.0 + now) else 0
+            stalled = stalled + 1 if best_cost - now <= STALL_TOLERANCE * (1.0 + now) else 0
             best_cost = now
-            if it > PRUNE_AFTER and stalled >= 2:  # the best start has stopped improving
+            if it > PRUNE_AFTER and stalled >= STALL_STEPS:  # the best start has stopped improving
                 break
         best = int(np.argmin(cost))
         q_best = self.q_given[0] if self.q_given is not None else _wrap(q[best])

@@ -31,7 +31,7 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from robloc.camera import Intrinsics, pixels_to_json
-from robloc.errors import InputError, RoblocError
+from robloc.errors import InputError, RenderBackendError, RoblocError
 from robloc.fileio import atomic_path, cache_root, write_image, write_json
 from robloc.fit import Observation, fit_robot
 from robloc.model import WEIGHTS_DIR, load_model, model_folder, shipped_model_dir
@@ -442,11 +442,24 @@ def _predict_video(
 
 
 # -- speed (the `robloc bench` command) ---------------------------------------------------------------------------
+def _bench_image(loc: Localiser, size: tuple[int, int]) -> tuple[np.ndarray, str]:
+    """A render of one of the model's robots in a working pose (what the fit sees in use: noise would make it
+    work hardest on garbage), or noise where no OpenGL back end is at hand."""
+    from robloc.render.sample import render_view
+    from robloc.robots import load_robot
+
+    name = "ur5" if "ur5" in loc.config.robots else loc.config.robots[0]
+    try:
+        frame, _ = render_view(load_robot(name), intrinsics=loc.canonical.scaled(*size))
+    except RenderBackendError:
+        return np.random.default_rng(0).integers(0, 255, (size[1], size[0], 3), dtype=np.uint8), "noise"
+    return frame.rgb, f"a {name.upper()} render"
+
+
 def benchmark(loc: Localiser, size: tuple[int, int] = (256, 212), repeats: int = 100, batch: int = 16) -> dict:
     """Latency per image at batch 1 (median, 95th percentile; reading an array, warping, the network, mapping
     back, with and without the kinematic fit) and throughput of the network at ``batch``."""
-    rng = np.random.default_rng(0)
-    image = rng.integers(0, 255, (size[1], size[0], 3), dtype=np.uint8)
+    image, content = _bench_image(loc, size)
     intrinsics = loc.canonical.scaled(*size)
     latency = {}
     for fit in (False, True):
@@ -469,6 +482,7 @@ def benchmark(loc: Localiser, size: tuple[int, int] = (256, 212), repeats: int =
         "backend": loc.backend,
         "arch": loc.config.arch,
         "image": f"{size[0]}x{size[1]}",
+        "content": content,
         "median_ms": latency[False][0],
         "p95_ms": latency[False][1],
         "fit_median_ms": latency[True][0],
