@@ -51,7 +51,7 @@ bench: $(STAMP)
 
 # The shipped default model (src/robloc/weights/default, MODEL_CARD.md): `lab` data (the free camera in a cluttered
 # lab by day) with the background photos where they are (MODEL_PHOTOS=), the training in configs/default.toml
-# (about 40 min on a 2-core CPU with bf16), a free-camera test set with a seed training never saw, its evaluation,
+# (30 min on a 2-core CPU with bf16, 1.1 h without), a free-camera test set with a seed training never saw, its evaluation,
 # the labelled real photographs where they are (REALDEV=; never trained on), and the model folder with its card.
 MODEL_OUT ?= out/model
 MODEL_PRESET ?= lab
