@@ -318,7 +318,15 @@ class SceneRandomiser:
         for sx in (-1, 1):
             for sy in (-1, 1):
                 x, y, _ = centre + turn.apply([sx * hx, sy * hy, 0.0])
-                props.append(Prop("cylinder", (post, height / 2, 0), (x, y, self.floor_z + height / 2), metal=True))
+                props.append(
+                    Prop(
+                        "cylinder",
+                        (post, height / 2, 0),
+                        (x, y, self.floor_z + height / 2),
+                        role="furniture",
+                        metal=True,
+                    )
+                )
         bar_quat = tuple((turn * Rotation.from_euler("y", 90, degrees=True)).as_quat()[[3, 0, 1, 2]])
         plates = rng.uniform() < 0.5
         for z in np.sort(rng.uniform(0.1, 0.97, int(rng.integers(2, 5)))) * height:
@@ -328,9 +336,7 @@ class SceneRandomiser:
                 continue
             for sy in (-1, 1):
                 x, y, _ = centre + turn.apply([0.0, sy * hy, 0.0])
-                props.append(Prop("cylinder", (post, hx, 0), (x, y, self.floor_z + z), bar_quat, metal=True))
-        for p in props:
-            p.role = "furniture"
+                props.append(Prop("cylinder", (post, hx, 0), (x, y, self.floor_z + z), bar_quat, "furniture", True))
         return props
 
     def _distractor(self, rng: np.random.Generator, room: Room, reach: float) -> Prop:
