@@ -16,7 +16,7 @@ from PIL import Image
 
 from robloc.camera import Intrinsics, look_at
 from robloc.dataset.check import check_dataset
-from robloc.dataset.format import Dataset
+from robloc.dataset.format import Dataset, meta_differences
 from robloc.dataset.generate import generate, merge_shards
 from robloc.dataset.presets import PAPER_RECORDINGS, frame_plan, make_splits, preset_config
 from robloc.dataset.torch_dataset import Augment, RobotImageDataset
@@ -158,6 +158,13 @@ def test_check_finds_broken_frames(tiny, tmp_path):
     assert result.returncode == 1 and "3 problem(s)" in result.stdout
 
 
+def test_meta_differences_names_changed_and_new_settings():
+    old = {"seed": 1, "complete": True, "config": {"randomisation": {"walls": [0, 3]}}}
+    new = {"seed": 1, "config": {"randomisation": {"walls": [0, 2], "racks": [0, 0]}}}
+    assert meta_differences(old, new) == ["config.randomisation.racks", "config.randomisation.walls"]
+    assert meta_differences(old, old) == []
+
+
 def test_refuses_another_config_and_loses_nothing(tiny, tmp_path):
     out = tmp_path / "kept"
     shutil.copytree(tiny, out)
@@ -165,6 +172,7 @@ def test_refuses_another_config_and_loses_nothing(tiny, tmp_path):
     other = [a if a != "11" else "12" for a in TINY_ARGS]
     result = run_cli("generate", *other, "--out", str(out))
     assert result.returncode == 2 and "another config" in result.stderr
+    assert "differs in seed" in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
     assert files_of(out) == before
     (out / "meta.json").write_text("{ not json")

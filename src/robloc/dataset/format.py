@@ -86,6 +86,21 @@ def meta_hash(meta: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(core, sort_keys=True).encode()).hexdigest()[:16]
 
 
+def meta_differences(old: dict[str, Any], new: dict[str, Any], prefix: str = "") -> list[str]:
+    """Dotted names of the settings two metas disagree on (a key only one has counts), so a refusal can say which."""
+    out = []
+    for key in sorted(set(old) | set(new)):
+        if key == "complete" and not prefix:
+            continue
+        a, b = old.get(key), new.get(key)
+        name = f"{prefix}{key}"
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += meta_differences(a, b, name + ".")
+        elif key not in old or key not in new or a != b:
+            out.append(name)
+    return out
+
+
 def read_meta(root: Path) -> dict[str, Any]:
     path = Path(root) / META
     meta = read_json(path, f"{root} is not a robloc data set: it has no {META}")
@@ -116,9 +131,11 @@ class DatasetWriter:
                 raise InputError(f"{e}; pass --overwrite to replace it") from None
             self.already_complete = bool(old.get("complete"))
             if meta_hash(old) != meta_hash(self.meta):
+                differ = meta_differences(old, self.meta)
+                shown = ", ".join(differ[:4]) + (f" and {len(differ) - 4} more" if len(differ) > 4 else "")
                 raise InputError(
                     f"{root} holds a data set made with another config (preset {old.get('preset')!r}, "
-                    f"seed {old.get('seed')}); pass --overwrite to replace it, or write elsewhere"
+                    f"seed {old.get('seed')}; differs in {shown}); pass --overwrite to replace it, or write elsewhere"
                 )
         elif overwrite:
             for name in OWN_ENTRIES:
