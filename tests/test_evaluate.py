@@ -80,6 +80,7 @@ def test_report_with_every_file(trained, tmp_path):
     )
     assert fitted["joint_angle_error_deg"]["q1 (pan)"] is None and fitted["joint_angle_error_deg"]["q3 (elbow)"]
     assert fitted["given_joint_angles"]["rotation_error_deg"]["median"] >= 0
+    assert fitted["given_robot_type"]["joint_error_cm"] > 0 and "robot type given" in report
     assert "Raw network output and the kinematic fit" in report
     for name in ("fig6a_objectives.png", "fig6b_keypoints.png", "fig6c_training.png", "fig7_overlays.png",
                  "worst_frames.png"):  # fmt: skip

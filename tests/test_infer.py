@@ -44,8 +44,9 @@ def test_onnx_equals_torch(model_dir):
     for k in a:
         np.testing.assert_allclose(a[k], b[k], atol=1e-3, err_msg=k)
     image = np.random.default_rng(1).integers(0, 255, (180, 320, 3), dtype=np.uint8)
+    # the network's output, not the fit's: on an untrained net's keypoints a 1e-4 difference may pick another start
     pa, pb = loc.predict(image, WIDE), onx.predict(image, WIDE)
-    np.testing.assert_allclose(pa.keypoints_cam, pb.keypoints_cam, atol=1e-3)
+    np.testing.assert_allclose(pa.raw_keypoints_cam, pb.raw_keypoints_cam, atol=1e-3)
     assert pa.mask.shape == (180, 320)
 
 
@@ -91,6 +92,52 @@ def test_prediction_fields_and_json(model_dir, tmp_path):
     json.dumps(d)
     batch = loc.predict([image, Image.fromarray(image)])
     assert len(batch) == 2
+    with pytest.raises(InputError, match="not one this model knows"):
+        loc.predict(image, robot="ur7")
+
+
+def _network_saying(loc: Localiser, keypoints_cam: np.ndarray):
+    """A stand-in for the network's forward pass whose keypoints are these (canonical camera frame)."""
+    forward = loc.forward
+
+    def fixed(batch):
+        out = forward(batch)
+        out["base"][:] = keypoints_cam[0]
+        out["joints"][:] = keypoints_cam[1:]
+        return out
+
+    return fixed
+
+
+def test_a_given_robot_type_is_fitted_with_its_own_kinematics(model_dir, monkeypatch):
+    loc = Localiser.load(model_dir)
+    ur5 = load_robot("ur5")
+    seen = transform_points(
+        look_at([1.6, -1.2, 1.0], [0.0, 0.0, 0.4]), ur5.keypoints(np.array([0.3, -1.2, 1.4, -1.0, 1.2, 0.0]))
+    )
+    monkeypatch.setattr(loc, "forward", _network_saying(loc, seen))
+    image = np.full((212, 256, 3), 90, np.uint8)
+    guessed = loc.predict(image, loc.canonical)
+    distance = {}
+    for robot in ("ur3", "ur10"):
+        given = loc.predict(image, loc.canonical, robot=robot)
+        distance[robot] = np.linalg.norm(given.base_cam)
+        assert given.robot_type == robot and given.robot_type_given and not guessed.robot_type_given
+        assert given.type_probs == guessed.type_probs and given.to_json()["robot_type_given"] is True
+        np.testing.assert_allclose(
+            given.keypoints_cam,
+            transform_points(given.T_cam_base, load_robot(robot).keypoints(given.joint_angles)),
+            atol=1e-9,
+        )
+    assert distance["ur10"] > distance["ur3"]  # the same image, a bigger robot: farther away
+
+
+def test_keypoints_too_few_to_fit_leave_the_raw_output_marked_unfitted(model_dir, monkeypatch):
+    loc = Localiser.load(model_dir)
+    monkeypatch.setattr(loc, "forward", _network_saying(loc, np.tile([0.1, 0.2, -1.0], (8, 1))))
+    p = loc.predict(np.full((106, 128, 3), 90, np.uint8))
+    assert p.joint_angles is None and p.T_cam_base is None and p.fit_residual_px is None
+    np.testing.assert_allclose(p.keypoints_cam, p.raw_keypoints_cam)
 
 
 def test_predict_command_and_bad_input(model_dir, tmp_path):
@@ -132,6 +179,8 @@ def test_predict_command_and_bad_input(model_dir, tmp_path):
     assert r.returncode == 2 and "not valid YAML" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     r = run_cli("predict", str(good), "--model", str(model_dir), "--out", str(out), "--intrinsics", "missing.yaml")
     assert r.returncode == 2 and "missing.yaml" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = run_cli("predict", str(good), "--model", str(model_dir), "--out", str(out), "--robot", "ur7")
+    assert r.returncode == 2 and "--robot 'ur7'" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     r = run_cli("predict", str(good), "--model", str(tmp_path / "nomodel"), "--out", str(out))
     assert r.returncode == 2 and "model.json" in r.stderr
     wrong = tmp_path / "cam.yaml"

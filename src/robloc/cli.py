@@ -179,7 +179,10 @@ def cmd_predict(args: argparse.Namespace) -> int:
     intrinsics = Intrinsics.from_yaml(args.intrinsics) if args.intrinsics else None
     q = _floats(args.joint_angles, 6, "--joint-angles") if args.joint_angles else None
     loc = _localiser(args.model, args.backend)
-    errors = predict_files(loc, args.inputs, args.out, intrinsics, joint_angles=q, fit=not args.no_fit)
+    if args.robot is not None and args.robot not in loc.robots:
+        raise InputError(f"--robot {args.robot!r} is not one this model knows ({', '.join(loc.robots)})")
+    fit = not args.no_fit
+    errors = predict_files(loc, args.inputs, args.out, intrinsics, joint_angles=q, fit=fit, robot=args.robot)
     return 2 if errors else 0
 
 
@@ -295,6 +298,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--joint-angles",
         help="the robot's 6 joint angles in radians, comma-separated, from its controller: the fit then solves "
         "only for the camera-to-base pose (every image of this call is taken to show these angles)",
+    )
+    p.add_argument(
+        "--robot",
+        help="which robot it is (ur3, ur5, ur10), if you know: the fit uses its kinematics whatever the network "
+        "guesses, which fixes the scale and so the distance",
     )
     p.add_argument("--no-fit", action="store_true", help="report the network's raw output, without the kinematic fit")
     p.set_defaults(func=cmd_predict)

@@ -48,6 +48,10 @@ class FitResult:
     iterations: int
 
 
+class TooFewKeypoints(InputError):
+    """The network put fewer than 3 keypoints where a fit can use them (in front of the camera, some confidence)."""
+
+
 @dataclass
 class Observation:
     """What a network says about one image: pixels (K, 2), depths (K,) in metres, confidences (K,) in [0, 1]."""
@@ -155,7 +159,7 @@ class _Problem:
         ok = np.isfinite(self.px).all(-1) & np.isfinite(self.z) & (self.z > 0)
         self.c = np.where(ok, c, 0.0)
         if (self.c > 0).sum() < 3:
-            raise InputError("the fit needs at least 3 keypoints with a position, a depth and some confidence")
+            raise TooFewKeypoints("the fit needs at least 3 keypoints with a position, a depth and some confidence")
         self.px = np.where(ok[..., None], self.px, 0.0)
         self.z = np.where(ok, self.z, 1.0)
         self.depth_weight = depth_weight

@@ -33,7 +33,7 @@ from tqdm import tqdm
 from robloc.camera import Intrinsics, pixels_to_json
 from robloc.errors import InputError, RenderBackendError, RoblocError
 from robloc.fileio import atomic_path, cache_root, write_image, write_json
-from robloc.fit import Observation, fit_robot
+from robloc.fit import Observation, TooFewKeypoints, fit_robot
 from robloc.model import WEIGHTS_DIR, load_model, model_folder, shipped_model_dir
 from robloc.robots import load_robot
 from robloc.system import cpu_name
@@ -51,7 +51,8 @@ class Prediction:
     chain can actually make, with ``joint_angles`` and ``T_cam_base``; the network's own guesses are kept in
     ``raw_keypoints_cam`` and ``raw_keypoints_px``. Without given joint angles, q1 and q6 are 0 and the shoulder
     pan is in ``T_cam_base``'s yaw (keypoints cannot tell them apart; see ``robloc.fit``). With ``fit=False`` the
-    fitted fields are the raw ones and ``joint_angles`` / ``T_cam_base`` are None.
+    fitted fields are the raw ones and ``joint_angles`` / ``T_cam_base`` / ``fit_residual_px`` are None; so they are
+    when the network gives too few keypoints in front of the camera to fit (an image without a robot, say).
     """
 
     robot_type: str
@@ -71,6 +72,7 @@ class Prediction:
     T_cam_base: np.ndarray | None = None  # (4, 4): base frame -> camera frame
     fit_residual_px: float | None = None  # RMS reprojection error of the fit: large means do not trust it
     joint_angles_given: bool = False
+    robot_type_given: bool = False  # the user said which robot it is; ``type_probs`` are still the network's
     source: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -86,6 +88,7 @@ class Prediction:
             "keypoint_confidence": np.round(self.keypoint_confidence, 4).tolist(),
             "joint_angles": None if self.joint_angles is None else np.round(self.joint_angles, 6).tolist(),
             "joint_angles_given": self.joint_angles_given,
+            "robot_type_given": self.robot_type_given,
             "T_cam_base": None if self.T_cam_base is None else np.round(self.T_cam_base, 6).tolist(),
             "T_cam_base_translation": None,
             "T_cam_base_quaternion_xyzw": None,
@@ -237,11 +240,14 @@ class Localiser:
         intrinsics: Intrinsics | None = None,
         joint_angles: np.ndarray | None = None,
         fit: bool = True,
+        robot: str | None = None,
     ) -> Prediction | list[Prediction | RoblocError]:
         """Predict for one image (a path, an (H, W, 3) uint8 array or a PIL image).
 
         ``joint_angles`` (radians, read from the robot's controller) make the fit solve only for ``T_cam_base``:
         marker-free hand-eye calibration from one image. ``fit=False`` skips the kinematic fit (raw network output).
+        ``robot`` (one of the model's robot types) says which robot it is: the fit then uses that robot's
+        kinematics whatever the network's type guess, which fixes the scale the image alone leaves open.
 
         One image: its ``Prediction``, or an ``InputError`` raised for bad input (see ``read_image``).
         A list of images: a list as long, holding a ``Prediction`` per good image and, in the place of a bad one,
@@ -251,16 +257,18 @@ class Localiser:
             results: list[Prediction | RoblocError] = []
             for im in image:
                 try:
-                    results.append(self.predict(im, intrinsics, joint_angles, fit))
+                    results.append(self.predict(im, intrinsics, joint_angles, fit, robot))
                 except RoblocError as e:
                     results.append(e)
             return results
+        if robot is not None and robot not in self.robots:
+            raise InputError(f"robot {robot!r} is not one this model knows ({', '.join(self.robots)})")
         t0 = time.perf_counter()
         rgb = read_image(image)
         x, user, assumed = self.preprocess(rgb, intrinsics)
         out = self.forward(x[None])
         probs = _softmax(out["type_logits"][0])
-        robot_type = self.robots[int(probs.argmax())]
+        robot_type = robot or self.robots[int(probs.argmax())]
         raw = np.concatenate([out["base"][0][None], out["joints"][0]]).astype(np.float64)
         confidence = out.get("keypoint_confidence", np.ones((1, len(raw))))[0].astype(np.float64)
         mask_canonical = (out["mask_logits"][0, 0] > 0).astype(np.uint8)
@@ -268,11 +276,14 @@ class Localiser:
         raw_px = user.project(raw)
         kp_cam, kp_px, q, T, residual = raw, raw_px, None, None, None
         if fit:
-            robot = load_robot(robot_type)
-            result = fit_robot(robot, Observation.from_points(raw, user, confidence), user, q=joint_angles)
-            kp_cam, kp_px, q, T, residual = (
-                result.keypoints_cam, result.keypoints_px, result.q, result.T_cam_base, result.residual_px,
-            )  # fmt: skip
+            try:
+                result = fit_robot(load_robot(robot_type), Observation.from_points(raw, user, confidence), user,
+                                   q=joint_angles)  # fmt: skip
+                kp_cam, kp_px, q, T, residual = (
+                    result.keypoints_cam, result.keypoints_px, result.q, result.T_cam_base, result.residual_px,
+                )  # fmt: skip
+            except TooFewKeypoints:  # no robot seen, say: the raw output stands, marked unfitted
+                pass
         return Prediction(
             robot_type=robot_type,
             type_probs={r: float(p) for r, p in zip(self.robots, probs, strict=True)},
@@ -291,6 +302,7 @@ class Localiser:
             T_cam_base=T,
             fit_residual_px=residual,
             joint_angles_given=joint_angles is not None,
+            robot_type_given=robot is not None,
             source=str(image) if isinstance(image, (str, Path)) else None,
         )
 
@@ -365,8 +377,9 @@ def summary_line(name: str, p: Prediction) -> str:
     b = p.base_cam
     assumed = " (intrinsics assumed)" if p.intrinsics_assumed else ""
     fit = "" if p.fit_residual_px is None else f", fit residual {p.fit_residual_px:.1f} px"
+    sure = "given" if p.robot_type_given else f"{100 * p.type_probs[p.robot_type]:.0f} %"
     return (
-        f"{name}: {p.robot_type} ({100 * p.type_probs[p.robot_type]:.0f} %), base at ({b[0]:+.2f}, {b[1]:+.2f}, "
+        f"{name}: {p.robot_type} ({sure}), base at ({b[0]:+.2f}, {b[1]:+.2f}, "
         f"{b[2]:.2f}) m, robot covers {100 * p.mask.mean():.1f} % of the image{fit}, {p.time_ms:.1f} ms{assumed}"
     )
 
@@ -378,6 +391,7 @@ def predict_files(
     intrinsics: Intrinsics | None = None,
     joint_angles: np.ndarray | None = None,
     fit: bool = True,
+    robot: str | None = None,
 ) -> list[str]:
     """Run on image and video files, writing an overlay and a JSON file per image (an annotated video and a
     JSON-lines file per video); returns the one-line errors of the inputs that failed (the rest are done)."""
@@ -388,11 +402,11 @@ def predict_files(
         path = Path(item)
         try:
             if path.suffix.lower() in VIDEO_SUFFIXES:
-                _predict_video(loc, path, out, intrinsics, joint_angles, fit)
+                _predict_video(loc, path, out, intrinsics, joint_angles, fit, robot)
                 print(f"{path.name}: wrote {out / path.stem}.annotated.mp4 and {path.stem}.jsonl")
                 continue
             rgb = read_image(path)
-            p = loc.predict(rgb, intrinsics, joint_angles, fit)
+            p = loc.predict(rgb, intrinsics, joint_angles, fit, robot)
             p.source = str(path)
             write_image(out / f"{path.stem}.overlay.png", overlay_prediction(rgb, p))
             write_json(out / f"{path.stem}.json", p.to_json())
@@ -404,7 +418,13 @@ def predict_files(
 
 
 def _predict_video(
-    loc: Localiser, path: Path, out: Path, intrinsics: Intrinsics | None, joint_angles: np.ndarray | None, fit: bool
+    loc: Localiser,
+    path: Path,
+    out: Path,
+    intrinsics: Intrinsics | None,
+    joint_angles: np.ndarray | None,
+    fit: bool,
+    robot: str | None,
 ) -> None:
     capture = cv2.VideoCapture(str(path))
     if not capture.isOpened():
@@ -422,7 +442,7 @@ def _predict_video(
                 if not ok:
                     break
                 rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-                p = loc.predict(rgb, intrinsics, joint_angles, fit)
+                p = loc.predict(rgb, intrinsics, joint_angles, fit, robot)
                 lines.write(json.dumps({"frame": index, **p.to_json()}) + "\n")
                 if writer is None:
                     h, w = rgb.shape[:2]

@@ -90,6 +90,7 @@ def fitted_metrics(fitted: Fitted, ev: Evaluated, keypoint_names: list[str]) -> 
     angles = fitted.joint_angle_error_deg
     ok = np.isfinite(kp).all((1, 2))  # frames the fit could not take keep the raw output's score
     kp = np.where(ok[:, None, None], kp, _keypoints(ev.pred))
+    kp_type_given = np.where(ok[:, None, None], fitted.type_given_keypoints, _keypoints(ev.pred))
     return {
         "frames_not_fitted": fitted.failed,
         "joint_error_cm": float(joint_errors(kp[:, 1:], gt_kp[:, 1:]).mean() * 100),
@@ -98,6 +99,11 @@ def fitted_metrics(fitted: Fitted, ev: Evaluated, keypoint_names: list[str]) -> 
         "base_rotation_error_deg": _stats(fitted.rotation_error_deg),
         "joint_angle_error_deg": {name: _stats(angles[:, j]) for j, name in enumerate(joint_names)},
         "fit_residual_px": _stats(fitted.residual_px),
+        "given_robot_type": {
+            "joint_error_cm": float(joint_errors(kp_type_given[:, 1:], gt_kp[:, 1:]).mean() * 100),
+            "base_error_cm": float(base_errors(kp_type_given[:, 0], gt_kp[:, 0]).mean() * 100),
+            "add_auc": add_auc(kp_type_given, gt_kp),
+        },
         "given_joint_angles": {
             "rotation_error_deg": _stats(fitted.calibration_rotation_error_deg),
             "translation_error_cm": _stats(fitted.calibration_translation_error_m * 100),
@@ -238,18 +244,24 @@ def write_report(
 def _fitted_lines(metrics: dict[str, Any]) -> list[str]:
     f = metrics["fitted"]
     g = f["given_joint_angles"]
+    t = f.get("given_robot_type")  # reports written before it was measured lack it
+    tj, tb, ta = ("-", "-", "-") if t is None else (
+        _fmt(t["joint_error_cm"], "cm"), _fmt(t["base_error_cm"], "cm"), f"{t['add_auc']:.3f}")  # fmt: skip
     lines = [
         "",
         "## Raw network output and the kinematic fit, side by side",
         "",
-        "| Measure | raw | fitted |",
-        "|---|---|---|",
-        f"| Joint position error | {_fmt(metrics['joint_error_cm'], 'cm')} | {_fmt(f['joint_error_cm'], 'cm')} |",
-        f"| Base position error | {_fmt(metrics['base_error_cm'], 'cm')} | {_fmt(f['base_error_cm'], 'cm')} |",
-        f"| ADD AUC (0-10 cm) | {metrics['add_auc']:.3f} | {f['add_auc']:.3f} |",
-        f"| Base rotation error, mean / median (q1 gauge) | - | {_pair(f['base_rotation_error_deg'], 'deg')} |",
-        f"| Fit residual, mean / median | - | {_pair(f['fit_residual_px'], 'px')} |",
-        f"| Frames the fit could not take | - | {f['frames_not_fitted']} |",
+        "The last column fits with the true robot type, as `robloc predict --robot` does when the user says which.",
+        "",
+        "| Measure | raw | fitted | fitted, robot type given |",
+        "|---|---|---|---|",
+        f"| Joint position error | {_fmt(metrics['joint_error_cm'], 'cm')} | {_fmt(f['joint_error_cm'], 'cm')} "
+        f"| {tj} |",
+        f"| Base position error | {_fmt(metrics['base_error_cm'], 'cm')} | {_fmt(f['base_error_cm'], 'cm')} | {tb} |",
+        f"| ADD AUC (0-10 cm) | {metrics['add_auc']:.3f} | {f['add_auc']:.3f} | {ta} |",
+        f"| Base rotation error, mean / median (q1 gauge) | - | {_pair(f['base_rotation_error_deg'], 'deg')} | - |",
+        f"| Fit residual, mean / median | - | {_pair(f['fit_residual_px'], 'px')} | - |",
+        f"| Frames the fit could not take | - | {f['frames_not_fitted']} | - |",
         "",
         "Joint angle error, mean / median (degrees; q1 and q6 do not show in keypoints, see `robloc.fit`):",
         "",
