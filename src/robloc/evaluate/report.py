@@ -287,8 +287,8 @@ def compare_reports(paths: list[str | Path]) -> str:
     """A markdown table of several reports' headline numbers: per report its raw network output and, where the
     report has it, the kinematic fit's."""
     keys = ["mask_accuracy", "mask_iou", "type_accuracy", "joint_error_cm", "base_error_cm", "add_auc", "pck_auc"]
-    header = ["report", "model", "trained", "protocol", "frames", "output", *keys, "base_rotation_deg", "calib_rot_deg",
-              "calib_trans_cm"]  # fmt: skip
+    header = ["report", "model", "trained", "test data", "protocol", "frames", "output", *keys, "base_rotation_deg",
+              "calib_rot_deg", "calib_trans_cm"]  # fmt: skip
     lines = ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
     for p in paths:
         p = Path(p)
@@ -297,7 +297,8 @@ def compare_reports(paths: list[str | Path]) -> str:
         if not isinstance(m, dict) or "context" not in m:
             raise InputError(f"{path} is not a robloc evaluation report")
         ctx = m["context"]
-        first = [str(p), str(ctx.get("architecture", "-")), str(ctx.get("trained", "-")),
+        data = f"{'/'.join(Path(str(ctx.get('data', '-'))).parts[-2:])} ({ctx.get('preset', '-')})"
+        first = [str(p), str(ctx.get("architecture", "-")), str(ctx.get("trained", "-")), data,
                  f"{ctx.get('protocol')}/{ctx.get('part')}",
                  str(m.get("frames"))]  # fmt: skip
         lines.append("| " + " | ".join([*first, "raw"] + [_fmt(m.get(k), "f") for k in keys] + ["-"] * 3) + " |")
@@ -309,7 +310,7 @@ def compare_reports(paths: list[str | Path]) -> str:
                      _median(g["translation_error_cm"])]  # fmt: skip
             lines.append("| " + " | ".join([*first, "fitted", *values, *extra]) + " |")
     for name, paper in PAPER.items():
-        cells = [name, "-", "-", "paper", "-", "-"] + [_fmt(paper.get(k), "f") for k in keys] + ["-"] * 3
+        cells = [name, "-", "-", "the paper's", "paper", "-", "-"] + [_fmt(paper.get(k), "f") for k in keys] + ["-"] * 3
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "Rotation and calibration columns: medians in degrees and cm (base rotation in the fit's q1 gauge)."]
     return "\n".join(lines)
