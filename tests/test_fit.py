@@ -8,7 +8,7 @@ from conftest import random_q
 
 from robloc.camera import Intrinsics, look_at, transform_points
 from robloc.errors import InputError
-from robloc.fit import Observation, fit_camera, fit_robot, gauge_fixed
+from robloc.fit import NETWORK_CONFIDENCE_FLOOR, Observation, fit_camera, fit_robot, gauge_fixed
 from robloc.robots import load_robot
 
 K = Intrinsics.kinect_v2().scaled(256, 212)
@@ -100,3 +100,20 @@ def test_low_confidence_outliers_are_ignored_and_bad_input_refused(rng):
         fit_robot(robot, Observation(kp[:5, :2], kp[:5, 2], np.ones(5)), K)
     with pytest.raises(InputError, match="joint angles"):
         fit_robot(robot, Observation.from_points(kp, K), K, q=np.zeros(5))
+
+
+def test_a_network_keypoint_the_network_is_unsure_of_still_counts(rng):
+    """A network's confidence is floored (kpnet's base and shoulder heatmaps are broad though their centres are
+    right): the base, exact but said to be unsure, still anchors the fit against noise on the rest."""
+    robot = load_robot("ur5")
+    errors = {"from_points": [], "from_network": []}
+    for _ in range(10):
+        *_, kp = _scene(robot, rng)
+        noisy = kp.copy()
+        noisy[3:] += rng.normal(scale=0.03, size=noisy[3:].shape)
+        confidence = np.array([0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0])
+        for make in errors:
+            obs = getattr(Observation, make)(noisy, K, confidence)
+            errors[make].append(np.linalg.norm(fit_robot(robot, obs, K).keypoints_cam[0] - kp[0]))
+    assert Observation.from_network(kp, K, np.zeros(8)).confidence.min() == NETWORK_CONFIDENCE_FLOOR
+    assert np.mean(errors["from_network"]) < np.mean(errors["from_points"]), errors

@@ -48,6 +48,9 @@ class FitResult:
     iterations: int
 
 
+NETWORK_CONFIDENCE_FLOOR = 0.2  # the least weight the fit gives a keypoint a network placed (from_network)
+
+
 class TooFewKeypoints(InputError):
     """The network put fewer than 3 keypoints where a fit can use them (in front of the camera, some confidence)."""
 
@@ -66,6 +69,17 @@ class Observation:
         kp = np.asarray(keypoints_cam, dtype=np.float64)
         c = np.ones(len(kp)) if confidence is None else np.asarray(confidence, dtype=np.float64)
         return cls(intrinsics.project(kp), kp[:, 2].copy(), c)
+
+    @classmethod
+    def from_network(cls, keypoints_cam: np.ndarray, intrinsics: Intrinsics, confidence: np.ndarray) -> Observation:
+        """From a network's 3D keypoints and its keypoint confidences, floored at ``NETWORK_CONFIDENCE_FLOOR``.
+
+        kpnet's confidence is its heatmap's sharpness, and training asks only for the heatmap's centre to be
+        right, not for it to be sharp: its base and shoulder heatmaps come out broad (confidence ~0) while their
+        centres are its most accurate keypoints. Taken as weights as they are, the fit ignored exactly those
+        (paper random split: fitted base 28 cm against 2.8 cm raw; floored: 4.2 cm)."""
+        c = np.maximum(np.asarray(confidence, dtype=np.float64), NETWORK_CONFIDENCE_FLOOR)
+        return cls.from_points(keypoints_cam, intrinsics, c)
 
     def check(self, n_keypoints: int) -> None:
         px, z, c = np.asarray(self.keypoints_px), np.asarray(self.depth), np.asarray(self.confidence)

@@ -277,7 +277,7 @@ class Localiser:
         kp_cam, kp_px, q, T, residual = raw, raw_px, None, None, None
         if fit:
             try:
-                result = fit_robot(load_robot(robot_type), Observation.from_points(raw, user, confidence), user,
+                result = fit_robot(load_robot(robot_type), Observation.from_network(raw, user, confidence), user,
                                    q=joint_angles)  # fmt: skip
                 kp_cam, kp_px, q, T, residual = (
                     result.keypoints_cam, result.keypoints_px, result.q, result.T_cam_base, result.residual_px,

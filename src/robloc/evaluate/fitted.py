@@ -54,7 +54,7 @@ def fit_split(
     scored = [j for j in range(6) if j not in GAUGE_JOINTS]
     for i in tqdm(range(n), desc="kinematic fit", unit="frame", disable=not progress):
         frame = data.frame(int(ids[i]))
-        obs = Observation.from_points(raw_keypoints[i], camera, confidence[i])
+        obs = Observation.from_network(raw_keypoints[i], camera, confidence[i])
         predicted = load_robot(robots[int(robot_types[i])])
         try:
             fit = fit_robot(predicted, obs, camera)
