@@ -253,6 +253,8 @@ class Localiser:
         A list of images: a list as long, holding a ``Prediction`` per good image and, in the place of a bad one,
         the ``RoblocError`` it raised (nothing is lost to one bad file; check with ``isinstance``).
         """
+        if robot is not None and robot not in self.robots:  # a bad argument, not a bad image: raised once
+            raise InputError(f"robot {robot!r} is not one this model knows ({', '.join(self.robots)})")
         if isinstance(image, (list, tuple)):
             results: list[Prediction | RoblocError] = []
             for im in image:
@@ -261,8 +263,6 @@ class Localiser:
                 except RoblocError as e:
                     results.append(e)
             return results
-        if robot is not None and robot not in self.robots:
-            raise InputError(f"robot {robot!r} is not one this model knows ({', '.join(self.robots)})")
         t0 = time.perf_counter()
         rgb = read_image(image)
         x, user, assumed = self.preprocess(rgb, intrinsics)
