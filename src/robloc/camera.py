@@ -80,6 +80,24 @@ class Intrinsics:
             height=height,
         )
 
+    def crop(self, box: np.ndarray | tuple[float, float, float, float], size: int | tuple[int, int]) -> Intrinsics:
+        """The virtual camera whose ``size`` image is exactly ``box`` = (u0, v0, u1, v1) of this one.
+
+        Same centre and orientation (so 3D points keep their camera-frame coordinates), focal lengths scaled and
+        the principal point shifted: a zoom. The box is in pixel-edge coordinates (the whole image is
+        (-0.5, -0.5, W - 0.5, H - 0.5)); it may reach outside the image (the crop then sees what this camera
+        did not). A pixel maps between the two by ``robloc.warp.canonical_warp``.
+        """
+        u0, v0, u1, v1 = (float(x) for x in box)
+        if not (u1 > u0 and v1 > v0) or not all(math.isfinite(x) for x in (u0, v0, u1, v1)):
+            raise InputError(f"a crop box must have u1 > u0 and v1 > v0, got {[u0, v0, u1, v1]}")
+        w, h = (size, size) if isinstance(size, int) else size
+        sx, sy = w / (u1 - u0), h / (v1 - v0)
+        return Intrinsics(
+            fx=self.fx * sx, fy=self.fy * sy, cx=(self.cx - u0) * sx - 0.5, cy=(self.cy - v0) * sy - 0.5,
+            width=w, height=h,
+        )  # fmt: skip
+
     def project(self, p_cam: np.ndarray) -> np.ndarray:
         """Camera-frame points ``(..., 3)`` -> pixels ``(..., 2)``; points at or behind the camera give NaN."""
         p_cam = np.asarray(p_cam, dtype=np.float64)
@@ -236,6 +254,24 @@ def _intrinsics_from_camera_info(d: dict[str, Any]) -> Intrinsics:
         if isinstance(e, InputError):
             raise
         raise InputError(f"camera values are not numbers: {e}") from None
+
+
+def square_box(box: np.ndarray, scale: float = 1.0, min_side: float = 1.0) -> np.ndarray:
+    """The square (u0, v0, u1, v1) with ``box``'s centre and ``scale`` times its longer side (at least
+    ``min_side``)."""
+    u0, v0, u1, v1 = np.asarray(box, dtype=np.float64)
+    side = max(min_side, scale * max(u1 - u0, v1 - v0))
+    cu, cv = (u0 + u1) / 2, (v0 + v1) / 2
+    return np.array([cu - side / 2, cv - side / 2, cu + side / 2, cv + side / 2])
+
+
+def points_box(px: np.ndarray) -> np.ndarray | None:
+    """The pixel-edge box (u0, v0, u1, v1) around the finite pixels ``(N, 2)``, or None where there are none."""
+    px = np.asarray(px, dtype=np.float64).reshape(-1, 2)
+    px = px[np.isfinite(px).all(-1)]
+    if not len(px):
+        return None
+    return np.array([px[:, 0].min() - 0.5, px[:, 1].min() - 0.5, px[:, 0].max() + 0.5, px[:, 1].max() + 0.5])
 
 
 # -- extrinsics ---------------------------------------------------------------------------------------------

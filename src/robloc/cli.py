@@ -61,7 +61,7 @@ def cmd_generate(args: argparse.Namespace) -> None:
     from robloc.dataset.generate import generate, parse_shard
     from robloc.dataset.presets import preset_config
 
-    cfg = preset_config(args.preset, frames=args.frames, size=_size(args.size) if args.size else None)
+    cfg = preset_config(args.preset, frames=args.frames, size=_size(args.size) if args.size else None, crop=args.crop)
     shard = parse_shard(args.shard)
     root = generate(
         cfg,
@@ -188,10 +188,19 @@ def cmd_predict(args: argparse.Namespace) -> int:
 
 def cmd_export(args: argparse.Namespace) -> None:
     from robloc.infer import export_onnx
+    from robloc.infer.api import stage_folders
+    from robloc.model import model_folder
 
     loc = _localiser(args.model, "torch")
-    path = export_onnx(loc.model, args.onnx)
-    print(f"wrote {path}")
+    if not loc.two_stage:
+        if not args.onnx:
+            raise InputError("--onnx FILE is needed: where to write the network")
+        path = export_onnx(loc.model, args.onnx)
+        print(f"wrote {path}")
+        return
+    finder, close = stage_folders(model_folder(args.model))  # a graph per stage, beside each stage's weights
+    for net, folder in ((loc.model, finder), (loc.close, close)):
+        print(f"wrote {export_onnx(net, folder / 'model.onnx')}")
 
 
 def cmd_model_card(args: argparse.Namespace) -> None:
@@ -212,7 +221,8 @@ def cmd_bench(args: argparse.Namespace) -> None:
         for backend in backends:
             if backend == "onnx":
                 path = export_onnx(loc.model, Path(tmp) / "model.onnx")
-                runner = Localiser(loc.model, backend="onnx", onnx_path=path)
+                close = export_onnx(loc.close, Path(tmp) / "close.onnx") if loc.two_stage else None
+                runner = Localiser(loc.model, backend="onnx", onnx_path=path, close=loc.close, close_onnx_path=close)
             else:
                 runner = loc
             r = benchmark(runner, repeats=args.repeats)
@@ -254,6 +264,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="worker processes")
     p.add_argument("--frames", type=int, help="number of frames (paper: scales the nine recordings alike)")
     p.add_argument("--size", help="image size WxH (default 512x424, the Kinect V2's)")
+    p.add_argument(
+        "--crop", type=int, metavar="SIDE",
+        help="close-look data: SIDE x SIDE crops around the robot, rendered with the crop camera of a --size frame",
+    )  # fmt: skip
     p.add_argument("--backgrounds", help="folder of photos for backdrops and surface textures")
     p.add_argument("--shard", help="K/N: make only shard K of N (join them with `robloc dataset merge`)")
     p.add_argument("--overwrite", action="store_true", help="replace a data set made with another config")
@@ -309,7 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("export", help="write a model as ONNX")
     p.add_argument("--model", help=MODEL_HELP)
-    p.add_argument("--onnx", required=True, help="output file")
+    p.add_argument("--onnx", help="output file (a two-stage model: a model.onnx beside each stage's weights)")
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("model-card", help="a model folder with its model card, from a training run and its report")

@@ -5,6 +5,10 @@ looking the same way sees the same rays, sampled elsewhere: the two images diffe
 axis. So a user's image is resampled into the canonical camera (grey where the user's lens saw nothing), the
 network's 3D answers need no change at all (same camera frame), and its pixels and mask map back with the
 inverse. Inference, evaluation on other cameras and real recordings all use these functions.
+
+A crop is the same thing: ``Intrinsics.crop(box, size)`` is a camera at the same place looking the same way
+whose whole image is the box, so ``warp_image(image, user, crop)`` cuts the close look out of the user's image
+at its own resolution, in one resampling, with exact geometry.
 """
 
 from __future__ import annotations
@@ -21,6 +25,13 @@ def canonical_warp(user: Intrinsics, canonical: Intrinsics) -> np.ndarray:
     """The 2x3 affine map from canonical pixels to the user's pixels."""
     sx, sy = user.fx / canonical.fx, user.fy / canonical.fy
     return np.array([[sx, 0.0, user.cx - sx * canonical.cx], [0.0, sy, user.cy - sy * canonical.cy]])
+
+
+def map_pixels(px: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """Pixels ``(..., 2)`` through a 2x3 affine map ``A`` (``canonical_warp``: canonical or crop pixels -> the
+    user's)."""
+    px = np.asarray(px, dtype=np.float64)
+    return px @ A[:, :2].T + A[:, 2]
 
 
 def same_camera(a: Intrinsics, b: Intrinsics, tolerance_px: float = 0.05) -> bool:

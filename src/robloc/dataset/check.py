@@ -50,8 +50,8 @@ def check_dataset(root: str | Path, progress: bool = True) -> CheckReport:
     if not meta.get("complete"):
         problems.append("meta.json says the data set is not complete: run its generate command again")
     records = read_labels(root)
-    intrinsics = Intrinsics.from_dict(meta["intrinsics"])
-    size = (intrinsics.width, intrinsics.height)
+    default_intrinsics = Intrinsics.from_dict(meta["intrinsics"])
+    size = tuple(meta.get("image_size") or default_intrinsics.size)
     ids = [int(r["id"]) for r in records]
     if len(set(ids)) != len(ids):
         problems.append("frame ids repeat in labels.jsonl")
@@ -62,6 +62,8 @@ def check_dataset(root: str | Path, progress: bool = True) -> CheckReport:
     fractions, in_view, occluded, visible_total = [], [], [], 0
     for r in tqdm(records, desc="checking", unit="frame", disable=not progress):
         fid = r["id"]
+        # a close-look crop has its own camera; whole frames have the data set's
+        intrinsics = Intrinsics.from_dict(r["intrinsics"]) if "intrinsics" in r else default_intrinsics
         try:
             rgb = _load(root / r["rgb"], "RGB")
             if (rgb.shape[1], rgb.shape[0]) != size:

@@ -54,6 +54,7 @@ def make_meta(
     keypoint_names: list[str],
     intrinsics: Intrinsics,
     frames: int,
+    image_size: tuple[int, int] | None = None,
     recordings: list[dict[str, Any]],
     config: dict[str, Any],
     backgrounds: dict[str, Any] | None = None,
@@ -68,7 +69,7 @@ def make_meta(
         "seed": seed,
         "robots": list(robots),
         "keypoint_names": list(keypoint_names),
-        "image_size": [intrinsics.width, intrinsics.height],
+        "image_size": list(image_size or (intrinsics.width, intrinsics.height)),
         "intrinsics": intrinsics.to_dict(),
         "frames": frames,
         "recordings": recordings,
@@ -208,6 +209,8 @@ class Frame:
     in_image: np.ndarray
     occluded: np.ndarray
     mask_fraction: float
+    intrinsics: Intrinsics | None = None  # a crop's own camera (close-look data); None: the data set's
+    box: np.ndarray | None = None  # a crop's robot box (u0, v0, u1, v1) in the data set's camera
 
     @property
     def base_cam(self) -> np.ndarray:
@@ -229,6 +232,8 @@ class Frame:
             in_image=np.asarray(r["in_image"], dtype=bool),
             occluded=np.asarray(r["occluded"], dtype=bool),
             mask_fraction=float(r["mask_fraction"]),
+            intrinsics=Intrinsics.from_dict(r["intrinsics"]) if "intrinsics" in r else None,
+            box=np.asarray(r["box"], dtype=np.float64) if "box" in r else None,
         )
 
 
@@ -257,6 +262,15 @@ class Dataset:
 
     def __len__(self) -> int:
         return len(self.frames)
+
+    @property
+    def is_crops(self) -> bool:
+        """Whether the frames are close-look crops, each with its own camera (``Frame.intrinsics``)."""
+        return self.meta.get("config", {}).get("crop") is not None
+
+    def frame_intrinsics(self, frame: Frame) -> Intrinsics:
+        """The camera of one frame's image."""
+        return frame.intrinsics if frame.intrinsics is not None else self.intrinsics
 
     def frame(self, frame_id: int) -> Frame:
         return self.frames[self._by_id[frame_id]]

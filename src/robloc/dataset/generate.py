@@ -13,10 +13,11 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 from tqdm import tqdm
 
-from robloc.camera import look_at, transform_points
+from robloc.camera import Intrinsics, look_at, points_box, square_box, transform_points
 from robloc.dataset.format import (
     META,
     PARTS,
@@ -71,7 +72,10 @@ class FrameMaker:
         self.cfg = cfg
         self.seed = seed
         self.photos = photos
-        self.intrinsics = cfg.intrinsics
+        self.intrinsics = cfg.intrinsics  # the camera of the frames (crops are cut from its view)
+        c = cfg.crop
+        # crops: one renderer of the crop size, its camera changed per frame
+        self.render_intrinsics = self.intrinsics.crop((-0.5, -0.5, 0.5, 0.5), c.size) if c else self.intrinsics
         self._scenes: dict[str, tuple[Renderer, SceneRandomiser, dict[int, np.ndarray]]] = {}
         self._recordings: dict[int, _RecordingSetup] = {}
 
@@ -83,7 +87,7 @@ class FrameMaker:
     def _scene(self, robot: Robot) -> tuple[Renderer, SceneRandomiser, dict[int, np.ndarray]]:
         if robot.name not in self._scenes:
             rcfg = self.cfg.randomisation
-            renderer = Renderer(robot, self.intrinsics, rcfg.scene_config())
+            renderer = Renderer(robot, self.render_intrinsics, rcfg.scene_config())
             points = {
                 robot.chain.index(link): v[:: max(1, len(v) // _SURFACE_POINTS_PER_LINK)]
                 for link, v in link_vertices(robot, renderer.scene_config.face_budget).items()
@@ -92,12 +96,28 @@ class FrameMaker:
         return self._scenes[robot.name]
 
     # -- pieces of a frame -------------------------------------------------------------------------------------
-    def view_share(self, robot: Robot, points: dict[int, np.ndarray], q: np.ndarray, T_cam_base: np.ndarray) -> float:
-        """Share of the robot's surface (sampled mesh vertices) that projects into the image."""
+    def _surface_px(self, robot: Robot, points: dict[int, np.ndarray], q: np.ndarray, T_cam_base: np.ndarray):
         R, p = robot.frame_poses(q)
         world = np.concatenate([p[i] + pts @ R[i].T for i, pts in points.items()])
-        px = self.intrinsics.project(transform_points(T_cam_base, world))
+        return self.intrinsics.project(transform_points(T_cam_base, world))
+
+    def view_share(self, robot: Robot, points: dict[int, np.ndarray], q: np.ndarray, T_cam_base: np.ndarray) -> float:
+        """Share of the robot's surface (sampled mesh vertices) that projects into the image."""
+        px = self._surface_px(robot, points, q, T_cam_base)
         return float(self.intrinsics.in_image(px).mean())
+
+    def crop_camera(
+        self, rng: np.random.Generator, robot: Robot, points, q: np.ndarray, T_cam_base: np.ndarray
+    ) -> tuple[Intrinsics, np.ndarray]:
+        """The close look's camera for one view, and the robot's box in the frame's camera it was made from: the
+        box around the robot's surface inside the image (what a finder sees), squared, scaled and shifted."""
+        c = self.cfg.crop
+        px = self._surface_px(robot, points, q, T_cam_base)
+        box = points_box(px[self.intrinsics.in_image(px)])
+        square = square_box(box, scale=rng.uniform(*c.scale), min_side=4.0)
+        side = square[2] - square[0]
+        square = square + np.tile(rng.uniform(-c.shift, c.shift, 2) * side, 2)
+        return self.intrinsics.crop(square, c.size), box
 
     def _free_pose(self, rng: np.random.Generator, renderer: Renderer) -> np.ndarray | None:
         lo, hi = np.asarray(self.cfg.q_low), np.asarray(self.cfg.q_high)
@@ -197,26 +217,37 @@ class FrameMaker:
             renderer.set_pose(q)
             randomiser.place_surroundings(geometry_rng, room, T, interest, robot.reach)
             randomiser.set_looks(rng)
+            K, box = self.crop_camera(rng, robot, points, q, T) if cfg.crop else (self.intrinsics, None)
             try:
-                frame = renderer.render(q, T)
+                frame = renderer.render(q, T, K)
             except InputError:  # the camera ended up inside the robot: draw again
                 continue
-            labels = frame_labels(robot, q, T, self.intrinsics, frame)
+            labels = frame_labels(robot, q, T, K, frame)
             if best is None or labels.mask_fraction > best[0]:
-                best = (labels.mask_fraction, frame, labels)
+                best = (labels.mask_fraction, frame, labels, K, box)
             if labels.mask_fraction >= cfg.min_mask_fraction:
                 break
         if best is None or best[0] == 0.0:
             raise GenerationError(
                 f"no valid scene for frame {planned.id} after {MAX_ATTEMPTS} draws: loosen the preset's limits"
             )
-        _, frame, labels = best
+        _, frame, labels, K, box = best
         rgb = composite_backdrop(frame.rgb, frame.depth, rng, self.photos)
         rgb = bright_windows(rgb, frame.depth, frame.mask, rng, rcfg)
-        rgb = camera_effects(rgb, rng, rcfg)
+        zoom = K.fx / self.intrinsics.fx
+        if cfg.crop and cfg.crop.native_resolution and zoom > 1.0:
+            # the sensor's own pixels: noise and blur happen there, then the crop is sampled up from them
+            size = rgb.shape[1]
+            small = cv2.resize(rgb, (max(4, round(size / zoom)),) * 2, interpolation=cv2.INTER_AREA)
+            rgb = cv2.resize(camera_effects(small, rng, rcfg), (size, size), interpolation=cv2.INTER_LINEAR)
+        else:
+            rgb = camera_effects(rgb, rng, rcfg)
         quality = int(rng.integers(rcfg.jpeg_quality[0], rcfg.jpeg_quality[1] + 1))
         record = labels.to_json()
         del record["keypoint_names"]  # in meta.json, once
+        if cfg.crop:  # the crop's own camera, and the robot's box in the frame's camera it was cut from
+            record["intrinsics"] = K.to_dict()
+            record["box"] = np.round(box, 3).tolist()
         return rgb, frame.mask, {"recording": planned.recording, **record}, quality
 
 
@@ -243,6 +274,7 @@ def dataset_meta(
         robots=list(dict.fromkeys(f.robot for f in frame_plan(cfg))),
         keypoint_names=robot0.keypoint_names,
         intrinsics=cfg.intrinsics,
+        image_size=(cfg.crop.size, cfg.crop.size) if cfg.crop else None,
         frames=cfg.frames,
         recordings=recordings_summary(cfg),
         config=cfg.to_dict(),

@@ -44,6 +44,20 @@ class CameraRanges:
 
 
 @dataclass
+class CropConfig:
+    """The close look's training views: each frame is the robot's box in the preset's camera, squared and
+    jittered the way a finder's boxes are wrong, rendered directly at ``size`` with the crop camera
+    (``Intrinsics.crop``) instead of cropped from a big frame."""
+
+    size: int = 160
+    scale: tuple[float, float] = (1.05, 1.6)  # the crop's side / the robot box's longer side
+    shift: float = 0.15  # the crop's centre moves up to this share of its side, each axis
+    # A crop that zooms in cannot show more detail than the camera it is cut from: render it, take it down to the
+    # source camera's pixel density and back up (bilinear), as inference's warp does.
+    native_resolution: bool = True
+
+
+@dataclass
 class Recording:
     name: str
     robot: str
@@ -75,6 +89,7 @@ class GeneratorConfig:
     split_fractions: tuple[float, ...] = (0.8, 0.1, 0.1)
     randomisation: RandomisationConfig = field(default_factory=RandomisationConfig)
     backgrounds_sha256: str | None = None  # which photos, if any (their folder may differ between machines)
+    crop: CropConfig | None = None  # close-look views of the robot instead of whole frames (stage 2's data)
 
     @property
     def intrinsics(self) -> Intrinsics:
@@ -82,6 +97,8 @@ class GeneratorConfig:
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
+        if d["crop"] is None:  # data sets made before crops existed keep their meta.json
+            del d["crop"]
         d["intrinsics"] = self.intrinsics.to_dict()
         return json_safe(d)
 
@@ -97,6 +114,8 @@ class GeneratorConfig:
         for k in ("tripod_elevation", "q_low", "q_high", "split_fractions"):
             d[k] = tuple(d[k])
         d["randomisation"] = RandomisationConfig.from_dict(d["randomisation"])
+        if d.get("crop") is not None:
+            d["crop"] = CropConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d["crop"].items()})
         return cls(**d)
 
 
@@ -112,8 +131,13 @@ def json_safe(obj: Any) -> Any:
     return obj
 
 
-def preset_config(name: str, frames: int | None = None, size: tuple[int, int] | None = None) -> GeneratorConfig:
-    """The named preset, with ``frames`` and ``size`` overriding its defaults."""
+def preset_config(
+    name: str, frames: int | None = None, size: tuple[int, int] | None = None, crop: int | None = None
+) -> GeneratorConfig:
+    """The named preset, with ``frames`` and ``size`` overriding its defaults; ``crop`` (a side in pixels) makes
+    it the close look's data: robot-centred crops of the preset's frames at their camera's ``size``."""
+    if crop is not None and crop < 16:
+        raise InputError(f"--crop must be at least 16 pixels, got {crop}")
     if name not in PRESETS:
         raise InputError(f"unknown preset {name!r}: choose one of {', '.join(PRESETS)}")
     if frames is not None and frames < 1:
@@ -146,6 +170,8 @@ def preset_config(name: str, frames: int | None = None, size: tuple[int, int] | 
         cfg = GeneratorConfig(preset="tiny", frames=frames or 24, image_size=(128, 106), min_mask_fraction=0.001)
     if size is not None:
         cfg = replace(cfg, image_size=size)
+    if crop is not None:
+        cfg = replace(cfg, crop=CropConfig(size=crop))
     return cfg
 
 

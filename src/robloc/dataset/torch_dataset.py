@@ -56,6 +56,9 @@ class RobotImageDataset(torch.utils.data.Dataset):
         self.augment = augment
         self.robots = list(robots or ROBOT_NAMES)  # class index of each robot type
         self.intrinsics = self.data.intrinsics.scaled(*size)
+        self.crops = self.data.is_crops  # close-look crops: each frame has a camera of its own
+        if self.crops and camera is not None:
+            raise InputError(f"{self.data.root} holds close-look crops: a whole-frame network cannot learn from them")
         # another camera than the network's: warp into the network's camera instead of resizing (robloc.warp)
         self.camera = camera if camera is not None and not same_camera(camera, self.intrinsics) else None
         if self.camera is not None:
@@ -73,7 +76,7 @@ class RobotImageDataset(torch.utils.data.Dataset):
         frame = self.frames[index]
         rgb = self.data.rgb(frame)
         mask = self.data.mask(frame)
-        K = self.data.intrinsics
+        K = self.data.frame_intrinsics(frame)
         if self.camera is not None:
             return warp_image(rgb, K, self.camera), warp_image(mask.astype(np.uint8), K, self.camera, True), self.camera
         if rng is not None and self.augment is not None and self.augment.crop > 0:

@@ -10,11 +10,11 @@ import numpy as np
 from robloc.dataset.format import Dataset, meta_hash
 from robloc.errors import InputError
 from robloc.evaluate import plots
-from robloc.evaluate.fitted import fit_split
 from robloc.evaluate.metrics import Targets, joint_errors
-from robloc.evaluate.predict import run_model
+from robloc.evaluate.predict import run_localiser
 from robloc.evaluate.report import baselines, compute_metrics, fitted_metrics, read_training_logs, write_report
-from robloc.model import load_model, model_folder, read_model_json
+from robloc.infer.api import Localiser
+from robloc.model import model_folder, read_model_json
 from robloc.system import describe
 
 
@@ -56,19 +56,17 @@ def evaluate(
     """Evaluate a model (run folder or model folder) on ``protocol``/``part`` of a data set; write the report
     (``metrics.json``, ``report.md``, figures) to ``out`` and return the metrics."""
     model_path = Path(model_path)
-    model = load_model(model_path)
+    loc = Localiser.load(model_path)
     data = Dataset(data_dir)
     if protocol is not None and protocol not in data.splits:
         raise InputError(f"{data_dir} has no split {protocol!r}: it has {', '.join(data.splits) or 'none'}")
     protocol = protocol or (next(iter(data.splits)) if data.splits else None)
     _refuse_seen_frames(model_path, data, protocol, part)
-    ev = run_model(model, data, protocol, part, progress=progress)
-    cfg = model.config
+    ev, fitted = run_localiser(loc, data, protocol, part, progress=progress, fit=fit)
+    cfg = loc.config
     robots, names = list(cfg.robots), list(cfg.keypoint_names)
-    metrics = compute_metrics(ev, data, robots, names)
-    if fit:
-        raw = np.concatenate([ev.pred.base[:, None], ev.pred.joints], 1)
-        fitted = fit_split(raw, ev.confidence, ev.pred.robot_type, ev.ids, data, robots, ev.images.intrinsics, progress)
+    metrics = compute_metrics(ev, data, robots, names, loc.canonical)
+    if fitted is not None:
         metrics["fitted"] = fitted_metrics(fitted, ev, names)
     train_targets = None
     if protocol and "train" in data.splits.get(protocol, {}) and part != "train":
@@ -96,14 +94,15 @@ def evaluate(
                 ("worst_frames.png", "the 8 frames with the largest joint error")]  # fmt: skip
     context = {
         "model": str(model_path),
-        "architecture": cfg.arch,
+        "architecture": f"{cfg.arch} + {loc.close.config.arch} (two stages)" if loc.two_stage else cfg.arch,
         "trained": _training_summary(model_path),
         "data": str(data_dir),
         "preset": data.meta.get("preset"),
         "protocol": protocol,
         "part": part,
         "image_size": "x".join(str(v) for v in data.meta["image_size"]),
-        "input_size": "x".join(str(v) for v in cfg.input_size),
+        "input_size": "x".join(str(v) for v in cfg.input_size)
+        + (f", close look {'x'.join(str(v) for v in loc.close.config.input_size)}" if loc.two_stage else ""),
         "hardware": describe(),
         "threads": ev.threads,
         "worst_frame_ids": [int(ev.ids[i]) for i in worst],

@@ -14,10 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
-from robloc.camera import Intrinsics
-from robloc.dataset.format import Dataset
 from robloc.evaluate.metrics import angle_errors_deg, rotation_errors_deg
-from robloc.fit import GAUGE_JOINTS, Observation, TooFewKeypoints, fit_robot, gauge_fixed
+from robloc.fit import GAUGE_JOINTS, gauge_fixed
 from robloc.robots import load_robot
 
 
@@ -33,42 +31,35 @@ class Fitted:
     failed: int  # frames whose keypoints could not be fitted at all (NaN above)
 
 
-def fit_split(
-    raw_keypoints: np.ndarray,
-    confidence: np.ndarray,
-    robot_types: np.ndarray,
-    ids: np.ndarray,
-    data: Dataset,
-    robots: list[str],
-    camera: Intrinsics,
-    progress: bool = True,
-) -> Fitted:
-    """Fit every frame's raw keypoints (N, K, 3), with the predicted robot type for the unknown-angle fit and
-    the true one for the calibration (a user knows which robot they have)."""
-    n = len(ids)
-    kp = np.full(raw_keypoints.shape, np.nan)
-    kp_type_given = np.full(raw_keypoints.shape, np.nan)
+def score_fits(loc, readings: list, progress: bool = True) -> Fitted:
+    """Fit every frame's reading (``Localiser.answer``, as ``robloc predict`` does) three ways and score each
+    against the frame's truth: with the predicted robot type, with the true one (``--robot``), and with the true
+    type and joint angles (``--joint-angles``: the camera pose alone). ``readings``: (Frame, Reading) pairs."""
+    n = len(readings)
+    k = len(loc.keypoint_names)
+    kp, kp_type_given = np.full((n, k, 3), np.nan), np.full((n, k, 3), np.nan)
     rot, res, cal_rot, cal_t = (np.full(n, np.nan) for _ in range(4))
     failed = 0
-    angles = np.full((n, 6), np.nan)
-    scored = [j for j in range(6) if j not in GAUGE_JOINTS]
-    for i in tqdm(range(n), desc="kinematic fit", unit="frame", disable=not progress):
-        frame = data.frame(int(ids[i]))
-        obs = Observation.from_network(raw_keypoints[i], camera, confidence[i])
-        predicted = load_robot(robots[int(robot_types[i])])
-        try:
-            fit = fit_robot(predicted, obs, camera)
-        except TooFewKeypoints:  # e.g. all behind the camera: nothing to fit
+    angles = None
+    for i, (frame, reading) in enumerate(tqdm(readings, desc="kinematic fit", unit="frame", disable=not progress)):
+        fit = loc.answer(reading)
+        if fit.T_cam_base is None:  # too few keypoints to fit: nothing to score
             failed += 1
             continue
-        kp[i], res[i] = fit.keypoints_cam, fit.residual_px
+        predicted = load_robot(fit.robot_type)
+        if angles is None:
+            angles = np.full((n, predicted.n_joints), np.nan)
+        scored = [j for j in range(predicted.n_joints) if j not in GAUGE_JOINTS]
+        kp[i], res[i] = fit.keypoints_cam, fit.fit_residual_px
         q_gt, T_gt = gauge_fixed(predicted, frame.q, frame.T_cam_base)
         rot[i] = rotation_errors_deg(fit.T_cam_base[:3, :3], T_gt[:3, :3])
-        angles[i, scored] = angle_errors_deg(fit.q[scored], q_gt[scored])
-        truth = load_robot(frame.robot)
-        same = truth.name == predicted.name
-        kp_type_given[i] = fit.keypoints_cam if same else fit_robot(truth, obs, camera).keypoints_cam
-        calibration = fit_robot(truth, obs, camera, q=frame.q)
-        cal_rot[i] = rotation_errors_deg(calibration.T_cam_base[:3, :3], frame.T_cam_base[:3, :3])
-        cal_t[i] = np.linalg.norm(calibration.T_cam_base[:3, 3] - frame.T_cam_base[:3, 3])
+        angles[i, scored] = angle_errors_deg(fit.joint_angles[scored], q_gt[scored])
+        same = frame.robot == fit.robot_type
+        kp_type_given[i] = fit.keypoints_cam if same else loc.answer(reading, robot=frame.robot).keypoints_cam
+        calibration = loc.answer(reading, robot=frame.robot, joint_angles=frame.q)
+        if calibration.T_cam_base is not None:
+            cal_rot[i] = rotation_errors_deg(calibration.T_cam_base[:3, :3], frame.T_cam_base[:3, :3])
+            cal_t[i] = np.linalg.norm(calibration.T_cam_base[:3, 3] - frame.T_cam_base[:3, 3])
+    if angles is None:
+        angles = np.full((n, len(readings[0][0].q) if readings else 0), np.nan)
     return Fitted(kp, kp_type_given, rot, angles, res, cal_rot, cal_t, failed)

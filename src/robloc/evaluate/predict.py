@@ -1,4 +1,5 @@
-"""Running a model over a split part, collecting what evaluation needs: outputs, ground truth, timing."""
+"""Running a model over a split part exactly as ``robloc predict`` runs it (``Localiser.read`` then ``answer``, on
+each frame's own image and camera), collecting what evaluation needs: outputs, ground truth, timing."""
 
 from __future__ import annotations
 
@@ -7,71 +8,74 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch import nn
+from tqdm import tqdm
 
-from robloc.camera import Intrinsics
-from robloc.dataset.format import Dataset
+from robloc.dataset.format import Dataset, Frame
 from robloc.errors import InputError
+from robloc.evaluate.fitted import Fitted, score_fits
 from robloc.evaluate.metrics import Predictions, Targets
+from robloc.infer.api import Localiser, Reading
 from robloc.model import check_data_fits
 from robloc.train.data import DecodedSplit
+from robloc.warp import warp_image
 
 
 @dataclass
 class Evaluated:
-    """Predictions and ground truth of one split part, with the frames they belong to."""
+    """Predictions and ground truth of the frames of one split part where a robot was found (all of them for a
+    one-network model), with the frames they belong to. Masks and pictures are in the finder's camera."""
 
     pred: Predictions
     gt: Targets
     type_probs: np.ndarray  # (N, T)
     ids: np.ndarray  # (N,) frame ids
     images: DecodedSplit  # network-size images and masks, for pictures
-    ms_per_image: float  # forward time per image, batch 1
+    ms_per_image: float  # the networks' time per image (``Localiser.read``), batch 1, median
     threads: int
     confidence: np.ndarray  # (N, K) the network's keypoint confidences (1 where it gives none)
+    keypoints_px: np.ndarray  # (N, K, 2) in each frame's own image
+    not_found_ids: np.ndarray  # frames with a robot where none was found (two stages)
 
 
-def run_model(
-    model: nn.Module, data: Dataset, protocol: str | None, part: str, batch_size: int = 32, progress: bool = True
-) -> Evaluated:
-    """The model's outputs on every frame of ``protocol``/``part``, and its forward time per image."""
-    check_data_fits(model.config, data.keypoint_names, data.meta["robots"])
+def run_localiser(
+    loc: Localiser, data: Dataset, protocol: str | None, part: str, progress: bool = True, fit: bool = True
+) -> tuple[Evaluated, Fitted | None]:
+    """The model's answers on every frame of ``protocol``/``part`` (raw, and fitted the three ways of
+    ``robloc.evaluate.fitted``), and its time per image."""
+    check_data_fits(loc.config, data.keypoint_names, data.meta["robots"])
     frames = data.split(protocol, part)
     if not frames:
         raise InputError(f"split {protocol or '(first)'} part {part!r} of {data.root} has no frames")
-    cfg = model.config
-    camera = Intrinsics.from_dict(cfg.intrinsics)  # data from another camera is warped into the network's
-    images = DecodedSplit(
-        data, protocol, part, tuple(cfg.input_size), list(cfg.robots), [f.id for f in frames], progress=progress,
-        camera=camera,
-    )  # fmt: skip
-    model = model.eval().to(memory_format=torch.channels_last)
-    masks, types, probs, bases, joints, confidence = [], [], [], [], [], []
-    with torch.no_grad():
-        for start in range(0, len(images), batch_size):
-            b = images.batch(np.arange(start, min(len(images), start + batch_size)))
-            out = model(b["image"])
-            masks.append((out["mask_logits"][:, 0] > 0).numpy())
-            p = torch.softmax(out["type_logits"], 1).numpy()
-            probs.append(p)
-            types.append(p.argmax(1))
-            bases.append(out["base"].numpy())
-            joints.append(out["joints"].numpy())
-            c = out.get("keypoint_confidence")
-            confidence.append(c.float().numpy() if c is not None else np.ones((len(p), len(cfg.keypoint_names))))
-        one = images.batch(np.arange(1))["image"]
-        for _ in range(3):
-            model(one)
+    robots = list(loc.robots)
+    readings: list[tuple[Frame, Reading]] = []
+    times = []
+    for f in tqdm(frames, desc="predicting", unit="frame", disable=not progress):
+        rgb = data.rgb(f)
         t0 = time.perf_counter()
-        repeats = 20
-        for _ in range(repeats):
-            model(one)
-        ms = (time.perf_counter() - t0) / repeats * 1000
-    pred = Predictions(np.concatenate(masks), np.concatenate(types), np.concatenate(bases), np.concatenate(joints))
+        readings.append((f, loc.read(rgb, data.frame_intrinsics(f))))
+        times.append(time.perf_counter() - t0)
+    found = [(f, r) for f, r in readings if r.robot_found]
+    if not found:
+        raise InputError(f"no robot was found in any frame of {data.root} ({protocol or '(first)'}/{part})")
+    images = DecodedSplit(
+        data, protocol, part, tuple(loc.config.input_size), robots, [f.id for f, _ in found], progress=progress,
+        camera=loc.canonical,
+    )  # fmt: skip
+    order = {int(i): n for n, i in enumerate(images.ids)}
+    found.sort(key=lambda fr: order[fr[0].id])
+    answers = [loc.answer(r, fit=False) for _, r in found]
+    kp = np.stack([p.raw_keypoints_cam for p in answers])
+    masks = np.stack([warp_image(p.mask.astype(np.uint8), r.user, loc.canonical, nearest=True) > 0
+                      for p, (_, r) in zip(answers, found, strict=True)])  # fmt: skip
+    probs = np.stack([[p.type_probs[name] for name in robots] for p in answers])
+    pred = Predictions(masks, probs.argmax(1), kp[:, 0], kp[:, 1:])
     gt = Targets(
         images.masks[:] > 0, images.types.copy(), images.keypoints[:, 0].copy(), images.keypoints[:, 1:].copy()
     )
-    return Evaluated(
-        pred, gt, np.concatenate(probs), images.ids.copy(), images, ms, torch.get_num_threads(),
-        np.concatenate(confidence),
+    ev = Evaluated(
+        pred, gt, probs, images.ids.copy(), images, float(np.median(times) * 1000), torch.get_num_threads(),
+        np.stack([p.keypoint_confidence for p in answers]), np.stack([p.raw_keypoints_px for p in answers]),
+        np.array([f.id for f, r in readings if not r.robot_found], np.int64),
     )  # fmt: skip
+    fitted = score_fits(loc, found, progress) if fit else None
+    return ev, fitted

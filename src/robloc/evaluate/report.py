@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from robloc.camera import Intrinsics
 from robloc.dataset.format import Dataset
 from robloc.errors import InputError
 from robloc.evaluate.fitted import Fitted
@@ -43,22 +44,32 @@ def _subset(x: Predictions | Targets, keep: np.ndarray):
     return type(x)(x.mask[keep], x.robot_type[keep], x.base[keep], x.joints[keep])
 
 
-def compute_metrics(ev: Evaluated, data: Dataset, robots: list[str], keypoint_names: list[str]) -> dict[str, Any]:
+def compute_metrics(
+    ev: Evaluated, data: Dataset, robots: list[str], keypoint_names: list[str], canonical: Intrinsics
+) -> dict[str, Any]:
     """Every number of the report, from one evaluated split part."""
     pred, gt = ev.pred, ev.gt
     m: dict[str, Any] = paper_metrics(pred, gt)
     pred_kp, gt_kp = _keypoints(pred), _keypoints(gt)
     m["add_auc"] = add_auc(pred_kp, gt_kp)
     frames = [data.frame(int(i)) for i in ev.ids]
-    K = data.intrinsics
     gt_px = np.stack([f.keypoints_px for f in frames])
     in_image = np.stack([f.in_image for f in frames])
-    pred_px = K.project(pred_kp)
+    pred_px = np.where(np.isfinite(pred_kp[..., 2:]) & (pred_kp[..., 2:] > 0), ev.keypoints_px, np.nan)
     m["pck_auc"] = pck_auc(pred_px, gt_px, in_image)
     px_err = np.linalg.norm(pred_px - gt_px, axis=-1)[in_image]
-    m["keypoint_error_px"] = float(np.mean(px_err[np.isfinite(px_err)])) if np.isfinite(px_err).any() else None
+    finite = px_err[np.isfinite(px_err)]
+    m["keypoint_error_px"] = float(np.mean(finite)) if len(finite) else None
+    # the same in the finder's camera (256x212 for the shipped models), so figures compare across image sizes
+    scale = np.array([canonical.fx / data.frame_intrinsics(f).fx for f in frames])[:, None]
+    err_canonical = (np.linalg.norm(pred_px - gt_px, axis=-1) * scale)[in_image]
+    err_canonical = err_canonical[np.isfinite(err_canonical)]
+    m["keypoint_error_px_canonical"] = _stats(err_canonical) | {"camera": f"{canonical.width}x{canonical.height}"}
     m["keypoints_predicted_behind_camera"] = int((~np.isfinite(px_err)).sum())  # left out of the mean above
     m["frames"] = len(ev.ids)
+    n_missed = len(ev.not_found_ids)
+    m["robot_found"] = {"frames": len(ev.ids) + n_missed, "found": len(ev.ids), "not_found": n_missed,
+                        "rate": len(ev.ids) / (len(ev.ids) + n_missed)}  # fmt: skip
     errors = joint_errors(pred_kp, gt_kp)
     m["per_keypoint_cm"] = {name: distribution_cm(errors[:, k]) for k, name in enumerate(keypoint_names)}
     m["per_robot"] = {}
@@ -189,7 +200,17 @@ def write_report(
         f"- mask IoU {metrics['mask_iou']:.3f}",
         f"- ADD AUC (all 8 keypoints, base included; mean 3D distance per image, 0-10 cm): {metrics['add_auc']:.3f}",
         f"- PCK AUC (2D, keypoints inside the image, 0-20 px at {context['image_size']}): {metrics['pck_auc']:.3f}",
-        f"- mean 2D keypoint error: {_fmt(metrics['keypoint_error_px'], 'f')} px",
+        f"- mean 2D keypoint error: {_fmt(metrics['keypoint_error_px'], 'f')} px at {context['image_size']}",
+    ]
+    c = metrics.get("keypoint_error_px_canonical")
+    if c:
+        lines.append(f"- 2D keypoint error in the finder's camera ({c['camera']}): mean {c['mean']:.2f} px, median "
+                     f"{c['median']:.2f} px, 95th percentile {c['p95']:.2f} px")  # fmt: skip
+    f = metrics.get("robot_found")
+    if f:
+        lines.append(f"- robot found in {f['found']} of {f['frames']} frames ({100 * f['rate']:.1f} %); the numbers "
+                     "above are over the frames where it was found")  # fmt: skip
+    lines += [
         "",
         "## Baselines (what guessing gets)",
         "",

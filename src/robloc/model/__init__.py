@@ -18,6 +18,7 @@ from torch import nn
 from robloc.camera import Intrinsics
 from robloc.errors import InputError
 from robloc.fileio import atomic_path, read_json, write_json
+from robloc.model.cropnet import CropHeadWidths, CropNet
 from robloc.model.kpnet import KeypointNet, KpnetWidths
 from robloc.model.mocnn import MocnnWidths, MultiObjectiveCNN
 from robloc.robots import ROBOT_NAMES
@@ -64,7 +65,18 @@ def _build_kpnet(cfg: ModelConfig) -> nn.Module:
     return KeypointNet(w, cfg.intrinsics, tuple(cfg.input_size), len(cfg.keypoint_names), len(cfg.robots))
 
 
-ARCHITECTURES: dict[str, Callable[[ModelConfig], nn.Module]] = {"mocnn": _build_mocnn, "kpnet": _build_kpnet}
+def _build_cropnet(cfg: ModelConfig) -> nn.Module:
+    w = dict(cfg.widths)
+    backbone, backbone_widths = w.pop("backbone", "plain"), dict(w.pop("backbone_widths", {}))
+    return CropNet(backbone, backbone_widths, CropHeadWidths(**w), tuple(cfg.input_size), len(cfg.keypoint_names),
+                   len(cfg.robots))  # fmt: skip
+
+
+ARCHITECTURES: dict[str, Callable[[ModelConfig], nn.Module]] = {
+    "mocnn": _build_mocnn, "kpnet": _build_kpnet, "cropnet": _build_cropnet,
+}  # fmt: skip
+CROP_ARCHS = ("cropnet",)  # networks that take a crop and its camera (the close look)
+CROP_SIZE = (160, 160)  # the close look's input: see docs/geometry.md for why this size
 
 # Named configs: "mocnn" is the paper's network, "kpnet" the keypoint network lifted by the camera model;
 # the "_tiny" ones are the same networks, narrow, for tests.
@@ -76,6 +88,13 @@ MODELS: dict[str, ModelConfig] = {
     ),
     "kpnet": ModelConfig(arch="kpnet"),
     "kpnet_tiny": ModelConfig(arch="kpnet", widths={"stem": 8, "encoder": (8, 16, 16), "decoder": 8, "fc": 16}),
+    # the close look of the two-stage localiser (robloc.model.cropnet): a backbone by name, then its heads
+    "cropnet": ModelConfig(arch="cropnet", widths={"backbone": "plain"}, input_size=CROP_SIZE),
+    "cropnet_tiny": ModelConfig(
+        arch="cropnet",
+        widths={"backbone": "plain", "backbone_widths": {"stem": 8, "encoder": (8, 16, 16), "decoder": 8}, "fc": 16},
+        input_size=(64, 64),
+    ),
 }
 
 
@@ -108,6 +127,25 @@ def save_model(model: nn.Module, folder: str | Path, extra: dict[str, Any] | Non
         {"format": MODEL_FORMAT, "version": MODEL_VERSION, "config": module.config.to_dict(), **(extra or {})},
     )
     return folder
+
+
+def save_two_stage(finder: str | Path, close: str | Path, out: str | Path, extra: dict[str, Any] | None = None) -> Path:
+    """A two-stage model folder: ``out/finder`` and ``out/close`` (copies of the two model folders) and a
+    ``model.json`` that names them (``robloc.infer.stages``)."""
+    import shutil
+
+    out = Path(out)
+    for name, src in (("finder", finder), ("close", close)):
+        src = model_folder(src)
+        read_model_json(src)  # refuse anything that is not a model
+        dst = out / name
+        dst.mkdir(parents=True, exist_ok=True)
+        for f in ("model.safetensors", "model.json"):
+            with atomic_path(dst / f) as tmp:
+                shutil.copyfile(src / f, tmp)
+    write_json(out / "model.json", {"format": MODEL_FORMAT, "version": MODEL_VERSION,
+                                    "stages": {"finder": "finder", "close": "close"}, **(extra or {})})  # fmt: skip
+    return out
 
 
 def read_model_json(folder: Path) -> dict[str, Any]:

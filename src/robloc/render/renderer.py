@@ -153,17 +153,31 @@ class Renderer:
         self._mj.mj_kinematics(self.model, self.data)
         self._mj.mj_camlight(self.model, self.data)  # light poses, which mjv_updateScene reads
 
-    def render(self, q: np.ndarray, T_cam_base: np.ndarray) -> RenderResult:
-        """Colour, mask, depth and per-pixel link of the robot at ``q`` seen from ``T_cam_base``."""
+    def render(self, q: np.ndarray, T_cam_base: np.ndarray, intrinsics: Intrinsics | None = None) -> RenderResult:
+        """Colour, mask, depth and per-pixel link of the robot at ``q`` seen from ``T_cam_base``.
+
+        ``intrinsics`` (the renderer's own by default) may be any camera of the same image size: a zoomed crop
+        camera (``Intrinsics.crop``) renders a close view at full resolution for what a frame of its size costs.
+        """
         if self._con is None:
             raise RuntimeError("render() called after close()")
         T_cam_base = check_transform(T_cam_base)
+        draw = self._draw
+        if intrinsics is not None:
+            if intrinsics.size != self.intrinsics.size:
+                raise InputError(
+                    f"this renderer draws {self.intrinsics.width}x{self.intrinsics.height} images; a "
+                    f"{intrinsics.width}x{intrinsics.height} camera needs a renderer of that size"
+                )
+            draw = _square_pixel_intrinsics(intrinsics)
+            if draw.size != self._draw.size:
+                raise InputError("a camera with another pixel aspect ratio needs a renderer of its own")
         self.set_pose(q)
         self._check_camera_outside_robot(q, T_cam_base)
         mj = self._mj
         self._ctx.make_current()
         mj.mjv_updateScene(self.model, self.data, self._option, None, self._camera, mj.mjtCatBit.mjCAT_ALL, self._scene)
-        self._set_gl_camera(T_cam_base)
+        self._set_gl_camera(T_cam_base, draw)
         flags = self._scene.flags
         flags[mj.mjtRndFlag.mjRND_SEGMENT] = False
         flags[mj.mjtRndFlag.mjRND_IDCOLOR] = False
@@ -195,11 +209,10 @@ class Renderer:
             link = cv2.resize(link, size, interpolation=cv2.INTER_NEAREST_EXACT)
         return RenderResult(rgb=rgb, mask=link >= 0, depth=depth, link=link)
 
-    def _set_gl_camera(self, T_cam_base: np.ndarray) -> None:
-        """Put MuJoCo's GL camera exactly at the pinhole camera: pose, principal point and focal length."""
+    def _set_gl_camera(self, T_cam_base: np.ndarray, k: Intrinsics) -> None:
+        """Put MuJoCo's GL camera exactly at the pinhole camera ``k``: pose, principal point and focal length."""
         T_base_cam = invert_transform(T_cam_base)
         R, eye = T_base_cam[:3, :3], T_base_cam[:3, 3]
-        k = self._draw
         # OpenCV pixel centres are integers, so the image spans -0.5 .. W-0.5 (GL: pixel i spans i .. i+1).
         left = (-0.5 - k.cx) / k.fx
         right = (k.width - 0.5 - k.cx) / k.fx

@@ -43,6 +43,7 @@ class TrainConfig:
     checkpoint_every: int = 500
     log_every: int = 10
     augment: float = 1.0  # strength of the photometric augmentation (0: off)
+    camera_effects: float = 0.0  # share of images given each of train.data.sensor_and_lens's effects
     fov_bands: float = 0.0  # share of images given grey bands, as other cameras' images get (robloc.infer)
     precision: str = "auto"  # auto, fp32, bf16, fp16 (auto: bf16 on CPUs with native bf16 and on CUDA)
     seed: int = 0

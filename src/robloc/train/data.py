@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from tqdm import tqdm
 
 from robloc.camera import Intrinsics
@@ -48,7 +49,7 @@ class DecodedSplit:
             source.frames = [f for f in source.frames if f.id in wanted]
         ids = [f.id for f in source.frames]
         warped = source.camera.to_dict() if source.camera is not None else None
-        key_text = [meta_hash(data.meta), str(data.root.resolve()), ids, list(size), robots]
+        key_text = [meta_hash(data.meta), str(data.root.resolve()), ids, list(size), robots, "cameras"]
         key_text = json.dumps(key_text + ([warped] if warped else []))  # as before for the network's own camera
         key = f"{meta_hash(data.meta)}-{hashlib.sha256(key_text.encode()).hexdigest()[:12]}-{size[0]}x{size[1]}"
         folder = (cache_dir or cache_root() / "decoded") / key
@@ -61,7 +62,8 @@ class DecodedSplit:
         self.keypoints = np.load(folder / "keypoints.npy")
         self.types = np.load(folder / "types.npy")
         self.ids = np.load(folder / "ids.npy")
-        self.intrinsics = source.intrinsics
+        # each image's camera (N, 6): fx, fy, cx, cy, width, height (one camera for whole frames, one per crop)
+        self.cameras = np.load(folder / "cameras.npy")
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -72,6 +74,7 @@ class DecodedSplit:
         kp = torch.from_numpy(self.keypoints[indices])
         images = torch.from_numpy(np.ascontiguousarray(self.images[indices])).permute(0, 3, 1, 2)
         return {
+            "camera": torch.from_numpy(self.cameras[indices]),
             "image": images.float().div_(255.0).contiguous(memory_format=torch.channels_last),
             "mask": torch.from_numpy(np.ascontiguousarray(self.masks[indices])).float(),
             "keypoints_cam": kp,
@@ -91,9 +94,11 @@ def _decode(source: RobotImageDataset, folder: Path, progress: bool) -> None:
         masks = np.lib.format.open_memmap(tmp / "masks.npy", mode="w+", dtype=np.uint8, shape=(n, h, w))
         keypoints = np.zeros((n, len(source.data.keypoint_names), 3), np.float32)
         types = np.zeros(n, np.int64)
+        cameras = np.zeros((n, 6), np.float32)
         for i in tqdm(range(n), desc="decoding", unit="frame", disable=not progress):
-            rgb, mask, _ = source.resized(i)
+            rgb, mask, K = source.resized(i)
             images[i], masks[i] = rgb, mask
+            cameras[i] = (K.fx, K.fy, K.cx, K.cy, K.width, K.height)
             frame = source.frames[i]
             keypoints[i] = frame.keypoints_cam
             types[i] = source.robots.index(frame.robot)
@@ -102,6 +107,7 @@ def _decode(source: RobotImageDataset, folder: Path, progress: bool) -> None:
         del images, masks
         np.save(tmp / "keypoints.npy", keypoints)
         np.save(tmp / "types.npy", types)
+        np.save(tmp / "cameras.npy", cameras)
         np.save(tmp / "ids.npy", np.array([f.id for f in source.frames], np.int64))
         (tmp / "done.json").write_text(json.dumps({"frames": n, "size": [w, h]}))
         try:
@@ -130,6 +136,51 @@ def photometric(images: torch.Tensor, generator: torch.Generator, strength: floa
     images = images + uniform(-0.15 * s, 0.15 * s)  # brightness
     noise = torch.randn(images.shape, generator=generator, dtype=images.dtype) * uniform(0, 0.02 * s)
     return (images + noise).clamp_(0, 1).contiguous(memory_format=torch.channels_last)
+
+
+def sensor_and_lens(images: torch.Tensor, generator: torch.Generator, probability: float) -> torch.Tensor:
+    """What renders get wrong about real cameras, each applied to an image with ``probability``, vectorised:
+    white balance (a gain per channel), gamma, blur (a Gaussian of 0.5-1.5 px), resampling down and back up
+    (a camera with fewer pixels, or a zoomed crop), and a cutout (a grey or noise block on the image). Labels
+    stay: nothing moves. No mirror flips: a mirrored UR is not a UR (its offsets change side)."""
+    if probability <= 0:
+        return images
+    b, c, h, w = images.shape
+    dtype = images.dtype
+
+    def chosen() -> torch.Tensor:
+        return (torch.rand(b, generator=generator) < probability)[:, None, None, None]
+
+    def uniform(lo: float, hi: float, *shape: int) -> torch.Tensor:
+        return (lo + (hi - lo) * torch.rand(b, *shape, generator=generator)).to(dtype)
+
+    gains = uniform(0.8, 1.2, c)[:, :, None, None]
+    images = torch.where(chosen(), images * gains, images).clamp(0, 1)
+    gamma = torch.exp(uniform(-0.4, 0.4))[:, None, None, None]
+    images = torch.where(chosen(), images.clamp(min=1e-4) ** gamma, images)
+    sigma = float(0.5 + torch.rand(1, generator=generator))  # one kernel per batch: a batched convolution
+    radius = max(1, round(2 * sigma))
+    x = torch.arange(-radius, radius + 1, dtype=dtype)
+    k1 = torch.exp(-(x**2) / (2 * sigma**2))
+    k1 = k1 / k1.sum()
+    flat = images.reshape(b * c, 1, h, w)
+    blurred = F.conv2d(F.pad(flat, (radius, radius, 0, 0), mode="replicate"), k1.view(1, 1, 1, -1))
+    blurred = F.conv2d(F.pad(blurred, (0, 0, radius, radius), mode="replicate"), k1.view(1, 1, -1, 1))
+    images = torch.where(chosen(), blurred.view(b, c, h, w), images)
+    factor = float(1.5 + 2.0 * torch.rand(1, generator=generator))
+    small = F.interpolate(images, size=(max(4, round(h / factor)), max(4, round(w / factor))), mode="area")
+    images = torch.where(chosen(), F.interpolate(small, size=(h, w), mode="bilinear", align_corners=False), images)
+    # cutout: a block of 10-35 % of each side, grey or noise, anywhere (something in front of the robot)
+    side_u, side_v = uniform(0.1, 0.35) * w, uniform(0.1, 0.35) * h
+    cu, cv = uniform(0, 1) * w, uniform(0, 1) * h
+    gu = torch.arange(w, dtype=dtype)[None, :]
+    gv = torch.arange(h, dtype=dtype)[None, :]
+    inside_u = (gu - cu[:, None]).abs() < side_u[:, None] / 2
+    inside_v = (gv - cv[:, None]).abs() < side_v[:, None] / 2
+    block = (inside_v[:, :, None] & inside_u[:, None, :])[:, None] & chosen()
+    fill = torch.rand(b, c, 1, 1, generator=generator).to(dtype)
+    images = torch.where(block, fill, images)
+    return images.clamp_(0, 1).contiguous(memory_format=torch.channels_last)
 
 
 def field_of_view_bands(images: torch.Tensor, generator: torch.Generator, probability: float) -> torch.Tensor:

@@ -29,14 +29,15 @@ from robloc.dataset.format import Dataset, meta_hash
 from robloc.errors import InputError, RoblocError
 from robloc.evaluate.metrics import Predictions, Targets, paper_metrics
 from robloc.fileio import read_json, write_json
-from robloc.model import ModelConfig, check_data_fits, create_model, load_model, model_config, save_model
+from robloc.model import CROP_ARCHS, ModelConfig, check_data_fits, create_model, load_model, model_config, save_model
 from robloc.system import describe
 from robloc.train.checkpoint import load_checkpoint, save_checkpoint
 from robloc.train.config import TrainConfig
-from robloc.train.data import DecodedSplit, field_of_view_bands, photometric
+from robloc.train.data import DecodedSplit, field_of_view_bands, photometric, sensor_and_lens
 from robloc.train.losses import total_loss
 
-LOSS_NAMES = ("total", "mask", "joints", "base", "type", "pixels", "heatmap")  # the last two: kpnet only
+# after the paper's four: terms of networks that find keypoints in the image (kpnet, cropnet)
+LOSS_NAMES = ("total", "mask", "joints", "base", "type", "pixels", "heatmap", "depth", "confidence")
 
 
 class TrainingError(RoblocError):
@@ -98,9 +99,23 @@ def _lr(cfg: TrainConfig, step: int) -> float:
     return cfg.lr * (cfg.lr_end / cfg.lr) ** t
 
 
+def run_network(model: torch.nn.Module, batch: dict[str, torch.Tensor], device: torch.device) -> dict:
+    """The network on a batch: the image, and for a close-look network also each crop's camera."""
+    image = batch["image"].to(device)
+    if getattr(model.module if hasattr(model, "module") else model, "takes_camera", False):
+        return model(image, batch["camera"][:, :4].to(device))
+    return model(image)
+
+
 def _check_fit(model_cfg: ModelConfig, data: Dataset) -> None:
     """Refuse data the model cannot learn from, before any work is done."""
     check_data_fits(model_cfg, data.keypoint_names, data.meta["robots"])
+    crop_net = model_cfg.arch in CROP_ARCHS
+    if crop_net != data.is_crops:
+        have = "close-look crops" if data.is_crops else "whole frames"
+        raise InputError(f"{data.root} holds {have}; a {model_cfg.arch} network needs the other kind")
+    if crop_net:
+        return  # each crop has its own camera, given to the network with it
     w, h = data.meta["image_size"]
     mw, mh = model_cfg.input_size
     if abs((w / h) / (mw / mh) - 1) > 0.01:
@@ -152,7 +167,7 @@ def _validate(
     with torch.no_grad(), _autocast(env):
         for start in range(0, n, batch_size):
             b = val.batch(np.arange(start, min(n, start + batch_size)))
-            out = model(b["image"].to(env.device))
+            out = run_network(model, b, env.device)
             masks.append((out["mask_logits"][:, 0] > 0).cpu().numpy())
             types.append(out["type_logits"].argmax(1).cpu().numpy())
             bases.append(out["base"].float().cpu().numpy())
@@ -183,7 +198,9 @@ def train(
     else:
         model_cfg = ModelConfig.from_dict({**model_config(cfg.model).to_dict(), **cfg.model_overrides})
         # the network learns this data's camera: that is the canonical camera inference warps images into
-        model_cfg.intrinsics = data.intrinsics.scaled(*model_cfg.input_size).to_dict()
+        # (a close-look network: the camera its crops were cut from, for the record)
+        K = data.intrinsics if data.is_crops else data.intrinsics.scaled(*model_cfg.input_size)
+        model_cfg.intrinsics = K.to_dict()
         model = create_model(model_cfg)
     _check_fit(model_cfg, data)
     split, train_ids, val_part, val_ids = _split_parts(cfg, data)
@@ -230,8 +247,6 @@ def train(
     logs = _Logs(out, env.main, start)
     per_rank = max(1, cfg.batch_size // env.world)
     bar = tqdm(total=cfg.steps, initial=start, unit="step", desc="train", disable=not (progress and env.main))
-    k = model_cfg.intrinsics
-    camera = torch.tensor([k["fx"], k["fy"], k["cx"], k["cy"], k["width"], k["height"]], device=env.device)
     t_last, images_seen = time.perf_counter(), 0
     t_start = t_last
     try:
@@ -242,13 +257,14 @@ def train(
             batch = train_set.batch(mine)
             generator = torch.Generator().manual_seed(int(rng.integers(2**62)))
             batch["image"] = photometric(batch["image"], generator, cfg.augment)
+            batch["image"] = sensor_and_lens(batch["image"], generator, cfg.camera_effects)
             batch["image"] = field_of_view_bands(batch["image"], generator, cfg.fov_bands)
             batch = {k: v.to(env.device, non_blocking=True) for k, v in batch.items()}
             for group in optimizer.param_groups:
                 group["lr"] = _lr(cfg, step)
             with _autocast(env):
-                outputs = net(batch["image"])
-            losses = total_loss(outputs, batch, cfg.loss_weights, camera)
+                outputs = run_network(net, batch, env.device)
+            losses = total_loss(outputs, batch, cfg.loss_weights, batch["camera"])
             finite = torch.isfinite(losses["total"]).float()
             if env.world > 1:
                 dist.all_reduce(finite, op=dist.ReduceOp.MIN)

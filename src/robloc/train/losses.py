@@ -11,6 +11,8 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from robloc.model.cropnet import CONFIDENT_SHARE
+
 _EPS = 1e-12  # under the square root, so that a perfect prediction still has a finite gradient
 
 
@@ -67,6 +69,8 @@ class LossWeights:
     type: float = 0.3
     pixels: float = 0.05  # networks that find keypoints in the image (kpnet): L1 in heatmap cells, not Eq. 8
     heatmap: float = 0.0  # kpnet: cross-entropy of its heatmaps against a Gaussian at the true pixel, not Eq. 8
+    depth: float = 0.0  # networks that give keypoint depths: L1 of log depth (scale-free), not Eq. 8
+    confidence: float = 0.0  # cropnet: its confidence against whether each keypoint's pixel is right
 
 
 def total_loss(
@@ -92,12 +96,46 @@ def total_loss(
     if "heatmap_logits" in outputs and intrinsics is not None and w.heatmap > 0:
         terms["heatmap"] = heatmap_loss(outputs["heatmap_logits"], batch["keypoints_cam"], intrinsics)
         terms["total"] = terms["total"] + w.heatmap * terms["heatmap"]
+    if "keypoint_depth" in outputs and w.depth > 0:
+        terms["depth"] = depth_loss(outputs["keypoint_depth"], batch["keypoints_cam"])
+        terms["total"] = terms["total"] + w.depth * terms["depth"]
+    if "confidence_logits" in outputs and intrinsics is not None and w.confidence > 0:
+        terms["confidence"] = confidence_loss(
+            outputs["confidence_logits"], outputs["keypoints_px"], batch["keypoints_cam"], intrinsics
+        )
+        terms["total"] = terms["total"] + w.confidence * terms["confidence"]
     return terms
+
+
+def depth_loss(keypoint_depth: torch.Tensor, keypoints_cam: torch.Tensor) -> torch.Tensor:
+    """L1 of log depth (B, K) over the keypoints in front of the camera: a 5 % error costs the same near and far."""
+    z = keypoints_cam[..., 2].float()
+    ok = z > 1e-3
+    err = (torch.log(keypoint_depth.float().clamp(min=1e-3)) - torch.log(z.clamp(min=1e-3))).abs()
+    return (err * ok).sum() / ok.sum().clamp(min=1)
+
+
+def confidence_loss(
+    confidence_logits: torch.Tensor,
+    keypoints_px: torch.Tensor,
+    keypoints_cam: torch.Tensor,
+    intrinsics: torch.Tensor,
+    share: float = CONFIDENT_SHARE,
+) -> torch.Tensor:
+    """Binary cross-entropy of each keypoint's confidence (B, K) against whether its predicted pixel is within
+    ``share`` of the image's width of the truth (a keypoint outside the image is never right)."""
+    px, seen = _true_pixels(keypoints_cam, intrinsics)
+    width = intrinsics.float()[..., 4]
+    width = width[:, None] if width.ndim == 1 else width
+    right = ((keypoints_px.detach().float() - px).norm(dim=-1) < share * width) & seen
+    return F.binary_cross_entropy_with_logits(confidence_logits.float(), right.float())
 
 
 def _true_pixels(keypoints_cam: torch.Tensor, intrinsics: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """True pixels (B, K, 2) of the keypoints and whether each is in the image (B, K)."""
-    fx, fy, cx, cy, w, h = intrinsics.to(torch.float32)
+    cam = intrinsics.to(torch.float32)
+    cam = cam[:, None, :] if cam.ndim == 2 else cam  # one camera per image (B, 6), or one for all (6,)
+    fx, fy, cx, cy, w, h = cam.unbind(-1)
     gt = keypoints_cam.float()
     z = gt[..., 2].clamp(min=1e-6)
     u = fx * gt[..., 0] / z + cx
@@ -113,7 +151,9 @@ def heatmap_loss(
     true pixel, over the keypoints in the image: it makes the peaks sharp, which the soft-argmax alone does not."""
     b, k, hh, ww = heatmap_logits.shape
     px, seen = _true_pixels(keypoints_cam, intrinsics)
-    sx, sy = intrinsics[4].float() / ww, intrinsics[5].float() / hh
+    size = intrinsics.float()[..., 4:6]
+    size = size[:, None, :] if size.ndim == 2 else size
+    sx, sy = size[..., 0] / ww, size[..., 1] / hh
     cu = (px[..., 0] + 0.5) / sx - 0.5  # in cells
     cv = (px[..., 1] + 0.5) / sy - 0.5
     gu = torch.arange(ww, device=px.device, dtype=torch.float32)

@@ -1,0 +1,388 @@
+"""The public API (``robloc.infer.api``): load a model, give it photos from any calibrated camera, get the robot back.
+
+>>> loc = Localiser.load("runs/freecam")
+>>> p = loc.predict("photo.jpg", intrinsics=Intrinsics.from_yaml("camera.yaml"))
+>>> p.robot_type, p.base_cam, p.keypoints_cam, p.keypoints_px, p.mask
+
+The network was trained for one camera (its ``model.json`` says which: the Kinect V2 model at 256x212). A
+user's image is warped into that canonical camera first: both are pinhole cameras at the same place looking
+the same way, so the warp is a scale and a shift per axis, padding with grey where the user's field of view
+is smaller. The 3D answers are then already in the user's camera frame; pixels and the mask are mapped back
+into the user's image.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+
+from robloc.camera import Intrinsics, pixels_to_json
+from robloc.errors import InputError, RoblocError
+from robloc.fit import Observation, TooFewKeypoints, fit_robot
+from robloc.infer.images import read_image
+from robloc.infer.onnx import _cached_onnx, _onnx_session
+from robloc.infer.stages import CLOSE_PASSES, box_of, find_robot, look_closely
+from robloc.model import WEIGHTS_DIR, load_model, model_folder, read_model_json, shipped_model_dir
+from robloc.robots import load_robot
+from robloc.warp import unwarp_mask, warp_image
+
+
+@dataclass
+class Prediction:
+    """What the model says about one image; arrays in the user's camera frame (metres) and pixels.
+
+    ``keypoints_cam``, ``base_cam`` and ``keypoints_px`` are the kinematic fit's (``robloc.fit``): a robot the
+    chain can actually make, with ``joint_angles`` and ``T_cam_base``; the network's own guesses are kept in
+    ``raw_keypoints_cam`` and ``raw_keypoints_px``. Without given joint angles, q1 and q6 are 0 and the shoulder
+    pan is in ``T_cam_base``'s yaw (keypoints cannot tell them apart; see ``robloc.fit``). With ``fit=False`` the
+    fitted fields are the raw ones and ``joint_angles`` / ``T_cam_base`` / ``fit_residual_px`` are None; so they are
+    when the network gives too few keypoints in front of the camera to fit.
+
+    ``robot_found`` False: the finder saw no robot. ``robot_type`` is then None, the mask empty and every
+    position NaN (``to_json`` writes nulls); nothing is invented.
+    """
+
+    robot_type: str | None
+    type_probs: dict[str, float]
+    mask: np.ndarray  # (H, W) bool, at the input image's resolution
+    base_cam: np.ndarray  # (3,)
+    keypoints_cam: np.ndarray  # (K, 3), base first
+    keypoints_px: np.ndarray  # (K, 2) in the user's image
+    keypoint_names: list[str]
+    time_ms: float
+    intrinsics: Intrinsics
+    intrinsics_assumed: bool  # no intrinsics given: the canonical field of view was assumed
+    keypoint_confidence: np.ndarray  # (K,) in [0, 1] (1 for networks that do not say)
+    raw_keypoints_cam: np.ndarray  # (K, 3) the network's output
+    raw_keypoints_px: np.ndarray  # (K, 2)
+    joint_angles: np.ndarray | None = None  # (6,) radians
+    T_cam_base: np.ndarray | None = None  # (4, 4): base frame -> camera frame
+    fit_residual_px: float | None = None  # RMS reprojection error of the fit: large means do not trust it
+    joint_angles_given: bool = False
+    robot_type_given: bool = False  # the user said which robot it is; ``type_probs`` are still the network's
+    source: str | None = None
+    robot_found: bool = True
+    box: np.ndarray | None = None  # (4,) u0, v0, u1, v1: the close look's crop in the user's image (two stages)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        if not self.robot_found:
+            return {
+                "source": self.source,
+                "robot_found": False,
+                "robot_type": None,
+                "type_probs": {k: round(v, 6) for k, v in self.type_probs.items()},
+                "keypoint_names": list(self.keypoint_names),
+                "mask_fraction": 0.0,
+                "time_ms": round(self.time_ms, 3),
+                "intrinsics": self.intrinsics.to_dict(),
+                "intrinsics_assumed": self.intrinsics_assumed,
+                **self.extra,
+            }
+        d = {
+            "source": self.source,
+            "robot_found": True,
+            "robot_type": self.robot_type,
+            "type_probs": {k: round(v, 6) for k, v in self.type_probs.items()},
+            "base_cam": np.round(self.base_cam, 6).tolist(),
+            "keypoint_names": list(self.keypoint_names),
+            "keypoints_cam": np.round(self.keypoints_cam, 6).tolist(),
+            "keypoints_px": pixels_to_json(self.keypoints_px),
+            "keypoint_confidence": np.round(self.keypoint_confidence, 4).tolist(),
+            "joint_angles": None if self.joint_angles is None else np.round(self.joint_angles, 6).tolist(),
+            "joint_angles_given": self.joint_angles_given,
+            "robot_type_given": self.robot_type_given,
+            "T_cam_base": None if self.T_cam_base is None else np.round(self.T_cam_base, 6).tolist(),
+            "T_cam_base_translation": None,
+            "T_cam_base_quaternion_xyzw": None,
+            "fit_residual_px": None if self.fit_residual_px is None else round(self.fit_residual_px, 3),
+            "raw_keypoints_cam": np.round(self.raw_keypoints_cam, 6).tolist(),
+            "raw_keypoints_px": pixels_to_json(self.raw_keypoints_px),
+            "mask_fraction": round(float(self.mask.mean()), 6),
+            "time_ms": round(self.time_ms, 3),
+            "intrinsics": self.intrinsics.to_dict(),
+            "intrinsics_assumed": self.intrinsics_assumed,
+            "box": None if self.box is None else np.round(self.box, 2).tolist(),
+            **self.extra,
+        }
+        if self.T_cam_base is not None:
+            d["T_cam_base_translation"] = np.round(self.T_cam_base[:3, 3], 6).tolist()
+            quat = Rotation.from_matrix(self.T_cam_base[:3, :3]).as_quat()
+            d["T_cam_base_quaternion_xyzw"] = np.round(quat, 6).tolist()
+        return d
+
+
+class Localiser:
+    """A loaded model and everything needed to run it on images from any calibrated camera: one whole-frame
+    network, or two stages (a whole-frame finder, then a close look at the robot: ``robloc.infer.stages``)."""
+
+    def __init__(
+        self,
+        model: torch.nn.Module,
+        backend: str = "torch",
+        onnx_path: str | Path | None = None,
+        close: torch.nn.Module | None = None,
+        close_onnx_path: str | Path | None = None,
+    ):
+        self.model = model.eval()
+        self.config = model.config
+        self.close = close.eval() if close is not None else None
+        self.canonical = Intrinsics.from_dict(self.config.intrinsics)
+        self.keypoint_names = list(self.config.keypoint_names)
+        self.robots = list(self.config.robots)
+        if close is not None and (
+            list(close.config.robots) != self.robots or list(close.config.keypoint_names) != self.keypoint_names
+        ):
+            raise InputError("the two stages were trained for different robots or keypoints")
+        if backend not in ("torch", "onnx"):
+            raise InputError(f"backend must be torch or onnx, got {backend!r}")
+        self.backend = backend
+        self._session = self._close_session = None
+        if backend == "onnx":
+            self._session = _onnx_session(onnx_path)
+            if close is not None:
+                self._close_session = _onnx_session(close_onnx_path)
+
+    @property
+    def two_stage(self) -> bool:
+        return self.close is not None
+
+    @classmethod
+    def load(cls, path: str | Path, backend: str = "torch") -> Localiser:
+        """A training run folder, a model folder (one network, or two stages: ``model.json`` naming a ``finder``
+        and a ``close`` folder) or a shipped model's name; with ``backend="onnx"``, each network's ``model.onnx``
+        (written by ``robloc export``) runs under onnxruntime. A shipped model has none: it is exported once into
+        the cache (``~/.cache/robloc/onnx``)."""
+        folder = model_folder(path)
+        stages = stage_folders(folder)
+        if stages is None:
+            model = load_model(folder)
+            return cls(model, backend=backend, onnx_path=_onnx_file(model, folder, path, backend))
+        finder, close = (load_model(f) for f in stages)
+        return cls(
+            finder, backend=backend, onnx_path=_onnx_file(finder, stages[0], path, backend), close=close,
+            close_onnx_path=_onnx_file(close, stages[1], path, backend),
+        )  # fmt: skip
+
+    @classmethod
+    def from_pretrained(cls, name: str = "default", backend: str = "torch") -> Localiser:
+        """The model shipped inside the package (no download): ``default`` is described in its MODEL_CARD.md."""
+        return cls.load(shipped_model_dir(name), backend=backend)
+
+    # -- the networks -----------------------------------------------------------------------------------------
+    def preprocess(self, rgb: np.ndarray, intrinsics: Intrinsics | None) -> tuple[np.ndarray, Intrinsics, bool]:
+        """(the finder's input (3, h, w) float32, the user's intrinsics, whether they were assumed)."""
+        h, w = rgb.shape[:2]
+        assumed = intrinsics is None
+        if intrinsics is None:
+            intrinsics = self.canonical.scaled(w, h)
+        elif intrinsics.size != (w, h):
+            raise InputError(f"the image is {w}x{h} but the intrinsics are for {intrinsics.width}x{intrinsics.height}")
+        warped = warp_image(rgb, intrinsics, self.canonical)
+        return warped.transpose(2, 0, 1).astype(np.float32) / 255.0, intrinsics, assumed
+
+    def forward(self, batch: np.ndarray) -> dict[str, np.ndarray]:
+        """The whole-frame network's outputs for a batch (B, 3, h, w) float32."""
+        return _run(self.model, self._session, {"image": batch})
+
+    def forward_close(self, crops: np.ndarray, cameras: np.ndarray) -> dict[str, np.ndarray]:
+        """The close look's outputs for crops (B, 3, S, S) float32 and their cameras (B, 4): fx, fy, cx, cy."""
+        return _run(self.close, self._close_session, {"image": crops, "camera": cameras})
+
+    # -- the public call --------------------------------------------------------------------------------------
+    def predict(
+        self,
+        image: Any,
+        intrinsics: Intrinsics | None = None,
+        joint_angles: np.ndarray | None = None,
+        fit: bool = True,
+        robot: str | None = None,
+    ) -> Prediction | list[Prediction | RoblocError]:
+        """Predict for one image (a path, an (H, W, 3) uint8 array or a PIL image).
+
+        ``joint_angles`` (radians, read from the robot's controller) make the fit solve only for ``T_cam_base``:
+        marker-free hand-eye calibration from one image. ``fit=False`` skips the kinematic fit (raw network output).
+        ``robot`` (one of the model's robot types) says which robot it is: the fit then uses that robot's
+        kinematics whatever the network's type guess, which fixes the scale the image alone leaves open.
+
+        One image: its ``Prediction``, or an ``InputError`` raised for bad input (see ``read_image``).
+        A list of images: a list as long, holding a ``Prediction`` per good image and, in the place of a bad one,
+        the ``RoblocError`` it raised (nothing is lost to one bad file; check with ``isinstance``).
+        """
+        if robot is not None and robot not in self.robots:  # a bad argument, not a bad image: raised once
+            raise InputError(f"robot {robot!r} is not one this model knows ({', '.join(self.robots)})")
+        if isinstance(image, (list, tuple)):
+            results: list[Prediction | RoblocError] = []
+            for im in image:
+                try:
+                    results.append(self.predict(im, intrinsics, joint_angles, fit, robot))
+                except RoblocError as e:
+                    results.append(e)
+            return results
+        t0 = time.perf_counter()
+        reading = self.read(read_image(image), intrinsics)
+        p = self.answer(reading, joint_angles, fit, robot)
+        p.source = str(image) if isinstance(image, (str, Path)) else None
+        p.time_ms = (time.perf_counter() - t0) * 1000
+        return p
+
+    def read(self, rgb: np.ndarray, intrinsics: Intrinsics | None = None) -> Reading:
+        """What the networks say about one (H, W, 3) uint8 image, before any fit (``predict`` = ``read`` then
+        ``answer``; evaluation calls them apart, to fit one reading several ways)."""
+        x, user, assumed = self.preprocess(rgb, intrinsics)
+        out = self.forward(x[None])
+        logits = out["type_logits"][0]
+        raw = np.concatenate([out["base"][0][None], out["joints"][0]]).astype(np.float64)
+        confidence = out.get("keypoint_confidence", np.ones((1, len(raw))))[0].astype(np.float64)
+        mask_canonical = (out["mask_logits"][0, 0] > 0).astype(np.uint8)
+        raw_px = user.project(raw)
+        if self.close is None:
+            mask = unwarp_mask(mask_canonical, user, self.canonical)
+            return Reading(user, assumed, True, logits, raw, raw_px, confidence, mask)
+        found = find_robot(mask_canonical, raw_px, user, self.canonical)
+        if not found.robot_found:
+            return Reading(user, assumed, False, logits, None, None, None, None, None, found.mask_pixels)
+        box, look = found.box, None
+        for _ in range(CLOSE_PASSES):  # then again on the box the close look found
+            look = look_closely(self.forward_close, rgb, user, box, self.close.config.input_size[0])
+            box = box_of(look, user)
+            if box is None:
+                break
+        # the close view's type: it sees what tells a UR5 from a UR10
+        return Reading(user, assumed, True, look.type_logits, look.keypoints_cam, look.keypoints_px,
+                       look.confidence, look.mask, look.box, found.mask_pixels)  # fmt: skip
+
+    def answer(
+        self,
+        reading: Reading,
+        joint_angles: np.ndarray | None = None,
+        fit: bool = True,
+        robot: str | None = None,
+    ) -> Prediction:
+        """The ``Prediction`` from a ``read``: the robot type, and the kinematic fit unless ``fit=False``."""
+        r = reading
+        if not r.robot_found:
+            return self._nothing(r, joint_angles, robot)
+        probs = _softmax(r.type_logits)
+        robot_type = robot or self.robots[int(probs.argmax())]
+        kp_cam, kp_px, q, T, residual = r.keypoints_cam, r.keypoints_px, None, None, None
+        if fit:
+            try:
+                obs = Observation.from_network(r.keypoints_cam, r.user, r.confidence)
+                result = fit_robot(load_robot(robot_type), obs, r.user, q=joint_angles)
+                kp_cam, kp_px, q, T, residual = (
+                    result.keypoints_cam, result.keypoints_px, result.q, result.T_cam_base, result.residual_px,
+                )  # fmt: skip
+            except TooFewKeypoints:  # the raw output stands, marked unfitted
+                pass
+        return Prediction(
+            robot_type=robot_type,
+            type_probs={name: float(p) for name, p in zip(self.robots, probs, strict=True)},
+            mask=r.mask,
+            base_cam=kp_cam[0],
+            keypoints_cam=kp_cam,
+            keypoints_px=kp_px,
+            keypoint_names=self.keypoint_names,
+            time_ms=0.0,
+            intrinsics=r.user,
+            intrinsics_assumed=r.assumed,
+            keypoint_confidence=r.confidence,
+            raw_keypoints_cam=r.keypoints_cam,
+            raw_keypoints_px=r.keypoints_px,
+            joint_angles=q,
+            T_cam_base=T,
+            fit_residual_px=residual,
+            joint_angles_given=joint_angles is not None,
+            robot_type_given=robot is not None,
+            box=r.box,
+        )
+
+    def _nothing(self, r: Reading, joint_angles: np.ndarray | None, robot: str | None) -> Prediction:
+        """The answer for an image where the finder saw no robot: said so, nothing invented."""
+        k = len(self.keypoint_names)
+        probs = _softmax(r.type_logits)
+        return Prediction(
+            robot_type=None,
+            type_probs={name: float(p) for name, p in zip(self.robots, probs, strict=True)},
+            mask=np.zeros((r.user.height, r.user.width), bool),
+            base_cam=np.full(3, np.nan),
+            keypoints_cam=np.full((k, 3), np.nan),
+            keypoints_px=np.full((k, 2), np.nan),
+            keypoint_names=self.keypoint_names,
+            time_ms=0.0,
+            intrinsics=r.user,
+            intrinsics_assumed=r.assumed,
+            keypoint_confidence=np.zeros(k),
+            raw_keypoints_cam=np.full((k, 3), np.nan),
+            raw_keypoints_px=np.full((k, 2), np.nan),
+            joint_angles_given=joint_angles is not None,
+            robot_type_given=robot is not None,
+            robot_found=False,
+            extra={"finder_mask_pixels": r.finder_mask_pixels},
+        )
+
+
+@dataclass
+class Reading:
+    """The networks' answer on one image before any fit, in the user's image and camera frame."""
+
+    user: Intrinsics
+    assumed: bool  # the intrinsics were assumed
+    robot_found: bool
+    type_logits: np.ndarray  # (T,)
+    keypoints_cam: np.ndarray | None  # (K, 3)
+    keypoints_px: np.ndarray | None  # (K, 2)
+    confidence: np.ndarray | None  # (K,)
+    mask: np.ndarray | None  # (H, W) bool
+    box: np.ndarray | None = None  # the close look's crop (two stages)
+    finder_mask_pixels: int | None = None  # two stages: what the finder's mask covered, in its camera
+
+
+STAGES_FILE = "model.json"
+
+
+def stage_folders(folder: Path) -> tuple[Path, Path] | None:
+    """The finder's and the close look's folders of a two-stage model folder (None: a one-network folder)."""
+    meta = read_model_json(folder)
+    stages = meta.get("stages")
+    if stages is None:
+        return None
+    try:
+        return folder / stages["finder"], folder / stages["close"]
+    except (KeyError, TypeError):
+        raise InputError(f"{folder / STAGES_FILE}: 'stages' must name a finder and a close folder") from None
+
+
+def _run(model: torch.nn.Module, session: Any, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    if session is not None:
+        names = [o.name for o in session.get_outputs()]
+        wanted = {i.name for i in session.get_inputs()}
+        values = session.run(None, {k: v for k, v in inputs.items() if k in wanted})
+        return dict(zip(names, values, strict=True))
+    with torch.no_grad():
+        args = [torch.from_numpy(inputs["image"]).contiguous(memory_format=torch.channels_last)]
+        if getattr(model, "takes_camera", False):
+            args.append(torch.from_numpy(inputs["camera"]))
+        return {k: v.float().numpy() for k, v in model(*args).items()}
+
+
+def _onnx_file(model: torch.nn.Module, folder: Path, path: str | Path, backend: str) -> Path | None:
+    if backend != "onnx":
+        return None
+    onnx_path = folder / "model.onnx"
+    if not onnx_path.is_file() and WEIGHTS_DIR in folder.resolve().parents:
+        onnx_path = _cached_onnx(model, folder)
+    if not onnx_path.is_file():
+        raise InputError(f"{folder} has no model.onnx: write it with `robloc export --model {path}`")
+    return onnx_path
+
+
+def _softmax(x: np.ndarray) -> np.ndarray:
+    e = np.exp(x - x.max())
+    return e / e.sum()

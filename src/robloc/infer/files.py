@@ -1,0 +1,118 @@
+"""Files in, files out (the `robloc predict` command): images and videos, an overlay and JSON for each."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from robloc.camera import Intrinsics
+from robloc.errors import InputError
+from robloc.fileio import atomic_path, write_image, write_json
+from robloc.infer.api import Localiser, Prediction
+from robloc.infer.images import read_image
+
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm")
+
+
+def overlay_prediction(rgb: np.ndarray, p: Prediction) -> np.ndarray:
+    """The image with the predicted mask tinted, joints as red circles and the base magenta."""
+    from robloc.visualize import draw_overlay
+
+    if not p.robot_found:
+        return rgb.copy()
+    return draw_overlay(rgb, p.mask, predicted_px=p.keypoints_px[1:], base_px=p.keypoints_px[0], tint=0.35)
+
+
+def summary_line(name: str, p: Prediction) -> str:
+    if not p.robot_found:
+        return f"{name}: no robot found, {p.time_ms:.1f} ms"
+    b = p.base_cam
+    assumed = " (intrinsics assumed)" if p.intrinsics_assumed else ""
+    fit = "" if p.fit_residual_px is None else f", fit residual {p.fit_residual_px:.1f} px"
+    sure = "given" if p.robot_type_given else f"{100 * p.type_probs[p.robot_type]:.0f} %"
+    return (
+        f"{name}: {p.robot_type} ({sure}), base at ({b[0]:+.2f}, {b[1]:+.2f}, "
+        f"{b[2]:.2f}) m, robot covers {100 * p.mask.mean():.1f} % of the image{fit}, {p.time_ms:.1f} ms{assumed}"
+    )
+
+
+def predict_files(
+    loc: Localiser,
+    inputs: list[str | Path],
+    out: str | Path,
+    intrinsics: Intrinsics | None = None,
+    joint_angles: np.ndarray | None = None,
+    fit: bool = True,
+    robot: str | None = None,
+) -> list[str]:
+    """Run on image and video files, writing an overlay and a JSON file per image (an annotated video and a
+    JSON-lines file per video); returns the one-line errors of the inputs that failed (the rest are done)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    errors = []
+    for item in inputs:
+        path = Path(item)
+        try:
+            if path.suffix.lower() in VIDEO_SUFFIXES:
+                _predict_video(loc, path, out, intrinsics, joint_angles, fit, robot)
+                print(f"{path.name}: wrote {out / path.stem}.annotated.mp4 and {path.stem}.jsonl")
+                continue
+            rgb = read_image(path)
+            p = loc.predict(rgb, intrinsics, joint_angles, fit, robot)
+            p.source = str(path)
+            write_image(out / f"{path.stem}.overlay.png", overlay_prediction(rgb, p))
+            write_json(out / f"{path.stem}.json", p.to_json())
+            print(summary_line(path.name, p))
+        except InputError as e:
+            errors.append(str(e))
+            print(f"robloc: error: {e}", file=sys.stderr)
+    return errors
+
+
+def _predict_video(
+    loc: Localiser,
+    path: Path,
+    out: Path,
+    intrinsics: Intrinsics | None,
+    joint_angles: np.ndarray | None,
+    fit: bool,
+    robot: str | None,
+) -> None:
+    capture = cv2.VideoCapture(str(path))
+    if not capture.isOpened():
+        raise InputError(f"{path} is not a readable video")
+    fps = capture.get(cv2.CAP_PROP_FPS) or 25.0
+    count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))  # an estimate: only for the progress bar
+    video_path, lines_path = out / f"{path.stem}.annotated.mp4", out / f"{path.stem}.jsonl"
+    writer = None
+    try:
+        with atomic_path(video_path) as video_tmp, atomic_path(lines_path) as lines_tmp, lines_tmp.open("w") as lines:
+            bar = tqdm(total=count if count > 0 else None, unit="frame", desc=path.name)
+            index = 0
+            while True:
+                ok, bgr = capture.read()
+                if not ok:
+                    break
+                rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+                p = loc.predict(rgb, intrinsics, joint_angles, fit, robot)
+                lines.write(json.dumps({"frame": index, **p.to_json()}) + "\n")
+                if writer is None:
+                    h, w = rgb.shape[:2]
+                    writer = cv2.VideoWriter(str(video_tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+                writer.write(cv2.cvtColor(overlay_prediction(rgb, p), cv2.COLOR_RGB2BGR))
+                index += 1
+                bar.update()
+            bar.close()
+            if index == 0:
+                raise InputError(f"{path} holds no frames that could be read")
+            writer.release()
+            writer = None
+    finally:
+        if writer is not None:
+            writer.release()
+        capture.release()

@@ -1,0 +1,80 @@
+"""Reading a user's image: what robloc accepts (8-bit colour) and the one-line refusal of everything else."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from PIL import Image, UnidentifiedImageError
+
+from robloc.errors import InputError
+
+MAX_IMAGE_PIXELS = 50_000_000  # refuse larger images (a 8K photo has 33 M)
+MIN_IMAGE_SIDE = 16
+
+
+def read_image(image: Any) -> np.ndarray:
+    """A path, a PIL image or an (H, W, 3) uint8 array -> (H, W, 3) uint8 RGB.
+
+    The network saw 8-bit colour photographs only, so anything else is refused with an ``InputError`` that
+    says what it is, rather than guessed at: grey (one channel), an alpha channel (what is behind a transparent
+    pixel?), 16-bit or float samples (which range is white?). Palette and CMYK images are colour and converted.
+    """
+    name = "the image"
+    if isinstance(image, (str, Path)):
+        path = Path(image)
+        name = str(path)
+        try:
+            with Image.open(path) as im:
+                if im.width * im.height > MAX_IMAGE_PIXELS:
+                    raise InputError(f"{path} is {im.width}x{im.height}: larger than {MAX_IMAGE_PIXELS} pixels")
+                image = _from_pil(im, str(path))
+        except FileNotFoundError:
+            raise InputError(f"{path} does not exist") from None
+        except IsADirectoryError:
+            raise InputError(f"{path} is a folder, not an image") from None
+        except (UnidentifiedImageError, OSError, Image.DecompressionBombError) as e:
+            raise InputError(f"{path} is not a readable image ({str(e).splitlines()[0]})") from None
+    elif isinstance(image, Image.Image):
+        image = _from_pil(image, "the image")
+    else:
+        image = np.asarray(image)
+        if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+            raise InputError(f"an image array must be (H, W, 3) uint8 RGB, got {image.shape} {image.dtype}")
+    h, w = image.shape[:2]
+    if min(h, w) < MIN_IMAGE_SIDE:
+        raise InputError(f"{name} is {w}x{h}: too small to find a robot in (at least {MIN_IMAGE_SIDE} px a side)")
+    if h * w > MAX_IMAGE_PIXELS:
+        raise InputError(f"{name} is {w}x{h}: larger than {MAX_IMAGE_PIXELS} pixels")
+    return np.ascontiguousarray(image)
+
+
+_REFUSED_MODES = {
+    "1": "a black-and-white (1-bit) image",
+    "L": "a grayscale image",
+    "LA": "a grayscale image with alpha",
+    "I": "a 32-bit integer (grey) image",
+    "F": "a floating-point (grey) image",
+    "RGBA": "an RGBA image (it has an alpha channel)",
+    "RGBa": "an RGBA image (it has an alpha channel)",
+    "PA": "a palette image with alpha",
+    "La": "a grayscale image with alpha",
+}
+
+
+def _from_pil(im: Image.Image, name: str) -> np.ndarray:
+    mode = im.mode
+    if mode.startswith("I;16") or mode in ("RGB;16", "BGR;16"):
+        what = "a 16-bit image"
+    elif mode == "P" and "transparency" in im.info:
+        what = "a palette image with transparency"
+    else:
+        what = _REFUSED_MODES.get(mode)
+    if what is not None:
+        raise InputError(
+            f"{name} is {what} (mode {mode}): robloc needs 8-bit colour (RGB); convert it first, "
+            "for example with PIL: Image.open(path).convert('RGB')"
+        )
+    im.load()  # decode it all: a truncated file fails here, not later
+    return np.asarray(im.convert("RGB"))

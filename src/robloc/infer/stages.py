@@ -1,0 +1,123 @@
+"""The two-stage path: find the robot in the whole image, then look closely at it.
+
+Stage 1, the finder, is a whole-frame network in its canonical camera (``robloc.warp``): its mask and keypoints
+give the robot's box in the user's image, or say there is no robot. Stage 2, the close look, is a crop network
+(``robloc.model.cropnet``) on a square crop around that box, cut from the user's image at its own resolution
+through the crop camera (``Intrinsics.crop``: the same centre and orientation, zoomed): one resampling, exact
+geometry. Its keypoints map back into the user's image by the crop's affine map, its 3D points need no change
+(the crop camera's frame is the user camera's), and its mask is pasted back into the full image. A second close
+look on the box the first one found corrects a finder's box that was off (a robot cut by the crop, say).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from robloc.camera import Intrinsics, points_box, square_box
+from robloc.warp import canonical_warp, map_pixels, unwarp_mask, warp_image
+
+# A robot is found when the finder's mask has at least this many pixels in its canonical camera (256x212):
+# a robot 15 px tall there covers more than this. Measured on robot-free renders and photos: docs/geometry.md.
+FOUND_MIN_PIXELS = 12
+BOX_SCALE = 1.3  # the crop's side / the box's longer side: inside the range the close look trained on
+MIN_CROP_SIDE_PX = 24.0  # in the user's image: a smaller box is grown to this
+CLOSE_PASSES = 2  # close looks per image: the first on the finder's box, then on the box the last one found
+
+
+@dataclass
+class Found:
+    """What the finder says: whether there is a robot, and its box (u0, v0, u1, v1) in the user's image."""
+
+    robot_found: bool
+    box: np.ndarray | None
+    mask_pixels: int  # the finder's mask pixels in its own camera
+
+
+@dataclass
+class CloseLook:
+    """Stage 2's answer on one crop, in the user's image and camera frame."""
+
+    crop: Intrinsics  # the crop's camera
+    box: np.ndarray  # the square crop box (u0, v0, u1, v1) in the user's image
+    keypoints_px: np.ndarray  # (K, 2) user pixels
+    keypoints_cam: np.ndarray  # (K, 3) camera frame, metres
+    confidence: np.ndarray  # (K,)
+    type_logits: np.ndarray  # (T,)
+    mask: np.ndarray  # (H, W) bool, the user's image (False outside the crop)
+    crop_mask: np.ndarray  # (S, S) bool
+
+
+def find_robot(mask_canonical: np.ndarray, keypoints_px: np.ndarray, user: Intrinsics, canonical: Intrinsics) -> Found:
+    """The robot's box from the finder's canonical mask (h, w) and keypoints (K, 2, in the user's pixels): the
+    box around the keypoints in the image and the mask's connected parts that touch it (the mask alone is
+    spotty on a distant robot, the keypoints alone miss the links' extent)."""
+    pixels = int(mask_canonical.sum())
+    if pixels < FOUND_MIN_PIXELS:
+        return Found(False, None, pixels)
+    kp = np.asarray(keypoints_px, dtype=np.float64)
+    kp = kp[user.in_image(kp)]
+    mask = unwarp_mask(mask_canonical.astype(np.uint8), user, canonical)
+    n, _, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    boxes = [points_box(kp)] if len(kp) else []
+    near = square_box(boxes[0], 1.5) if boxes else None
+    for i in range(1, n):
+        x, y, w, h, _ = stats[i]
+        b = np.array([x - 0.5, y - 0.5, x + w - 0.5, y + h - 0.5])
+        if near is None or (b[0] < near[2] and b[2] > near[0] and b[1] < near[3] and b[3] > near[1]):
+            boxes.append(b)
+    if not boxes:
+        return Found(False, None, pixels)
+    b = np.stack(boxes)
+    return Found(True, np.array([b[:, 0].min(), b[:, 1].min(), b[:, 2].max(), b[:, 3].max()]), pixels)
+
+
+def crop_camera(box: np.ndarray, user: Intrinsics, size: int) -> tuple[Intrinsics, np.ndarray]:
+    """The crop camera of ``size`` pixels a side around ``box``, and its square box in the user's image."""
+    square = square_box(box, BOX_SCALE, min_side=MIN_CROP_SIDE_PX)
+    return user.crop(square, size), square
+
+
+def look_closely(
+    network: Callable[[np.ndarray, np.ndarray], dict[str, np.ndarray]],
+    rgb: np.ndarray,
+    user: Intrinsics,
+    box: np.ndarray,
+    size: int,
+) -> CloseLook:
+    """Run the close-look ``network`` (crops (1, 3, S, S) float32, cameras (1, 4) -> outputs) on the crop around
+    ``box`` of the user's image ``rgb``."""
+    crop, square = crop_camera(box, user, size)
+    image = warp_image(rgb, user, crop)
+    camera = np.array([[crop.fx, crop.fy, crop.cx, crop.cy]], dtype=np.float32)
+    out = network(image.transpose(2, 0, 1)[None].astype(np.float32) / 255.0, camera)
+    px_crop = out["keypoints_px"][0].astype(np.float64)
+    crop_mask = out["mask_logits"][0, 0] > 0
+    return CloseLook(
+        crop=crop,
+        box=square,
+        keypoints_px=map_pixels(px_crop, canonical_warp(user, crop)),
+        keypoints_cam=np.concatenate([out["base"][0][None], out["joints"][0]]).astype(np.float64),
+        confidence=out["keypoint_confidence"][0].astype(np.float64),
+        type_logits=out["type_logits"][0].astype(np.float64),
+        mask=unwarp_mask(crop_mask.astype(np.uint8), user, crop),
+        crop_mask=crop_mask,
+    )
+
+
+def box_of(look: CloseLook, user: Intrinsics) -> np.ndarray | None:
+    """The robot's box as a close look sees it: its mask and its confident keypoints in the image."""
+    boxes = []
+    ys, xs = np.nonzero(look.mask)
+    if len(xs):
+        boxes.append(np.array([xs.min() - 0.5, ys.min() - 0.5, xs.max() + 0.5, ys.max() + 0.5]))
+    kp = look.keypoints_px[user.in_image(look.keypoints_px) & (look.confidence > 0.5)]
+    if len(kp):
+        boxes.append(points_box(kp))
+    if not boxes:
+        return None
+    b = np.stack(boxes)
+    return np.array([b[:, 0].min(), b[:, 1].min(), b[:, 2].max(), b[:, 3].max()])

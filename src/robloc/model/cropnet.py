@@ -1,0 +1,111 @@
+"""cropnet: the close look of the two-stage localiser, on a square crop around the robot at a useful resolution.
+
+The crop comes with its own camera (``Intrinsics.crop``: the user's camera zoomed onto the robot's box), given to
+the network as ``camera`` (B, 4) = fx, fy, cx, cy in crop pixels. Per keypoint it predicts, at a quarter of the
+crop's resolution:
+
+- a heatmap, decoded by a soft-argmax restricted to a small window around its peak (sub-pixel, and a second
+  blob elsewhere, such as the other wrist, cannot pull the answer to the middle);
+- a depth, read at the same weights, as ``log(z * W / fx)``: the width the crop spans at the keypoint's depth,
+  in metres. The crop took away the apparent size that says how far the robot is; the zoom it was given puts it
+  back (z = span * fx / W), so the network never has to guess a scale it cannot see. Differences between
+  keypoints are the depth cues 2D alone lacks (which way a link points);
+- a confidence, trained to say whether this keypoint's pixel is right (within ``CONFIDENT_SHARE`` of the
+  crop's side), so that it means the same on any image: the kinematic fit weighs keypoints by it.
+
+The mask (inside the crop) and the robot type come from the same features. Outputs use the names kpnet's do,
+in the crop camera's frame, which is the user's camera frame (same centre, same orientation).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from robloc.model.backbone import create_backbone
+
+SPAN_PRIOR_M = 1.2  # the depth maps predict log(span / SPAN_PRIOR_M), span = z * W / fx
+PEAK_WINDOW = 2  # heatmap cells either side of the peak that the sub-pixel decoding averages over
+CONFIDENT_SHARE = 0.03  # the confidence's target: the keypoint within this share of the crop's side
+
+
+@dataclass
+class CropHeadWidths:
+    fc: int = 128
+
+
+class CropNet(nn.Module):
+    """Crop (B, 3, S, S) in [0, 1] and its camera (B, 4) -> mask logits (B, 1, S, S), ``keypoints_px`` (B, K, 2)
+    in crop pixels, ``keypoint_depth`` (B, K) metres, ``keypoint_confidence`` (B, K), ``base`` (B, 3) and
+    ``joints`` (B, K-1, 3) in the camera frame, ``type_logits`` (B, T)."""
+
+    takes_camera = True
+
+    def __init__(
+        self,
+        backbone: str,
+        backbone_widths: dict,
+        heads: CropHeadWidths,
+        input_size: tuple[int, int] = (160, 160),
+        n_keypoints: int = 8,
+        n_types: int = 3,
+    ):
+        super().__init__()
+        self.n_keypoints = n_keypoints
+        self.backbone = create_backbone(backbone, backbone_widths)
+        c, c16 = self.backbone.out_channels, self.backbone.coarse_channels
+        self.heatmaps = nn.Conv2d(c, n_keypoints, 1)
+        self.depths = nn.Conv2d(c, n_keypoints, 1)
+        self.confidence = nn.Conv2d(c, n_keypoints, 1)
+        self.mask_out = nn.Conv2d(c, 1, 1)
+        self.type_fc = nn.Sequential(nn.Linear(2 * c16, heads.fc), nn.ReLU(inplace=True), nn.Linear(heads.fc, n_types))
+        nn.init.zeros_(self.depths.weight)
+        nn.init.zeros_(self.depths.bias)  # start at the prior span everywhere
+        with torch.no_grad():
+            probe = self.backbone(torch.zeros(1, 3, input_size[1], input_size[0]))[0]
+        h4, w4 = probe.shape[2:]
+        W, H = input_size
+        self.width = float(W)
+        sx, sy = W / w4, H / h4  # heatmap cell size in input pixels
+        self.register_buffer("grid_u", (torch.arange(w4) + 0.5) * sx - 0.5, persistent=False)
+        self.register_buffer("grid_v", (torch.arange(h4) + 0.5) * sy - 0.5, persistent=False)
+
+    def forward(self, image: torch.Tensor, camera: torch.Tensor) -> dict[str, torch.Tensor]:
+        d4, x16 = self.backbone(image)
+        b = image.shape[0]
+        h4, w4 = d4.shape[2:]
+        logits = self.heatmaps(d4).float().flatten(2)  # (B, K, h*w)
+        cell_u = torch.arange(w4, device=image.device).repeat(h4)  # (h*w,) row-major: u varies fastest
+        cell_v = torch.arange(h4, device=image.device).repeat_interleave(w4)
+        peak = logits.argmax(-1, keepdim=True)  # (B, K, 1)
+        peak_v = torch.div(peak, w4, rounding_mode="floor")
+        near = ((cell_u - peak % w4).abs() <= PEAK_WINDOW) & ((cell_v - peak_v).abs() <= PEAK_WINDOW)
+        p = torch.softmax(logits.masked_fill(~near, float("-inf")), -1)
+        gu = self.grid_u.repeat(h4)
+        gv = self.grid_v.repeat_interleave(w4)
+        u = (p * gu).sum(-1)
+        v = (p * gv).sum(-1)
+        log_span = (p * self.depths(d4).float().flatten(2)).sum(-1).clamp(-4.0, 3.0)
+        cam = camera.float()
+        fx, fy, cx, cy = (cam[:, i : i + 1] for i in range(4))
+        z = SPAN_PRIOR_M * torch.exp(log_span) * fx / self.width
+        points = torch.stack([(u - cx) / fx * z, (v - cy) / fy * z, z], -1)  # (B, K, 3)
+        confidence_logit = (p * self.confidence(d4).float().flatten(2)).sum(-1)
+        pooled = torch.cat([x16.float().mean((2, 3)), x16.float().amax((2, 3))], 1)
+        mask_small = self.mask_out(d4)
+        out = {
+            "mask_logits": F.interpolate(mask_small, size=image.shape[-2:], mode="bilinear", align_corners=False),
+            "base": points[:, 0],
+            "joints": points[:, 1:],
+            "type_logits": self.type_fc(pooled),
+            "keypoints_px": torch.stack([u, v], -1),
+            "keypoint_depth": z,
+            "keypoint_confidence": torch.sigmoid(confidence_logit),
+        }
+        if self.training:  # for the heatmap and confidence losses; not outputs of the exported network
+            out["heatmap_logits"] = logits.view(b, self.n_keypoints, h4, w4)
+            out["confidence_logits"] = confidence_logit
+        return out
