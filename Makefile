@@ -25,7 +25,7 @@ demo: $(STAMP)
 	$(BIN)/robloc render --robot ur5 --out $(OUT)/ur5
 	$(BIN)/robloc render --robot ur10 --out $(OUT)/ur10
 	$(BIN)/robloc render --robot ur5 --intrinsics examples/camera_info_1280x720.yaml --out $(OUT)/ur5_720p
-	$(BIN)/robloc generate --preset freecam --frames 60 --size 256x212 --seed 2026 --out $(OUT)/freecam --overwrite
+	$(BIN)/robloc generate --preset freecam --frames 60 --size 512x424 --seed 2026 --out $(OUT)/freecam --overwrite
 	$(BIN)/robloc dataset check $(OUT)/freecam
 	$(BIN)/robloc dataset show $(OUT)/freecam --n 16 --out $(OUT)/freecam_contact_sheet.png
 	$(BIN)/robloc predict $(OUT)/ur5_720p/rgb.png --intrinsics $(OUT)/ur5_720p/camera.yaml --out $(OUT)/predict
@@ -49,33 +49,46 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/generate_speed.py
 	$(BIN)/python benchmarks/train_speed.py
 
-# The shipped default model (src/robloc/weights/default, MODEL_CARD.md): `lab` data (the free camera in a cluttered
-# lab by day) with the background photos where they are (MODEL_PHOTOS=), the training in configs/default.toml
-# (30 min on a 2-core CPU with bf16, 1.1 h without), a free-camera test set with a seed training never saw, its evaluation,
-# the labelled real photographs where they are (REALDEV=; never trained on), and the model folder with its card.
+# The shipped default model (src/robloc/weights/default, MODEL_CARD.md), two stages. The finder: `lab` data (the
+# free camera in a cluttered lab by day) at 256x212 with the background photos where they are (MODEL_PHOTOS=),
+# trained with configs/default.toml (30 min on a 2-core CPU with bf16). The close look: 40,000 robot-centred
+# 160x160 crops of `lab` scenes rendered with the crop camera of the Kinect V2 at 512x424, trained with
+# configs/close.toml (about 1 h). Then a free-camera test set at 512x424 with a seed training never saw, the
+# evaluation of both stages as `robloc predict` runs them, the labelled real photographs where they are (REALDEV=;
+# never trained on), and the model folder with its card. Every step continues where it stopped: run it again.
 MODEL_OUT ?= out/model
 MODEL_PRESET ?= lab
 MODEL_FRAMES ?= 20000
+CROP_FRAMES ?= 40000
 TEST_FRAMES ?= 1000
+TEST_SIZE ?= 512x424
 MODEL_PHOTOS ?= $(wildcard ../shared/backgrounds/grocery)
 PHOTOS_FLAG = $(if $(MODEL_PHOTOS),--backgrounds $(MODEL_PHOTOS))
 REALDEV ?= ../shared/real-dev/ur10-lab
 HAVE_REALDEV = $(wildcard $(REALDEV)/labels.json)
 import_realdev = $(BIN)/robloc dataset import --labels $(REALDEV)/labels.json --images $(REALDEV)/images \
 	--intrinsics $(REALDEV)/camera_info.yaml --out $(1) --overwrite
+# A run folder $(1) with a checkpoint is resumed; one stopped before its first checkpoint is started again.
+# $(2): the rest of `robloc train`'s arguments.
+train_or_resume = if [ -f $(1)/model/model.json ]; then echo "$(1): trained"; \
+	elif [ -f $(1)/checkpoint.safetensors ]; then $(BIN)/robloc train --out $(1) $(2) --resume; \
+	else rm -rf $(1); $(BIN)/robloc train --out $(1) $(2); fi
 model: $(STAMP)
 	$(BIN)/robloc generate --preset $(MODEL_PRESET) --frames $(MODEL_FRAMES) --size 256x212 --seed 1 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/data
-	rm -rf $(MODEL_OUT)/run
-	$(BIN)/robloc train --data $(MODEL_OUT)/data --out $(MODEL_OUT)/run --config configs/default.toml
-	$(BIN)/robloc generate --preset freecam --frames $(TEST_FRAMES) --size 256x212 --seed 7 --workers 2 $(PHOTOS_FLAG) \
+	$(call train_or_resume,$(MODEL_OUT)/run,--data $(MODEL_OUT)/data --config configs/default.toml)
+	$(BIN)/robloc generate --preset $(MODEL_PRESET) --crop 160 --frames $(CROP_FRAMES) --seed 1 --workers 2 $(PHOTOS_FLAG) \
+		--out $(MODEL_OUT)/crops
+	$(call train_or_resume,$(MODEL_OUT)/close,--data $(MODEL_OUT)/crops --config configs/close.toml)
+	$(BIN)/robloc generate --preset freecam --frames $(TEST_FRAMES) --size $(TEST_SIZE) --seed 7 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/test
-	$(BIN)/robloc evaluate --model $(MODEL_OUT)/run --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report
+	$(BIN)/robloc stack --finder $(MODEL_OUT)/run --close $(MODEL_OUT)/close --out $(MODEL_OUT)/two-stage
+	$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report
 	$(if $(HAVE_REALDEV),$(call import_realdev,$(MODEL_OUT)/realdev))
-	$(if $(HAVE_REALDEV),$(BIN)/robloc evaluate --model $(MODEL_OUT)/run --data $(MODEL_OUT)/realdev --split all \
+	$(if $(HAVE_REALDEV),$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/realdev --split all \
 		--out $(MODEL_OUT)/report-real)
-	$(BIN)/robloc model-card --run $(MODEL_OUT)/run --report $(MODEL_OUT)/report --out src/robloc/weights/default \
-		--command "make model" $(if $(HAVE_REALDEV),--real-report $(MODEL_OUT)/report-real)
+	$(BIN)/robloc model-card --run $(MODEL_OUT)/run --close-run $(MODEL_OUT)/close --report $(MODEL_OUT)/report \
+		--out src/robloc/weights/default --command "make model" $(if $(HAVE_REALDEV),--real-report $(MODEL_OUT)/report-real)
 
 # The free-camera protocol, side by side: each model in COMPARE_MODELS (run or model folders, or `default`) on the
 # free-camera test set of `make model` (a seed training never saw) and, where REALDEV holds labelled real photos,
@@ -100,10 +113,6 @@ compare: $(STAMP)
 PAPER ?= out/paper
 PAPER_FRAMES ?=
 PAPER_FRAMES_FLAG = $(if $(PAPER_FRAMES),--frames $(PAPER_FRAMES))
-# A run folder $(1) with a checkpoint is resumed; one stopped before its first checkpoint is started again.
-# $(2): the rest of `robloc train`'s arguments.
-train_or_resume = if [ -f $(1)/checkpoint.safetensors ]; then resume=--resume; else rm -rf $(1); resume=; fi; \
-	$(BIN)/robloc train --out $(1) $(2) $$resume
 paper: $(STAMP)
 	$(BIN)/robloc generate --preset paper $(PAPER_FRAMES_FLAG) --out $(PAPER)/data --seed 0 --workers 2 $(if $(BACKGROUNDS),--backgrounds $(BACKGROUNDS))
 	$(call train_or_resume,$(PAPER)/run,--data $(PAPER)/data --config configs/paper.toml)

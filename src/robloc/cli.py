@@ -142,14 +142,22 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
 
     if not Path(args.data).is_dir():
         raise InputError(f"--data {args.data} is not a folder")
-    m = evaluate(args.model, args.data, args.out, part=args.split, protocol=args.protocol, fit=not args.no_fit)
+    m = evaluate(args.model, args.data, args.out, part=args.split, protocol=args.protocol, fit=not args.no_fit,
+                 true_boxes=args.true_boxes)  # fmt: skip
     fitted = ""
     if "fitted" in m:
         f = m["fitted"]
+        t = f["given_robot_type"]
         fitted = (
-            f"; fitted: joints {f['joint_error_cm']:.2f} cm, base {f['base_error_cm']:.2f} cm, base rotation "
+            f"; fitted: joints {f['joint_error_cm']:.2f} cm, base {f['base_error_cm']:.2f} cm (true type: "
+            f"{t['joint_error_cm']:.2f}, {t['base_error_cm']:.2f}), base rotation "
             f"{f['base_rotation_error_deg']['median']:.1f} deg median"
         )
+    c, found = m["keypoint_error_px_canonical"], m["robot_found"]
+    fitted += (
+        f"; 2D {c['mean']:.2f} / {c['median']:.2f} px mean / median at {c['camera']}, robot found in "
+        f"{found['found']}/{found['frames']}"
+    )
     print(
         f"{m['frames']} frames: mask {100 * m['mask_accuracy']:.1f} %, type {100 * m['type_accuracy']:.1f} %, "
         f"joints {m['joint_error_cm']:.2f} cm, base {m['base_error_cm']:.2f} cm, ADD AUC {m['add_auc']:.3f}, "
@@ -206,8 +214,21 @@ def cmd_export(args: argparse.Namespace) -> None:
 def cmd_model_card(args: argparse.Namespace) -> None:
     from robloc.model.card import write_model_card
 
+    if args.close_run:
+        from robloc.model.card import write_two_stage_card
+
+        out = write_two_stage_card(args.run, args.close_run, args.report, args.out, args.command, args.real_report)
+        print(f"wrote {out}/finder, {out}/close, model.json and MODEL_CARD.md")
+        return
     out = write_model_card(args.run, args.report, args.out, args.command, args.real_report)
     print(f"wrote {out}/model.safetensors, model.json and MODEL_CARD.md")
+
+
+def cmd_stack(args: argparse.Namespace) -> None:
+    from robloc.model import save_two_stage
+
+    out = save_two_stage(args.finder, args.close, args.out)
+    print(f"wrote the two-stage model {out} (finder {args.finder}, close look {args.close})")
 
 
 def cmd_bench(args: argparse.Namespace) -> None:
@@ -233,6 +254,11 @@ def cmd_bench(args: argparse.Namespace) -> None:
                 f"median, {r['fit_p95_ms']:.2f} ms p95; {r['throughput_per_s']:.0f} images/s at batch {r['batch']} "
                 f"(network only); {r['cpu']}, {r['cores']} cores, {r['threads']} torch threads"
             )
+            if "close_look_ms" in r:
+                print(
+                    f"  stages, median: finder {r['finder_ms']:.2f} ms, close look {r['close_look_ms']:.2f} ms per "
+                    f"pass (two passes per image), fit {r['fit_ms']:.2f} ms"
+                )
 
 
 MODEL_HELP = "a training run or model folder, or a shipped model's name (default: the shipped model 'default')"
@@ -295,6 +321,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--protocol", help="which named split (paper data: random or recording; default: the first)")
     p.add_argument("--out", required=True, help="report folder")
     p.add_argument("--no-fit", action="store_true", help="score the raw network output only (faster)")
+    p.add_argument("--true-boxes", action="store_true", help="two stages: start the close look from the true robot box")
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("compare", help="put several evaluation reports side by side")
@@ -332,7 +359,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="the model folder to write")
     p.add_argument("--command", required=True, help="the command that makes it all, for the card")
     p.add_argument("--real-report", help="a `robloc evaluate` report on labelled real photographs (optional)")
+    p.add_argument(
+        "--close-run", help="a close look's training run: --run is then the finder (a run or a model folder)"
+    )
     p.set_defaults(func=cmd_model_card)
+
+    p = sub.add_parser("stack", help="a two-stage model folder from a finder and a close look")
+    p.add_argument("--finder", required=True, help="the whole-frame model (run or model folder, or `default`)")
+    p.add_argument("--close", required=True, help="the close-look model (a cropnet run or model folder)")
+    p.add_argument("--out", required=True, help="the two-stage model folder to write")
+    p.set_defaults(func=cmd_stack)
 
     p = sub.add_parser("bench", help="latency and throughput of a model, both back ends")
     p.add_argument("--model", help=MODEL_HELP)

@@ -38,7 +38,11 @@ def _refuse_seen_frames(model_path: Path, data: Dataset, protocol: str | None, p
 
 def _training_summary(model_path: Path) -> str:
     """How the model was trained, in a few words for the comparison table: its split and steps."""
-    meta = read_model_json(model_folder(model_path))
+    folder = model_folder(model_path)
+    meta = read_model_json(folder)
+    if "stages" in meta:  # two stages: how each was trained
+        finder, close = (_training_summary(folder / meta["stages"][k]) for k in ("finder", "close"))
+        return f"finder: {finder}; close look: {close}"
     data = meta.get("data") or {}
     steps = meta.get("step")
     return f"{data.get('split', '?')} split, {steps if steps is not None else '?'} steps"
@@ -52,6 +56,7 @@ def evaluate(
     protocol: str | None = None,
     progress: bool = True,
     fit: bool = True,
+    true_boxes: bool = False,
 ) -> dict:
     """Evaluate a model (run folder or model folder) on ``protocol``/``part`` of a data set; write the report
     (``metrics.json``, ``report.md``, figures) to ``out`` and return the metrics."""
@@ -62,7 +67,7 @@ def evaluate(
         raise InputError(f"{data_dir} has no split {protocol!r}: it has {', '.join(data.splits) or 'none'}")
     protocol = protocol or (next(iter(data.splits)) if data.splits else None)
     _refuse_seen_frames(model_path, data, protocol, part)
-    ev, fitted = run_localiser(loc, data, protocol, part, progress=progress, fit=fit)
+    ev, fitted = run_localiser(loc, data, protocol, part, progress=progress, fit=fit, true_boxes=true_boxes)
     cfg = loc.config
     robots, names = list(cfg.robots), list(cfg.keypoint_names)
     metrics = compute_metrics(ev, data, robots, names, loc.canonical)
@@ -106,6 +111,7 @@ def evaluate(
         "hardware": describe(),
         "threads": ev.threads,
         "worst_frame_ids": [int(ev.ids[i]) for i in worst],
+        "boxes": "true (the finder's share left out)" if true_boxes else "the finder's",
     }
     write_report(out, metrics, base, context, figures)
     return metrics

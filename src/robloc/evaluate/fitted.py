@@ -29,6 +29,7 @@ class Fitted:
     calibration_rotation_error_deg: np.ndarray  # (N,) joint angles given
     calibration_translation_error_m: np.ndarray  # (N,)
     failed: int  # frames whose keypoints could not be fitted at all (NaN above)
+    robot_type: np.ndarray | None = None  # (N,) the type predict returns with the fit (class index; -1: not fitted)
 
 
 def score_fits(loc, readings: list, progress: bool = True) -> Fitted:
@@ -41,12 +42,14 @@ def score_fits(loc, readings: list, progress: bool = True) -> Fitted:
     rot, res, cal_rot, cal_t = (np.full(n, np.nan) for _ in range(4))
     failed = 0
     angles = None
+    types = np.full(n, -1, np.int64)
     for i, (frame, reading) in enumerate(tqdm(readings, desc="kinematic fit", unit="frame", disable=not progress)):
         fit = loc.answer(reading)
         if fit.T_cam_base is None:  # too few keypoints to fit: nothing to score
             failed += 1
             continue
         predicted = load_robot(fit.robot_type)
+        types[i] = loc.robots.index(fit.robot_type)
         if angles is None:
             angles = np.full((n, predicted.n_joints), np.nan)
         scored = [j for j in range(predicted.n_joints) if j not in GAUGE_JOINTS]
@@ -62,4 +65,4 @@ def score_fits(loc, readings: list, progress: bool = True) -> Fitted:
             cal_t[i] = np.linalg.norm(calibration.T_cam_base[:3, 3] - frame.T_cam_base[:3, 3])
     if angles is None:
         angles = np.full((n, len(readings[0][0].q) if readings else 0), np.nan)
-    return Fitted(kp, kp_type_given, rot, angles, res, cal_rot, cal_t, failed)
+    return Fitted(kp, kp_type_given, rot, angles, res, cal_rot, cal_t, failed, types)

@@ -10,6 +10,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from robloc.camera import points_box
 from robloc.dataset.format import Dataset, Frame
 from robloc.errors import InputError
 from robloc.evaluate.fitted import Fitted, score_fits
@@ -38,10 +39,19 @@ class Evaluated:
 
 
 def run_localiser(
-    loc: Localiser, data: Dataset, protocol: str | None, part: str, progress: bool = True, fit: bool = True
+    loc: Localiser,
+    data: Dataset,
+    protocol: str | None,
+    part: str,
+    progress: bool = True,
+    fit: bool = True,
+    true_boxes: bool = False,
 ) -> tuple[Evaluated, Fitted | None]:
     """The model's answers on every frame of ``protocol``/``part`` (raw, and fitted the three ways of
-    ``robloc.evaluate.fitted``), and its time per image."""
+    ``robloc.evaluate.fitted``), and its time per image. ``true_boxes`` (two stages): the close look starts from
+    the box around the true mask instead of the finder's, which shows what the finder costs."""
+    if true_boxes and not loc.two_stage:
+        raise InputError("true boxes replace a finder's: only a two-stage model has one")
     check_data_fits(loc.config, data.keypoint_names, data.meta["robots"])
     frames = data.split(protocol, part)
     if not frames:
@@ -51,8 +61,9 @@ def run_localiser(
     times = []
     for f in tqdm(frames, desc="predicting", unit="frame", disable=not progress):
         rgb = data.rgb(f)
+        box = points_box(np.argwhere(data.mask(f))[:, ::-1]) if true_boxes else None
         t0 = time.perf_counter()
-        readings.append((f, loc.read(rgb, data.frame_intrinsics(f))))
+        readings.append((f, loc.read(rgb, data.frame_intrinsics(f), box=box)))
         times.append(time.perf_counter() - t0)
     found = [(f, r) for f, r in readings if r.robot_found]
     if not found:

@@ -102,8 +102,14 @@ def fitted_metrics(fitted: Fitted, ev: Evaluated, keypoint_names: list[str]) -> 
     ok = np.isfinite(kp).all((1, 2))  # frames the fit could not take keep the raw output's score
     kp = np.where(ok[:, None, None], kp, _keypoints(ev.pred))
     kp_type_given = np.where(ok[:, None, None], fitted.type_given_keypoints, _keypoints(ev.pred))
+    types = (
+        np.where(fitted.robot_type >= 0, fitted.robot_type, ev.pred.robot_type)
+        if fitted.robot_type is not None
+        else ev.pred.robot_type
+    )
     return {
         "frames_not_fitted": fitted.failed,
+        "type_accuracy": float((types == ev.gt.robot_type).mean()),  # what predict returns: the fit may change it
         "joint_error_cm": float(joint_errors(kp[:, 1:], gt_kp[:, 1:]).mean() * 100),
         "base_error_cm": float(base_errors(kp[:, 0], gt_kp[:, 0]).mean() * 100),
         "add_auc": add_auc(kp, gt_kp),
@@ -280,6 +286,7 @@ def _fitted_lines(metrics: dict[str, Any]) -> list[str]:
         f"| {tj} |",
         f"| Base position error | {_fmt(metrics['base_error_cm'], 'cm')} | {_fmt(f['base_error_cm'], 'cm')} | {tb} |",
         f"| ADD AUC (0-10 cm) | {metrics['add_auc']:.3f} | {f['add_auc']:.3f} | {ta} |",
+        f"| Robot type accuracy | {_fmt(metrics['type_accuracy'], '%')} | {_fmt(f.get('type_accuracy'), '%')} | - |",
         f"| Base rotation error, mean / median (q1 gauge) | - | {_pair(f['base_rotation_error_deg'], 'deg')} | - |",
         f"| Fit residual, mean / median | - | {_pair(f['fit_residual_px'], 'px')} | - |",
         f"| Frames the fit could not take | - | {f['frames_not_fitted']} | - |",

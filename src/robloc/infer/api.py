@@ -27,7 +27,7 @@ from robloc.errors import InputError, RoblocError
 from robloc.fit import Observation, TooFewKeypoints, fit_robot
 from robloc.infer.images import read_image
 from robloc.infer.onnx import _cached_onnx, _onnx_session
-from robloc.infer.stages import CLOSE_PASSES, box_of, find_robot, look_closely
+from robloc.infer.stages import CLOSE_PASSES, Found, box_of, find_robot, look_closely, sees_robot
 from robloc.model import WEIGHTS_DIR, load_model, model_folder, read_model_json, shipped_model_dir
 from robloc.robots import load_robot
 from robloc.warp import unwarp_mask, warp_image
@@ -232,9 +232,10 @@ class Localiser:
         p.time_ms = (time.perf_counter() - t0) * 1000
         return p
 
-    def read(self, rgb: np.ndarray, intrinsics: Intrinsics | None = None) -> Reading:
+    def read(self, rgb: np.ndarray, intrinsics: Intrinsics | None = None, box: np.ndarray | None = None) -> Reading:
         """What the networks say about one (H, W, 3) uint8 image, before any fit (``predict`` = ``read`` then
-        ``answer``; evaluation calls them apart, to fit one reading several ways)."""
+        ``answer``; evaluation calls them apart, to fit one reading several ways). ``box`` (u0, v0, u1, v1 in the
+        user's image; two stages only) replaces the finder's box: evaluation's true boxes show the finder's share."""
         x, user, assumed = self.preprocess(rgb, intrinsics)
         out = self.forward(x[None])
         logits = out["type_logits"][0]
@@ -246,11 +247,16 @@ class Localiser:
             mask = unwarp_mask(mask_canonical, user, self.canonical)
             return Reading(user, assumed, True, logits, raw, raw_px, confidence, mask)
         found = find_robot(mask_canonical, raw_px, user, self.canonical)
+        given_box = box
+        if box is not None:
+            found = Found(True, np.asarray(box, dtype=np.float64), found.mask_pixels)
         if not found.robot_found:
             return Reading(user, assumed, False, logits, None, None, None, None, None, found.mask_pixels)
         box, look = found.box, None
-        for _ in range(CLOSE_PASSES):  # then again on the box the close look found
+        for n in range(CLOSE_PASSES):  # then again on the box the close look found
             look = look_closely(self.forward_close, rgb, user, box, self.close.config.input_size[0])
+            if n == 0 and given_box is None and not sees_robot(look):
+                return Reading(user, assumed, False, logits, None, None, None, None, None, found.mask_pixels)
             box = box_of(look, user)
             if box is None:
                 break
@@ -273,14 +279,24 @@ class Localiser:
         robot_type = robot or self.robots[int(probs.argmax())]
         kp_cam, kp_px, q, T, residual = r.keypoints_cam, r.keypoints_px, None, None, None
         if fit:
-            try:
-                obs = Observation.from_network(r.keypoints_cam, r.user, r.confidence)
-                result = fit_robot(load_robot(robot_type), obs, r.user, q=joint_angles)
+            obs = Observation.from_network(r.keypoints_cam, r.user, r.confidence)
+            candidates = [robot_type]
+            if robot is None and r.box is not None:  # two stages: the fit has a say in the type
+                candidates = [n for n, p in zip(self.robots, probs, strict=True) if p >= TYPE_CANDIDATE_PROB]
+            best = None
+            for name in candidates:
+                try:
+                    result = fit_robot(load_robot(name), obs, r.user, q=joint_angles)
+                except TooFewKeypoints:  # the raw output stands, marked unfitted
+                    break
+                score = _type_score(probs[self.robots.index(name)], result.residual_px, r.box)
+                if best is None or score > best[0]:
+                    best = (score, name, result)
+            if best is not None:
+                _, robot_type, result = best
                 kp_cam, kp_px, q, T, residual = (
                     result.keypoints_cam, result.keypoints_px, result.q, result.T_cam_base, result.residual_px,
                 )  # fmt: skip
-            except TooFewKeypoints:  # the raw output stands, marked unfitted
-                pass
         return Prediction(
             robot_type=robot_type,
             type_probs={name: float(p) for name, p in zip(self.robots, probs, strict=True)},
@@ -357,6 +373,21 @@ def stage_folders(folder: Path) -> tuple[Path, Path] | None:
         return folder / stages["finder"], folder / stages["close"]
     except (KeyError, TypeError):
         raise InputError(f"{folder / STAGES_FILE}: 'stages' must name a finder and a close folder") from None
+
+
+# The type from the classifier and the fit together (two stages): UR5 and UR10 are nearly scaled copies, but
+# not quite (their wrists, their link thicknesses), so the wrong one's chain fits the keypoints worse. A type is
+# fitted if the classifier gives it at least TYPE_CANDIDATE_PROB; its score is its log-probability minus half the
+# squared fit residual in units of TYPE_FIT_SIGMA of the crop's side (measured: docs/geometry.md).
+TYPE_CANDIDATE_PROB = 0.1
+TYPE_FIT_SIGMA = 0.02
+
+
+def _type_score(prob: float, residual_px: float, box: np.ndarray | None) -> float:
+    if box is None or not np.isfinite(residual_px):
+        return float(np.log(max(prob, 1e-12)))
+    side = float(box[2] - box[0])
+    return float(np.log(max(prob, 1e-12)) - 0.5 * (residual_px / (TYPE_FIT_SIGMA * side)) ** 2)
 
 
 def _run(model: torch.nn.Module, session: Any, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

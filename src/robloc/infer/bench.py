@@ -27,37 +27,56 @@ def _bench_image(loc: Localiser, size: tuple[int, int]) -> tuple[np.ndarray, str
     return frame.rgb, f"a {name.upper()} render"
 
 
-def benchmark(loc: Localiser, size: tuple[int, int] = (256, 212), repeats: int = 100, batch: int = 16) -> dict:
-    """Latency per image at batch 1 (median, 95th percentile; reading an array, warping, the network, mapping
-    back, with and without the kinematic fit) and throughput of the network at ``batch``."""
+def _timed(call, repeats: int) -> tuple[float, float]:
+    """(median, 95th percentile) milliseconds of ``call()`` after a warm-up."""
+    for _ in range(5):
+        call()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        call()
+        times.append((time.perf_counter() - t0) * 1000)
+    return float(np.median(times)), float(np.percentile(times, 95))
+
+
+def benchmark(loc: Localiser, size: tuple[int, int] | None = None, repeats: int = 100, batch: int = 16) -> dict:
+    """Latency per image at batch 1 (median, 95th percentile; reading an array, warping, the networks, mapping
+    back, with and without the kinematic fit), each stage's network alone, and the throughput of the (first)
+    network at ``batch``. ``size``: the image, by default the finder's own for one network and twice that for
+    two stages (the close look needs pixels to look at: a Kinect V2's native 512x424)."""
+    scale = 2 if loc.two_stage else 1
+    size = size or (loc.canonical.width * scale, loc.canonical.height * scale)
     image, content = _bench_image(loc, size)
     intrinsics = loc.canonical.scaled(*size)
-    latency = {}
-    for fit in (False, True):
-        for _ in range(5):
-            loc.predict(image, intrinsics, fit=fit)
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            loc.predict(image, intrinsics, fit=fit)
-            times.append((time.perf_counter() - t0) * 1000)
-        latency[fit] = (float(np.median(times)), float(np.percentile(times, 95)))
-    x = np.stack([loc.preprocess(image, intrinsics)[0]] * batch)
-    loc.forward(x)
+    latency = {fit: _timed(lambda fit=fit: loc.predict(image, intrinsics, fit=fit), repeats) for fit in (False, True)}
+    x = loc.preprocess(image, intrinsics)[0][None]
+    stages = {"finder_ms": _timed(lambda: loc.forward(x), repeats)[0]}
+    if loc.two_stage:
+        s = loc.close.config.input_size
+        crop = np.random.default_rng(0).random((1, 3, s[1], s[0]), dtype=np.float32)
+        camera = np.array([[4.0 * s[0], 4.0 * s[0], s[0] / 2, s[1] / 2]], np.float32)
+        stages["close_look_ms"] = _timed(lambda: loc.forward_close(crop, camera), repeats)[0]
+        reading = loc.read(image, intrinsics)
+        stages["fit_ms"] = (
+            _timed(lambda: loc.answer(reading), repeats)[0] - _timed(lambda: loc.answer(reading, fit=False), repeats)[0]
+        )
+    xb = np.repeat(x, batch, axis=0)
+    loc.forward(xb)
     t0 = time.perf_counter()
     rounds = max(2, repeats // batch)
     for _ in range(rounds):
-        loc.forward(x)
+        loc.forward(xb)
     throughput = batch * rounds / (time.perf_counter() - t0)
     return {
         "backend": loc.backend,
-        "arch": loc.config.arch,
+        "arch": loc.config.arch + (f" + {loc.close.config.arch}" if loc.two_stage else ""),
         "image": f"{size[0]}x{size[1]}",
         "content": content,
         "median_ms": latency[False][0],
         "p95_ms": latency[False][1],
         "fit_median_ms": latency[True][0],
         "fit_p95_ms": latency[True][1],
+        **stages,
         "throughput_per_s": throughput,
         "batch": batch,
         "cpu": cpu_name(),

@@ -23,6 +23,9 @@ from robloc.warp import canonical_warp, map_pixels, unwarp_mask, warp_image
 # A robot is found when the finder's mask has at least this many pixels in its canonical camera (256x212):
 # a robot 15 px tall there covers more than this. Measured on robot-free renders and photos: docs/geometry.md.
 FOUND_MIN_PIXELS = 12
+# ... and the close look agrees: its mask covers at least this share of its crop (a robot in a training crop covers
+# several per cent; clutter the finder mistook for a robot mostly none).
+CLOSE_MIN_MASK_SHARE = 0.01
 BOX_SCALE = 1.3  # the crop's side / the box's longer side: inside the range the close look trained on
 MIN_CROP_SIDE_PX = 24.0  # in the user's image: a smaller box is grown to this
 CLOSE_PASSES = 2  # close looks per image: the first on the finder's box, then on the box the last one found
@@ -106,6 +109,11 @@ def look_closely(
         mask=unwarp_mask(crop_mask.astype(np.uint8), user, crop),
         crop_mask=crop_mask,
     )
+
+
+def sees_robot(look: CloseLook) -> bool:
+    """Whether the close look confirms the finder's robot."""
+    return float(look.crop_mask.mean()) >= CLOSE_MIN_MASK_SHARE
 
 
 def box_of(look: CloseLook, user: Intrinsics) -> np.ndarray | None:

@@ -15,6 +15,8 @@ from robloc.model import model_folder, read_model_json
 ARCH_WORDS = {
     "mocnn": "The paper's multi-objective CNN",
     "kpnet": "A keypoint network: per keypoint a heatmap and a depth map, lifted to 3D with the camera model",
+    "cropnet": "The close look: per keypoint a heatmap, a depth in the crop's zoom and a trained confidence, on a "
+    "crop around the robot cut through the crop camera",
 }
 
 
@@ -36,6 +38,35 @@ def write_model_card(
     ``robloc evaluate`` report on a test set the run never saw, ``real_report`` (optional) one on labelled real
     photographs, and ``command`` the one that reproduces it all."""
     run, report, out = Path(run), Path(report), Path(out)
+    record, folder, meta, metrics, train_data, test_data = _records(run, report)
+    trained = meta.get("trained") or {}
+    cfg = record["train"]
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out / "model.safetensors") as tmp:
+        shutil.copyfile(folder / "model.safetensors", tmp)
+    card = {
+        "command": command,
+        "train_data": _data_summary(train_data, record["data"]["split"]),
+        "test_data": _data_summary(test_data, metrics["context"]["part"]),
+        "steps": cfg["steps"],
+        "batch_size": cfg["batch_size"],
+        "trained": trained,
+        "evaluation": {k: metrics[k] for k in HEADLINE},
+    }
+    if real_report is not None:
+        card["real_photos"] = _real_photos(Path(real_report))
+    write_json(out / "model.json", {**{k: v for k, v in meta.items() if k != "card"}, "card": card})
+    real = _for_real_photos(train_data.get("config", {}).get("randomisation", {}), cfg)
+    (out / "MODEL_CARD.md").write_text(_card_markdown(card, cfg, meta, (report / "report.md").read_text(), real))
+    return out
+
+
+HEADLINE = ("mask_accuracy", "mask_iou", "type_accuracy", "joint_error_cm", "base_error_cm", "add_auc", "pck_auc")
+
+
+def _records(run: Path, report: Path) -> tuple[dict, Path, dict, dict, dict, dict]:
+    """A run's record, its final model folder and model.json, the report's metrics, the training and the test
+    data's meta.json; refuses a test set made with the training data's seed."""
     record = _read(run / "config.json", "a robloc training run")
     folder = model_folder(run)
     meta = read_model_json(folder)
@@ -44,34 +75,19 @@ def write_model_card(
     test_data = _read(Path(metrics["context"]["data"]) / "meta.json", "a robloc data set")
     if test_data.get("seed") == train_data.get("seed") and test_data.get("preset") == train_data.get("preset"):
         raise InputError(f"the test set {metrics['context']['data']} has the training data's seed: not unseen data")
-    trained = meta.get("trained") or {}
-    cfg = record["train"]
-    out.mkdir(parents=True, exist_ok=True)
-    with atomic_path(out / "model.safetensors") as tmp:
-        shutil.copyfile(folder / "model.safetensors", tmp)
-    headline = ("mask_accuracy", "mask_iou", "type_accuracy", "joint_error_cm", "base_error_cm", "add_auc", "pck_auc")
-    card = {
-        "command": command,
-        "train_data": _data_summary(train_data, record["data"]["split"]),
-        "test_data": _data_summary(test_data, metrics["context"]["part"]),
-        "steps": cfg["steps"],
-        "batch_size": cfg["batch_size"],
-        "trained": trained,
-        "evaluation": {k: metrics[k] for k in headline},
+    return record, folder, meta, metrics, train_data, test_data
+
+
+def _real_photos(real_report: Path) -> dict[str, Any]:
+    """The card's summary of an evaluation on labelled real photographs."""
+    real_metrics = _read(real_report / "metrics.json", "a robloc evaluation report")
+    real_data = _read(Path(real_metrics["context"]["data"]) / "meta.json", "a robloc data set")
+    return {
+        "data": Path(real_metrics["context"]["data"]).name,
+        "frames": real_data["frames"],
+        "image_size": real_data["image_size"],
+        **{k: real_metrics[k] for k in HEADLINE},
     }
-    if real_report is not None:
-        real_metrics = _read(Path(real_report) / "metrics.json", "a robloc evaluation report")
-        real_data = _read(Path(real_metrics["context"]["data"]) / "meta.json", "a robloc data set")
-        card["real_photos"] = {
-            "data": Path(real_metrics["context"]["data"]).name,
-            "frames": real_data["frames"],
-            "image_size": real_data["image_size"],
-            **{k: real_metrics[k] for k in headline},
-        }
-    write_json(out / "model.json", {**{k: v for k, v in meta.items() if k != "card"}, "card": card})
-    real = _for_real_photos(train_data.get("config", {}).get("randomisation", {}), cfg)
-    (out / "MODEL_CARD.md").write_text(_card_markdown(card, cfg, meta, (report / "report.md").read_text(), real))
-    return out
 
 
 def _data_summary(meta: dict[str, Any], part: str) -> dict[str, Any]:
@@ -189,6 +205,144 @@ def _card_markdown(
         "- Depth from one image comes from apparent size, and a UR3 near looks like a UR10 far: the type and the "
         "distance are confused together where the scene gives no scale.",
         "- UR3, UR5 and UR10 only, on the keypoints named in `model.json`.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+# -- two stages -------------------------------------------------------------------------------------------------
+def write_two_stage_card(
+    finder: str | Path,
+    close_run: str | Path,
+    report: str | Path,
+    out: str | Path,
+    command: str,
+    real_report: str | Path | None = None,
+) -> Path:
+    """A two-stage model folder in ``out``: ``finder/`` (a whole-frame model folder or run, with its own card),
+    ``close/`` (the close look's training run, its final model), ``model.json`` naming them and ``MODEL_CARD.md``
+    written from the records: the close look's training, ``report`` (``robloc evaluate`` of the two stages on
+    unseen data) and ``real_report`` on labelled real photographs."""
+    finder, close_run, report, out = model_folder(finder), Path(close_run), Path(report), Path(out)
+    finder_meta = read_model_json(finder)
+    record, close, close_meta, metrics, train_data, test_data = _records(close_run, report)
+    # read everything first: ``finder`` may be the very folder being replaced (the shipped default)
+    finder_card = (finder / "MODEL_CARD.md").read_text() if (finder / "MODEL_CARD.md").is_file() else None
+    weights = {
+        "finder": (finder / "model.safetensors").read_bytes(),
+        "close": (close / "model.safetensors").read_bytes(),
+    }
+    for name, data in weights.items():
+        (out / name).mkdir(parents=True, exist_ok=True)
+        with atomic_path(out / name / "model.safetensors") as tmp:
+            tmp.write_bytes(data)
+    write_json(out / "finder" / "model.json", _no_absolute_paths(finder_meta))
+    (out / "model.safetensors").unlink(missing_ok=True)  # a one-network model this folder held before
+    if finder_card is not None:
+        (out / "finder" / "MODEL_CARD.md").write_text(finder_card)
+    cfg = record["train"]
+    card = {
+        "command": command,
+        "close_train_data": _data_summary(train_data, record["data"]["split"]),
+        "test_data": _data_summary(test_data, metrics["context"]["part"]),
+        "close_steps": cfg["steps"],
+        "close_batch_size": cfg["batch_size"],
+        "close_trained": close_meta.get("trained") or {},
+        "finder_trained": finder_meta.get("trained") or {},
+        "evaluation": {k: metrics[k] for k in HEADLINE},
+    }
+    if real_report is not None:
+        card["real_photos"] = _real_photos(Path(real_report))
+        real_body = _report_body((Path(real_report) / "report.md").read_text())
+    else:
+        real_body = None
+    close_card = {k: card[k] for k in card if "close" in k}
+    write_json(out / "close" / "model.json", _no_absolute_paths({**close_meta, "card": close_card}))
+    write_json(out / "model.json", {"format": finder_meta["format"], "version": finder_meta["version"],
+                                    "stages": {"finder": "finder", "close": "close"}, "card": card})  # fmt: skip
+    real = _for_real_photos(train_data.get("config", {}).get("randomisation", {}), cfg)
+    md = _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, (report / "report.md").read_text(),
+                             real, real_body)  # fmt: skip
+    (out / "MODEL_CARD.md").write_text(md)
+    return out
+
+
+def _no_absolute_paths(meta: dict[str, Any]) -> dict[str, Any]:
+    """A shipped model's record, with the training data's path relative to the working directory (the project
+    root under ``make model``), not this machine's absolute one."""
+    data = meta.get("data")
+    if not isinstance(data, dict) or not isinstance(data.get("path"), str) or not Path(data["path"]).is_absolute():
+        return meta
+    path = Path(data["path"])
+    try:
+        rel = str(path.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        rel = path.name
+    return {**meta, "data": {**data, "path": rel}}
+
+
+def _report_body(report_md: str) -> str:
+    body = report_md.split("\n", 1)[1] if report_md.startswith("# ") else report_md
+    return body.split("\n## Figures")[0].replace("\n## ", "\n### ").strip()
+
+
+def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_md, real, real_body) -> str:
+    tr, te, t, ft = card["close_train_data"], card["test_data"], card["close_trained"], card["finder_trained"]
+    f_cfg, c_cfg = finder_meta["config"], close_meta["config"]
+    crop = train_data["config"].get("crop") or {}
+    wall = _hours(t["wall_s"]) if "wall_s" in t else "not recorded"
+    f_wall = _hours(ft["wall_s"]) if "wall_s" in ft else "not recorded"
+    lines = [
+        "# Model card: robloc default model (two stages)",
+        "",
+        f"For {', '.join(c_cfg['robots'])}. Stage 1, the finder (`finder/`, its own card beside it): "
+        f"{ARCH_WORDS.get(f_cfg['arch'], f_cfg['arch'])} (`{f_cfg['arch']}`, {f_cfg['input_size'][0]}x"
+        f"{f_cfg['input_size'][1]} in the Kinect V2 camera model), on the whole image warped into its camera: the "
+        "robot's mask and keypoints give its box, or say there is no robot. Stage 2, the close look (`close/`): "
+        f"{ARCH_WORDS['cropnet']} (`{c_cfg['arch']}`, {c_cfg['input_size'][0]}x{c_cfg['input_size'][1]}, "
+        f"backbone `{c_cfg['widths'].get('backbone', 'plain')}`), cut from the user's image at its own resolution, "
+        "twice (the second time on the box the first look found). `robloc.fit` fits each likely robot type's "
+        "chain to the close look's keypoints and depths; the type is chosen from the classifier and the fit "
+        "together. See docs/geometry.md.",
+        "",
+        "## How it was made",
+        "",
+        f"- Command: `{card['command']}`",
+        f"- Close look: `{tr['preset']}` preset as {crop.get('size', '?')}x{crop.get('size', '?')} crops rendered "
+        f"with the crop camera (box side x {crop.get('scale')}, centre shifted up to {crop.get('shift')} of the "
+        f"side, native resolution {crop.get('native_resolution')}), seed {tr['seed']}, {tr['frames']} crops of "
+        f"{tr['image_size'][0]}x{tr['image_size'][1]}, split `{tr['part']}`; background photos: {_photos(tr)}",
+        f"- Close look's schedule: {card['close_steps']} steps of batch {card['close_batch_size']}, Adam, learning "
+        f"rate {cfg['lr']:g} decaying exponentially to {cfg['lr_end']:g}; loss weights {cfg['loss_weights']}; "
+        f"photometric augmentation {cfg['augment']}, camera effects on {100 * cfg.get('camera_effects', 0):.0f} % "
+        f"of crops each; seed {cfg['seed']}",
+        f"- Wall time: close look {wall} on {t.get('hardware', 'unknown hardware')} ({t.get('processes', 1)} "
+        f"process, {t.get('precision', '?')}); finder {f_wall} on {ft.get('hardware', 'unknown hardware')} "
+        f"({ft.get('precision', '?')})",
+        "",
+        "## For real photographs",
+        "",
+        *(real or ["- nothing recorded"]),
+        "",
+        "## Evaluation on unseen data",
+        "",
+        f"`robloc evaluate` of both stages on a `{te['preset']}` test set generated with seed {te['seed']} "
+        f"(training never saw it): {te['frames']} frames at {te['image_size'][0]}x{te['image_size'][1]}, photos: "
+        f"{_photos(te)}. Every number is what `robloc predict` returns on those images.",
+        "",
+        _report_body(report_md),
+        "",
+    ]
+    if real_body:
+        r = card["real_photos"]
+        lines += ["## On real photographs", "", f"`robloc evaluate` on `{r['data']}`: {r['frames']} labelled real "
+                  f"photographs at {r['image_size'][0]}x{r['image_size'][1]} (never trained on).", "",
+                  real_body, ""]  # fmt: skip
+    lines += [
+        "## Limits",
+        "",
+        "- Trained on renders only; real photographs differ (see docs/sim-to-real measurements).",
+        "- UR3, UR5 and UR10 only, on the keypoints named in `model.json`; no tool on the flange in training.",
         "",
     ]
     return "\n".join(lines)

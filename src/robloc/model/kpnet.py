@@ -13,10 +13,10 @@ depth map (how far is it, read at that place), both at a quarter of the input re
   typically a keypoint hidden or outside the image), for the kinematic fit (``robloc.fit``) to weigh them;
 - the mask and the robot type come from the same features, as in the paper.
 
-Backbone, chosen for a 2-core CPU: plain 3x3 convolutions with batch norm and ReLU (they run fastest on CPUs in
-channels-last, fp32 and bf16 alike; depthwise convolutions did not pay here), an encoder to 1/16 with dilated
-convolutions for context, and a light decoder with skip connections back to 1/4: 0.7 M parameters, about twice
-the paper network's multiply-adds (most of them at 1/4 resolution, where the keypoints are found).
+Backbone (``robloc.model.backbone``, one config word: ``widths.backbone``), by default ``plain``, chosen for a
+2-core CPU: 3x3 convolutions with batch norm and ReLU, an encoder to 1/16 with dilated convolutions for context,
+and a light decoder with skip connections back to 1/4: 0.7 M parameters, about twice the paper network's
+multiply-adds (most of them at 1/4 resolution, where the keypoints are found).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from robloc.model.mocnn import _conv
+from robloc.model.backbone import create_backbone
 
 CONFIDENCE_SPREAD_PX = 8.0  # a heatmap spread (std. dev., network pixels) of this much gives confidence 1/e
 DEPTH_PRIOR_M = 2.5  # the depth maps predict log(z / DEPTH_PRIOR_M)
@@ -39,6 +39,10 @@ class KpnetWidths:
     encoder: tuple[int, int, int] = (48, 96, 128)
     decoder: int = 48
     fc: int = 128
+    backbone: str = "plain"  # robloc.model.backbone.BACKBONES
+
+
+_BACKBONE_PARTS = ("stem.", "enc1.", "enc2.", "enc3.", "lat2.", "lat1.", "top.", "dec2.", "dec1.")
 
 
 class KeypointNet(nn.Module):
@@ -56,25 +60,17 @@ class KeypointNet(nn.Module):
     ):
         super().__init__()
         w = widths
-        e1, e2, e3 = w.encoder
         self.n_keypoints = n_keypoints
-        self.stem = _conv(3, w.stem, stride=2)  # 1/2
-        self.enc1 = nn.Sequential(_conv(w.stem, e1, stride=2), _conv(e1, e1))  # 1/4
-        self.enc2 = nn.Sequential(_conv(e1, e2, stride=2), _conv(e2, e2))  # 1/8
-        self.enc3 = nn.Sequential(_conv(e2, e3, stride=2), _conv(e3, e3, dilation=2), _conv(e3, e3, dilation=4))
-        self.lat2 = nn.Conv2d(e2, w.decoder, 1)
-        self.lat1 = nn.Conv2d(e1, w.decoder, 1)
-        self.top = nn.Conv2d(e3, w.decoder, 1)
-        self.dec2 = _conv(w.decoder, w.decoder)
-        self.dec1 = _conv(w.decoder, w.decoder)
-        self.heatmaps = nn.Conv2d(w.decoder, n_keypoints, 1)
-        self.depths = nn.Conv2d(w.decoder, n_keypoints, 1)
-        self.mask_out = nn.Conv2d(w.decoder, 1, 1)
+        self.backbone = create_backbone(w.backbone, {"stem": w.stem, "encoder": w.encoder, "decoder": w.decoder})
+        c, e3 = self.backbone.out_channels, self.backbone.coarse_channels
+        self.heatmaps = nn.Conv2d(c, n_keypoints, 1)
+        self.depths = nn.Conv2d(c, n_keypoints, 1)
+        self.mask_out = nn.Conv2d(c, 1, 1)
         self.type_fc = nn.Sequential(nn.Linear(2 * e3, w.fc), nn.ReLU(inplace=True), nn.Linear(w.fc, n_types))
         nn.init.zeros_(self.depths.weight)
         nn.init.zeros_(self.depths.bias)  # start at the prior depth everywhere
         with torch.no_grad():
-            probe = self.enc1(self.stem(torch.zeros(1, 3, input_size[1], input_size[0])))
+            probe = self.backbone(torch.zeros(1, 3, input_size[1], input_size[0]))[0]
         h4, w4 = probe.shape[2:]
         W, H = input_size
         sx, sy = W / w4, H / h4  # heatmap cell size in input pixels
@@ -84,14 +80,10 @@ class KeypointNet(nn.Module):
         self.register_buffer(
             "camera", torch.tensor([k["fx"], k["fy"], k["cx"], k["cy"]], dtype=torch.float32), persistent=False
         )
+        self._register_load_state_dict_pre_hook(_backbone_keys)
 
     def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
-        x2 = self.stem(image)
-        x4 = self.enc1(x2)
-        x8 = self.enc2(x4)
-        x16 = self.enc3(x8)
-        d8 = self.dec2(self.lat2(x8) + F.interpolate(self.top(x16), size=x8.shape[2:], mode="bilinear"))
-        d4 = self.dec1(self.lat1(x4) + F.interpolate(d8, size=x4.shape[2:], mode="bilinear"))
+        d4, x16 = self.backbone(image)
         logits = self.heatmaps(d4).float().flatten(2)  # (B, K, h*w)
         p = torch.softmax(logits, -1)
         h4, w4 = d4.shape[2:]
@@ -118,3 +110,10 @@ class KeypointNet(nn.Module):
         if self.training:  # for the heatmap loss; not an output of the exported network
             out["heatmap_logits"] = logits.view(logits.shape[0], logits.shape[1], h4, w4)
         return out
+
+
+def _backbone_keys(state_dict, prefix, *args) -> None:
+    """Weights saved before the backbone was a module of its own (the shipped finder among them) name its layers
+    at the top level: move them under ``backbone.``."""
+    for key in [k for k in state_dict if k.startswith(prefix) and k[len(prefix) :].startswith(_BACKBONE_PARTS)]:
+        state_dict[prefix + "backbone." + key[len(prefix) :]] = state_dict.pop(key)

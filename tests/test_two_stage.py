@@ -1,0 +1,252 @@
+"""The two-stage localiser: crop cameras (exact geometry), close-look data, cropnet, the finder -> close look path,
+"no robot", and evaluation scoring exactly what predict returns."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from robloc.camera import Intrinsics, points_box, square_box, transform_points
+from robloc.dataset.format import Dataset
+from robloc.dataset.generate import generate
+from robloc.dataset.presets import preset_config
+from robloc.errors import InputError
+from robloc.evaluate import evaluate
+from robloc.infer import Localiser
+from robloc.model import create_model, load_model, save_model, save_two_stage
+from robloc.robots import load_robot
+from robloc.train.config import TrainConfig
+from robloc.train.data import sensor_and_lens
+from robloc.train.loop import train
+from robloc.train.losses import LossWeights, total_loss
+from robloc.warp import canonical_warp, map_pixels, warp_image
+
+CAMERAS = [
+    Intrinsics.kinect_v2(),
+    Intrinsics.kinect_v2().scaled(256, 212),
+    Intrinsics(fx=922.0, fy=918.0, cx=641.3, cy=358.9, width=1280, height=720),
+    Intrinsics(fx=300.0, fy=300.0, cx=100.0, cy=90.0, width=200, height=180),
+]
+
+
+# -- geometry ---------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("K", CAMERAS)
+@pytest.mark.parametrize("size", [64, 160, (96, 80)])
+def test_a_point_projects_through_the_crop_camera_as_through_the_camera_then_the_crop(K, size, rng):
+    p = np.column_stack([rng.uniform(-1, 1, 50), rng.uniform(-1, 1, 50), rng.uniform(0.5, 5, 50)])
+    u0, v0 = rng.uniform(-20, K.width / 2), rng.uniform(-20, K.height / 2)
+    box = (u0, v0, u0 + rng.uniform(10, K.width / 2), v0 + rng.uniform(10, K.height / 2))
+    crop = K.crop(box, size)
+    w, h = (size, size) if isinstance(size, int) else size
+    # the crop transform: the box's edges are the crop image's edges (pixel centres at -0.5 + 0.5 / scale)
+    px = K.project(p)
+    expected = np.column_stack([(px[:, 0] - box[0]) * w / (box[2] - box[0]) - 0.5,
+                                (px[:, 1] - box[1]) * h / (box[3] - box[1]) - 0.5])  # fmt: skip
+    np.testing.assert_allclose(crop.project(p), expected, atol=1e-9)
+    # and back: crop pixels -> the camera's pixels by the one affine map, exactly the camera's projection
+    np.testing.assert_allclose(map_pixels(crop.project(p), canonical_warp(K, crop)), px, atol=1e-9)
+
+
+@pytest.mark.parametrize("K", CAMERAS)
+def test_box_to_crop_to_original_round_trip(K, rng):
+    box = square_box(np.array([K.width * 0.3, K.height * 0.2, K.width * 0.6, K.height * 0.7]), 1.3)
+    crop = K.crop(box, 160)
+    px = rng.uniform(-0.5, 159.5, (40, 2))
+    A = canonical_warp(K, crop)  # crop -> original
+    back = map_pixels(px, A)
+    A_inv = canonical_warp(crop, K)  # original -> crop
+    np.testing.assert_allclose(map_pixels(back, A_inv), px, atol=1e-9)
+    # the crop's corners are the box's corners
+    np.testing.assert_allclose(map_pixels(np.array([[-0.5, -0.5], [159.5, 159.5]]), A), box.reshape(2, 2), atol=1e-9)
+    # the whole image as the box is the camera itself
+    assert K.crop((-0.5, -0.5, K.width - 0.5, K.height - 0.5), K.size) == K
+
+
+def test_a_crop_at_scale_one_cuts_the_pixels_out_exactly():
+    K = Intrinsics.kinect_v2()
+    image = np.random.default_rng(0).integers(0, 255, (K.height, K.width, 3), dtype=np.uint8)
+    crop = K.crop((40 - 0.5, 30 - 0.5, 40 + 64 - 0.5, 30 + 64 - 0.5), 64)
+    np.testing.assert_array_equal(warp_image(image, K, crop), image[30:94, 40:104])
+
+
+def test_boxes_and_bad_crops():
+    assert points_box(np.full((3, 2), np.nan)) is None
+    np.testing.assert_allclose(points_box(np.array([[10.0, 20.0], [30.0, 25.0]])), [9.5, 19.5, 30.5, 25.5])
+    np.testing.assert_allclose(square_box(np.array([0.0, 0.0, 10.0, 4.0]), 2.0), [-5.0, -8.0, 15.0, 12.0])
+    with pytest.raises(InputError, match="u1 > u0"):
+        Intrinsics.kinect_v2().crop((10, 10, 5, 20), 64)
+
+
+# -- data -------------------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def crops(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("crops") / "crops"
+    generate(preset_config("tiny", frames=16, size=(256, 212), crop=64), root, seed=5, progress=False)
+    return root
+
+
+@pytest.fixture(scope="module")
+def frames(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("frames") / "frames"
+    generate(preset_config("tiny", frames=12, size=(256, 212)), root, seed=6, progress=False)
+    return root
+
+
+def test_close_look_data_are_rendered_with_the_crop_camera(crops):
+    from robloc.dataset.check import check_dataset
+
+    data = Dataset(crops)
+    assert data.is_crops and data.meta["image_size"] == [64, 64]
+    assert check_dataset(crops, progress=False).problems == []  # labels are the crop camera's projections
+    source = data.intrinsics
+    for f in data.frames[:6]:
+        K = data.frame_intrinsics(f)
+        assert K.size == (64, 64) and K.fx > source.fx * 0.5
+        # the robot's box, mapped into the crop, lies inside it (the crop was drawn around it)
+        corners = map_pixels(f.box.reshape(2, 2), canonical_warp(K, source))
+        assert (corners[0] > -0.5 - 0.3 * 64).all() and (corners[1] < 63.5 + 0.3 * 64).all()
+        # and the same robot, projected through the frame's camera, gives the labels
+        kp = transform_points(f.T_cam_base, load_robot(f.robot).keypoints(f.q))
+        np.testing.assert_allclose(K.project(kp), f.keypoints_px, atol=2e-3)
+
+
+def test_whole_frame_presets_keep_their_meta():
+    assert "crop" not in preset_config("freecam").to_dict()  # data sets made before crops keep their bytes
+
+
+# -- the network ------------------------------------------------------------------------------------------------
+def test_cropnet_shapes_gradients_and_the_camera_it_is_given():
+    torch.manual_seed(0)
+    net = create_model("cropnet_tiny").train()
+    x = torch.rand(1, 3, 64, 64).repeat(2, 1, 1, 1)  # one crop, given two zooms
+    cam = torch.tensor([[200.0, 200.0, 30.0, 33.0], [400.0, 400.0, 31.5, 31.5]])
+    out = net(x, cam)
+    assert out["keypoints_px"].shape == (2, 8, 2) and out["mask_logits"].shape == (2, 1, 64, 64)
+    # a point is its pixel and depth lifted through the crop's camera
+    z = out["keypoint_depth"]
+    u, v = out["keypoints_px"].unbind(-1)
+    pts = torch.cat([out["base"][:, None], out["joints"]], 1)
+    torch.testing.assert_close(pts[..., 0], (u - cam[:, 2:3]) / cam[:, 0:1] * z)
+    torch.testing.assert_close(pts[..., 1], (v - cam[:, 3:4]) / cam[:, 1:2] * z)
+    torch.testing.assert_close(pts[..., 2], z)
+    # the same crop zoomed twice as much is twice as far (the depth map predicts the span the crop covers)
+    torch.testing.assert_close(z[1] / z[0], torch.full((8,), 2.0))
+    K = torch.tensor([[200.0, 200.0, 30.0, 33.0, 64, 64]] * 2)
+    batch = {
+        "mask": (torch.rand(2, 64, 64) > 0.8).float(), "keypoints_cam": torch.rand(2, 8, 3) + torch.tensor([0, 0, 1.0]),
+        "robot_type": torch.tensor([0, 2]), "camera": K,
+    }  # fmt: skip
+    batch["base_cam"] = batch["keypoints_cam"][:, 0]
+    weights = LossWeights(heatmap=0.1, depth=1.0, confidence=0.1)
+    total_loss(out, batch, weights, K)["total"].backward()
+    missing = [n for n, p in net.named_parameters() if p.grad is None or not torch.any(p.grad != 0)]
+    assert not missing
+
+
+def test_sensor_and_lens_effects_keep_shape_and_range_and_are_off_at_zero():
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(4, 3, 32, 32)
+    assert sensor_and_lens(x, g, 0.0) is x
+    y = sensor_and_lens(x, g, 1.0)
+    assert y.shape == x.shape and float(y.min()) >= 0 and float(y.max()) <= 1 and not torch.equal(x, y)
+
+
+# -- both stages, end to end ------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def two_stage(tmp_path_factory, crops, frames) -> Path:
+    root = tmp_path_factory.mktemp("two_stage")
+    base = dict(steps=30, batch_size=4, val_every=30, checkpoint_every=30, log_every=5, augment=0.0)
+    train(TrainConfig.from_dict({**base, "model": "kpnet_tiny"}), frames, root / "finder", progress=False)
+    close_cfg = {**base, "model": "cropnet_tiny", "camera_effects": 0.2,
+                 "loss_weights": {"heatmap": 0.1, "depth": 1.0, "confidence": 0.1}}  # fmt: skip
+    train(TrainConfig.from_dict(close_cfg), crops, root / "close", progress=False)
+    finder = load_model(root / "finder")
+    with torch.no_grad():  # 30 steps find no robot: make this finder see one everywhere, so the close look runs
+        finder.mask_out.bias.fill_(50.0)
+    save_model(finder, root / "finder_sure")
+    close = load_model(root / "close")
+    with torch.no_grad():  # and a close look that confirms it
+        close.mask_out.bias.fill_(50.0)
+    save_model(close, root / "close_sure")
+    return save_two_stage(root / "finder_sure", root / "close_sure", root / "model")
+
+
+def test_a_tiny_two_stage_model_trains_and_predicts(two_stage, frames):
+    loc = Localiser.load(two_stage)
+    assert loc.two_stage
+    data = Dataset(frames)
+    f = data.frames[0]
+    p = loc.predict(data.rgb(f), data.intrinsics)
+    assert p.robot_found and p.box is not None and p.box[2] - p.box[0] == pytest.approx(p.box[3] - p.box[1])
+    assert p.keypoints_px.shape == (8, 2) and p.mask.shape == (data.intrinsics.height, data.intrinsics.width)
+    json.dumps(p.to_json())
+
+
+def test_no_robot_is_said_not_invented(two_stage, tmp_path):
+    loc = Localiser.load(two_stage)
+    with torch.no_grad():  # a finder whose mask is empty everywhere: nothing found
+        loc.model.mask_out.bias.fill_(-50.0)
+    p = loc.predict(np.full((212, 256, 3), 128, np.uint8))
+    assert not p.robot_found and p.robot_type is None and not p.mask.any() and np.isnan(p.keypoints_cam).all()
+    d = p.to_json()
+    assert d["robot_found"] is False and d["robot_type"] is None and "keypoints_cam" not in d
+    json.dumps(d)
+
+
+def test_the_predict_command_says_no_robot_found_and_goes_on(two_stage, tmp_path):
+    from PIL import Image
+
+    finder = load_model(two_stage / "finder")
+    with torch.no_grad():
+        finder.mask_out.bias.fill_(-50.0)
+    save_model(finder, tmp_path / "blind")
+    blind = save_two_stage(tmp_path / "blind", two_stage / "close", tmp_path / "model")
+    Image.fromarray(np.full((212, 256, 3), 128, np.uint8)).save(tmp_path / "empty.png")
+    args = ["predict", str(tmp_path / "empty.png"), "--model", str(blind), "--out", str(tmp_path / "out")]
+    out = subprocess.run([sys.executable, "-m", "robloc.cli", *args], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "empty.png: no robot found" in out.stdout
+    assert json.loads((tmp_path / "out" / "empty.json").read_text())["robot_found"] is False
+
+
+def test_evaluate_scores_exactly_what_predict_returns(two_stage, frames, tmp_path):
+    loc = Localiser.load(two_stage)
+    data = Dataset(frames)
+    metrics = evaluate(two_stage, frames, tmp_path / "report", part="all", progress=False, fit=False)
+    assert metrics["robot_found"]["frames"] == len(data)
+    # the report's raw 2D error, recomputed from predict's own answers
+    errors = []
+    for f in data.frames:
+        p = loc.predict(data.rgb(f), data.intrinsics, fit=False)
+        if p.robot_found:
+            d = np.linalg.norm(p.raw_keypoints_px - f.keypoints_px, axis=-1)[f.in_image]
+            errors.append(d[np.isfinite(d)])
+    if metrics["robot_found"]["found"]:
+        assert metrics["keypoint_error_px"] == pytest.approx(float(np.concatenate(errors).mean()), rel=1e-9)
+    assert (tmp_path / "report" / "report.md").is_file()
+
+
+def test_two_stage_onnx_export_equals_torch(two_stage, frames):
+    out = subprocess.run([sys.executable, "-m", "robloc.cli", "export", "--model", str(two_stage)],
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert (two_stage / "finder" / "model.onnx").is_file() and (two_stage / "close" / "model.onnx").is_file()
+    torch_loc, onnx_loc = Localiser.load(two_stage), Localiser.load(two_stage, backend="onnx")
+    crops = np.random.default_rng(0).random((2, 3, 64, 64), dtype=np.float32)
+    cams = np.array([[200.0, 200.0, 30.0, 33.0]] * 2, np.float32)
+    a, b = torch_loc.forward_close(crops, cams), onnx_loc.forward_close(crops, cams)
+    for k in ("keypoints_px", "keypoint_depth", "mask_logits", "type_logits"):
+        np.testing.assert_allclose(a[k], b[k], atol=2e-3, rtol=1e-3)
+
+
+def test_a_whole_frame_network_refuses_crops_and_the_close_look_whole_frames(crops, frames, tmp_path):
+    cfg = TrainConfig.from_dict(dict(model="kpnet_tiny", steps=1, batch_size=2))
+    with pytest.raises(InputError, match="close-look crops"):
+        train(cfg, crops, tmp_path / "a", progress=False)
+    cfg = TrainConfig.from_dict(dict(model="cropnet_tiny", steps=1, batch_size=2))
+    with pytest.raises(InputError, match="whole frames"):
+        train(cfg, frames, tmp_path / "b", progress=False)
