@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 
-.PHONY: setup demo test lint format bench model compare paper protocols clean
+.PHONY: setup demo test lint format bench model ablation compare paper protocols clean
 
 # torch first, pinned: `pip install torch==2.13.0` takes the CPU build from this machine's disk; any other
 # spec would download a multi-GB CUDA build. The project's own range (<=2.13.0) then keeps what is there.
@@ -89,6 +89,24 @@ model: $(STAMP)
 		--out $(MODEL_OUT)/report-real)
 	$(BIN)/robloc model-card --run $(MODEL_OUT)/run --close-run $(MODEL_OUT)/close --report $(MODEL_OUT)/report \
 		--out src/robloc/weights/default --command "make model" $(if $(HAVE_REALDEV),--real-report $(MODEL_OUT)/report-real)
+
+# The two-stage model's measurements beside `make model`'s report (docs/geometry.md): the close look from true
+# boxes (the finder's share), the whole-frame finder alone, the two stages on the same scenes at 256x212 (crops
+# upsampled from a small frame), the real photographs, robot-free windows ("no robot"), the fit against 2D and
+# depth noise, and the latency per stage. Run after `make model`.
+ablation: $(STAMP)
+	$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test --split all --true-boxes \
+		--out $(MODEL_OUT)/report-true-boxes
+	$(BIN)/robloc evaluate --model $(MODEL_OUT)/run --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report-finder
+	$(BIN)/robloc generate --preset freecam --frames $(TEST_FRAMES) --size 256x212 --seed 7 --workers 2 $(PHOTOS_FLAG) \
+		--out $(MODEL_OUT)/test256
+	$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test256 --split all --out $(MODEL_OUT)/report-256
+	$(BIN)/robloc compare $(MODEL_OUT)/report $(MODEL_OUT)/report-true-boxes $(MODEL_OUT)/report-finder \
+		$(MODEL_OUT)/report-256 $(if $(HAVE_REALDEV),$(MODEL_OUT)/report-real) --out $(MODEL_OUT)/ablation.md
+	$(BIN)/python benchmarks/no_robot.py --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test \
+		$(if $(HAVE_REALDEV),$(MODEL_OUT)/realdev) --out $(MODEL_OUT)/no_robot.json
+	$(BIN)/python benchmarks/fit_noise.py --data $(MODEL_OUT)/test --frames 300 --out $(MODEL_OUT)/fit_noise.json
+	$(BIN)/robloc bench --model $(MODEL_OUT)/two-stage
 
 # The free-camera protocol, side by side: each model in COMPARE_MODELS (run or model folders, or `default`) on the
 # free-camera test set of `make model` (a seed training never saw) and, where REALDEV holds labelled real photos,

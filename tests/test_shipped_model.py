@@ -1,4 +1,5 @@
-"""The shipped default model: it loads from the package, says how it was made, and serves other cameras."""
+"""The shipped default model: two stages that load from the package, say how they were made, serve other
+cameras, and say so when there is no robot."""
 
 import json
 
@@ -13,6 +14,7 @@ from robloc.robots import load_robot
 
 # the camera of the real photographs robloc is judged on: 1280x720, fx about 922
 HD = Intrinsics(fx=922.0, fy=922.0, cx=639.5, cy=359.5, width=1280, height=720)
+KINECT = Intrinsics.kinect_v2()
 
 
 @pytest.fixture(scope="module")
@@ -22,21 +24,23 @@ def loc() -> Localiser:
 
 def test_it_ships_small_and_documented(loc):
     folder = shipped_model_dir()
-    size = sum(f.stat().st_size for f in folder.iterdir())
+    assert loc.two_stage
+    size = sum(f.stat().st_size for f in folder.rglob("*") if f.is_file())
     assert size <= 20e6, size
     card = (folder / "MODEL_CARD.md").read_text()
     meta = json.loads((folder / "model.json").read_text())["card"]
     assert meta["command"] in card and f"seed {meta['test_data']['seed']}" in card
-    assert meta["test_data"]["seed"] != meta["train_data"]["seed"] and meta["trained"]["wall_s"] > 0
+    assert meta["test_data"]["seed"] != meta["close_train_data"]["seed"] and meta["close_trained"]["wall_s"] > 0
     assert f"{meta['evaluation']['joint_error_cm']:.2f} cm" in card
+    for stage in ("finder", "close"):  # no machine's absolute paths in what ships
+        assert not json.loads((folder / stage / "model.json").read_text())["data"]["path"].startswith("/")
 
 
 def test_another_lens_gives_the_same_3d_answers_within_the_models_error(loc):
-    """The same scene seen by the canonical camera and by a 1280x720 lens with fx = 922 (its image warped into
-    the canonical camera, grey bands and all): the 3D answers agree to within the model's own error."""
+    """The same scene seen by the Kinect V2 and by a 1280x720 lens with fx = 922: the 3D answers agree to within
+    the model's own error."""
     error_m = json.loads((shipped_model_dir() / "model.json").read_text())["card"]["evaluation"]["joint_error_cm"]
     error_m /= 100
-    canonical = loc.canonical
     robot = load_robot("ur10")
     differences = []
     for q, eye in (
@@ -44,11 +48,12 @@ def test_another_lens_gives_the_same_3d_answers_within_the_models_error(loc):
         ([-0.8, -1.9, 1.2, -0.6, 1.2, 0.5], [-1.6, 1.8, 1.4]),
     ):
         T = look_at(eye, [0.0, 0.0, 0.5])
-        with Renderer(robot, canonical) as r:
+        with Renderer(robot, KINECT) as r:
             a = r.render(np.array(q), T).rgb
         with Renderer(robot, HD) as r:
             b = r.render(np.array(q), T).rgb
-        pa, pb = loc.predict(a, canonical, fit=False), loc.predict(b, HD, fit=False)
+        pa, pb = loc.predict(a, KINECT, fit=False), loc.predict(b, HD, fit=False)
+        assert pa.robot_found and pb.robot_found
         assert pb.mask.shape == (720, 1280) and np.isfinite(pb.keypoints_px).all()
         differences.append(np.linalg.norm(pa.keypoints_cam - pb.keypoints_cam, axis=1).mean())
         fitted = loc.predict(b, HD, joint_angles=np.array(q))  # the controller's angles: only the camera pose
@@ -56,14 +61,27 @@ def test_another_lens_gives_the_same_3d_answers_within_the_models_error(loc):
     assert np.mean(differences) < error_m, (differences, error_m)
 
 
+def test_no_robot_in_view_is_said(loc):
+    """The robot's own scene with the camera turned away from it: no robot found, nothing invented."""
+    with Renderer(load_robot("ur5"), KINECT) as r:
+        rgb = r.render(np.array([0.4, -1.3, 1.5, -1.4, -1.57, 0.0]), look_at([1.5, 0.8, 1.0], [4.0, 3.0, 0.6])).rgb
+    p = loc.predict(rgb, KINECT)
+    assert not p.robot_found and p.robot_type is None and not p.mask.any()
+
+
 def test_the_onnx_back_end_of_the_shipped_model_is_exported_once_into_the_cache(loc, tmp_path, monkeypatch):
     monkeypatch.setenv("ROBLOC_CACHE", str(tmp_path))
     onnx = Localiser.from_pretrained(backend="onnx")
-    exported = list((tmp_path / "onnx").glob("*.onnx"))
-    assert len(exported) == 1
+    exported = sorted((tmp_path / "onnx").glob("*.onnx"))
+    assert len(exported) == 2  # a graph per stage
     x = np.random.default_rng(0).random((2, 3, 212, 256), dtype=np.float32)
     a, b = loc.forward(x), onnx.forward(x)
     for name in a:
         np.testing.assert_allclose(a[name], b[name], atol=1e-3, err_msg=name)
-    again = Localiser.from_pretrained(backend="onnx")  # the cached file is used, not written again
-    assert again.backend == "onnx" and list((tmp_path / "onnx").glob("*.onnx")) == exported
+    crops = np.random.default_rng(1).random((2, 3, 160, 160), dtype=np.float32)
+    cams = np.array([[700.0, 700.0, 80.0, 80.0]] * 2, np.float32)
+    a, b = loc.forward_close(crops, cams), onnx.forward_close(crops, cams)
+    for name in ("keypoints_px", "keypoint_depth", "mask_logits", "type_logits", "keypoint_confidence"):
+        np.testing.assert_allclose(a[name], b[name], atol=2e-3, rtol=1e-3, err_msg=name)
+    again = Localiser.from_pretrained(backend="onnx")  # the cached files are used, not written again
+    assert again.backend == "onnx" and sorted((tmp_path / "onnx").glob("*.onnx")) == exported

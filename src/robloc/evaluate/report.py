@@ -316,7 +316,8 @@ def compare_reports(paths: list[str | Path]) -> str:
     report has it, the kinematic fit's."""
     keys = ["mask_accuracy", "mask_iou", "type_accuracy", "joint_error_cm", "base_error_cm", "add_auc", "pck_auc"]
     header = ["report", "model", "trained", "test data", "protocol", "frames", "output", *keys, "base_rotation_deg",
-              "calib_rot_deg", "calib_trans_cm"]  # fmt: skip
+              "calib_rot_deg", "calib_trans_cm", "2D px mean / median (finder camera)", "robot found",
+              "fitted, true type: joints / base cm"]  # fmt: skip
     lines = ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
     for p in paths:
         p = Path(p)
@@ -329,16 +330,23 @@ def compare_reports(paths: list[str | Path]) -> str:
         first = [str(p), str(ctx.get("architecture", "-")), str(ctx.get("trained", "-")), data,
                  f"{ctx.get('protocol')}/{ctx.get('part')}",
                  str(m.get("frames"))]  # fmt: skip
-        lines.append("| " + " | ".join([*first, "raw"] + [_fmt(m.get(k), "f") for k in keys] + ["-"] * 3) + " |")
+        if ctx.get("boxes", "").startswith("true"):
+            first[1] += ", true boxes"
+        c, found = m.get("keypoint_error_px_canonical"), m.get("robot_found")
+        two_d = "-" if not c else f"{c['mean']:.2f} / {c['median']:.2f}"
+        found_cell = "-" if not found else f"{found['found']}/{found['frames']}"
+        lines.append("| " + " | ".join([*first, "raw"] + [_fmt(m.get(k), "f") for k in keys] + ["-"] * 3
+                                       + [two_d, found_cell, "-"]) + " |")  # fmt: skip
         f = m.get("fitted")
         if f:
             values = [_fmt(m.get(k), "f") if k not in f else _fmt(f[k], "f") for k in keys]
-            g = f["given_joint_angles"]
+            g, t = f["given_joint_angles"], f.get("given_robot_type")
             extra = [_median(f["base_rotation_error_deg"]), _median(g["rotation_error_deg"]),
-                     _median(g["translation_error_cm"])]  # fmt: skip
+                     _median(g["translation_error_cm"]), "-", found_cell,
+                     "-" if not t else f"{t['joint_error_cm']:.2f} / {t['base_error_cm']:.2f}"]  # fmt: skip
             lines.append("| " + " | ".join([*first, "fitted", *values, *extra]) + " |")
     for name, paper in PAPER.items():
-        cells = [name, "-", "-", "the paper's", "paper", "-", "-"] + [_fmt(paper.get(k), "f") for k in keys] + ["-"] * 3
+        cells = [name, "-", "-", "the paper's", "paper", "-", "-"] + [_fmt(paper.get(k), "f") for k in keys] + ["-"] * 6
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "Rotation and calibration columns: medians in degrees and cm (base rotation in the fit's q1 gauge)."]
     return "\n".join(lines)

@@ -262,7 +262,7 @@ class Localiser:
                 break
         # the close view's type: it sees what tells a UR5 from a UR10
         return Reading(user, assumed, True, look.type_logits, look.keypoints_cam, look.keypoints_px,
-                       look.confidence, look.mask, look.box, found.mask_pixels)  # fmt: skip
+                       look.confidence, look.mask(user), look.box, found.mask_pixels)  # fmt: skip
 
     def answer(
         self,
@@ -279,24 +279,14 @@ class Localiser:
         robot_type = robot or self.robots[int(probs.argmax())]
         kp_cam, kp_px, q, T, residual = r.keypoints_cam, r.keypoints_px, None, None, None
         if fit:
-            obs = Observation.from_network(r.keypoints_cam, r.user, r.confidence)
-            candidates = [robot_type]
-            if robot is None and r.box is not None:  # two stages: the fit has a say in the type
-                candidates = [n for n, p in zip(self.robots, probs, strict=True) if p >= TYPE_CANDIDATE_PROB]
-            best = None
-            for name in candidates:
-                try:
-                    result = fit_robot(load_robot(name), obs, r.user, q=joint_angles)
-                except TooFewKeypoints:  # the raw output stands, marked unfitted
-                    break
-                score = _type_score(probs[self.robots.index(name)], result.residual_px, r.box)
-                if best is None or score > best[0]:
-                    best = (score, name, result)
-            if best is not None:
-                _, robot_type, result = best
+            try:
+                obs = Observation.from_network(r.keypoints_cam, r.user, r.confidence)
+                result = fit_robot(load_robot(robot_type), obs, r.user, q=joint_angles)
                 kp_cam, kp_px, q, T, residual = (
                     result.keypoints_cam, result.keypoints_px, result.q, result.T_cam_base, result.residual_px,
                 )  # fmt: skip
+            except TooFewKeypoints:  # the raw output stands, marked unfitted
+                pass
         return Prediction(
             robot_type=robot_type,
             type_probs={name: float(p) for name, p in zip(self.robots, probs, strict=True)},
@@ -373,21 +363,6 @@ def stage_folders(folder: Path) -> tuple[Path, Path] | None:
         return folder / stages["finder"], folder / stages["close"]
     except (KeyError, TypeError):
         raise InputError(f"{folder / STAGES_FILE}: 'stages' must name a finder and a close folder") from None
-
-
-# The type from the classifier and the fit together (two stages): UR5 and UR10 are nearly scaled copies, but
-# not quite (their wrists, their link thicknesses), so the wrong one's chain fits the keypoints worse. A type is
-# fitted if the classifier gives it at least TYPE_CANDIDATE_PROB; its score is its log-probability minus half the
-# squared fit residual in units of TYPE_FIT_SIGMA of the crop's side (measured: docs/geometry.md).
-TYPE_CANDIDATE_PROB = 0.1
-TYPE_FIT_SIGMA = 0.02
-
-
-def _type_score(prob: float, residual_px: float, box: np.ndarray | None) -> float:
-    if box is None or not np.isfinite(residual_px):
-        return float(np.log(max(prob, 1e-12)))
-    side = float(box[2] - box[0])
-    return float(np.log(max(prob, 1e-12)) - 0.5 * (residual_px / (TYPE_FIT_SIGMA * side)) ** 2)
 
 
 def _run(model: torch.nn.Module, session: Any, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

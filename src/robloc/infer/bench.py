@@ -10,6 +10,7 @@ import torch
 
 from robloc.errors import RenderBackendError
 from robloc.infer.api import Localiser
+from robloc.infer.stages import CLOSE_PASSES
 from robloc.system import cpu_name
 
 
@@ -56,6 +57,7 @@ def benchmark(loc: Localiser, size: tuple[int, int] | None = None, repeats: int 
         crop = np.random.default_rng(0).random((1, 3, s[1], s[0]), dtype=np.float32)
         camera = np.array([[4.0 * s[0], 4.0 * s[0], s[0] / 2, s[1] / 2]], np.float32)
         stages["close_look_ms"] = _timed(lambda: loc.forward_close(crop, camera), repeats)[0]
+        stages["close_passes"] = CLOSE_PASSES
         reading = loc.read(image, intrinsics)
         stages["fit_ms"] = (
             _timed(lambda: loc.answer(reading), repeats)[0] - _timed(lambda: loc.answer(reading, fit=False), repeats)[0]

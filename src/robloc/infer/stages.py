@@ -23,12 +23,15 @@ from robloc.warp import canonical_warp, map_pixels, unwarp_mask, warp_image
 # A robot is found when the finder's mask has at least this many pixels in its canonical camera (256x212):
 # a robot 15 px tall there covers more than this. Measured on robot-free renders and photos: docs/geometry.md.
 FOUND_MIN_PIXELS = 12
-# ... and the close look agrees: its mask covers at least this share of its crop (a robot in a training crop covers
-# several per cent; clutter the finder mistook for a robot mostly none).
+# ... and the close look agrees: its mask covers at least this share of its crop and its keypoints' mean
+# confidence is at least this. Chosen on a validation set (lab, seed 11, 300 frames at 512x424; not the test set)
+# to keep 99 % of robots: the 1st percentile of the robots' mean confidence. Robot-free windows of the same frames
+# then get "no robot" in 33 % (the mask share alone: 2 %). docs/geometry.md has the test set's figures.
 CLOSE_MIN_MASK_SHARE = 0.01
-BOX_SCALE = 1.3  # the crop's side / the box's longer side: inside the range the close look trained on
+CLOSE_MIN_CONFIDENCE = 0.11
+BOX_SCALE = 1.1  # the crop's side / the box's longer side: inside the range the close look trained on
 MIN_CROP_SIDE_PX = 24.0  # in the user's image: a smaller box is grown to this
-CLOSE_PASSES = 2  # close looks per image: the first on the finder's box, then on the box the last one found
+CLOSE_PASSES = 3  # close looks per image: the first on the finder's box, then each on the box the last one found
 
 
 @dataclass
@@ -50,8 +53,11 @@ class CloseLook:
     keypoints_cam: np.ndarray  # (K, 3) camera frame, metres
     confidence: np.ndarray  # (K,)
     type_logits: np.ndarray  # (T,)
-    mask: np.ndarray  # (H, W) bool, the user's image (False outside the crop)
     crop_mask: np.ndarray  # (S, S) bool
+
+    def mask(self, user: Intrinsics) -> np.ndarray:
+        """The mask pasted back into the user's image (H, W) bool (False outside the crop)."""
+        return unwarp_mask(self.crop_mask.astype(np.uint8), user, self.crop)
 
 
 def find_robot(mask_canonical: np.ndarray, keypoints_px: np.ndarray, user: Intrinsics, canonical: Intrinsics) -> Found:
@@ -106,22 +112,28 @@ def look_closely(
         keypoints_cam=np.concatenate([out["base"][0][None], out["joints"][0]]).astype(np.float64),
         confidence=out["keypoint_confidence"][0].astype(np.float64),
         type_logits=out["type_logits"][0].astype(np.float64),
-        mask=unwarp_mask(crop_mask.astype(np.uint8), user, crop),
         crop_mask=crop_mask,
     )
 
 
 def sees_robot(look: CloseLook) -> bool:
     """Whether the close look confirms the finder's robot."""
-    return float(look.crop_mask.mean()) >= CLOSE_MIN_MASK_SHARE
+    return (
+        float(look.crop_mask.mean()) >= CLOSE_MIN_MASK_SHARE and float(look.confidence.mean()) >= CLOSE_MIN_CONFIDENCE
+    )
 
 
 def box_of(look: CloseLook, user: Intrinsics) -> np.ndarray | None:
     """The robot's box as a close look sees it: its mask and its confident keypoints in the image."""
     boxes = []
-    ys, xs = np.nonzero(look.mask)
-    if len(xs):
-        boxes.append(np.array([xs.min() - 0.5, ys.min() - 0.5, xs.max() + 0.5, ys.max() + 0.5]))
+    ys, xs = np.nonzero(look.crop_mask)
+    if len(xs):  # the mask's box in the crop, mapped into the user's image and cut to it (as the image shows it)
+        corners = map_pixels(np.array([[xs.min() - 0.5, ys.min() - 0.5], [xs.max() + 0.5, ys.max() + 0.5]]),
+                             canonical_warp(user, look.crop))  # fmt: skip
+        lo = np.maximum(corners[0], -0.5)
+        hi = np.minimum(corners[1], [user.width - 0.5, user.height - 0.5])
+        if (hi > lo).all():
+            boxes.append(np.concatenate([lo, hi]))
     kp = look.keypoints_px[user.in_image(look.keypoints_px) & (look.confidence > 0.5)]
     if len(kp):
         boxes.append(points_box(kp))
