@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -114,8 +115,30 @@ def test_close_look_data_are_rendered_with_the_crop_camera(crops):
         np.testing.assert_allclose(K.project(kp), f.keypoints_px, atol=2e-3)
 
 
+def test_crops_beyond_the_image_are_grey_as_inference_sees_them(tmp_path):
+    from dataclasses import replace
+
+    cfg = preset_config("tiny", frames=12, size=(128, 106), crop=48)
+    cfg = replace(cfg, crop=replace(cfg.crop, pad_outside=True, scale=(2.5, 3.0)))  # crops reach beyond the frame
+    assert cfg.to_dict()["crop"]["pad_outside"] is True
+    generate(cfg, tmp_path / "d", seed=3, progress=False)
+    data = Dataset(tmp_path / "d")
+    grey = 0
+    u, v = np.meshgrid(np.arange(48.0), np.arange(48.0))
+    for f in data.frames:
+        K = data.frame_intrinsics(f)
+        inside = data.intrinsics.in_image(map_pixels(np.stack([u, v], -1), canonical_warp(data.intrinsics, K)))
+        assert not data.mask(f)[~inside].any()  # nothing is seen beyond the frame's image
+        far = cv2.erode((~inside).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0  # JPEG rings near the edge
+        if far.sum() >= 20:
+            assert np.abs(data.rgb(f)[far].astype(int) - 128).mean() <= 6
+            grey += 1
+    assert grey > 0
+
+
 def test_whole_frame_presets_keep_their_meta():
     assert "crop" not in preset_config("freecam").to_dict()  # data sets made before crops keep their bytes
+    assert "pad_outside" not in preset_config("lab", crop=160).to_dict()["crop"]  # and crops made before the knob
 
 
 # -- the network ------------------------------------------------------------------------------------------------

@@ -46,6 +46,7 @@ from robloc.render.sample import orbit_eye
 from robloc.render.textures import PhotoLibrary
 from robloc.robots import Robot, load_robot
 from robloc.robots.meshes import link_vertices
+from robloc.warp import PAD_GREY, canonical_warp, map_pixels
 
 MAX_ATTEMPTS = 40  # scene draws per frame before giving up (a valid frame is found within a few)
 _SURFACE_POINTS_PER_LINK = 60
@@ -242,13 +243,28 @@ class FrameMaker:
             rgb = cv2.resize(camera_effects(small, rng, rcfg), (size, size), interpolation=cv2.INTER_LINEAR)
         else:
             rgb = camera_effects(rgb, rng, rcfg)
+        mask = frame.mask
+        if cfg.crop and cfg.crop.pad_outside:
+            rgb, mask = _pad_outside(rgb, mask, K, self.intrinsics)
         quality = int(rng.integers(rcfg.jpeg_quality[0], rcfg.jpeg_quality[1] + 1))
         record = labels.to_json()
         del record["keypoint_names"]  # in meta.json, once
         if cfg.crop:  # the crop's own camera, and the robot's box in the frame's camera it was cut from
             record["intrinsics"] = K.to_dict()
             record["box"] = np.round(box, 3).tolist()
-        return rgb, frame.mask, {"recording": planned.recording, **record}, quality
+        return rgb, mask, {"recording": planned.recording, **record}, quality
+
+
+def _pad_outside(rgb: np.ndarray, mask: np.ndarray, crop: Intrinsics, source: Intrinsics):
+    """The crop as a user's image would give it: PAD_GREY and no robot where it reaches beyond the source image."""
+    h, w = mask.shape
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    inside = source.in_image(map_pixels(np.stack([u, v], -1), canonical_warp(source, crop)))
+    if inside.all():
+        return rgb, mask
+    rgb = rgb.copy()
+    rgb[~inside] = PAD_GREY
+    return rgb, mask & inside
 
 
 # -- running it -----------------------------------------------------------------------------------------------

@@ -55,6 +55,9 @@ class CropConfig:
     # A crop that zooms in cannot show more detail than the camera it is cut from: render it, take it down to the
     # source camera's pixel density and back up (bilinear), as inference's warp does.
     native_resolution: bool = True
+    # Where the crop reaches beyond the frame's image, inference's warp shows PAD_GREY (nothing was seen there):
+    # paint it so and take it out of the mask. Off by default, so data sets made before it keep their meta.json.
+    pad_outside: bool = False
 
 
 @dataclass
@@ -99,6 +102,8 @@ class GeneratorConfig:
         d = asdict(self)
         if d["crop"] is None:  # data sets made before crops existed keep their meta.json
             del d["crop"]
+        elif not d["crop"]["pad_outside"]:  # and those made before this knob
+            del d["crop"]["pad_outside"]
         d["intrinsics"] = self.intrinsics.to_dict()
         return json_safe(d)
 

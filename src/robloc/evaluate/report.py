@@ -258,7 +258,8 @@ def write_report(
         "",
         "## Speed",
         "",
-        f"Forward pass, batch 1, {context['input_size']}: {metrics['ms_per_image']:.1f} ms per image on "
+        f"The networks with their warps (Localiser.read), batch 1, median, {context['input_size']}: "
+        f"{metrics['ms_per_image']:.1f} ms per image on "
         f"{context['hardware']} ({context['threads']} torch threads); the paper: 15 ms on a GTX 1080.",
         "",
         "## Figures",

@@ -57,6 +57,17 @@ class PlainBackbone(nn.Module):
         return d4, x16
 
 
+def quarter_grid(backbone: nn.Module, input_size: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """The pixel centres (u, v) of ``backbone``'s quarter-resolution cells, in input pixels, for an input of
+    ``input_size`` (width, height): where a heatmap's soft-argmax puts each cell."""
+    with torch.no_grad():
+        probe = backbone(torch.zeros(1, 3, input_size[1], input_size[0]))[0]
+    h4, w4 = probe.shape[2:]
+    W, H = input_size
+    sx, sy = W / w4, H / h4  # cell size in input pixels
+    return (torch.arange(w4) + 0.5) * sx - 0.5, (torch.arange(h4) + 0.5) * sy - 0.5
+
+
 def _plain(widths: dict) -> nn.Module:
     return PlainBackbone(PlainWidths(**{k: tuple(v) if isinstance(v, list) else v for k, v in widths.items()}))
 

@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from robloc.model.backbone import create_backbone
+from robloc.model.backbone import create_backbone, quarter_grid
 
 SPAN_PRIOR_M = 1.2  # the depth maps predict log(span / SPAN_PRIOR_M), span = z * W / fx
 PEAK_WINDOW = 2  # heatmap cells either side of the peak that the sub-pixel decoding averages over
@@ -64,14 +64,10 @@ class CropNet(nn.Module):
         self.type_fc = nn.Sequential(nn.Linear(2 * c16, heads.fc), nn.ReLU(inplace=True), nn.Linear(heads.fc, n_types))
         nn.init.zeros_(self.depths.weight)
         nn.init.zeros_(self.depths.bias)  # start at the prior span everywhere
-        with torch.no_grad():
-            probe = self.backbone(torch.zeros(1, 3, input_size[1], input_size[0]))[0]
-        h4, w4 = probe.shape[2:]
-        W, H = input_size
-        self.width = float(W)
-        sx, sy = W / w4, H / h4  # heatmap cell size in input pixels
-        self.register_buffer("grid_u", (torch.arange(w4) + 0.5) * sx - 0.5, persistent=False)
-        self.register_buffer("grid_v", (torch.arange(h4) + 0.5) * sy - 0.5, persistent=False)
+        self.width = float(input_size[0])
+        grid_u, grid_v = quarter_grid(self.backbone, input_size)
+        self.register_buffer("grid_u", grid_u, persistent=False)
+        self.register_buffer("grid_v", grid_v, persistent=False)
 
     def forward(self, image: torch.Tensor, camera: torch.Tensor) -> dict[str, torch.Tensor]:
         d4, x16 = self.backbone(image)

@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from robloc.model.backbone import create_backbone
+from robloc.model.backbone import create_backbone, quarter_grid
 
 CONFIDENCE_SPREAD_PX = 8.0  # a heatmap spread (std. dev., network pixels) of this much gives confidence 1/e
 DEPTH_PRIOR_M = 2.5  # the depth maps predict log(z / DEPTH_PRIOR_M)
@@ -69,13 +69,9 @@ class KeypointNet(nn.Module):
         self.type_fc = nn.Sequential(nn.Linear(2 * e3, w.fc), nn.ReLU(inplace=True), nn.Linear(w.fc, n_types))
         nn.init.zeros_(self.depths.weight)
         nn.init.zeros_(self.depths.bias)  # start at the prior depth everywhere
-        with torch.no_grad():
-            probe = self.backbone(torch.zeros(1, 3, input_size[1], input_size[0]))[0]
-        h4, w4 = probe.shape[2:]
-        W, H = input_size
-        sx, sy = W / w4, H / h4  # heatmap cell size in input pixels
-        self.register_buffer("grid_u", (torch.arange(w4) + 0.5) * sx - 0.5, persistent=False)
-        self.register_buffer("grid_v", (torch.arange(h4) + 0.5) * sy - 0.5, persistent=False)
+        grid_u, grid_v = quarter_grid(self.backbone, input_size)
+        self.register_buffer("grid_u", grid_u, persistent=False)
+        self.register_buffer("grid_v", grid_v, persistent=False)
         k = intrinsics
         self.register_buffer(
             "camera", torch.tensor([k["fx"], k["fy"], k["cx"], k["cy"]], dtype=torch.float32), persistent=False
