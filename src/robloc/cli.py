@@ -196,8 +196,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
 
 def cmd_export(args: argparse.Namespace) -> None:
     from robloc.infer import export_onnx
-    from robloc.infer.api import stage_folders
-    from robloc.model import model_folder
+    from robloc.model import model_folder, stage_folders
 
     loc = _localiser(args.model, "torch")
     if not loc.two_stage:

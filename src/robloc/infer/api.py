@@ -28,7 +28,7 @@ from robloc.fit import Observation, TooFewKeypoints, fit_robot
 from robloc.infer.images import read_image
 from robloc.infer.onnx import _cached_onnx, _onnx_session
 from robloc.infer.stages import CLOSE_PASSES, Found, box_of, find_robot, look_closely, sees_robot
-from robloc.model import WEIGHTS_DIR, load_model, model_folder, read_model_json, shipped_model_dir
+from robloc.model import WEIGHTS_DIR, load_model, model_folder, shipped_model_dir, stage_folders
 from robloc.robots import load_robot
 from robloc.warp import unwarp_mask, warp_image
 
@@ -348,21 +348,6 @@ class Reading:
     mask: np.ndarray | None  # (H, W) bool
     box: np.ndarray | None = None  # the close look's crop (two stages)
     finder_mask_pixels: int | None = None  # two stages: what the finder's mask covered, in its camera
-
-
-STAGES_FILE = "model.json"
-
-
-def stage_folders(folder: Path) -> tuple[Path, Path] | None:
-    """The finder's and the close look's folders of a two-stage model folder (None: a one-network folder)."""
-    meta = read_model_json(folder)
-    stages = meta.get("stages")
-    if stages is None:
-        return None
-    try:
-        return folder / stages["finder"], folder / stages["close"]
-    except (KeyError, TypeError):
-        raise InputError(f"{folder / STAGES_FILE}: 'stages' must name a finder and a close folder") from None
 
 
 def _run(model: torch.nn.Module, session: Any, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -69,13 +69,24 @@ def find_robot(mask_canonical: np.ndarray, keypoints_px: np.ndarray, user: Intri
         return Found(False, None, pixels)
     kp = np.asarray(keypoints_px, dtype=np.float64)
     kp = kp[user.in_image(kp)]
-    mask = unwarp_mask(mask_canonical.astype(np.uint8), user, canonical)
-    n, _, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    # the mask's parts in the finder's own small camera (where the user's camera saw something), their boxes
+    # mapped into the user's image and cut to it
+    (u0, v0), (u1, v1) = map_pixels(np.array([[-0.5, -0.5], [user.width - 0.5, user.height - 0.5]]),
+                                    canonical_warp(canonical, user))  # fmt: skip
+    seen = np.zeros_like(mask_canonical, dtype=np.uint8)
+    rows = slice(max(0, int(np.ceil(v0))), max(0, int(np.ceil(v1))))  # pixel centres inside the user's view
+    cols = slice(max(0, int(np.ceil(u0))), max(0, int(np.ceil(u1))))
+    seen[rows, cols] = 1
+    n, _, stats, _ = cv2.connectedComponentsWithStats(mask_canonical.astype(np.uint8) & seen, connectivity=8)
+    to_user = canonical_warp(user, canonical)
     boxes = [points_box(kp)] if len(kp) else []
     near = square_box(boxes[0], 1.5) if boxes else None
     for i in range(1, n):
         x, y, w, h, _ = stats[i]
-        b = np.array([x - 0.5, y - 0.5, x + w - 0.5, y + h - 0.5])
+        corners = map_pixels(np.array([[x - 0.5, y - 0.5], [x + w - 0.5, y + h - 0.5]]), to_user)
+        lo = np.maximum(corners[0], -0.5)
+        hi = np.minimum(corners[1], [user.width - 0.5, user.height - 0.5])
+        b = np.concatenate([lo, hi])
         if near is None or (b[0] < near[2] and b[2] > near[0] and b[1] < near[3] and b[3] > near[1]):
             boxes.append(b)
     if not boxes:

@@ -148,6 +148,19 @@ def save_two_stage(finder: str | Path, close: str | Path, out: str | Path, extra
     return out
 
 
+def stage_folders(folder: Path) -> tuple[Path, Path] | None:
+    """The finder's and the close look's folders of a two-stage model folder (``save_two_stage``), or None for a
+    one-network model folder."""
+    meta = read_model_json(folder)
+    stages = meta.get("stages")
+    if stages is None:
+        return None
+    try:
+        return folder / stages["finder"], folder / stages["close"]
+    except (KeyError, TypeError):
+        raise InputError(f"{folder / 'model.json'}: 'stages' must name a finder and a close folder") from None
+
+
 def read_model_json(folder: Path) -> dict[str, Any]:
     path = folder / "model.json"
     meta = read_json(path, f"{folder} holds no model.json: not a robloc model")
