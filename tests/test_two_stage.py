@@ -209,6 +209,23 @@ def test_a_tiny_two_stage_model_trains_and_predicts(two_stage, frames):
     json.dumps(p.to_json())
 
 
+def test_a_close_look_alone_reads_each_crop_whole_with_its_own_camera(two_stage, crops, tmp_path):
+    loc = Localiser.load(two_stage / "close")
+    assert loc.close_alone and not loc.two_stage
+    data = Dataset(crops)
+    f = data.frames[0]
+    K = data.frame_intrinsics(f)
+    p = loc.predict(data.rgb(f), K, fit=False)
+    x = data.rgb(f).transpose(2, 0, 1)[None].astype(np.float32) / 255.0
+    direct = loc.model(torch.from_numpy(x), torch.tensor([[K.fx, K.fy, K.cx, K.cy]], dtype=torch.float32))
+    np.testing.assert_allclose(p.raw_keypoints_px, direct["keypoints_px"][0].detach().numpy(), atol=1e-3)
+    np.testing.assert_allclose(p.box, [-0.5, -0.5, K.width - 0.5, K.height - 0.5])
+    with pytest.raises(InputError, match="needs the image's intrinsics"):
+        loc.predict(data.rgb(f))
+    with pytest.raises(InputError, match="close look alone"):
+        evaluate(two_stage / "close", crops, tmp_path / "report", part="all", progress=False)
+
+
 def test_no_robot_is_said_not_invented(two_stage, tmp_path):
     loc = Localiser.load(two_stage)
     with torch.no_grad():  # a finder whose mask is empty everywhere: nothing found

@@ -278,11 +278,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=cmd_render)
 
-    p = sub.add_parser("generate", help="generate a synthetic data set (presets: paper, freecam, lab, tiny)")
+    p = sub.add_parser("generate", help="generate a synthetic data set (presets: paper, freecam, lab, workcell, tiny)")
     p.add_argument(
         "--preset",
         required=True,
-        help="paper (the nine recordings of Table I), freecam (a free camera), lab (freecam in a lab by day), tiny",
+        help="paper (the nine recordings of Table I), freecam (a free camera), lab (freecam in a lab by day), "
+        "workcell (lab with tools on the flange and other arms in the room), tiny",
     )
     p.add_argument("--out", required=True, help="data set folder (an unfinished one is continued)")
     p.add_argument("--seed", type=int, default=0)

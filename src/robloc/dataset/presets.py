@@ -28,7 +28,7 @@ PAPER_RECORDINGS = (
     ("rec8", "ur10", 278),
     ("rec9", "ur10", 514),
 )
-PRESETS = ("paper", "freecam", "lab", "tiny")
+PRESETS = ("paper", "freecam", "lab", "workcell", "tiny")
 
 
 @dataclass
@@ -100,6 +100,7 @@ class GeneratorConfig:
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
+        d["randomisation"] = self.randomisation.to_dict()  # knobs newer than a data set are left out while off
         if d["crop"] is None:  # data sets made before crops existed keep their meta.json
             del d["crop"]
         elif not d["crop"]["pad_outside"]:  # and those made before this knob
@@ -171,6 +172,17 @@ def preset_config(
             max_props=40,
         )
         cfg = GeneratorConfig(preset="lab", frames=frames or 20_000, randomisation=lab)
+    elif name == "workcell":
+        # lab, and what real robots carry and stand among: a tool on the flange, another arm in the room
+        cell = RandomisationConfig(
+            racks=(0, 2),
+            window_probability=0.4,
+            support_weights=(0.15, 0.2, 0.25, 0.4),
+            max_props=40,
+            tool_probability=0.6,
+            twin_probability=0.35,
+        )
+        cfg = GeneratorConfig(preset="workcell", frames=frames or 20_000, randomisation=cell)
     else:
         cfg = GeneratorConfig(preset="tiny", frames=frames or 24, image_size=(128, 106), min_mask_fraction=0.001)
     if size is not None:

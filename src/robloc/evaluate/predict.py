@@ -50,6 +50,11 @@ def run_localiser(
     """The model's answers on every frame of ``protocol``/``part`` (raw, and fitted the three ways of
     ``robloc.evaluate.fitted``), and its time per image. ``true_boxes`` (two stages): the close look starts from
     the box around the true mask instead of the finder's, which shows what the finder costs."""
+    if loc.close_alone:
+        raise InputError(
+            "this is a close look alone: score it on whole frames behind a finder "
+            "(`robloc stack --finder RUN --close RUN --out DIR`, then evaluate DIR)"
+        )
     if true_boxes and not loc.two_stage:
         raise InputError("true boxes replace a finder's: only a two-stage model has one")
     check_data_fits(loc.config, data.keypoint_names, data.meta["robots"])

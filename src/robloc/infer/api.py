@@ -133,6 +133,8 @@ class Localiser:
         self.model = model.eval()
         self.config = model.config
         self.close = close.eval() if close is not None else None
+        # a close look loaded alone (a cropnet run): each image is taken as its crop, e.g. crop data sets
+        self.close_alone = close is None and getattr(model, "takes_camera", False)
         self.canonical = Intrinsics.from_dict(self.config.intrinsics)
         self.keypoint_names = list(self.config.keypoint_names)
         self.robots = list(self.config.robots)
@@ -236,6 +238,8 @@ class Localiser:
         """What the networks say about one (H, W, 3) uint8 image, before any fit (``predict`` = ``read`` then
         ``answer``; evaluation calls them apart, to fit one reading several ways). ``box`` (u0, v0, u1, v1 in the
         user's image; two stages only) replaces the finder's box: evaluation's true boxes show the finder's share."""
+        if self.close_alone:
+            return self._read_as_crop(rgb, intrinsics)
         x, user, assumed = self.preprocess(rgb, intrinsics)
         out = self.forward(x[None])
         logits = out["type_logits"][0]
@@ -263,6 +267,22 @@ class Localiser:
         # the close view's type: it sees what tells a UR5 from a UR10
         return Reading(user, assumed, True, look.type_logits, look.keypoints_cam, look.keypoints_px,
                        look.confidence, look.mask(user), look.box, found.mask_pixels)  # fmt: skip
+
+    def _read_as_crop(self, rgb: np.ndarray, intrinsics: Intrinsics | None) -> Reading:
+        """A close look alone on the whole image (its square, not grown): the crop data it was trained on."""
+        h, w = rgb.shape[:2]
+        if intrinsics is None:
+            raise InputError("a close-look model alone needs the image's intrinsics (its crop camera)")
+        if intrinsics.size != (w, h):
+            raise InputError(f"the image is {w}x{h} but the intrinsics are for {intrinsics.width}x{intrinsics.height}")
+        whole = np.array([-0.5, -0.5, w - 0.5, h - 0.5])
+
+        def network(crops: np.ndarray, cameras: np.ndarray) -> dict[str, np.ndarray]:
+            return _run(self.model, self._session, {"image": crops, "camera": cameras})
+
+        look = look_closely(network, rgb, intrinsics, whole, self.config.input_size[0], scale=1.0)
+        return Reading(intrinsics, False, True, look.type_logits, look.keypoints_cam, look.keypoints_px,
+                       look.confidence, look.mask(intrinsics), look.box)  # fmt: skip
 
     def answer(
         self,

@@ -95,9 +95,12 @@ def find_robot(mask_canonical: np.ndarray, keypoints_px: np.ndarray, user: Intri
     return Found(True, np.array([b[:, 0].min(), b[:, 1].min(), b[:, 2].max(), b[:, 3].max()]), pixels)
 
 
-def crop_camera(box: np.ndarray, user: Intrinsics, size: int) -> tuple[Intrinsics, np.ndarray]:
-    """The crop camera of ``size`` pixels a side around ``box``, and its square box in the user's image."""
-    square = square_box(box, BOX_SCALE, min_side=MIN_CROP_SIDE_PX)
+def crop_camera(
+    box: np.ndarray, user: Intrinsics, size: int, scale: float = BOX_SCALE
+) -> tuple[Intrinsics, np.ndarray]:
+    """The crop camera of ``size`` pixels a side around ``box`` (its square grown ``scale`` times), and that
+    square box in the user's image."""
+    square = square_box(box, scale, min_side=MIN_CROP_SIDE_PX)
     return user.crop(square, size), square
 
 
@@ -107,10 +110,11 @@ def look_closely(
     user: Intrinsics,
     box: np.ndarray,
     size: int,
+    scale: float = BOX_SCALE,
 ) -> CloseLook:
     """Run the close-look ``network`` (crops (1, 3, S, S) float32, cameras (1, 4) -> outputs) on the crop around
-    ``box`` of the user's image ``rgb``."""
-    crop, square = crop_camera(box, user, size)
+    ``box`` of the user's image ``rgb`` (its square grown ``scale`` times)."""
+    crop, square = crop_camera(box, user, size, scale)
     image = warp_image(rgb, user, crop)
     camera = np.array([[crop.fx, crop.fy, crop.cx, crop.cy]], dtype=np.float32)
     out = network(image.transpose(2, 0, 1)[None].astype(np.float32) / 255.0, camera)

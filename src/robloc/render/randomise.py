@@ -20,7 +20,7 @@ from scipy.spatial.transform import Rotation
 
 from robloc.camera import invert_transform
 from robloc.render.renderer import Renderer
-from robloc.render.scene import FLOOR, PROP_PREFIX, ROBOT_MATERIAL, ROBOT_PREFIX, SceneConfig
+from robloc.render.scene import FLOOR, PROP_PREFIX, ROBOT_MATERIAL, ROBOT_PREFIX, TOOL_PREFIX, TWIN_PREFIX, SceneConfig
 from robloc.render.textures import PhotoLibrary, backdrop, procedural_texture, random_colour
 
 Range = tuple[float, float]
@@ -73,13 +73,24 @@ class RandomisationConfig:
     blur_sigma: Range = (0.3, 1.5)  # pixels at 512 wide
     noise_sigma: Range = (0.0, 6.0)  # 8-bit units
     jpeg_quality: tuple[int, int] = (60, 95)
+    # What real labs' robots carry and stand among, the things real photos had the network mistake for the
+    # robot: a tool on the flange (``tool_parts``: gripper, vacuum cup, camera, screwdriver, column; seen, never
+    # in the mask or the keypoints) and a second arm of the robot's own model elsewhere in the room. Off unless a
+    # preset turns them on; off, they are left out of meta.json and draw nothing, so older data sets keep their
+    # bytes.
+    tool_probability: float = 0.0
+    twin_probability: float = 0.0
     # Spare capacity of the scene model (the most any frame may use).
     max_props: int = 32
     max_lights: int = 4
     texture_slots: int = 8
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        for knob in _NEWER_KNOBS:  # data sets made before a knob keep their meta.json while it is off
+            if d[knob] == 0.0:
+                del d[knob]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> RandomisationConfig:
@@ -93,7 +104,13 @@ class RandomisationConfig:
             spare_props=self.max_props,
             spare_lights=self.max_lights,
             textures=self.texture_slots,
+            tool_parts=TOOL_PARTS if self.tool_probability > 0 else 0,
+            twin=self.twin_probability > 0,
         )
+
+
+_NEWER_KNOBS = ("tool_probability", "twin_probability")
+TOOL_PARTS = 4  # the most primitives one tool is made of
 
 
 @dataclass
@@ -117,6 +134,66 @@ class Room:
 
 
 _GEOM_TYPES = {"box": 6, "cylinder": 5, "sphere": 2, "capsule": 3}  # mjtGeom values
+TOOLS = ("gripper", "vacuum", "camera", "screwdriver", "column")
+
+
+def sample_tool(rng: np.random.Generator) -> list[tuple[Prop, np.ndarray]]:
+    """A tool as the robot's flange carries one, from at most ``TOOL_PARTS`` primitives with their colours, in
+    the flange's frame (z points out of the flange): a parallel gripper, a vacuum cup on a stem, a wrist camera
+    beside an adapter plate, a screwdriver, or a long column (a lifting or dispensing tool)."""
+    kind = TOOLS[int(rng.integers(len(TOOLS)))]
+    shade = rng.uniform()
+    if shade < 0.4:  # black anodised
+        main = np.full(3, rng.uniform(0.04, 0.16))
+    elif shade < 0.7:  # bare aluminium
+        main = np.full(3, rng.uniform(0.55, 0.85))
+    else:  # a maker's colour
+        main = random_colour(rng, (0.3, 0.9))
+    dark = np.full(3, rng.uniform(0.03, 0.2))
+    metal = np.full(3, rng.uniform(0.5, 0.8))
+    parts: list[tuple[Prop, np.ndarray]] = []
+    z = 0.0
+
+    def add(kind_: str, size: tuple[float, float, float], pos: tuple[float, float, float], colour: np.ndarray) -> None:
+        parts.append((Prop(kind_, size, pos, role="tool"), colour))
+
+    if kind in ("gripper", "camera"):
+        plate = rng.uniform(0.004, 0.012)
+        r = rng.uniform(0.032, 0.05)
+        add("cylinder", (r, plate, 0.0), (0.0, 0.0, plate), metal if kind == "camera" else main)
+        z = 2 * plate
+    if kind == "gripper":
+        h = rng.uniform(0.02, 0.06)
+        w = rng.uniform(0.03, 0.06)
+        add("box", (w, rng.uniform(0.02, 0.04), h), (0.0, 0.0, z + h), main)
+        z += 2 * h
+        finger = (rng.uniform(0.005, 0.012), rng.uniform(0.008, 0.02), rng.uniform(0.015, 0.05))
+        opening = rng.uniform(0.0, w - finger[0])
+        for side in (-1, 1):
+            add("box", finger, (side * (opening + finger[0]), 0.0, z + finger[2]), dark)
+    elif kind == "vacuum":
+        stem = (rng.uniform(0.008, 0.025), rng.uniform(0.03, 0.12), 0.0)
+        add("cylinder", stem, (0.0, 0.0, stem[1]), main)
+        cup = (rng.uniform(0.012, 0.04), rng.uniform(0.004, 0.015), 0.0)
+        add("cylinder", cup, (0.0, 0.0, 2 * stem[1] + cup[1]), dark)
+    elif kind == "camera":
+        body = (rng.uniform(0.015, 0.05), rng.uniform(0.01, 0.02), rng.uniform(0.01, 0.02))
+        side = rng.uniform(0.045, 0.08) * (1 if rng.uniform() < 0.5 else -1)
+        add("box", body, (side, 0.0, z + body[2]), dark if rng.uniform() < 0.6 else main)
+        add("box", (abs(side) / 2, 0.006, 0.004), (side / 2, 0.0, z + 0.004), metal)
+    elif kind == "screwdriver":
+        motor = (rng.uniform(0.022, 0.045), rng.uniform(0.04, 0.11), 0.0)
+        offset = rng.uniform(0.0, 0.03)
+        add("cylinder", motor, (offset, 0.0, motor[1]), main)
+        bit = (rng.uniform(0.003, 0.008), rng.uniform(0.02, 0.06), 0.0)
+        add("cylinder", bit, (offset, 0.0, 2 * motor[1] + bit[1]), metal)
+    else:  # a column
+        half = (rng.uniform(0.015, 0.04), rng.uniform(0.015, 0.04), rng.uniform(0.08, 0.2))
+        add("box", half, (0.0, 0.0, half[2]), main)
+        if rng.uniform() < 0.5:
+            foot = (rng.uniform(0.03, 0.07), rng.uniform(0.02, 0.04), rng.uniform(0.005, 0.015))
+            add("box", foot, (0.0, 0.0, 2 * half[2] + foot[2]), dark)
+    return parts[:TOOL_PARTS]
 
 
 def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
@@ -200,8 +277,20 @@ class SceneRandomiser:
             [
                 g
                 for g in range(m.ngeom)
-                if m.body(m.geom_bodyid[g]).name.startswith(ROBOT_PREFIX) and m.geom_group[g] == 0
+                if m.body(m.geom_bodyid[g]).name.startswith(ROBOT_PREFIX)
+                and m.geom_group[g] == 0
+                and not m.geom(g).name.startswith(TOOL_PREFIX)
             ]
+        )
+        self._tool = [g for g in range(m.ngeom) if m.geom(g).name.startswith(TOOL_PREFIX)]
+        twin_root = mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, f"{TWIN_PREFIX}root")
+        self._twin_mocap = int(m.body_mocapid[twin_root]) if twin_root >= 0 else -1
+        self._twin_geoms = np.array(
+            [g for g in range(m.ngeom) if m.body(m.geom_bodyid[g]).name.startswith(TWIN_PREFIX)], dtype=np.int64
+        )
+        self._twin_rgba = m.geom_rgba[self._twin_geoms].copy()
+        self._twin_qpos = np.array(
+            [m.jnt_qposadr[j] for j in range(m.njnt) if m.joint(j).name.startswith(TWIN_PREFIX)], dtype=np.int64
         )
         self._robot_rgba = m.geom_rgba[self._robot_geoms].copy()
         self._robot_material = mj.mj_name2id(m, mj.mjtObj.mjOBJ_MATERIAL, ROBOT_MATERIAL)
@@ -294,6 +383,8 @@ class SceneRandomiser:
                 p = self._occluder(rng, eye, points_of_interest[rng.integers(len(points_of_interest))])
                 if p is not None:
                     self._place(p)
+        if self._twin_mocap >= 0:
+            self._place_twin(rng, eye, reach)
         self._drop_props_touching_robot()
 
     def set_looks(self, rng: np.random.Generator) -> None:
@@ -301,6 +392,53 @@ class SceneRandomiser:
         self._surfaces(rng)
         self._lights(rng)
         self._robot_look(rng)
+        if self._tool:
+            self._mount_tool(rng)
+
+    def _mount_tool(self, rng: np.random.Generator) -> None:
+        """Hide the flange's tool parts, then, with ``tool_probability``, shape and paint a tool from them."""
+        m = self.renderer.model
+        for g in self._tool:
+            m.geom_rgba[g, 3] = 0.0
+        if rng.uniform() >= self.cfg.tool_probability:
+            return
+        for g, (p, colour) in zip(self._tool, sample_tool(rng), strict=False):
+            m.geom_type[g] = _GEOM_TYPES[p.kind]
+            m.geom_size[g] = p.size
+            m.geom_pos[g] = p.pos
+            m.geom_quat[g] = p.quat
+            m.geom_rgba[g] = (*np.clip(colour, 0, 1), 1.0)
+            m.geom_matid[g] = -1
+
+    def _place_twin(self, rng: np.random.Generator, eye: np.ndarray, reach: float) -> None:
+        """With ``twin_probability``, a second arm of the robot's model in the room: beyond the robot's reach, on
+        the floor or on a pedestal of its own, off the line of sight from the camera to the robot, any pose, the
+        robot's colours a little changed. Hidden far below the floor otherwise."""
+        m, data = self.renderer.model, self.renderer.data
+        data.mocap_pos[self._twin_mocap] = (0.0, 0.0, -50.0)
+        if rng.uniform() >= self.cfg.twin_probability:
+            return
+        for _ in range(5):
+            angle, d = rng.uniform(0, 2 * np.pi), 1.2 * reach + 0.3 + rng.uniform(0.0, 2.5)
+            pos = np.array([d * math.cos(angle), d * math.sin(angle), self.floor_z])
+            if _segment_distance(pos + [0.0, 0.0, reach / 2], eye, np.zeros(3)) > reach:
+                break
+        else:
+            return
+        if rng.uniform() < 0.6:  # on a pedestal
+            height = rng.uniform(0.3, 0.9)
+            r = rng.uniform(0.08, 0.16)
+            self._place(Prop("cylinder", (r, height / 2, 0.0), tuple(pos + [0.0, 0.0, height / 2]), role="support"))
+            pos[2] += height
+        data.mocap_pos[self._twin_mocap] = pos
+        data.mocap_quat[self._twin_mocap] = _yaw_quat(rng.uniform(0, 2 * np.pi))
+        low, high = self.renderer.robot.joint_limits.T
+        data.qpos[self._twin_qpos] = rng.uniform(np.maximum(low, -np.pi), np.minimum(high, np.pi))
+        gain = rng.uniform(0.6, 1.15) * (1 + rng.normal(0, 0.05, 3))
+        rgba = self._twin_rgba.copy()
+        rgba[:, :3] = np.clip(rgba[:, :3] * gain, 0, 1)
+        m.geom_rgba[self._twin_geoms] = rgba
+        self._mj.mj_kinematics(m, data)
 
     def _rack(self, rng: np.random.Generator, eye: np.ndarray, away: float, reach: float) -> list[Prop]:
         """Open metal shelving beside or behind the robot: four thin posts and two to four shelves, each shelf

@@ -18,7 +18,7 @@ from scipy.spatial import ConvexHull
 from robloc.camera import Intrinsics, check_transform, invert_transform
 from robloc.errors import InputError
 from robloc.render.gl import create_context, import_mujoco
-from robloc.render.scene import ROBOT_PREFIX, SceneConfig, compile_scene
+from robloc.render.scene import ROBOT_PREFIX, TOOL_PREFIX, SceneConfig, compile_scene
 from robloc.robots import Robot
 from robloc.robots.meshes import link_vertices
 
@@ -85,6 +85,9 @@ class Renderer:
             [frame_index.get(self.model.body(b).name, -1) for b in range(self.model.nbody)], dtype=np.int16
         )
         self._geom_link = body_link[self.model.geom_bodyid]
+        for g in range(self.model.ngeom):  # a tool on the flange is seen, but it is not the robot
+            if self.model.geom(g).name.startswith(TOOL_PREFIX):
+                self._geom_link[g] = -1
         self._hulls = _link_hulls(robot, self.scene_config)
 
     # -- scene edits between frames ---------------------------------------------------------------------------

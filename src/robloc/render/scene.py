@@ -24,6 +24,8 @@ from robloc.robots.meshes import DEFAULT_FACE_BUDGET, visual_meshes
 
 ROBOT_PREFIX = "robot/"
 PROP_PREFIX = "prop"
+TOOL_PREFIX = "tool_part"  # geoms on the robot's tool flange that are not the robot (its mask and keypoints)
+TWIN_PREFIX = "twin/"  # a second copy of the robot: an arm in the scene that is not the one to find
 FLOOR = "floor"
 ROBOT_MATERIAL = "robot_material"
 
@@ -65,6 +67,12 @@ class SceneConfig:
     spare_lights: int = 0  # extra lights randomisation can switch on
     textures: int = 0  # texture slots (each with its own material) randomisation can repaint
     texture_size: int = 128
+    # Hidden primitive geoms on the chain's last frame (the tool flange: tool0 for the URs) that randomisation
+    # shapes into tools (grippers, vacuum cups, cameras, screwdrivers); drawn, never part of the robot's mask.
+    tool_parts: int = 0
+    # A second copy of the robot's meshes with its own joints, on a mocap body randomisation places (hidden far
+    # below the floor otherwise): another arm in the lab, never part of the mask.
+    twin: bool = False
 
 
 def linear_to_srgb(c: np.ndarray) -> np.ndarray:
@@ -94,7 +102,19 @@ def build_spec(robot: Robot, config: SceneConfig, width: int, height: int):
     spec.stat.center = [0.0, 0.0, 0.5]
 
     spec.add_material(name=ROBOT_MATERIAL, specular=0.3, shininess=0.4, rgba=[1, 1, 1, 1])
-    _add_robot(spec, robot, config, mujoco)
+    bodies = _add_robot(spec, robot, config, mujoco)
+    for i in range(config.tool_parts):
+        bodies[-1].add_geom(
+            name=f"{TOOL_PREFIX}{i}",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[0.01, 0.01, 0.01],
+            rgba=[0.5, 0.5, 0.5, 0.0],
+            contype=0,
+            conaffinity=0,
+            density=0.0,
+        )
+    if config.twin:
+        _add_twin(spec, robot, config, mujoco)
     spec.add_texture(
         name="sky",
         type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
@@ -173,7 +193,8 @@ def compile_scene(robot: Robot, config: SceneConfig, width: int, height: int):
     return spec.compile() if touching else model
 
 
-def _add_robot(spec, robot: Robot, config: SceneConfig, mujoco) -> None:
+def _add_robot(spec, robot: Robot, config: SceneConfig, mujoco) -> list:
+    """The robot's bodies (one per chain frame, in chain order), meshes and collision shapes."""
     meshes_by_link: dict[str, list] = {}
     for i, vm in enumerate(visual_meshes(robot, config.face_budget)):
         name = f"{ROBOT_PREFIX}mesh{i}"
@@ -226,6 +247,39 @@ def _add_robot(spec, robot: Robot, config: SceneConfig, mujoco) -> None:
                 group=COLLISION_GROUP,
                 contype=_ROBOT_BITS[0],
                 conaffinity=_ROBOT_BITS[1],
+                density=0.0,
+            )
+        bodies.append(body)
+    return bodies
+
+
+def _add_twin(spec, robot: Robot, config: SceneConfig, mujoco) -> None:
+    """A second robot of the same meshes (``TWIN_PREFIX`` names), its root a mocap body, its joints free."""
+    meshes_by_link: dict[str, list] = {}
+    for i, vm in enumerate(visual_meshes(robot, config.face_budget)):
+        meshes_by_link.setdefault(vm.link, []).append((f"{ROBOT_PREFIX}mesh{i}", vm))
+    root = spec.worldbody.add_body(name=f"{TWIN_PREFIX}root", mocap=True, pos=[0.0, 0.0, -50.0])
+    bodies = []
+    for f in robot.chain.frames:
+        parent = root if f.parent < 0 else bodies[f.parent]
+        body = parent.add_body(name=f"{TWIN_PREFIX}{f.name}", pos=list(f.p_parent_frame), quat=_quat(f.R_parent_frame))
+        body.explicitinertial = True
+        body.mass = 1.0
+        body.inertia = [0.01, 0.01, 0.01]
+        if f.joint >= 0:
+            body.add_joint(
+                name=f"{TWIN_PREFIX}{robot.joint_names[f.joint]}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=list(f.axis)
+            )
+        for name, vm in meshes_by_link.get(f.name, []):
+            rgb = linear_to_srgb(vm.rgba[:3]) if config.srgb_robot_colours else np.asarray(vm.rgba[:3])
+            body.add_geom(
+                name=f"{TWIN_PREFIX}{name[len(ROBOT_PREFIX) :]}",
+                type=mujoco.mjtGeom.mjGEOM_MESH,
+                meshname=name,
+                material=ROBOT_MATERIAL,
+                rgba=[*rgb.tolist(), 1.0],
+                contype=0,
+                conaffinity=0,
                 density=0.0,
             )
         bodies.append(body)
