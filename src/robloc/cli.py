@@ -183,6 +183,7 @@ def _localiser(model: str | None, backend: str):
 def cmd_predict(args: argparse.Namespace) -> int:
     from robloc.camera import Intrinsics
     from robloc.infer import predict_files
+    from robloc.ros import is_bag
 
     intrinsics = Intrinsics.from_yaml(args.intrinsics) if args.intrinsics else None
     q = _floats(args.joint_angles, 6, "--joint-angles") if args.joint_angles else None
@@ -190,8 +191,47 @@ def cmd_predict(args: argparse.Namespace) -> int:
     if args.robot is not None and args.robot not in loc.robots:
         raise InputError(f"--robot {args.robot!r} is not one this model knows ({', '.join(loc.robots)})")
     fit = not args.no_fit
-    errors = predict_files(loc, args.inputs, args.out, intrinsics, joint_angles=q, fit=fit, robot=args.robot)
+    bags = [i for i in args.inputs if is_bag(i)]
+    files = [i for i in args.inputs if not is_bag(i)]
+    errors = predict_files(loc, files, args.out, intrinsics, joint_angles=q, fit=fit, robot=args.robot) if files else []
+    if bags:
+        from robloc.ros.predict import predict_bag
+
+        if q is not None:
+            raise InputError("--joint-angles are for images and videos; a bag's come from --joint-states-topic")
+        for bag in bags:
+            try:
+                predict_bag(loc, bag, args.out, _bag_options(args), intrinsics, fit=fit, robot=args.robot)
+            except InputError as e:
+                errors.append(str(e))
+                print(f"robloc: error: {e}", file=sys.stderr)
     return 2 if errors else 0
+
+
+def _bag_options(args: argparse.Namespace):
+    from robloc.ros.predict import BagOptions
+
+    return BagOptions(
+        image_topic=args.image_topic, camera_info_topic=args.camera_info_topic,
+        joint_states_topic=args.joint_states_topic, joint_prefix=args.joint_prefix,
+        joint_tolerance_s=args.joint_tolerance, every=args.every, start_s=args.start, end_s=args.end,
+        bag_out=getattr(args, "bag_out", None), base_frame=args.base_frame, camera_frame=args.camera_frame,
+    )  # fmt: skip
+
+
+def _add_bag_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("ROS bags (ROS 1 .bag, ROS 2 folder or .mcap; pip install 'robloc[ros]')")
+    g.add_argument("--image-topic", help="the colour image topic (default: the bag's only Image/CompressedImage)")
+    g.add_argument("--camera-info-topic", help="default: the camera_info beside the image topic (or --intrinsics)")
+    g.add_argument("--joint-states-topic", help="sensor_msgs/JointState: the joint angles at each image's time")
+    g.add_argument("--joint-prefix", help="the robot's joint-name prefix where joint_states hold several robots")
+    g.add_argument("--joint-tolerance", type=float, default=0.05, help="seconds (default 0.05) a joint state may be "
+                   "from an image's time")  # fmt: skip
+    g.add_argument("--every", type=int, default=1, help="take every N-th image")
+    g.add_argument("--start", type=float, help="seconds after the bag's start")
+    g.add_argument("--end", type=float, help="seconds after the bag's start")
+    g.add_argument("--base-frame", default="robloc_base", help="TF name of the robot's base (default robloc_base)")
+    g.add_argument("--camera-frame", help="TF name of the camera (default: the images' frame_id)")
 
 
 def cmd_export(args: argparse.Namespace) -> None:
@@ -330,7 +370,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("predict", help="find the robot in images or videos: an overlay and JSON per image")
-    p.add_argument("inputs", nargs="+", help="image files or videos")
+    p.add_argument("inputs", nargs="+", help="image files, videos or ROS bags")
     p.add_argument("--out", required=True)
     p.add_argument("--intrinsics", help="camera_info YAML of the camera (default: assume the canonical view)")
     p.add_argument("--model", help=MODEL_HELP)
@@ -346,6 +386,8 @@ def build_parser() -> argparse.ArgumentParser:
         "guesses, which fixes the scale and so the distance",
     )
     p.add_argument("--no-fit", action="store_true", help="report the network's raw output, without the kinematic fit")
+    _add_bag_arguments(p)
+    p.add_argument("--bag-out", help="the answers bag (default: OUT/NAME.robloc.bag, or a ROS 2 folder for ROS 2)")
     p.set_defaults(func=cmd_predict)
 
     p = sub.add_parser("export", help="write a model as ONNX")

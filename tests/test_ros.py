@@ -1,0 +1,202 @@
+"""ROS bags in and out, made here with rosbags' own writers from tiny renders with known joint states and camera."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rosbags")
+
+from robloc.dataset.format import Dataset
+from robloc.dataset.generate import generate
+from robloc.dataset.presets import preset_config
+from robloc.errors import InputError
+from robloc.infer import Localiser
+from robloc.robots import load_robot
+from robloc.ros.bags import Bag, decode_image, match_joint_names
+from robloc.ros.messages import header, make, serialize, typestore
+from robloc.ros.predict import BagOptions, predict_bag
+
+T0 = 1_700_000_000 * 10**9  # the first image's stamp (ns)
+STEP = 10**9 // 5  # images at 5 Hz
+PREFIX = "ur10_"  # ur_robot_driver's tf_prefix
+
+
+@pytest.fixture(scope="module")
+def frames(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("bag_frames") / "frames"
+    generate(preset_config("tiny", frames=3, size=(256, 212)), root, seed=3, progress=False)
+    return root
+
+
+def write_bag(
+    path: Path, data: Dataset, ros1: bool, encoding: str = "rgb8", camera_info: bool = True, joint_gap_s: float = 0.0
+) -> list[np.ndarray]:
+    """A bag of ``data``'s frames as a camera driver and ur_robot_driver record them; returns the joint angles."""
+    ts = typestore(ros1)
+    if ros1:
+        from rosbags.rosbag1 import Writer
+
+        writer = Writer(path)
+    else:
+        from rosbags.rosbag2 import Writer
+
+        writer = Writer(path, version=9)
+    K = data.intrinsics
+    names = [PREFIX + n for n in load_robot("ur10").joint_names]
+    qs = []
+    with writer:
+        image_c = writer.add_connection("/camera/color/image_raw", "sensor_msgs/msg/Image", typestore=ts)
+        if camera_info:
+            info_c = writer.add_connection("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts)
+        joint_c = writer.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=ts)
+        k = np.array([K.fx, 0, K.cx, 0, K.fy, 0, 0, 0, 1], np.float64)
+        k[5] = K.cy
+        for i, f in enumerate(data.frames):
+            t = T0 + i * STEP
+            rgb = data.rgb(f)
+            pixels = rgb[..., ::-1] if encoding == "bgr8" else rgb if encoding == "rgb8" else rgb[..., 0]
+            channels = 1 if pixels.ndim == 2 else 3
+            image = make(
+                ts, "sensor_msgs/msg/Image", header=header(ts, t, "camera_color_optical_frame"), height=K.height,
+                width=K.width, encoding=encoding, step=K.width * channels, data=np.ascontiguousarray(pixels).ravel(),
+            )  # fmt: skip
+            writer.write(image_c, t + 5_000_000, serialize(ts, image, "sensor_msgs/msg/Image", ros1))
+            if camera_info:
+                kw = {"K" if ros1 else "k": k, "D" if ros1 else "d": np.zeros(5)}
+                info = make(
+                    ts, "sensor_msgs/msg/CameraInfo", header=header(ts, t, "camera_color_optical_frame"),
+                    height=K.height, width=K.width, distortion_model="plumb_bob", **kw,
+                )  # fmt: skip
+                writer.write(info_c, t + 5_000_000, serialize(ts, info, "sensor_msgs/msg/CameraInfo", ros1))
+            q = np.asarray(f.q, np.float64)
+            qs.append(q)
+            for dt in (-0.02, 0.02):  # joint states either side of the image, the same angles
+                tj = t + int((dt + np.sign(dt) * (joint_gap_s if i else 0.0)) * 1e9)  # the first frame's in time
+                js = make(ts, "sensor_msgs/msg/JointState", header=header(ts, tj, ""), name=names, position=q)
+                writer.write(joint_c, tj, serialize(ts, js, "sensor_msgs/msg/JointState", ros1))
+    return qs
+
+
+def read_topic(path: Path, topic: str) -> list[tuple[int, object]]:
+    with Bag(path) as bag:
+        return [(t, msg) for t, msg, _ in bag._messages(topic)]
+
+
+@pytest.mark.parametrize("ros1", [True, False], ids=["ros1", "ros2"])
+def test_predict_on_a_bag_writes_answers_that_read_back_with_their_stamps(frames, tmp_path, ros1):
+    data = Dataset(frames)
+    bag_path = tmp_path / ("in.bag" if ros1 else "in")
+    qs = write_bag(bag_path, data, ros1, encoding="bgr8" if ros1 else "rgb8")
+    loc = Localiser.from_pretrained()
+    opts = BagOptions(joint_states_topic="/joint_states")
+    lines, answers = predict_bag(loc, bag_path, tmp_path / "out", opts, robot="ur10")
+    records = [json.loads(line) for line in lines.read_text().splitlines()]
+    assert [r["stamp_ns"] for r in records] == [T0 + i * STEP for i in range(len(data.frames))]
+    # the answers: the transform and the joint angles of each frame the robot was found in, and every frame's mask
+    masks = read_topic(answers, "/robloc/mask")
+    assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in masks] == [r["stamp_ns"] for r in records]
+    found = [r for r in records if r["robot_found"] and r["T_cam_base"] is not None]
+    assert found  # the shipped model finds these renders' robot; a frame it missed gets no transform
+    tfs = read_topic(answers, "/tf")
+    assert len(tfs) == len(found)
+    for (_, tf), r in zip(tfs, found, strict=True):
+        (t,) = tf.transforms
+        assert t.header.frame_id == "camera_color_optical_frame" and t.child_frame_id == "robloc_base"
+        v = t.transform.translation
+        np.testing.assert_allclose([v.x, v.y, v.z], r["T_cam_base_translation"], atol=1e-6)
+    joints = read_topic(answers, "/robloc/joint_states")
+    assert len(joints) == len(found)
+    for (_, js), r in zip(joints, found, strict=True):
+        i = records.index(r)
+        assert list(js.name) == [PREFIX + n for n in load_robot("ur10").joint_names]
+        np.testing.assert_allclose(js.position, qs[i], atol=1e-9)  # the bag's angles were given to the fit
+        assert r["joint_angles_given"]
+    m = masks[0][1]
+    assert m.encoding == "mono8" and (m.width, m.height) == (data.intrinsics.width, data.intrinsics.height)
+    assert len(read_topic(answers, "/robloc/keypoints")) == len(records)
+
+
+def test_bad_bags_get_one_line_and_keep_the_frames_done(frames, tmp_path):
+    data = Dataset(frames)
+    mono = tmp_path / "mono.bag"
+    write_bag(mono, data, ros1=True, encoding="mono8")
+    loc = Localiser.from_pretrained()
+    with pytest.raises(InputError, match="has no topic /nope; its topics: /camera/color/camera_info"):
+        predict_bag(loc, mono, tmp_path / "o1", BagOptions(image_topic="/nope"))
+    with pytest.raises(InputError, match="encoding 'mono8'"):
+        predict_bag(loc, mono, tmp_path / "o2", BagOptions())
+    blind = tmp_path / "blind.bag"
+    write_bag(blind, data, ros1=True, camera_info=False)
+    with pytest.raises(InputError, match="no camera_info topic: give the camera's intrinsics with --intrinsics"):
+        predict_bag(loc, blind, tmp_path / "o3", BagOptions())
+    late = tmp_path / "late.bag"
+    write_bag(late, data, ros1=True, joint_gap_s=0.5)
+    with pytest.raises(InputError, match=r"image 1 of .* no joint state within 0\.05 s.*1 frames before it are in"):
+        predict_bag(loc, late, tmp_path / "o4", BagOptions(joint_states_topic="/joint_states"), robot="ur10")
+    # the frame before the bad one is kept, in both outputs
+    assert len((tmp_path / "o4" / "late.jsonl").read_text().splitlines()) == 1
+    assert len(read_topic(tmp_path / "o4" / "late.robloc.bag", "/robloc/mask")) == 1
+    # a bag cut short (its index lost)
+    whole = tmp_path / "whole.bag"
+    write_bag(whole, data, ros1=True)
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(whole.read_bytes()[: int(whole.stat().st_size * 0.6)])
+    with pytest.raises(InputError, match=r"cut\.bag is not a readable ROS bag"):
+        predict_bag(loc, cut, tmp_path / "o5", BagOptions())
+    # the command line: one line, exit 2
+    args = ["predict", str(mono), "--out", str(tmp_path / "cli")]
+    out = subprocess.run([sys.executable, "-m", "robloc.cli", *args], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert out.stderr.strip().splitlines()[-1].startswith("robloc: error: image 0 of /camera/color/image_raw")
+
+
+def test_joint_names_are_matched_with_prefixes_and_states_interpolated_in_time():
+    wanted = ["shoulder_pan_joint", "elbow_joint"]
+    assert match_joint_names(["ur10_elbow_joint", "ur10_shoulder_pan_joint"], wanted, None, "x") == [1, 0]
+    assert match_joint_names(["arm/shoulder_pan_joint", "arm/elbow_joint"], wanted, None, "x") == [0, 1]
+    two = ["left_shoulder_pan_joint", "left_elbow_joint", "right_shoulder_pan_joint", "right_elbow_joint"]
+    with pytest.raises(InputError, match="--joint-prefix"):
+        match_joint_names(two, wanted, None, "x")
+    assert match_joint_names(two, wanted, "right_", "x") == [2, 3]
+    with pytest.raises(InputError, match="no joint 'elbow_joint'"):
+        match_joint_names(["shoulder_pan_joint"], wanted, None, "x")
+    from robloc.ros.bags import JointStates
+
+    js = JointStates(np.array([0, 100_000_000]), np.array([[0.0, 1.0], [1.0, 3.0]]), wanted)
+    np.testing.assert_allclose(js.at(25_000_000, 0.1), [0.25, 1.5])  # between two states: interpolated
+    np.testing.assert_allclose(js.at(130_000_000, 0.05), [1.0, 3.0])  # past the last: the nearest, if close
+    assert js.at(300_000_000, 0.05) is None
+
+
+def test_images_are_taken_as_files_are():
+    ts = typestore(False)
+
+    def image(encoding: str, pixels: np.ndarray):
+        channels = 1 if pixels.ndim == 2 else pixels.shape[2]
+        h, w = pixels.shape[:2]
+        return make(ts, "sensor_msgs/msg/Image", height=h, width=w, encoding=encoding, step=w * channels,
+                    data=pixels.ravel())  # fmt: skip
+
+    rgb = np.random.default_rng(0).integers(0, 256, (40, 50, 3), dtype=np.uint8)
+    np.testing.assert_array_equal(decode_image(image("rgb8", rgb), "sensor_msgs/msg/Image", "i"), rgb)
+    np.testing.assert_array_equal(decode_image(image("bgr8", rgb[..., ::-1].copy()), "sensor_msgs/msg/Image", "i"), rgb)
+    opaque = np.concatenate([rgb[..., ::-1], np.full((40, 50, 1), 255, np.uint8)], -1)
+    np.testing.assert_array_equal(decode_image(image("bgra8", opaque), "sensor_msgs/msg/Image", "i"), rgb)
+    opaque[0, 0, 3] = 0
+    with pytest.raises(InputError, match="transparent"):
+        decode_image(image("bgra8", opaque), "sensor_msgs/msg/Image", "i")
+    with pytest.raises(InputError, match="16UC1"):
+        decode_image(image("16UC1", np.zeros((40, 100), np.uint8)), "sensor_msgs/msg/Image", "i")
+    import cv2
+
+    smooth = np.zeros((40, 50, 3), np.uint8)
+    smooth[..., 0] = np.linspace(0, 250, 50)[None]  # red across, blue down: a colour swap would show
+    smooth[..., 2] = np.linspace(0, 250, 40)[:, None]
+    jpeg = cv2.imencode(".jpg", smooth[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 95])[1]
+    compressed = make(ts, "sensor_msgs/msg/CompressedImage", format="jpeg", data=jpeg.ravel())
+    decoded = decode_image(compressed, "sensor_msgs/msg/CompressedImage", "i")
+    assert decoded.shape == smooth.shape and np.abs(decoded.astype(int) - smooth).mean() < 3
