@@ -33,9 +33,14 @@ def frames(tmp_path_factory) -> Path:
 
 
 def write_bag(
-    path: Path, data: Dataset, ros1: bool, encoding: str = "rgb8", camera_info: bool = True, joint_gap_s: float = 0.0
+    path: Path, data, ros1: bool, encoding: str = "rgb8", camera_info: bool = True, joint_gap_s: float = 0.0
 ) -> list[np.ndarray]:
-    """A bag of ``data``'s frames as a camera driver and ur_robot_driver record them; returns the joint angles."""
+    """A bag of ``data``'s frames (a Dataset, or (intrinsics, [(rgb, q)])) as a camera driver and ur_robot_driver
+    record them; returns the joint angles."""
+    if isinstance(data, Dataset):
+        K, shots = data.intrinsics, [(data.rgb(f), f.q) for f in data.frames]
+    else:
+        K, shots = data
     ts = typestore(ros1)
     if ros1:
         from rosbags.rosbag1 import Writer
@@ -45,7 +50,6 @@ def write_bag(
         from rosbags.rosbag2 import Writer
 
         writer = Writer(path, version=9)
-    K = data.intrinsics
     names = [PREFIX + n for n in load_robot("ur10").joint_names]
     qs = []
     with writer:
@@ -55,9 +59,8 @@ def write_bag(
         joint_c = writer.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=ts)
         k = np.array([K.fx, 0, K.cx, 0, K.fy, 0, 0, 0, 1], np.float64)
         k[5] = K.cy
-        for i, f in enumerate(data.frames):
+        for i, (rgb, q) in enumerate(shots):
             t = T0 + i * STEP
-            rgb = data.rgb(f)
             pixels = rgb[..., ::-1] if encoding == "bgr8" else rgb if encoding == "rgb8" else rgb[..., 0]
             channels = 1 if pixels.ndim == 2 else 3
             image = make(
@@ -72,7 +75,7 @@ def write_bag(
                     height=K.height, width=K.width, distortion_model="plumb_bob", **kw,
                 )  # fmt: skip
                 writer.write(info_c, t + 5_000_000, serialize(ts, info, "sensor_msgs/msg/CameraInfo", ros1))
-            q = np.asarray(f.q, np.float64)
+            q = np.asarray(q, np.float64)
             qs.append(q)
             for dt in (-0.02, 0.02):  # joint states either side of the image, the same angles
                 tj = t + int((dt + np.sign(dt) * (joint_gap_s if i else 0.0)) * 1e9)  # the first frame's in time
@@ -200,3 +203,73 @@ def test_images_are_taken_as_files_are():
     compressed = make(ts, "sensor_msgs/msg/CompressedImage", format="jpeg", data=jpeg.ravel())
     decoded = decode_image(compressed, "sensor_msgs/msg/CompressedImage", "i")
     assert decoded.shape == smooth.shape and np.abs(decoded.astype(int) - smooth).mean() < 3
+
+
+# -- calibration --------------------------------------------------------------------------------------------------
+def test_calibrate_recovers_a_known_camera_pose_from_noisy_keypoints_and_leaves_out_wrong_readings():
+    from robloc.camera import Intrinsics, look_at
+    from robloc.fit import Observation
+    from robloc.infer.calibrate import calibrate
+
+    rng = np.random.default_rng(0)
+    robot = load_robot("ur5")
+    K = Intrinsics.kinect_v2()
+    T = look_at(np.array([1.8, -1.2, 1.1]), np.array([0.0, 0.0, 0.3]))
+    qs, observations = [], []
+    for i in range(10):
+        q = rng.uniform(-1.5, 1.5, robot.n_joints)
+        cam = (T[:3, :3] @ robot.keypoints(q).T).T + T[:3, 3]
+        px = K.project(cam) + rng.normal(0, 1.0, (robot.n_keypoints, 2))
+        z = cam[:, 2] * (1 + rng.normal(0, 0.03, robot.n_keypoints))
+        if i == 3:  # a wrong reading: the keypoints on something else
+            px, z = px + 60.0, z * 1.5
+        qs.append(q)
+        observations.append(Observation(px, z, np.ones(robot.n_keypoints)))
+    observations[7] = None  # nothing found there
+    cal = calibrate(robot, observations, qs, K, [f"image{i}" for i in range(10)])
+    assert cal.used == 8 and not cal.frames[3].used and not cal.frames[7].used
+    assert np.linalg.norm(cal.T_cam_base[:3, 3] - T[:3, 3]) < 0.01
+    angle = np.degrees(np.arccos(np.clip((np.trace(cal.T_cam_base[:3, :3] @ T[:3, :3].T) - 1) / 2, -1, 1)))
+    assert angle < 0.5
+    assert 0 < cal.translation_spread_m < 0.05
+    d = cal.to_yaml_dict("camera_color_optical_frame", "base")
+    assert d["frames_used"] == 8 and len(d["left_out"]) == 2
+    assert "--frame-id camera_color_optical_frame --child-frame-id base" in d["static_transform_publisher"]["ros2"]
+    with pytest.raises(InputError, match="only 2 of 3 images"):
+        calibrate(robot, [observations[0], observations[1], None], qs[:3], K, ["a", "b", "c"])
+
+
+def test_the_calibrate_command_on_a_bag_finds_a_fixed_camera(frames, tmp_path):
+    import yaml
+
+    from robloc.camera import Intrinsics, look_at
+    from robloc.render import Renderer, SceneConfig
+
+    robot = load_robot("ur10")
+    K = Intrinsics.kinect_v2().scaled(256, 212)
+    T = look_at(np.array([2.2, -1.6, 1.3]), np.array([0.0, 0.0, 0.5]))  # a camera on a tripod
+    rng = np.random.default_rng(1)
+    shots = []
+    with Renderer(robot, K, SceneConfig()) as r:
+        for _ in range(6):
+            q = np.array([rng.uniform(-1, 1), rng.uniform(-2, -0.8), rng.uniform(0.5, 2), rng.uniform(-2, 0),
+                          rng.uniform(-2, 2), 0.0])  # fmt: skip
+            shots.append((r.render(q, T).rgb, q))
+    bag_path = tmp_path / "in.bag"
+    write_bag(bag_path, (K, shots), ros1=True)
+    args = ["calibrate", str(bag_path), "--joint-states-topic", "/joint_states", "--robot", "ur10",
+            "--out", str(tmp_path / "calib.yaml")]  # fmt: skip
+    out = subprocess.run([sys.executable, "-m", "robloc.cli", *args], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    cal = yaml.safe_load((tmp_path / "calib.yaml").read_text())
+    assert cal["parent_frame"] == "camera_color_optical_frame" and cal["frames_seen"] == 6 and cal["frames_used"] >= 4
+    # the shipped model on these renders: about 3 cm (measured when this test was written)
+    assert np.linalg.norm(np.array(cal["translation"]) - T[:3, 3]) < 0.10
+    np.testing.assert_allclose(np.array(cal["T_cam_base"])[:3, 3], cal["translation"])
+    # image files without intrinsics: one line
+    data = Dataset(frames)
+    csv_path = tmp_path / "joints.csv"
+    csv_path.write_text("image,q1,q2\n" + "".join(f"{data.root / f.rgb},0.1,0.2\n" for f in data.frames))
+    args = ["calibrate", str(csv_path), "--intrinsics", str(tmp_path / "none.yaml"), "--out", str(tmp_path / "c.yaml")]
+    out = subprocess.run([sys.executable, "-m", "robloc.cli", *args], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 2 and out.stderr.count("\n") == 1 and "none.yaml" in out.stderr

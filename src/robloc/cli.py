@@ -208,6 +208,52 @@ def cmd_predict(args: argparse.Namespace) -> int:
     return 2 if errors else 0
 
 
+def cmd_calibrate(args: argparse.Namespace) -> None:
+    from robloc.camera import Intrinsics
+    from robloc.infer.calibrate import calibrate_images, read_joints_csv, write_calibration
+    from robloc.infer.images import read_image
+    from robloc.robots import load_robot
+    from robloc.ros import is_bag
+
+    loc = _localiser(args.model, args.backend)
+    if args.robot is not None and args.robot not in loc.robots:
+        raise InputError(f"--robot {args.robot!r} is not one this model knows ({', '.join(loc.robots)})")
+    intrinsics = Intrinsics.from_yaml(args.intrinsics) if args.intrinsics else None
+    camera_frame = args.camera_frame
+    if is_bag(args.input):
+        from robloc.ros.bags import Bag
+        from robloc.ros.predict import open_inputs, robot_joint_names
+
+        opts = _bag_options(args)
+        if opts.joint_states_topic is None:
+            raise InputError("calibrating from a bag needs its joint angles: give --joint-states-topic")
+        with Bag(args.input) as bag:
+            topic, K, states = open_inputs(bag, opts, intrinsics, robot_joint_names(loc, args.robot))
+            chosen = []
+            for image in bag.images(topic, opts.every, opts.start_s, opts.end_s):
+                q = states.at(image.stamp_ns, opts.joint_tolerance_s)
+                if q is not None:  # an image without a joint state close in time says nothing here
+                    chosen.append((image.rgb, q, f"{topic}:{image.index}"))
+                    camera_frame = camera_frame or image.frame_id
+        if not chosen:
+            raise InputError(f"no image of {topic} has a joint state within {opts.joint_tolerance_s:g} s")
+        cal = calibrate_images(loc, chosen, K, args.robot, total=len(chosen))
+    else:
+        if intrinsics is None:
+            raise InputError("calibrating from image files needs the camera's --intrinsics")
+        robots = {len(load_robot(r).joint_names) for r in ([args.robot] if args.robot else loc.robots)}
+        rows = read_joints_csv(args.input, robots.pop())
+        images = ((read_image(path), q, str(path)) for path, q in rows)
+        cal = calibrate_images(loc, images, intrinsics, args.robot, total=len(rows))
+    camera_frame = camera_frame or "camera"
+    out = write_calibration(cal, args.out, camera_frame, args.base_frame)
+    t = cal.T_cam_base[:3, 3]
+    print(
+        f"{cal.robot}: base at ({t[0]:+.3f}, {t[1]:+.3f}, {t[2]:.3f}) m from {cal.used} of {len(cal.frames)} images, "
+        f"spread {100 * cal.translation_spread_m:.1f} cm / {cal.rotation_spread_deg:.1f} deg; wrote {out}"
+    )
+
+
 def _bag_options(args: argparse.Namespace):
     from robloc.ros.predict import BagOptions
 
@@ -389,6 +435,19 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bag_arguments(p)
     p.add_argument("--bag-out", help="the answers bag (default: OUT/NAME.robloc.bag, or a ROS 2 folder for ROS 2)")
     p.set_defaults(func=cmd_predict)
+
+    p = sub.add_parser(
+        "calibrate",
+        help="a fixed camera's pose relative to the robot base from many images with known joint angles (YAML)",
+    )
+    p.add_argument("input", help="a ROS bag (with --joint-states-topic), or a CSV of image files and joint angles")
+    p.add_argument("--out", required=True, help="the calibration YAML to write")
+    p.add_argument("--intrinsics", help="camera_info YAML (needed for image files; a bag's camera_info otherwise)")
+    p.add_argument("--model", help=MODEL_HELP)
+    p.add_argument("--backend", choices=["torch", "onnx"], default="torch")
+    p.add_argument("--robot", help="which robot it is (ur3, ur5, ur10), if you know")
+    _add_bag_arguments(p)
+    p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("export", help="write a model as ONNX")
     p.add_argument("--model", help=MODEL_HELP)

@@ -1,0 +1,184 @@
+"""`robloc calibrate`: a fixed camera's pose relative to the robot's base from many images with known joint angles
+(a recording with ``joint_states``, or image files with a CSV of angles): marker-free hand-eye calibration.
+
+Each image is read by the localiser and fitted alone with its joint angles (``robloc.fit.fit_camera``); images
+where no robot was found, the fit failed, or whose single-image pose is far from the others' (a robust cut around
+their median) are left out; the rest are fitted together into one ``T_cam_base``. The spread of the single-image
+poses around it says how far to trust it. Written as YAML with the 4x4 matrix, the translation and quaternion
+``static_transform_publisher`` and tf2 take, and the command line that publishes it.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from scipy.spatial.transform import Rotation
+from tqdm import tqdm
+
+from robloc.camera import Intrinsics
+from robloc.errors import InputError
+from robloc.fileio import atomic_path, read_text
+from robloc.fit import Observation, TooFewKeypoints, fit_camera
+from robloc.infer.api import Localiser
+from robloc.robots import Robot, load_robot
+
+MIN_FRAMES = 3  # fewer usable images than this: no calibration
+OUTLIER_MADS = 4.0  # single-image poses this many (scaled) median deviations from the median are left out
+OUTLIER_FLOOR_M = 0.02  # ... but never closer than this: a tight cluster keeps its members
+
+
+@dataclass
+class CalibrationFrame:
+    source: str
+    used: bool
+    reason: str  # why it was left out ("" when used)
+    T_cam_base: np.ndarray | None = None  # the single-image fit
+    residual_px: float | None = None
+
+
+@dataclass
+class Calibration:
+    robot: str
+    T_cam_base: np.ndarray  # (4, 4): base -> camera, from every used image together
+    residual_px: float  # of the joint fit, over its images
+    translation_spread_m: float  # RMS distance of the single-image translations from the joint one
+    rotation_spread_deg: float  # RMS angle between the single-image rotations and the joint one
+    frames: list[CalibrationFrame] = field(default_factory=list)
+
+    @property
+    def used(self) -> int:
+        return sum(f.used for f in self.frames)
+
+    def to_yaml_dict(self, camera_frame: str, base_frame: str) -> dict[str, Any]:
+        T = self.T_cam_base
+        t = [round(float(v), 6) for v in T[:3, 3]]
+        qx, qy, qz, qw = (round(float(v), 6) for v in Rotation.from_matrix(T[:3, :3]).as_quat())
+        n = self.used
+        return {
+            "parent_frame": camera_frame,
+            "child_frame": base_frame,
+            "robot": self.robot,
+            "T_cam_base": [[round(float(v), 6) for v in row] for row in T],
+            "translation": t,
+            "quaternion_xyzw": [qx, qy, qz, qw],
+            "frames_used": n,
+            "frames_seen": len(self.frames),
+            "fit_residual_px": round(float(self.residual_px), 3),
+            "spread": {
+                "translation_rms_m": round(float(self.translation_spread_m), 5),
+                "rotation_rms_deg": round(float(self.rotation_spread_deg), 4),
+                "translation_standard_error_m": round(float(self.translation_spread_m / np.sqrt(max(1, n))), 5),
+            },
+            "static_transform_publisher": {
+                "ros2": f"ros2 run tf2_ros static_transform_publisher --x {t[0]} --y {t[1]} --z {t[2]} "
+                f"--qx {qx} --qy {qy} --qz {qz} --qw {qw} --frame-id {camera_frame} --child-frame-id {base_frame}",
+                "ros1": f"rosrun tf2_ros static_transform_publisher {t[0]} {t[1]} {t[2]} {qx} {qy} {qz} {qw} "
+                f"{camera_frame} {base_frame}",
+            },
+            "left_out": [{"source": f.source, "why": f.reason} for f in self.frames if not f.used],
+        }
+
+
+def calibrate(
+    robot: Robot, observations: list[Observation | None], qs: list[np.ndarray], intrinsics: Intrinsics,
+    sources: list[str], reasons: list[str] | None = None,
+) -> Calibration:  # fmt: skip
+    """One ``T_cam_base`` from per-image observations (None: nothing seen, with ``reasons``) and joint angles."""
+    reasons = reasons or [""] * len(observations)
+    frames = []
+    for obs, q, source, why in zip(observations, qs, sources, reasons, strict=True):
+        if obs is None:
+            frames.append(CalibrationFrame(source, False, why or "no robot found"))
+            continue
+        try:
+            r = fit_camera(robot, [obs], intrinsics, [q])
+        except TooFewKeypoints:
+            frames.append(CalibrationFrame(source, False, "too few keypoints to fit"))
+            continue
+        frames.append(CalibrationFrame(source, True, "", r.T_cam_base, r.residual_px))
+    good = [f for f in frames if f.used]
+    if len(good) >= MIN_FRAMES:  # single-image poses far from the rest are wrong readings: leave them out
+        t = np.stack([f.T_cam_base[:3, 3] for f in good])
+        d = np.linalg.norm(t - np.median(t, axis=0), axis=1)
+        cut = max(OUTLIER_MADS * 1.4826 * np.median(np.abs(d - np.median(d))) + np.median(d), OUTLIER_FLOOR_M)
+        for f, dist in zip(good, d, strict=True):
+            if dist > cut:
+                f.used, f.reason = False, f"its pose is {float(dist):.2f} m from the others' median"
+    used = [i for i, f in enumerate(frames) if f.used]
+    if len(used) < MIN_FRAMES:
+        raise InputError(
+            f"only {len(used)} of {len(frames)} images could be used (at least {MIN_FRAMES} are needed): "
+            "more images where the robot is seen, in several poses"
+        )
+    joint = fit_camera(robot, [observations[i] for i in used], intrinsics, [qs[i] for i in used])
+    T = joint.T_cam_base
+    t_err = [np.linalg.norm(frames[i].T_cam_base[:3, 3] - T[:3, 3]) for i in used]
+    r_err = [np.degrees(Rotation.from_matrix(frames[i].T_cam_base[:3, :3] @ T[:3, :3].T).magnitude()) for i in used]
+    return Calibration(
+        robot=robot.name, T_cam_base=T, residual_px=float(joint.residual_px),
+        translation_spread_m=float(np.sqrt(np.mean(np.square(t_err)))),
+        rotation_spread_deg=float(np.sqrt(np.mean(np.square(r_err)))), frames=frames,
+    )  # fmt: skip
+
+
+def calibrate_images(
+    loc: Localiser, images: Iterable[tuple[np.ndarray, np.ndarray, str]], intrinsics: Intrinsics,
+    robot: str | None = None, total: int | None = None,
+) -> Calibration:  # fmt: skip
+    """Read each (rgb, joint angles, source) with the localiser, then ``calibrate``. The robot type: ``robot``,
+    or the one the images' type probabilities favour together."""
+    readings, qs, sources = [], [], []
+    for rgb, q, source in tqdm(images, total=total, unit="image", desc="reading"):
+        readings.append(loc.read(rgb, intrinsics))
+        qs.append(np.asarray(q, np.float64))
+        sources.append(source)
+    if not readings:
+        raise InputError("no images to calibrate from")
+    if robot is None:
+        votes = np.zeros(len(loc.robots))
+        for r in readings:
+            if r.robot_found:
+                e = np.exp(r.type_logits - r.type_logits.max())
+                votes += e / e.sum()
+        robot = loc.robots[int(votes.argmax())]
+    observations = [
+        Observation.from_network(r.keypoints_cam, r.user, r.confidence) if r.robot_found else None for r in readings
+    ]
+    return calibrate(load_robot(robot), observations, qs, intrinsics, sources)
+
+
+def read_joints_csv(path: str | Path, n_joints: int) -> list[tuple[Path, np.ndarray]]:
+    """A CSV of image file, then the joint angles in radians (a header row is optional); paths relative to it."""
+    path = Path(path)
+    rows = list(csv.reader(read_text(path, "joint-angle CSV").splitlines()))
+    out = []
+    for n, row in enumerate(rows, 1):
+        if not row or row[0].startswith("#"):
+            continue
+        try:
+            q = np.array([float(v) for v in row[1:]])
+        except ValueError:
+            if n == 1:
+                continue  # the header
+            raise InputError(f"{path} line {n}: joint angles must be numbers, got {row[1:]}") from None
+        if len(q) != n_joints:
+            raise InputError(f"{path} line {n}: {len(q)} joint angles, the robot has {n_joints}")
+        out.append((path.parent / row[0], q))
+    if not out:
+        raise InputError(f"{path} lists no images")
+    return out
+
+
+def write_calibration(cal: Calibration, out: str | Path, camera_frame: str, base_frame: str) -> Path:
+    out = Path(out)
+    text = "# robloc calibrate: the camera's pose relative to the robot's base (parent: camera, child: base)\n"
+    text += yaml.safe_dump(cal.to_yaml_dict(camera_frame, base_frame), sort_keys=False, width=200)
+    with atomic_path(out) as tmp:
+        tmp.write_text(text)
+    return out
