@@ -33,8 +33,9 @@ def frames(tmp_path_factory) -> Path:
 
 
 def write_bag(
-    path: Path, data, ros1: bool, encoding: str = "rgb8", camera_info: bool = True, joint_gap_s: float = 0.0
-) -> list[np.ndarray]:
+    path: Path, data, ros1: bool, encoding: str = "rgb8", camera_info: bool = True, joint_gap_s: float = 0.0,
+    tf: bool = False,
+) -> list[np.ndarray]:  # fmt: skip
     """A bag of ``data``'s frames (a Dataset, or (intrinsics, [(rgb, q)])) as a camera driver and ur_robot_driver
     record them; returns the joint angles."""
     if isinstance(data, Dataset):
@@ -57,6 +58,21 @@ def write_bag(
         if camera_info:
             info_c = writer.add_connection("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts)
         joint_c = writer.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=ts)
+        if tf:  # the camera moves: base -> camera_link per frame, and camera_link -> the optical frame, static
+            tf_c = writer.add_connection("/tf", "tf2_msgs/msg/TFMessage", typestore=ts)
+            static_c = writer.add_connection("/tf_static", "tf2_msgs/msg/TFMessage", typestore=ts)
+            link_to_optical = np.eye(4)
+            link_to_optical[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]  # the optical frame in camera_link
+            writer.write(
+                static_c,
+                T0 - 1,
+                serialize(
+                    ts,
+                    tf_message(ts, T0, "camera_link", "camera_color_optical_frame", link_to_optical),
+                    "tf2_msgs/msg/TFMessage",
+                    ros1,
+                ),
+            )
         k = np.array([K.fx, 0, K.cx, 0, K.fy, 0, 0, 0, 1], np.float64)
         k[5] = K.cy
         for i, (rgb, q) in enumerate(shots):
@@ -77,6 +93,10 @@ def write_bag(
                 writer.write(info_c, t + 5_000_000, serialize(ts, info, "sensor_msgs/msg/CameraInfo", ros1))
             q = np.asarray(q, np.float64)
             qs.append(q)
+            if tf:
+                T_base_link = np.linalg.inv(link_to_optical @ data.frames[i].T_cam_base)
+                msg = tf_message(ts, t, "base", "camera_link", T_base_link)
+                writer.write(tf_c, t, serialize(ts, msg, "tf2_msgs/msg/TFMessage", ros1))
             for dt in (-0.02, 0.02):  # joint states either side of the image, the same angles
                 tj = t + int((dt + np.sign(dt) * (joint_gap_s if i else 0.0)) * 1e9)  # the first frame's in time
                 js = make(ts, "sensor_msgs/msg/JointState", header=header(ts, tj, ""), name=names, position=q)
@@ -84,9 +104,23 @@ def write_bag(
     return qs
 
 
+def tf_message(ts, t: int, parent: str, child: str, T: np.ndarray):
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
+    transform = make(
+        ts, "geometry_msgs/msg/Transform",
+        translation=make(ts, "geometry_msgs/msg/Vector3", x=T[0, 3], y=T[1, 3], z=T[2, 3]),
+        rotation=make(ts, "geometry_msgs/msg/Quaternion", x=x, y=y, z=z, w=w),
+    )  # fmt: skip
+    stamped = make(ts, "geometry_msgs/msg/TransformStamped", header=header(ts, t, parent), child_frame_id=child,
+                   transform=transform)  # fmt: skip
+    return make(ts, "tf2_msgs/msg/TFMessage", transforms=[stamped])
+
+
 def read_topic(path: Path, topic: str) -> list[tuple[int, object]]:
     with Bag(path) as bag:
-        return [(t, msg) for t, msg, _ in bag._messages(topic)]
+        return [(t, msg) for t, msg, _ in bag.messages(topic)]
 
 
 @pytest.mark.parametrize("ros1", [True, False], ids=["ros1", "ros2"])
@@ -273,3 +307,37 @@ def test_the_calibrate_command_on_a_bag_finds_a_fixed_camera(frames, tmp_path):
     args = ["calibrate", str(csv_path), "--intrinsics", str(tmp_path / "none.yaml"), "--out", str(tmp_path / "c.yaml")]
     out = subprocess.run([sys.executable, "-m", "robloc.cli", *args], capture_output=True, text=True, timeout=300)
     assert out.returncode == 2 and out.stderr.count("\n") == 1 and "none.yaml" in out.stderr
+
+
+@pytest.mark.parametrize("ros1", [True, False], ids=["ros1", "ros2"])
+def test_a_recording_imported_from_its_bag_has_the_renders_labels(frames, tmp_path, ros1):
+    from robloc.ros.dataset import import_bag
+
+    data = Dataset(frames)
+    bag_path = tmp_path / ("in.bag" if ros1 else "in")
+    write_bag(bag_path, data, ros1, tf=True)
+    opts = BagOptions(joint_states_topic="/joint_states")
+    root = import_bag(bag_path, "ur10", tmp_path / "imported", opts, tf_frames=("camera_color_optical_frame", "base"),
+                      progress=False)  # fmt: skip
+    imported = Dataset(root)
+    assert len(imported.frames) == len(data.frames)
+    checked = False
+    for a, b in zip(imported.frames, data.frames, strict=True):
+        np.testing.assert_allclose(a.q, b.q, atol=1e-6)
+        np.testing.assert_allclose(a.T_cam_base, b.T_cam_base, atol=1e-5)
+        assert np.abs(imported.rgb(a).astype(int) - data.rgb(b).astype(int)).mean() < 3  # JPEG once more
+        if b.robot == "ur10":  # the bag's robot: the same keypoints, and the mask but where props hid the robot
+            np.testing.assert_allclose(a.keypoints_cam, b.keypoints_cam, atol=1e-5)
+            np.testing.assert_allclose(a.keypoints_px, b.keypoints_px, atol=1e-3)
+            assert not (data.mask(b) & ~imported.mask(a)).any()
+            checked = True
+    assert checked
+    # a fixed calibration instead of TF, and the errors
+    extrinsics = tmp_path / "calib.yaml"
+    extrinsics.write_text("T_cam_base: " + json.dumps(data.frames[0].T_cam_base.tolist()) + "\n")
+    fixed = Dataset(import_bag(bag_path, "ur10", tmp_path / "fixed", opts, extrinsics=extrinsics, progress=False))
+    np.testing.assert_allclose(fixed.frames[1].T_cam_base, data.frames[0].T_cam_base, atol=1e-6)
+    with pytest.raises(InputError, match="no chain from 'camera_color_optical_frame' to 'tool0'"):
+        import_bag(bag_path, "ur10", tmp_path / "x", opts, tf_frames=("camera_color_optical_frame", "tool0"))
+    with pytest.raises(InputError, match="--extrinsics FILE or --tf-frames"):
+        import_bag(bag_path, "ur10", tmp_path / "y", opts)

@@ -101,6 +101,23 @@ def cmd_dataset_show(args: argparse.Namespace) -> None:
 def cmd_dataset_import(args: argparse.Namespace) -> None:
     from robloc.dataset.importer import import_recording
 
+    if args.bag is not None:
+        from robloc.camera import Intrinsics
+        from robloc.ros.dataset import import_bag
+
+        if args.images or args.joints or args.labels:
+            raise InputError("--bag takes its images and joint angles from the bag: no --images, --joints, --labels")
+        if args.robot is None:
+            raise InputError("a bag import needs --robot (ur3, ur5 or ur10)")
+        intrinsics = Intrinsics.from_yaml(args.intrinsics) if args.intrinsics else None
+        root = import_bag(
+            args.bag, args.robot, args.out, _bag_options(args), intrinsics, args.extrinsics,
+            tuple(args.tf_frames) if args.tf_frames else None, overwrite=args.overwrite,
+        )  # fmt: skip
+        print(f"imported {args.bag} into {root}")
+        return
+    if args.images is None or args.intrinsics is None:
+        raise InputError("an import needs --images and --intrinsics (or --bag)")
     root = import_recording(
         args.robot, args.images, args.joints, args.extrinsics, args.intrinsics, args.out,
         overwrite=args.overwrite, labels=args.labels,
@@ -210,7 +227,8 @@ def cmd_predict(args: argparse.Namespace) -> int:
 
 def cmd_calibrate(args: argparse.Namespace) -> None:
     from robloc.camera import Intrinsics
-    from robloc.infer.calibrate import calibrate_images, read_joints_csv, write_calibration
+    from robloc.dataset.importer import read_joints
+    from robloc.infer.calibrate import calibrate_images, write_calibration
     from robloc.infer.images import read_image
     from robloc.robots import load_robot
     from robloc.ros import is_bag
@@ -242,8 +260,9 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
         if intrinsics is None:
             raise InputError("calibrating from image files needs the camera's --intrinsics")
         robots = {len(load_robot(r).joint_names) for r in ([args.robot] if args.robot else loc.robots)}
-        rows = read_joints_csv(args.input, robots.pop())
-        images = ((read_image(path), q, str(path)) for path, q in rows)
+        rows = read_joints(args.input, robots.pop())  # image files named relative to the CSV
+        base = Path(args.input).parent
+        images = ((read_image(base / name), q, name) for name, q in rows)
         cal = calibrate_images(loc, images, intrinsics, args.robot, total=len(rows))
     camera_frame = camera_frame or "camera"
     out = write_calibration(cal, args.out, camera_frame, args.base_frame)
@@ -440,7 +459,9 @@ def build_parser() -> argparse.ArgumentParser:
         "calibrate",
         help="a fixed camera's pose relative to the robot base from many images with known joint angles (YAML)",
     )
-    p.add_argument("input", help="a ROS bag (with --joint-states-topic), or a CSV of image files and joint angles")
+    p.add_argument(
+        "input", help="a ROS bag (with --joint-states-topic), or a CSV of image,<joint angles> (as dataset import)"
+    )
     p.add_argument("--out", required=True, help="the calibration YAML to write")
     p.add_argument("--intrinsics", help="camera_info YAML (needed for image files; a bag's camera_info otherwise)")
     p.add_argument("--model", help=MODEL_HELP)
@@ -491,15 +512,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_dataset_show)
     p = ds.add_parser("import", help="make a data set from a real recording (images + joint states + calibration)")
     p.add_argument("--robot", help="ur3, ur5 or ur10 (a labels file says it itself)")
-    p.add_argument("--images", required=True, help="folder of the recording's images")
+    p.add_argument("--images", help="folder of the recording's images")
     p.add_argument("--joints", help="CSV: image,<joint angles in radians>, with a header line")
     p.add_argument("--extrinsics", help="YAML with T_cam_base (the robot base in the camera frame), fixed camera")
     p.add_argument(
         "--labels", help="instead of --joints/--extrinsics: JSON with image, robot_type, q, T_cam_base per frame"
     )
-    p.add_argument("--intrinsics", required=True, help="camera_info YAML")
+    p.add_argument("--intrinsics", help="camera_info YAML (a bag's camera_info topic otherwise)")
     p.add_argument("--out", required=True)
     p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--bag", help="a ROS bag instead of --images: its images, joint_states and camera_info")
+    p.add_argument(
+        "--tf-frames", nargs=2, metavar=("CAMERA", "BASE"),
+        help="with --bag: the camera pose from the bag's TF between these frames (or --extrinsics)",
+    )  # fmt: skip
+    _add_bag_arguments(p)
     p.set_defaults(func=cmd_dataset_import)
     p = ds.add_parser("merge", help="join the shards of one data set")
     p.add_argument("shards", nargs="+")

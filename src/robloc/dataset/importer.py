@@ -4,6 +4,7 @@ its ground truth (encoders + hand-eye calibration + robot model), into the same 
 from __future__ import annotations
 
 import csv
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,7 @@ from robloc.fileio import read_json
 from robloc.groundtruth import frame_labels
 from robloc.render.renderer import Renderer
 from robloc.render.scene import SceneConfig
-from robloc.robots import load_robot
+from robloc.robots import Robot, load_robot
 
 
 def read_extrinsics(path: str | Path) -> np.ndarray:
@@ -142,37 +143,53 @@ def import_recording(
         robot.check_q(q)
         if not (images / name).is_file():
             raise InputError(f"the recording names {name!r}, which is not in {images}")
-    meta = make_meta(
-        preset="import",
-        seed=None,
-        robots=[robot.name],
-        keypoint_names=robot.keypoint_names,
-        intrinsics=K,
-        frames=len(rows),
-        recordings=[{"name": images.name, "robot": robot.name, "frames": len(rows)}],
-        config={"source": source, "T_cam_base": json_safe([T.tolist() for _, _, T in rows])},
-    )
-    writer = DatasetWriter(out, meta, overwrite=overwrite)
-    with Renderer(robot, K, SceneConfig(floor=False)) as renderer:
-        for fid, (name, q, T) in enumerate(tqdm(rows, desc="importing", unit="frame", disable=not progress)):
+
+    def frames():
+        for name, q, T in rows:
             try:
                 with Image.open(images / name) as im:
                     rgb = np.asarray(im.convert("RGB"))
             except OSError as e:
                 raise InputError(f"{images / name} is not a readable image ({e})") from None
+            yield name, rgb, q, T
+
+    config = {"source": source, "T_cam_base": json_safe([T.tolist() for _, _, T in rows])}
+    return write_recording(robot, K, frames(), len(rows), images.name, config, out, overwrite, progress)
+
+
+def write_recording(
+    robot: Robot, K: Intrinsics, frames: Iterable[tuple[str, np.ndarray, np.ndarray, np.ndarray]], total: int,
+    name: str, config: dict[str, Any], out: str | Path, overwrite: bool = False, progress: bool = True,
+) -> Path:  # fmt: skip
+    """A data set of a real recording's ``total`` frames (source name, rgb, q, T_cam_base), each labelled and
+    masked from the robot model by the same code as renders; a random 80/20 split and an ``all`` split.
+    ``config`` (where the recording came from) goes into meta.json."""
+    count = 0
+    meta = make_meta(
+        preset="import", seed=None, robots=[robot.name], keypoint_names=robot.keypoint_names, intrinsics=K,
+        frames=total, recordings=[{"name": name, "robot": robot.name, "frames": total}], config=config,
+    )  # fmt: skip
+    writer = DatasetWriter(out, meta, overwrite=overwrite)
+    with Renderer(robot, K, SceneConfig(floor=False)) as renderer:
+        for fid, (image, rgb, q, T) in enumerate(tqdm(frames, total=total, desc="importing", unit="frame",
+                                                       disable=not progress)):  # fmt: skip
+            robot.check_q(q)
             if (rgb.shape[1], rgb.shape[0]) != K.size:
-                raise InputError(f"{name} is {rgb.shape[1]}x{rgb.shape[0]}, the intrinsics say {K.width}x{K.height}")
+                raise InputError(f"{image} is {rgb.shape[1]}x{rgb.shape[0]}, the intrinsics say {K.width}x{K.height}")
             frame = renderer.render(q, T)
             labels = frame_labels(robot, q, T, K, frame)
             record = labels.to_json()
             del record["keypoint_names"]
-            writer.write_frame(fid, rgb, frame.mask, {"recording": images.name, "source_image": name, **record})
+            writer.write_frame(fid, rgb, frame.mask, {"recording": name, "source_image": image, **record})
+            count += 1
+    if count != total:
+        raise InputError(f"{name}: {count} frames were read, {total} were expected")
     rng = np.random.default_rng(0)
-    order = rng.permutation(len(rows))
-    n_train = round(0.8 * len(rows))
+    order = rng.permutation(total)
+    n_train = round(0.8 * total)
     splits = {
         "random": {"train": sorted(order[:n_train].tolist()), "test": sorted(order[n_train:].tolist())},
-        "all": {"test": list(range(len(rows)))},
+        "all": {"test": list(range(total))},
     }
-    writer.finalize(list(range(len(rows))), splits)
+    writer.finalize(list(range(total)), splits)
     return writer.root

@@ -10,7 +10,6 @@ poses around it says how far to trust it. Written as YAML with the 4x4 matrix, t
 
 from __future__ import annotations
 
-import csv
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,7 +22,7 @@ from tqdm import tqdm
 
 from robloc.camera import Intrinsics
 from robloc.errors import InputError
-from robloc.fileio import atomic_path, read_text
+from robloc.fileio import atomic_path
 from robloc.fit import Observation, TooFewKeypoints, fit_camera
 from robloc.infer.api import Localiser
 from robloc.robots import Robot, load_robot
@@ -151,28 +150,6 @@ def calibrate_images(
         Observation.from_network(r.keypoints_cam, r.user, r.confidence) if r.robot_found else None for r in readings
     ]
     return calibrate(load_robot(robot), observations, qs, intrinsics, sources)
-
-
-def read_joints_csv(path: str | Path, n_joints: int) -> list[tuple[Path, np.ndarray]]:
-    """A CSV of image file, then the joint angles in radians (a header row is optional); paths relative to it."""
-    path = Path(path)
-    rows = list(csv.reader(read_text(path, "joint-angle CSV").splitlines()))
-    out = []
-    for n, row in enumerate(rows, 1):
-        if not row or row[0].startswith("#"):
-            continue
-        try:
-            q = np.array([float(v) for v in row[1:]])
-        except ValueError:
-            if n == 1:
-                continue  # the header
-            raise InputError(f"{path} line {n}: joint angles must be numbers, got {row[1:]}") from None
-        if len(q) != n_joints:
-            raise InputError(f"{path} line {n}: {len(q)} joint angles, the robot has {n_joints}")
-        out.append((path.parent / row[0], q))
-    if not out:
-        raise InputError(f"{path} lists no images")
-    return out
 
 
 def write_calibration(cal: Calibration, out: str | Path, camera_frame: str, base_frame: str) -> Path:

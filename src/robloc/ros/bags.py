@@ -95,7 +95,7 @@ class Bag:
     def count(self, topic: str) -> int:
         return sum(c.msgcount for c in self._reader.connections if c.topic == topic)
 
-    def _messages(self, topic: str, start_ns: int | None = None, stop_ns: int | None = None):
+    def messages(self, topic: str, start_ns: int | None = None, stop_ns: int | None = None):
         connections = [c for c in self._reader.connections if c.topic == topic]
         try:
             for connection, t, raw in self._reader.messages(connections=connections, start=start_ns, stop=stop_ns):
@@ -105,13 +105,17 @@ class Bag:
         except Exception as e:
             raise BagTruncated(f"{self.path} breaks off in {topic} ({_first_line(e)})") from None
 
-    def start_ns(self) -> int:
-        return int(self._reader.start_time)
+    def window(self, start_s: float | None, end_s: float | None) -> tuple[int | None, int | None]:
+        """Bag times (ns) from ``start_s`` to ``end_s`` seconds after the bag's start (None: open)."""
+        t0 = int(self._reader.start_time)
+        start = None if start_s is None else t0 + int(start_s * 1e9)
+        stop = None if end_s is None else t0 + int(end_s * 1e9)
+        return start, stop
 
     def intrinsics(self, topic: str) -> tuple[Intrinsics, bool]:
         """The camera's intrinsics from the first message of a ``camera_info`` topic, and whether it has lens
         distortion (robloc takes images as a pinhole camera's: the rectified topic is then the one to use)."""
-        for _, msg, _ in self._messages(topic):
+        for _, msg, _ in self.messages(topic):
             d = np.asarray(msg.d if hasattr(msg, "d") else msg.D, dtype=np.float64)
             k = np.asarray(msg.k if hasattr(msg, "k") else msg.K, dtype=np.float64).reshape(3, 3)
             if not (k[0, 0] > 0 and k[1, 1] > 0 and msg.width > 0 and msg.height > 0):
@@ -126,7 +130,7 @@ class Bag:
     def joint_states(self, topic: str, joint_names: list[str], prefix: str | None = None) -> JointStates:
         """Every joint state of ``topic``, the robot's joints picked out by name and put in ``joint_names``' order."""
         times, rows, used = [], [], None
-        for t, msg, _ in self._messages(topic):
+        for t, msg, _ in self.messages(topic):
             names = list(msg.name)
             if used is None or used[1] != names:
                 used = (match_joint_names(names, joint_names, prefix, f"{topic} in {self.path}"), names)
@@ -147,10 +151,7 @@ class Bag:
         """The topic's images, each ``every``-th from ``start_s`` to ``end_s`` seconds after the bag's start."""
         if every < 1:
             raise InputError(f"--every must be at least 1, got {every}")
-        t0 = self.start_ns()
-        start = None if start_s is None else t0 + int(start_s * 1e9)
-        stop = None if end_s is None else t0 + int(end_s * 1e9)
-        for index, (t, msg, msgtype) in enumerate(self._messages(topic, start, stop)):
+        for index, (t, msg, msgtype) in enumerate(self.messages(topic, *self.window(start_s, end_s))):
             if index % every:
                 continue
             rgb = decode_image(msg, msgtype, f"image {index} of {topic}")
