@@ -210,18 +210,33 @@ def cmd_predict(args: argparse.Namespace) -> int:
     fit = not args.no_fit
     bags = [i for i in args.inputs if is_bag(i)]
     files = [i for i in args.inputs if not is_bag(i)]
-    errors = predict_files(loc, files, args.out, intrinsics, joint_angles=q, fit=fit, robot=args.robot) if files else []
-    if bags:
-        from robloc.ros.predict import predict_bag
+    if bags and q is not None:
+        raise InputError("--joint-angles are for images and videos; a bag's come from --joint-states-topic")
+    view = None
+    if args.rerun or args.rerun_spawn:
+        from robloc.infer.view3d import RerunView
 
-        if q is not None:
-            raise InputError("--joint-angles are for images and videos; a bag's come from --joint-states-topic")
-        for bag in bags:
-            try:
-                predict_bag(loc, bag, args.out, _bag_options(args), intrinsics, fit=fit, robot=args.robot)
-            except InputError as e:
-                errors.append(str(e))
-                print(f"robloc: error: {e}", file=sys.stderr)
+        view = RerunView(args.rerun, spawn=args.rerun_spawn)
+    try:
+        errors = []
+        if files:
+            errors = predict_files(loc, files, args.out, intrinsics, joint_angles=q, fit=fit, robot=args.robot,
+                                   view=view)  # fmt: skip
+        if bags:
+            from robloc.ros.predict import predict_bag
+
+            for bag in bags:
+                try:
+                    predict_bag(loc, bag, args.out, _bag_options(args), intrinsics, fit=fit, robot=args.robot,
+                                view=view)  # fmt: skip
+                except InputError as e:
+                    errors.append(str(e))
+                    print(f"robloc: error: {e}", file=sys.stderr)
+    finally:
+        if view is not None:
+            view.close()
+            if args.rerun:
+                print(f"wrote the 3D view {args.rerun} (open it with `rerun {args.rerun}`)")
     return 2 if errors else 0
 
 
@@ -453,6 +468,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-fit", action="store_true", help="report the network's raw output, without the kinematic fit")
     _add_bag_arguments(p)
     p.add_argument("--bag-out", help="the answers bag (default: OUT/NAME.robloc.bag, or a ROS 2 folder for ROS 2)")
+    p.add_argument("--rerun", metavar="FILE.rrd", help="a 3D view of every answer, for the Rerun viewer "
+                   "(pip install 'robloc[view]')")  # fmt: skip
+    p.add_argument("--rerun-spawn", action="store_true", help="the 3D view live in a Rerun viewer it starts")
     p.set_defaults(func=cmd_predict)
 
     p = sub.add_parser(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -49,9 +50,11 @@ def predict_files(
     joint_angles: np.ndarray | None = None,
     fit: bool = True,
     robot: str | None = None,
+    view: Any = None,
 ) -> list[str]:
     """Run on image and video files, writing an overlay and a JSON file per image (an annotated video and a
-    JSON-lines file per video); returns the one-line errors of the inputs that failed (the rest are done)."""
+    JSON-lines file per video); returns the one-line errors of the inputs that failed (the rest are done).
+    ``view`` (a ``robloc.infer.view3d.RerunView``) gets every answer in 3D as well."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     errors = []
@@ -59,7 +62,7 @@ def predict_files(
         path = Path(item)
         try:
             if path.suffix.lower() in VIDEO_SUFFIXES:
-                _predict_video(loc, path, out, intrinsics, joint_angles, fit, robot)
+                _predict_video(loc, path, out, intrinsics, joint_angles, fit, robot, view)
                 print(f"{path.name}: wrote {out / path.stem}.annotated.mp4 and {path.stem}.jsonl")
                 continue
             rgb = read_image(path)
@@ -67,6 +70,8 @@ def predict_files(
             p.source = str(path)
             write_image(out / f"{path.stem}.overlay.png", overlay_prediction(rgb, p))
             write_json(out / f"{path.stem}.json", p.to_json())
+            if view is not None:
+                view.log(view.next_step(), rgb, p)
             print(summary_line(path.name, p))
         except InputError as e:
             errors.append(str(e))
@@ -82,6 +87,7 @@ def _predict_video(
     joint_angles: np.ndarray | None,
     fit: bool,
     robot: str | None,
+    view: Any = None,
 ) -> None:
     capture = cv2.VideoCapture(str(path))
     if not capture.isOpened():
@@ -101,6 +107,8 @@ def _predict_video(
                 rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
                 p = loc.predict(rgb, intrinsics, joint_angles, fit, robot)
                 lines.write(json.dumps({"frame": index, **p.to_json()}) + "\n")
+                if view is not None:
+                    view.log(view.next_step(), rgb, p)
                 if writer is None:
                     h, w = rgb.shape[:2]
                     writer = cv2.VideoWriter(str(video_tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))

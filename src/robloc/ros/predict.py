@@ -12,6 +12,7 @@ import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from tqdm import tqdm
 
@@ -86,8 +87,9 @@ def predict_bag(
     intrinsics: Intrinsics | None = None,
     fit: bool = True,
     robot: str | None = None,
+    view: Any = None,
 ) -> tuple[Path, Path]:
-    """Run on a bag; returns (the JSON-lines file, the answers bag)."""
+    """Run on a bag; returns (the JSON-lines file, the answers bag). ``view`` (a ``RerunView``): in 3D too."""
     path, out = Path(path), Path(out)
     out.mkdir(parents=True, exist_ok=True)
     lines_path = out / f"{path.stem if path.is_file() else path.name}.jsonl"
@@ -115,6 +117,8 @@ def predict_bag(
                     record = {"frame": image.index, "stamp_ns": image.stamp_ns, **p.to_json()}
                     lines.write(json.dumps(record) + "\n")
                     answers.write(image, p, overlay_prediction(image.rgb, p), states.names if states else joint_names)
+                    if view is not None:
+                        view.log(view.next_step(), image.rgb, p, time_ns=image.stamp_ns)
                     done += 1
                     bar.update()
                     bar.set_postfix_str(summary_line(str(image.index), p)[:60])
