@@ -11,16 +11,16 @@ import argparse
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import trimesh  # noqa: E402
-from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import trimesh
+from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-from robloc.dataset.format import Dataset  # noqa: E402
-from robloc.infer import Localiser  # noqa: E402
-from robloc.render.scene import linear_to_srgb  # noqa: E402
-from robloc.robots import load_robot  # noqa: E402
-from robloc.robots.meshes import visual_meshes  # noqa: E402
+from robloc.dataset.format import Dataset
+from robloc.infer import Localiser
+from robloc.render.scene import linear_to_srgb
+from robloc.robots import load_robot
+from robloc.robots.meshes import visual_meshes
 
 
 def frustum(ax, K, depth: float) -> None:

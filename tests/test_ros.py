@@ -155,6 +155,14 @@ def test_predict_on_a_bag_writes_answers_that_read_back_with_their_stamps(frames
     m = masks[0][1]
     assert m.encoding == "mono8" and (m.width, m.height) == (data.intrinsics.width, data.intrinsics.height)
     assert len(read_topic(answers, "/robloc/keypoints")) == len(records)
+    if not ros1:  # a ROS 2 answers bag is MCAP: its .mcap file alone reads too, as Foxglove opens it
+        (mcap,) = answers.glob("*.mcap")
+        assert len(read_topic(mcap, "/robloc/mask")) == len(records)
+    # --every and --start/--end choose the frames
+    lines, _ = predict_bag(loc, bag_path, tmp_path / "some", BagOptions(every=2), robot="ur10")
+    assert [json.loads(x)["frame"] for x in lines.read_text().splitlines()] == [0, 2]
+    lines, _ = predict_bag(loc, bag_path, tmp_path / "late", BagOptions(start_s=0.1), robot="ur10")
+    assert [json.loads(x)["frame"] for x in lines.read_text().splitlines()] == [1, 2]  # numbered on the topic
 
 
 def test_bad_bags_get_one_line_and_keep_the_frames_done(frames, tmp_path):

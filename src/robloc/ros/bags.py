@@ -92,6 +92,13 @@ class Bag:
             raise InputError(f"{self.path} has several {what} topics ({', '.join(found)}): choose one with {option}")
         return found[0] if found else None
 
+    def count_before(self, topic: str, start_ns: int | None) -> int:
+        """How many messages of ``topic`` come before bag time ``start_ns`` (read, not decoded)."""
+        if start_ns is None:
+            return 0
+        connections = [c for c in self._reader.connections if c.topic == topic]
+        return sum(1 for _ in self._reader.messages(connections=connections, stop=start_ns))
+
     def count(self, topic: str) -> int:
         return sum(c.msgcount for c in self._reader.connections if c.topic == topic)
 
@@ -151,7 +158,8 @@ class Bag:
         """The topic's images, each ``every``-th from ``start_s`` to ``end_s`` seconds after the bag's start."""
         if every < 1:
             raise InputError(f"--every must be at least 1, got {every}")
-        for index, (t, msg, msgtype) in enumerate(self.messages(topic, *self.window(start_s, end_s))):
+        start, stop = self.window(start_s, end_s)
+        for index, (t, msg, msgtype) in enumerate(self.messages(topic, start, stop), self.count_before(topic, start)):
             if index % every:
                 continue
             rgb = decode_image(msg, msgtype, f"image {index} of {topic}")

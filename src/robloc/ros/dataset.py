@@ -42,7 +42,8 @@ def import_bag(
         fixed = read_extrinsics(extrinsics) if extrinsics is not None else None
         tree = read_tf(bag) if tf_frames is not None else None
         chosen, skipped = [], 0  # first pass: which images, their angles and camera poses (no pixels kept)
-        for index, (t, msg, _) in enumerate(bag.messages(topic, *bag.window(opts.start_s, opts.end_s))):
+        start, stop = bag.window(opts.start_s, opts.end_s)
+        for index, (t, msg, _) in enumerate(bag.messages(topic, start, stop), bag.count_before(topic, start)):
             if index % opts.every:
                 continue
             stamp = stamp_ns(msg.header) or t
