@@ -426,7 +426,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     p.add_argument("--init", help="start from a trained model's weights (a model folder or a run folder)")
     p.add_argument(
-        "--model", help="named model config (mocnn, mocnn_tiny, kpnet, kpnet_tiny); overrides the config file"
+        "--model",
+        help="named model config (robloc.model.MODELS: mocnn, kpnet, cropnet, cropnet_efflite0 and the _tiny "
+        "ones); overrides the config file",
     )
     p.add_argument("--steps", type=int, help="overrides the config file")
     p.add_argument("--batch-size", type=int, help="overrides the config file")

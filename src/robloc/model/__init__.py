@@ -90,6 +90,10 @@ MODELS: dict[str, ModelConfig] = {
     "kpnet_tiny": ModelConfig(arch="kpnet", widths={"stem": 8, "encoder": (8, 16, 16), "decoder": 8, "fc": 16}),
     # the close look of the two-stage localiser (robloc.model.cropnet): a backbone by name, then its heads
     "cropnet": ModelConfig(arch="cropnet", widths={"backbone": "plain"}, input_size=CROP_SIZE),
+    # the same close look on an ImageNet-pretrained EfficientNet-Lite0 (robloc.model.backbone, efflite0)
+    "cropnet_efflite0": ModelConfig(
+        arch="cropnet", widths={"backbone": "efflite0", "backbone_widths": {"decoder": 48}}, input_size=CROP_SIZE
+    ),
     "cropnet_tiny": ModelConfig(
         arch="cropnet",
         widths={"backbone": "plain", "backbone_widths": {"stem": 8, "encoder": (8, 16, 16), "decoder": 8}, "fc": 16},

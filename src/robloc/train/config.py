@@ -48,9 +48,13 @@ class TrainConfig:
     precision: str = "auto"  # auto, fp32, bf16, fp16 (auto: bf16 on CPUs with native bf16 and on CUDA)
     seed: int = 0
     deterministic: bool = False  # torch.use_deterministic_algorithms, for bit-exact resumes
+    backbone_lr: float = 1.0  # the backbone's learning rate as a share of lr (a pretrained one: less than 1)
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        d = asdict(self)
+        if d["backbone_lr"] == 1.0:  # runs recorded before this option resume as they were
+            del d["backbone_lr"]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:

@@ -93,6 +93,17 @@ def _autocast(env: Environment):
     return torch.autocast(env.device.type, dtype=dtype)
 
 
+def _param_groups(model: torch.nn.Module, cfg: TrainConfig) -> list[dict[str, Any]]:
+    """The parameters to train (frozen ones left out), the backbone's at ``backbone_lr`` times the rate."""
+    backbone = getattr(model, "backbone", None)
+    inside = {id(p) for p in backbone.parameters()} if backbone is not None and cfg.backbone_lr != 1.0 else set()
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    groups = [{"params": [p for p in trainable if id(p) not in inside], "lr_scale": 1.0}]
+    if inside:
+        groups.append({"params": [p for p in trainable if id(p) in inside], "lr_scale": cfg.backbone_lr})
+    return groups
+
+
 def _lr(cfg: TrainConfig, step: int) -> float:
     """Exponential decay from ``lr`` at step 0 to ``lr_end`` at the last step."""
     t = step / max(1, cfg.steps - 1)
@@ -202,6 +213,11 @@ def train(
         K = data.intrinsics if data.is_crops else data.intrinsics.scaled(*model_cfg.input_size)
         model_cfg.intrinsics = K.to_dict()
         model = create_model(model_cfg)
+    # a pretrained backbone starts from its weights (a resumed run from its checkpoint, an --init from its model)
+    backbone = getattr(model, "backbone", None)
+    pretrained = None
+    if init is None and not resume and getattr(getattr(backbone, "widths", None), "pretrained", False):
+        pretrained = backbone.load_pretrained()
     _check_fit(model_cfg, data)
     split, train_ids, val_part, val_ids = _split_parts(cfg, data)
     if not train_ids:
@@ -210,6 +226,7 @@ def train(
         "train": cfg.to_dict(),
         "model": model_cfg.to_dict(),
         "init": str(init) if init else None,
+        **({"pretrained": pretrained} if pretrained else {}),
         "data": {"path": str(Path(data_dir).resolve()), "meta_hash": meta_hash(data.meta), "split": split},
     }
     if env.main:
@@ -232,7 +249,7 @@ def train(
         dist.barrier()
 
     model = model.to(env.device).to(memory_format=torch.channels_last)
-    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    optimizer = torch.optim.Adam(_param_groups(model, cfg), lr=cfg.lr, weight_decay=cfg.weight_decay)
     start, best, scaler_state = 0, math.inf, None
     if resume:
         meta = load_checkpoint(out / "checkpoint.safetensors", model, optimizer)
@@ -261,7 +278,7 @@ def train(
             batch["image"] = field_of_view_bands(batch["image"], generator, cfg.fov_bands)
             batch = {k: v.to(env.device, non_blocking=True) for k, v in batch.items()}
             for group in optimizer.param_groups:
-                group["lr"] = _lr(cfg, step)
+                group["lr"] = _lr(cfg, step) * group.get("lr_scale", 1.0)
             with _autocast(env):
                 outputs = run_network(net, batch, env.device)
             losses = total_loss(outputs, batch, cfg.loss_weights, batch["camera"])
