@@ -211,33 +211,9 @@ def _add_robot(spec, robot: Robot, config: SceneConfig, mujoco) -> list:
                 inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL,
             )
             collisions_by_link.setdefault(c.link, []).append((name, c))
-    bodies = []
-    for f in robot.chain.frames:
-        parent = spec.worldbody if f.parent < 0 else bodies[f.parent]
-        body = parent.add_body(name=f"{ROBOT_PREFIX}{f.name}", pos=list(f.p_parent_frame), quat=_quat(f.R_parent_frame))
-        # Explicit inertia: nothing is simulated, and decimated meshes need not be watertight.
-        body.explicitinertial = True
-        body.mass = 1.0
-        body.inertia = [0.01, 0.01, 0.01]
-        if f.joint >= 0:
-            body.add_joint(
-                name=f"{ROBOT_PREFIX}{robot.joint_names[f.joint]}",
-                type=mujoco.mjtJoint.mjJNT_HINGE,
-                axis=list(f.axis),
-            )
-        for name, vm in meshes_by_link.get(f.name, []):
-            rgb = linear_to_srgb(vm.rgba[:3]) if config.srgb_robot_colours else np.asarray(vm.rgba[:3])
-            body.add_geom(
-                name=name,
-                type=mujoco.mjtGeom.mjGEOM_MESH,
-                meshname=name,
-                material=ROBOT_MATERIAL,
-                rgba=[*rgb.tolist(), 1.0],
-                contype=0,
-                conaffinity=0,
-                density=0.0,
-            )
-        for name, c in collisions_by_link.get(f.name, []):
+
+    def collisions(body, frame) -> None:
+        for name, c in collisions_by_link.get(frame.name, []):
             body.add_geom(
                 name=name,
                 type=mujoco.mjtGeom.mjGEOM_MESH,
@@ -249,8 +225,8 @@ def _add_robot(spec, robot: Robot, config: SceneConfig, mujoco) -> list:
                 conaffinity=_ROBOT_BITS[1],
                 density=0.0,
             )
-        bodies.append(body)
-    return bodies
+
+    return _add_chain(spec.worldbody, robot, config, mujoco, ROBOT_PREFIX, meshes_by_link, collisions)
 
 
 def _add_twin(spec, robot: Robot, config: SceneConfig, mujoco) -> None:
@@ -259,21 +235,28 @@ def _add_twin(spec, robot: Robot, config: SceneConfig, mujoco) -> None:
     for i, vm in enumerate(visual_meshes(robot, config.face_budget)):
         meshes_by_link.setdefault(vm.link, []).append((f"{ROBOT_PREFIX}mesh{i}", vm))
     root = spec.worldbody.add_body(name=f"{TWIN_PREFIX}root", mocap=True, pos=[0.0, 0.0, -50.0])
+    _add_chain(root, robot, config, mujoco, TWIN_PREFIX, meshes_by_link)
+
+
+def _add_chain(root, robot: Robot, config: SceneConfig, mujoco, prefix: str, meshes_by_link: dict, extra=None) -> list:
+    """A body per chain frame under ``root`` (names ``prefix`` + frame), its hinge joint and its visual meshes
+    (``meshes_by_link``: mesh asset names, drawn as geoms named ``prefix`` + the asset's own suffix);
+    ``extra(body, frame)`` adds more to each body."""
     bodies = []
     for f in robot.chain.frames:
         parent = root if f.parent < 0 else bodies[f.parent]
-        body = parent.add_body(name=f"{TWIN_PREFIX}{f.name}", pos=list(f.p_parent_frame), quat=_quat(f.R_parent_frame))
+        body = parent.add_body(name=f"{prefix}{f.name}", pos=list(f.p_parent_frame), quat=_quat(f.R_parent_frame))
+        # Explicit inertia: nothing is simulated, and decimated meshes need not be watertight.
         body.explicitinertial = True
         body.mass = 1.0
         body.inertia = [0.01, 0.01, 0.01]
         if f.joint >= 0:
-            body.add_joint(
-                name=f"{TWIN_PREFIX}{robot.joint_names[f.joint]}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=list(f.axis)
-            )
+            body.add_joint(name=f"{prefix}{robot.joint_names[f.joint]}", type=mujoco.mjtJoint.mjJNT_HINGE,
+                           axis=list(f.axis))  # fmt: skip
         for name, vm in meshes_by_link.get(f.name, []):
             rgb = linear_to_srgb(vm.rgba[:3]) if config.srgb_robot_colours else np.asarray(vm.rgba[:3])
             body.add_geom(
-                name=f"{TWIN_PREFIX}{name[len(ROBOT_PREFIX) :]}",
+                name=f"{prefix}{name[len(ROBOT_PREFIX) :]}",
                 type=mujoco.mjtGeom.mjGEOM_MESH,
                 meshname=name,
                 material=ROBOT_MATERIAL,
@@ -282,4 +265,7 @@ def _add_twin(spec, robot: Robot, config: SceneConfig, mujoco) -> None:
                 conaffinity=0,
                 density=0.0,
             )
+        if extra is not None:
+            extra(body, f)
         bodies.append(body)
+    return bodies
