@@ -129,10 +129,14 @@ compare: $(STAMP)
 # Every step continues where it stopped (data generation resumes, training resumes from its last checkpoint),
 # so an interrupted `make paper` is simply run again. BACKGROUNDS=DIR adds a folder of photos to the scenes.
 PAPER ?= out/paper
+# PAPER_MOTION=stepped (with its own PAPER folder, e.g. PAPER=out/paper-stepped): the recordings' joints stepped
+# through nested sweeps, a frame after each move, as the paper describes them; sines by default
+PAPER_MOTION ?=
 PAPER_FRAMES ?=
 PAPER_FRAMES_FLAG = $(if $(PAPER_FRAMES),--frames $(PAPER_FRAMES))
 paper: $(STAMP)
-	$(BIN)/robloc generate --preset paper $(PAPER_FRAMES_FLAG) --out $(PAPER)/data --seed 0 --workers 2 $(if $(BACKGROUNDS),--backgrounds $(BACKGROUNDS))
+	$(BIN)/robloc generate --preset paper $(PAPER_FRAMES_FLAG) $(if $(PAPER_MOTION),--motion $(PAPER_MOTION)) \
+		--out $(PAPER)/data --seed 0 --workers 2 $(if $(BACKGROUNDS),--backgrounds $(BACKGROUNDS))
 	$(call train_or_resume,$(PAPER)/run,--data $(PAPER)/data --config configs/paper.toml)
 	$(BIN)/robloc evaluate --model $(PAPER)/run --data $(PAPER)/data --protocol random --out $(PAPER)/report-random
 	$(call train_or_resume,$(PAPER)/run-recording,--data $(PAPER)/data --config configs/paper.toml --split recording)

@@ -370,3 +370,33 @@ def test_lab_preset_places_metal_racks():
             metal = [g for g, p in randomiser._used if p.metal and r.model.geom_rgba[g, 3] > 0]
             racks += len(metal) >= 4
         assert racks >= 2
+
+
+def test_stepped_recordings_move_one_joint_one_step_at_a_time_and_sines_keep_their_meta(tmp_path):
+    from robloc.dataset.presets import stepped_counts, stepped_pose
+
+    for _, _, n in PAPER_RECORDINGS:  # every recording's program has its frames, every joint moves
+        counts = stepped_counts(n, 6)
+        assert np.prod(counts) >= n and min(counts) >= 2 and np.prod(counts) // min(counts) * (min(counts) - 1) < n
+    counts, low, high = (3, 2, 4), np.zeros(3), np.ones(3)
+    poses = np.stack([stepped_pose(i, counts, np.full(3, 0.5), low, high) for i in range(24)])
+    assert len({tuple(p) for p in poses}) == 24  # the whole grid, each pose once
+    steps = np.abs(np.diff(poses, axis=0)) * np.array(counts)  # in grid steps
+    np.testing.assert_allclose(np.sort(steps, axis=1)[:, :2], 0.0)  # one joint moves at a time ...
+    np.testing.assert_allclose(steps.max(axis=1), 1.0)  # ... by one step
+    assert "motion" not in preset_config("paper").to_dict()  # sine recordings made before keep their meta
+    cfg = preset_config("paper", frames=18, size=(128, 106), motion="stepped")
+    assert cfg.to_dict()["motion"] == "stepped"
+    with pytest.raises(InputError, match="paper preset"):
+        preset_config("freecam", motion="stepped")
+    try:
+        root = generate(cfg, tmp_path / "stepped", seed=0, progress=False)
+    except RenderBackendError as e:
+        pytest.skip(f"no OpenGL back end: {e}")
+    data = Dataset(root)
+    by_recording: dict[str, list] = {}
+    for f in data.frames:
+        by_recording.setdefault(f.recording, []).append(f)
+    assert len(by_recording) == 9 and sum(len(v) for v in by_recording.values()) == len(data.frames)
+    moved = [np.count_nonzero(np.abs(b.q - a.q) > 1e-9) for fs in by_recording.values() for a, b in zip(fs, fs[1:])]
+    assert np.mean(np.array(moved) == 1) >= 0.5  # most moves turn one joint (others were redrawn for validity)

@@ -61,7 +61,8 @@ def cmd_generate(args: argparse.Namespace) -> None:
     from robloc.dataset.generate import generate, parse_shard
     from robloc.dataset.presets import preset_config
 
-    cfg = preset_config(args.preset, frames=args.frames, size=_size(args.size) if args.size else None, crop=args.crop)
+    cfg = preset_config(args.preset, frames=args.frames, size=_size(args.size) if args.size else None, crop=args.crop,
+                        motion=args.motion)  # fmt: skip
     shard = parse_shard(args.shard)
     root = generate(
         cfg,
@@ -406,6 +407,11 @@ def build_parser() -> argparse.ArgumentParser:
         "workcell (lab with tools on the flange and other arms in the room), tiny",
     )
     p.add_argument("--out", required=True, help="data set folder (an unfinished one is continued)")
+    p.add_argument(
+        "--motion", choices=["sines", "stepped"],
+        help="paper: how each recording's joints move (sines, the default; or stepped, nested sweeps in steps, "
+        "a frame after each move, as the paper describes its recordings)",
+    )  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="worker processes")
     p.add_argument("--frames", type=int, help="number of frames (paper: scales the nine recordings alike)")

@@ -29,7 +29,15 @@ from robloc.dataset.format import (
     write_frame,
     write_labels,
 )
-from robloc.dataset.presets import GeneratorConfig, PlannedFrame, frame_plan, make_splits, recordings_summary
+from robloc.dataset.presets import (
+    GeneratorConfig,
+    PlannedFrame,
+    frame_plan,
+    make_splits,
+    recordings_summary,
+    stepped_counts,
+    stepped_pose,
+)
 from robloc.errors import InputError, RoblocError
 from robloc.fileio import atomic_path, write_json
 from robloc.groundtruth import frame_labels
@@ -64,6 +72,8 @@ class _RecordingSetup:
     phases: np.ndarray
     step: float
     points_of_interest: np.ndarray
+    counts: tuple[int, ...] | None = None  # stepped motion: steps per joint
+    offsets: np.ndarray | None = None  # stepped motion: where in its first step each joint's grid starts
 
 
 class FrameMaker:
@@ -158,7 +168,11 @@ class FrameMaker:
             rec = cfg.recordings[index]
             step = rng.uniform(0.7, 1.3) / max(1, rec.frames)  # a recording-specific step along the sweep
             mid = self._sweep(frequencies, phases, 0.5)
-            self._recordings[index] = _RecordingSetup(room, T, frequencies, phases, step, robot.keypoints(mid))
+            setup = _RecordingSetup(room, T, frequencies, phases, step, robot.keypoints(mid))
+            if cfg.motion == "stepped":  # drawn after the rest: sine recordings keep their draws
+                setup.counts = stepped_counts(rec.frames, len(cfg.q_low))
+                setup.offsets = rng.uniform(0.0, 1.0, len(cfg.q_low))
+            self._recordings[index] = setup
         return self._recordings[index]
 
     def _sweep(self, frequencies: np.ndarray, phases: np.ndarray, t: float) -> np.ndarray:
@@ -172,8 +186,11 @@ class FrameMaker:
         """Frame k's pose on the recording's sweep (t = k * step). Where that pose collides or leaves the view,
         the programmed motion would have gone round: keep the sweep's base and shoulder and redraw the rest, and
         failing that, redraw every joint."""
-        q_sweep = self._sweep(rec.frequencies, rec.phases, k * rec.step)
         lo, hi = np.asarray(self.cfg.q_low), np.asarray(self.cfg.q_high)
+        if rec.counts is not None:
+            q_sweep = stepped_pose(k, rec.counts, rec.offsets, lo, hi)
+        else:
+            q_sweep = self._sweep(rec.frequencies, rec.phases, k * rec.step)
         for attempt in range(60):
             q = q_sweep.copy()
             if attempt:

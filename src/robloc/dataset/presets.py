@@ -7,6 +7,7 @@ splits follow from the config and the seed alone, before anything is rendered.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
@@ -93,6 +94,10 @@ class GeneratorConfig:
     randomisation: RandomisationConfig = field(default_factory=RandomisationConfig)
     backgrounds_sha256: str | None = None  # which photos, if any (their folder may differ between machines)
     crop: CropConfig | None = None  # close-look views of the robot instead of whole frames (stage 2's data)
+    # How a recording's joints move (per_recording cameras): "sines", every joint along an incommensurate sine;
+    # or "stepped", the paper's words (Section II): a robot program steps the joints through their ranges in
+    # nested loops, a frame saved after each move (``stepped_counts``, ``stepped_pose``).
+    motion: str = "sines"
 
     @property
     def intrinsics(self) -> Intrinsics:
@@ -105,6 +110,8 @@ class GeneratorConfig:
             del d["crop"]
         elif not d["crop"]["pad_outside"]:  # and those made before this knob
             del d["crop"]["pad_outside"]
+        if d["motion"] == "sines":  # and those made before stepped recordings
+            del d["motion"]
         d["intrinsics"] = self.intrinsics.to_dict()
         return json_safe(d)
 
@@ -137,8 +144,40 @@ def json_safe(obj: Any) -> Any:
     return obj
 
 
+MOTIONS = ("sines", "stepped")
+
+
+def stepped_counts(frames: int, n_joints: int) -> tuple[int, ...]:
+    """Steps per joint of a nested sweep with at least ``frames`` poses, as even as can be (the inner joints
+    take the fewer steps, every joint at least two): the program's first ``frames`` poses are the recording."""
+    k = [max(2, math.ceil(frames ** (1.0 / n_joints) - 1e-9))] * n_joints
+    for j in reversed(range(n_joints)):  # drop steps from the inner joints while enough poses remain
+        while k[j] > 2 and math.prod(k) // k[j] * (k[j] - 1) >= frames:  # every joint moves: 2 steps at least
+            k[j] -= 1
+    return tuple(k)
+
+
+def stepped_pose(index: int, counts: tuple[int, ...], offsets: np.ndarray, low: np.ndarray, high: np.ndarray):
+    """Pose ``index`` of a nested sweep (the first joint the outer loop): grid step per joint in reflected
+    order, so that each move turns one joint by one step, as a program that sweeps back and forth does;
+    step i of a joint of k steps is at ``low + (high - low) * (i + offset) / k``."""
+    steps, inner = [], math.prod(counts)
+    for k in counts:
+        inner //= k
+        digit = (index // inner) % k
+        if (index // (inner * k)) % 2:  # the loop outside this one is on an odd pass: this one runs back
+            digit = k - 1 - digit
+        steps.append(digit)
+    t = (np.asarray(steps, dtype=np.float64) + offsets) / np.asarray(counts, dtype=np.float64)
+    return low + (high - low) * t
+
+
 def preset_config(
-    name: str, frames: int | None = None, size: tuple[int, int] | None = None, crop: int | None = None
+    name: str,
+    frames: int | None = None,
+    size: tuple[int, int] | None = None,
+    crop: int | None = None,
+    motion: str | None = None,
 ) -> GeneratorConfig:
     """The named preset, with ``frames`` and ``size`` overriding its defaults; ``crop`` (a side in pixels) makes
     it the close look's data: robot-centred crops of the preset's frames at their camera's ``size``."""
@@ -146,6 +185,10 @@ def preset_config(
         raise InputError(f"--crop must be at least 16 pixels, got {crop}")
     if name not in PRESETS:
         raise InputError(f"unknown preset {name!r}: choose one of {', '.join(PRESETS)}")
+    if motion is not None and motion not in MOTIONS:
+        raise InputError(f"--motion must be one of {', '.join(MOTIONS)}, got {motion!r}")
+    if motion is not None and name != "paper":
+        raise InputError("--motion is for recordings with a fixed camera: the paper preset")
     if frames is not None and frames < 1:
         raise InputError(f"--frames must be at least 1, got {frames}")
     if name == "paper":
@@ -187,6 +230,8 @@ def preset_config(
         cfg = GeneratorConfig(preset="tiny", frames=frames or 24, image_size=(128, 106), min_mask_fraction=0.001)
     if size is not None:
         cfg = replace(cfg, image_size=size)
+    if motion is not None:
+        cfg = replace(cfg, motion=motion)
     if crop is not None:
         cfg = replace(cfg, crop=CropConfig(size=crop))
     return cfg
