@@ -1,5 +1,6 @@
 """Data sets: presets and splits, reproducible and resumable generation, shards, checks, import, torch Dataset."""
 
+import itertools
 import json
 import shutil
 import signal
@@ -398,5 +399,7 @@ def test_stepped_recordings_move_one_joint_one_step_at_a_time_and_sines_keep_the
     for f in data.frames:
         by_recording.setdefault(f.recording, []).append(f)
     assert len(by_recording) == 9 and sum(len(v) for v in by_recording.values()) == len(data.frames)
-    moved = [np.count_nonzero(np.abs(b.q - a.q) > 1e-9) for fs in by_recording.values() for a, b in zip(fs, fs[1:])]
+    moved = [
+        np.count_nonzero(np.abs(b.q - a.q) > 1e-9) for fs in by_recording.values() for a, b in itertools.pairwise(fs)
+    ]
     assert np.mean(np.array(moved) == 1) >= 0.5  # most moves turn one joint (others were redrawn for validity)

@@ -97,6 +97,9 @@ def write_bag(
                 T_base_link = np.linalg.inv(link_to_optical @ data.frames[i].T_cam_base)
                 msg = tf_message(ts, t, "base", "camera_link", T_base_link)
                 writer.write(tf_c, t, serialize(ts, msg, "tf2_msgs/msg/TFMessage", ros1))
+            gripper = make(ts, "sensor_msgs/msg/JointState", header=header(ts, t, ""), name=["finger_joint"],
+                           position=np.array([0.3]))  # another publisher on the same topic  # fmt: skip
+            writer.write(joint_c, t, serialize(ts, gripper, "sensor_msgs/msg/JointState", ros1))
             for dt in (-0.02, 0.02):  # joint states either side of the image, the same angles
                 tj = t + int((dt + np.sign(dt) * (joint_gap_s if i else 0.0)) * 1e9)  # the first frame's in time
                 js = make(ts, "sensor_msgs/msg/JointState", header=header(ts, tj, ""), name=names, position=q)
@@ -143,8 +146,12 @@ def test_predict_on_a_bag_writes_answers_that_read_back_with_their_stamps(frames
     for (_, tf), r in zip(tfs, found, strict=True):
         (t,) = tf.transforms
         assert t.header.frame_id == "camera_color_optical_frame" and t.child_frame_id == "robloc_base"
-        v = t.transform.translation
+        v, q = t.transform.translation, t.transform.rotation
         np.testing.assert_allclose([v.x, v.y, v.z], r["T_cam_base_translation"], atol=1e-6)
+        from scipy.spatial.transform import Rotation
+
+        R = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()  # the base's orientation in the camera frame
+        np.testing.assert_allclose(R, np.array(r["T_cam_base"])[:3, :3], atol=1e-5)
     joints = read_topic(answers, "/robloc/joint_states")
     assert len(joints) == len(found)
     for (_, js), r in zip(joints, found, strict=True):
@@ -158,6 +165,14 @@ def test_predict_on_a_bag_writes_answers_that_read_back_with_their_stamps(frames
     if not ros1:  # a ROS 2 answers bag is MCAP: its .mcap file alone reads too, as Foxglove opens it
         (mcap,) = answers.glob("*.mcap")
         assert len(read_topic(mcap, "/robloc/mask")) == len(records)
+    # an answers bag is replaced by the next run; anything else in its place is not
+    predict_bag(loc, bag_path, tmp_path / "out", opts, robot="ur10")
+    precious = tmp_path / "precious"
+    precious.mkdir()
+    (precious / "notes.txt").write_text("mine")
+    with pytest.raises(InputError, match="is not a robloc answers bag"):
+        predict_bag(loc, bag_path, tmp_path / "out2", BagOptions(bag_out=precious), robot="ur10")
+    assert (precious / "notes.txt").read_text() == "mine"
     # --every and --start/--end choose the frames
     lines, _ = predict_bag(loc, bag_path, tmp_path / "some", BagOptions(every=2), robot="ur10")
     assert [json.loads(x)["frame"] for x in lines.read_text().splitlines()] == [0, 2]
@@ -304,7 +319,9 @@ def test_the_calibrate_command_on_a_bag_finds_a_fixed_camera(frames, tmp_path):
     out = subprocess.run([sys.executable, "-m", "robloc.cli", *args], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     cal = yaml.safe_load((tmp_path / "calib.yaml").read_text())
-    assert cal["parent_frame"] == "camera_color_optical_frame" and cal["frames_seen"] == 6 and cal["frames_used"] >= 4
+    assert cal["parent_frame"] == "camera_color_optical_frame" and cal["child_frame"] == "base"
+    assert cal["frames_seen"] == 6 and cal["frames_used"] >= 4
+    np.testing.assert_allclose(np.array(cal["T_base_cam"]) @ np.array(cal["T_cam_base"]), np.eye(4), atol=1e-5)
     # the shipped model on these renders: about 3 cm (measured when this test was written)
     assert np.linalg.norm(np.array(cal["translation"]) - T[:3, 3]) < 0.10
     np.testing.assert_allclose(np.array(cal["T_cam_base"])[:3, 3], cal["translation"])

@@ -320,4 +320,5 @@ def test_the_efficientnet_lite0_backbone_is_the_pretrained_network_and_trains_wi
     assert "EfficientNet-Lite0" in record["pretrained"] and record["train"]["backbone_lr"] == 0.1
     trained = load_model(run)
     torch.testing.assert_close(trained.backbone.stem.weight, b.stem.weight)  # frozen: still ImageNet's
+    torch.testing.assert_close(trained.backbone.bn0.running_mean, b.bn0.running_mean)  # its statistics too
     assert not torch.equal(trained.backbone.blocks[3].project.weight, b.blocks[3].project.weight)

@@ -109,7 +109,9 @@ def cmd_dataset_import(args: argparse.Namespace) -> None:
         if args.images or args.joints or args.labels:
             raise InputError("--bag takes its images and joint angles from the bag: no --images, --joints, --labels")
         if args.robot is None:
-            raise InputError("a bag import needs --robot (ur3, ur5 or ur10)")
+            from robloc.robots import ROBOT_NAMES
+
+            raise InputError(f"a bag import needs --robot ({', '.join(ROBOT_NAMES)})")
         intrinsics = Intrinsics.from_yaml(args.intrinsics) if args.intrinsics else None
         root = import_bag(
             args.bag, args.robot, args.out, _bag_options(args), intrinsics, args.extrinsics,
@@ -255,7 +257,7 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
     intrinsics = Intrinsics.from_yaml(args.intrinsics) if args.intrinsics else None
     camera_frame = args.camera_frame
     if is_bag(args.input):
-        from robloc.ros.bags import Bag
+        from robloc.ros.bags import Bag, message_time
         from robloc.ros.predict import open_inputs, robot_joint_names
 
         opts = _bag_options(args)
@@ -263,15 +265,23 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
             raise InputError("calibrating from a bag needs its joint angles: give --joint-states-topic")
         with Bag(args.input) as bag:
             topic, K, states = open_inputs(bag, opts, intrinsics, robot_joint_names(loc, args.robot))
-            chosen = []
-            for image in bag.images(topic, opts.every, opts.start_s, opts.end_s):
-                q = states.at(image.stamp_ns, opts.joint_tolerance_s)
-                if q is not None:  # an image without a joint state close in time says nothing here
-                    chosen.append((image.rgb, q, f"{topic}:{image.index}"))
-                    camera_frame = camera_frame or image.frame_id
-        if not chosen:
-            raise InputError(f"no image of {topic} has a joint state within {opts.joint_tolerance_s:g} s")
-        cal = calibrate_images(loc, chosen, K, args.robot, total=len(chosen))
+            # which images have a joint state close in time (read without decoding), then those, one at a time
+            timed = [(i, msg) for i, t, msg, _ in bag.chosen(topic, opts.every, opts.start_s, opts.end_s)
+                     if states.at(message_time(msg, t), opts.joint_tolerance_s) is not None]  # fmt: skip
+            if not timed:
+                raise InputError(f"no image of {topic} has a joint state within {opts.joint_tolerance_s:g} s")
+            skipped = sum(1 for _ in bag.chosen(topic, opts.every, opts.start_s, opts.end_s)) - len(timed)
+            if skipped:
+                print(f"robloc: note: {skipped} images had no joint state within {opts.joint_tolerance_s:g} s: "
+                      "left out", file=sys.stderr)  # fmt: skip
+            camera_frame = camera_frame or str(timed[0][1].header.frame_id)
+            keep = {i for i, _ in timed}
+            images = (
+                (im.rgb, states.at(im.stamp_ns, opts.joint_tolerance_s), f"{topic}:{im.index}")
+                for im in bag.images(topic, opts.every, opts.start_s, opts.end_s)
+                if im.index in keep
+            )
+            cal = calibrate_images(loc, images, K, args.robot, total=len(timed))
     else:
         if intrinsics is None:
             raise InputError("calibrating from image files needs the camera's --intrinsics")
@@ -281,7 +291,8 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
         images = ((read_image(base / name), q, name) for name, q in rows)
         cal = calibrate_images(loc, images, intrinsics, args.robot, total=len(rows))
     camera_frame = camera_frame or "camera"
-    out = write_calibration(cal, args.out, camera_frame, args.base_frame)
+    base_frame = args.base_frame or load_robot(cal.robot).description.base_frame  # the robot's own base
+    out = write_calibration(cal, args.out, camera_frame, base_frame)
     t = cal.T_cam_base[:3, 3]
     print(
         f"{cal.robot}: base at ({t[0]:+.3f}, {t[1]:+.3f}, {t[2]:.3f}) m from {cal.used} of {len(cal.frames)} images, "
@@ -296,22 +307,28 @@ def _bag_options(args: argparse.Namespace):
         image_topic=args.image_topic, camera_info_topic=args.camera_info_topic,
         joint_states_topic=args.joint_states_topic, joint_prefix=args.joint_prefix,
         joint_tolerance_s=args.joint_tolerance, every=args.every, start_s=args.start, end_s=args.end,
-        bag_out=getattr(args, "bag_out", None), base_frame=args.base_frame, camera_frame=args.camera_frame,
+        bag_out=getattr(args, "bag_out", None), base_frame=args.base_frame or "robloc_base",
+        camera_frame=args.camera_frame,
     )  # fmt: skip
 
 
 def _add_bag_arguments(p: argparse.ArgumentParser) -> None:
+    from robloc.ros import JOINT_TOLERANCE_S
+
     g = p.add_argument_group("ROS bags (ROS 1 .bag, ROS 2 folder or .mcap; pip install 'robloc[ros]')")
     g.add_argument("--image-topic", help="the colour image topic (default: the bag's only Image/CompressedImage)")
     g.add_argument("--camera-info-topic", help="default: the camera_info beside the image topic (or --intrinsics)")
     g.add_argument("--joint-states-topic", help="sensor_msgs/JointState: the joint angles at each image's time")
     g.add_argument("--joint-prefix", help="the robot's joint-name prefix where joint_states hold several robots")
-    g.add_argument("--joint-tolerance", type=float, default=0.05, help="seconds (default 0.05) a joint state may be "
-                   "from an image's time")  # fmt: skip
+    g.add_argument(
+        "--joint-tolerance", type=float, default=JOINT_TOLERANCE_S,
+        help=f"seconds (default {JOINT_TOLERANCE_S:g}) a joint state may be from an image's time",
+    )  # fmt: skip
     g.add_argument("--every", type=int, default=1, help="take every N-th image")
     g.add_argument("--start", type=float, help="seconds after the bag's start")
     g.add_argument("--end", type=float, help="seconds after the bag's start")
-    g.add_argument("--base-frame", default="robloc_base", help="TF name of the robot's base (default robloc_base)")
+    g.add_argument("--base-frame", help="TF name of the robot's base (predict: robloc_base; calibrate: the robot "
+                   "description's base frame, base for the URs)")  # fmt: skip
     g.add_argument("--camera-frame", help="TF name of the camera (default: the images' frame_id)")
 
 
@@ -492,7 +509,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--intrinsics", help="camera_info YAML (needed for image files; a bag's camera_info otherwise)")
     p.add_argument("--model", help=MODEL_HELP)
     p.add_argument("--backend", choices=["torch", "onnx"], default="torch")
-    p.add_argument("--robot", help="which robot it is (ur3, ur5, ur10), if you know")
+    p.add_argument("--robot", help="which robot it is (one of the model's types), if you know")
     _add_bag_arguments(p)
     p.set_defaults(func=cmd_calibrate)
 

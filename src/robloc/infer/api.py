@@ -295,7 +295,7 @@ class Localiser:
         r = reading
         if not r.robot_found:
             return self._nothing(r, joint_angles, robot)
-        probs = _softmax(r.type_logits)
+        probs = softmax(r.type_logits)
         robot_type = robot or self.robots[int(probs.argmax())]
         kp_cam, kp_px, q, T, residual = r.keypoints_cam, r.keypoints_px, None, None, None
         if fit:
@@ -332,7 +332,7 @@ class Localiser:
     def _nothing(self, r: Reading, joint_angles: np.ndarray | None, robot: str | None) -> Prediction:
         """The answer for an image where the finder saw no robot: said so, nothing invented."""
         k = len(self.keypoint_names)
-        probs = _softmax(r.type_logits)
+        probs = softmax(r.type_logits)
         return Prediction(
             robot_type=None,
             type_probs={name: float(p) for name, p in zip(self.robots, probs, strict=True)},
@@ -394,6 +394,7 @@ def _onnx_file(model: torch.nn.Module, folder: Path, path: str | Path, backend: 
     return onnx_path
 
 
-def _softmax(x: np.ndarray) -> np.ndarray:
+def softmax(x: np.ndarray) -> np.ndarray:
+    """Class probabilities from logits."""
     e = np.exp(x - x.max())
     return e / e.sum()

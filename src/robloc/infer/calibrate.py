@@ -24,7 +24,7 @@ from robloc.camera import Intrinsics
 from robloc.errors import InputError
 from robloc.fileio import atomic_path
 from robloc.fit import Observation, TooFewKeypoints, fit_camera
-from robloc.infer.api import Localiser
+from robloc.infer.api import Localiser, softmax
 from robloc.robots import Robot, load_robot
 
 MIN_FRAMES = 3  # fewer usable images than this: no calibration
@@ -74,6 +74,9 @@ class Calibration:
                 "rotation_rms_deg": round(float(self.rotation_spread_deg), 4),
                 "translation_standard_error_m": round(float(self.translation_spread_m / np.sqrt(max(1, n))), 5),
             },
+            # the same transform the other way (the camera in the base frame), for a tree where the camera's frame
+            # already has a parent (its driver's camera_link) and the base is the one to hang it from
+            "T_base_cam": [[round(float(v), 6) for v in row] for row in np.linalg.inv(T)],
             "static_transform_publisher": {
                 "ros2": f"ros2 run tf2_ros static_transform_publisher --x {t[0]} --y {t[1]} --z {t[2]} "
                 f"--qx {qx} --qy {qy} --qz {qz} --qw {qw} --frame-id {camera_frame} --child-frame-id {base_frame}",
@@ -143,8 +146,7 @@ def calibrate_images(
         votes = np.zeros(len(loc.robots))
         for r in readings:
             if r.robot_found:
-                e = np.exp(r.type_logits - r.type_logits.max())
-                votes += e / e.sum()
+                votes += softmax(r.type_logits)
         robot = loc.robots[int(votes.argmax())]
     observations = [
         Observation.from_network(r.keypoints_cam, r.user, r.confidence) if r.robot_found else None for r in readings

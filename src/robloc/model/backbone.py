@@ -141,6 +141,13 @@ class EffLiteBackbone(nn.Module):
         if widths.frozen_stem:
             for p in (*self.stem.parameters(), *self.bn0.parameters()):
                 p.requires_grad_(False)
+            self.bn0.eval()  # a module starts in training mode; train() below keeps this one out of it
+
+    def train(self, mode: bool = True) -> EffLiteBackbone:
+        super().train(mode)
+        if self.widths.frozen_stem:  # a frozen stem keeps ImageNet's batch statistics too
+            self.bn0.eval()
+        return self
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = F.relu6(self.bn0(self.stem(image * 2.0 - 1.0)))

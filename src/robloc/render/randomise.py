@@ -428,8 +428,8 @@ class SceneRandomiser:
         if rng.uniform() < 0.6:  # on a pedestal
             height = rng.uniform(0.3, 0.9)
             r = rng.uniform(0.08, 0.16)
-            self._place(Prop("cylinder", (r, height / 2, 0.0), tuple(pos + [0.0, 0.0, height / 2]), role="support"))
-            pos[2] += height
+            if self._place(Prop("cylinder", (r, height / 2, 0.0), tuple(pos + [0.0, 0.0, height / 2]), role="support")):
+                pos[2] += height  # on it (no spare prop left: on the floor)
         data.mocap_pos[self._twin_mocap] = pos
         data.mocap_quat[self._twin_mocap] = _yaw_quat(rng.uniform(0, 2 * np.pi))
         low, high = self.renderer.robot.joint_limits.T

@@ -67,7 +67,7 @@ class SceneConfig:
     spare_lights: int = 0  # extra lights randomisation can switch on
     textures: int = 0  # texture slots (each with its own material) randomisation can repaint
     texture_size: int = 128
-    # Hidden primitive geoms on the chain's last frame (the tool flange: tool0 for the URs) that randomisation
+    # Hidden primitive geoms on the last keypoint's frame (the tool flange: tool0 for the URs) that randomisation
     # shapes into tools (grippers, vacuum cups, cameras, screwdrivers); drawn, never part of the robot's mask.
     tool_parts: int = 0
     # A second copy of the robot's meshes with its own joints, on a mocap body randomisation places (hidden far
@@ -103,8 +103,9 @@ def build_spec(robot: Robot, config: SceneConfig, width: int, height: int):
 
     spec.add_material(name=ROBOT_MATERIAL, specular=0.3, shininess=0.4, rgba=[1, 1, 1, 1])
     bodies = _add_robot(spec, robot, config, mujoco)
+    flange = bodies[robot.keypoint_frames[-1]]  # the last keypoint's frame: the tool flange (tool0 for the URs)
     for i in range(config.tool_parts):
-        bodies[-1].add_geom(
+        flange.add_geom(
             name=f"{TOOL_PREFIX}{i}",
             type=mujoco.mjtGeom.mjGEOM_BOX,
             size=[0.01, 0.01, 0.01],

@@ -9,6 +9,8 @@ from pathlib import Path
 
 from robloc.errors import InputError
 
+JOINT_TOLERANCE_S = 0.05  # the default for how far in time the nearest joint state may be from an image
+
 
 def require_rosbags() -> None:
     """Raise a one-line ``InputError`` when the optional ``rosbags`` package is missing."""

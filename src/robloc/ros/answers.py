@@ -46,9 +46,14 @@ class AnswerBag:
         self.base_frame = base_frame
         self.camera_frame = camera_frame
         self.ts = typestore(self.ros1)
-        self._tmp = self.path.with_name(f".{self.path.name}.partial")
-        _remove(self._tmp)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.path.exists() and not _is_answers(self.path):
+            raise InputError(f"{self.path} exists and is not a robloc answers bag: choose another --bag-out")
+        # written inside a hidden folder beside it, under its own name (rosbags names a ROS 2 bag's files after
+        # its folder), then moved into place
+        self._parent = self.path.with_name(f".{self.path.name}.partial")
+        _remove(self._parent)
+        self._parent.mkdir(parents=True)
+        self._tmp = self._parent / self.path.name
         if self.ros1:
             from rosbags.rosbag1 import Writer
 
@@ -78,6 +83,7 @@ class AnswerBag:
         self._writer = None
         _remove(self.path)
         self._tmp.rename(self.path)
+        self._parent.rmdir()
 
     def _put(self, key: str, t_ns: int, message: Any) -> None:
         _, msgtype = TOPICS[key]
@@ -139,6 +145,23 @@ def _markers(ts: Any, t: int, frame: str, p: Prediction) -> Any:
                 points=points,
             ))  # fmt: skip
     return make(ts, "visualization_msgs/msg/MarkerArray", markers=markers)
+
+
+def _is_answers(path: Path) -> bool:
+    """Whether ``path`` is an answers bag written before (only those are replaced)."""
+    if path.is_file():
+        try:
+            from robloc.ros.bags import Bag
+
+            with Bag(path) as bag:
+                return "/robloc/mask" in bag.topics
+        except InputError:
+            return False
+    meta = path / "metadata.yaml"
+    if not meta.is_file():
+        return False
+    text = meta.read_text(errors="replace")
+    return "/robloc/mask" in text and all(p.suffix in (".mcap", ".yaml", ".db3") for p in path.iterdir())
 
 
 def _remove(path: Path) -> None:

@@ -20,14 +20,13 @@ import numpy as np
 from robloc.camera import Intrinsics
 from robloc.errors import InputError
 from robloc.infer.images import read_image
-from robloc.ros import require_rosbags
+from robloc.ros import JOINT_TOLERANCE_S, require_rosbags
 from robloc.ros.messages import stamp_ns, typestore
 
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 JOINT_STATE = "sensor_msgs/msg/JointState"
-JOINT_TOLERANCE_S = 0.05  # the default for how far in time the nearest joint state may be from an image
 
 
 @dataclass
@@ -119,51 +118,67 @@ class Bag:
         stop = None if end_s is None else t0 + int(end_s * 1e9)
         return start, stop
 
-    def intrinsics(self, topic: str) -> tuple[Intrinsics, bool]:
-        """The camera's intrinsics from the first message of a ``camera_info`` topic, and whether it has lens
-        distortion (robloc takes images as a pinhole camera's: the rectified topic is then the one to use)."""
+    def intrinsics(self, topic: str, rectified: bool = False) -> tuple[Intrinsics, bool]:
+        """The camera's intrinsics from the first message of a ``camera_info`` topic, and whether the images it
+        describes are distorted. ``rectified`` images (``image_rect*``) are described by the projection matrix P,
+        raw ones by K with the distortion D (robloc takes images as a pinhole camera's: the rectified topic is
+        then the one to use)."""
         for _, msg, _ in self.messages(topic):
             d = np.asarray(msg.d if hasattr(msg, "d") else msg.D, dtype=np.float64)
             k = np.asarray(msg.k if hasattr(msg, "k") else msg.K, dtype=np.float64).reshape(3, 3)
+            p = np.asarray(msg.p if hasattr(msg, "p") else msg.P, dtype=np.float64).reshape(3, 4)[:, :3]
+            if rectified and p[0, 0] > 0 and p[1, 1] > 0:
+                k = p
             if not (k[0, 0] > 0 and k[1, 1] > 0 and msg.width > 0 and msg.height > 0):
                 raise InputError(f"{topic} in {self.path} holds no calibration (K = {k.ravel().tolist()})")
             K = Intrinsics(
                 fx=float(k[0, 0]), fy=float(k[1, 1]), cx=float(k[0, 2]), cy=float(k[1, 2]),
                 width=int(msg.width), height=int(msg.height),
             )  # fmt: skip
-            return K, bool(np.abs(d).max(initial=0.0) > 1e-6)
+            return K, not rectified and bool(np.abs(d).max(initial=0.0) > 1e-6)
         raise InputError(f"{topic} in {self.path} has no messages: give the camera's intrinsics with --intrinsics")
 
     def joint_states(self, topic: str, joint_names: list[str], prefix: str | None = None) -> JointStates:
         """Every joint state of ``topic``, the robot's joints picked out by name and put in ``joint_names``' order."""
-        times, rows, used = [], [], None
+        times, rows, refusal = [], [], None
+        matched: dict[tuple[str, ...], list[int] | None] = {}  # each publisher's names -> the arm's joints in them
+        arm_names: list[str] = []
         for t, msg, _ in self.messages(topic):
-            names = list(msg.name)
-            if used is None or used[1] != names:
-                used = (match_joint_names(names, joint_names, prefix, f"{topic} in {self.path}"), names)
+            names = tuple(msg.name)
+            if names not in matched:
+                try:
+                    matched[names] = match_joint_names(list(names), joint_names, prefix, f"{topic} in {self.path}")
+                except InputError as e:  # another publisher's state (a gripper's, say): not the arm's
+                    refusal, matched[names] = e, None
+            indices = matched[names]
             positions = np.asarray(msg.position, dtype=np.float64)
-            if len(positions) != len(names):
-                continue  # a state without positions (efforts only): nothing to take
-            stamp = stamp_ns(msg.header) or t
-            times.append(stamp)
-            rows.append(positions[used[0]])
+            if indices is None or len(positions) != len(names):
+                continue  # not the arm, or a state without positions (efforts only)
+            times.append(message_time(msg, t))
+            rows.append(positions[indices])
+            arm_names = [names[i] for i in indices]
         if not times:
-            raise InputError(f"{topic} in {self.path} has no joint positions")
+            raise refusal or InputError(f"{topic} in {self.path} has no joint positions")
         order = np.argsort(times, kind="stable")
-        return JointStates(np.asarray(times, np.int64)[order], np.stack(rows)[order], [used[1][i] for i in used[0]])
+        return JointStates(np.asarray(times, np.int64)[order], np.stack(rows)[order], arm_names)
+
+    def chosen(
+        self, topic: str, every: int = 1, start_s: float | None = None, end_s: float | None = None
+    ) -> Iterator[tuple[int, int, Any, str]]:
+        """(index on the topic, bag time, message, type) of each ``every``-th message of ``topic`` from ``start_s``
+        to ``end_s`` seconds after the bag's start; the index counts every message of the topic."""
+        start, stop = self.window(start_s, end_s)
+        for index, (t, msg, msgtype) in enumerate(self.messages(topic, start, stop), self.count_before(topic, start)):
+            if index % every == 0:
+                yield index, t, msg, msgtype
 
     def images(
         self, topic: str, every: int = 1, start_s: float | None = None, end_s: float | None = None
     ) -> Iterator[BagImage]:
         """The topic's images, each ``every``-th from ``start_s`` to ``end_s`` seconds after the bag's start."""
-        if every < 1:
-            raise InputError(f"--every must be at least 1, got {every}")
-        start, stop = self.window(start_s, end_s)
-        for index, (t, msg, msgtype) in enumerate(self.messages(topic, start, stop), self.count_before(topic, start)):
-            if index % every:
-                continue
+        for index, t, msg, msgtype in self.chosen(topic, every, start_s, end_s):
             rgb = decode_image(msg, msgtype, f"image {index} of {topic}")
-            yield BagImage(index, stamp_ns(msg.header) or t, t, str(msg.header.frame_id), rgb)
+            yield BagImage(index, message_time(msg, t), t, str(msg.header.frame_id), rgb)
 
 
 @dataclass
@@ -190,6 +205,11 @@ class JointStates:
         if not near:
             return None
         return self.q[min(near, key=lambda j: abs(int(self.times[j]) - t_ns))].copy()
+
+
+def message_time(msg: Any, bag_time_ns: int) -> int:
+    """A message's time: its header stamp, or the bag's receive time where the publisher left it unset."""
+    return stamp_ns(msg.header) or bag_time_ns
 
 
 def match_joint_names(names: list[str], wanted: list[str], prefix: str | None, where: str) -> list[int]:

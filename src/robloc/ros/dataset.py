@@ -13,10 +13,9 @@ from robloc.camera import Intrinsics
 from robloc.dataset.importer import read_extrinsics, write_recording
 from robloc.errors import InputError
 from robloc.robots import load_robot
-from robloc.ros.bags import Bag
-from robloc.ros.messages import stamp_ns
+from robloc.ros.bags import Bag, message_time
 from robloc.ros.predict import BagOptions, open_inputs
-from robloc.ros.tf import read_tf
+from robloc.ros.tf import TfGap, read_tf
 
 
 def import_bag(
@@ -41,23 +40,30 @@ def import_bag(
         topic, K, states = open_inputs(bag, opts, intrinsics, robot.joint_names)
         fixed = read_extrinsics(extrinsics) if extrinsics is not None else None
         tree = read_tf(bag) if tf_frames is not None else None
-        chosen, skipped = [], 0  # first pass: which images, their angles and camera poses (no pixels kept)
-        start, stop = bag.window(opts.start_s, opts.end_s)
-        for index, (t, msg, _) in enumerate(bag.messages(topic, start, stop), bag.count_before(topic, start)):
-            if index % opts.every:
-                continue
-            stamp = stamp_ns(msg.header) or t
+        chosen, no_joints, no_tf = [], 0, 0  # first pass: which images, their angles and poses (no pixels kept)
+        for index, t, msg, _ in bag.chosen(topic, opts.every, opts.start_s, opts.end_s):
+            stamp = message_time(msg, t)
             q = states.at(stamp, opts.joint_tolerance_s)
             if q is None:
-                skipped += 1
+                no_joints += 1
                 continue
-            T = fixed if fixed is not None else tree.lookup(tf_frames[0], tf_frames[1], stamp)
+            if fixed is not None:
+                T = fixed
+            else:
+                try:
+                    T = tree.lookup(tf_frames[0], tf_frames[1], stamp)
+                except TfGap:
+                    no_tf += 1
+                    continue
             chosen.append((index, q, T))
         if not chosen:
-            raise InputError(f"no image of {topic} has a joint state within {opts.joint_tolerance_s:g} s")
-        if skipped:
-            print(f"robloc: note: {skipped} images had no joint state within {opts.joint_tolerance_s:g} s: left out",
-                  file=sys.stderr)  # fmt: skip
+            raise InputError(
+                f"no image of {topic} has a joint state within {opts.joint_tolerance_s:g} s"
+                + ("" if fixed is not None else " and a camera pose in the bag's TF")
+            )
+        for n, what in ((no_joints, "no joint state within the tolerance"), (no_tf, "no TF sample close in time")):
+            if n:
+                print(f"robloc: note: {n} images had {what}: left out", file=sys.stderr)
         wanted = {index: (q, T) for index, q, T in chosen}
 
         def frames():
@@ -68,7 +74,7 @@ def import_bag(
 
         config = {
             "source": {"bag": path.name, "image_topic": topic, "joint_states_topic": opts.joint_states_topic,
-                       "camera_pose": f"extrinsics {Path(extrinsics).name}" if extrinsics else f"tf {tf_frames}"},
+                       "camera_pose": {"extrinsics": Path(extrinsics).name} if extrinsics else {"tf": list(tf_frames)}},
             "frames": [index for index, _, _ in chosen],
         }  # fmt: skip
         return write_recording(

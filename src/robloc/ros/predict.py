@@ -21,8 +21,9 @@ from robloc.errors import InputError
 from robloc.infer.api import Localiser
 from robloc.infer.files import overlay_prediction, summary_line
 from robloc.robots import load_robot
+from robloc.ros import JOINT_TOLERANCE_S
 from robloc.ros.answers import AnswerBag, default_answer_path
-from robloc.ros.bags import CAMERA_INFO, COMPRESSED, IMAGE, JOINT_STATE, JOINT_TOLERANCE_S, Bag, JointStates
+from robloc.ros.bags import CAMERA_INFO, COMPRESSED, IMAGE, JOINT_STATE, Bag, JointStates
 
 
 @dataclass
@@ -41,6 +42,14 @@ class BagOptions:
     base_frame: str = "robloc_base"
     camera_frame: str | None = None
 
+    def __post_init__(self) -> None:
+        if self.every < 1:
+            raise InputError(f"--every must be at least 1, got {self.every}")
+        if self.start_s is not None and self.end_s is not None and self.end_s <= self.start_s:
+            raise InputError(f"--end ({self.end_s:g} s) must come after --start ({self.start_s:g} s)")
+        if self.joint_tolerance_s <= 0:
+            raise InputError(f"--joint-tolerance must be positive, got {self.joint_tolerance_s:g}")
+
 
 def open_inputs(
     bag: Bag, opts: BagOptions, intrinsics: Intrinsics | None, joint_names: list[str] | None
@@ -57,7 +66,7 @@ def open_inputs(
         info = bag.topic("camera_info", (CAMERA_INFO,), info, "--camera-info-topic")
         if info is None:
             raise InputError(f"{bag.path} has no camera_info topic: give the camera's intrinsics with --intrinsics")
-        intrinsics, distorted = bag.intrinsics(info)
+        intrinsics, distorted = bag.intrinsics(info, rectified="rect" in image_topic.rsplit("/", 1)[-1])
         if distorted:
             print(
                 f"robloc: note: {info} has lens distortion; robloc takes images as a pinhole camera's, so a "

@@ -18,6 +18,10 @@ TF_TOPICS = ("/tf", "/tf_static")
 TF_TOLERANCE_S = 0.1
 
 
+class TfGap(InputError):
+    """A moving transform has no sample close enough in time."""
+
+
 @dataclass
 class TfTree:
     """Edges parent -> child, each a list of (time ns, 4x4 child pose in the parent) sorted by time; static
@@ -68,9 +72,7 @@ class TfTree:
         times = np.array([t for t, _ in samples])
         i = int(np.argmin(np.abs(times - t_ns)))
         if abs(int(times[i]) - t_ns) > tolerance_s * 1e9:
-            raise InputError(
-                f"TF {edge[0]} -> {edge[1]} has no sample within {tolerance_s:g} s of t = {t_ns / 1e9:.3f} s"
-            )
+            raise TfGap(f"TF {edge[0]} -> {edge[1]} has no sample within {tolerance_s:g} s of t = {t_ns / 1e9:.3f} s")
         return samples[i][1]
 
 
@@ -84,7 +86,13 @@ def read_tf(bag) -> TfTree:
             for ts in msg.transforms:
                 tr, rot = ts.transform.translation, ts.transform.rotation
                 T = np.eye(4)
-                T[:3, :3] = Rotation.from_quat([rot.x, rot.y, rot.z, rot.w]).as_matrix()
+                try:
+                    T[:3, :3] = Rotation.from_quat([rot.x, rot.y, rot.z, rot.w]).as_matrix()
+                except ValueError:
+                    raise InputError(
+                        f"{bag.path}: {topic} holds a transform {ts.header.frame_id} -> {ts.child_frame_id} whose "
+                        "rotation is not a quaternion (all zeros?)"
+                    ) from None
                 T[:3, 3] = [tr.x, tr.y, tr.z]
                 t = None if topic == "/tf_static" else stamp_ns(ts.header)
                 tree.add(str(ts.header.frame_id), str(ts.child_frame_id), t, T)

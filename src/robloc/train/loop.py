@@ -98,7 +98,7 @@ def _param_groups(model: torch.nn.Module, cfg: TrainConfig) -> list[dict[str, An
     backbone = getattr(model, "backbone", None)
     inside = {id(p) for p in backbone.parameters()} if backbone is not None and cfg.backbone_lr != 1.0 else set()
     trainable = [p for p in model.parameters() if p.requires_grad]
-    groups = [{"params": [p for p in trainable if id(p) not in inside], "lr_scale": 1.0}]
+    groups: list[dict[str, Any]] = [{"params": [p for p in trainable if id(p) not in inside]}]  # at lr
     if inside:
         groups.append({"params": [p for p in trainable if id(p) in inside], "lr_scale": cfg.backbone_lr})
     return groups
