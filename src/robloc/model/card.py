@@ -4,6 +4,7 @@ same card with the same numbers."""
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 from typing import Any
@@ -53,6 +54,8 @@ def write_model_card(
         "trained": trained,
         "evaluation": {k: metrics[k] for k in HEADLINE},
     }
+    if record.get("init"):  # the close look continued another run's weights: say which and how it was made
+        card["close_started_from"] = _started_from(Path(record["init"]))
     if real_report is not None:
         card["real_photos"] = _real_photos(Path(real_report))
     write_json(out / "model.json", {**{k: v for k, v in meta.items() if k != "card"}, "card": card})
@@ -251,6 +254,8 @@ def write_two_stage_card(
         "finder_trained": finder_meta.get("trained") or {},
         "evaluation": {k: metrics[k] for k in HEADLINE},
     }
+    if record.get("init"):  # the close look continued another run's weights: say which and how it was made
+        card["close_started_from"] = _started_from(Path(record["init"]))
     if real_report is not None:
         card["real_photos"] = _real_photos(Path(real_report))
         real_body = _report_body((Path(real_report) / "report.md").read_text())
@@ -265,6 +270,34 @@ def write_two_stage_card(
                              real, real_body)  # fmt: skip
     (out / "MODEL_CARD.md").write_text(md)
     return out
+
+
+def _started_from(init: Path) -> dict[str, Any]:
+    """What an ``--init`` run was: its schedule, data and time (relative paths only)."""
+    run = init if (init / "config.json").is_file() else init.parent
+    record = read_json(run / "config.json", f"{run} has no config.json") if (run / "config.json").is_file() else {}
+    meta = read_model_json(model_folder(init))
+    cfg = record.get("train", {})
+    data = Path(record.get("data", {}).get("path", "?"))
+    return {
+        "run": os.path.relpath(run) if run.is_absolute() else str(run),
+        "steps": cfg.get("steps"), "batch_size": cfg.get("batch_size"), "lr": cfg.get("lr"),
+        "lr_end": cfg.get("lr_end"), "loss_weights": cfg.get("loss_weights"), "data": data.name,
+        "trained": meta.get("trained") or {},
+    }  # fmt: skip
+
+
+def _started_lines(started: dict[str, Any] | None) -> list[str]:
+    if not started:
+        return []
+    t = started["trained"]
+    wall = _hours(t["wall_s"]) if "wall_s" in t else "not recorded"
+    return [
+        f"- The close look's first schedule, which the one above continued (`--init {started['run']}`): "
+        f"{started['steps']} steps of batch {started['batch_size']} on `{started['data']}`, learning rate "
+        f"{started['lr']:g} to {started['lr_end']:g}, loss weights {started['loss_weights']}; {wall} on "
+        f"{t.get('hardware', 'unknown hardware')} ({t.get('precision', '?')})"
+    ]
 
 
 def _no_absolute_paths(meta: dict[str, Any]) -> dict[str, Any]:
@@ -318,6 +351,7 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         f"rate {cfg['lr']:g} decaying exponentially to {cfg['lr_end']:g}; loss weights {cfg['loss_weights']}; "
         f"photometric augmentation {cfg['augment']}, camera effects on {100 * cfg.get('camera_effects', 0):.0f} % "
         f"of crops each; seed {cfg['seed']}",
+        *_started_lines(card.get("close_started_from")),
         f"- Wall time: close look {wall} on {t.get('hardware', 'unknown hardware')} ({t.get('processes', 1)} "
         f"process, {t.get('precision', '?')}); finder {f_wall} on {ft.get('hardware', 'unknown hardware')} "
         f"({ft.get('precision', '?')})",
