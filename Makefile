@@ -53,7 +53,8 @@ bench: $(STAMP)
 # free camera in a cluttered lab by day) at 256x212 with the background photos where they are (MODEL_PHOTOS=),
 # trained with configs/default.toml (30 min on a 2-core CPU with bf16). The close look: 40,000 robot-centred
 # 160x160 crops of `lab` scenes rendered with the crop camera of the Kinect V2 at 512x424, trained with
-# configs/close.toml (about 1 h). Then a free-camera test set at 512x424 with a seed training never saw, the
+# configs/close.toml (about 1.3 h), then on with configs/close-more.toml (about 1.7 h). Then a free-camera test
+# set at 512x424 with a seed training never saw, the
 # evaluation of both stages as `robloc predict` runs them, the labelled real photographs where they are (REALDEV=;
 # never trained on), and the model folder with its card. Every step continues where it stopped: run it again.
 MODEL_OUT ?= out/model
@@ -80,14 +81,16 @@ model: $(STAMP)
 	$(BIN)/robloc generate --preset $(MODEL_PRESET) --crop 160 --frames $(CROP_FRAMES) --seed 1 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/crops
 	$(call train_or_resume,$(MODEL_OUT)/close,--data $(MODEL_OUT)/crops --config configs/close.toml)
+	$(call train_or_resume,$(MODEL_OUT)/close2,--data $(MODEL_OUT)/crops --config configs/close-more.toml \
+		--init $(MODEL_OUT)/close)
 	$(BIN)/robloc generate --preset freecam --frames $(TEST_FRAMES) --size $(TEST_SIZE) --seed 7 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/test
-	$(BIN)/robloc stack --finder $(MODEL_OUT)/run --close $(MODEL_OUT)/close --out $(MODEL_OUT)/two-stage
+	$(BIN)/robloc stack --finder $(MODEL_OUT)/run --close $(MODEL_OUT)/close2 --out $(MODEL_OUT)/two-stage
 	$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report
 	$(if $(HAVE_REALDEV),$(call import_realdev,$(MODEL_OUT)/realdev))
 	$(if $(HAVE_REALDEV),$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/realdev --split all \
 		--out $(MODEL_OUT)/report-real)
-	$(BIN)/robloc model-card --run $(MODEL_OUT)/run --close-run $(MODEL_OUT)/close --report $(MODEL_OUT)/report \
+	$(BIN)/robloc model-card --run $(MODEL_OUT)/run --close-run $(MODEL_OUT)/close2 --report $(MODEL_OUT)/report \
 		--out src/robloc/weights/default --command "make model" $(if $(HAVE_REALDEV),--real-report $(MODEL_OUT)/report-real)
 
 # The two-stage model's measurements beside `make model`'s report (docs/geometry.md): the close look from true

@@ -28,7 +28,7 @@ FOUND_MIN_PIXELS = 12
 # to keep 99 % of robots: the 1st percentile of the robots' mean confidence. Robot-free windows of the same frames
 # then get "no robot" in 33 % (the mask share alone: 2 %). docs/geometry.md has the test set's figures.
 CLOSE_MIN_MASK_SHARE = 0.01
-CLOSE_MIN_CONFIDENCE = 0.11
+CLOSE_MIN_CONFIDENCE = 0.17
 BOX_SCALE = 1.1  # the crop's side / the box's longer side: inside the range the close look trained on
 MIN_CROP_SIDE_PX = 24.0  # in the user's image: a smaller box is grown to this
 CLOSE_PASSES = 3  # close looks per image: the first on the finder's box, then each on the box the last one found
