@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 
-.PHONY: setup demo test lint format bench model ablation compare paper protocols clean
+.PHONY: setup demo test lint format bench model ablation cell compare paper protocols clean
 
 # torch first, pinned: `pip install torch==2.13.0` takes the CPU build from this machine's disk; any other
 # spec would download a multi-GB CUDA build. The project's own range (<=2.13.0) then keeps what is there.
@@ -110,6 +110,25 @@ ablation: $(STAMP)
 		$(if $(HAVE_REALDEV),$(MODEL_OUT)/realdev) --out $(MODEL_OUT)/no_robot.json
 	$(BIN)/python benchmarks/fit_noise.py --data $(MODEL_OUT)/test --frames 300 --out $(MODEL_OUT)/fit_noise.json
 	$(BIN)/robloc bench --model $(MODEL_OUT)/two-stage
+
+# Sim-to-real, the scene-content row of docs/sim-to-real.md: the shipped close look trained on with `workcell`
+# crops (tools on the flange, another arm in the room), stacked behind the shipped finder, scored on the seed-7
+# free-camera test set and on the real photographs (REALDEV=; never trained on). Run after `make model`; every
+# step continues where it stopped.
+CELL_OUT ?= out/cell
+cell: $(STAMP)
+	$(BIN)/robloc generate --preset workcell --crop 160 --frames $(CROP_FRAMES) --seed 21 --workers 2 $(PHOTOS_FLAG) \
+		--out $(CELL_OUT)/crops
+	$(call train_or_resume,$(CELL_OUT)/close3,--data $(CELL_OUT)/crops --init $(MODEL_OUT)/close2 \
+		--config configs/close-more.toml)
+	$(BIN)/robloc stack --finder $(MODEL_OUT)/run --close $(CELL_OUT)/close3 --out $(CELL_OUT)/two-stage
+	$(BIN)/robloc evaluate --model $(CELL_OUT)/two-stage --data $(MODEL_OUT)/test --split all --out $(CELL_OUT)/report
+	$(if $(HAVE_REALDEV),$(BIN)/robloc evaluate --model $(CELL_OUT)/two-stage --data $(MODEL_OUT)/realdev --split all \
+		--out $(CELL_OUT)/report-real)
+	$(if $(HAVE_REALDEV),$(BIN)/robloc evaluate --model $(CELL_OUT)/two-stage --data $(MODEL_OUT)/realdev --split all \
+		--true-boxes --out $(CELL_OUT)/report-real-true-boxes)
+	$(BIN)/robloc compare $(MODEL_OUT)/report $(CELL_OUT)/report $(if $(HAVE_REALDEV),$(MODEL_OUT)/report-real \
+		$(CELL_OUT)/report-real $(CELL_OUT)/report-real-true-boxes) --out $(CELL_OUT)/table.md
 
 # The free-camera protocol, side by side: each model in COMPARE_MODELS (run or model folders, or `default`) on the
 # free-camera test set of `make model` (a seed training never saw) and, where REALDEV holds labelled real photos,
