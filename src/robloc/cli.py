@@ -266,15 +266,17 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
         with Bag(args.input) as bag:
             topic, K, states = open_inputs(bag, opts, intrinsics, robot_joint_names(loc, args.robot))
             # which images have a joint state close in time (read without decoding), then those, one at a time
-            timed = [(i, msg) for i, t, msg, _ in bag.chosen(topic, opts.every, opts.start_s, opts.end_s)
-                     if states.at(message_time(msg, t), opts.joint_tolerance_s) is not None]  # fmt: skip
+            timed, seen = [], 0  # one pass, keeping no pixels: which images have a joint state close in time
+            for i, t, msg, _ in bag.chosen(topic, opts.every, opts.start_s, opts.end_s):
+                seen += 1
+                if states.at(message_time(msg, t), opts.joint_tolerance_s) is not None:
+                    timed.append((i, str(msg.header.frame_id)))
             if not timed:
                 raise InputError(f"no image of {topic} has a joint state within {opts.joint_tolerance_s:g} s")
-            skipped = sum(1 for _ in bag.chosen(topic, opts.every, opts.start_s, opts.end_s)) - len(timed)
-            if skipped:
-                print(f"robloc: note: {skipped} images had no joint state within {opts.joint_tolerance_s:g} s: "
-                      "left out", file=sys.stderr)  # fmt: skip
-            camera_frame = camera_frame or str(timed[0][1].header.frame_id)
+            if seen > len(timed):
+                print(f"robloc: note: {seen - len(timed)} images had no joint state within "
+                      f"{opts.joint_tolerance_s:g} s: left out", file=sys.stderr)  # fmt: skip
+            camera_frame = camera_frame or timed[0][1]
             keep = {i for i, _ in timed}
             images = (
                 (im.rgb, states.at(im.stamp_ns, opts.joint_tolerance_s), f"{topic}:{im.index}")
