@@ -111,25 +111,27 @@ ablation: $(STAMP)
 	$(BIN)/python benchmarks/fit_noise.py --data $(MODEL_OUT)/test --frames 300 --out $(MODEL_OUT)/fit_noise.json
 	$(BIN)/robloc bench --model $(MODEL_OUT)/two-stage
 
-# Sim-to-real, the scene-content rows of docs/sim-to-real.md: the shipped close look trained on with `workcell`
-# crops (tools on the flange, another arm in the room; about 1.7 h), and the shipped finder trained on with
-# `workcell` frames and camera effects (configs/finder.toml, about 1 h); the new close look behind the shipped
-# finder and behind the new one, each scored on the seed-7 free-camera test set and on the real photographs
-# (REALDEV=; never trained on). Run after `make model`; every step continues where it stopped.
+# Sim-to-real, the scene-content rows of docs/sim-to-real.md. First the finder (what fails on real photos: its
+# boxes): the shipped finder trained on with `workcell` frames and camera effects (configs/finder.toml, about 1 h),
+# put in front of the shipped close look; then the close look trained on with `workcell` crops (tools on the
+# flange, another arm in the room; configs/close-more.toml, about 1.7 h) behind the shipped finder and behind the
+# new one. Each stack is scored on the seed-7 free-camera test set and on the real photographs (REALDEV=; never
+# trained on). Run after `make model`; every step continues where it stopped.
 CELL_OUT ?= out/cell
 cell: $(STAMP)
-	$(BIN)/robloc generate --preset workcell --crop 160 --frames $(CROP_FRAMES) --seed 21 --workers 2 $(PHOTOS_FLAG) \
-		--out $(CELL_OUT)/crops
-	$(call train_or_resume,$(CELL_OUT)/close3,--data $(CELL_OUT)/crops --init $(MODEL_OUT)/close2 \
-		--config configs/close-more.toml)
 	$(BIN)/robloc generate --preset workcell --frames $(MODEL_FRAMES) --size 256x212 --seed 22 --workers 2 $(PHOTOS_FLAG) \
 		--out $(CELL_OUT)/frames
 	$(call train_or_resume,$(CELL_OUT)/finder,--data $(CELL_OUT)/frames --init $(MODEL_OUT)/run \
 		--config configs/finder.toml)
+	$(BIN)/robloc stack --finder $(CELL_OUT)/finder --close $(MODEL_OUT)/close2 --out $(CELL_OUT)/two-stage-finder
+	$(BIN)/robloc generate --preset workcell --crop 160 --frames $(CROP_FRAMES) --seed 21 --workers 2 $(PHOTOS_FLAG) \
+		--out $(CELL_OUT)/crops
+	$(call train_or_resume,$(CELL_OUT)/close3,--data $(CELL_OUT)/crops --init $(MODEL_OUT)/close2 \
+		--config configs/close-more.toml)
 	$(BIN)/robloc stack --finder $(MODEL_OUT)/run --close $(CELL_OUT)/close3 --out $(CELL_OUT)/two-stage-close
 	$(BIN)/robloc stack --finder $(CELL_OUT)/finder --close $(CELL_OUT)/close3 --out $(CELL_OUT)/two-stage
 	set -e; reports="$(MODEL_OUT)/report $(if $(HAVE_REALDEV),$(MODEL_OUT)/report-real)"; \
-	for m in two-stage-close two-stage; do \
+	for m in two-stage-finder two-stage-close two-stage; do \
 		$(BIN)/robloc evaluate --model $(CELL_OUT)/$$m --data $(MODEL_OUT)/test --split all --out $(CELL_OUT)/report-$$m; \
 		reports="$$reports $(CELL_OUT)/report-$$m"; \
 		if [ -n "$(HAVE_REALDEV)" ]; then \

@@ -49,8 +49,8 @@ def test_error_grows_smoothly_with_noise(rng):
         noise = np.random.default_rng(7)
         e = []
         for _, _, kp in scenes:
-            noisy = kp + noise.normal(0, sigma, kp.shape)
-            fit = fit_robot(robot, Observation.from_points(noisy, K), K)
+            noisy = kp + noise.normal(0, sigma, kp.shape)  # as sure in depth as sideways: depth weighs as much
+            fit = fit_robot(robot, Observation.from_points(noisy, K), K, depth_weight=1.0)
             e.append(np.linalg.norm(fit.keypoints_cam - kp, axis=1).mean())
         errors.append(np.median(e))
     assert errors[0] < 1e-6

@@ -48,6 +48,16 @@ class FitResult:
     iterations: int
 
 
+# A depth error counts this much against a sideways error of the same size (both in pixels): the pixels carry the
+# pose, the depths mostly say which way each link points. Chosen on validation sets with the shipped close look
+# (300 frames each of freecam seed 13 and lab seed 11 at 512x424; fitted joints mean / median, type given):
+# 0.05 gave 32.7 / 22.3 and 37.3 / 24.6 cm against 0.5's 34.5 / 24.3 and 39.7 / 27.8, and the camera with the
+# angles given 26.1 / 10.2 and 32.4 / 14.8 against 30.4 / 17.5 and 35.6 / 19.6; 0.02 was worse. docs/geometry.md.
+DEPTH_WEIGHT = 0.05
+# ... after the first PRUNE_AFTER iterations: until then, while the starts compete, the depths weigh at least this
+# much, for the start the fit follows is the one whose links point the right way in depth (with the final weight
+# from the first step, exact keypoints could end in a mirrored arm)
+BASIN_DEPTH_WEIGHT = 0.5
 NETWORK_CONFIDENCE_FLOOR = 0.2  # the least weight the fit gives a keypoint a network placed (from_network)
 
 
@@ -96,7 +106,7 @@ def fit_robot(
     obs: Observation,
     intrinsics: Intrinsics,
     q: np.ndarray | None = None,
-    depth_weight: float = 0.5,
+    depth_weight: float = DEPTH_WEIGHT,
     scale_px: float = 3.0,
     iterations: int = 30,
 ) -> FitResult:
@@ -117,7 +127,7 @@ def fit_camera(
     observations: list[Observation],
     intrinsics: Intrinsics,
     qs: list[np.ndarray],
-    depth_weight: float = 0.5,
+    depth_weight: float = DEPTH_WEIGHT,
     scale_px: float = 3.0,
     iterations: int = 30,
 ) -> FitResult:
@@ -176,7 +186,8 @@ class _Problem:
             raise TooFewKeypoints("the fit needs at least 3 keypoints with a position, a depth and some confidence")
         self.px = np.where(ok[..., None], self.px, 0.0)
         self.z = np.where(ok, self.z, 1.0)
-        self.depth_weight = depth_weight
+        self.final_depth_weight = depth_weight
+        self.depth_weight = max(depth_weight, BASIN_DEPTH_WEIGHT)  # until PRUNE_AFTER (see BASIN_DEPTH_WEIGHT)
         self.scale = scale_px
         self.free = [] if q_given is not None else [j for j in range(6) if j not in GAUGE_JOINTS]
         self._given_poses = None
@@ -296,6 +307,11 @@ class _Problem:
                 R, t, q, r, cost, lam, gain = R[keep], t[keep], q[keep], r[keep], cost[keep], lam[keep], gain[keep]
                 if self.q_given is None:
                     Rf, pf = Rf[keep], pf[keep]
+            if it == PRUNE_AFTER and self.depth_weight != self.final_depth_weight:  # the basin is chosen
+                self.depth_weight = self.final_depth_weight
+                r = self.residuals(R, t, pf)
+                cost = self._robust_cost(r)
+                best_cost = np.inf
             now = float(cost.min())
             stalled = stalled + 1 if best_cost - now <= STALL_TOLERANCE * (1.0 + now) else 0
             best_cost = now
