@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 
-.PHONY: setup demo test lint format bench model ablation cell compare paper protocols clean
+.PHONY: setup demo test lint format bench model ablation cell look compare paper protocols clean
 
 # torch first, pinned: `pip install torch==2.13.0` takes the CPU build from this machine's disk; any other
 # spec would download a multi-GB CUDA build. The project's own range (<=2.13.0) then keeps what is there.
@@ -139,6 +139,30 @@ cell: $(STAMP)
 				--out $(CELL_OUT)/report-$$m-real; \
 			reports="$$reports $(CELL_OUT)/report-$$m-real"; fi; \
 	done; $(BIN)/robloc compare $$reports --out $(CELL_OUT)/table.md
+
+# Sim-to-real, the robot-look row of docs/sim-to-real.md: the shipped close look trained 3000 more steps on its
+# own crops with the robot's own brightness and tint changed on half of them (configs/close-look.toml), and the
+# same without (configs/close-look-control.toml); each behind the shipped finder, scored on the seed-7 free-camera
+# test set and on the real photographs (REALDEV=; never trained on) from the finder's and from true boxes, with
+# benchmarks/twin_gap.py beside. About 2 x 20 min of training. Run after `make model`; continues where it stopped.
+LOOK_OUT ?= out/look
+look: $(STAMP)
+	set -e; for run in control robot; do \
+		cfg=configs/close-look.toml; [ $$run = robot ] || cfg=configs/close-look-control.toml; \
+		$(call train_or_resume,$(LOOK_OUT)/$$run,--data $(MODEL_OUT)/crops --init $(MODEL_OUT)/close2 --config $$cfg); \
+		$(BIN)/robloc stack --finder $(MODEL_OUT)/run --close $(LOOK_OUT)/$$run --out $(LOOK_OUT)/two-stage-$$run; \
+	done
+	set -e; reports=""; for run in control robot; do \
+		m=$(LOOK_OUT)/two-stage-$$run; \
+		$(BIN)/robloc evaluate --model $$m --data $(MODEL_OUT)/test --split all --out $(LOOK_OUT)/report-$$run; \
+		reports="$$reports $(LOOK_OUT)/report-$$run"; \
+		if [ -n "$(HAVE_REALDEV)" ]; then \
+			$(BIN)/robloc evaluate --model $$m --data $(MODEL_OUT)/realdev --split all --out $(LOOK_OUT)/report-$$run-real; \
+			$(BIN)/robloc evaluate --model $$m --data $(MODEL_OUT)/realdev --split all --true-boxes \
+				--out $(LOOK_OUT)/report-$$run-real-true-boxes; \
+			$(BIN)/python benchmarks/twin_gap.py --data $(MODEL_OUT)/realdev --model $$m --out $(LOOK_OUT)/twin-$$run.json; \
+			reports="$$reports $(LOOK_OUT)/report-$$run-real $(LOOK_OUT)/report-$$run-real-true-boxes"; fi; \
+	done; $(BIN)/robloc compare $$reports --out $(LOOK_OUT)/table.md
 
 # The free-camera protocol, side by side: each model in COMPARE_MODELS (run or model folders, or `default`) on the
 # free-camera test set of `make model` (a seed training never saw) and, where REALDEV holds labelled real photos,

@@ -266,6 +266,24 @@ def test_field_of_view_bands_are_the_grey_of_the_canonical_warp():
     assert torch.equal(banded[~touched], images[~touched])
 
 
+def test_robot_look_changes_only_the_robots_pixels_of_about_its_share_of_images():
+    from robloc.train.data import robot_look
+
+    images = 0.2 + 0.6 * torch.rand(64, 3, 20, 24)
+    masks = torch.zeros(64, 20, 24)
+    masks[:, 5:15, 8:16] = 1  # the robot
+    assert robot_look(images, masks, torch.Generator().manual_seed(0), 0.0) is images
+    looked = robot_look(images, masks, torch.Generator().manual_seed(0), 0.5)
+    again = robot_look(images, masks, torch.Generator().manual_seed(0), 0.5)
+    assert torch.equal(looked, again)  # from the generator alone: resumed runs see the same batches
+    off = masks[:, None].expand_as(images) == 0
+    assert torch.equal(looked[off], images[off])  # the scene is as it was
+    changed = (looked - images).abs().amax((1, 2, 3)) > 1e-3
+    assert 16 < changed.sum() < 48
+    ratio = looked[changed][:, :, 5:15, 8:16].mean((1, 2, 3)) / images[changed][:, :, 5:15, 8:16].mean((1, 2, 3))
+    assert ratio.min() < 0.7 and ratio.max() > 1.05 and float(looked.min()) >= 0 and float(looked.max()) <= 1
+
+
 def test_kpnet_lifts_its_pixels_with_the_camera_model_and_trains(tmp_path):
     from robloc.camera import Intrinsics
     from robloc.infer import Localiser, export_onnx

@@ -287,6 +287,11 @@ def _started_from(init: Path) -> dict[str, Any]:
     }  # fmt: skip
 
 
+def _robot_look(cfg: dict[str, Any]) -> str:
+    share = cfg.get("robot_look", 0.0)
+    return f", the robot's own brightness and tint changed on {100 * share:.0f} %" if share else ""
+
+
 def _started_lines(started: dict[str, Any] | None) -> list[str]:
     if not started:
         return []
@@ -350,7 +355,7 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         f"- Close look's schedule: {card['close_steps']} steps of batch {card['close_batch_size']}, Adam, learning "
         f"rate {cfg['lr']:g} decaying exponentially to {cfg['lr_end']:g}; loss weights {cfg['loss_weights']}; "
         f"photometric augmentation {cfg['augment']}, camera effects on {100 * cfg.get('camera_effects', 0):.0f} % "
-        f"of crops each; seed {cfg['seed']}",
+        f"of crops each{_robot_look(cfg)}; seed {cfg['seed']}",
         *_started_lines(card.get("close_started_from")),
         f"- Wall time: close look {wall} on {t.get('hardware', 'unknown hardware')} ({t.get('processes', 1)} "
         f"process, {t.get('precision', '?')}); finder {f_wall} on {ft.get('hardware', 'unknown hardware')} "

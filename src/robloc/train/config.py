@@ -45,6 +45,7 @@ class TrainConfig:
     augment: float = 1.0  # strength of the photometric augmentation (0: off)
     camera_effects: float = 0.0  # share of images given each of train.data.sensor_and_lens's effects
     fov_bands: float = 0.0  # share of images given grey bands, as other cameras' images get (robloc.infer)
+    robot_look: float = 0.0  # share of images whose robot pixels get train.data.robot_look's own brightness and tint
     precision: str = "auto"  # auto, fp32, bf16, fp16 (auto: bf16 on CPUs with native bf16 and on CUDA)
     seed: int = 0
     deterministic: bool = False  # torch.use_deterministic_algorithms, for bit-exact resumes
@@ -52,8 +53,9 @@ class TrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
-        if d["backbone_lr"] == 1.0:  # runs recorded before this option resume as they were
-            del d["backbone_lr"]
+        for key, off in (("backbone_lr", 1.0), ("robot_look", 0.0)):  # runs recorded before these resume as they were
+            if d[key] == off:
+                del d[key]
         return d
 
     @classmethod

@@ -138,6 +138,29 @@ def photometric(images: torch.Tensor, generator: torch.Generator, strength: floa
     return (images + noise).clamp_(0, 1).contiguous(memory_format=torch.channels_last)
 
 
+def robot_look(
+    images: torch.Tensor, masks: torch.Tensor, generator: torch.Generator, probability: float
+) -> torch.Tensor:
+    """The robot's own look changed apart from its scene's, each image with ``probability``, vectorised: the robot
+    pixels (``masks`` (B, H, W), 1 on the robot) get a brightness gain (0.35-1.4, log-uniform: a backlit real
+    robot is darker against its scene than any render's), a tint per channel (+-10 %) and a saturation change
+    (0.5-1.2). Global changes (``photometric``) keep the robot's contrast with its scene; real photos break
+    exactly that: the shipped close look read a real UR10 from true boxes as the right type on 20 % of photos,
+    on 80 % once the robot's pixels were levelled to its render's brightness (``benchmarks/twin_gap.py``)."""
+    if probability <= 0:
+        return images
+    b, c = images.shape[:2]
+    dtype = images.dtype
+    on = (torch.rand(b, generator=generator) < probability).to(dtype)[:, None, None, None]
+    gain = torch.exp(np.log(0.35) + (np.log(1.4) - np.log(0.35)) * torch.rand(b, 1, 1, 1, generator=generator))
+    tint = 1 + 0.1 * (2 * torch.rand(b, c, 1, 1, generator=generator) - 1)
+    saturation = 0.5 + 0.7 * torch.rand(b, 1, 1, 1, generator=generator)
+    grey = images.mean(1, keepdim=True)
+    looked = ((grey + (images - grey) * saturation.to(dtype)) * (gain * tint).to(dtype)).clamp(0, 1)
+    robot = masks[:, None].to(dtype) * on
+    return (images + robot * (looked - images)).contiguous(memory_format=torch.channels_last)
+
+
 def sensor_and_lens(images: torch.Tensor, generator: torch.Generator, probability: float) -> torch.Tensor:
     """What renders get wrong about real cameras, each applied to an image with ``probability``, vectorised:
     white balance (a gain per channel), gamma, blur (a Gaussian of 0.5-1.5 px), resampling down and back up
