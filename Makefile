@@ -51,7 +51,8 @@ bench: $(STAMP)
 
 # The shipped default model (src/robloc/weights/default, MODEL_CARD.md), two stages. The finder: `lab` data (the
 # free camera in a cluttered lab by day) at 256x212 with the background photos where they are (MODEL_PHOTOS=),
-# trained with configs/default.toml (30 min on a 2-core CPU with bf16). The close look: 40,000 robot-centred
+# trained with configs/default.toml (30 min on a 2-core CPU with bf16), then on `workcell` frames (a tool on the
+# flange, a second arm in the room) with camera effects, configs/finder.toml (about 1.2 h). The close look: 40,000 robot-centred
 # 160x160 crops of `lab` scenes rendered with the crop camera of the Kinect V2 at 512x424, trained with
 # configs/close.toml (about 1.3 h), then on with configs/close-more.toml (about 1.7 h). Then a free-camera test
 # set at 512x424 with a seed training never saw, the
@@ -83,14 +84,21 @@ model: $(STAMP)
 	$(call train_or_resume,$(MODEL_OUT)/close,--data $(MODEL_OUT)/crops --config configs/close.toml)
 	$(call train_or_resume,$(MODEL_OUT)/close2,--data $(MODEL_OUT)/crops --config configs/close-more.toml \
 		--init $(MODEL_OUT)/close)
+	$(BIN)/robloc generate --preset workcell --frames $(MODEL_FRAMES) --size 256x212 --seed 22 --workers 2 $(PHOTOS_FLAG) \
+		--out $(MODEL_OUT)/cell-frames
+	$(call train_or_resume,$(MODEL_OUT)/finder2,--data $(MODEL_OUT)/cell-frames --init $(MODEL_OUT)/run \
+		--config configs/finder.toml)
 	$(BIN)/robloc generate --preset freecam --frames $(TEST_FRAMES) --size $(TEST_SIZE) --seed 7 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/test
-	$(BIN)/robloc stack --finder $(MODEL_OUT)/run --close $(MODEL_OUT)/close2 --out $(MODEL_OUT)/two-stage
+	$(BIN)/robloc evaluate --model $(MODEL_OUT)/finder2 --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report-finder2
+	$(BIN)/robloc model-card --run $(MODEL_OUT)/finder2 --report $(MODEL_OUT)/report-finder2 --out $(MODEL_OUT)/finder \
+		--command "make model"
+	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(MODEL_OUT)/close2 --out $(MODEL_OUT)/two-stage
 	$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report
 	$(if $(HAVE_REALDEV),$(call import_realdev,$(MODEL_OUT)/realdev))
 	$(if $(HAVE_REALDEV),$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/realdev --split all \
 		--out $(MODEL_OUT)/report-real)
-	$(BIN)/robloc model-card --run $(MODEL_OUT)/run --close-run $(MODEL_OUT)/close2 --report $(MODEL_OUT)/report \
+	$(BIN)/robloc model-card --run $(MODEL_OUT)/finder --close-run $(MODEL_OUT)/close2 --report $(MODEL_OUT)/report \
 		--out src/robloc/weights/default --command "make model" $(if $(HAVE_REALDEV),--real-report $(MODEL_OUT)/report-real)
 
 # The two-stage model's measurements beside `make model`'s report (docs/geometry.md): the close look from true
@@ -100,45 +108,35 @@ model: $(STAMP)
 ablation: $(STAMP)
 	$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test --split all --true-boxes \
 		--out $(MODEL_OUT)/report-true-boxes
-	$(BIN)/robloc evaluate --model $(MODEL_OUT)/run --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report-finder
 	$(BIN)/robloc generate --preset freecam --frames $(TEST_FRAMES) --size 256x212 --seed 7 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/test256
 	$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test256 --split all --out $(MODEL_OUT)/report-256
-	$(BIN)/robloc compare $(MODEL_OUT)/report $(MODEL_OUT)/report-true-boxes $(MODEL_OUT)/report-finder \
+	$(BIN)/robloc compare $(MODEL_OUT)/report $(MODEL_OUT)/report-true-boxes $(MODEL_OUT)/report-finder2 \
 		$(MODEL_OUT)/report-256 $(if $(HAVE_REALDEV),$(MODEL_OUT)/report-real) --out $(MODEL_OUT)/ablation.md
 	$(BIN)/python benchmarks/no_robot.py --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test \
 		$(if $(HAVE_REALDEV),$(MODEL_OUT)/realdev) --out $(MODEL_OUT)/no_robot.json
 	$(BIN)/python benchmarks/fit_noise.py --data $(MODEL_OUT)/test --frames 300 --out $(MODEL_OUT)/fit_noise.json
 	$(BIN)/robloc bench --model $(MODEL_OUT)/two-stage
 
-# Sim-to-real, the scene-content rows of docs/sim-to-real.md. First the finder (what fails on real photos: its
-# boxes): the shipped finder trained on with `workcell` frames and camera effects (configs/finder.toml, about 1 h),
-# put in front of the shipped close look; then the close look trained on with `workcell` crops (tools on the
-# flange, another arm in the room; configs/close-more.toml, about 1.7 h) behind the shipped finder and behind the
-# new one. Each stack is scored on the seed-7 free-camera test set and on the real photographs (REALDEV=; never
-# trained on). Run after `make model`; every step continues where it stopped.
+# Sim-to-real, the scene-content row of docs/sim-to-real.md for the close look (the finder's is in `make model`):
+# the shipped close look trained on with `workcell` crops (tools on the flange, another arm in the room;
+# configs/close-more.toml, about 1.7 h), behind the shipped finder, scored on the seed-7 free-camera test set and
+# on the real photographs (REALDEV=; never trained on) beside the shipped model. Run after `make model`; every
+# step continues where it stopped.
 CELL_OUT ?= out/cell
 cell: $(STAMP)
-	$(BIN)/robloc generate --preset workcell --frames $(MODEL_FRAMES) --size 256x212 --seed 22 --workers 2 $(PHOTOS_FLAG) \
-		--out $(CELL_OUT)/frames
-	$(call train_or_resume,$(CELL_OUT)/finder,--data $(CELL_OUT)/frames --init $(MODEL_OUT)/run \
-		--config configs/finder.toml)
-	$(BIN)/robloc stack --finder $(CELL_OUT)/finder --close $(MODEL_OUT)/close2 --out $(CELL_OUT)/two-stage-finder
 	$(BIN)/robloc generate --preset workcell --crop 160 --frames $(CROP_FRAMES) --seed 21 --workers 2 $(PHOTOS_FLAG) \
 		--out $(CELL_OUT)/crops
 	$(call train_or_resume,$(CELL_OUT)/close3,--data $(CELL_OUT)/crops --init $(MODEL_OUT)/close2 \
 		--config configs/close-more.toml)
-	$(BIN)/robloc stack --finder $(MODEL_OUT)/run --close $(CELL_OUT)/close3 --out $(CELL_OUT)/two-stage-close
-	$(BIN)/robloc stack --finder $(CELL_OUT)/finder --close $(CELL_OUT)/close3 --out $(CELL_OUT)/two-stage
-	set -e; reports="$(MODEL_OUT)/report $(if $(HAVE_REALDEV),$(MODEL_OUT)/report-real)"; \
-	for m in two-stage-finder two-stage-close two-stage; do \
-		$(BIN)/robloc evaluate --model $(CELL_OUT)/$$m --data $(MODEL_OUT)/test --split all --out $(CELL_OUT)/report-$$m; \
-		reports="$$reports $(CELL_OUT)/report-$$m"; \
-		if [ -n "$(HAVE_REALDEV)" ]; then \
-			$(BIN)/robloc evaluate --model $(CELL_OUT)/$$m --data $(MODEL_OUT)/realdev --split all \
-				--out $(CELL_OUT)/report-$$m-real; \
-			reports="$$reports $(CELL_OUT)/report-$$m-real"; fi; \
-	done; $(BIN)/robloc compare $$reports --out $(CELL_OUT)/table.md
+	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(CELL_OUT)/close3 --out $(CELL_OUT)/two-stage
+	set -e; reports="$(MODEL_OUT)/report $(if $(HAVE_REALDEV),$(MODEL_OUT)/report-real) $(CELL_OUT)/report"; \
+	$(BIN)/robloc evaluate --model $(CELL_OUT)/two-stage --data $(MODEL_OUT)/test --split all --out $(CELL_OUT)/report; \
+	if [ -n "$(HAVE_REALDEV)" ]; then \
+		$(BIN)/robloc evaluate --model $(CELL_OUT)/two-stage --data $(MODEL_OUT)/realdev --split all \
+			--out $(CELL_OUT)/report-real; \
+		reports="$$reports $(CELL_OUT)/report-real"; fi; \
+	$(BIN)/robloc compare $$reports --out $(CELL_OUT)/table.md
 
 # Sim-to-real, the robot-look row of docs/sim-to-real.md: the shipped close look trained 3000 more steps on its
 # own crops with the robot's own brightness and tint changed on half of them (configs/close-look.toml), and the
@@ -150,7 +148,7 @@ look: $(STAMP)
 	set -e; for run in control robot; do \
 		cfg=configs/close-look.toml; [ $$run = robot ] || cfg=configs/close-look-control.toml; \
 		$(call train_or_resume,$(LOOK_OUT)/$$run,--data $(MODEL_OUT)/crops --init $(MODEL_OUT)/close2 --config $$cfg); \
-		$(BIN)/robloc stack --finder $(MODEL_OUT)/run --close $(LOOK_OUT)/$$run --out $(LOOK_OUT)/two-stage-$$run; \
+		$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(LOOK_OUT)/$$run --out $(LOOK_OUT)/two-stage-$$run; \
 	done
 	set -e; reports=""; for run in control robot; do \
 		m=$(LOOK_OUT)/two-stage-$$run; \

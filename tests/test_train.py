@@ -187,14 +187,17 @@ def test_killed_and_resumed_equals_uninterrupted(data, tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     with safe_open(str(killed / "checkpoint.safetensors"), framework="pt") as f:
-        step = json.loads(f.metadata()["robloc"])["step"]
-    assert step < 60 and not (killed / "model").exists()
+        kept = json.loads(f.metadata()["robloc"])
+    step, wall_kept = kept["step"], kept["extra"]["wall_s"]
+    assert step < 60 and not (killed / "model").exists() and wall_kept > 0
     result = run_cli("train", "--data", str(data), "--out", str(killed), "--config", str(config), *args, "--resume")
     assert result.returncode == 0, result.stderr
     a, b = _weights(clean), _weights(killed)
     assert a.keys() == b.keys()
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert (killed / "log.csv").read_text().count("\n60,") == 1
+    trained = json.loads((killed / "model" / "model.json").read_text())["trained"]
+    assert trained["wall_s"] > wall_kept and trained["resumed_at"] == step and "wall_s_from_step" not in trained
 
 
 def test_two_process_torchrun(data, tmp_path):

@@ -32,6 +32,14 @@ def _hours(seconds: float) -> str:
     return f"{seconds / 3600:.2f} h" if seconds >= 3600 else f"{seconds / 60:.1f} min"
 
 
+def _wall(trained: dict[str, Any]) -> str:
+    """A run's training time as recorded (a run resumed from a checkpoint older than wall times: from then on)."""
+    if "wall_s" not in trained:
+        return "not recorded"
+    since = trained.get("wall_s_from_step")
+    return _hours(trained["wall_s"]) + (f" (from step {since} on; the steps before were not timed)" if since else "")
+
+
 def write_model_card(
     run: str | Path, report: str | Path, out: str | Path, command: str, real_report: str | Path | None = None
 ) -> Path:
@@ -54,8 +62,8 @@ def write_model_card(
         "trained": trained,
         "evaluation": {k: metrics[k] for k in HEADLINE},
     }
-    if record.get("init"):  # the close look continued another run's weights: say which and how it was made
-        card["close_started_from"] = _started_from(Path(record["init"]))
+    if record.get("init"):  # the run continued another model's weights: say which and how it was made
+        card["started_from"] = _started_from(Path(record["init"]))
     if real_report is not None:
         card["real_photos"] = _real_photos(Path(real_report))
     write_json(out / "model.json", {**{k: v for k, v in meta.items() if k != "card"}, "card": card})
@@ -167,7 +175,7 @@ def _card_markdown(
     model = meta["config"]
     body = report_md.split("\n", 1)[1] if report_md.startswith("# ") else report_md
     body = body.split("\n## Figures")[0].replace("\n## ", "\n### ")  # the figures stay with the report
-    wall = _hours(t["wall_s"]) if "wall_s" in t else "not recorded"
+    wall = _wall(t)
     lines = [
         "# Model card: robloc default model",
         "",
@@ -186,7 +194,9 @@ def _card_markdown(
         f"- Background photos: {_photos(tr)}",
         f"- Schedule: {card['steps']} steps of batch {card['batch_size']}, Adam, learning rate {cfg['lr']:g} decaying "
         f"exponentially to {cfg['lr_end']:g}; loss weights {cfg['loss_weights']}; photometric augmentation "
-        f"{cfg['augment']}; seed {cfg['seed']}",
+        f"{cfg['augment']}, camera effects on {100 * cfg.get('camera_effects', 0):.0f} % of images each; seed "
+        f"{cfg['seed']}",
+        *_started_lines(card.get("started_from"), "The first schedule"),
         f"- Wall time: {wall} on {t.get('hardware', 'unknown hardware')} ({t.get('processes', 1)} process, "
         f"{t.get('precision', '?')})",
         "",
@@ -273,16 +283,20 @@ def write_two_stage_card(
 
 
 def _started_from(init: Path) -> dict[str, Any]:
-    """What an ``--init`` run was: its schedule, data and time (relative paths only)."""
+    """What an ``--init`` run was: its schedule, data and time (relative paths only). A model folder without its
+    run (a shipped model's copy) says what its own card recorded."""
     run = init if (init / "config.json").is_file() else init.parent
     record = read_json(run / "config.json", f"{run} has no config.json") if (run / "config.json").is_file() else {}
     meta = read_model_json(model_folder(init))
     cfg = record.get("train", {})
-    data = Path(record.get("data", {}).get("path", "?"))
+    own = meta.get("card") or {}
+    data = Path(record["data"]["path"]).name if "data" in record else own.get("train_data", {}).get("preset", "?")
+    if not record:
+        run = init
     return {
         "run": os.path.relpath(run) if run.is_absolute() else str(run),
-        "steps": cfg.get("steps"), "batch_size": cfg.get("batch_size"), "lr": cfg.get("lr"),
-        "lr_end": cfg.get("lr_end"), "loss_weights": cfg.get("loss_weights"), "data": data.name,
+        "steps": cfg.get("steps", own.get("steps")), "batch_size": cfg.get("batch_size", own.get("batch_size")),
+        "lr": cfg.get("lr"), "lr_end": cfg.get("lr_end"), "loss_weights": cfg.get("loss_weights"), "data": data,
         "trained": meta.get("trained") or {},
     }  # fmt: skip
 
@@ -292,15 +306,16 @@ def _robot_look(cfg: dict[str, Any]) -> str:
     return f", the robot's own brightness and tint changed on {100 * share:.0f} %" if share else ""
 
 
-def _started_lines(started: dict[str, Any] | None) -> list[str]:
+def _started_lines(started: dict[str, Any] | None, what: str) -> list[str]:
     if not started:
         return []
     t = started["trained"]
-    wall = _hours(t["wall_s"]) if "wall_s" in t else "not recorded"
+    wall = _wall(t)
+    lr = f", learning rate {started['lr']:g} to {started['lr_end']:g}" if started.get("lr") is not None else ""
+    weights = f", loss weights {started['loss_weights']}" if started.get("loss_weights") else ""
     return [
-        f"- The close look's first schedule, which the one above continued (`--init {started['run']}`): "
-        f"{started['steps']} steps of batch {started['batch_size']} on `{started['data']}`, learning rate "
-        f"{started['lr']:g} to {started['lr_end']:g}, loss weights {started['loss_weights']}; {wall} on "
+        f"- {what}, which the one above continued (`--init {started['run']}`): {started['steps']} steps of batch "
+        f"{started['batch_size']} on `{started['data']}`{lr}{weights}; {wall} on "
         f"{t.get('hardware', 'unknown hardware')} ({t.get('precision', '?')})"
     ]
 
@@ -330,8 +345,8 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
     tr, te, t, ft = card["close_train_data"], card["test_data"], card["close_trained"], card["finder_trained"]
     f_cfg, c_cfg = finder_meta["config"], close_meta["config"]
     crop = train_data["config"].get("crop") or {}
-    wall = _hours(t["wall_s"]) if "wall_s" in t else "not recorded"
-    f_wall = _hours(ft["wall_s"]) if "wall_s" in ft else "not recorded"
+    wall = _wall(t)
+    f_wall = _wall(ft)
     lines = [
         "# Model card: robloc default model (two stages)",
         "",
@@ -356,7 +371,7 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         f"rate {cfg['lr']:g} decaying exponentially to {cfg['lr_end']:g}; loss weights {cfg['loss_weights']}; "
         f"photometric augmentation {cfg['augment']}, camera effects on {100 * cfg.get('camera_effects', 0):.0f} % "
         f"of crops each{_robot_look(cfg)}; seed {cfg['seed']}",
-        *_started_lines(card.get("close_started_from")),
+        *_started_lines(card.get("close_started_from"), "The close look's first schedule"),
         f"- Wall time: close look {wall} on {t.get('hardware', 'unknown hardware')} ({t.get('processes', 1)} "
         f"process, {t.get('precision', '?')}); finder {f_wall} on {ft.get('hardware', 'unknown hardware')} "
         f"({ft.get('precision', '?')})",

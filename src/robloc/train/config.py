@@ -79,6 +79,9 @@ class TrainConfig:
             raise InputError(f"steps and batch_size must be at least 1 (got {self.steps}, {self.batch_size})")
         if not (self.lr > 0 and self.lr_end > 0):
             raise InputError("lr and lr_end must be positive")
+        for name in ("camera_effects", "fov_bands", "robot_look"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise InputError(f"{name} is a share of images: between 0 and 1, got {getattr(self, name)}")
         if self.precision not in ("auto", "fp32", "bf16", "fp16"):
             raise InputError(f"precision must be auto, fp32, bf16 or fp16, got {self.precision!r}")
 

@@ -250,11 +250,16 @@ def train(
 
     model = model.to(env.device).to(memory_format=torch.channels_last)
     optimizer = torch.optim.Adam(_param_groups(model, cfg), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    start, best, scaler_state = 0, math.inf, None
+    start, best, scaler_state, wall_before = 0, math.inf, None, 0.0
+    timed_from = 0  # the first step whose time the record counts (a checkpoint before wall times: its step)
     if resume:
         meta = load_checkpoint(out / "checkpoint.safetensors", model, optimizer)
         start, best = int(meta["step"]), float(meta["extra"].get("best", math.inf))
         scaler_state = meta["extra"].get("scaler")
+        if "wall_s" in meta["extra"]:  # the time of the steps the checkpoint kept, over every earlier session
+            wall_before = float(meta["extra"]["wall_s"])
+        else:
+            timed_from = start
     if cfg.batch_size % env.world:
         raise InputError(f"batch_size {cfg.batch_size} does not split evenly over {env.world} processes")
     net = torch.nn.parallel.DistributedDataParallel(model) if env.world > 1 else model
@@ -315,7 +320,8 @@ def train(
                 if env.world > 1:
                     dist.barrier()
             if env.main and (done % cfg.checkpoint_every == 0 or done == cfg.steps):
-                extra = {"best": best, "scaler": scaler.state_dict() if scaler.is_enabled() else None}
+                extra = {"best": best, "scaler": scaler.state_dict() if scaler.is_enabled() else None,
+                         "wall_s": wall_before + time.perf_counter() - t_start}  # fmt: skip
                 save_checkpoint(out / "checkpoint.safetensors", model, optimizer, done, extra)
             bar.update()
     finally:
@@ -323,8 +329,11 @@ def train(
         logs.close()
     if env.main:
         hardware = describe() if env.device.type == "cpu" else torch.cuda.get_device_name(env.device)
-        trained = {"wall_s": round(time.perf_counter() - t_start, 1), "hardware": hardware, "processes": env.world,
-                   "precision": env.precision, "resumed_at": start if resume else None}  # fmt: skip
+        trained = {"wall_s": round(wall_before + time.perf_counter() - t_start, 1), "hardware": hardware,
+                   "processes": env.world, "precision": env.precision,
+                   "resumed_at": start if resume else None}  # fmt: skip
+        if timed_from:
+            trained["wall_s_from_step"] = timed_from
         save_model(model, out / "model", extra={"step": cfg.steps, "data": record["data"], "trained": trained})
     if env.world > 1:
         dist.barrier()
