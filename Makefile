@@ -52,11 +52,10 @@ bench: $(STAMP)
 # The shipped default model (src/robloc/weights/default, MODEL_CARD.md), two stages. The finder: `lab` data (the
 # free camera in a cluttered lab by day) at 256x212 with the background photos where they are (MODEL_PHOTOS=),
 # trained with configs/default.toml (30 min on a 2-core CPU with bf16), then on `workcell` frames (a tool on the
-# flange, a second arm in the room) with camera effects, configs/finder.toml (about 1.2 h). The close look: 40,000 robot-centred
-# 160x160 crops of `lab` scenes rendered with the crop camera of the Kinect V2 at 512x424, trained with
-# configs/close.toml (about 1.3 h), then on with configs/close-more.toml (about 1.7 h). Then a free-camera test
-# set at 512x424 with a seed training never saw, the
-# evaluation of both stages as `robloc predict` runs them, the labelled real photographs where they are (REALDEV=;
+# flange, a second arm in the room) with camera effects, configs/finder.toml (about 1.2 h). The close look: 40,000
+# robot-centred 160x160 crops of `lab` scenes rendered with the crop camera of the Kinect V2 at 512x424, trained
+# with configs/close.toml (about 1.3 h), then on with configs/close-more.toml (about 1.7 h). Then a free-camera
+# test set at 512x424 with a seed training never saw, the evaluation of both stages as `robloc predict` runs them, the labelled real photographs where they are (REALDEV=;
 # never trained on), and the model folder with its card. Every step continues where it stopped: run it again.
 MODEL_OUT ?= out/model
 MODEL_PRESET ?= lab

@@ -5,9 +5,10 @@
 Each labelled photo's robot is rendered again with the photo's own camera, intrinsics and joint angles, in a plain
 scene (``SceneConfig()``): the same geometry, the renders' looks. The model reads both from the true box around
 the robot (so the finder's share is left out; a whole-frame model reads the whole image) and the raw readings are
-compared, per cue: 2D keypoint error (in the finder camera's pixels, 256 px wide), the predicted depth over the
-true depth (median over the keypoints), the robot type. Where the twin is read right and the photo is not, the
-gap is the photo's look, not the scene's geometry. Also writes a picture of the first photo beside its twin.
+compared, per cue: 2D keypoint error (in the finder camera's pixels, as `robloc evaluate` gives it), the
+predicted depth over the true depth (median over the keypoints), the robot type. Where the twin is read right
+and the photo is not, the gap is the photo's look, not the scene's geometry. Also writes a picture of the first
+photo beside its twin.
 """
 
 from __future__ import annotations
@@ -26,8 +27,6 @@ from robloc.dataset.format import Dataset
 from robloc.infer import Localiser
 from robloc.render import Renderer, SceneConfig
 from robloc.robots import load_robot
-
-FINDER_WIDTH = 256  # 2D errors are given in pixels of an image this wide, as robloc evaluate's canonical figure
 
 
 def main() -> None:
@@ -58,7 +57,7 @@ def main() -> None:
                     rows[name].append({"found": 0.0})
                     continue
                 seen = f.in_image & np.isfinite(f.keypoints_px).all(1)
-                px = np.linalg.norm(r.keypoints_px - f.keypoints_px, axis=1)[seen] * FINDER_WIDTH / K.width
+                px = np.linalg.norm(r.keypoints_px - f.keypoints_px, axis=1)[seen] * loc.canonical.fx / K.fx
                 rows[name].append({
                     "found": 1.0,
                     "px_median": float(np.median(px)),

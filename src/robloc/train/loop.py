@@ -258,6 +258,7 @@ def train(
         scaler_state = meta["extra"].get("scaler")
         if "wall_s" in meta["extra"]:  # the time of the steps the checkpoint kept, over every earlier session
             wall_before = float(meta["extra"]["wall_s"])
+            timed_from = int(meta["extra"].get("wall_s_from_step", 0))
         else:
             timed_from = start
     if cfg.batch_size % env.world:
@@ -321,7 +322,8 @@ def train(
                     dist.barrier()
             if env.main and (done % cfg.checkpoint_every == 0 or done == cfg.steps):
                 extra = {"best": best, "scaler": scaler.state_dict() if scaler.is_enabled() else None,
-                         "wall_s": wall_before + time.perf_counter() - t_start}  # fmt: skip
+                         "wall_s": wall_before + time.perf_counter() - t_start,
+                         "wall_s_from_step": timed_from}  # fmt: skip
                 save_checkpoint(out / "checkpoint.safetensors", model, optimizer, done, extra)
             bar.update()
     finally:
