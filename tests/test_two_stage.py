@@ -322,3 +322,76 @@ def test_the_efficientnet_lite0_backbone_is_the_pretrained_network_and_trains_wi
     torch.testing.assert_close(trained.backbone.stem.weight, b.stem.weight)  # frozen: still ImageNet's
     torch.testing.assert_close(trained.backbone.bn0.running_mean, b.bn0.running_mean)  # its statistics too
     assert not torch.equal(trained.backbone.blocks[3].project.weight, b.blocks[3].project.weight)
+
+
+# -- frames without the robot ("no robot" learned, and scored) --------------------------------------------------
+@pytest.fixture(scope="module")
+def empty_frames(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("empty") / "frames"
+    return generate(preset_config("tiny", frames=8, size=(128, 106), no_robot=0.5), root, seed=3, progress=False)
+
+
+def test_frames_drawn_without_the_robot_are_the_same_scenes_with_nothing_of_it(empty_frames, tmp_path):
+    from robloc.dataset.check import check_dataset
+
+    data = Dataset(empty_frames)
+    plain = Dataset(generate(preset_config("tiny", frames=8, size=(128, 106)), tmp_path / "plain", seed=3,
+                             progress=False))  # fmt: skip
+    hidden = [f for f in data.frames if not f.robot_visible]
+    assert 0 < len(hidden) < len(data)
+    for f, g in zip(data.frames, plain.frames, strict=True):
+        np.testing.assert_allclose(f.keypoints_cam, g.keypoints_cam)  # the same robot, camera and scene drawn
+        if f.robot_visible:  # the other frames are exactly those of the data set made without the option
+            np.testing.assert_array_equal(data.rgb(f), plain.rgb(g))
+        else:
+            assert not data.mask(f).any() and f.mask_fraction == 0.0 and f.occluded.all()
+            robot = plain.mask(g)
+            diff = np.abs(data.rgb(f).astype(int) - plain.rgb(g)).max(-1)
+            # where the robot was the image changed; elsewhere only by the camera's noise and JPEG
+            assert diff[robot].mean() > 3 * diff[~robot].mean()
+    assert check_dataset(empty_frames, progress=False).ok
+    assert "no_robot" not in json.loads((tmp_path / "plain" / "meta.json").read_text())["config"]
+
+
+def test_images_without_the_robot_teach_an_empty_mask_and_no_confidence_only():
+    torch.manual_seed(0)
+    b, k = 4, 8
+    cam = torch.tensor([[100.0, 100.0, 32.0, 32.0, 64.0, 64.0]]).repeat(b, 1)
+    kp = torch.cat([torch.rand(b, k, 2) - 0.5, torch.full((b, k, 1), 2.0)], -1)
+    batch = {"mask": torch.zeros(b, 64, 64), "keypoints_cam": kp, "base_cam": kp[:, 0],
+             "robot_type": torch.zeros(b, dtype=torch.long), "robot": torch.tensor([1.0, 1.0, 0.0, 0.0])}  # fmt: skip
+    out = {"mask_logits": torch.randn(b, 1, 64, 64), "joints": torch.randn(b, k - 1, 3), "base": torch.randn(b, 3),
+           "type_logits": torch.randn(b, 3), "keypoints_px": torch.rand(b, k, 2) * 64,
+           "keypoint_depth": torch.rand(b, k) + 1, "confidence_logits": torch.randn(b, k)}  # fmt: skip
+    w = LossWeights(depth=1.0, confidence=1.0)
+    terms = total_loss(out, batch, w, cam)
+    # the robot's terms are those of its images alone, whatever the others' outputs
+    alone = total_loss({n: v[:2] for n, v in out.items()}, {n: v[:2] for n, v in batch.items()}, w, cam[:2])
+    for name in ("joints", "base", "type", "pixels", "depth"):
+        assert terms[name].item() == pytest.approx(alone[name].item(), rel=1e-5), name
+    # confidence: every keypoint of an image without the robot is wrong
+    out["confidence_logits"][2:] = -20.0
+    low = total_loss(out, batch, w, cam)["confidence"]
+    out["confidence_logits"][2:] = 20.0
+    assert total_loss(out, batch, w, cam)["confidence"] > low + 1.0
+
+
+def test_training_on_two_data_sets_and_evaluate_says_how_often_no_robot_was_said(empty_frames, frames, tmp_path):
+    cfg = TrainConfig.from_dict(dict(model="kpnet_tiny", steps=6, batch_size=4, val_every=6, checkpoint_every=6,
+                                     log_every=1, augment=0.0))  # fmt: skip
+    run = train(cfg, [frames, empty_frames], tmp_path / "run", progress=False)
+    record = json.loads((run / "config.json").read_text())
+    assert [Path(d["path"]).name for d in [record["data"], *record["more_data"]]] == ["frames", "frames"]
+    assert json.loads((run / "model" / "model.json").read_text())["more_data"]
+    with pytest.raises(InputError, match="resume it with the same ones"):  # the data sets are the run's
+        train(cfg, [frames], tmp_path / "run", resume=True, progress=False)
+    loc_dir = tmp_path / "model"
+    finder = load_model(run)
+    with torch.no_grad():  # a finder that sees a robot everywhere: it never says "no robot"
+        finder.mask_out.bias.fill_(50.0)
+    save_model(finder, loc_dir)
+    m = evaluate(loc_dir, empty_frames, tmp_path / "report", part="all", progress=False, fit=False)
+    hidden = sum(not f.robot_visible for f in Dataset(empty_frames).frames)
+    assert m["no_robot"] == {"frames": hidden, "said_no_robot": 0, "rate": 0.0}
+    assert m["robot_found"]["frames"] == len(Dataset(empty_frames)) - hidden
+    assert "drawn without the robot" in (tmp_path / "report" / "report.md").read_text()

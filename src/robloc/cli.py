@@ -62,7 +62,7 @@ def cmd_generate(args: argparse.Namespace) -> None:
     from robloc.dataset.presets import preset_config
 
     cfg = preset_config(args.preset, frames=args.frames, size=_size(args.size) if args.size else None, crop=args.crop,
-                        motion=args.motion)  # fmt: skip
+                        motion=args.motion, no_robot=args.no_robot)  # fmt: skip
     shard = parse_shard(args.shard)
     root = generate(
         cfg,
@@ -151,9 +151,10 @@ def cmd_train(args: argparse.Namespace) -> None:
         if v is not None
     }
     cfg = TrainConfig.from_file(args.config, overrides) if args.config else TrainConfig.from_dict(overrides)
-    if not Path(args.data).is_dir():
-        raise InputError(f"--data {args.data} is not a folder")
-    run = train(cfg, args.data, args.out, resume=args.resume, init=args.init)
+    for d in args.data:
+        if not Path(d).is_dir():
+            raise InputError(f"--data {d} is not a folder")
+    run = train(cfg, args.data[0] if len(args.data) == 1 else args.data, args.out, resume=args.resume, init=args.init)
     print(f"trained {cfg.model} for {cfg.steps} steps: {run}/model (best on validation: {run}/best)")
 
 
@@ -439,13 +440,21 @@ def build_parser() -> argparse.ArgumentParser:
         "--crop", type=int, metavar="SIDE",
         help="close-look data: SIDE x SIDE crops around the robot, rendered with the crop camera of a --size frame",
     )  # fmt: skip
+    p.add_argument(
+        "--no-robot", type=float, metavar="SHARE",
+        help="this share of the frames drawn without the robot (same scenes and cameras; an empty mask): what "
+        "a network learns to answer 'no robot' from",
+    )  # fmt: skip
     p.add_argument("--backgrounds", help="folder of photos for backdrops and surface textures")
     p.add_argument("--shard", help="K/N: make only shard K of N (join them with `robloc dataset merge`)")
     p.add_argument("--overwrite", action="store_true", help="replace a data set made with another config")
     p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("train", help="train a model (the paper's schedule by default)")
-    p.add_argument("--data", required=True, help="data set folder")
+    p.add_argument(
+        "--data", required=True, nargs="+",
+        help="data set folder, or several trained on as one (the first one's validation part is the run's)",
+    )  # fmt: skip
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--config", help="TOML, YAML or JSON file of training options (robloc.train.config.TrainConfig)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")

@@ -94,6 +94,8 @@ def _label_problems(r: dict, mask: np.ndarray, intrinsics: Intrinsics, kernel: n
     out = []
     if abs(float(r["mask_fraction"]) - float(mask.mean())) > 1e-4:
         out.append(f"mask_fraction {r['mask_fraction']:.4f} disagrees with its mask ({mask.mean():.4f})")
+    if not r.get("robot_visible", True) and (mask.any() or not all(r["occluded"])):
+        out.append("drawn without the robot, but its mask or occlusion flags show some of it")
     robot = load_robot(r["robot"])
     kp_cam = np.asarray(r["keypoints_cam"], dtype=np.float64)
     expected = transform_points(np.asarray(r["T_cam_base"]), robot.keypoints(np.asarray(r["q"])))

@@ -211,6 +211,7 @@ class Frame:
     mask_fraction: float
     intrinsics: Intrinsics | None = None  # a crop's own camera (close-look data); None: the data set's
     box: np.ndarray | None = None  # a crop's robot box (u0, v0, u1, v1) in the data set's camera
+    robot_visible: bool = True  # False: drawn without the robot (the labels say where it would be)
 
     @property
     def base_cam(self) -> np.ndarray:
@@ -234,6 +235,7 @@ class Frame:
             mask_fraction=float(r["mask_fraction"]),
             intrinsics=Intrinsics.from_dict(r["intrinsics"]) if "intrinsics" in r else None,
             box=np.asarray(r["box"], dtype=np.float64) if "box" in r else None,
+            robot_visible=bool(r.get("robot_visible", True)),
         )
 
 

@@ -212,6 +212,8 @@ class FrameMaker:
         rng = np.random.default_rng([self.seed, planned.id])
         per_recording = cfg.camera_mode == "per_recording"
         rec = self._recording(planned.recording_index, robot) if per_recording else None
+        # without the robot: a draw of its own, so that the other frames of a data set stay as they were
+        hidden = cfg.no_robot > 0 and np.random.default_rng([self.seed, 3_000_017, planned.id]).uniform() < cfg.no_robot
         best = None  # (mask fraction, frame, labels): what to keep if no draw reaches min_mask_fraction
         for _ in range(MAX_ATTEMPTS):
             room = rec.room if rec else sample_room(rng, rcfg)
@@ -242,16 +244,21 @@ class FrameMaker:
                 continue
             labels = frame_labels(robot, q, T, K, frame)
             if best is None or labels.mask_fraction > best[0]:
-                best = (labels.mask_fraction, frame, labels, K, box)
+                # the scene is chosen as for a frame with the robot (same cameras, same framing), then drawn
+                # again without it while its looks are still set
+                shown = renderer.render(q, T, K, robot=False) if hidden else frame
+                best = (labels.mask_fraction, frame, labels, K, box, shown)
             if labels.mask_fraction >= cfg.min_mask_fraction:
                 break
         if best is None or best[0] == 0.0:
             raise GenerationError(
                 f"no valid scene for frame {planned.id} after {MAX_ATTEMPTS} draws: loosen the preset's limits"
             )
-        _, frame, labels, K, box = best
+        _, with_robot, labels, K, box, frame = best
         rgb = composite_backdrop(frame.rgb, frame.depth, rng, self.photos)
-        rgb = bright_windows(rgb, frame.depth, frame.mask, rng, rcfg)
+        robot_pixels = with_robot.mask & np.isfinite(with_robot.depth)  # the windows stay behind where it would be
+        far = float(with_robot.depth[robot_pixels].max()) if robot_pixels.any() else None
+        rgb = bright_windows(rgb, frame.depth, frame.mask, rng, rcfg, far)
         zoom = K.fx / self.intrinsics.fx
         if cfg.crop and cfg.crop.native_resolution and zoom > 1.0:
             # the sensor's own pixels: noise and blur happen there, then the crop is sampled up from them
@@ -266,6 +273,10 @@ class FrameMaker:
         quality = int(rng.integers(rcfg.jpeg_quality[0], rcfg.jpeg_quality[1] + 1))
         record = labels.to_json()
         del record["keypoint_names"]  # in meta.json, once
+        if hidden:  # the labels say where the robot would be; the image and its mask have none of it
+            record["robot_visible"] = False
+            record["mask_fraction"] = 0.0
+            record["occluded"] = [True] * len(record["occluded"])  # no keypoint is seen
         if cfg.crop:  # the crop's own camera, and the robot's box in the frame's camera it was cut from
             record["intrinsics"] = K.to_dict()
             record["box"] = np.round(box, 3).tolist()

@@ -98,6 +98,9 @@ class GeneratorConfig:
     # or "stepped", the paper's words (Section II): a robot program steps the joints through their ranges in
     # nested loops, a frame saved after each move (``stepped_counts``, ``stepped_pose``).
     motion: str = "sines"
+    # Share of frames drawn like the others but rendered without the robot (and its tool): an empty mask, the
+    # label ``robot_visible`` false. What a network must learn to answer "no robot" to (robloc.train.losses).
+    no_robot: float = 0.0
 
     @property
     def intrinsics(self) -> Intrinsics:
@@ -112,6 +115,8 @@ class GeneratorConfig:
             del d["crop"]["pad_outside"]
         if d["motion"] == "sines":  # and those made before stepped recordings
             del d["motion"]
+        if d["no_robot"] == 0.0:  # and those made before frames without the robot
+            del d["no_robot"]
         d["intrinsics"] = self.intrinsics.to_dict()
         return json_safe(d)
 
@@ -178,6 +183,7 @@ def preset_config(
     size: tuple[int, int] | None = None,
     crop: int | None = None,
     motion: str | None = None,
+    no_robot: float | None = None,
 ) -> GeneratorConfig:
     """The named preset, with ``frames`` and ``size`` overriding its defaults; ``crop`` (a side in pixels) makes
     it the close look's data: robot-centred crops of the preset's frames at their camera's ``size``."""
@@ -234,6 +240,10 @@ def preset_config(
         cfg = replace(cfg, motion=motion)
     if crop is not None:
         cfg = replace(cfg, crop=CropConfig(size=crop))
+    if no_robot is not None:
+        if not 0.0 <= no_robot <= 1.0:
+            raise InputError(f"--no-robot is a share of frames: between 0 and 1, got {no_robot}")
+        cfg = replace(cfg, no_robot=float(no_robot))
     return cfg
 
 

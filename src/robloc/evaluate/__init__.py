@@ -22,18 +22,19 @@ def _refuse_seen_frames(model_path: Path, data: Dataset, protocol: str | None, p
     """A model trained on this very data set must not be scored on frames it trained on (for instance the paper's
     held-out recordings, with a model trained on its random 80/20 split)."""
     try:
-        trained_on = read_model_json(model_folder(model_path)).get("data") or {}
+        meta = read_model_json(model_folder(model_path))
     except InputError:
         return
-    if trained_on.get("meta_hash") != meta_hash(data.meta) or trained_on.get("split") not in data.splits:
-        return
-    seen = {f.id for f in data.split(trained_on["split"], "train")}
-    overlap = seen & {f.id for f in data.split(protocol, part)}
-    if overlap:
-        raise InputError(
-            f"the model trained on split {trained_on['split']!r} of this data set, whose train part holds "
-            f"{len(overlap)} frames of {protocol}/{part}: train on split {protocol!r} to evaluate on it"
-        )
+    for trained_on in [meta.get("data") or {}, *meta.get("more_data", [])]:
+        if trained_on.get("meta_hash") != meta_hash(data.meta) or trained_on.get("split") not in data.splits:
+            continue
+        seen = {f.id for f in data.split(trained_on["split"], "train")}
+        overlap = seen & {f.id for f in data.split(protocol, part)}
+        if overlap:
+            raise InputError(
+                f"the model trained on split {trained_on['split']!r} of this data set, whose train part holds "
+                f"{len(overlap)} frames of {protocol}/{part}: train on split {protocol!r} to evaluate on it"
+            )
 
 
 def _training_summary(model_path: Path) -> str:

@@ -36,6 +36,8 @@ class Evaluated:
     confidence: np.ndarray  # (N, K) the network's keypoint confidences (1 where it gives none)
     keypoints_px: np.ndarray  # (N, K, 2) in each frame's own image
     not_found_ids: np.ndarray  # frames with a robot where none was found (two stages)
+    without_robot: int = 0  # frames drawn without the robot (``Frame.robot_visible`` false)
+    said_no_robot: int = 0  # ... of which the model said "no robot"
 
 
 def run_localiser(
@@ -66,10 +68,12 @@ def run_localiser(
     times = []
     for f in tqdm(frames, desc="predicting", unit="frame", disable=not progress):
         rgb = data.rgb(f)
-        box = points_box(np.argwhere(data.mask(f))[:, ::-1]) if true_boxes else None
+        box = points_box(np.argwhere(data.mask(f))[:, ::-1]) if true_boxes and f.robot_visible else None
         t0 = time.perf_counter()
         readings.append((f, loc.read(rgb, data.frame_intrinsics(f), box=box)))
         times.append(time.perf_counter() - t0)
+    empty = [r for f, r in readings if not f.robot_visible]  # scored apart: the answer must be "no robot"
+    readings = [(f, r) for f, r in readings if f.robot_visible]
     found = [(f, r) for f, r in readings if r.robot_found]
     if not found:
         raise InputError(f"no robot was found in any frame of {data.root} ({protocol or '(first)'}/{part})")
@@ -92,6 +96,7 @@ def run_localiser(
         pred, gt, probs, images.ids.copy(), images, float(np.median(times) * 1000), torch.get_num_threads(),
         np.stack([p.keypoint_confidence for p in answers]), np.stack([p.raw_keypoints_px for p in answers]),
         np.array([f.id for f, r in readings if not r.robot_found], np.int64),
+        len(empty), sum(not r.robot_found for r in empty),
     )  # fmt: skip
     fitted = score_fits(loc, found, progress) if fit else None
     return ev, fitted

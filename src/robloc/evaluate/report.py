@@ -70,6 +70,9 @@ def compute_metrics(
     n_missed = len(ev.not_found_ids)
     m["robot_found"] = {"frames": len(ev.ids) + n_missed, "found": len(ev.ids), "not_found": n_missed,
                         "rate": len(ev.ids) / (len(ev.ids) + n_missed)}  # fmt: skip
+    if ev.without_robot:
+        m["no_robot"] = {"frames": ev.without_robot, "said_no_robot": ev.said_no_robot,
+                         "rate": ev.said_no_robot / ev.without_robot}  # fmt: skip
     errors = joint_errors(pred_kp, gt_kp)
     m["per_keypoint_cm"] = {name: distribution_cm(errors[:, k]) for k, name in enumerate(keypoint_names)}
     m["per_robot"] = {}
@@ -216,6 +219,10 @@ def write_report(
     if f:
         lines.append(f"- robot found in {f['found']} of {f['frames']} frames ({100 * f['rate']:.1f} %); the numbers "
                      "above are over the frames where it was found")  # fmt: skip
+    n = metrics.get("no_robot")
+    if n:
+        lines.append(f"- frames drawn without the robot: \"no robot\" in {n['said_no_robot']} of {n['frames']} "
+                     f"({100 * n['rate']:.1f} %)")  # fmt: skip
     lines += [
         "",
         "## Baselines (what guessing gets)",

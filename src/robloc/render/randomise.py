@@ -623,12 +623,17 @@ def composite_backdrop(
     return out
 
 
-def window_light(depth: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Brightness (0-1, HxW) of one to three windows with mullions on a plane beyond the robot's farthest pixel:
-    zero on the robot and on whatever stands in front of that plane."""
+def window_light(
+    depth: np.ndarray, mask: np.ndarray, rng: np.random.Generator, robot_far: float | None = None
+) -> np.ndarray:
+    """Brightness (0-1, HxW) of one to three windows with mullions on a plane beyond the robot's farthest pixel
+    (``robot_far`` if given: a frame drawn without its robot): zero on the robot and on whatever stands in front
+    of that plane."""
     h, w = depth.shape
-    robot = mask & np.isfinite(depth)
-    plane = (float(depth[robot].max()) if robot.any() else 0.0) + rng.uniform(0.3, 3.0)
+    if robot_far is None:
+        robot = mask & np.isfinite(depth)
+        robot_far = float(depth[robot].max()) if robot.any() else 0.0
+    plane = robot_far + rng.uniform(0.3, 3.0)
     light = np.zeros((h, w), np.float32)
     for _ in range(int(rng.integers(1, 4))):
         ww, wh = rng.uniform(0.12, 0.5) * w, rng.uniform(0.25, 0.75) * h
@@ -652,13 +657,18 @@ def window_light(depth: np.ndarray, mask: np.ndarray, rng: np.random.Generator) 
 
 
 def bright_windows(
-    rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, rng: np.random.Generator, cfg: RandomisationConfig
+    rgb: np.ndarray,
+    depth: np.ndarray,
+    mask: np.ndarray,
+    rng: np.random.Generator,
+    cfg: RandomisationConfig,
+    robot_far: float | None = None,
 ) -> np.ndarray:
     """Sometimes, windows blown out to white behind the robot (``window_light``), with a glow that spills over
     their edges and the rest of the room darker, as an auto-exposing camera sees a lab by day."""
     if cfg.window_probability <= 0 or rng.uniform() >= cfg.window_probability:
         return rgb
-    light = window_light(depth, mask, rng)
+    light = window_light(depth, mask, rng, robot_far)
     if not light.any():
         return rgb
     w = depth.shape[1]

@@ -18,9 +18,11 @@ from scipy.spatial import ConvexHull
 from robloc.camera import Intrinsics, check_transform, invert_transform
 from robloc.errors import InputError
 from robloc.render.gl import create_context, import_mujoco
-from robloc.render.scene import ROBOT_PREFIX, TOOL_PREFIX, SceneConfig, compile_scene
+from robloc.render.scene import COLLISION_GROUP, ROBOT_PREFIX, TOOL_PREFIX, SceneConfig, compile_scene
 from robloc.robots import Robot
 from robloc.robots.meshes import link_vertices
+
+HIDDEN_GROUP = 4  # a geom group MuJoCo's default options do not draw: the robot in a frame without it
 
 NEAR = 0.02  # metres; the clipping planes of every render
 FAR = 100.0
@@ -85,6 +87,10 @@ class Renderer:
             [frame_index.get(self.model.body(b).name, -1) for b in range(self.model.nbody)], dtype=np.int16
         )
         self._geom_link = body_link[self.model.geom_bodyid]
+        # the robot's drawn geoms and the tool it carries: what a frame without the robot leaves out
+        drawn = self.model.geom_group != COLLISION_GROUP
+        self._robot_geoms = np.nonzero((self._geom_link >= 0) & drawn)[0]
+        self._robot_groups = self.model.geom_group[self._robot_geoms].copy()
         for g in range(self.model.ngeom):  # a tool on the flange is seen, but it is not the robot
             if self.model.geom(g).name.startswith(TOOL_PREFIX):
                 self._geom_link[g] = -1
@@ -156,11 +162,15 @@ class Renderer:
         self._mj.mj_kinematics(self.model, self.data)
         self._mj.mj_camlight(self.model, self.data)  # light poses, which mjv_updateScene reads
 
-    def render(self, q: np.ndarray, T_cam_base: np.ndarray, intrinsics: Intrinsics | None = None) -> RenderResult:
+    def render(
+        self, q: np.ndarray, T_cam_base: np.ndarray, intrinsics: Intrinsics | None = None, robot: bool = True
+    ) -> RenderResult:
         """Colour, mask, depth and per-pixel link of the robot at ``q`` seen from ``T_cam_base``.
 
         ``intrinsics`` (the renderer's own by default) may be any camera of the same image size: a zoomed crop
         camera (``Intrinsics.crop``) renders a close view at full resolution for what a frame of its size costs.
+        ``robot=False`` draws the same scene without the robot and its tool (an empty mask): what a camera sees
+        where there is no robot to find.
         """
         if self._con is None:
             raise RuntimeError("render() called after close()")
@@ -179,7 +189,14 @@ class Renderer:
         self._check_camera_outside_robot(q, T_cam_base)
         mj = self._mj
         self._ctx.make_current()
-        mj.mjv_updateScene(self.model, self.data, self._option, None, self._camera, mj.mjtCatBit.mjCAT_ALL, self._scene)
+        if not robot:  # a group MuJoCo does not draw (3-5 are hidden by default), for this frame only
+            self.model.geom_group[self._robot_geoms] = HIDDEN_GROUP
+        try:
+            mj.mjv_updateScene(
+                self.model, self.data, self._option, None, self._camera, mj.mjtCatBit.mjCAT_ALL, self._scene
+            )
+        finally:
+            self.model.geom_group[self._robot_geoms] = self._robot_groups
         self._set_gl_camera(T_cam_base, draw)
         flags = self._scene.flags
         flags[mj.mjtRndFlag.mjRND_SEGMENT] = False

@@ -29,7 +29,8 @@ from robloc.warp import PAD_GREY
 
 class DecodedSplit:
     """One split part of a data set at the network size: ``images`` (N, H, W, 3) uint8, ``masks`` (N, H, W)
-    uint8, ``keypoints`` (N, K, 3) float32, ``types`` (N,) int64, ``ids`` (N,) int64."""
+    uint8, ``keypoints`` (N, K, 3) float32, ``types`` (N,) int64, ``ids`` (N,) int64, ``robot`` (N,) float32
+    (1: the robot is in the image, 0: drawn without it)."""
 
     def __init__(
         self,
@@ -64,6 +65,9 @@ class DecodedSplit:
         self.ids = np.load(folder / "ids.npy")
         # each image's camera (N, 6): fx, fy, cx, cy, width, height (one camera for whole frames, one per crop)
         self.cameras = np.load(folder / "cameras.npy")
+        # whether each image shows the robot (False: drawn without it); caches made before this: all do
+        shown = folder / "robot.npy"
+        self.robot = np.load(shown) if shown.is_file() else np.ones(len(self.ids), np.float32)
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -80,8 +84,34 @@ class DecodedSplit:
             "keypoints_cam": kp,
             "base_cam": kp[:, 0],
             "robot_type": torch.from_numpy(self.types[indices]),
+            "robot": torch.from_numpy(self.robot[indices]),
             "id": torch.from_numpy(self.ids[indices]),
         }
+
+
+class JoinedSplits:
+    """Several decoded data sets as one (``--data A B``): index ``i`` runs through the first, then the next."""
+
+    def __init__(self, splits: list[DecodedSplit]):
+        self.splits = splits
+        self.starts = np.cumsum([0] + [len(s) for s in splits])
+        self.intrinsics = splits[0].intrinsics
+
+    def __len__(self) -> int:
+        return int(self.starts[-1])
+
+    def batch(self, indices: np.ndarray) -> dict[str, torch.Tensor]:
+        indices = np.sort(np.asarray(indices))
+        parts = []
+        for k, s in enumerate(self.splits):
+            mine = indices[(indices >= self.starts[k]) & (indices < self.starts[k + 1])] - self.starts[k]
+            if len(mine):
+                parts.append(s.batch(mine))
+        if len(parts) == 1:
+            return parts[0]
+        out = {key: torch.cat([p[key] for p in parts]) for key in parts[0]}
+        out["image"] = out["image"].contiguous(memory_format=torch.channels_last)
+        return out
 
 
 def _decode(source: RobotImageDataset, folder: Path, progress: bool) -> None:
@@ -95,6 +125,7 @@ def _decode(source: RobotImageDataset, folder: Path, progress: bool) -> None:
         keypoints = np.zeros((n, len(source.data.keypoint_names), 3), np.float32)
         types = np.zeros(n, np.int64)
         cameras = np.zeros((n, 6), np.float32)
+        robot = np.ones(n, np.float32)
         for i in tqdm(range(n), desc="decoding", unit="frame", disable=not progress):
             rgb, mask, K = source.resized(i)
             images[i], masks[i] = rgb, mask
@@ -102,12 +133,14 @@ def _decode(source: RobotImageDataset, folder: Path, progress: bool) -> None:
             frame = source.frames[i]
             keypoints[i] = frame.keypoints_cam
             types[i] = source.robots.index(frame.robot)
+            robot[i] = float(frame.robot_visible)
         images.flush()
         masks.flush()
         del images, masks
         np.save(tmp / "keypoints.npy", keypoints)
         np.save(tmp / "types.npy", types)
         np.save(tmp / "cameras.npy", cameras)
+        np.save(tmp / "robot.npy", robot)
         np.save(tmp / "ids.npy", np.array([f.id for f in source.frames], np.int64))
         (tmp / "done.json").write_text(json.dumps({"frames": n, "size": [w, h]}))
         try:

@@ -33,7 +33,7 @@ from robloc.model import CROP_ARCHS, ModelConfig, check_data_fits, create_model,
 from robloc.system import describe
 from robloc.train.checkpoint import load_checkpoint, save_checkpoint
 from robloc.train.config import TrainConfig
-from robloc.train.data import DecodedSplit, field_of_view_bands, photometric, robot_look, sensor_and_lens
+from robloc.train.data import DecodedSplit, JoinedSplits, field_of_view_bands, photometric, robot_look, sensor_and_lens
 from robloc.train.losses import total_loss
 
 # after the paper's four: terms of networks that find keypoints in the image (kpnet, cropnet)
@@ -191,16 +191,20 @@ def _validate(
 
 def train(
     cfg: TrainConfig,
-    data_dir: str | Path,
+    data_dir: str | Path | list[str | Path],
     out: str | Path,
     resume: bool = False,
     init: str | Path | None = None,
     progress: bool = True,
 ) -> Path:
-    """Train (or resume) a model on the data set in ``data_dir``; returns the run folder."""
+    """Train (or resume) a model on the data set in ``data_dir`` (or several, as one: the first one's validation
+    part is the run's); returns the run folder."""
     cfg.validate()
     out = Path(out)
-    data = Dataset(data_dir)
+    dirs = [data_dir] if isinstance(data_dir, (str, Path)) else list(data_dir)
+    if not dirs:
+        raise InputError("give at least one data set to train on")
+    data, *more = (Dataset(d) for d in dirs)
     env = _setup(cfg)
     torch.manual_seed(cfg.seed)
     if init is not None:
@@ -218,17 +222,31 @@ def train(
     pretrained = None
     if init is None and not resume and getattr(getattr(backbone, "widths", None), "pretrained", False):
         pretrained = backbone.load_pretrained()
-    _check_fit(model_cfg, data)
+    parts = []  # (data set, split, train ids) of each
+    for d in [data, *more]:
+        _check_fit(model_cfg, d)
+        split, train_ids, val_part, val_ids = _split_parts(cfg, d)
+        if not train_ids:
+            raise InputError(f"{d.root}: split {split!r} part {cfg.train_part!r} has no frames to train on")
+        parts.append((d, split, train_ids))
+    if any(d.keypoint_names != data.keypoint_names for d in more):
+        raise InputError("the data sets have other keypoints: train on one robot description's data")
     split, train_ids, val_part, val_ids = _split_parts(cfg, data)
-    if not train_ids:
-        raise InputError(f"{data_dir}: split {split!r} part {cfg.train_part!r} has no frames to train on")
+    held = set(val_ids)  # validation scores the robot: frames drawn without it are left out
+    val_ids = [f.id for f in data.split(split, val_part) if f.id in held and f.robot_visible]
+
+    def described(d: Dataset, split: str | None) -> dict[str, Any]:
+        return {"path": str(d.root.resolve()), "meta_hash": meta_hash(d.meta), "split": split}
+
     record = {
         "train": cfg.to_dict(),
         "model": model_cfg.to_dict(),
         "init": str(init) if init else None,
         **({"pretrained": pretrained} if pretrained else {}),
-        "data": {"path": str(Path(data_dir).resolve()), "meta_hash": meta_hash(data.meta), "split": split},
+        "data": described(data, split),
+        **({"more_data": [described(d, s) for d, s, _ in parts[1:]]} if more else {}),
     }
+    trained_on = {k: record[k] for k in ("data", "more_data") if k in record}  # for model.json
     if env.main:
         _prepare_run(out, record, resume)
     if env.world > 1:
@@ -236,11 +254,11 @@ def train(
     robots = list(model_cfg.robots)
     size = tuple(model_cfg.input_size)
 
-    def decoded() -> tuple[DecodedSplit, DecodedSplit | None]:
+    def decoded() -> tuple[DecodedSplit | JoinedSplits, DecodedSplit | None]:
         show = progress and env.main
-        train_set = DecodedSplit(data, split, cfg.train_part, size, robots, train_ids, progress=show)
+        sets = [DecodedSplit(d, s, cfg.train_part, size, robots, ids, progress=show) for d, s, ids in parts]
         val_set = DecodedSplit(data, split, val_part, size, robots, val_ids, progress=show) if val_ids else None
-        return train_set, val_set
+        return sets[0] if len(sets) == 1 else JoinedSplits(sets), val_set
 
     if env.world > 1 and not env.main:
         dist.barrier()  # rank 0 decodes into the shared cache first; the others then just open it
@@ -317,7 +335,7 @@ def train(
                     score = metrics["joint_error_cm"] + metrics["base_error_cm"]
                     if score < best:
                         best = score
-                        save_model(model, out / "best", extra={"step": done, "val": metrics, "data": record["data"]})
+                        save_model(model, out / "best", extra={"step": done, "val": metrics, **trained_on})
                 if env.world > 1:
                     dist.barrier()
             if env.main and (done % cfg.checkpoint_every == 0 or done == cfg.steps):
@@ -336,7 +354,7 @@ def train(
                    "resumed_at": start if resume else None}  # fmt: skip
         if timed_from:
             trained["wall_s_from_step"] = timed_from
-        save_model(model, out / "model", extra={"step": cfg.steps, "data": record["data"], "trained": trained})
+        save_model(model, out / "model", extra={"step": cfg.steps, **trained_on, "trained": trained})
     if env.world > 1:
         dist.barrier()
         dist.destroy_process_group()

@@ -44,19 +44,26 @@ def mask_loss(mask_logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return per_pixel.mean(1).mean()
 
 
-def joints_loss(joints: torch.Tensor, joints_gt: torch.Tensor) -> torch.Tensor:
+def _over(per_image: torch.Tensor, present: torch.Tensor | None) -> torch.Tensor:
+    """The mean over the images (B,) that show the robot (``present`` 1; all of them if None)."""
+    if present is None:
+        return per_image.mean()
+    return (per_image * present).sum() / present.sum().clamp(min=1)
+
+
+def joints_loss(joints: torch.Tensor, joints_gt: torch.Tensor, present: torch.Tensor | None = None) -> torch.Tensor:
     """Eq. 5: Euclidean distance averaged over the joints (and the batch)."""
-    return torch.sqrt(((joints.float() - joints_gt.float()) ** 2).sum(-1) + _EPS).mean()
+    return _over(torch.sqrt(((joints.float() - joints_gt.float()) ** 2).sum(-1) + _EPS).mean(-1), present)
 
 
-def base_loss(base: torch.Tensor, base_gt: torch.Tensor) -> torch.Tensor:
+def base_loss(base: torch.Tensor, base_gt: torch.Tensor, present: torch.Tensor | None = None) -> torch.Tensor:
     """Eq. 6: Euclidean distance of the base position (averaged over the batch)."""
-    return torch.sqrt(((base.float() - base_gt.float()) ** 2).sum(-1) + _EPS).mean()
+    return _over(torch.sqrt(((base.float() - base_gt.float()) ** 2).sum(-1) + _EPS), present)
 
 
-def type_loss(type_logits: torch.Tensor, robot_type: torch.Tensor) -> torch.Tensor:
+def type_loss(type_logits: torch.Tensor, robot_type: torch.Tensor, present: torch.Tensor | None = None) -> torch.Tensor:
     """Eq. 7: categorical cross-entropy of the robot type."""
-    return F.cross_entropy(type_logits.float(), robot_type)
+    return _over(F.cross_entropy(type_logits.float(), robot_type, reduction="none"), present)
 
 
 @dataclass
@@ -79,38 +86,51 @@ def total_loss(
     weights: LossWeights | None = None,
     intrinsics: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
-    """Eq. 8: the weighted sum, with each term (``total``, ``mask``, ``joints``, ``base``, ``type``)."""
+    """Eq. 8: the weighted sum, with each term (``total``, ``mask``, ``joints``, ``base``, ``type``).
+
+    Images drawn without the robot (``batch["robot"]`` 0) teach "no robot": an empty mask and no keypoint
+    confident; the terms about the robot itself leave them out."""
     w = weights or LossWeights()
+    present = batch.get("robot")
+    present = None if present is None else present.float()
     terms = {
         "mask": mask_loss(outputs["mask_logits"], batch["mask"]),
-        "joints": joints_loss(outputs["joints"], batch["keypoints_cam"][:, 1:]),
-        "base": base_loss(outputs["base"], batch["base_cam"]),
-        "type": type_loss(outputs["type_logits"], batch["robot_type"]),
+        "joints": joints_loss(outputs["joints"], batch["keypoints_cam"][:, 1:], present),
+        "base": base_loss(outputs["base"], batch["base_cam"], present),
+        "type": type_loss(outputs["type_logits"], batch["robot_type"], present),
     }
     terms["total"] = (
         w.mask * terms["mask"] + w.joints * terms["joints"] + w.base * terms["base"] + w.type * terms["type"]
     )
     if "keypoints_px" in outputs and intrinsics is not None:
-        terms["pixels"] = pixel_loss(outputs["keypoints_px"], batch["keypoints_cam"], intrinsics)
+        terms["pixels"] = pixel_loss(outputs["keypoints_px"], batch["keypoints_cam"], intrinsics, present)
         terms["total"] = terms["total"] + w.pixels * terms["pixels"]
     if "heatmap_logits" in outputs and intrinsics is not None and w.heatmap > 0:
-        terms["heatmap"] = heatmap_loss(outputs["heatmap_logits"], batch["keypoints_cam"], intrinsics)
+        terms["heatmap"] = heatmap_loss(outputs["heatmap_logits"], batch["keypoints_cam"], intrinsics, present=present)
         terms["total"] = terms["total"] + w.heatmap * terms["heatmap"]
     if "keypoint_depth" in outputs and w.depth > 0:
-        terms["depth"] = depth_loss(outputs["keypoint_depth"], batch["keypoints_cam"])
+        terms["depth"] = depth_loss(outputs["keypoint_depth"], batch["keypoints_cam"], present)
         terms["total"] = terms["total"] + w.depth * terms["depth"]
     if "confidence_logits" in outputs and intrinsics is not None and w.confidence > 0:
         terms["confidence"] = confidence_loss(
-            outputs["confidence_logits"], outputs["keypoints_px"], batch["keypoints_cam"], intrinsics
-        )
+            outputs["confidence_logits"], outputs["keypoints_px"], batch["keypoints_cam"], intrinsics,
+            present=present,
+        )  # fmt: skip
         terms["total"] = terms["total"] + w.confidence * terms["confidence"]
     return terms
 
 
-def depth_loss(keypoint_depth: torch.Tensor, keypoints_cam: torch.Tensor) -> torch.Tensor:
+def _shown(mask: torch.Tensor, present: torch.Tensor | None) -> torch.Tensor:
+    """A per-keypoint mask (B, K) kept only on the images that show the robot."""
+    return mask if present is None else mask & (present[:, None] > 0)
+
+
+def depth_loss(
+    keypoint_depth: torch.Tensor, keypoints_cam: torch.Tensor, present: torch.Tensor | None = None
+) -> torch.Tensor:
     """L1 of log depth (B, K) over the keypoints in front of the camera: a 5 % error costs the same near and far."""
     z = keypoints_cam[..., 2].float()
-    ok = z > 1e-3
+    ok = _shown(z > 1e-3, present)
     err = (torch.log(keypoint_depth.float().clamp(min=1e-3)) - torch.log(z.clamp(min=1e-3))).abs()
     return (err * ok).sum() / ok.sum().clamp(min=1)
 
@@ -121,10 +141,13 @@ def confidence_loss(
     keypoints_cam: torch.Tensor,
     intrinsics: torch.Tensor,
     share: float = CONFIDENT_SHARE,
+    present: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Binary cross-entropy of each keypoint's confidence (B, K) against whether its predicted pixel is within
-    ``share`` of the image's width of the truth (a keypoint outside the image is never right)."""
+    ``share`` of the image's width of the truth (a keypoint outside the image, or in an image without the robot,
+    is never right)."""
     px, seen = _true_pixels(keypoints_cam, intrinsics)
+    seen = _shown(seen, present)
     width = intrinsics.float()[..., 4]
     width = width[:, None] if width.ndim == 1 else width
     right = ((keypoints_px.detach().float() - px).norm(dim=-1) < share * width) & seen
@@ -145,12 +168,17 @@ def _true_pixels(keypoints_cam: torch.Tensor, intrinsics: torch.Tensor) -> tuple
 
 
 def heatmap_loss(
-    heatmap_logits: torch.Tensor, keypoints_cam: torch.Tensor, intrinsics: torch.Tensor, sigma_cells: float = 1.0
+    heatmap_logits: torch.Tensor,
+    keypoints_cam: torch.Tensor,
+    intrinsics: torch.Tensor,
+    sigma_cells: float = 1.0,
+    present: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Cross-entropy of each heatmap's spatial softmax (B, K, h, w) against a Gaussian of ``sigma_cells`` at the
     true pixel, over the keypoints in the image: it makes the peaks sharp, which the soft-argmax alone does not."""
     b, k, hh, ww = heatmap_logits.shape
     px, seen = _true_pixels(keypoints_cam, intrinsics)
+    seen = _shown(seen, present)
     size = intrinsics.float()[..., 4:6]
     size = size[:, None, :] if size.ndim == 2 else size
     sx, sy = size[..., 0] / ww, size[..., 1] / hh
@@ -168,9 +196,15 @@ def heatmap_loss(
     return (ce * seen).sum() / seen.sum().clamp(min=1)
 
 
-def pixel_loss(keypoints_px: torch.Tensor, keypoints_cam: torch.Tensor, intrinsics: torch.Tensor) -> torch.Tensor:
+def pixel_loss(
+    keypoints_px: torch.Tensor,
+    keypoints_cam: torch.Tensor,
+    intrinsics: torch.Tensor,
+    present: torch.Tensor | None = None,
+) -> torch.Tensor:
     """L1 distance (in cells of 4 pixels) of predicted keypoint pixels to the true ones, over the keypoints that
     are in the image; ``intrinsics`` is (fx, fy, cx, cy, width, height) of the network's camera."""
     px, seen = _true_pixels(keypoints_cam, intrinsics)
+    seen = _shown(seen, present)
     err = (keypoints_px.float() - px).abs().sum(-1)
     return (err * seen).sum() / seen.sum().clamp(min=1) / 4.0
