@@ -395,3 +395,28 @@ def test_training_on_two_data_sets_and_evaluate_says_how_often_no_robot_was_said
     assert m["no_robot"] == {"frames": hidden, "said_no_robot": 0, "rate": 0.0}
     assert m["robot_found"]["frames"] == len(Dataset(empty_frames)) - hidden
     assert "drawn without the robot" in (tmp_path / "report" / "report.md").read_text()
+
+
+def test_the_no_robot_gate_is_chosen_on_validation_data_and_kept_with_the_model(two_stage, frames, empty_frames,
+                                                                               tmp_path):  # fmt: skip
+    args = ["stack", "--finder", str(two_stage / "finder"), "--close", str(two_stage / "close"), "--out",
+            str(tmp_path / "m"), "--gate-data", str(frames), str(empty_frames)]  # fmt: skip
+    out = subprocess.run([sys.executable, "-m", "robloc.cli", *args], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    gate = json.loads((tmp_path / "m" / "model.json").read_text())["gate"]
+    assert [g["data"] for g in gate["chosen_on"]] == ["frames", "frames"]  # names, never paths
+    loc = Localiser.load(tmp_path / "m")
+    assert loc.close_min_confidence == gate["close_min_confidence"]
+    scores = []
+    for d in (frames, empty_frames):
+        data = Dataset(d)
+        for f in data.frames:
+            look = loc.first_look(data.rgb(f), data.frame_intrinsics(f))
+            if f.robot_visible and look is not None and look.crop_mask.mean() >= 0.01:
+                scores.append(look.confidence.mean())
+    assert gate["found_by_finder"] == len(scores) > 0
+    assert gate["close_min_confidence"] == pytest.approx(np.quantile(scores, 0.01), abs=1e-4)
+    assert gate["frames_without_robot"] == sum(not f.robot_visible for f in Dataset(empty_frames).frames)
+    bad = subprocess.run([sys.executable, "-m", "robloc.cli", *args[:-2], str(tmp_path / "nowhere")],
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert bad.returncode == 2 and "not a folder" in bad.stderr and "Traceback" not in bad.stderr

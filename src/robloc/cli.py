@@ -368,6 +368,17 @@ def cmd_stack(args: argparse.Namespace) -> None:
     from robloc.model import save_two_stage
 
     out = save_two_stage(args.finder, args.close, args.out)
+    if args.gate_data:
+        from robloc.evaluate.gate import choose_gate
+        from robloc.infer import Localiser
+
+        for d in args.gate_data:
+            if not Path(d).is_dir():
+                raise InputError(f"--gate-data {d} is not a folder")
+        gate = choose_gate(Localiser.load(out), args.gate_data)
+        out = save_two_stage(args.finder, args.close, args.out, extra={"gate": gate})
+        print(f"'no robot' gate: mean keypoint confidence {gate['close_min_confidence']} keeps "
+              f"{gate['confirmed']} of the {gate['found_by_finder']} robots the finder found")  # fmt: skip
     print(f"wrote the two-stage model {out} (finder {args.finder}, close look {args.close})")
 
 
@@ -544,6 +555,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--finder", required=True, help="the whole-frame model (run or model folder, or `default`)")
     p.add_argument("--close", required=True, help="the close-look model (a cropnet run or model folder)")
     p.add_argument("--out", required=True, help="the two-stage model folder to write")
+    p.add_argument(
+        "--gate-data", nargs="+", metavar="DATA",
+        help="labelled validation data sets (never the test set) to choose the 'no robot' gate on: the close "
+        "look's confidence that keeps 99 %% of the robots the finder finds there (without: the built-in gate)",
+    )  # fmt: skip
     p.set_defaults(func=cmd_stack)
 
     p = sub.add_parser("bench", help="latency and throughput of a model, both back ends")

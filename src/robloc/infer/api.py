@@ -27,8 +27,17 @@ from robloc.errors import InputError, RoblocError
 from robloc.fit import Observation, TooFewKeypoints, fit_robot
 from robloc.infer.images import read_image
 from robloc.infer.onnx import _cached_onnx, _onnx_session
-from robloc.infer.stages import CLOSE_PASSES, Found, box_of, find_robot, look_closely, sees_robot
-from robloc.model import WEIGHTS_DIR, load_model, model_folder, shipped_model_dir, stage_folders
+from robloc.infer.stages import (
+    CLOSE_MIN_CONFIDENCE,
+    CLOSE_PASSES,
+    CloseLook,
+    Found,
+    box_of,
+    find_robot,
+    look_closely,
+    sees_robot,
+)
+from robloc.model import WEIGHTS_DIR, load_model, model_folder, read_model_json, shipped_model_dir, stage_folders
 from robloc.robots import load_robot
 from robloc.warp import unwarp_mask, warp_image
 
@@ -129,8 +138,11 @@ class Localiser:
         onnx_path: str | Path | None = None,
         close: torch.nn.Module | None = None,
         close_onnx_path: str | Path | None = None,
+        close_min_confidence: float = CLOSE_MIN_CONFIDENCE,
     ):
         self.model = model.eval()
+        # the close look confirms the finder's robot at this mean keypoint confidence (its model's own: stack)
+        self.close_min_confidence = float(close_min_confidence)
         self.config = model.config
         self.close = close.eval() if close is not None else None
         # a close look loaded alone (a cropnet run): each image is taken as its crop, e.g. crop data sets
@@ -167,9 +179,11 @@ class Localiser:
             model = load_model(folder)
             return cls(model, backend=backend, onnx_path=_onnx_file(model, folder, path, backend))
         finder, close = (load_model(f) for f in stages)
+        gate = read_model_json(folder).get("gate") or {}
         return cls(
             finder, backend=backend, onnx_path=_onnx_file(finder, stages[0], path, backend), close=close,
             close_onnx_path=_onnx_file(close, stages[1], path, backend),
+            close_min_confidence=gate.get("close_min_confidence", CLOSE_MIN_CONFIDENCE),
         )  # fmt: skip
 
     @classmethod
@@ -259,7 +273,7 @@ class Localiser:
         box, look = found.box, None
         for n in range(CLOSE_PASSES):  # then again on the box the close look found
             look = look_closely(self.forward_close, rgb, user, box, self.close.config.input_size[0])
-            if n == 0 and given_box is None and not sees_robot(look):
+            if n == 0 and given_box is None and not sees_robot(look, self.close_min_confidence):
                 return Reading(user, assumed, False, logits, None, None, None, None, None, found.mask_pixels)
             box = box_of(look, user)
             if box is None:
@@ -267,6 +281,19 @@ class Localiser:
         # the close view's type: it sees what tells a UR5 from a UR10
         return Reading(user, assumed, True, look.type_logits, look.keypoints_cam, look.keypoints_px,
                        look.confidence, look.mask(user), look.box, found.mask_pixels)  # fmt: skip
+
+    def first_look(self, rgb: np.ndarray, intrinsics: Intrinsics | None = None) -> CloseLook | None:
+        """Two stages: the close look on the finder's box, before it confirms the robot (None: the finder saw
+        none). What the "no robot" gate is chosen from (``robloc.evaluate.gate``)."""
+        if self.close is None:
+            raise InputError("a first close look needs a two-stage model")
+        x, user, _ = self.preprocess(rgb, intrinsics)
+        out = self.forward(x[None])
+        raw = np.concatenate([out["base"][0][None], out["joints"][0]]).astype(np.float64)
+        found = find_robot((out["mask_logits"][0, 0] > 0).astype(np.uint8), user.project(raw), user, self.canonical)
+        if not found.robot_found:
+            return None
+        return look_closely(self.forward_close, rgb, user, found.box, self.close.config.input_size[0])
 
     def _read_as_crop(self, rgb: np.ndarray, intrinsics: Intrinsics | None) -> Reading:
         """A close look alone on the whole image (its square, not grown): the crop data it was trained on."""

@@ -24,9 +24,10 @@ from robloc.warp import canonical_warp, map_pixels, unwarp_mask, warp_image
 # a robot 15 px tall there covers more than this. Measured on robot-free renders and photos: docs/geometry.md.
 FOUND_MIN_PIXELS = 12
 # ... and the close look agrees: its mask covers at least this share of its crop and its keypoints' mean
-# confidence is at least this. Chosen on validation sets (not the test set) to keep 99 % of robots: the 1st
-# percentile of the robots' mean confidence, 0.177 on lab seed 11 (300 frames at 512x424) and 0.175 on freecam
-# seed 13 (500). A close look trained anew needs it chosen anew. docs/geometry.md has the test set's figures.
+# confidence is at least a gate chosen for that close look on validation sets (not the test set) to keep 99 % of
+# robots: the 1st percentile of the robots' mean confidence (``robloc stack --gate-data``, written into the
+# two-stage model.json; ``robloc.evaluate.gate``). A two-stage folder without one uses this, the first workcell
+# close look's: 0.177 on lab seed 11 (300 frames at 512x424) and 0.175 on freecam seed 13 (500).
 CLOSE_MIN_MASK_SHARE = 0.01
 CLOSE_MIN_CONFIDENCE = 0.17
 BOX_SCALE = 1.1  # the crop's side / the box's longer side: inside the range the close look trained on
@@ -131,11 +132,9 @@ def look_closely(
     )
 
 
-def sees_robot(look: CloseLook) -> bool:
-    """Whether the close look confirms the finder's robot."""
-    return (
-        float(look.crop_mask.mean()) >= CLOSE_MIN_MASK_SHARE and float(look.confidence.mean()) >= CLOSE_MIN_CONFIDENCE
-    )
+def sees_robot(look: CloseLook, min_confidence: float = CLOSE_MIN_CONFIDENCE) -> bool:
+    """Whether the close look confirms the finder's robot (``min_confidence``: its model's gate)."""
+    return float(look.crop_mask.mean()) >= CLOSE_MIN_MASK_SHARE and float(look.confidence.mean()) >= min_confidence
 
 
 def box_of(look: CloseLook, user: Intrinsics) -> np.ndarray | None:

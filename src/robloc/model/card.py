@@ -266,6 +266,12 @@ def write_two_stage_card(
     }
     if record.get("init"):  # the close look continued another run's weights: say which and how it was made
         card["close_started_from"] = _started_from(Path(record["init"]))
+    if record.get("more_data"):  # other data sets it trained on beside the first
+        card["close_more_data"] = [_more_data(d) for d in record["more_data"]]
+    try:  # the "no robot" gate of the two-stage folder the report scored (robloc stack --gate-data)
+        gate = read_model_json(model_folder(Path(metrics["context"]["model"]))).get("gate")
+    except InputError:
+        gate = None
     if real_report is not None:
         card["real_photos"] = _real_photos(Path(real_report))
         real_body = _report_body((Path(real_report) / "report.md").read_text())
@@ -274,12 +280,46 @@ def write_two_stage_card(
     close_card = {k: card[k] for k in card if "close" in k}
     write_json(out / "close" / "model.json", _no_absolute_paths({**close_meta, "card": close_card}))
     write_json(out / "model.json", {"format": finder_meta["format"], "version": finder_meta["version"],
-                                    "stages": {"finder": "finder", "close": "close"}, "card": card})  # fmt: skip
+                                    "stages": {"finder": "finder", "close": "close"}, "card": card,
+                                    **({"gate": gate} if gate else {})})  # fmt: skip
+    card["gate"] = gate
     real = _for_real_photos(train_data.get("config", {}).get("randomisation", {}), cfg)
     md = _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, (report / "report.md").read_text(),
                              real, real_body)  # fmt: skip
     (out / "MODEL_CARD.md").write_text(md)
     return out
+
+
+def _more_data(d: dict[str, Any]) -> dict[str, Any]:
+    """A further training data set of a run, in the card's words (its folder's name, no path)."""
+    meta = read_json(Path(d["path"]) / "meta.json", "a robloc data set")
+    return {"data": Path(d["path"]).name, **_data_summary(meta, d["split"]),
+            "no_robot": (meta.get("config") or {}).get("no_robot", 0.0)}  # fmt: skip
+
+
+def _more_data_lines(more: list[dict[str, Any]] | None) -> list[str]:
+    lines = []
+    for m in more or []:
+        empty = f", {100 * m['no_robot']:.0f} % of them drawn without the robot (they teach 'no robot')"
+        w, h = m["image_size"]
+        lines.append(f"- Also trained on `{m['data']}`: `{m['preset']}` preset, seed {m['seed']}, {m['frames']} "
+                     f"images of {w}x{h}{empty if m['no_robot'] else ''}")  # fmt: skip
+    return lines
+
+
+def _gate_lines(gate: dict[str, Any] | None) -> list[str]:
+    if not gate:
+        return []
+    on = ", ".join(f"`{g['data']}` ({g['preset']}, seed {g['seed']})" for g in gate["chosen_on"])
+    line = (f"- \"No robot\" gate: the close look confirms the finder's robot at a mean keypoint confidence of "
+            f"{gate['close_min_confidence']:g} or more, chosen on {on} to keep {100 * gate['keep']:.0f} % of the "
+            f"robots the finder found there ({gate['confirmed']} of {gate['found_by_finder']})")  # fmt: skip
+    if gate.get("frames_without_robot"):
+        line += (
+            f'; on their frames without a robot it said "no robot" on {gate["said_no_robot"]} of '
+            f"{gate['frames_without_robot']}"
+        )
+    return [line]
 
 
 def _started_from(init: Path) -> dict[str, Any]:
@@ -371,7 +411,9 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         f"rate {cfg['lr']:g} decaying exponentially to {cfg['lr_end']:g}; loss weights {cfg['loss_weights']}; "
         f"photometric augmentation {cfg['augment']}, camera effects on {100 * cfg.get('camera_effects', 0):.0f} % "
         f"of crops each{_robot_look(cfg)}; seed {cfg['seed']}",
+        *_more_data_lines(card.get("close_more_data")),
         *_started_lines(card.get("close_started_from"), "The close look's first schedule"),
+        *_gate_lines(card.get("gate")),
         f"- Wall time: close look {wall} on {t.get('hardware', 'unknown hardware')} ({t.get('processes', 1)} "
         f"process, {t.get('precision', '?')}); finder {f_wall} on {ft.get('hardware', 'unknown hardware')} "
         f"({ft.get('precision', '?')})",

@@ -1,0 +1,45 @@
+"""Choosing a two-stage model's "no robot" gate on validation data: the close look's mean keypoint confidence
+that keeps a chosen share of the robots the finder found. Its confidences are its own (each close look trained
+anew has others), so the gate is chosen per model and written into its ``model.json`` (``robloc stack``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from robloc.dataset.format import Dataset
+from robloc.errors import InputError
+from robloc.infer.api import Localiser
+from robloc.infer.stages import CLOSE_MIN_MASK_SHARE
+
+KEEP = 0.99  # of the robots the finder found, the share the gate lets through
+
+
+def choose_gate(loc: Localiser, data_dirs: list[str | Path], keep: float = KEEP, progress: bool = True) -> dict:
+    """The gate (``close_min_confidence``) that keeps ``keep`` of the robots found on every frame showing one in
+    ``data_dirs`` (labelled data sets, validation seeds), and how it was chosen; frames drawn without the robot
+    say how often it then answers "no robot" where there is none."""
+    if not 0.0 < keep <= 1.0:
+        raise InputError(f"the share of robots to keep must be in (0, 1], got {keep}")
+    robots, empties, sets = [], [], []
+    for d in data_dirs:
+        data = Dataset(d)
+        sets.append({"data": Path(d).name, "preset": data.meta.get("preset"), "seed": data.meta.get("seed")})
+        for f in tqdm(data.frames, desc=f"gate {Path(d).name}", unit="frame", disable=not progress):
+            look = loc.first_look(data.rgb(f), data.frame_intrinsics(f))
+            score = -1.0 if look is None or look.crop_mask.mean() < CLOSE_MIN_MASK_SHARE else look.confidence.mean()
+            (robots if f.robot_visible else empties).append(float(score))
+    found = np.array([s for s in robots if s >= 0])
+    if not len(found):
+        raise InputError("the finder found no robot in the data given: no gate can be chosen from them")
+    gate = float(np.quantile(found, 1.0 - keep))
+    out: dict[str, Any] = {"close_min_confidence": round(gate, 4), "keep": keep, "chosen_on": sets,
+                           "robot_frames": len(robots), "found_by_finder": len(found),
+                           "confirmed": int((found >= gate).sum())}  # fmt: skip
+    if empties:
+        out["frames_without_robot"] = len(empties)
+        out["said_no_robot"] = int(sum(s < gate for s in empties))
+    return out
