@@ -98,8 +98,9 @@ class GeneratorConfig:
     # or "stepped", the paper's words (Section II): a robot program steps the joints through their ranges in
     # nested loops, a frame saved after each move (``stepped_counts``, ``stepped_pose``).
     motion: str = "sines"
-    # Share of frames drawn like the others but rendered without the robot (and its tool): an empty mask, the
-    # label ``robot_visible`` false. What a network must learn to answer "no robot" to (robloc.train.losses).
+    # Share of frames drawn like the others but rendered without the robot (its tool and any other arm): an
+    # empty mask, the label ``robot_visible`` false. What a network learns to answer "no robot" from
+    # (robloc.train.losses).
     no_robot: float = 0.0
 
     @property

@@ -18,7 +18,7 @@ from scipy.spatial import ConvexHull
 from robloc.camera import Intrinsics, check_transform, invert_transform
 from robloc.errors import InputError
 from robloc.render.gl import create_context, import_mujoco
-from robloc.render.scene import COLLISION_GROUP, ROBOT_PREFIX, TOOL_PREFIX, SceneConfig, compile_scene
+from robloc.render.scene import COLLISION_GROUP, ROBOT_PREFIX, TOOL_PREFIX, TWIN_PREFIX, SceneConfig, compile_scene
 from robloc.robots import Robot
 from robloc.robots.meshes import link_vertices
 
@@ -87,9 +87,11 @@ class Renderer:
             [frame_index.get(self.model.body(b).name, -1) for b in range(self.model.nbody)], dtype=np.int16
         )
         self._geom_link = body_link[self.model.geom_bodyid]
-        # the robot's drawn geoms and the tool it carries: what a frame without the robot leaves out
+        # the robot's drawn geoms, the tool it carries and any other arm in the room: what a frame without a
+        # robot leaves out (an arm in view is a robot to find, whichever it is)
         drawn = self.model.geom_group != COLLISION_GROUP
-        self._robot_geoms = np.nonzero((self._geom_link >= 0) & drawn)[0]
+        twin = np.array([self.model.body(b).name.startswith(TWIN_PREFIX) for b in self.model.geom_bodyid], bool)
+        self._robot_geoms = np.nonzero(((self._geom_link >= 0) | twin) & drawn)[0]
         self._robot_groups = self.model.geom_group[self._robot_geoms].copy()
         for g in range(self.model.ngeom):  # a tool on the flange is seen, but it is not the robot
             if self.model.geom(g).name.startswith(TOOL_PREFIX):
@@ -169,8 +171,8 @@ class Renderer:
 
         ``intrinsics`` (the renderer's own by default) may be any camera of the same image size: a zoomed crop
         camera (``Intrinsics.crop``) renders a close view at full resolution for what a frame of its size costs.
-        ``robot=False`` draws the same scene without the robot and its tool (an empty mask): what a camera sees
-        where there is no robot to find.
+        ``robot=False`` draws the same scene without the robot, its tool and any other arm (an empty mask): what
+        a camera sees where there is no robot to find.
         """
         if self._con is None:
             raise RuntimeError("render() called after close()")
