@@ -96,6 +96,13 @@ def test_another_arm_stands_beyond_reach_off_the_line_of_sight_and_is_not_the_ro
             with hidden(r, "twin/"):
                 alone = r.render(Q, T)
             assert not (frame.mask & ~alone.mask).any()
+            # a frame without a robot has neither arm: what it shows is the room with both hidden
+            with hidden(r, "twin/"), hidden(r, "robot/"):
+                room_only = r.render(Q, T)
+            empty = r.render(Q, T, robot=False)
+            assert not empty.mask.any()
+            np.testing.assert_array_equal(empty.rgb, room_only.rgb)
+            assert r.render(Q, T).mask.sum() == frame.mask.sum()  # and the next frame has them back
         assert placed >= 4
 
 
