@@ -4,7 +4,8 @@ Each frame of a data set (renders, or real photographs imported with their label
 the robot is not in: the image beyond the robot's mask (grown by a margin) on the left, right, top or bottom, at
 least a third of the image each way. The window is its own camera (``Intrinsics.crop`` at scale 1: exactly its
 pixels), so the model sees a robot-free image from the same camera, lab and light as the frames it finds robots
-in. The background photos are used in training, so they cannot serve here.
+in. The background photos are used in training, so they cannot serve here. A frame drawn without the robot
+(``robloc generate --no-robot``) is its own window, whole.
 
     .venv/bin/python benchmarks/no_robot.py --model default --data out/model/test out/model/realdev
 """
@@ -46,7 +47,8 @@ def run(model: str, data_dirs: list[str]) -> dict:
         data = Dataset(d)
         found, total = 0, 0
         for f in tqdm(data.frames, desc=Path(d).name, unit="frame"):
-            window = robot_free_window(data.mask(f))
+            h, w = data.mask(f).shape  # a frame drawn without the robot is robot-free whole
+            window = robot_free_window(data.mask(f)) if f.robot_visible else (0, 0, w, h)
             if window is None:
                 continue
             x0, y0, x1, y1 = window
