@@ -349,7 +349,8 @@ def test_frames_drawn_without_the_robot_are_the_same_scenes_with_nothing_of_it(e
             diff = np.abs(data.rgb(f).astype(int) - plain.rgb(g)).max(-1)
             # where the robot was the image changed; elsewhere only by the camera's noise and JPEG
             assert diff[robot].mean() > 3 * diff[~robot].mean()
-    assert check_dataset(empty_frames, progress=False).ok
+    checked = check_dataset(empty_frames, progress=False)
+    assert checked.ok and any(line.startswith("frames drawn without the robot: ") for line in checked.summary)
     assert "no_robot" not in json.loads((tmp_path / "plain" / "meta.json").read_text())["config"]
 
 

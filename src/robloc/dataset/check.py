@@ -79,6 +79,8 @@ def check_dataset(root: str | Path, progress: bool = True) -> CheckReport:
             problems.append(f"frame {fid}: mask is {mask.shape[1]}x{mask.shape[0]}, not {size[0]}x{size[1]}")
             continue
         problems.extend(f"frame {fid}: {p}" for p in _label_problems(r, mask, intrinsics, kernel))
+        if not r.get("robot_visible", True):
+            continue  # the robot's statistics are those of the frames that show it
         fractions.append(float(mask.mean()))
         inside = np.asarray(r["in_image"], bool)
         occ = np.asarray(r["occluded"], bool)
@@ -156,6 +158,9 @@ def _summary(meta, records, fractions, in_view, occluded, visible_total) -> list
     lines.append("frames per recording: " + ", ".join(f"{rec} ({robot}) {n}" for (rec, robot), n in sorted(by.items())))
     robots = Counter(r["robot"] for r in records)
     lines.append("frames per robot: " + ", ".join(f"{k} {v}" for k, v in sorted(robots.items())))
+    empty = sum(not r.get("robot_visible", True) for r in records)
+    if empty:
+        lines.append(f"frames drawn without the robot: {empty} ({100 * empty / len(records):.0f} %)")
     if fractions:
         f = np.asarray(fractions) * 100
         lines.append(
