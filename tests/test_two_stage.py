@@ -421,3 +421,22 @@ def test_the_no_robot_gate_is_chosen_on_validation_data_and_kept_with_the_model(
     bad = subprocess.run([sys.executable, "-m", "robloc.cli", *args[:-2], str(tmp_path / "nowhere")],
                          capture_output=True, text=True, timeout=300)  # fmt: skip
     assert bad.returncode == 2 and "not a folder" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_the_card_of_a_gated_model_carries_its_gate(two_stage, crops, frames, empty_frames, tmp_path):
+    from robloc.evaluate.gate import choose_gate
+    from robloc.model.card import write_two_stage_card
+
+    close_run = tmp_path / "close"
+    cfg = TrainConfig.from_dict(dict(model="cropnet_tiny", steps=4, batch_size=4, val_every=4, checkpoint_every=4,
+                                     log_every=1, augment=0.0))  # fmt: skip
+    train(cfg, crops, close_run, progress=False)
+    gated = tmp_path / "gated"
+    save_two_stage(two_stage / "finder", two_stage / "close", gated)
+    gate = choose_gate(Localiser.load(gated), [frames, empty_frames], progress=False)
+    save_two_stage(two_stage / "finder", two_stage / "close", gated, extra={"gate": gate})
+    evaluate(gated, frames, tmp_path / "report", part="all", progress=False, fit=False)
+    out = write_two_stage_card(two_stage / "finder", close_run, tmp_path / "report", tmp_path / "shipped", "make x")
+    assert json.loads((out / "model.json").read_text())["gate"] == gate
+    assert Localiser.load(out).close_min_confidence == gate["close_min_confidence"]
+    assert '"No robot" gate' in (out / "MODEL_CARD.md").read_text()
