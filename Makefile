@@ -52,11 +52,16 @@ bench: $(STAMP)
 # The shipped default model (src/robloc/weights/default, MODEL_CARD.md), two stages. The finder: `lab` data (the
 # free camera in a cluttered lab by day) at 256x212 with the background photos where they are (MODEL_PHOTOS=),
 # trained with configs/default.toml (30 min on a 2-core CPU with bf16), then on `workcell` frames (a tool on the
-# flange, a second arm in the room) with camera effects, configs/finder.toml (about 1.2 h). The close look: 40,000
+# flange, a second arm in the room) with camera effects, configs/finder.toml (about 1.2 h), then with 4,000
+# frames drawn without the robot beside them, configs/finder-empty.toml (about 40 min). The close look: 40,000
 # robot-centred 160x160 crops of `lab` scenes rendered with the crop camera of the Kinect V2 at 512x424, trained
-# with configs/close.toml (about 1.3 h), then on with configs/close-more.toml (about 1.7 h). Then a free-camera
-# test set at 512x424 with a seed training never saw, the evaluation of both stages as `robloc predict` runs them, the labelled real photographs where they are (REALDEV=;
-# never trained on), and the model folder with its card. Every step continues where it stopped: run it again.
+# with configs/close.toml (about 1.3 h), then on with configs/close-more.toml (about 1.7 h), the same on 40,000
+# `workcell` crops (about 1.4 h), then configs/close-empty.toml with 8,000 crops drawn without the robot and the
+# robot's own look changed (about 15 min). Its "no robot" gate is chosen on two validation sets (seeds 11 and 13,
+# a fifth of their frames without the robot). Then a free-camera test set at 512x424 with a seed training never
+# saw, the evaluation of both stages as `robloc predict` runs them, the labelled real photographs where they are
+# (REALDEV=; never trained on), and the model folder with its card. Every step continues where it stopped: run it
+# again.
 MODEL_OUT ?= out/model
 MODEL_PRESET ?= lab
 MODEL_FRAMES ?= 20000
@@ -87,17 +92,34 @@ model: $(STAMP)
 		--out $(MODEL_OUT)/cell-frames
 	$(call train_or_resume,$(MODEL_OUT)/finder2,--data $(MODEL_OUT)/cell-frames --init $(MODEL_OUT)/run \
 		--config configs/finder.toml)
+	$(BIN)/robloc generate --preset workcell --frames 4000 --size 256x212 --seed 24 --no-robot 1 --workers 2 $(PHOTOS_FLAG) \
+		--out $(MODEL_OUT)/empty-frames
+	$(call train_or_resume,$(MODEL_OUT)/finder3,--data $(MODEL_OUT)/cell-frames $(MODEL_OUT)/empty-frames \
+		--init $(MODEL_OUT)/finder2 --config configs/finder-empty.toml)
+	$(BIN)/robloc generate --preset workcell --crop 160 --frames $(CROP_FRAMES) --seed 21 --workers 2 $(PHOTOS_FLAG) \
+		--out $(MODEL_OUT)/cell-crops
+	$(call train_or_resume,$(MODEL_OUT)/close3,--data $(MODEL_OUT)/cell-crops --init $(MODEL_OUT)/close2 \
+		--config configs/close-more.toml)
+	$(BIN)/robloc generate --preset workcell --crop 160 --frames 8000 --seed 25 --no-robot 1 --workers 2 $(PHOTOS_FLAG) \
+		--out $(MODEL_OUT)/empty-crops
+	$(call train_or_resume,$(MODEL_OUT)/close4,--data $(MODEL_OUT)/cell-crops $(MODEL_OUT)/empty-crops \
+		--init $(MODEL_OUT)/close3 --config configs/close-empty.toml)
 	$(BIN)/robloc generate --preset freecam --frames $(TEST_FRAMES) --size $(TEST_SIZE) --seed 7 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/test
-	$(BIN)/robloc evaluate --model $(MODEL_OUT)/finder2 --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report-finder2
-	$(BIN)/robloc model-card --run $(MODEL_OUT)/finder2 --report $(MODEL_OUT)/report-finder2 --out $(MODEL_OUT)/finder \
+	$(BIN)/robloc evaluate --model $(MODEL_OUT)/finder3 --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report-finder3
+	$(BIN)/robloc model-card --run $(MODEL_OUT)/finder3 --report $(MODEL_OUT)/report-finder3 --out $(MODEL_OUT)/finder \
 		--command "make model"
-	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(MODEL_OUT)/close2 --out $(MODEL_OUT)/two-stage
+	$(BIN)/robloc generate --preset lab --frames 300 --size $(TEST_SIZE) --seed 11 --no-robot 0.2 --workers 2 $(PHOTOS_FLAG) \
+		--out $(MODEL_OUT)/val-lab
+	$(BIN)/robloc generate --preset freecam --frames 300 --size $(TEST_SIZE) --seed 13 --no-robot 0.2 --workers 2 \
+		$(PHOTOS_FLAG) --out $(MODEL_OUT)/val-freecam
+	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(MODEL_OUT)/close4 --out $(MODEL_OUT)/two-stage \
+		--gate-data $(MODEL_OUT)/val-lab $(MODEL_OUT)/val-freecam
 	$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report
 	$(if $(HAVE_REALDEV),$(call import_realdev,$(MODEL_OUT)/realdev))
 	$(if $(HAVE_REALDEV),$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/realdev --split all \
 		--out $(MODEL_OUT)/report-real)
-	$(BIN)/robloc model-card --run $(MODEL_OUT)/finder --close-run $(MODEL_OUT)/close2 --report $(MODEL_OUT)/report \
+	$(BIN)/robloc model-card --run $(MODEL_OUT)/finder --close-run $(MODEL_OUT)/close4 --report $(MODEL_OUT)/report \
 		--out src/robloc/weights/default --command "make model" $(if $(HAVE_REALDEV),--real-report $(MODEL_OUT)/report-real)
 
 # The two-stage model's measurements beside `make model`'s report (docs/geometry.md): the close look from true
@@ -110,25 +132,22 @@ ablation: $(STAMP)
 	$(BIN)/robloc generate --preset freecam --frames $(TEST_FRAMES) --size 256x212 --seed 7 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/test256
 	$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test256 --split all --out $(MODEL_OUT)/report-256
-	$(BIN)/robloc compare $(MODEL_OUT)/report $(MODEL_OUT)/report-true-boxes $(MODEL_OUT)/report-finder2 \
+	$(BIN)/robloc compare $(MODEL_OUT)/report $(MODEL_OUT)/report-true-boxes $(MODEL_OUT)/report-finder3 \
 		$(MODEL_OUT)/report-256 $(if $(HAVE_REALDEV),$(MODEL_OUT)/report-real) --out $(MODEL_OUT)/ablation.md
-	$(BIN)/python benchmarks/no_robot.py --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test \
+	$(BIN)/robloc generate --preset freecam --frames 500 --size $(TEST_SIZE) --seed 8 --no-robot 1 --workers 2 \
+		$(PHOTOS_FLAG) --out $(MODEL_OUT)/test-empty
+	$(BIN)/python benchmarks/no_robot.py --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test $(MODEL_OUT)/test-empty \
 		$(if $(HAVE_REALDEV),$(MODEL_OUT)/realdev) --out $(MODEL_OUT)/no_robot.json
 	$(BIN)/python benchmarks/fit_noise.py --data $(MODEL_OUT)/test --frames 300 --out $(MODEL_OUT)/fit_noise.json
 	$(BIN)/robloc bench --model $(MODEL_OUT)/two-stage
 
 # Sim-to-real, the scene-content row of docs/sim-to-real.md for the close look (the finder's is in `make model`):
-# the shipped close look trained on with `workcell` crops (tools on the flange, another arm in the room;
-# configs/close-more.toml, about 1.7 h), behind the shipped finder, scored on the seed-7 free-camera test set and
-# on the real photographs (REALDEV=; never trained on) beside the shipped model. Run after `make model`; every
-# step continues where it stopped.
+# `make model`'s close look trained on `workcell` crops (tools on the flange, another arm in the room; close3,
+# before it learned "no robot"), behind the shipped finder, scored on the seed-7 free-camera test set and on the
+# real photographs (REALDEV=; never trained on) beside the shipped model. Run after `make model`.
 CELL_OUT ?= out/cell
 cell: $(STAMP)
-	$(BIN)/robloc generate --preset workcell --crop 160 --frames $(CROP_FRAMES) --seed 21 --workers 2 $(PHOTOS_FLAG) \
-		--out $(CELL_OUT)/crops
-	$(call train_or_resume,$(CELL_OUT)/close3,--data $(CELL_OUT)/crops --init $(MODEL_OUT)/close2 \
-		--config configs/close-more.toml)
-	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(CELL_OUT)/close3 --out $(CELL_OUT)/two-stage
+	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(MODEL_OUT)/close3 --out $(CELL_OUT)/two-stage
 	set -e; reports="$(MODEL_OUT)/report $(if $(HAVE_REALDEV),$(MODEL_OUT)/report-real) $(CELL_OUT)/report"; \
 	$(BIN)/robloc evaluate --model $(CELL_OUT)/two-stage --data $(MODEL_OUT)/test --split all --out $(CELL_OUT)/report; \
 	if [ -n "$(HAVE_REALDEV)" ]; then \
