@@ -440,3 +440,25 @@ def test_the_card_of_a_gated_model_carries_its_gate(two_stage, crops, frames, em
     assert json.loads((out / "model.json").read_text())["gate"] == gate
     assert Localiser.load(out).close_min_confidence == gate["close_min_confidence"]
     assert '"No robot" gate' in (out / "MODEL_CARD.md").read_text()
+
+
+def test_a_robot_sized_false_blob_costs_an_image_without_the_robot_what_its_hardest_pixels_say():
+    from robloc.train.losses import mask_loss
+
+    logits = torch.full((2, 1, 50, 50), -6.0)
+    logits[:, :, 10:20, 10:20] = 4.0  # a confident blob on 4 % of the image
+    mask = torch.zeros(2, 50, 50)
+    mask[0, 10:20, 10:20] = 1  # the first image's robot is there; the second has none
+    present = torch.tensor([1.0, 0.0])
+    plain = mask_loss(logits, mask, present)
+    hard = mask_loss(logits, mask, present, hardest=0.02)
+    alone = mask_loss(logits[:1], mask[:1])
+    assert plain.item() == pytest.approx(mask_loss(logits, mask).item())  # off: the paper's weighting for all
+    # on: the image with the robot keeps its loss, the one without pays for its blob's pixels alone
+    blob = torch.nn.functional.softplus(torch.tensor(4.0)).item()
+    assert hard.item() == pytest.approx((alone.item() + blob) / 2, rel=1e-5)
+    assert hard > 2 * plain
+    cfg = TrainConfig.from_dict({"no_robot_pixels": 0.02})
+    assert cfg.to_dict()["no_robot_pixels"] == 0.02 and "no_robot_pixels" not in TrainConfig().to_dict()
+    with pytest.raises(InputError, match="no_robot_pixels"):
+        TrainConfig.from_dict({"no_robot_pixels": 1.5})

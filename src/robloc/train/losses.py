@@ -29,7 +29,9 @@ def class_weights(mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return 1.0 / p_fg, 1.0 / p_bg
 
 
-def mask_loss(mask_logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+def mask_loss(
+    mask_logits: torch.Tensor, mask: torch.Tensor, present: torch.Tensor | None = None, hardest: float = 0.0
+) -> torch.Tensor:
     """Eq. 3-4: class-weighted binary cross-entropy, normalised by the pixel count, averaged over the batch.
 
     Eq. 3 as printed puts the estimate and the ground truth the wrong way round inside the logarithms
@@ -41,7 +43,15 @@ def mask_loss(mask_logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     y = mask.flatten(1).float()
     w_fg, w_bg = class_weights(y)
     per_pixel = w_fg[:, None] * y * F.softplus(-x) + w_bg[:, None] * (1 - y) * F.softplus(x)
-    return per_pixel.mean(1).mean()
+    per_image = per_pixel.mean(1)
+    if present is not None and hardest > 0:
+        # an image without the robot: the mean over its ``hardest`` share of most robot-like pixels. Over all its
+        # pixels (the weighting above) a robot-sized false blob costs a few per cent of the image's loss, so a
+        # network keeps seeing the robot where one would stand.
+        k = max(1, round(hardest * x.shape[1]))
+        worst = F.softplus(x).topk(k, dim=1).values.mean(1)
+        per_image = torch.where(present > 0, per_image, worst)
+    return per_image.mean()
 
 
 def _over(per_image: torch.Tensor, present: torch.Tensor | None) -> torch.Tensor:
@@ -85,16 +95,18 @@ def total_loss(
     batch: dict[str, torch.Tensor],
     weights: LossWeights | None = None,
     intrinsics: torch.Tensor | None = None,
+    no_robot_pixels: float = 0.0,
 ) -> dict[str, torch.Tensor]:
     """Eq. 8: the weighted sum, with each term (``total``, ``mask``, ``joints``, ``base``, ``type``).
 
-    Images drawn without the robot (``batch["robot"]`` 0) teach "no robot": an empty mask and no keypoint
-    confident; the terms about the robot itself leave them out."""
+    Images drawn without the robot (``batch["robot"]`` 0) teach "no robot": an empty mask (over their
+    ``no_robot_pixels`` share of most robot-like pixels if > 0; see ``mask_loss``) and no keypoint confident; the
+    terms about the robot itself leave them out."""
     w = weights or LossWeights()
     present = batch.get("robot")
     present = None if present is None else present.float()
     terms = {
-        "mask": mask_loss(outputs["mask_logits"], batch["mask"]),
+        "mask": mask_loss(outputs["mask_logits"], batch["mask"], present, no_robot_pixels),
         "joints": joints_loss(outputs["joints"], batch["keypoints_cam"][:, 1:], present),
         "base": base_loss(outputs["base"], batch["base_cam"], present),
         "type": type_loss(outputs["type_logits"], batch["robot_type"], present),
