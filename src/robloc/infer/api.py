@@ -30,12 +30,15 @@ from robloc.infer.onnx import _cached_onnx, _onnx_session
 from robloc.infer.stages import (
     CLOSE_MIN_CONFIDENCE,
     CLOSE_PASSES,
+    CLOSE_VIEW_SCALES,
     CloseLook,
     Found,
     box_of,
     find_robot,
+    look_at_views,
     look_closely,
     sees_robot,
+    together,
 )
 from robloc.model import WEIGHTS_DIR, load_model, model_folder, read_model_json, shipped_model_dir, stage_folders
 from robloc.robots import load_robot
@@ -270,14 +273,17 @@ class Localiser:
             found = Found(True, np.asarray(box, dtype=np.float64), found.mask_pixels)
         if not found.robot_found:
             return Reading(user, assumed, False, logits, None, None, None, None, None, found.mask_pixels)
-        box, look = found.box, None
+        box, look, size = found.box, None, self.close.config.input_size[0]
         for n in range(CLOSE_PASSES):  # then again on the box the close look found
-            look = look_closely(self.forward_close, rgb, user, box, self.close.config.input_size[0])
+            look = look_closely(self.forward_close, rgb, user, box, size)
             if n == 0 and given_box is None and not sees_robot(look, self.close_min_confidence):
                 return Reading(user, assumed, False, logits, None, None, None, None, None, found.mask_pixels)
-            box = box_of(look, user)
+            looked_at, box = box, box_of(look, user)
             if box is None:
                 break
+        if CLOSE_VIEW_SCALES:  # the last box again at other crop sizes, all the looks taken together
+            look = together([look, *look_at_views(self.forward_close, rgb, user, looked_at, size, CLOSE_VIEW_SCALES)],
+                            user)  # fmt: skip
         # the close view's type: it sees what tells a UR5 from a UR10
         return Reading(user, assumed, True, look.type_logits, look.keypoints_cam, look.keypoints_px,
                        look.confidence, look.mask(user), look.box, found.mask_pixels)  # fmt: skip

@@ -33,6 +33,12 @@ CLOSE_MIN_CONFIDENCE = 0.17
 BOX_SCALE = 1.1  # the crop's side / the box's longer side: inside the range the close look trained on
 MIN_CROP_SIDE_PX = 24.0  # in the user's image: a smaller box is grown to this
 CLOSE_PASSES = 3  # close looks per image: the first on the finder's box, then each on the box the last one found
+# ... then the last box looked at again with crops this many times its side, in one batch, and every look's answer
+# taken together: per keypoint the median pixel and depth, the mean confidence, and the mean type logits (the mask
+# stays the last look's). Chosen on the validation sets (lab seed 11, freecam seed 13; 2D mean at 256x212, fitted
+# joints with the true type, type): lab 6.27 -> 5.64 px, 27.1 -> 25.4 cm, 85.6 -> 86.9 %; freecam 7.17 -> 6.88
+# px, 31.0 -> 30.4 cm, 85.2 -> 88.2 %. Seven views (shifts too) gained little more. docs/geometry.md.
+CLOSE_VIEW_SCALES = (1.0, 1.25, 1.4)
 
 
 @dataclass
@@ -113,22 +119,54 @@ def look_closely(
     size: int,
     scale: float = BOX_SCALE,
 ) -> CloseLook:
-    """Run the close-look ``network`` (crops (1, 3, S, S) float32, cameras (1, 4) -> outputs) on the crop around
+    """Run the close-look ``network`` (crops (B, 3, S, S) float32, cameras (B, 4) -> outputs) on the crop around
     ``box`` of the user's image ``rgb`` (its square grown ``scale`` times)."""
-    crop, square = crop_camera(box, user, size, scale)
-    image = warp_image(rgb, user, crop)
-    camera = np.array([[crop.fx, crop.fy, crop.cx, crop.cy]], dtype=np.float32)
-    out = network(image.transpose(2, 0, 1)[None].astype(np.float32) / 255.0, camera)
-    px_crop = out["keypoints_px"][0].astype(np.float64)
-    crop_mask = out["mask_logits"][0, 0] > 0
+    return look_at_views(network, rgb, user, box, size, (scale,))[0]
+
+
+def look_at_views(
+    network: Callable[[np.ndarray, np.ndarray], dict[str, np.ndarray]],
+    rgb: np.ndarray,
+    user: Intrinsics,
+    box: np.ndarray,
+    size: int,
+    scales: tuple[float, ...],
+) -> list[CloseLook]:
+    """The close look on crops around ``box`` grown each of ``scales`` times, in one batch of the network."""
+    cameras = [crop_camera(box, user, size, s) for s in scales]
+    images = np.stack([warp_image(rgb, user, crop) for crop, _ in cameras])
+    params = np.array([[c.fx, c.fy, c.cx, c.cy] for c, _ in cameras], dtype=np.float32)
+    out = network(images.transpose(0, 3, 1, 2).astype(np.float32) / 255.0, params)
+    return [
+        CloseLook(
+            crop=crop,
+            box=square,
+            keypoints_px=map_pixels(out["keypoints_px"][i].astype(np.float64), canonical_warp(user, crop)),
+            keypoints_cam=np.concatenate([out["base"][i][None], out["joints"][i]]).astype(np.float64),
+            confidence=out["keypoint_confidence"][i].astype(np.float64),
+            type_logits=out["type_logits"][i].astype(np.float64),
+            crop_mask=out["mask_logits"][i, 0] > 0,
+        )
+        for i, (crop, square) in enumerate(cameras)
+    ]
+
+
+def together(looks: list[CloseLook], user: Intrinsics) -> CloseLook:
+    """Several looks at one robot as one answer: per keypoint the median pixel (in the user's image) and the
+    median depth, the mean confidence and the mean type logits; the first look's crop, box and mask."""
+    first = looks[0]
+    if len(looks) == 1:
+        return first
+    px = np.median(np.stack([look.keypoints_px for look in looks]), axis=0)
+    z = np.median(np.stack([look.keypoints_cam[:, 2] for look in looks]), axis=0)
     return CloseLook(
-        crop=crop,
-        box=square,
-        keypoints_px=map_pixels(px_crop, canonical_warp(user, crop)),
-        keypoints_cam=np.concatenate([out["base"][0][None], out["joints"][0]]).astype(np.float64),
-        confidence=out["keypoint_confidence"][0].astype(np.float64),
-        type_logits=out["type_logits"][0].astype(np.float64),
-        crop_mask=crop_mask,
+        crop=first.crop,
+        box=first.box,
+        keypoints_px=px,
+        keypoints_cam=user.unproject(px, z),
+        confidence=np.mean([look.confidence for look in looks], axis=0),
+        type_logits=np.mean([look.type_logits for look in looks], axis=0),
+        crop_mask=first.crop_mask,
     )
 
 

@@ -380,7 +380,7 @@ def _report_body(report_md: str) -> str:
 
 
 def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_md, real, real_body) -> str:
-    from robloc.infer.stages import CLOSE_PASSES
+    from robloc.infer.stages import CLOSE_PASSES, CLOSE_VIEW_SCALES
 
     tr, te, t, ft = card["close_train_data"], card["test_data"], card["close_trained"], card["finder_trained"]
     f_cfg, c_cfg = finder_meta["config"], close_meta["config"]
@@ -396,9 +396,10 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         "robot's mask and keypoints give its box, or say there is no robot. Stage 2, the close look (`close/`): "
         f"{ARCH_WORDS['cropnet']} (`{c_cfg['arch']}`, {c_cfg['input_size'][0]}x{c_cfg['input_size'][1]}, "
         f"backbone `{c_cfg['widths'].get('backbone', 'plain')}`), cut from the user's image at its own resolution, "
-        f"{CLOSE_PASSES} times (each time on the box the last look found). `robloc.fit` fits each likely robot type's "
-        "chain to the close look's keypoints and depths; the type is chosen from the classifier and the fit "
-        "together. See docs/geometry.md.",
+        f"{CLOSE_PASSES} times (each time on the box the last look found), then on that box at "
+        f"{len(CLOSE_VIEW_SCALES)} more crop sizes, all the looks taken together (median keypoints and depths, mean "
+        "type). `robloc.fit` fits the chain of the close look's robot type (or the one the user gives) to its "
+        "keypoints and depths. See docs/geometry.md.",
         "",
         "## How it was made",
         "",
