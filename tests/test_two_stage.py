@@ -209,7 +209,7 @@ def test_a_tiny_two_stage_model_trains_and_predicts(two_stage, frames):
     json.dumps(p.to_json())
 
 
-def test_the_last_box_is_looked_at_again_at_other_sizes_and_the_looks_taken_together(two_stage, frames):
+def test_the_last_box_is_looked_at_again_at_other_sizes_and_the_looks_vote_on_the_type(two_stage, frames):
     from robloc.infer.stages import look_at_views, look_closely, together
 
     loc = Localiser.load(two_stage)
@@ -223,12 +223,10 @@ def test_the_last_box_is_looked_at_again_at_other_sizes_and_the_looks_taken_toge
     np.testing.assert_allclose(views[1].keypoints_px, one.keypoints_px, atol=1e-3)
     np.testing.assert_allclose(views[1].box, one.box)
     assert views[2].box[2] - views[2].box[0] > views[1].box[2] - views[1].box[0] > views[0].box[2] - views[0].box[0]
-    both = together(views, K)
-    np.testing.assert_allclose(both.keypoints_px, np.median([v.keypoints_px for v in views], axis=0))
-    np.testing.assert_allclose(both.keypoints_cam[:, 2], np.median([v.keypoints_cam[:, 2] for v in views], axis=0))
-    np.testing.assert_allclose(K.project(both.keypoints_cam), both.keypoints_px, atol=1e-6)
+    both = together(views)  # the type voted on, the rest the first look's
     np.testing.assert_allclose(both.type_logits, np.mean([v.type_logits for v in views], axis=0))
-    assert both.crop_mask is views[0].crop_mask and together(views[:1], K) is views[0]
+    np.testing.assert_array_equal(both.keypoints_px, views[0].keypoints_px)
+    assert both.crop_mask is views[0].crop_mask and together(views[:1]) is views[0]
 
 
 def test_a_close_look_alone_reads_each_crop_whole_with_its_own_camera(two_stage, crops, tmp_path):

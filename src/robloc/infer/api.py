@@ -281,9 +281,8 @@ class Localiser:
             looked_at, box = box, box_of(look, user)
             if box is None:
                 break
-        if CLOSE_VIEW_SCALES:  # the last box again at other crop sizes, all the looks taken together
-            look = together([look, *look_at_views(self.forward_close, rgb, user, looked_at, size, CLOSE_VIEW_SCALES)],
-                            user)  # fmt: skip
+        if CLOSE_VIEW_SCALES:  # the last box again at other crop sizes: the looks vote on the type
+            look = together([look, *look_at_views(self.forward_close, rgb, user, looked_at, size, CLOSE_VIEW_SCALES)])
         # the close view's type: it sees what tells a UR5 from a UR10
         return Reading(user, assumed, True, look.type_logits, look.keypoints_cam, look.keypoints_px,
                        look.confidence, look.mask(user), look.box, found.mask_pixels)  # fmt: skip

@@ -12,7 +12,7 @@ look on the box the first one found corrects a finder's box that was off (a robo
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -33,11 +33,12 @@ CLOSE_MIN_CONFIDENCE = 0.17
 BOX_SCALE = 1.1  # the crop's side / the box's longer side: inside the range the close look trained on
 MIN_CROP_SIDE_PX = 24.0  # in the user's image: a smaller box is grown to this
 CLOSE_PASSES = 3  # close looks per image: the first on the finder's box, then each on the box the last one found
-# ... then the last box looked at again with crops this many times its side, in one batch, and every look's answer
-# taken together: per keypoint the median pixel and depth, the mean confidence, and the mean type logits (the mask
-# stays the last look's). Chosen on the validation sets (lab seed 11, freecam seed 13; 2D mean at 256x212, fitted
-# joints with the true type, type): lab 6.27 -> 5.64 px, 27.1 -> 25.4 cm, 85.6 -> 86.9 %; freecam 7.17 -> 6.88
-# px, 31.0 -> 30.4 cm, 85.2 -> 88.2 %. Seven views (shifts too) gained little more. docs/geometry.md.
+# ... then the last box looked at again with crops this many times its side, in one batch, and the looks vote on the
+# robot type (their mean type logits); the keypoints, confidences and mask stay the last pass's. Chosen on the
+# validation sets (lab seed 11, freecam seed 13): type 85.6 -> 86.9 % and 85.2 -> 88.2 %. Taking the keypoints'
+# median over the looks too gained on renders (2D mean at 256x212 6.27 -> 5.64 and 7.17 -> 6.88 px) but not on
+# real photos, where a bigger crop takes in other things the close look takes for the robot (real-dev 2D median
+# 5.6 -> 39 px): docs/geometry.md.
 CLOSE_VIEW_SCALES = (1.0, 1.25, 1.4)
 
 
@@ -151,23 +152,13 @@ def look_at_views(
     ]
 
 
-def together(looks: list[CloseLook], user: Intrinsics) -> CloseLook:
-    """Several looks at one robot as one answer: per keypoint the median pixel (in the user's image) and the
-    median depth, the mean confidence and the mean type logits; the first look's crop, box and mask."""
+def together(looks: list[CloseLook]) -> CloseLook:
+    """Several looks at one robot as one answer: the first look's, with the type logits the looks give on
+    average (a vote on the robot type; the keypoints stay the first look's)."""
     first = looks[0]
     if len(looks) == 1:
         return first
-    px = np.median(np.stack([look.keypoints_px for look in looks]), axis=0)
-    z = np.median(np.stack([look.keypoints_cam[:, 2] for look in looks]), axis=0)
-    return CloseLook(
-        crop=first.crop,
-        box=first.box,
-        keypoints_px=px,
-        keypoints_cam=user.unproject(px, z),
-        confidence=np.mean([look.confidence for look in looks], axis=0),
-        type_logits=np.mean([look.type_logits for look in looks], axis=0),
-        crop_mask=first.crop_mask,
-    )
+    return replace(first, type_logits=np.mean([look.type_logits for look in looks], axis=0))
 
 
 def sees_robot(look: CloseLook, min_confidence: float = CLOSE_MIN_CONFIDENCE) -> bool:
