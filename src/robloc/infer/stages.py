@@ -36,9 +36,8 @@ CLOSE_PASSES = 3  # close looks per image: the first on the finder's box, then e
 # ... then the last box looked at again with crops this many times its side, in one batch, and the looks vote on the
 # robot type (their mean type logits); the keypoints, confidences and mask stay the last pass's. Chosen on the
 # validation sets (lab seed 11, freecam seed 13): type 85.6 -> 86.9 % and 85.2 -> 88.2 %. Taking the keypoints'
-# median over the looks too gained on renders (2D mean at 256x212 6.27 -> 5.64 and 7.17 -> 6.88 px) but not on
-# real photos, where a bigger crop takes in other things the close look takes for the robot (real-dev 2D median
-# 5.6 -> 39 px): docs/geometry.md.
+# median over the looks too gained on renders (2D mean at 256x212 6.27 -> 5.64 and 7.17 -> 6.88 px) but lost on
+# real photos (real-dev 2D median 5.6 -> 39 px): docs/geometry.md.
 CLOSE_VIEW_SCALES = (1.0, 1.25, 1.4)
 
 
