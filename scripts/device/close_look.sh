@@ -6,16 +6,9 @@
 # in a 600 s call for rendering (untimed there yet: lower FRAMES if a first call shows it slow) and decoding.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-D=.device
-export PYTHONUNBUFFERED=1 MUJOCO_GL=egl ROBLOC_CACHE=$PWD/$D/cache
-OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
+source scripts/device/env.sh
 PRESET=${PRESET:-workcell}; FRAMES=${FRAMES:-30000}; WORKERS=${WORKERS:-16}; TRAIN_S=${TRAIN_S:-240}
 BATCH=${BATCH:-128}; CONFIG=${CONFIG:-configs/close-gpu.toml}; INIT=${INIT:-src/robloc/weights/default/close}
-for f in "$D"/gl/*.deb; do [ -e "$f" ] && dpkg -x "$f" /; done; ldconfig 2>/dev/null || true
-[ -n "${SKIP_WHEELS:-}" ] || python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
-  --target /tmp/site "$D"/whl/*.whl
-export PYTHONPATH=/tmp/site:$PWD/$D/site:$PWD/src
-rb() { python3 -m robloc.cli "$@"; }
 t0=$(date +%s)
 rb generate --preset "$PRESET" --crop 160 --frames "$FRAMES" --seed 31 --workers "$WORKERS" \
   --backgrounds "$D/photos" --out /tmp/crops 2>&1 | tail -n 2

@@ -10,16 +10,9 @@
 # The same commands run on a CPU (tested here with small numbers: STEPS=20 FRAMES=90 SKIP_WHEELS=1).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-D=.device
-export PYTHONUNBUFFERED=1 MUJOCO_GL=egl ROBLOC_CACHE=$PWD/$D/cache
-OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
+source scripts/device/env.sh
 MOTION=${MOTION:-stepped}; WORKERS=${WORKERS:-16}; SPLITS=${SPLITS:-random recording}; STEPS=${STEPS:-}
 FRAMES=${FRAMES:-}
-for f in "$D"/gl/*.deb; do [ -e "$f" ] && dpkg -x "$f" /; done; ldconfig 2>/dev/null || true
-[ -n "${SKIP_WHEELS:-}" ] || python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
-  --target /tmp/site "$D"/whl/*.whl
-export PYTHONPATH=/tmp/site:$PWD/$D/site:$PWD/src
-rb() { python3 -m robloc.cli "$@"; }
 t0=$(date +%s)
 rb generate --preset paper --motion "$MOTION" --seed 0 --workers "$WORKERS" ${FRAMES:+--frames $FRAMES} \
   --out /tmp/paper/data 2>&1 | tail -n 1
