@@ -227,6 +227,11 @@ def test_the_last_box_is_looked_at_again_at_other_sizes_and_the_looks_vote_on_th
     np.testing.assert_allclose(both.type_logits, np.mean([v.type_logits for v in views], axis=0))
     np.testing.assert_array_equal(both.keypoints_px, views[0].keypoints_px)
     assert both.crop_mask is views[0].crop_mask and together(views[:1]) is views[0]
+    voted = loc.read(rgb, K)  # predict's path: the vote changes the type, nothing else
+    loc.close_view_scales = ()
+    alone = loc.read(rgb, K)
+    np.testing.assert_array_equal(voted.keypoints_px, alone.keypoints_px)
+    np.testing.assert_array_equal(voted.mask, alone.mask)
 
 
 def test_a_close_look_alone_reads_each_crop_whole_with_its_own_camera(two_stage, crops, tmp_path):

@@ -408,8 +408,8 @@ def cmd_bench(args: argparse.Namespace) -> None:
             if "close_look_ms" in r:
                 print(
                     f"  stages, median: finder {r['finder_ms']:.2f} ms, close look {r['close_look_ms']:.2f} ms per "
-                    f"pass ({r['close_passes']} passes per image, then {r['close_views']} views of the last box in one "
-                    f"batch), fit {r['fit_ms']:.2f} ms"
+                    f"pass ({r['close_passes']} passes per image, then {r['close_views']} more of the last box for the "
+                    f"type), fit {r['fit_ms']:.2f} ms"
                 )
 
 

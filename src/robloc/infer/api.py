@@ -146,6 +146,9 @@ class Localiser:
         self.model = model.eval()
         # the close look confirms the finder's robot at this mean keypoint confidence (its model's own: stack)
         self.close_min_confidence = float(close_min_confidence)
+        # the close look's extra looks at its last box, which vote on the type (``CLOSE_VIEW_SCALES``); () skips
+        # them: about 7 ms less per image on this 2-core CPU, the type a point or three less often right
+        self.close_view_scales: tuple[float, ...] = CLOSE_VIEW_SCALES
         self.config = model.config
         self.close = close.eval() if close is not None else None
         # a close look loaded alone (a cropnet run): each image is taken as its crop, e.g. crop data sets
@@ -281,8 +284,9 @@ class Localiser:
             looked_at, box = box, box_of(look, user)
             if box is None:
                 break
-        if CLOSE_VIEW_SCALES:  # the last box again at other crop sizes: the looks vote on the type
-            look = together([look, *look_at_views(self.forward_close, rgb, user, looked_at, size, CLOSE_VIEW_SCALES)])
+        if self.close_view_scales:  # the last box again at other crop sizes: the looks vote on the type
+            views = look_at_views(self.forward_close, rgb, user, looked_at, size, self.close_view_scales)
+            look = together([look, *views])
         # the close view's type: it sees what tells a UR5 from a UR10
         return Reading(user, assumed, True, look.type_logits, look.keypoints_cam, look.keypoints_px,
                        look.confidence, look.mask(user), look.box, found.mask_pixels)  # fmt: skip

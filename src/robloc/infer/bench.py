@@ -10,7 +10,7 @@ import torch
 
 from robloc.errors import RenderBackendError
 from robloc.infer.api import Localiser
-from robloc.infer.stages import CLOSE_PASSES, CLOSE_VIEW_SCALES
+from robloc.infer.stages import CLOSE_PASSES
 from robloc.system import cpu_name
 
 
@@ -58,7 +58,7 @@ def benchmark(loc: Localiser, size: tuple[int, int] | None = None, repeats: int 
         camera = np.array([[4.0 * s[0], 4.0 * s[0], s[0] / 2, s[1] / 2]], np.float32)
         stages["close_look_ms"] = _timed(lambda: loc.forward_close(crop, camera), repeats)[0]
         stages["close_passes"] = CLOSE_PASSES
-        stages["close_views"] = len(CLOSE_VIEW_SCALES)  # more looks at the last box, in one batch
+        stages["close_views"] = len(loc.close_view_scales)  # more looks at the last box, in one batch
         reading = loc.read(image, intrinsics)
         stages["fit_ms"] = (
             _timed(lambda: loc.answer(reading), repeats)[0] - _timed(lambda: loc.answer(reading, fit=False), repeats)[0]

@@ -33,12 +33,13 @@ CLOSE_MIN_CONFIDENCE = 0.17
 BOX_SCALE = 1.1  # the crop's side / the box's longer side: inside the range the close look trained on
 MIN_CROP_SIDE_PX = 24.0  # in the user's image: a smaller box is grown to this
 CLOSE_PASSES = 3  # close looks per image: the first on the finder's box, then each on the box the last one found
-# ... then the last box looked at again with crops this many times its side, in one batch, and the looks vote on the
-# robot type (their mean type logits); the keypoints, confidences and mask stay the last pass's. Chosen on the
-# validation sets (lab seed 11, freecam seed 13): type 85.6 -> 86.9 % and 85.2 -> 88.2 %. Taking the keypoints'
-# median over the looks too gained on renders (2D mean at 256x212 6.27 -> 5.64 and 7.17 -> 6.88 px) but lost on
-# real photos (real-dev 2D median 5.6 -> 39 px): docs/geometry.md.
-CLOSE_VIEW_SCALES = (1.0, 1.25, 1.4)
+# ... then the last box looked at again with a crop this many times its side (more sizes: a batch), and the looks
+# vote on the robot type (their mean type logits); the keypoints, confidences and mask stay the last pass's.
+# Chosen on the validation sets (lab seed 11, freecam seed 13; type): no second look 85.6 / 85.2 %, at 1.25 85.6 /
+# 88.2, at 1.4 88.6 / 87.8, at 1.0, 1.25 and 1.4 86.9 / 88.2 (and 8 ms more than one). Taking the keypoints'
+# median over the looks too gained on renders but lost on real photos (real-dev 2D median 5.6 -> 39 px):
+# docs/geometry.md.
+CLOSE_VIEW_SCALES = (1.4,)
 
 
 @dataclass

@@ -396,9 +396,9 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         "robot's mask and keypoints give its box, or say there is no robot. Stage 2, the close look (`close/`): "
         f"{ARCH_WORDS['cropnet']} (`{c_cfg['arch']}`, {c_cfg['input_size'][0]}x{c_cfg['input_size'][1]}, "
         f"backbone `{c_cfg['widths'].get('backbone', 'plain')}`), cut from the user's image at its own resolution, "
-        f"{CLOSE_PASSES} times (each time on the box the last look found), then on that box at "
-        f"{len(CLOSE_VIEW_SCALES)} more crop sizes, all the looks taken together (median keypoints and depths, mean "
-        "type). `robloc.fit` fits the chain of the close look's robot type (or the one the user gives) to its "
+        f"{CLOSE_PASSES} times (each time on the box the last look found), then on that box with "
+        f"{len(CLOSE_VIEW_SCALES)} more crop size(s), the looks voting on the type. `robloc.fit` fits the chain "
+        "of the close look's robot type (or the one the user gives) to its "
         "keypoints and depths. See docs/geometry.md.",
         "",
         "## How it was made",
