@@ -57,7 +57,8 @@ bench: $(STAMP)
 # robot-centred 160x160 crops of `lab` scenes rendered with the crop camera of the Kinect V2 at 512x424, trained
 # with configs/close.toml (about 1.3 h), then on with configs/close-more.toml (about 1.7 h), the same on 40,000
 # `workcell` crops (about 1.4 h), then configs/close-empty.toml with 8,000 crops drawn without the robot and the
-# robot's own look changed (about 15 min). Its "no robot" gate is chosen on two validation sets (seeds 11 and 13,
+# robot's own look changed (about 15 min), then its depth head alone again with one depth reading per robot type,
+# configs/close-type-depth-head.toml (about 6 min; docs/geometry.md, "Depth tied to the type"). Its "no robot" gate is chosen on two validation sets (seeds 11 and 13,
 # a fifth of their frames without the robot). Then a free-camera test set at 512x424 with a seed training never
 # saw, the evaluation of both stages as `robloc predict` runs them, the labelled real photographs where they are
 # (REALDEV=; never trained on), and the model folder with its card. Every step continues where it stopped: run it
@@ -104,6 +105,8 @@ model: $(STAMP)
 		--out $(MODEL_OUT)/empty-crops
 	$(call train_or_resume,$(MODEL_OUT)/close4,--data $(MODEL_OUT)/cell-crops $(MODEL_OUT)/empty-crops \
 		--init $(MODEL_OUT)/close3 --config configs/close-empty.toml)
+	$(call train_or_resume,$(MODEL_OUT)/close-types,--data $(MODEL_OUT)/cell-crops $(MODEL_OUT)/empty-crops \
+		--init $(MODEL_OUT)/close4 --config configs/close-type-depth-head.toml)
 	$(BIN)/robloc generate --preset freecam --frames $(TEST_FRAMES) --size $(TEST_SIZE) --seed 7 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/test
 	$(BIN)/robloc evaluate --model $(MODEL_OUT)/finder3 --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report-finder3
@@ -113,13 +116,13 @@ model: $(STAMP)
 		--out $(MODEL_OUT)/val-lab
 	$(BIN)/robloc generate --preset freecam --frames 300 --size $(TEST_SIZE) --seed 13 --no-robot 0.2 --workers 2 \
 		$(PHOTOS_FLAG) --out $(MODEL_OUT)/val-freecam
-	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(MODEL_OUT)/close4 --out $(MODEL_OUT)/two-stage \
+	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(MODEL_OUT)/close-types --out $(MODEL_OUT)/two-stage \
 		--gate-data $(MODEL_OUT)/val-lab $(MODEL_OUT)/val-freecam
 	$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report
 	$(if $(HAVE_REALDEV),$(call import_realdev,$(MODEL_OUT)/realdev))
 	$(if $(HAVE_REALDEV),$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/realdev --split all \
 		--out $(MODEL_OUT)/report-real)
-	$(BIN)/robloc model-card --run $(MODEL_OUT)/finder --close-run $(MODEL_OUT)/close4 --report $(MODEL_OUT)/report \
+	$(BIN)/robloc model-card --run $(MODEL_OUT)/finder --close-run $(MODEL_OUT)/close-types --report $(MODEL_OUT)/report \
 		--out src/robloc/weights/default --command "make model" $(if $(HAVE_REALDEV),--real-report $(MODEL_OUT)/report-real)
 
 # The two-stage model's measurements beside `make model`'s report (docs/geometry.md): the close look from true

@@ -3,7 +3,9 @@
 Per frame where a robot is found (as ``robloc predict`` reads it; ``--true-boxes``: from the box around the true
 mask), each keypoint's predicted depth over its true depth, as a log ratio. Its median over the keypoints is the
 image's depth scale (the whole robot read too near or too far); what is left per keypoint is the shape error
-(which way the links point in depth). Then the kinematic fit with the true robot type, four ways:
+(which way the links point in depth); for a close look whose depths are in robot sizes, in the true type's metres
+(and apart, in the metres of the type predict settles on). Then the kinematic fit as predict runs it alone, and
+with the true robot type four ways:
 
 - as predict runs it (``Localiser.answer``, the depths at the fit's own weight);
 - the depths' scale put right (each keypoint's depth divided by its image's scale, its pixel kept): what an exact
@@ -55,7 +57,7 @@ def run(model: str, data_dir: str, frames: int, true_boxes: bool, seed: int = 0)
     robots = [f for f in data.frames if f.robot_visible]
     rng = np.random.default_rng(seed)
     picked = [robots[i] for i in sorted(rng.choice(len(robots), size=min(frames, len(robots)), replace=False))]
-    ways = ("as_predict", "scale_right", "scale_right_trusted", "true_depths")
+    ways = ("own_type", "as_predict", "scale_right", "scale_right_trusted", "true_depths")
     rows = []
     for f in tqdm(picked, unit="frame"):
         box = points_box(np.argwhere(data.mask(f))[:, ::-1]) if true_boxes else None
@@ -63,17 +65,19 @@ def run(model: str, data_dir: str, frames: int, true_boxes: bool, seed: int = 0)
         if not r.robot_found:
             continue
         truth = f.keypoints_cam
-        log_ratio = np.log(r.keypoints_cam[:, 2] / truth[:, 2])
+        seen = r.keypoints_as(loc.robots.index(f.robot))  # in the true type's metres (as robot= would read it)
+        log_ratio = np.log(seen[:, 2] / truth[:, 2])
         scale = float(np.median(log_ratio))
+        own = loc.answer(r)  # as predict, with the type it settles on
         fitted = {
+            "own_type": own.keypoints_cam,
             "as_predict": loc.answer(r, robot=f.robot).keypoints_cam,
-            "scale_right": _fit(f.robot, r.keypoints_cam / np.exp(scale), r, DEPTH_WEIGHT),
-            "scale_right_trusted": _fit(f.robot, r.keypoints_cam / np.exp(scale), r, TRUSTED_DEPTH_WEIGHT),
-            "true_depths": _fit(
-                f.robot, r.keypoints_cam * (truth[:, 2] / r.keypoints_cam[:, 2])[:, None], r, TRUSTED_DEPTH_WEIGHT
-            ),
+            "scale_right": _fit(f.robot, seen / np.exp(scale), r, DEPTH_WEIGHT),
+            "scale_right_trusted": _fit(f.robot, seen / np.exp(scale), r, TRUSTED_DEPTH_WEIGHT),
+            "true_depths": _fit(f.robot, seen * (truth[:, 2] / seen[:, 2])[:, None], r, TRUSTED_DEPTH_WEIGHT),
         }
         row = {"distance_m": float(np.linalg.norm(truth[0])), "scale": scale,
+               "scale_own": float(np.median(np.log(own.raw_keypoints_cam[:, 2] / truth[:, 2]))),
                "shape": float(np.median(np.abs(log_ratio - scale))),
                "type_right": loc.robots[int(np.argmax(r.type_logits))] == f.robot}  # fmt: skip
         for way in ways:
@@ -90,6 +94,8 @@ def _figures(rows: list[dict], ways: tuple[str, ...]) -> dict:
         "scale_abs_pct_median": float(np.median(np.abs(np.expm1(scale))) * 100),
         "scale_median_pct": float(np.expm1(np.median(scale)) * 100),  # the sign: read too near (<0) or far (>0)
         "shape_pct_median": float(np.median([r["shape"] for r in rows]) * 100),
+        "scale_own_abs_pct_median": float(np.median(np.abs(np.expm1([r["scale_own"] for r in rows]))) * 100),
+        "scale_own_median_pct": float(np.expm1(np.median([r["scale_own"] for r in rows])) * 100),
     }
     for way in ways:
         j = np.array([r[way][0] for r in rows])
@@ -119,8 +125,10 @@ def print_table(s: dict) -> None:
     print(f"{s['model']} on {s['data']} ({a['frames']} of {s['picked']} frames found; true boxes: {s['true_boxes']})")
     print(f"  depth scale off by {a['scale_abs_pct_mean']:.1f} / {a['scale_abs_pct_median']:.1f} % (mean / median; "
           f"median signed {a['scale_median_pct']:+.1f} %), shape {a['shape_pct_median']:.1f} % (median)")  # fmt: skip
-    print("  fitted with the true type, joints / base cm (mean / median):")
-    for way in ("as_predict", "scale_right", "scale_right_trusted", "true_depths"):
+    print(f"  with the type predict settles on: depth scale off by {a['scale_own_abs_pct_median']:.1f} % (median; "
+          f"signed {a['scale_own_median_pct']:+.1f} %)")  # fmt: skip
+    print("  fitted joints / base cm (mean / median), own_type as predict alone, the rest with the true type:")
+    for way in ("own_type", "as_predict", "scale_right", "scale_right_trusted", "true_depths"):
         w = a[way]
         print(f"    {way:20s} {w['joints_cm_mean']:6.1f} / {w['joints_cm_median']:5.1f}   "
               f"{w['base_cm_mean']:6.1f} / {w['base_cm_median']:5.1f}")  # fmt: skip

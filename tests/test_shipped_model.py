@@ -33,7 +33,9 @@ def test_it_ships_small_and_documented(loc):
     assert meta["test_data"]["seed"] != meta["close_train_data"]["seed"] and meta["close_trained"]["wall_s"] > 0
     assert f"{meta['evaluation']['joint_error_cm']:.2f} cm" in card
     for stage in ("finder", "close"):  # no machine's absolute paths in what ships
-        assert not json.loads((folder / stage / "model.json").read_text())["data"]["path"].startswith("/")
+        record = json.loads((folder / stage / "model.json").read_text())
+        for data in [record["data"], *record.get("more_data", [])]:
+            assert not data["path"].startswith("/"), data
 
 
 def test_another_lens_gives_the_same_3d_answers_within_the_models_error(loc):

@@ -170,6 +170,17 @@ def _weights(path: Path) -> dict[str, torch.Tensor]:
         return {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
 
 
+def test_training_only_some_parameters_keeps_the_rest_and_its_batch_statistics(data, tmp_path):
+    first = train(tiny_cfg(steps=4, val_every=4, checkpoint_every=4), data, tmp_path / "a", progress=False)
+    cfg = tiny_cfg(steps=4, val_every=2, checkpoint_every=4, lr=1e-2, train_only=["type_head", "base_head"])
+    again = train(cfg, data, tmp_path / "b", init=first, progress=False)
+    before, after = _weights(first), _weights(again)
+    changed = sorted({k.split(".")[0] for k in before if not torch.equal(before[k], after[k])})
+    assert changed == ["base_head", "type_head"]  # the shared layers' running means included: all kept
+    with pytest.raises(InputError, match="train_only"):
+        train(tiny_cfg(steps=2, train_only=["no_such_layer"]), data, tmp_path / "c", init=first, progress=False)
+
+
 def test_killed_and_resumed_equals_uninterrupted(data, tmp_path):
     args = ["--model", "mocnn_tiny", "--steps", "60", "--batch-size", "8", "--seed", "3"]
     config = tmp_path / "train.toml"

@@ -18,7 +18,7 @@ from robloc.dataset.presets import preset_config
 from robloc.errors import InputError
 from robloc.evaluate import evaluate
 from robloc.infer import Localiser
-from robloc.model import create_model, load_model, save_model, save_two_stage
+from robloc.model import create_model, load_model, model_config, save_model, save_two_stage
 from robloc.robots import load_robot
 from robloc.train.config import TrainConfig
 from robloc.train.data import sensor_and_lens
@@ -170,6 +170,51 @@ def test_cropnet_shapes_gradients_and_the_camera_it_is_given():
     assert not missing
 
 
+@pytest.mark.parametrize("units", ["robot", "type"])
+def test_a_close_look_reading_depth_by_type_gives_each_types_metres_and_is_scored_in_the_true_ones(units):
+    torch.manual_seed(0)
+    cfg = model_config("cropnet_tiny")
+    cfg.depth_units = units
+    net = create_model(cfg).train()
+    x, cam = torch.rand(2, 3, 64, 64), torch.tensor([[200.0, 200.0, 30.0, 33.0]] * 2)
+    out = net(x, cam)
+    by_type = out["keypoint_depth_by_type"]  # (B, T, K): each type's metres
+    if units == "robot":  # one reading in robot sizes: the types' metres in the ratio of their reaches
+        reach = torch.tensor([load_robot(n).reach for n in cfg.robots])
+        torch.testing.assert_close(by_type / by_type[:, :1], (reach / reach[0])[None, :, None].expand_as(by_type))
+    own = out["type_logits"].argmax(-1)
+    torch.testing.assert_close(out["keypoint_depth"], by_type[torch.arange(2), own])
+    # scored in the true type's metres: a reading right for the true type costs nothing, whatever the guess
+    true_type = (own + 1) % len(cfg.robots)
+    pts = torch.cat([out["base"][:, None], out["joints"]], 1).detach()
+    truth = pts * (by_type[torch.arange(2), true_type] / out["keypoint_depth"]).detach()[..., None]
+    batch = {"mask": torch.zeros(2, 64, 64), "keypoints_cam": truth, "base_cam": truth[:, 0], "robot_type": true_type}
+    terms = total_loss(out, batch, LossWeights(depth=1.0))
+    assert max(float(terms[k].detach()) for k in ("depth", "base", "joints")) < 1e-4
+    terms["total"].backward()
+    assert net.depths.weight.grad is not None
+    cfg.depth_units = "feet"
+    with pytest.raises(InputError, match="depth_units"):
+        create_model(cfg)
+
+
+def test_a_metres_close_look_widened_to_a_reading_per_type_starts_as_it_was():
+    from robloc.train.loop import _widened
+
+    torch.manual_seed(0)
+    metres = create_model("cropnet_tiny").eval()
+    cfg = model_config("cropnet_tiny")
+    cfg.depth_units = "type"
+    per_type = create_model(cfg).eval()
+    per_type.load_state_dict(_widened(metres.state_dict(), per_type.state_dict()))
+    x, cam = torch.rand(2, 3, 64, 64), torch.tensor([[200.0, 200.0, 30.0, 33.0]] * 2)
+    with torch.no_grad():
+        before, after = metres(x, cam), per_type(x, cam)
+    for t in range(len(cfg.robots)):
+        torch.testing.assert_close(after["keypoint_depth_by_type"][:, t], before["keypoint_depth"])
+    torch.testing.assert_close(after["joints"], before["joints"])
+
+
 def test_sensor_and_lens_effects_keep_shape_and_range_and_are_off_at_zero():
     g = torch.Generator().manual_seed(0)
     x = torch.rand(4, 3, 32, 32)
@@ -293,6 +338,36 @@ def test_evaluate_scores_exactly_what_predict_returns(two_stage, frames, tmp_pat
     if metrics["robot_found"]["found"]:
         assert metrics["keypoint_error_px"] == pytest.approx(float(np.concatenate(errors).mean()), rel=1e-9)
     assert (tmp_path / "report" / "report.md").is_file()
+
+
+def test_a_close_look_in_robot_sizes_takes_the_metres_of_the_type_predict_settles_on(
+    two_stage, crops, frames, tmp_path
+):
+    """The same weights trained on with depths in robot sizes (``--init`` with ``model_overrides``): predict's
+    raw depths are those of the type it answers, the user's ``robot=`` included, and the fit starts from them."""
+    cfg = TrainConfig.from_dict({"model": "cropnet_tiny", "steps": 2, "batch_size": 2, "val_every": 2,
+                                 "checkpoint_every": 2, "augment": 0.0, "model_overrides": {"depth_units": "robot"},
+                                 "loss_weights": {"heatmap": 0.1, "depth": 1.0}})  # fmt: skip
+    train(cfg, crops, tmp_path / "close", init=two_stage / "close", progress=False)
+    close = load_model(tmp_path / "close")
+    assert close.config.depth_units == "robot"
+    with torch.no_grad():
+        close.mask_out.bias.fill_(50.0)
+    save_model(close, tmp_path / "close_sure")
+    loc = Localiser.load(save_two_stage(two_stage / "finder", tmp_path / "close_sure", tmp_path / "model"))
+    data = Dataset(frames)
+    f = data.frames[0]
+    reading = loc.read(data.rgb(f), data.intrinsics)
+    assert reading.robot_found and reading.keypoints_cam_by_type.shape == (len(loc.robots), 8, 3)
+    small, big = (loc.answer(reading, fit=False, robot=r) for r in ("ur3", "ur10"))
+    ratio = load_robot("ur10").reach / load_robot("ur3").reach
+    np.testing.assert_allclose(big.raw_keypoints_cam, small.raw_keypoints_cam * ratio, rtol=1e-4)
+    np.testing.assert_allclose(big.raw_keypoints_px, small.raw_keypoints_px)  # the same pixels, farther
+    own = loc.answer(reading, fit=False)
+    np.testing.assert_allclose(own.raw_keypoints_cam, reading.keypoints_as(loc.robots.index(own.robot_type)))
+    fitted = loc.answer(reading, robot="ur10")
+    if fitted.T_cam_base is not None:  # started from the UR10's metres: the base as far as the reading says
+        assert np.linalg.norm(fitted.base_cam) > 0.5 * np.linalg.norm(big.raw_keypoints_cam[0])
 
 
 def test_two_stage_onnx_export_equals_torch(two_stage, frames):

@@ -289,7 +289,8 @@ class Localiser:
             look = together([look, *views])
         # the close view's type: it sees what tells a UR5 from a UR10
         return Reading(user, assumed, True, look.type_logits, look.keypoints_cam, look.keypoints_px,
-                       look.confidence, look.mask(user), look.box, found.mask_pixels)  # fmt: skip
+                       look.confidence, look.mask(user), look.box, found.mask_pixels,
+                       look.keypoints_cam_by_type)  # fmt: skip
 
     def first_look(self, rgb: np.ndarray, intrinsics: Intrinsics | None = None) -> CloseLook | None:
         """Two stages: the close look on the finder's box, before it confirms the robot (None: the finder saw
@@ -318,7 +319,8 @@ class Localiser:
 
         look = look_closely(network, rgb, intrinsics, whole, self.config.input_size[0], scale=1.0)
         return Reading(intrinsics, False, True, look.type_logits, look.keypoints_cam, look.keypoints_px,
-                       look.confidence, look.mask(intrinsics), look.box)  # fmt: skip
+                       look.confidence, look.mask(intrinsics), look.box,
+                       keypoints_cam_by_type=look.keypoints_cam_by_type)  # fmt: skip
 
     def answer(
         self,
@@ -333,10 +335,11 @@ class Localiser:
             return self._nothing(r, joint_angles, robot)
         probs = softmax(r.type_logits)
         robot_type = robot or self.robots[int(probs.argmax())]
-        kp_cam, kp_px, q, T, residual = r.keypoints_cam, r.keypoints_px, None, None, None
+        raw_cam = r.keypoints_as(self.robots.index(robot_type))  # depths in the type's metres
+        kp_cam, kp_px, q, T, residual = raw_cam, r.keypoints_px, None, None, None
         if fit:
             try:
-                obs = Observation.from_network(r.keypoints_cam, r.user, r.confidence)
+                obs = Observation.from_network(raw_cam, r.user, r.confidence)
                 result = fit_robot(load_robot(robot_type), obs, r.user, q=joint_angles)
                 kp_cam, kp_px, q, T, residual = (
                     result.keypoints_cam, result.keypoints_px, result.q, result.T_cam_base, result.residual_px,
@@ -355,7 +358,7 @@ class Localiser:
             intrinsics=r.user,
             intrinsics_assumed=r.assumed,
             keypoint_confidence=r.confidence,
-            raw_keypoints_cam=r.keypoints_cam,
+            raw_keypoints_cam=raw_cam,
             raw_keypoints_px=r.keypoints_px,
             joint_angles=q,
             T_cam_base=T,
@@ -404,6 +407,15 @@ class Reading:
     mask: np.ndarray | None  # (H, W) bool
     box: np.ndarray | None = None  # the close look's crop (two stages)
     finder_mask_pixels: int | None = None  # two stages: what the finder's mask covered, in its camera
+    # (T, K, 3): the keypoints in each type's metres (a close look that reads depth in robot sizes), else None
+    keypoints_cam_by_type: np.ndarray | None = None
+
+    def keypoints_as(self, type_index: int) -> np.ndarray | None:
+        """The keypoints (K, 3) in the camera frame with the depths of robot type ``type_index``: the network's
+        own where its depths are in metres."""
+        if self.keypoints_cam_by_type is None:
+            return self.keypoints_cam
+        return self.keypoints_cam_by_type[type_index]
 
 
 def _run(model: torch.nn.Module, session: Any, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -148,8 +148,10 @@ def calibrate_images(
             if r.robot_found:
                 votes += softmax(r.type_logits)
         robot = loc.robots[int(votes.argmax())]
+    kind = loc.robots.index(robot)  # the depths in that robot's metres
     observations = [
-        Observation.from_network(r.keypoints_cam, r.user, r.confidence) if r.robot_found else None for r in readings
+        Observation.from_network(r.keypoints_as(kind), r.user, r.confidence) if r.robot_found else None
+        for r in readings
     ]
     return calibrate(load_robot(robot), observations, qs, intrinsics, sources)
 

@@ -62,6 +62,8 @@ class CloseLook:
     confidence: np.ndarray  # (K,)
     type_logits: np.ndarray  # (T,)
     crop_mask: np.ndarray  # (S, S) bool
+    # (T, K, 3): the keypoints in each robot type's metres, from a close look that reads depth in robot sizes
+    keypoints_cam_by_type: np.ndarray | None = None
 
     def mask(self, user: Intrinsics) -> np.ndarray:
         """The mask pasted back into the user's image (H, W) bool (False outside the crop)."""
@@ -138,15 +140,21 @@ def look_at_views(
     images = np.stack([warp_image(rgb, user, crop) for crop, _ in cameras])
     params = np.array([[c.fx, c.fy, c.cx, c.cy] for c, _ in cameras], dtype=np.float32)
     out = network(images.transpose(0, 3, 1, 2).astype(np.float32) / 255.0, params)
+    points = np.concatenate([out["base"][:, None], out["joints"]], 1).astype(np.float64)  # (B, K, 3)
+    by_type = None
+    if "keypoint_depth_by_type" in out:  # each type's depths: the points slid along their rays
+        ratio = out["keypoint_depth_by_type"].astype(np.float64) / out["keypoint_depth"][:, None].astype(np.float64)
+        by_type = points[:, None] * ratio[..., None]  # (B, T, K, 3)
     return [
         CloseLook(
             crop=crop,
             box=square,
             keypoints_px=map_pixels(out["keypoints_px"][i].astype(np.float64), canonical_warp(user, crop)),
-            keypoints_cam=np.concatenate([out["base"][i][None], out["joints"][i]]).astype(np.float64),
+            keypoints_cam=points[i],
             confidence=out["keypoint_confidence"][i].astype(np.float64),
             type_logits=out["type_logits"][i].astype(np.float64),
             crop_mask=out["mask_logits"][i, 0] > 0,
+            keypoints_cam_by_type=None if by_type is None else by_type[i],
         )
         for i, (crop, square) in enumerate(cameras)
     ]

@@ -21,11 +21,12 @@ from robloc.fileio import atomic_path, read_json, write_json
 from robloc.model.cropnet import CropHeadWidths, CropNet
 from robloc.model.kpnet import KeypointNet, KpnetWidths
 from robloc.model.mocnn import MocnnWidths, MultiObjectiveCNN
-from robloc.robots import ROBOT_NAMES
+from robloc.robots import ROBOT_NAMES, load_robot
 
 MODEL_FORMAT = "robloc-model"
 MODEL_VERSION = 1
 NETWORK_SIZE = (256, 212)
+DEPTH_UNITS = ("metres", "robot", "type")
 
 
 @dataclass
@@ -40,6 +41,9 @@ class ModelConfig:
     keypoint_names: tuple[str, ...] = (
         "base", "shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3", "flange",
     )  # fmt: skip
+    # the close look's depth: "metres"; "robot" (in units of each robot type's reach) or "type" (one reading per
+    # robot type), turned into metres by the type predict settles on (robloc.model.cropnet)
+    depth_units: str = "metres"
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -68,8 +72,11 @@ def _build_kpnet(cfg: ModelConfig) -> nn.Module:
 def _build_cropnet(cfg: ModelConfig) -> nn.Module:
     w = dict(cfg.widths)
     backbone, backbone_widths = w.pop("backbone", "plain"), dict(w.pop("backbone_widths", {}))
+    if cfg.depth_units not in DEPTH_UNITS:
+        raise InputError(f"depth_units must be one of {', '.join(DEPTH_UNITS)}, got {cfg.depth_units!r}")
+    sizes = tuple(load_robot(name).reach for name in cfg.robots) if cfg.depth_units == "robot" else None
     return CropNet(backbone, backbone_widths, CropHeadWidths(**w), tuple(cfg.input_size), len(cfg.keypoint_names),
-                   len(cfg.robots))  # fmt: skip
+                   len(cfg.robots), type_sizes=sizes, per_type_depths=cfg.depth_units == "type")  # fmt: skip
 
 
 ARCHITECTURES: dict[str, Callable[[ModelConfig], nn.Module]] = {

@@ -13,6 +13,11 @@ from robloc.errors import InputError
 from robloc.fileio import atomic_path, read_json, write_json
 from robloc.model import model_folder, read_model_json
 
+DEPTH_WORDS = {  # ModelConfig.depth_units
+    "metres": "in metres",
+    "robot": "in units of the robot's reach, in metres by the type predict settles on",
+    "type": "read once per robot type, predict taking its type's",
+}
 ARCH_WORDS = {
     "mocnn": "The paper's multi-objective CNN",
     "kpnet": "A keypoint network: per keypoint a heatmap and a depth map, lifted to 3D with the camera model",
@@ -361,17 +366,25 @@ def _started_lines(started: dict[str, Any] | None, what: str) -> list[str]:
 
 
 def _no_absolute_paths(meta: dict[str, Any]) -> dict[str, Any]:
-    """A shipped model's record, with the training data's path relative to the working directory (the project
-    root under ``make model``), not this machine's absolute one."""
-    data = meta.get("data")
-    if not isinstance(data, dict) or not isinstance(data.get("path"), str) or not Path(data["path"]).is_absolute():
-        return meta
-    path = Path(data["path"])
-    try:
-        rel = str(path.relative_to(Path.cwd().resolve()))
-    except ValueError:
-        rel = path.name
-    return {**meta, "data": {**data, "path": rel}}
+    """A shipped model's record, with the training data's paths (``data`` and each of ``more_data``) relative to
+    the working directory (the project root under ``make model``), not this machine's absolute ones."""
+
+    def portable(data: Any) -> Any:
+        if not isinstance(data, dict) or not isinstance(data.get("path"), str) or not Path(data["path"]).is_absolute():
+            return data
+        path = Path(data["path"])
+        try:
+            rel = str(path.relative_to(Path.cwd().resolve()))
+        except ValueError:
+            rel = path.name
+        return {**data, "path": rel}
+
+    out = {**meta}
+    if "data" in meta:
+        out["data"] = portable(meta["data"])
+    if isinstance(meta.get("more_data"), list):
+        out["more_data"] = [portable(d) for d in meta["more_data"]]
+    return out
 
 
 def _report_body(report_md: str) -> str:
@@ -395,7 +408,9 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         f"{f_cfg['input_size'][1]} in the Kinect V2 camera model), on the whole image warped into its camera: the "
         "robot's mask and keypoints give its box, or say there is no robot. Stage 2, the close look (`close/`): "
         f"{ARCH_WORDS['cropnet']} (`{c_cfg['arch']}`, {c_cfg['input_size'][0]}x{c_cfg['input_size'][1]}, "
-        f"backbone `{c_cfg['widths'].get('backbone', 'plain')}`), cut from the user's image at its own resolution, "
+        f"backbone `{c_cfg['widths'].get('backbone', 'plain')}`, "
+        f"depth {DEPTH_WORDS[c_cfg.get('depth_units', 'metres')]}), "
+        "cut from the user's image at its own resolution, "
         f"{CLOSE_PASSES} times (each time on the box the last look found), then on that box with "
         f"{len(CLOSE_VIEW_SCALES)} more crop size(s), the looks voting on the type. `robloc.fit` fits the chain "
         "of the close look's robot type (or the one the user gives) to its "

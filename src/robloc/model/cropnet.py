@@ -9,7 +9,14 @@ crop's resolution:
 - a depth, read at the same weights, as ``log(z * W / fx)``: the width the crop spans at the keypoint's depth,
   in metres. The crop took away the apparent size that says how far the robot is; the zoom it was given puts it
   back (z = span * fx / W), so the network never has to guess a scale it cannot see. Differences between
-  keypoints are the depth cues 2D alone lacks (which way a link points);
+  keypoints are the depth cues 2D alone lacks (which way a link points). A UR10 twice as far looks like a UR5
+  (they are nearly scaled copies), so the metres a crop shows depend on a type the network may get wrong; two
+  other readings (``ModelConfig.depth_units``) tie the depth to the type instead. ``"robot"`` (``type_sizes``,
+  a size per type) reads the span in units of the robot's own size, which the image shows whatever the type;
+  ``"type"`` (``per_type_depths``) reads one span in metres per type, each learned from its own type's images
+  ("if this is a UR10, it is this far"). Either way ``keypoint_depth_by_type`` (B, T, K) gives every type's
+  metres, and the outputs in metres take the network's own type guess; ``robloc.infer`` takes the type predict
+  settles on (or the user's ``robot=``), the losses the true one;
 - a confidence, trained to say whether this keypoint's pixel is right (within ``CONFIDENT_SHARE`` of the
   crop's side), so that it means the same on any image: the kinematic fit weighs keypoints by it.
 
@@ -28,6 +35,7 @@ from torch import nn
 from robloc.model.backbone import create_backbone, quarter_grid
 
 SPAN_PRIOR_M = 1.2  # the depth maps predict log(span / SPAN_PRIOR_M), span = z * W / fx
+SPAN_PRIOR_SIZES = 1.0  # with type sizes: log(span / (SPAN_PRIOR_SIZES * size)); a crop spans about one reach
 PEAK_WINDOW = 2  # heatmap cells either side of the peak that the sub-pixel decoding averages over
 CONFIDENT_SHARE = 0.03  # the confidence's target: the keypoint within this share of the crop's side
 
@@ -35,12 +43,16 @@ CONFIDENT_SHARE = 0.03  # the confidence's target: the keypoint within this shar
 @dataclass
 class CropHeadWidths:
     fc: int = 128
+    # a depth scale for the whole crop, read from the pooled coarse features (as the type is) and added to every
+    # keypoint's log span: the robot's distance is one number its whole outline tells, not a keypoint's own pixels
+    global_depth: bool = False
 
 
 class CropNet(nn.Module):
     """Crop (B, 3, S, S) in [0, 1] and its camera (B, 4) -> mask logits (B, 1, S, S), ``keypoints_px`` (B, K, 2)
     in crop pixels, ``keypoint_depth`` (B, K) metres, ``keypoint_confidence`` (B, K), ``base`` (B, 3) and
-    ``joints`` (B, K-1, 3) in the camera frame, ``type_logits`` (B, T)."""
+    ``joints`` (B, K-1, 3) in the camera frame, ``type_logits`` (B, T); with ``type_sizes`` (T,) metres also
+    ``keypoint_depth_by_type`` (B, T, K), and the metres of the others are those of the argmax type."""
 
     takes_camera = True
 
@@ -52,19 +64,38 @@ class CropNet(nn.Module):
         input_size: tuple[int, int] = (160, 160),
         n_keypoints: int = 8,
         n_types: int = 3,
+        type_sizes: tuple[float, ...] | None = None,
+        per_type_depths: bool = False,
     ):
         super().__init__()
+        if type_sizes is not None and len(type_sizes) != n_types:
+            raise ValueError(f"{len(type_sizes)} type sizes for {n_types} types")
+        if type_sizes is not None and per_type_depths:
+            raise ValueError("depths either per type or in type sizes, not both")
         self.n_keypoints = n_keypoints
         self.backbone = create_backbone(backbone, backbone_widths)
         c, c16 = self.backbone.out_channels, self.backbone.coarse_channels
         self.heatmaps = nn.Conv2d(c, n_keypoints, 1)
-        self.depths = nn.Conv2d(c, n_keypoints, 1)
+        self.n_types = n_types
+        self.per_type = per_type_depths
+        self.depths = nn.Conv2d(c, n_keypoints * (n_types if per_type_depths else 1), 1)  # type-major channels
         self.confidence = nn.Conv2d(c, n_keypoints, 1)
         self.mask_out = nn.Conv2d(c, 1, 1)
         self.type_fc = nn.Sequential(nn.Linear(2 * c16, heads.fc), nn.ReLU(inplace=True), nn.Linear(heads.fc, n_types))
+        self.depth_global = None
+        if heads.global_depth:
+            rows = n_types if per_type_depths else 1
+            self.depth_global = nn.Sequential(
+                nn.Linear(2 * c16, heads.fc), nn.ReLU(inplace=True), nn.Linear(heads.fc, rows)
+            )
+            nn.init.zeros_(self.depth_global[2].weight)
+            nn.init.zeros_(self.depth_global[2].bias)  # starts as the keypoints' own readings
         nn.init.zeros_(self.depths.weight)
         nn.init.zeros_(self.depths.bias)  # start at the prior span everywhere
         self.width = float(input_size[0])
+        self.by_type = type_sizes is not None or per_type_depths
+        sizes = torch.tensor(type_sizes or [SPAN_PRIOR_M / SPAN_PRIOR_SIZES], dtype=torch.float32)
+        self.register_buffer("span_unit", sizes * SPAN_PRIOR_SIZES, persistent=False)  # metres per exp(log_span)
         grid_u, grid_v = quarter_grid(self.backbone, input_size)
         self.register_buffer("grid_u", grid_u, persistent=False)
         self.register_buffer("grid_v", grid_v, persistent=False)
@@ -84,23 +115,35 @@ class CropNet(nn.Module):
         gv = self.grid_v.repeat_interleave(w4)
         u = (p * gu).sum(-1)
         v = (p * gv).sum(-1)
-        log_span = (p * self.depths(d4).float().flatten(2)).sum(-1).clamp(-4.0, 3.0)
+        depth_maps = self.depths(d4).float().flatten(2).unflatten(1, (-1, self.n_keypoints))  # (B, T or 1, K, hw)
+        log_span = (p[:, None] * depth_maps).sum(-1)  # (B, T or 1, K)
+        pooled = torch.cat([x16.float().mean((2, 3)), x16.float().amax((2, 3))], 1)
+        type_logits = self.type_fc(pooled)
+        if self.depth_global is not None:
+            log_span = log_span + self.depth_global(pooled)[:, :, None]
+        log_span = log_span.clamp(-4.0, 3.0)
         cam = camera.float()
         fx, fy, cx, cy = (cam[:, i : i + 1] for i in range(4))
-        z = SPAN_PRIOR_M * torch.exp(log_span) * fx / self.width
+        z_unit = torch.exp(log_span) * fx[:, None] / self.width  # depth per metre of span unit
+        by_type = self.span_unit[None, :, None] * z_unit  # (B, T or 1, K)
+        if self.by_type:
+            z = by_type.gather(1, type_logits.argmax(-1)[:, None, None].expand(-1, 1, by_type.shape[2]))[:, 0]
+        else:
+            z = by_type[:, 0]
         points = torch.stack([(u - cx) / fx * z, (v - cy) / fy * z, z], -1)  # (B, K, 3)
         confidence_logit = (p * self.confidence(d4).float().flatten(2)).sum(-1)
-        pooled = torch.cat([x16.float().mean((2, 3)), x16.float().amax((2, 3))], 1)
         mask_small = self.mask_out(d4)
         out = {
             "mask_logits": F.interpolate(mask_small, size=image.shape[-2:], mode="bilinear", align_corners=False),
             "base": points[:, 0],
             "joints": points[:, 1:],
-            "type_logits": self.type_fc(pooled),
+            "type_logits": type_logits,
             "keypoints_px": torch.stack([u, v], -1),
             "keypoint_depth": z,
             "keypoint_confidence": torch.sigmoid(confidence_logit),
         }
+        if self.by_type:
+            out["keypoint_depth_by_type"] = by_type
         if self.training:  # for the heatmap and confidence losses; not outputs of the exported network
             out["heatmap_logits"] = logits.view(b, self.n_keypoints, h4, w4)
             out["confidence_logits"] = confidence_logit

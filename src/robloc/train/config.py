@@ -52,11 +52,14 @@ class TrainConfig:
     seed: int = 0
     deterministic: bool = False  # torch.use_deterministic_algorithms, for bit-exact resumes
     backbone_lr: float = 1.0  # the backbone's learning rate as a share of lr (a pretrained one: less than 1)
+    # names (or name prefixes) of the only parameters to train, say ["depths"] for a close look's depth head; the
+    # rest kept as they are, batch statistics included (empty: train everything)
+    train_only: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
-        for key, off in (("backbone_lr", 1.0), ("robot_look", 0.0), ("no_robot_pixels", 0.0)):  # runs recorded
-            # before these knobs resume as they were
+        for key, off in (("backbone_lr", 1.0), ("robot_look", 0.0), ("no_robot_pixels", 0.0), ("train_only", [])):
+            # runs recorded before these knobs resume as they were
             if d[key] == off:
                 del d[key]
         return d

@@ -93,6 +93,37 @@ def _autocast(env: Environment):
     return torch.autocast(env.device.type, dtype=dtype)
 
 
+def _widened(weights: dict[str, torch.Tensor], like: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """``weights`` for a network shaped ``like``: an output layer made n times wider (a head that now answers
+    per robot type) starts as n copies of the one it replaces."""
+    out = dict(weights)
+    for k, w in weights.items():
+        target = like.get(k)
+        if target is not None and w.ndim and target.shape[1:] == w.shape[1:] and target.shape[0] % w.shape[0] == 0:
+            out[k] = w.repeat(target.shape[0] // w.shape[0], *([1] * (w.ndim - 1)))
+    return out
+
+
+def _train_only(model: torch.nn.Module, prefixes: list[str]) -> None:
+    """Freeze every parameter whose name starts with none of ``prefixes``, and keep the batch statistics of the
+    layers left wholly frozen (in evaluation mode: ``_hold_frozen``)."""
+    names = [n for n, _ in model.named_parameters()]
+    unknown = [p for p in prefixes if not any(n.startswith(p) for n in names)]
+    if unknown:
+        raise InputError(f"train_only names no parameter of this network: {unknown}")
+    for name, p in model.named_parameters():
+        p.requires_grad_(any(name.startswith(prefix) for prefix in prefixes))
+    _hold_frozen(model)
+
+
+def _hold_frozen(model: torch.nn.Module) -> None:
+    """Batch-norm layers with nothing to train keep their statistics (after any ``model.train()``)."""
+    for m in model.modules():
+        params = list(m.parameters(recurse=False))
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm) and params and not any(p.requires_grad for p in params):
+            m.eval()
+
+
 def _param_groups(model: torch.nn.Module, cfg: TrainConfig) -> list[dict[str, Any]]:
     """The parameters to train (frozen ones left out), the backbone's at ``backbone_lr`` times the rate."""
     backbone = getattr(model, "backbone", None)
@@ -184,6 +215,7 @@ def _validate(
             bases.append(out["base"].float().cpu().numpy())
             joints.append(out["joints"].float().cpu().numpy())
     model.train()
+    _hold_frozen(model)
     pred = Predictions(np.concatenate(masks), np.concatenate(types), np.concatenate(bases), np.concatenate(joints))
     gt = Targets(val.masks[:n] > 0, val.types[:n], val.keypoints[:n, 0], val.keypoints[:n, 1:])
     return paper_metrics(pred, gt)
@@ -207,9 +239,21 @@ def train(
     data, *more = (Dataset(d) for d in dirs)
     env = _setup(cfg)
     torch.manual_seed(cfg.seed)
+    new_layers: list[str] = []  # layers an --init run's overrides added, started fresh
     if init is not None:
         model = load_model(init)
         model_cfg = model.config
+        if cfg.model_overrides:  # the same weights in a network configured otherwise (say, its depth units)
+            model_cfg = ModelConfig.from_dict({**model_cfg.to_dict(), **cfg.model_overrides})
+            weights, model = model.state_dict(), create_model(model_cfg)
+            try:  # layers the overrides add start fresh; every other one must fit
+                missing, unexpected = model.load_state_dict(_widened(weights, model.state_dict()), strict=False)
+            except RuntimeError as e:
+                raise InputError(f"{init}: its weights do not fit the model with {cfg.model_overrides} "
+                                 f"({str(e).splitlines()[0]})") from None  # fmt: skip
+            if unexpected:
+                raise InputError(f"{init}: the model with {cfg.model_overrides} has no place for {unexpected[:3]}")
+            new_layers = sorted({k.rsplit(".", 2)[0] for k in missing})
     else:
         model_cfg = ModelConfig.from_dict({**model_config(cfg.model).to_dict(), **cfg.model_overrides})
         # the network learns this data's camera: that is the canonical camera inference warps images into
@@ -242,6 +286,7 @@ def train(
         "train": cfg.to_dict(),
         "model": model_cfg.to_dict(),
         "init": str(init) if init else None,
+        **({"fresh_layers": new_layers} if new_layers else {}),
         **({"pretrained": pretrained} if pretrained else {}),
         "data": described(data, split),
         **({"more_data": [described(d, s) for d, s, _ in parts[1:]]} if more else {}),
@@ -267,6 +312,8 @@ def train(
         dist.barrier()
 
     model = model.to(env.device).to(memory_format=torch.channels_last)
+    if cfg.train_only:
+        _train_only(model, cfg.train_only)
     optimizer = torch.optim.Adam(_param_groups(model, cfg), lr=cfg.lr, weight_decay=cfg.weight_decay)
     start, best, scaler_state, wall_before = 0, math.inf, None, 0.0
     timed_from = 0  # the first step whose time the record counts (a checkpoint before wall times: its step)

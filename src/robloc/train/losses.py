@@ -103,6 +103,8 @@ def total_loss(
     ``no_robot_pixels`` share of most robot-like pixels if > 0; see ``mask_loss``) and no keypoint confident; the
     terms about the robot itself leave them out."""
     w = weights or LossWeights()
+    if "keypoint_depth_by_type" in outputs:  # depths in the robot's own size: scored in the true type's metres
+        outputs = in_type(outputs, batch["robot_type"])
     present = batch.get("robot")
     present = None if present is None else present.float()
     terms = {
@@ -130,6 +132,20 @@ def total_loss(
         )  # fmt: skip
         terms["total"] = terms["total"] + w.confidence * terms["confidence"]
     return terms
+
+
+def in_type(outputs: dict[str, torch.Tensor], robot_type: torch.Tensor) -> dict[str, torch.Tensor]:
+    """A close look's outputs in the metres of robot types (B,) given, from its ``keypoint_depth_by_type``: each
+    3D point slides along its ray to that type's depth."""
+    by_type = outputs["keypoint_depth_by_type"].float()
+    z = by_type.gather(1, robot_type.long()[:, None, None].expand(-1, 1, by_type.shape[2]))[:, 0]  # (B, K)
+    ratio = z / outputs["keypoint_depth"].float().clamp(min=1e-6)
+    return {
+        **outputs,
+        "keypoint_depth": z,
+        "base": outputs["base"].float() * ratio[:, :1],
+        "joints": outputs["joints"].float() * ratio[:, 1:, None],
+    }
 
 
 def _shown(mask: torch.Tensor, present: torch.Tensor | None) -> torch.Tensor:
