@@ -1,0 +1,102 @@
+"""What a memoriser gets on the paper's protocol: how near each test pose is to a training pose, and what looking
+up the training frame with the nearest robot silhouette would score.
+
+With one fixed camera per recording, a random 80/20 split of a recording leaves each test frame's neighbours in
+training; how near they are depends on how the robot moved (``robloc generate --preset paper --motion``). Two
+bounds on the random split's joint error, per test frame, using the data's own labels (no network):
+
+- the nearest pose: the training frame of the same recording whose joints are nearest in 3D (mean over the
+  joints after the base): what a perfect lookup could score;
+- the nearest silhouette: the training frame of the same recording whose robot mask (downsampled, blurred) is
+  nearest, its joints taken as the answer: what a network that memorises the masks it was trained on scores.
+
+For held-out recordings the nearest pose of the same robot in any training recording is measured in the base
+frame (the camera never seen).
+
+    .venv/bin/python benchmarks/paper_memoriser.py --data out/paper-stepped/data --out memoriser.json
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from robloc.dataset.format import Dataset
+from robloc.fileio import write_json
+
+MASK_SIZE = (128, 106)  # the silhouettes are compared at this size ...
+MASK_BLUR_PX = 1.5  # ... blurred, so that a mask one pixel off is near
+
+
+def _joints_cm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Mean distance (cm) over the joints after the base, for every pair of (N, J, 3) and (M, J, 3): (N, M)."""
+    return np.linalg.norm(a[:, None] - b[None], axis=-1).mean(-1) * 100
+
+
+def _silhouette(data: Dataset, frame) -> np.ndarray:
+    m = cv2.resize(data.mask(frame).astype(np.float32), MASK_SIZE, interpolation=cv2.INTER_AREA)
+    return cv2.GaussianBlur(m, (0, 0), MASK_BLUR_PX).ravel()
+
+
+def _summary(errors: list[np.ndarray]) -> dict[str, float]:
+    e = np.concatenate(errors)
+    return {"frames": len(e), "mean_cm": float(e.mean()), "median_cm": float(np.median(e)),
+            "p90_cm": float(np.percentile(e, 90))}  # fmt: skip
+
+
+def run(data_dir: str) -> dict:
+    data = Dataset(data_dir)
+    out = {"data": str(data_dir), "motion": data.meta.get("config", {}).get("motion") or "sines"}
+    frames = {f.id: f for f in data.frames}
+    for split in ("random", "recording"):
+        train = [frames[f.id] for f in data.split(split, "train")]
+        test = [frames[f.id] for f in data.split(split, "test")]
+        pose, silhouette = [], []
+        for rec in sorted({f.recording for f in test}):
+            tr = [f for f in train if f.recording == rec]
+            te = [f for f in test if f.recording == rec]
+            if tr:  # the same camera: compare in its frame
+                a = np.stack([f.keypoints_cam[1:] for f in tr])
+                b = np.stack([f.keypoints_cam[1:] for f in te])
+                d = _joints_cm(b, a)
+                pose.append(d.min(1))
+                sa = np.stack([_silhouette(data, f) for f in tr])
+                sb = np.stack([_silhouette(data, f) for f in te])
+                dist = (sb**2).sum(1)[:, None] - 2 * sb @ sa.T + (sa**2).sum(1)[None]
+                silhouette.append(d[np.arange(len(te)), dist.argmin(1)])
+            else:  # a recording never seen: the nearest pose of the same robot, in the base frame
+                robot = te[0].robot
+                same = [f for f in train if f.robot == robot]
+                a = np.stack([_in_base(f) for f in same])
+                b = np.stack([_in_base(f) for f in te])
+                pose.append(_joints_cm(b, a).min(1))
+        out[split] = {"nearest_pose": _summary(pose)}
+        if silhouette:
+            out[split]["nearest_silhouette"] = _summary(silhouette)
+    return out
+
+
+def _in_base(frame) -> np.ndarray:
+    T = np.asarray(frame.T_cam_base)
+    return (np.asarray(frame.keypoints_cam[1:]) - T[:3, 3]) @ T[:3, :3]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", required=True, help="a `paper` preset data set")
+    parser.add_argument("--out", help="write the figures here (JSON)")
+    args = parser.parse_args()
+    result = run(args.data)
+    for split in ("random", "recording"):
+        for way, s in result[split].items():
+            print(f"{args.data} ({result['motion']}), {split}: {way}: joints {s['mean_cm']:.2f} / {s['median_cm']:.2f}"
+                  f" cm mean / median, p90 {s['p90_cm']:.2f} ({s['frames']} test frames)")  # fmt: skip
+    if args.out:
+        write_json(Path(args.out), result)
+
+
+if __name__ == "__main__":
+    main()
