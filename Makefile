@@ -207,6 +207,9 @@ PAPER ?= out/paper
 # PAPER_MOTION=stepped (with its own PAPER folder, e.g. PAPER=out/paper-stepped): the recordings' joints stepped
 # through nested sweeps, a frame after each move, as the paper describes them; sines by default
 PAPER_MOTION ?=
+# the stepped reproduction's MO-CNN is the shipped `paper` model (Localiser.from_pretrained("paper")): its card
+# and weights are written there
+PAPER_SHIP ?= $(if $(filter stepped,$(PAPER_MOTION)),src/robloc/weights/paper)
 PAPER_FRAMES ?=
 PAPER_FRAMES_FLAG = $(if $(PAPER_FRAMES),--frames $(PAPER_FRAMES))
 paper: $(STAMP)
@@ -218,6 +221,8 @@ paper: $(STAMP)
 	$(BIN)/robloc evaluate --model $(PAPER)/run-recording --data $(PAPER)/data --protocol recording \
 		--out $(PAPER)/report-recording
 	$(BIN)/robloc compare $(PAPER)/report-random $(PAPER)/report-recording --out $(PAPER)/comparison.md
+	$(if $(PAPER_SHIP),$(BIN)/robloc model-card --run $(PAPER)/run --report $(PAPER)/report-random --out $(PAPER_SHIP) \
+		--command "make paper PAPER=$(PAPER) PAPER_MOTION=$(PAPER_MOTION)")
 
 # The three protocols side by side, for both architectures, raw and fitted (docs/evaluation.md): the paper's random
 # 80/20 and its held-out recordings (`make paper`'s data), and the free camera (`make model`'s training data, scored

@@ -87,3 +87,25 @@ def test_the_onnx_back_end_of_the_shipped_model_is_exported_once_into_the_cache(
         np.testing.assert_allclose(a[name], b[name], atol=2e-3, rtol=1e-3, err_msg=name)
     again = Localiser.from_pretrained(backend="onnx")  # the cached files are used, not written again
     assert again.backend == "onnx" and sorted((tmp_path / "onnx").glob("*.onnx")) == exported
+
+
+def test_the_paper_model_ships_small_with_its_card_and_reads_the_papers_recordings(tmp_path):
+    """The MO-CNN of the paper's reproduction (`make paper PAPER_MOTION=stepped`): under 10 MB, its card says how
+    it was made and scored, and on a few frames of the paper's recordings (the same tripods, seed 0, coarser
+    sweeps than it trained on) it finds the robot, its type and its base."""
+    from robloc.dataset.generate import generate
+    from robloc.dataset.presets import preset_config
+    from robloc.evaluate import evaluate
+
+    folder = shipped_model_dir("paper")
+    assert (folder / "model.safetensors").stat().st_size < 10e6
+    meta = json.loads((folder / "model.json").read_text())
+    card = (folder / "MODEL_CARD.md").read_text()
+    assert meta["config"]["arch"] == "mocnn" and meta["card"]["command"] in card
+    assert meta["card"]["test_data"]["held_out_of_split"] == "random" and "the paper's protocol" in card
+    assert f"{meta['card']['evaluation']['joint_error_cm']:.2f} cm" in card
+    assert not json.dumps(meta).count('"/')  # no machine's absolute paths
+    data = tmp_path / "paper"
+    generate(preset_config("paper", frames=45, motion="stepped"), data, seed=0, progress=False)
+    m = evaluate("paper", data, tmp_path / "report", part="all", progress=False, fit=False)
+    assert m["type_accuracy"] >= 0.9 and m["base_error_cm"] < 6.0 and m["mask_iou"] > 0.35, m

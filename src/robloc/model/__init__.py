@@ -180,7 +180,7 @@ def read_model_json(folder: Path) -> dict[str, Any]:
     return meta
 
 
-SHIPPED_MODELS = ("default",)  # in the package: robloc/weights/NAME (see its MODEL_CARD.md)
+SHIPPED_MODELS = ("default", "paper")  # in the package: robloc/weights/NAME (see its MODEL_CARD.md)
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 
 

@@ -61,7 +61,14 @@ def write_model_card(
     card = {
         "command": command,
         "train_data": _data_summary(train_data, record["data"]["split"]),
-        "test_data": _data_summary(test_data, metrics["context"]["part"]),
+        "test_data": {
+            **_data_summary(test_data, metrics["context"]["part"]),
+            **(
+                {"held_out_of_split": record["data"]["split"], "test_frames": metrics["frames"]}
+                if _held_out(record, metrics)
+                else {}
+            ),
+        },
         "steps": cfg["steps"],
         "batch_size": cfg["batch_size"],
         "trained": trained,
@@ -71,13 +78,27 @@ def write_model_card(
         card["started_from"] = _started_from(Path(record["init"]))
     if real_report is not None:
         card["real_photos"] = _real_photos(Path(real_report))
-    write_json(out / "model.json", {**{k: v for k, v in meta.items() if k != "card"}, "card": card})
+    write_json(out / "model.json", _no_absolute_paths({**{k: v for k, v in meta.items() if k != "card"}, "card": card}))
     real = _for_real_photos(train_data.get("config", {}).get("randomisation", {}), cfg)
-    (out / "MODEL_CARD.md").write_text(_card_markdown(card, cfg, meta, (report / "report.md").read_text(), real))
+    (out / "MODEL_CARD.md").write_text(
+        _card_markdown(card, cfg, meta, (report / "report.md").read_text(), real, name=out.name)
+    )
     return out
 
 
 HEADLINE = ("mask_accuracy", "mask_iou", "type_accuracy", "joint_error_cm", "base_error_cm", "add_auc", "pck_auc")
+
+
+def _held_out(record: dict[str, Any], metrics: dict[str, Any]) -> bool:
+    """Whether the report scores the test part of the very split the run trained on (frames it never saw of its
+    own data set: the paper's protocol)."""
+    ctx = metrics["context"]
+    return (
+        Path(ctx["data"]).resolve() == Path(record["data"]["path"]).resolve()
+        and ctx.get("protocol") == record["data"].get("split")
+        and ctx.get("part") == "test"
+        and record["train"].get("train_part", "train") != "test"
+    )
 
 
 def _records(run: Path, report: Path) -> tuple[dict, Path, dict, dict, dict, dict]:
@@ -89,7 +110,9 @@ def _records(run: Path, report: Path) -> tuple[dict, Path, dict, dict, dict, dic
     metrics = _read(report / "metrics.json", "a robloc evaluation report")
     train_data = _read(Path(record["data"]["path"]) / "meta.json", "a robloc data set")
     test_data = _read(Path(metrics["context"]["data"]) / "meta.json", "a robloc data set")
-    if test_data.get("seed") == train_data.get("seed") and test_data.get("preset") == train_data.get("preset"):
+    held_out = _held_out(record, metrics)
+    same_seed = test_data.get("seed") == train_data.get("seed") and test_data.get("preset") == train_data.get("preset")
+    if same_seed and not held_out:
         raise InputError(f"the test set {metrics['context']['data']} has the training data's seed: not unseen data")
     return record, folder, meta, metrics, train_data, test_data
 
@@ -116,6 +139,16 @@ def _data_summary(meta: dict[str, Any], part: str) -> dict[str, Any]:
         "part": part,
         "photos": photos,
     }
+
+
+def _evaluated_on(te: dict[str, Any]) -> str:
+    size = f"{te['image_size'][0]}x{te['image_size'][1]}"
+    if te.get("held_out_of_split"):  # the paper's protocol
+        return (f"`robloc evaluate` on the test part of the training data's `{te['held_out_of_split']}` split "
+                f"({te['test_frames']} of the `{te['preset']}` seed-{te['seed']} set's {te['frames']} frames at "
+                f"{size}, none of them trained on: the paper's protocol), photos: {_photos(te)}.")  # fmt: skip
+    return (f"`robloc evaluate` on a `{te['preset']}` test set generated with seed {te['seed']} (training never saw "
+            f"it): {te['frames']} frames at {size}, photos: {_photos(te)}.")  # fmt: skip
 
 
 def _photos(d: dict[str, Any]) -> str:
@@ -174,7 +207,12 @@ def _real_section(real: dict[str, Any] | None) -> list[str]:
 
 
 def _card_markdown(
-    card: dict[str, Any], cfg: dict[str, Any], meta: dict[str, Any], report_md: str, real: list[str]
+    card: dict[str, Any],
+    cfg: dict[str, Any],
+    meta: dict[str, Any],
+    report_md: str,
+    real: list[str],
+    name: str = "default",
 ) -> str:
     tr, te, t = card["train_data"], card["test_data"], card["trained"]
     model = meta["config"]
@@ -182,7 +220,7 @@ def _card_markdown(
     body = body.split("\n## Figures")[0].replace("\n## ", "\n### ")  # the figures stay with the report
     wall = _wall(t)
     lines = [
-        "# Model card: robloc default model",
+        f"# Model card: robloc {name} model",
         "",
         f"{ARCH_WORDS.get(model['arch'], model['arch'])} (`{model['arch']}`, input {model['input_size'][0]}x"
         f"{model['input_size'][1]}, the Kinect V2 camera model scaled to it), for {', '.join(model['robots'])}. It "
@@ -211,8 +249,7 @@ def _card_markdown(
         "",
         "## Evaluation on unseen data",
         "",
-        f"`robloc evaluate` on a `{te['preset']}` test set generated with seed {te['seed']} (training never saw "
-        f"it): {te['frames']} frames at {te['image_size'][0]}x{te['image_size'][1]}, photos: {_photos(te)}.",
+        _evaluated_on(te),
         "",
         body.strip(),
         "",
