@@ -364,9 +364,10 @@ def _gate_lines(gate: dict[str, Any] | None) -> list[str]:
     return [line]
 
 
-def _started_from(init: Path) -> dict[str, Any]:
-    """What an ``--init`` run was: its schedule, data and time (relative paths only). A model folder without its
-    run (a shipped model's copy) says what its own card recorded."""
+def _started_from(init: Path, depth: int = 0) -> dict[str, Any]:
+    """What an ``--init`` run was: its schedule, data and time (relative paths only), and what it started from
+    in turn while those runs are at hand. A model folder without its run (a shipped model's copy) says what its
+    own card recorded."""
     run = init if (init / "config.json").is_file() else init.parent
     record = read_json(run / "config.json", f"{run} has no config.json") if (run / "config.json").is_file() else {}
     meta = read_model_json(model_folder(init))
@@ -375,12 +376,19 @@ def _started_from(init: Path) -> dict[str, Any]:
     data = Path(record["data"]["path"]).name if "data" in record else own.get("train_data", {}).get("preset", "?")
     if not record:
         run = init
-    return {
+    out = {
         "run": os.path.relpath(run) if run.is_absolute() else str(run),
         "steps": cfg.get("steps", own.get("steps")), "batch_size": cfg.get("batch_size", own.get("batch_size")),
         "lr": cfg.get("lr"), "lr_end": cfg.get("lr_end"), "loss_weights": cfg.get("loss_weights"), "data": data,
         "trained": meta.get("trained") or {},
     }  # fmt: skip
+    for key in ("train_only",):  # what only some runs had
+        if cfg.get(key):
+            out[key] = cfg[key]
+    earlier = Path(record["init"]) if record.get("init") else None
+    if earlier is not None and depth < 8 and (earlier.exists() or (earlier.parent / "config.json").is_file()):
+        out["started_from"] = _started_from(earlier, depth + 1)
+    return out
 
 
 def _robot_look(cfg: dict[str, Any]) -> str:
@@ -395,10 +403,12 @@ def _started_lines(started: dict[str, Any] | None, what: str) -> list[str]:
     wall = _wall(t)
     lr = f", learning rate {started['lr']:g} to {started['lr_end']:g}" if started.get("lr") is not None else ""
     weights = f", loss weights {started['loss_weights']}" if started.get("loss_weights") else ""
+    only = f", training only {', '.join(started['train_only'])}" if started.get("train_only") else ""
     return [
         f"- {what}, which the one above continued (`--init {started['run']}`): {started['steps']} steps of batch "
-        f"{started['batch_size']} on `{started['data']}`{lr}{weights}; {wall} on "
-        f"{t.get('hardware', 'unknown hardware')} ({t.get('precision', '?')})"
+        f"{started['batch_size']} on `{started['data']}`{lr}{weights}{only}; {wall} on "
+        f"{t.get('hardware', 'unknown hardware')} ({t.get('precision', '?')})",
+        *_started_lines(started.get("started_from"), "The schedule before it"),
     ]
 
 
@@ -463,9 +473,10 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         f"- Close look's schedule: {card['close_steps']} steps of batch {card['close_batch_size']}, Adam, learning "
         f"rate {cfg['lr']:g} decaying exponentially to {cfg['lr_end']:g}; loss weights {cfg['loss_weights']}; "
         f"photometric augmentation {cfg['augment']}, camera effects on {100 * cfg.get('camera_effects', 0):.0f} % "
-        f"of crops each{_robot_look(cfg)}; seed {cfg['seed']}",
+        f"of crops each{_robot_look(cfg)}"
+        f"{'; training only ' + ', '.join(cfg['train_only']) if cfg.get('train_only') else ''}; seed {cfg['seed']}",
         *_more_data_lines(card.get("close_more_data")),
-        *_started_lines(card.get("close_started_from"), "The close look's first schedule"),
+        *_started_lines(card.get("close_started_from"), "The close look's schedule before it"),
         *_gate_lines(card.get("gate")),
         f"- Wall time: close look {wall} on {t.get('hardware', 'unknown hardware')} ({t.get('processes', 1)} "
         f"process, {t.get('precision', '?')}); finder {f_wall} on {ft.get('hardware', 'unknown hardware')} "
