@@ -206,7 +206,7 @@ def test_a_metres_close_look_widened_to_a_reading_per_type_starts_as_it_was():
     cfg = model_config("cropnet_tiny")
     cfg.depth_units = "type"
     per_type = create_model(cfg).eval()
-    per_type.load_state_dict(_widened(metres.state_dict(), per_type.state_dict()))
+    per_type.load_state_dict(_widened(metres.state_dict(), per_type.state_dict(), len(cfg.robots)))
     x, cam = torch.rand(2, 3, 64, 64), torch.tensor([[200.0, 200.0, 30.0, 33.0]] * 2)
     with torch.no_grad():
         before, after = metres(x, cam), per_type(x, cam)

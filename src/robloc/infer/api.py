@@ -407,12 +407,12 @@ class Reading:
     mask: np.ndarray | None  # (H, W) bool
     box: np.ndarray | None = None  # the close look's crop (two stages)
     finder_mask_pixels: int | None = None  # two stages: what the finder's mask covered, in its camera
-    # (T, K, 3): the keypoints in each type's metres (a close look that reads depth in robot sizes), else None
+    # (T, K, 3): the keypoints in each type's metres (a close look whose depth depends on the type), else None
     keypoints_cam_by_type: np.ndarray | None = None
 
     def keypoints_as(self, type_index: int) -> np.ndarray | None:
         """The keypoints (K, 3) in the camera frame with the depths of robot type ``type_index``: the network's
-        own where its depths are in metres."""
+        own where its depths are in metres whatever the type."""
         if self.keypoints_cam_by_type is None:
             return self.keypoints_cam
         return self.keypoints_cam_by_type[type_index]

@@ -62,7 +62,7 @@ class CloseLook:
     confidence: np.ndarray  # (K,)
     type_logits: np.ndarray  # (T,)
     crop_mask: np.ndarray  # (S, S) bool
-    # (T, K, 3): the keypoints in each robot type's metres, from a close look that reads depth in robot sizes
+    # (T, K, 3): the keypoints in each robot type's metres, from a close look whose depth depends on the type
     keypoints_cam_by_type: np.ndarray | None = None
 
     def mask(self, user: Intrinsics) -> np.ndarray:

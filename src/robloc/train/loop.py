@@ -93,14 +93,15 @@ def _autocast(env: Environment):
     return torch.autocast(env.device.type, dtype=dtype)
 
 
-def _widened(weights: dict[str, torch.Tensor], like: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """``weights`` for a network shaped ``like``: an output layer made n times wider (a head that now answers
-    per robot type) starts as n copies of the one it replaces."""
+def _widened(weights: dict[str, torch.Tensor], like: dict[str, torch.Tensor], times: int) -> dict[str, torch.Tensor]:
+    """``weights`` for a network shaped ``like``: an output layer made ``times`` times wider (a head that now
+    answers once per robot type) starts as that many copies of the one it replaces; any other change of shape is
+    left to fail."""
     out = dict(weights)
     for k, w in weights.items():
         target = like.get(k)
-        if target is not None and w.ndim and target.shape[1:] == w.shape[1:] and target.shape[0] % w.shape[0] == 0:
-            out[k] = w.repeat(target.shape[0] // w.shape[0], *([1] * (w.ndim - 1)))
+        if target is not None and w.ndim and target.shape[1:] == w.shape[1:] and target.shape[0] == times * w.shape[0]:
+            out[k] = w.repeat(times, *([1] * (w.ndim - 1)))
     return out
 
 
@@ -247,7 +248,9 @@ def train(
             model_cfg = ModelConfig.from_dict({**model_cfg.to_dict(), **cfg.model_overrides})
             weights, model = model.state_dict(), create_model(model_cfg)
             try:  # layers the overrides add start fresh; every other one must fit
-                missing, unexpected = model.load_state_dict(_widened(weights, model.state_dict()), strict=False)
+                missing, unexpected = model.load_state_dict(
+                    _widened(weights, model.state_dict(), len(model_cfg.robots)), strict=False
+                )
             except RuntimeError as e:
                 raise InputError(f"{init}: its weights do not fit the model with {cfg.model_overrides} "
                                  f"({str(e).splitlines()[0]})") from None  # fmt: skip
