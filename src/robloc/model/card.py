@@ -382,9 +382,8 @@ def _started_from(init: Path, depth: int = 0) -> dict[str, Any]:
         "lr": cfg.get("lr"), "lr_end": cfg.get("lr_end"), "loss_weights": cfg.get("loss_weights"), "data": data,
         "trained": meta.get("trained") or {},
     }  # fmt: skip
-    for key in ("train_only",):  # what only some runs had
-        if cfg.get(key):
-            out[key] = cfg[key]
+    if cfg.get("train_only"):  # a run that trained some layers alone
+        out["train_only"] = cfg["train_only"]
     earlier = Path(record["init"]) if record.get("init") else None
     if earlier is not None and depth < 8 and (earlier.exists() or (earlier.parent / "config.json").is_file()):
         out["started_from"] = _started_from(earlier, depth + 1)
