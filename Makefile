@@ -204,9 +204,10 @@ compare: $(STAMP)
 # Every step continues where it stopped (data generation resumes, training resumes from its last checkpoint),
 # so an interrupted `make paper` is simply run again. BACKGROUNDS=DIR adds a folder of photos to the scenes.
 PAPER ?= out/paper
-# PAPER_MOTION=stepped (with its own PAPER folder, e.g. PAPER=out/paper-stepped): the recordings' joints stepped
-# through nested sweeps, a frame after each move, as the paper describes them; sines by default
-PAPER_MOTION ?=
+# PAPER_MOTION: how the recordings' joints move. stepped (the default, the preset's): through nested sweeps, a frame
+# after each move, as the paper describes them; sines (with its own PAPER folder, e.g. PAPER=out/paper-sines):
+# every joint along an incommensurate sine, the reproduction's first reading
+PAPER_MOTION ?= stepped
 # the stepped reproduction's MO-CNN is the shipped `paper` model (Localiser.from_pretrained("paper")): its card
 # and weights are written there
 PAPER_SHIP ?= $(if $(filter stepped,$(PAPER_MOTION)),src/robloc/weights/paper)
@@ -233,7 +234,8 @@ ARCHS ?= mocnn kpnet
 PROTOCOL_STEPS ?=
 PROTOCOL_FLAGS = --config configs/protocols.toml $(if $(PROTOCOL_STEPS),--steps $(PROTOCOL_STEPS))
 protocols: $(STAMP)
-	$(BIN)/robloc generate --preset paper $(PAPER_FRAMES_FLAG) --out $(PAPER)/data --seed 0 --workers 2
+	$(BIN)/robloc generate --preset paper $(PAPER_FRAMES_FLAG) --motion $(PAPER_MOTION) --out $(PAPER)/data --seed 0 \
+		--workers 2
 	$(BIN)/robloc generate --preset $(MODEL_PRESET) --frames $(MODEL_FRAMES) --size 256x212 --seed 1 --workers 2 \
 		$(PHOTOS_FLAG) --out $(MODEL_OUT)/data
 	$(BIN)/robloc generate --preset freecam --frames $(TEST_FRAMES) --size 256x212 --seed 7 --workers 2 $(PHOTOS_FLAG) \

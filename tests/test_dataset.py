@@ -19,7 +19,7 @@ from robloc.camera import Intrinsics, look_at
 from robloc.dataset.check import check_dataset
 from robloc.dataset.format import Dataset, meta_differences
 from robloc.dataset.generate import generate, merge_shards
-from robloc.dataset.presets import PAPER_RECORDINGS, frame_plan, make_splits, preset_config
+from robloc.dataset.presets import PAPER_RECORDINGS, GeneratorConfig, frame_plan, make_splits, preset_config
 from robloc.dataset.torch_dataset import Augment, RobotImageDataset
 from robloc.errors import InputError, RenderBackendError
 from robloc.render import Renderer, SceneConfig
@@ -385,8 +385,11 @@ def test_stepped_recordings_move_one_joint_one_step_at_a_time_and_sines_keep_the
     steps = np.abs(np.diff(poses, axis=0)) * np.array(counts)  # in grid steps
     np.testing.assert_allclose(np.sort(steps, axis=1)[:, :2], 0.0)  # one joint moves at a time ...
     np.testing.assert_allclose(steps.max(axis=1), 1.0)  # ... by one step
-    assert "motion" not in preset_config("paper").to_dict()  # sine recordings made before keep their meta
-    cfg = preset_config("paper", frames=18, size=(128, 106), motion="stepped")
+    sines = preset_config("paper", motion="sines")
+    assert "motion" not in sines.to_dict()  # sine recordings made before keep their meta ...
+    assert GeneratorConfig.from_dict(sines.to_dict()).motion == "sines"  # ... and read back as sines
+    assert preset_config("paper").motion == "stepped"  # the seed's words are the preset's default
+    cfg = preset_config("paper", frames=18, size=(128, 106))
     assert cfg.to_dict()["motion"] == "stepped"
     with pytest.raises(InputError, match="paper preset"):
         preset_config("freecam", motion="stepped")

@@ -424,6 +424,24 @@ def test_the_efficientnet_lite0_backbone_is_the_pretrained_network_and_trains_wi
     assert not torch.equal(trained.backbone.blocks[3].project.weight, b.blocks[3].project.weight)
 
 
+def test_a_pretrained_backbones_lower_learning_rate_is_its_encoders_and_not_its_fresh_decoders():
+    from robloc.model import create_model
+    from robloc.train.loop import _param_groups
+
+    model = create_model("cropnet_efflite0")
+    cfg = TrainConfig.from_dict(dict(model="cropnet_efflite0", backbone_lr=0.1))
+    full, scaled = _param_groups(model, cfg)
+    assert scaled["lr_scale"] == 0.1 and "lr_scale" not in full
+    names = {id(p): n for n, p in model.named_parameters()}
+    assert {names[id(p)].split(".")[1] for p in scaled["params"]} == {"blocks"}  # the stem is frozen: left out
+    full_names = {names[id(p)] for p in full["params"]}
+    assert "backbone.dec4.0.weight" in full_names and "heatmaps.weight" in full_names
+    assert not any(n.startswith("backbone.stem") for n in full_names)
+    plain = create_model("cropnet")  # no encoder named: the whole backbone at the lower rate
+    full, scaled = _param_groups(plain, TrainConfig.from_dict(dict(model="cropnet", backbone_lr=0.5)))
+    assert len(scaled["params"]) == len(list(plain.backbone.parameters()))
+
+
 # -- frames without the robot ("no robot" learned, and scored) --------------------------------------------------
 @pytest.fixture(scope="module")
 def empty_frames(tmp_path_factory) -> Path:

@@ -211,6 +211,8 @@ def preset_config(
             split="paper",
             min_in_view=0.85,
             randomisation=RandomisationConfig(occluder_probability=0.15),
+            # the joints as Section II moves them (measured against the sines: docs/paper-reproduction.md)
+            motion="stepped",
         )
     elif name == "freecam":
         cfg = GeneratorConfig(preset="freecam", frames=frames or 20_000)

@@ -162,6 +162,11 @@ class EffLiteBackbone(nn.Module):
         d4 = self.dec4(self.lat4(x4) + F.interpolate(d8, size=x4.shape[2:], mode="bilinear"))
         return d4, x
 
+    def encoder_parameters(self) -> list[nn.Parameter]:
+        """The parameters ImageNet weights fill (stem and blocks): a lower learning rate is for these, not for the
+        freshly initialised decoder (TrainConfig.backbone_lr)."""
+        return [p for name, p in self.named_parameters() if name.startswith(("stem", "bn0", "blocks"))]
+
     def load_pretrained(self) -> str:
         """Copy the ImageNet weights from the installed package into the encoder; returns what was loaded."""
         try:

@@ -51,7 +51,7 @@ class TrainConfig:
     precision: str = "auto"  # auto, fp32, bf16, fp16 (auto: bf16 on CPUs with native bf16 and on CUDA)
     seed: int = 0
     deterministic: bool = False  # torch.use_deterministic_algorithms, for bit-exact resumes
-    backbone_lr: float = 1.0  # the backbone's learning rate as a share of lr (a pretrained one: less than 1)
+    backbone_lr: float = 1.0  # a pretrained backbone's encoder's learning rate as a share of lr (less than 1)
     # names (or name prefixes) of the only parameters to train, say ["depths"] for a close look's depth head; the
     # rest kept as they are, batch statistics included (empty: train everything)
     train_only: list[str] = field(default_factory=list)

@@ -126,9 +126,13 @@ def _hold_frozen(model: torch.nn.Module) -> None:
 
 
 def _param_groups(model: torch.nn.Module, cfg: TrainConfig) -> list[dict[str, Any]]:
-    """The parameters to train (frozen ones left out), the backbone's at ``backbone_lr`` times the rate."""
+    """The parameters to train (frozen ones left out), the backbone's at ``backbone_lr`` times the rate: its
+    pretrained encoder's where it says which that is, else all of it."""
     backbone = getattr(model, "backbone", None)
-    inside = {id(p) for p in backbone.parameters()} if backbone is not None and cfg.backbone_lr != 1.0 else set()
+    inside: set[int] = set()
+    if backbone is not None and cfg.backbone_lr != 1.0:
+        scaled = backbone.encoder_parameters() if hasattr(backbone, "encoder_parameters") else backbone.parameters()
+        inside = {id(p) for p in scaled}
     trainable = [p for p in model.parameters() if p.requires_grad]
     groups: list[dict[str, Any]] = [{"params": [p for p in trainable if id(p) not in inside]}]  # at lr
     if inside:
