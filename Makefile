@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 
-.PHONY: setup demo test lint format bench model ablation cell look compare paper protocols clean
+.PHONY: setup demo test lint format bench model ablation cell look backbones compare paper protocols clean
 
 # torch first, pinned: `pip install torch==2.13.0` takes the CPU build from this machine's disk; any other
 # spec would download a multi-GB CUDA build. The project's own range (<=2.13.0) then keeps what is there.
@@ -183,6 +183,37 @@ look: $(STAMP)
 			reports="$$reports $(LOOK_OUT)/report-$$run-real $(LOOK_OUT)/report-$$run-real-true-boxes"; fi; \
 	done; $(BIN)/robloc compare $$reports --out $(LOOK_OUT)/table.md
 
+# Sim-to-real, the backbone row of docs/sim-to-real.md: the close look trained from its first step with the plain
+# backbone and with the ImageNet EfficientNet-Lite0 one (configs/backbone-*.toml: the same data, augmentation and
+# loss), each for the same 35 minutes of this 2-core CPU's time (the steps below: 58 and 34 training images/s,
+# bf16, each measured alone over 60 steps), behind the shipped finder, "no robot" gate chosen on make model's
+# validation sets, scored on the seed-7 free-camera test set and on the real photographs (REALDEV=; never trained
+# on) from the finder's and from true boxes. Run after `make model` (its test and validation sets); resumes.
+BACKBONE_OUT ?= out/backbones
+BACKBONE_STEPS ?= plain:3800 efflite0:2240
+backbones: $(STAMP)
+	$(BIN)/robloc generate --preset workcell --crop 160 --frames 20000 --seed 21 --workers 2 $(PHOTOS_FLAG) \
+		--out $(BACKBONE_OUT)/crops
+	$(BIN)/robloc generate --preset workcell --crop 160 --frames 4000 --seed 25 --no-robot 1 --workers 2 $(PHOTOS_FLAG) \
+		--out $(BACKBONE_OUT)/empty-crops
+	$(if $(HAVE_REALDEV),$(call import_realdev,$(BACKBONE_OUT)/realdev))
+	set -e; reports=""; for entry in $(BACKBONE_STEPS); do \
+		b=$${entry%%:*}; steps=$${entry##*:}; \
+		$(call train_or_resume,$(BACKBONE_OUT)/$$b,--data $(BACKBONE_OUT)/crops $(BACKBONE_OUT)/empty-crops \
+			--config configs/backbone-$$b.toml --steps $$steps); \
+		$(BIN)/robloc stack --finder default --close $(BACKBONE_OUT)/$$b --out $(BACKBONE_OUT)/two-stage-$$b \
+			--gate-data $(MODEL_OUT)/val-lab $(MODEL_OUT)/val-freecam; \
+		m=$(BACKBONE_OUT)/two-stage-$$b; \
+		$(BIN)/robloc evaluate --model $$m --data $(MODEL_OUT)/test --split all --out $(BACKBONE_OUT)/report-$$b; \
+		reports="$$reports $(BACKBONE_OUT)/report-$$b"; \
+		if [ -d $(BACKBONE_OUT)/realdev ]; then \
+			$(BIN)/robloc evaluate --model $$m --data $(BACKBONE_OUT)/realdev --split all \
+				--out $(BACKBONE_OUT)/report-$$b-real; \
+			$(BIN)/robloc evaluate --model $$m --data $(BACKBONE_OUT)/realdev --split all --true-boxes \
+				--out $(BACKBONE_OUT)/report-$$b-real-true-boxes; \
+			reports="$$reports $(BACKBONE_OUT)/report-$$b-real $(BACKBONE_OUT)/report-$$b-real-true-boxes"; fi; \
+	done; $(BIN)/robloc compare $$reports --out $(BACKBONE_OUT)/table.md
+
 # The free-camera protocol, side by side: each model in COMPARE_MODELS (run or model folders, or `default`) on the
 # free-camera test set of `make model` (a seed training never saw) and, where REALDEV holds labelled real photos,
 # on those (imported with the same ground-truth code as renders; never trained on). Raw and fitted rows.
@@ -200,7 +231,9 @@ compare: $(STAMP)
 	done; $(BIN)/robloc compare $$reports --out $(COMPARE_OUT)/table.md
 
 # The paper's reproduction: its nine recordings, its random 80/20 split, its schedule (8000 x 64); and the same
-# schedule trained without one whole recording per robot, scored on those. About 2 x 2.2 h on a 2-core CPU.
+# schedule trained without one whole recording per robot, scored on those (about 2 x 2.2 h on a 2-core CPU); then
+# the C-CNN column's family on both splits: the shipped finder and close look trained on these recordings (their
+# frames and close-look crops of them) and scored the same way (about 2 x 40 min).
 # Every step continues where it stopped (data generation resumes, training resumes from its last checkpoint),
 # so an interrupted `make paper` is simply run again. BACKGROUNDS=DIR adds a folder of photos to the scenes.
 PAPER ?= out/paper
@@ -212,6 +245,11 @@ PAPER_MOTION ?= stepped
 # and weights are written there
 PAPER_SHIP ?= $(if $(filter stepped,$(PAPER_MOTION)),src/robloc/weights/paper)
 PAPER_FRAMES ?=
+# the C-CNN column's family: the shipped two stages trained on each split (configs/ccnn-*.toml; CCNN_STEPS= to change
+# their length)
+SHIPPED = src/robloc/weights/default
+CCNN_STEPS ?=
+CCNN_FLAGS = $(if $(CCNN_STEPS),--steps $(CCNN_STEPS))
 PAPER_FRAMES_FLAG = $(if $(PAPER_FRAMES),--frames $(PAPER_FRAMES))
 paper: $(STAMP)
 	$(BIN)/robloc generate --preset paper $(PAPER_FRAMES_FLAG) $(if $(PAPER_MOTION),--motion $(PAPER_MOTION)) \
@@ -221,7 +259,20 @@ paper: $(STAMP)
 	$(call train_or_resume,$(PAPER)/run-recording,--data $(PAPER)/data --config configs/paper.toml --split recording)
 	$(BIN)/robloc evaluate --model $(PAPER)/run-recording --data $(PAPER)/data --protocol recording \
 		--out $(PAPER)/report-recording
-	$(BIN)/robloc compare $(PAPER)/report-random $(PAPER)/report-recording --out $(PAPER)/comparison.md
+	$(BIN)/robloc generate --preset paper --crop 160 $(PAPER_FRAMES_FLAG) --motion $(PAPER_MOTION) --seed 0 --workers 2 \
+		--out $(PAPER)/crops $(if $(BACKGROUNDS),--backgrounds $(BACKGROUNDS))
+	set -e; for split in random recording; do \
+		$(call train_or_resume,$(PAPER)/ccnn-finder-$$split,--data $(PAPER)/data --split $$split \
+			--init $(SHIPPED)/finder --config configs/ccnn-finder.toml $(CCNN_FLAGS)); \
+		$(call train_or_resume,$(PAPER)/ccnn-close-$$split,--data $(PAPER)/crops --split $$split \
+			--init $(SHIPPED)/close --config configs/ccnn-close.toml $(CCNN_FLAGS)); \
+		$(BIN)/robloc stack --finder $(PAPER)/ccnn-finder-$$split --close $(PAPER)/ccnn-close-$$split \
+			--out $(PAPER)/ccnn-$$split; \
+		$(BIN)/robloc evaluate --model $(PAPER)/ccnn-$$split --data $(PAPER)/data --protocol $$split \
+			--out $(PAPER)/report-ccnn-$$split; \
+	done
+	$(BIN)/robloc compare $(PAPER)/report-random $(PAPER)/report-recording $(PAPER)/report-ccnn-random \
+		$(PAPER)/report-ccnn-recording --out $(PAPER)/comparison.md
 	$(if $(PAPER_SHIP),$(BIN)/robloc model-card --run $(PAPER)/run --report $(PAPER)/report-random --out $(PAPER_SHIP) \
 		--command "make paper PAPER=$(PAPER) PAPER_MOTION=$(PAPER_MOTION)")
 
