@@ -4,6 +4,7 @@
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -277,6 +278,62 @@ def test_the_last_box_is_looked_at_again_at_other_sizes_and_the_looks_vote_on_th
     alone = loc.read(rgb, K)
     np.testing.assert_array_equal(voted.keypoints_px, alone.keypoints_px)
     np.testing.assert_array_equal(voted.mask, alone.mask)
+
+
+def test_the_tiles_searched_inside_a_box_lie_in_it_at_their_shares_of_its_side():
+    from robloc.infer.stages import search_boxes
+
+    box = np.array([10.0, 20.0, 110.0, 220.0])  # 100 wide, 200 tall
+    tiles = search_boxes(box, ((0.5, 3), (0.85, 2)))
+    assert len(tiles) == 3 + 2  # a 100-wide box holds a square 100 px or wider only centred across
+    sides = [t[2] - t[0] for t in tiles]
+    np.testing.assert_allclose(sides, [100.0] * 3 + [170.0] * 2)
+    np.testing.assert_allclose([t[3] - t[1] for t in tiles], sides)  # squares
+    np.testing.assert_allclose([t[1] for t in tiles[:3]], [20.0, 70.0, 120.0])  # edge to edge down the box
+    np.testing.assert_allclose(tiles[0][[0, 2]], [10.0, 110.0])
+    for t in tiles:
+        assert box[1] <= t[1] and t[3] <= box[3]
+    np.testing.assert_allclose([(t[0] + t[2]) / 2 for t in tiles], 60.0)
+
+
+def test_the_surest_look_is_taken_unless_its_mask_runs_into_its_crops_edge(two_stage, frames):
+    from robloc.infer.stages import edge_share, look_at_boxes, surest
+
+    loc = Localiser.load(two_stage)
+    data = Dataset(frames)
+    f = data.frames[0]
+    box = points_box(np.argwhere(data.mask(f))[:, ::-1])
+    looks = look_at_boxes(
+        loc.forward_close, data.rgb(f), data.intrinsics, [box, box, box], loc.close.config.input_size[0]
+    )
+    inside = np.zeros_like(looks[0].crop_mask)
+    inside[10:-10, 10:-10] = True  # a robot well inside its crop
+    looks = [replace(look, crop_mask=inside) for look in looks]
+    assert edge_share(looks[0]) == 0.0
+    sure = [looks[0], replace(looks[1], confidence=looks[1].confidence + 1.0), looks[2]]
+    assert surest(sure) == 1
+    mask = np.zeros_like(looks[1].crop_mask)
+    mask[:, :3] = True  # runs along the whole left edge: its column and three pixels of the top and bottom rows
+    n = mask.shape[0]
+    assert edge_share(replace(looks[1], crop_mask=mask)) == pytest.approx((n - 2 + 6) / (4 * n - 4))
+    cut = [looks[0], replace(sure[1], crop_mask=mask), looks[2]]
+    assert surest(cut) in (0, 2)  # a look that cut the robot is not taken ...
+    assert surest([replace(sure[1], crop_mask=mask), looks[0]]) == 0  # ... though the first always may be
+
+
+def test_an_unsure_first_look_searches_inside_the_finders_box_and_never_elsewhere(two_stage, frames):
+    loc = Localiser.load(two_stage)
+    data = Dataset(frames)
+    f = data.frames[0]
+    rgb, K = data.rgb(f), data.intrinsics
+    loc.search_below = 0.0  # never searches
+    plain = loc.read(rgb, K)
+    loc.search_below = 2.0  # always searches: every confidence is below 1
+    searched = loc.read(rgb, K)
+    assert plain.robot_found == searched.robot_found
+    true_box = points_box(np.argwhere(data.mask(f))[:, ::-1])
+    given = [loc.read(rgb, K, box=true_box) for loc.search_below in (0.0, 2.0)]  # a given box: no search
+    np.testing.assert_array_equal(given[0].keypoints_px, given[1].keypoints_px)
 
 
 def test_a_close_look_alone_reads_each_crop_whole_with_its_own_camera(two_stage, crops, tmp_path):

@@ -31,13 +31,17 @@ from robloc.infer.stages import (
     CLOSE_MIN_CONFIDENCE,
     CLOSE_PASSES,
     CLOSE_VIEW_SCALES,
+    SEARCH_BELOW,
     CloseLook,
     Found,
     box_of,
     find_robot,
+    look_at_boxes,
     look_at_views,
     look_closely,
+    search_boxes,
     sees_robot,
+    surest,
     together,
 )
 from robloc.model import WEIGHTS_DIR, load_model, model_folder, read_model_json, shipped_model_dir, stage_folders
@@ -149,6 +153,8 @@ class Localiser:
         # the close look's extra looks at its last box, which vote on the type (``CLOSE_VIEW_SCALES``); () skips
         # them: about 7 ms less per image on this 2-core CPU, the type a point or three less often right
         self.close_view_scales: tuple[float, ...] = CLOSE_VIEW_SCALES
+        # a first close look less sure than this searches inside the finder's box (``SEARCH_BELOW``); 0 never does
+        self.search_below = SEARCH_BELOW
         self.config = model.config
         self.close = close.eval() if close is not None else None
         # a close look loaded alone (a cropnet run): each image is taken as its crop, e.g. crop data sets
@@ -279,8 +285,10 @@ class Localiser:
         box, look, size = found.box, None, self.close.config.input_size[0]
         for n in range(CLOSE_PASSES):  # then again on the box the close look found
             look = look_closely(self.forward_close, rgb, user, box, size)
-            if n == 0 and given_box is None and not sees_robot(look, self.close_min_confidence):
-                return Reading(user, assumed, False, logits, None, None, None, None, None, found.mask_pixels)
+            if n == 0 and given_box is None:  # the finder's robot confirmed, then looked for inside its box
+                if not sees_robot(look, self.close_min_confidence):
+                    return Reading(user, assumed, False, logits, None, None, None, None, None, found.mask_pixels)
+                look, box = self._search(rgb, user, box, look)
             looked_at, box = box, box_of(look, user)
             if box is None:
                 break
@@ -304,6 +312,18 @@ class Localiser:
         if not found.robot_found:
             return None
         return look_closely(self.forward_close, rgb, user, found.box, self.close.config.input_size[0])
+
+    def _search(
+        self, rgb: np.ndarray, user: Intrinsics, box: np.ndarray, look: CloseLook
+    ) -> tuple[CloseLook, np.ndarray]:
+        """The first close ``look``, on the finder's ``box``, and that box; if it is unsure (``search_below``), the
+        surest of it and the looks inside the box (``search_boxes``, one batch) and the box that one looked at."""
+        if float(look.confidence.mean()) >= self.search_below:
+            return look, box
+        boxes = search_boxes(box)
+        looks = [look, *look_at_boxes(self.forward_close, rgb, user, boxes, self.close.config.input_size[0])]
+        best = surest(looks)
+        return looks[best], [box, *boxes][best]
 
     def _read_as_crop(self, rgb: np.ndarray, intrinsics: Intrinsics | None) -> Reading:
         """A close look alone on the whole image (its square, not grown): the crop data it was trained on."""

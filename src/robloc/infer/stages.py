@@ -40,6 +40,17 @@ CLOSE_PASSES = 3  # close looks per image: the first on the finder's box, then e
 # median over the looks too gained on renders but lost on real photos (real-dev 2D median 5.6 -> 39 px):
 # docs/geometry.md.
 CLOSE_VIEW_SCALES = (1.4,)
+# Where the first close look on the finder's box is unsure (its keypoints' mean confidence below SEARCH_BELOW), it
+# looks again inside that box, in one batch, on squares of these shares of the box's longer side tiled across
+# it (side share, tiles per axis), and goes on from the look it is surest of. A finder's box that took in a
+# robot-coloured window sill, a shelf or a second arm besides the robot then costs a batch of looks, not the
+# answer: the close look is much surer on a crop that holds the robot alone (docs/geometry.md, "Searching the
+# finder's box").
+SEARCH_TILES = ((0.7, 2), (0.85, 2))
+SEARCH_BELOW = 0.6
+# ... a look inside the box whose mask runs into its crop's edge on more than this share of the edge's pixels has
+# cut the robot (it is surest of the part it sees and reads it as a smaller, farther robot): it is not taken.
+SEARCH_MAX_EDGE = 0.02
 
 
 @dataclass
@@ -136,7 +147,21 @@ def look_at_views(
     scales: tuple[float, ...],
 ) -> list[CloseLook]:
     """The close look on crops around ``box`` grown each of ``scales`` times, in one batch of the network."""
-    cameras = [crop_camera(box, user, size, s) for s in scales]
+    return look_at_boxes(network, rgb, user, [box] * len(scales), size, scales)
+
+
+def look_at_boxes(
+    network: Callable[[np.ndarray, np.ndarray], dict[str, np.ndarray]],
+    rgb: np.ndarray,
+    user: Intrinsics,
+    boxes: list[np.ndarray],
+    size: int,
+    scales: tuple[float, ...] | None = None,
+) -> list[CloseLook]:
+    """The close look on the crop around each of ``boxes`` (grown ``scales`` times, one per box; BOX_SCALE where
+    not given), in one batch of the network."""
+    scales = scales or (BOX_SCALE,) * len(boxes)
+    cameras = [crop_camera(box, user, size, s) for box, s in zip(boxes, scales, strict=True)]
     images = np.stack([warp_image(rgb, user, crop) for crop, _ in cameras])
     params = np.array([[c.fx, c.fy, c.cx, c.cy] for c, _ in cameras], dtype=np.float32)
     out = network(images.transpose(0, 3, 1, 2).astype(np.float32) / 255.0, params)
@@ -167,6 +192,34 @@ def together(looks: list[CloseLook]) -> CloseLook:
     if len(looks) == 1:
         return first
     return replace(first, type_logits=np.mean([look.type_logits for look in looks], axis=0))
+
+
+def search_boxes(box: np.ndarray, tiles: tuple[tuple[float, int], ...] = SEARCH_TILES) -> list[np.ndarray]:
+    """Squares inside ``box`` (u0, v0, u1, v1): for each (share, n) of ``tiles``, squares of ``share`` times its
+    longer side, n per axis spread from one edge to the other (one, centred, along an axis shorter than that)."""
+    u0, v0, u1, v1 = np.asarray(box, dtype=np.float64)
+    squares = []
+    for share, n in tiles:
+        side = share * max(u1 - u0, v1 - v0)
+        us = np.linspace(u0 + side / 2, u1 - side / 2, n) if u1 - u0 > side else [(u0 + u1) / 2]
+        vs = np.linspace(v0 + side / 2, v1 - side / 2, n) if v1 - v0 > side else [(v0 + v1) / 2]
+        squares += [np.array([u - side / 2, v - side / 2, u + side / 2, v + side / 2]) for u in us for v in vs]
+    return squares
+
+
+def surest(looks: list[CloseLook], max_edge: float = SEARCH_MAX_EDGE) -> int:
+    """The index of the look whose keypoints the close look is the most confident of (their mean confidence), the
+    first look or one whose mask keeps off its crop's edge (``edge_share``)."""
+    scores = [float(look.confidence.mean()) if i == 0 or edge_share(look) <= max_edge else -np.inf
+              for i, look in enumerate(looks)]  # fmt: skip
+    return int(np.argmax(scores))
+
+
+def edge_share(look: CloseLook) -> float:
+    """The share of the crop's outermost pixels (its one-pixel frame) that the close look's mask covers."""
+    m = look.crop_mask
+    frame = np.concatenate([m[0], m[-1], m[1:-1, 0], m[1:-1, -1]])
+    return float(frame.mean())
 
 
 def sees_robot(look: CloseLook, min_confidence: float = CLOSE_MIN_CONFIDENCE) -> bool:
