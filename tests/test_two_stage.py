@@ -336,6 +336,15 @@ def test_an_unsure_first_look_searches_inside_the_finders_box_and_never_elsewher
     np.testing.assert_array_equal(given[0].keypoints_px, given[1].keypoints_px)
 
 
+def test_bench_times_each_stage_and_a_first_look_that_searches(two_stage):
+    from robloc.infer import benchmark
+
+    loc = Localiser.load(two_stage)
+    r = benchmark(loc, repeats=2, batch=2)
+    assert r["finder_ms"] > 0 and r["close_look_ms"] > 0 and r["searching_fit_median_ms"] > 0
+    assert isinstance(r["searches"], bool) and loc.search_below < 1.0  # the setting is given back
+
+
 def test_a_close_look_alone_reads_each_crop_whole_with_its_own_camera(two_stage, crops, tmp_path):
     loc = Localiser.load(two_stage / "close")
     assert loc.close_alone and not loc.two_stage

@@ -59,6 +59,13 @@ def benchmark(loc: Localiser, size: tuple[int, int] | None = None, repeats: int 
         stages["close_look_ms"] = _timed(lambda: loc.forward_close(crop, camera), repeats)[0]
         stages["close_passes"] = CLOSE_PASSES
         stages["close_views"] = len(loc.close_view_scales)  # more looks at the last box, in one batch
+        first = loc.first_look(image, intrinsics)  # does this image's first look search inside the finder's box?
+        stages["searches"] = first is not None and float(first.confidence.mean()) < loc.search_below
+        below, loc.search_below = loc.search_below, 2.0  # every first look searches (confidences are below 1)
+        try:
+            stages["searching_fit_median_ms"] = _timed(lambda: loc.predict(image, intrinsics), repeats)[0]
+        finally:
+            loc.search_below = below
         reading = loc.read(image, intrinsics)
         stages["fit_ms"] = (
             _timed(lambda: loc.answer(reading), repeats)[0] - _timed(lambda: loc.answer(reading, fit=False), repeats)[0]
