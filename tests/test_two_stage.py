@@ -607,6 +607,14 @@ def test_the_no_robot_gate_is_chosen_on_validation_data_and_kept_with_the_model(
     assert bad.returncode == 2 and "not a folder" in bad.stderr and "Traceback" not in bad.stderr
 
 
+def test_a_two_stage_folder_given_as_a_stage_gives_that_stage(two_stage, tmp_path):
+    from robloc.model import save_two_stage
+
+    out = save_two_stage(two_stage, two_stage, tmp_path / "again")  # as `robloc stack --finder default` does
+    for name in ("finder", "close"):
+        assert (out / name / "model.safetensors").read_bytes() == (two_stage / name / "model.safetensors").read_bytes()
+
+
 def test_the_card_of_a_gated_model_carries_its_gate(two_stage, crops, frames, empty_frames, tmp_path):
     from robloc.evaluate.gate import choose_gate
     from robloc.model.card import write_two_stage_card

@@ -142,13 +142,17 @@ def save_model(model: nn.Module, folder: str | Path, extra: dict[str, Any] | Non
 
 def save_two_stage(finder: str | Path, close: str | Path, out: str | Path, extra: dict[str, Any] | None = None) -> Path:
     """A two-stage model folder: ``out/finder`` and ``out/close`` (copies of the two model folders) and a
-    ``model.json`` that names them (``robloc.infer.stages``)."""
+    ``model.json`` that names them (``robloc.infer.stages``). A two-stage folder given for either (``default``,
+    say) gives its own stage of that name."""
     import shutil
 
     out = Path(out)
-    for name, src in (("finder", finder), ("close", close)):
+    for i, (name, src) in enumerate((("finder", finder), ("close", close))):
         src = model_folder(src)
         read_model_json(src)  # refuse anything that is not a model
+        stages = stage_folders(src)
+        if stages is not None:
+            src = stages[i]
         dst = out / name
         dst.mkdir(parents=True, exist_ok=True)
         for f in ("model.safetensors", "model.json"):
