@@ -185,8 +185,8 @@ look: $(STAMP)
 
 # Sim-to-real, the backbone row of docs/sim-to-real.md: the close look trained from its first step with the plain
 # backbone and with the ImageNet EfficientNet-Lite0 one (configs/backbone-*.toml: the same data, augmentation and
-# loss), each for the same 35 minutes of this 2-core CPU's time (the steps below: 58 and 34 training images/s,
-# bf16, each measured alone over 60 steps), behind the shipped finder, "no robot" gate chosen on make model's
+# loss), each for the same 35 minutes of a 2-core CPU's time (the steps below: 58 and 34 training images/s,
+# fp32 on session 11's AMD EPYC without native bf16, each measured alone over 60 steps), behind the shipped finder, "no robot" gate chosen on make model's
 # validation sets, scored on the seed-7 free-camera test set and on the real photographs (REALDEV=; never trained
 # on) from the finder's and from true boxes. Run after `make model` (its test and validation sets); resumes.
 BACKBONE_OUT ?= out/backbones
@@ -245,12 +245,12 @@ PAPER_MOTION ?= stepped
 # and weights are written there
 PAPER_SHIP ?= $(if $(filter stepped,$(PAPER_MOTION)),src/robloc/weights/paper)
 PAPER_FRAMES ?=
+PAPER_FRAMES_FLAG = $(if $(PAPER_FRAMES),--frames $(PAPER_FRAMES))
 # the C-CNN column's family: the shipped two stages trained on each split (configs/ccnn-*.toml; CCNN_STEPS= to change
 # their length)
 SHIPPED = src/robloc/weights/default
 CCNN_STEPS ?=
 CCNN_FLAGS = $(if $(CCNN_STEPS),--steps $(CCNN_STEPS))
-PAPER_FRAMES_FLAG = $(if $(PAPER_FRAMES),--frames $(PAPER_FRAMES))
 paper: $(STAMP)
 	$(BIN)/robloc generate --preset paper $(PAPER_FRAMES_FLAG) $(if $(PAPER_MOTION),--motion $(PAPER_MOTION)) \
 		--out $(PAPER)/data --seed 0 --workers 2 $(if $(BACKGROUNDS),--backgrounds $(BACKGROUNDS))
