@@ -490,6 +490,24 @@ def test_the_efficientnet_lite0_backbone_is_the_pretrained_network_and_trains_wi
     assert not torch.equal(trained.backbone.blocks[3].project.weight, b.blocks[3].project.weight)
 
 
+def test_the_finder_takes_the_pretrained_backbone_by_its_config_word_on_frames_of_any_size():
+    from robloc.model import create_model, model_config
+
+    cfg = model_config("kpnet_efflite0")
+    cfg.widths["backbone_widths"]["pretrained"] = False
+    cfg.input_size = [128, 106]  # not a multiple of the encoder's 32: its SAME padding rounds up
+    model = create_model(cfg).eval()
+    assert type(model.backbone).__name__ == "EffLiteBackbone"
+    with torch.no_grad():
+        out = model(torch.rand(2, 3, 106, 128))
+    assert out["mask_logits"].shape == (2, 1, 106, 128) and out["keypoints_px"].shape == (2, 8, 2)
+    u, v = out["keypoints_px"][..., 0], out["keypoints_px"][..., 1]
+    assert bool(((u > 0) & (u < 128) & (v > 0) & (v < 106)).all())  # the soft-argmax's grid covers the frame
+    assert model.grid_u.numel() == 32 and model.grid_v.numel() == 27  # ceil(106 / 4) rows of cells
+    plain = model_config("kpnet")
+    assert type(create_model(plain).backbone).__name__ == "PlainBackbone"
+
+
 def test_a_pretrained_backbones_lower_learning_rate_is_its_encoders_and_not_its_fresh_decoders():
     from robloc.model import create_model
     from robloc.train.loop import _param_groups

@@ -94,6 +94,8 @@ MODELS: dict[str, ModelConfig] = {
         widths={"shared": (8, 8), "mask": 8, "regression": (8, 16, 16), "fc": 32},
     ),
     "kpnet": ModelConfig(arch="kpnet"),
+    # the finder on an ImageNet-pretrained EfficientNet-Lite0, as cropnet_efflite0 is the close look on it
+    "kpnet_efflite0": ModelConfig(arch="kpnet", widths={"backbone": "efflite0", "backbone_widths": {"decoder": 48}}),
     "kpnet_tiny": ModelConfig(arch="kpnet", widths={"stem": 8, "encoder": (8, 16, 16), "decoder": 8, "fc": 16}),
     # the close look of the two-stage localiser (robloc.model.cropnet): a backbone by name, then its heads
     "cropnet": ModelConfig(arch="cropnet", widths={"backbone": "plain"}, input_size=CROP_SIZE),

@@ -40,6 +40,8 @@ class KpnetWidths:
     decoder: int = 48
     fc: int = 128
     backbone: str = "plain"  # robloc.model.backbone.BACKBONES
+    # another backbone's own widths (stem, encoder and decoder above are the plain backbone's)
+    backbone_widths: dict | None = None
 
 
 _BACKBONE_PARTS = ("stem.", "enc1.", "enc2.", "enc3.", "lat2.", "lat1.", "top.", "dec2.", "dec1.")
@@ -61,7 +63,8 @@ class KeypointNet(nn.Module):
         super().__init__()
         w = widths
         self.n_keypoints = n_keypoints
-        self.backbone = create_backbone(w.backbone, {"stem": w.stem, "encoder": w.encoder, "decoder": w.decoder})
+        plain = {"stem": w.stem, "encoder": w.encoder, "decoder": w.decoder}
+        self.backbone = create_backbone(w.backbone, plain if w.backbone == "plain" else dict(w.backbone_widths or {}))
         c, e3 = self.backbone.out_channels, self.backbone.coarse_channels
         self.heatmaps = nn.Conv2d(c, n_keypoints, 1)
         self.depths = nn.Conv2d(c, n_keypoints, 1)
