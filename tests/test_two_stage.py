@@ -650,6 +650,13 @@ def test_the_card_of_a_gated_model_carries_its_gate(two_stage, crops, frames, em
     assert json.loads((out / "model.json").read_text())["gate"] == gate
     assert Localiser.load(out).close_min_confidence == gate["close_min_confidence"]
     assert '"No robot" gate' in (out / "MODEL_CARD.md").read_text()
+    # a close look trained on from a run that started from pretrained weights: its card names them and their licence
+    record = json.loads((close_run / "config.json").read_text())
+    (close_run / "config.json").write_text(json.dumps({**record, "pretrained": "ImageNet Weights (a-package, MIT)"}))
+    later = train(cfg, crops, tmp_path / "later", init=close_run, progress=False)
+    out = write_two_stage_card(two_stage / "finder", later, tmp_path / "report", tmp_path / "shipped2", "make x")
+    assert "started from the weights of ImageNet Weights (a-package, MIT)" in (out / "MODEL_CARD.md").read_text()
+    assert json.loads((out / "model.json").read_text())["card"]["close_pretrained"].endswith("MIT)")
 
 
 def test_a_robot_sized_false_blob_costs_an_image_without_the_robot_what_its_hardest_pixels_say():

@@ -308,6 +308,9 @@ def write_two_stage_card(
     }
     if record.get("init"):  # the close look continued another run's weights: say which and how it was made
         card["close_started_from"] = _started_from(Path(record["init"]))
+    pretrained = _pretrained(record, card.get("close_started_from"))
+    if pretrained:  # the weights its first run started from (ImageNet's, with their licence)
+        card["close_pretrained"] = pretrained
     if record.get("more_data"):  # other data sets it trained on beside the first
         card["close_more_data"] = [_more_data(d) for d in record["more_data"]]
     try:  # the "no robot" gate of the two-stage folder the report scored (robloc stack --gate-data)
@@ -384,10 +387,19 @@ def _started_from(init: Path, depth: int = 0) -> dict[str, Any]:
     }  # fmt: skip
     if cfg.get("train_only"):  # a run that trained some layers alone
         out["train_only"] = cfg["train_only"]
+    if record.get("pretrained") or own.get("close_pretrained"):
+        out["pretrained"] = record.get("pretrained") or own.get("close_pretrained")
     earlier = Path(record["init"]) if record.get("init") else None
     if earlier is not None and depth < 8 and (earlier.exists() or (earlier.parent / "config.json").is_file()):
         out["started_from"] = _started_from(earlier, depth + 1)
     return out
+
+
+def _pretrained(record: dict[str, Any], started: dict[str, Any] | None) -> str | None:
+    """The pretrained weights (and their licence) a run, or the first of the runs it continued, started from."""
+    while started and not record.get("pretrained"):
+        record, started = started, started.get("started_from")
+    return record.get("pretrained")
 
 
 def _robot_look(cfg: dict[str, Any]) -> str:
@@ -409,6 +421,13 @@ def _started_lines(started: dict[str, Any] | None, what: str) -> list[str]:
         f"{t.get('hardware', 'unknown hardware')} ({t.get('precision', '?')})",
         *_started_lines(started.get("started_from"), "The schedule before it"),
     ]
+
+
+def _tools(data_meta: dict[str, Any]) -> str:
+    share = ((data_meta.get("config") or {}).get("randomisation") or {}).get("tool_probability", 0.0)
+    if not share:
+        return "no tool on the flange in training"
+    return f"tools on the flange in {100 * share:.0f} % of the close look's training crops, made of simple shapes"
 
 
 def _no_absolute_paths(meta: dict[str, Any]) -> dict[str, Any]:
@@ -476,6 +495,14 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         f"{'; training only ' + ', '.join(cfg['train_only']) if cfg.get('train_only') else ''}; seed {cfg['seed']}",
         *_more_data_lines(card.get("close_more_data")),
         *_started_lines(card.get("close_started_from"), "The close look's schedule before it"),
+        *(
+            [
+                f"- The close look's encoder started from the weights of {card['close_pretrained']}; the shipped "
+                "weights are trained on from them"
+            ]
+            if card.get("close_pretrained")
+            else []
+        ),
         *_gate_lines(card.get("gate")),
         f"- Wall time: close look {wall} on {t.get('hardware', 'unknown hardware')} ({t.get('processes', 1)} "
         f"process, {t.get('precision', '?')}); finder {f_wall} on {ft.get('hardware', 'unknown hardware')} "
@@ -503,7 +530,7 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         "## Limits",
         "",
         "- Trained on renders only; real photographs differ (see docs/sim-to-real measurements).",
-        "- UR3, UR5 and UR10 only, on the keypoints named in `model.json`; no tool on the flange in training.",
+        f"- UR3, UR5 and UR10 only, on the keypoints named in `model.json`; {_tools(train_data)}.",
         "",
     ]
     return "\n".join(lines)
