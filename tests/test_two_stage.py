@@ -334,6 +334,28 @@ def test_an_unsure_first_look_searches_inside_the_finders_box_and_never_elsewher
     true_box = points_box(np.argwhere(data.mask(f))[:, ::-1])
     given = [loc.read(rgb, K, box=true_box) for loc.search_below in (0.0, 2.0)]  # a given box: no search
     np.testing.assert_array_equal(given[0].keypoints_px, given[1].keypoints_px)
+    loc.search_tiles = ()  # nothing to search: as if it never did
+    if plain.robot_found:
+        np.testing.assert_array_equal(loc.read(rgb, K).keypoints_px, plain.keypoints_px)
+
+
+def test_the_close_looks_per_image_are_a_setting(two_stage, frames):
+    loc = Localiser.load(two_stage)
+    data = Dataset(frames)
+    f = next(f for f in data.frames if f.robot_visible)
+    true_box = points_box(np.argwhere(data.mask(f))[:, ::-1])
+    batches = []
+    forward_close = loc.forward_close
+    loc.forward_close = lambda crops, cameras: batches.append(len(crops)) or forward_close(crops, cameras)
+    calls = []
+    for passes, views in ((1, ()), (2, ()), (2, (1.4,))):
+        batches.clear()
+        loc.close_passes, loc.close_view_scales = passes, views
+        loc.read(data.rgb(f), data.intrinsics, box=true_box)
+        calls.append(list(batches))
+    assert calls[0] == [1]  # one look, one crop
+    assert calls[1] in ([1], [1, 1])  # a second pass unless the first found no box to look at again
+    assert calls[2] == [*calls[1], 1]  # then the other crop size, once
 
 
 def test_bench_times_each_stage_and_a_first_look_that_searches(two_stage):

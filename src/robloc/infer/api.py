@@ -32,6 +32,7 @@ from robloc.infer.stages import (
     CLOSE_PASSES,
     CLOSE_VIEW_SCALES,
     SEARCH_BELOW,
+    SEARCH_TILES,
     CloseLook,
     Found,
     box_of,
@@ -155,6 +156,10 @@ class Localiser:
         self.close_view_scales: tuple[float, ...] = CLOSE_VIEW_SCALES
         # a first close look less sure than this searches inside the finder's box (``SEARCH_BELOW``); 0 never does
         self.search_below = SEARCH_BELOW
+        # close looks per image before the extra views (``CLOSE_PASSES``), and the squares searched inside the
+        # finder's box (``SEARCH_TILES``: (share of the box's side, tiles per axis)): fewer is faster
+        self.close_passes = CLOSE_PASSES
+        self.search_tiles: tuple[tuple[float, int], ...] = SEARCH_TILES
         self.config = model.config
         self.close = close.eval() if close is not None else None
         # a close look loaded alone (a cropnet run): each image is taken as its crop, e.g. crop data sets
@@ -283,7 +288,7 @@ class Localiser:
         if not found.robot_found:
             return Reading(user, assumed, False, logits, None, None, None, None, None, found.mask_pixels)
         box, look, size = found.box, None, self.close.config.input_size[0]
-        for n in range(CLOSE_PASSES):  # then again on the box the close look found
+        for n in range(max(1, self.close_passes)):  # then again on the box the close look found
             look = look_closely(self.forward_close, rgb, user, box, size)
             if n == 0 and given_box is None:  # the finder's robot confirmed, then looked for inside its box
                 if not sees_robot(look, self.close_min_confidence):
@@ -318,9 +323,9 @@ class Localiser:
     ) -> tuple[CloseLook, np.ndarray]:
         """The first close ``look``, on the finder's ``box``, and that box; if it is unsure (``search_below``), the
         surest of it and the looks inside the box (``search_boxes``, one batch) and the box that one looked at."""
-        if float(look.confidence.mean()) >= self.search_below:
+        if float(look.confidence.mean()) >= self.search_below or not self.search_tiles:
             return look, box
-        boxes = search_boxes(box)
+        boxes = search_boxes(box, self.search_tiles)
         looks = [look, *look_at_boxes(self.forward_close, rgb, user, boxes, self.close.config.input_size[0])]
         best = surest(looks)
         return looks[best], [box, *boxes][best]
