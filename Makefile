@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 
-.PHONY: setup demo test lint format bench model ablation cell look backbones compare paper protocols clean
+.PHONY: setup demo test lint format bench model ablation plain-close cell look backbones compare paper protocols clean
 
 # torch first, pinned: `pip install torch==2.13.0` takes the CPU build from this machine's disk; any other
 # spec would download a multi-GB CUDA build. The project's own range (<=2.13.0) then keeps what is there.
@@ -53,20 +53,20 @@ bench: $(STAMP)
 # free camera in a cluttered lab by day) at 256x212 with the background photos where they are (MODEL_PHOTOS=),
 # trained with configs/default.toml (30 min on a 2-core CPU with bf16), then on `workcell` frames (a tool on the
 # flange, a second arm in the room) with camera effects, configs/finder.toml (about 1.2 h), then with 4,000
-# frames drawn without the robot beside them, configs/finder-empty.toml (about 40 min). The close look: 40,000
-# robot-centred 160x160 crops of `lab` scenes rendered with the crop camera of the Kinect V2 at 512x424, trained
-# with configs/close.toml (about 1.3 h), then on with configs/close-more.toml (about 1.7 h), the same on 40,000
-# `workcell` crops (about 1.4 h), then configs/close-empty.toml with 8,000 crops drawn without the robot and the
-# robot's own look changed (about 15 min), then its depth head alone again with one depth reading per robot type,
-# configs/close-type-depth-head.toml (about 6 min; docs/geometry.md, "Depth tied to the type"). Its "no robot" gate is chosen on two validation sets (seeds 11 and 13,
-# a fifth of their frames without the robot). Then a free-camera test set at 512x424 with a seed training never
-# saw, the evaluation of both stages as `robloc predict` runs them, the labelled real photographs where they are
-# (REALDEV=; never trained on), and the model folder with its card. Every step continues where it stopped: run it
-# again.
+# frames drawn without the robot beside them, configs/finder-empty.toml (about 40 min). The close look: ImageNet
+# EfficientNet-Lite0 (`cropnet_efflite0`, weights from the `pretrained` extra) on 20,000 robot-centred 160x160
+# `workcell` crops rendered with the crop camera of the Kinect V2 at 512x424 and 4,000 drawn without the robot,
+# trained with configs/backbone-efflite0.toml for 2240 steps (`make backbones`' 35 min: 1.4 h of a 2-core AMD
+# CPU beside another training, fp32), then on with configs/close-efflite0.toml (1.5 h there). Its "no robot"
+# gate is chosen on two validation sets (seeds 11 and 13, a fifth of their frames without the robot). Then a
+# free-camera test set at 512x424 with a seed training never saw, the evaluation of both stages as `robloc
+# predict` runs them, the labelled real photographs where they are (REALDEV=; never trained on), and the model
+# folder with its card. Every step continues where it stopped: run it again. (The plain close look shipped before
+# session 12: `make plain-close`.)
 MODEL_OUT ?= out/model
 MODEL_PRESET ?= lab
 MODEL_FRAMES ?= 20000
-CROP_FRAMES ?= 40000
+CROP_FRAMES ?= 20000
 TEST_FRAMES ?= 1000
 TEST_SIZE ?= 512x424
 MODEL_PHOTOS ?= $(wildcard ../shared/backgrounds/grocery)
@@ -84,11 +84,6 @@ model: $(STAMP)
 	$(BIN)/robloc generate --preset $(MODEL_PRESET) --frames $(MODEL_FRAMES) --size 256x212 --seed 1 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/data
 	$(call train_or_resume,$(MODEL_OUT)/run,--data $(MODEL_OUT)/data --config configs/default.toml)
-	$(BIN)/robloc generate --preset $(MODEL_PRESET) --crop 160 --frames $(CROP_FRAMES) --seed 1 --workers 2 $(PHOTOS_FLAG) \
-		--out $(MODEL_OUT)/crops
-	$(call train_or_resume,$(MODEL_OUT)/close,--data $(MODEL_OUT)/crops --config configs/close.toml)
-	$(call train_or_resume,$(MODEL_OUT)/close2,--data $(MODEL_OUT)/crops --config configs/close-more.toml \
-		--init $(MODEL_OUT)/close)
 	$(BIN)/robloc generate --preset workcell --frames $(MODEL_FRAMES) --size 256x212 --seed 22 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/cell-frames
 	$(call train_or_resume,$(MODEL_OUT)/finder2,--data $(MODEL_OUT)/cell-frames --init $(MODEL_OUT)/run \
@@ -99,14 +94,12 @@ model: $(STAMP)
 		--init $(MODEL_OUT)/finder2 --config configs/finder-empty.toml)
 	$(BIN)/robloc generate --preset workcell --crop 160 --frames $(CROP_FRAMES) --seed 21 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/cell-crops
-	$(call train_or_resume,$(MODEL_OUT)/close3,--data $(MODEL_OUT)/cell-crops --init $(MODEL_OUT)/close2 \
-		--config configs/close-more.toml)
-	$(BIN)/robloc generate --preset workcell --crop 160 --frames 8000 --seed 25 --no-robot 1 --workers 2 $(PHOTOS_FLAG) \
+	$(BIN)/robloc generate --preset workcell --crop 160 --frames 4000 --seed 25 --no-robot 1 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/empty-crops
-	$(call train_or_resume,$(MODEL_OUT)/close4,--data $(MODEL_OUT)/cell-crops $(MODEL_OUT)/empty-crops \
-		--init $(MODEL_OUT)/close3 --config configs/close-empty.toml)
-	$(call train_or_resume,$(MODEL_OUT)/close-types,--data $(MODEL_OUT)/cell-crops $(MODEL_OUT)/empty-crops \
-		--init $(MODEL_OUT)/close4 --config configs/close-type-depth-head.toml)
+	$(call train_or_resume,$(MODEL_OUT)/close-lite-a,--data $(MODEL_OUT)/cell-crops $(MODEL_OUT)/empty-crops \
+		--config configs/backbone-efflite0.toml --steps 2240)
+	$(call train_or_resume,$(MODEL_OUT)/close-lite,--data $(MODEL_OUT)/cell-crops $(MODEL_OUT)/empty-crops \
+		--init $(MODEL_OUT)/close-lite-a --config configs/close-efflite0.toml)
 	$(BIN)/robloc generate --preset freecam --frames $(TEST_FRAMES) --size $(TEST_SIZE) --seed 7 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/test
 	$(BIN)/robloc evaluate --model $(MODEL_OUT)/finder3 --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report-finder3
@@ -116,13 +109,13 @@ model: $(STAMP)
 		--out $(MODEL_OUT)/val-lab
 	$(BIN)/robloc generate --preset freecam --frames 300 --size $(TEST_SIZE) --seed 13 --no-robot 0.2 --workers 2 \
 		$(PHOTOS_FLAG) --out $(MODEL_OUT)/val-freecam
-	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(MODEL_OUT)/close-types --out $(MODEL_OUT)/two-stage \
+	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(MODEL_OUT)/close-lite --out $(MODEL_OUT)/two-stage \
 		--gate-data $(MODEL_OUT)/val-lab $(MODEL_OUT)/val-freecam
 	$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report
 	$(if $(HAVE_REALDEV),$(call import_realdev,$(MODEL_OUT)/realdev))
 	$(if $(HAVE_REALDEV),$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/realdev --split all \
 		--out $(MODEL_OUT)/report-real)
-	$(BIN)/robloc model-card --run $(MODEL_OUT)/finder --close-run $(MODEL_OUT)/close-types --report $(MODEL_OUT)/report \
+	$(BIN)/robloc model-card --run $(MODEL_OUT)/finder --close-run $(MODEL_OUT)/close-lite --report $(MODEL_OUT)/report \
 		--out src/robloc/weights/default --command "make model" $(if $(HAVE_REALDEV),--real-report $(MODEL_OUT)/report-real)
 
 # The two-stage model's measurements beside `make model`'s report (docs/geometry.md): the close look from true
@@ -144,13 +137,43 @@ ablation: $(STAMP)
 	$(BIN)/python benchmarks/fit_noise.py --data $(MODEL_OUT)/test --frames 300 --out $(MODEL_OUT)/fit_noise.json
 	$(BIN)/robloc bench --model $(MODEL_OUT)/two-stage
 
+# The plain close look shipped until session 11 (docs/sim-to-real.md's rows before the pretrained backbone): 40,000
+# robot-centred 160x160 crops of `lab` scenes, trained with configs/close.toml (about 1.3 h), then on with
+# configs/close-more.toml (about 1.7 h), the same on 40,000 `workcell` crops (about 1.4 h), then
+# configs/close-empty.toml with 8,000 crops drawn without the robot and the robot's own look changed (about 15
+# min), then its depth head alone again with one depth reading per robot type, configs/close-type-depth-head.toml
+# (about 6 min; docs/geometry.md, "Depth tied to the type"); behind `make model`'s finder with its own gate, scored
+# on the same test set and real photographs. Run after `make model`; continues where it stopped.
+PLAIN_OUT ?= out/plain
+plain-close: $(STAMP)
+	$(BIN)/robloc generate --preset lab --crop 160 --frames 40000 --seed 1 --workers 2 $(PHOTOS_FLAG) \
+		--out $(PLAIN_OUT)/crops
+	$(call train_or_resume,$(PLAIN_OUT)/close,--data $(PLAIN_OUT)/crops --config configs/close.toml)
+	$(call train_or_resume,$(PLAIN_OUT)/close2,--data $(PLAIN_OUT)/crops --config configs/close-more.toml \
+		--init $(PLAIN_OUT)/close)
+	$(BIN)/robloc generate --preset workcell --crop 160 --frames 40000 --seed 21 --workers 2 $(PHOTOS_FLAG) \
+		--out $(PLAIN_OUT)/cell-crops
+	$(call train_or_resume,$(PLAIN_OUT)/close3,--data $(PLAIN_OUT)/cell-crops --init $(PLAIN_OUT)/close2 \
+		--config configs/close-more.toml)
+	$(BIN)/robloc generate --preset workcell --crop 160 --frames 8000 --seed 25 --no-robot 1 --workers 2 $(PHOTOS_FLAG) \
+		--out $(PLAIN_OUT)/empty-crops
+	$(call train_or_resume,$(PLAIN_OUT)/close4,--data $(PLAIN_OUT)/cell-crops $(PLAIN_OUT)/empty-crops \
+		--init $(PLAIN_OUT)/close3 --config configs/close-empty.toml)
+	$(call train_or_resume,$(PLAIN_OUT)/close-types,--data $(PLAIN_OUT)/cell-crops $(PLAIN_OUT)/empty-crops \
+		--init $(PLAIN_OUT)/close4 --config configs/close-type-depth-head.toml)
+	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(PLAIN_OUT)/close-types --out $(PLAIN_OUT)/two-stage \
+		--gate-data $(MODEL_OUT)/val-lab $(MODEL_OUT)/val-freecam
+	$(BIN)/robloc evaluate --model $(PLAIN_OUT)/two-stage --data $(MODEL_OUT)/test --split all --out $(PLAIN_OUT)/report
+	$(if $(HAVE_REALDEV),$(BIN)/robloc evaluate --model $(PLAIN_OUT)/two-stage --data $(MODEL_OUT)/realdev --split all \
+		--out $(PLAIN_OUT)/report-real)
+
 # Sim-to-real, the scene-content row of docs/sim-to-real.md for the close look (the finder's is in `make model`):
-# `make model`'s close look trained on `workcell` crops (tools on the flange, another arm in the room; close3,
+# `make plain-close`'s close look trained on `workcell` crops (tools on the flange, another arm in the room; close3,
 # before it learned "no robot"), behind the shipped finder, scored on the seed-7 free-camera test set and on the
-# real photographs (REALDEV=; never trained on) beside the shipped model. Run after `make model`.
+# real photographs (REALDEV=; never trained on) beside the shipped model. Run after `make plain-close`.
 CELL_OUT ?= out/cell
 cell: $(STAMP)
-	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(MODEL_OUT)/close3 --out $(CELL_OUT)/two-stage
+	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(PLAIN_OUT)/close3 --out $(CELL_OUT)/two-stage
 	set -e; reports="$(MODEL_OUT)/report $(if $(HAVE_REALDEV),$(MODEL_OUT)/report-real) $(CELL_OUT)/report"; \
 	$(BIN)/robloc evaluate --model $(CELL_OUT)/two-stage --data $(MODEL_OUT)/test --split all --out $(CELL_OUT)/report; \
 	if [ -n "$(HAVE_REALDEV)" ]; then \
@@ -159,16 +182,17 @@ cell: $(STAMP)
 		reports="$$reports $(CELL_OUT)/report-real"; fi; \
 	$(BIN)/robloc compare $$reports --out $(CELL_OUT)/table.md
 
-# Sim-to-real, the robot-look row of docs/sim-to-real.md: the shipped close look trained 3000 more steps on its
-# own crops with the robot's own brightness and tint changed on half of them (configs/close-look.toml), and the
-# same without (configs/close-look-control.toml); each behind the shipped finder, scored on the seed-7 free-camera
-# test set and on the real photographs (REALDEV=; never trained on) from the finder's and from true boxes, with
-# benchmarks/twin_gap.py beside. About 2 x 20 min of training. Run after `make model`; continues where it stopped.
+# Sim-to-real, the robot-look row of docs/sim-to-real.md: the plain close look (`make plain-close`'s close2)
+# trained 3000 more steps on its own crops with the robot's own brightness and tint changed on half of them
+# (configs/close-look.toml), and the same without (configs/close-look-control.toml); each behind the shipped
+# finder, scored on the seed-7 free-camera test set and on the real photographs (REALDEV=; never trained on) from
+# the finder's and from true boxes, with benchmarks/twin_gap.py beside. About 2 x 20 min of training. Run after
+# `make plain-close`; continues where it stopped.
 LOOK_OUT ?= out/look
 look: $(STAMP)
 	set -e; for run in control robot; do \
 		cfg=configs/close-look.toml; [ $$run = robot ] || cfg=configs/close-look-control.toml; \
-		$(call train_or_resume,$(LOOK_OUT)/$$run,--data $(MODEL_OUT)/crops --init $(MODEL_OUT)/close2 --config $$cfg); \
+		$(call train_or_resume,$(LOOK_OUT)/$$run,--data $(PLAIN_OUT)/crops --init $(PLAIN_OUT)/close2 --config $$cfg); \
 		$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(LOOK_OUT)/$$run --out $(LOOK_OUT)/two-stage-$$run; \
 	done
 	set -e; reports=""; for run in control robot; do \

@@ -10,7 +10,6 @@ import torch
 
 from robloc.errors import RenderBackendError
 from robloc.infer.api import Localiser
-from robloc.infer.stages import CLOSE_PASSES
 from robloc.system import cpu_name
 
 
@@ -57,7 +56,7 @@ def benchmark(loc: Localiser, size: tuple[int, int] | None = None, repeats: int 
         crop = np.random.default_rng(0).random((1, 3, s[1], s[0]), dtype=np.float32)
         camera = np.array([[4.0 * s[0], 4.0 * s[0], s[0] / 2, s[1] / 2]], np.float32)
         stages["close_look_ms"] = _timed(lambda: loc.forward_close(crop, camera), repeats)[0]
-        stages["close_passes"] = CLOSE_PASSES
+        stages["close_passes"] = loc.close_passes
         stages["close_views"] = len(loc.close_view_scales)  # more looks at the last box, in one batch
         first = loc.first_look(image, intrinsics)  # does this image's first look search inside the finder's box?
         stages["searches"] = first is not None and float(first.confidence.mean()) < loc.search_below

@@ -32,7 +32,11 @@ CLOSE_MIN_MASK_SHARE = 0.01
 CLOSE_MIN_CONFIDENCE = 0.17
 BOX_SCALE = 1.1  # the crop's side / the box's longer side: inside the range the close look trained on
 MIN_CROP_SIDE_PX = 24.0  # in the user's image: a smaller box is grown to this
-CLOSE_PASSES = 3  # close looks per image: the first on the finder's box, then each on the box the last one found
+# Close looks per image: the first on the finder's box, then each on the box the last one found. Chosen on the
+# validation sets for the pretrained close look (session 12; fitted joints on freecam seed 13 / lab seed 11): 3
+# passes 40.1 / 43.9 cm, 2 passes 38.0 / 40.9 (one close look fewer: 8 ms on a 2-core CPU); the plain close look
+# before it had 3.
+CLOSE_PASSES = 2
 # ... then the last box looked at again with a crop this many times its side (more sizes: a batch), and the looks
 # vote on the robot type (their mean type logits); the keypoints, confidences and mask stay the last pass's.
 # Chosen on the validation sets (lab seed 11, freecam seed 13; type): no second look 85.6 / 85.2 %, at 1.25 85.6 /
