@@ -387,8 +387,9 @@ def _started_from(init: Path, depth: int = 0) -> dict[str, Any]:
     }  # fmt: skip
     if cfg.get("train_only"):  # a run that trained some layers alone
         out["train_only"] = cfg["train_only"]
-    if record.get("pretrained") or own.get("close_pretrained"):
-        out["pretrained"] = record.get("pretrained") or own.get("close_pretrained")
+    pretrained = record.get("pretrained") or own.get("close_pretrained")  # a shipped close look's card keeps it
+    if pretrained:
+        out["pretrained"] = pretrained
     earlier = Path(record["init"]) if record.get("init") else None
     if earlier is not None and depth < 8 and (earlier.exists() or (earlier.parent / "config.json").is_file()):
         out["started_from"] = _started_from(earlier, depth + 1)
@@ -400,6 +401,13 @@ def _pretrained(record: dict[str, Any], started: dict[str, Any] | None) -> str |
     while started and not record.get("pretrained"):
         record, started = started, started.get("started_from")
     return record.get("pretrained")
+
+
+def _pretrained_lines(pretrained: str | None) -> list[str]:
+    if not pretrained:
+        return []
+    return [f"- The close look's encoder started from the weights of {pretrained}; the shipped weights are trained "
+            "on from them"]  # fmt: skip
 
 
 def _robot_look(cfg: dict[str, Any]) -> str:
@@ -495,14 +503,7 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         f"{'; training only ' + ', '.join(cfg['train_only']) if cfg.get('train_only') else ''}; seed {cfg['seed']}",
         *_more_data_lines(card.get("close_more_data")),
         *_started_lines(card.get("close_started_from"), "The close look's schedule before it"),
-        *(
-            [
-                f"- The close look's encoder started from the weights of {card['close_pretrained']}; the shipped "
-                "weights are trained on from them"
-            ]
-            if card.get("close_pretrained")
-            else []
-        ),
+        *_pretrained_lines(card.get("close_pretrained")),
         *_gate_lines(card.get("gate")),
         f"- Wall time: close look {wall} on {t.get('hardware', 'unknown hardware')} ({t.get('processes', 1)} "
         f"process, {t.get('precision', '?')}); finder {f_wall} on {ft.get('hardware', 'unknown hardware')} "
