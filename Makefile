@@ -57,7 +57,8 @@ bench: $(STAMP)
 # EfficientNet-Lite0 (`cropnet_efflite0`, weights from the `pretrained` extra) on 20,000 robot-centred 160x160
 # `workcell` crops rendered with the crop camera of the Kinect V2 at 512x424 and 4,000 drawn without the robot,
 # trained with configs/backbone-efflite0.toml for 2240 steps (`make backbones`' 35 min: 1.4 h of a 2-core AMD
-# CPU beside another training, fp32), then on with configs/close-efflite0.toml (1.5 h there). Its "no robot"
+# CPU beside another training, fp32), then on with configs/close-efflite0.toml (1.5 h there), then on 20,000 `lab`
+# crops beside those with configs/close-efflite0-more.toml (2.4 h there, alone; session 13). Its "no robot"
 # gate is chosen on two validation sets (seeds 11 and 13, a fifth of their frames without the robot). Then a
 # free-camera test set at 512x424 with a seed training never saw, the evaluation of both stages as `robloc
 # predict` runs them, the labelled real photographs where they are (REALDEV=; never trained on), and the model
@@ -100,6 +101,10 @@ model: $(STAMP)
 		--config configs/backbone-efflite0.toml --steps 2240)
 	$(call train_or_resume,$(MODEL_OUT)/close-lite,--data $(MODEL_OUT)/cell-crops $(MODEL_OUT)/empty-crops \
 		--init $(MODEL_OUT)/close-lite-a --config configs/close-efflite0.toml)
+	$(BIN)/robloc generate --preset lab --crop 160 --frames $(CROP_FRAMES) --seed 1 --workers 2 $(PHOTOS_FLAG) \
+		--out $(MODEL_OUT)/lab-crops
+	$(call train_or_resume,$(MODEL_OUT)/close-lite-b,--data $(MODEL_OUT)/cell-crops $(MODEL_OUT)/lab-crops \
+		$(MODEL_OUT)/empty-crops --init $(MODEL_OUT)/close-lite --config configs/close-efflite0-more.toml)
 	$(BIN)/robloc generate --preset freecam --frames $(TEST_FRAMES) --size $(TEST_SIZE) --seed 7 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/test
 	$(BIN)/robloc evaluate --model $(MODEL_OUT)/finder3 --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report-finder3
@@ -109,13 +114,13 @@ model: $(STAMP)
 		--out $(MODEL_OUT)/val-lab
 	$(BIN)/robloc generate --preset freecam --frames 300 --size $(TEST_SIZE) --seed 13 --no-robot 0.2 --workers 2 \
 		$(PHOTOS_FLAG) --out $(MODEL_OUT)/val-freecam
-	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(MODEL_OUT)/close-lite --out $(MODEL_OUT)/two-stage \
+	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(MODEL_OUT)/close-lite-b --out $(MODEL_OUT)/two-stage \
 		--gate-data $(MODEL_OUT)/val-lab $(MODEL_OUT)/val-freecam
 	$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report
 	$(if $(HAVE_REALDEV),$(call import_realdev,$(MODEL_OUT)/realdev))
 	$(if $(HAVE_REALDEV),$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/realdev --split all \
 		--out $(MODEL_OUT)/report-real)
-	$(BIN)/robloc model-card --run $(MODEL_OUT)/finder --close-run $(MODEL_OUT)/close-lite --report $(MODEL_OUT)/report \
+	$(BIN)/robloc model-card --run $(MODEL_OUT)/finder --close-run $(MODEL_OUT)/close-lite-b --report $(MODEL_OUT)/report \
 		--out src/robloc/weights/default --command "make model" $(if $(HAVE_REALDEV),--real-report $(MODEL_OUT)/report-real)
 
 # The two-stage model's measurements beside `make model`'s report (docs/geometry.md): the close look from true
