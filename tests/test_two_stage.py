@@ -18,7 +18,9 @@ from robloc.dataset.generate import generate
 from robloc.dataset.presets import preset_config
 from robloc.errors import InputError
 from robloc.evaluate import evaluate
+from robloc.evaluate.metrics import mask_iou
 from robloc.infer import Localiser
+from robloc.infer.stages import MASK_LOGITS
 from robloc.model import create_model, load_model, model_config, save_model, save_two_stage
 from robloc.robots import load_robot
 from robloc.train.config import TrainConfig
@@ -642,6 +644,20 @@ def test_the_no_robot_gate_is_chosen_on_validation_data_and_kept_with_the_model(
     assert gate["found_by_finder"] == len(scores) > 0
     assert gate["close_min_confidence"] == pytest.approx(np.quantile(scores, 0.01), abs=1e-4)
     assert gate["frames_without_robot"] == sum(not f.robot_visible for f in Dataset(empty_frames).frames)
+    # the mask's threshold: the logit whose answers, behind that gate, have the best mean IoU with the true masks
+    mask = json.loads((tmp_path / "m" / "model.json").read_text())["mask"]
+    assert loc.mask_logit == mask["logit"] and [g["data"] for g in mask["chosen_on"]] == ["frames", "frames"]
+    ious = {t: [] for t in MASK_LOGITS}
+    for d in (frames, empty_frames):
+        data = Dataset(d)
+        for f in (f for f in data.frames if f.robot_visible):
+            reading = loc.read(data.rgb(f), data.frame_intrinsics(f))
+            for t in MASK_LOGITS:
+                ious[t].append(0.0 if reading.look is None else mask_iou(reading.look.mask(reading.user, t)[None],
+                                                                         data.mask(f)[None]))  # fmt: skip
+    mean = {t: np.mean(v) for t, v in ious.items()}
+    assert mask["robot_frames"] == len(ious[0.0]) and mask["logit"] == max(mean, key=mean.get)
+    assert mask["mean_iou"]["0"] == pytest.approx(mean[0.0], abs=1e-4)
     bad = subprocess.run([sys.executable, "-m", "robloc.cli", *args[:-2], str(tmp_path / "nowhere")],
                          capture_output=True, text=True, timeout=300)  # fmt: skip
     assert bad.returncode == 2 and "not a folder" in bad.stderr and "Traceback" not in bad.stderr
@@ -672,6 +688,13 @@ def test_the_card_of_a_gated_model_carries_its_gate(two_stage, crops, frames, em
     assert json.loads((out / "model.json").read_text())["gate"] == gate
     assert Localiser.load(out).close_min_confidence == gate["close_min_confidence"]
     assert '"No robot" gate' in (out / "MODEL_CARD.md").read_text()
+    # ... and its mask's threshold
+    mask = {"logit": 1.5, "chosen_on": gate["chosen_on"], "robot_frames": 3, "mean_iou": {"0": 0.5, "1.5": 0.6}}
+    save_two_stage(two_stage / "finder", two_stage / "close", gated, extra={"gate": gate, "mask": mask})
+    evaluate(gated, frames, tmp_path / "report", part="all", progress=False, fit=False)
+    out = write_two_stage_card(two_stage / "finder", close_run, tmp_path / "report", tmp_path / "shipped1", "make x")
+    assert json.loads((out / "model.json").read_text())["mask"] == mask and Localiser.load(out).mask_logit == 1.5
+    assert "mask logit above 1.5" in (out / "MODEL_CARD.md").read_text()
     # a close look trained on from a run that started from pretrained weights: its card names them and their licence
     record = json.loads((close_run / "config.json").read_text())
     (close_run / "config.json").write_text(json.dumps({**record, "pretrained": "ImageNet Weights (a-package, MIT)"}))
@@ -701,3 +724,18 @@ def test_a_robot_sized_false_blob_costs_an_image_without_the_robot_what_its_hard
     assert cfg.to_dict()["no_robot_pixels"] == 0.02 and "no_robot_pixels" not in TrainConfig().to_dict()
     with pytest.raises(InputError, match="no_robot_pixels"):
         TrainConfig.from_dict({"no_robot_pixels": 1.5})
+
+
+def test_the_mask_answered_is_the_crops_pixels_above_the_models_mask_logit(two_stage, frames):
+    loc = Localiser.load(two_stage)
+    data = Dataset(frames)
+    f = data.frames[0]
+    reading = loc.read(data.rgb(f), data.frame_intrinsics(f))
+    look = reading.look
+    np.testing.assert_array_equal(reading.mask, look.mask(reading.user))  # logit 0 where the model.json holds none
+    np.testing.assert_array_equal(look.mask(reading.user, 0.0), look.mask(reading.user, -0.0))
+    lo, hi = look.mask(reading.user, -2.0), look.mask(reading.user, 2.0)
+    assert not (hi & ~lo).any() and lo.sum() >= reading.mask.sum() >= hi.sum()  # a higher threshold: a subset
+    loc.mask_logit = 2.0
+    np.testing.assert_array_equal(loc.read(data.rgb(f), data.frame_intrinsics(f)).mask, hi)
+    assert loc.answer(loc.read(data.rgb(f), data.frame_intrinsics(f)), fit=False).mask.sum() == hi.sum()

@@ -369,7 +369,7 @@ def cmd_stack(args: argparse.Namespace) -> None:
 
     out = save_two_stage(args.finder, args.close, args.out)
     if args.gate_data:
-        from robloc.evaluate.gate import choose_gate
+        from robloc.evaluate.gate import choose_gate, choose_mask_logit
         from robloc.infer import Localiser
 
         for d in args.gate_data:
@@ -379,6 +379,11 @@ def cmd_stack(args: argparse.Namespace) -> None:
         out = save_two_stage(args.finder, args.close, args.out, extra={"gate": gate})
         print(f"'no robot' gate: mean keypoint confidence {gate['close_min_confidence']} keeps "
               f"{gate['confirmed']} of the {gate['found_by_finder']} robots the finder found")  # fmt: skip
+        mask = choose_mask_logit(Localiser.load(out), args.gate_data)  # the answers behind that gate
+        out = save_two_stage(args.finder, args.close, args.out, extra={"gate": gate, "mask": mask})
+        iou = mask["mean_iou"][format(mask["logit"], "g")]
+        print(f"mask threshold: logit {mask['logit']:g} (mean IoU {iou} on the {mask['robot_frames']} robot frames; "
+              f"logit 0: {mask['mean_iou'].get('0')})")  # fmt: skip
     print(f"wrote the two-stage model {out} (finder {args.finder}, close look {args.close})")
 
 
@@ -560,8 +565,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="the two-stage model folder to write")
     p.add_argument(
         "--gate-data", nargs="+", metavar="DATA",
-        help="labelled validation data sets (never the test set) to choose the 'no robot' gate on: the close "
-        "look's confidence that keeps 99 %% of the robots the finder finds there (without: the built-in gate)",
+        help="labelled validation data sets (never the test set) to choose the 'no robot' gate on (the close "
+        "look's confidence that keeps 99 %% of the robots the finder finds there) and the mask's threshold (the "
+        "logit with the best mean mask IoU there); without: the built-in ones",
     )  # fmt: skip
     p.set_defaults(func=cmd_stack)
 

@@ -1,6 +1,7 @@
-"""Choosing a two-stage model's "no robot" gate on validation data: the close look's mean keypoint confidence
-that keeps a chosen share of the robots the finder found. Its confidences are its own (each close look trained
-anew has others), so the gate is chosen per model and written into its ``model.json`` (``robloc stack``)."""
+"""Choosing a two-stage model's settings on validation data: its "no robot" gate (the close look's mean keypoint
+confidence that keeps a chosen share of the robots the finder found) and its mask's threshold (the logit with the
+best mean mask IoU). Confidences and logits are the close look's own (each close look trained anew has others), so
+both are chosen per model and written into its ``model.json`` (``robloc stack``)."""
 
 from __future__ import annotations
 
@@ -12,8 +13,9 @@ from tqdm import tqdm
 
 from robloc.dataset.format import Dataset
 from robloc.errors import InputError
+from robloc.evaluate.metrics import mask_iou
 from robloc.infer.api import Localiser
-from robloc.infer.stages import CLOSE_MIN_MASK_SHARE
+from robloc.infer.stages import CLOSE_MIN_MASK_SHARE, MASK_LOGITS
 
 KEEP = 0.99  # of the robots the finder found, the share the gate lets through
 
@@ -43,3 +45,32 @@ def choose_gate(loc: Localiser, data_dirs: list[str | Path], keep: float = KEEP,
         out["frames_without_robot"] = len(empties)
         out["said_no_robot"] = int(sum(s < gate for s in empties))
     return out
+
+
+def choose_mask_logit(
+    loc: Localiser, data_dirs: list[str | Path], logits: tuple[float, ...] = MASK_LOGITS, progress: bool = True
+) -> dict:
+    """The close look's mask threshold (``mask_logit``): of ``logits``, the one whose masks, as ``predict`` answers
+    them, have the best mean IoU with the true masks of the frames showing a robot in ``data_dirs`` (labelled
+    validation sets; at each image's own resolution; frames where no robot was found count as 0 whatever the
+    threshold), with the mean IoU each threshold gave."""
+    if not logits:
+        raise InputError("no mask thresholds to choose from")
+    ious, sets = [], []
+    for d in data_dirs:
+        data = Dataset(d)
+        sets.append({"data": Path(d).name, "preset": data.meta.get("preset"), "seed": data.meta.get("seed")})
+        frames = [f for f in data.frames if f.robot_visible]
+        for f in tqdm(frames, desc=f"mask {Path(d).name}", unit="frame", disable=not progress):
+            reading = loc.read(data.rgb(f), data.frame_intrinsics(f))
+            if reading.look is None:
+                ious.append([0.0] * len(logits))
+                continue
+            true = data.mask(f)[None]
+            ious.append([mask_iou(reading.look.mask(reading.user, t)[None], true) for t in logits])
+    if not ious:
+        raise InputError("the data given show no robot: no mask threshold can be chosen from them")
+    mean = np.mean(ious, axis=0)
+    best = int(np.argmax(mean))
+    return {"logit": float(logits[best]), "chosen_on": sets, "robot_frames": len(ious),
+            "mean_iou": {f"{t:g}": round(float(m), 4) for t, m in zip(logits, mean, strict=True)}}  # fmt: skip

@@ -31,6 +31,7 @@ from robloc.infer.stages import (
     CLOSE_MIN_CONFIDENCE,
     CLOSE_PASSES,
     CLOSE_VIEW_SCALES,
+    MASK_LOGIT,
     SEARCH_BELOW,
     SEARCH_TILES,
     CloseLook,
@@ -147,10 +148,13 @@ class Localiser:
         close: torch.nn.Module | None = None,
         close_onnx_path: str | Path | None = None,
         close_min_confidence: float = CLOSE_MIN_CONFIDENCE,
+        mask_logit: float = MASK_LOGIT,
     ):
         self.model = model.eval()
         # the close look confirms the finder's robot at this mean keypoint confidence (its model's own: stack)
         self.close_min_confidence = float(close_min_confidence)
+        # ... and answers with the mask of its crop's pixels whose logit is above this (its model's own: stack)
+        self.mask_logit = float(mask_logit)
         # the close look's extra looks at its last box, which vote on the type (``CLOSE_VIEW_SCALES``); () skips
         # them: about 7 ms less per image on this 2-core CPU, the type a point or three less often right
         self.close_view_scales: tuple[float, ...] = CLOSE_VIEW_SCALES
@@ -196,11 +200,13 @@ class Localiser:
             model = load_model(folder)
             return cls(model, backend=backend, onnx_path=_onnx_file(model, folder, path, backend))
         finder, close = (load_model(f) for f in stages)
-        gate = read_model_json(folder).get("gate") or {}
+        chosen = read_model_json(folder)
+        gate, mask = chosen.get("gate") or {}, chosen.get("mask") or {}
         return cls(
             finder, backend=backend, onnx_path=_onnx_file(finder, stages[0], path, backend), close=close,
             close_onnx_path=_onnx_file(close, stages[1], path, backend),
             close_min_confidence=gate.get("close_min_confidence", CLOSE_MIN_CONFIDENCE),
+            mask_logit=mask.get("logit", MASK_LOGIT),
         )  # fmt: skip
 
     @classmethod
@@ -302,8 +308,8 @@ class Localiser:
             look = together([look, *views])
         # the close view's type: it sees what tells a UR5 from a UR10
         return Reading(user, assumed, True, look.type_logits, look.keypoints_cam, look.keypoints_px,
-                       look.confidence, look.mask(user), look.box, found.mask_pixels,
-                       look.keypoints_cam_by_type)  # fmt: skip
+                       look.confidence, look.mask(user, self.mask_logit), look.box, found.mask_pixels,
+                       look.keypoints_cam_by_type, look)  # fmt: skip
 
     def first_look(self, rgb: np.ndarray, intrinsics: Intrinsics | None = None) -> CloseLook | None:
         """Two stages: the close look on the finder's box, before it confirms the robot (None: the finder saw
@@ -344,7 +350,7 @@ class Localiser:
 
         look = look_closely(network, rgb, intrinsics, whole, self.config.input_size[0], scale=1.0)
         return Reading(intrinsics, False, True, look.type_logits, look.keypoints_cam, look.keypoints_px,
-                       look.confidence, look.mask(intrinsics), look.box,
+                       look.confidence, look.mask(intrinsics, self.mask_logit), look.box,
                        keypoints_cam_by_type=look.keypoints_cam_by_type)  # fmt: skip
 
     def answer(
@@ -434,6 +440,7 @@ class Reading:
     finder_mask_pixels: int | None = None  # two stages: what the finder's mask covered, in its camera
     # (T, K, 3): the keypoints in each type's metres (a close look whose depth depends on the type), else None
     keypoints_cam_by_type: np.ndarray | None = None
+    look: CloseLook | None = None  # two stages: the close look whose keypoints and mask these are
 
     def keypoints_as(self, type_index: int) -> np.ndarray | None:
         """The keypoints (K, 3) in the camera frame with the depths of robot type ``type_index``: the network's

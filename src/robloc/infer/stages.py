@@ -55,6 +55,12 @@ SEARCH_BELOW = 0.6
 # ... a look inside the box whose mask runs into its crop's edge on more than this share of the edge's pixels has
 # cut the robot (it is surest of the part it sees and reads it as a smaller, farther robot): it is not taken.
 SEARCH_MAX_EDGE = 0.02
+# The mask the close look answers with is its crop's pixels with a logit above this: 0 (probability one half)
+# unless its two-stage model.json holds the threshold chosen for that close look on validation data (``robloc
+# stack --gate-data``: the one of MASK_LOGITS with the best mean mask IoU there; ``robloc.evaluate.gate``). The
+# boxes, the edge rule and the "no robot" gate keep logit 0 (docs/geometry.md, "The mask's threshold").
+MASK_LOGIT = 0.0
+MASK_LOGITS = (-1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0, 3.0)
 
 
 @dataclass
@@ -76,13 +82,16 @@ class CloseLook:
     keypoints_cam: np.ndarray  # (K, 3) camera frame, metres
     confidence: np.ndarray  # (K,)
     type_logits: np.ndarray  # (T,)
-    crop_mask: np.ndarray  # (S, S) bool
+    crop_mask: np.ndarray  # (S, S) bool: logit > 0, what boxes, the edge rule and the "no robot" gate use
     # (T, K, 3): the keypoints in each robot type's metres, from a close look whose depth depends on the type
     keypoints_cam_by_type: np.ndarray | None = None
+    crop_logits: np.ndarray | None = None  # (S, S) the mask's logits (None: only ``crop_mask`` is known)
 
-    def mask(self, user: Intrinsics) -> np.ndarray:
-        """The mask pasted back into the user's image (H, W) bool (False outside the crop)."""
-        return unwarp_mask(self.crop_mask.astype(np.uint8), user, self.crop)
+    def mask(self, user: Intrinsics, logit: float = 0.0) -> np.ndarray:
+        """The mask pasted back into the user's image (H, W) bool (False outside the crop): the crop's pixels
+        whose mask logit is above ``logit`` (the model's ``MASK_LOGIT``)."""
+        crop = self.crop_mask if self.crop_logits is None or logit == 0.0 else self.crop_logits > logit
+        return unwarp_mask(crop.astype(np.uint8), user, self.crop)
 
 
 def find_robot(mask_canonical: np.ndarray, keypoints_px: np.ndarray, user: Intrinsics, canonical: Intrinsics) -> Found:
@@ -184,6 +193,7 @@ def look_at_boxes(
             type_logits=out["type_logits"][i].astype(np.float64),
             crop_mask=out["mask_logits"][i, 0] > 0,
             keypoints_cam_by_type=None if by_type is None else by_type[i],
+            crop_logits=out["mask_logits"][i, 0],
         )
         for i, (crop, square) in enumerate(cameras)
     ]

@@ -313,10 +313,11 @@ def write_two_stage_card(
         card["close_pretrained"] = pretrained
     if record.get("more_data"):  # other data sets it trained on beside the first
         card["close_more_data"] = [_more_data(d) for d in record["more_data"]]
-    try:  # the "no robot" gate of the two-stage folder the report scored (robloc stack --gate-data)
-        gate = read_model_json(model_folder(Path(metrics["context"]["model"]))).get("gate")
+    try:  # the "no robot" gate and mask threshold of the two-stage folder the report scored (robloc stack)
+        scored = read_model_json(model_folder(Path(metrics["context"]["model"])))
     except InputError:
-        gate = None
+        scored = {}
+    gate, mask = scored.get("gate"), scored.get("mask")
     if real_report is not None:
         card["real_photos"] = _real_photos(Path(real_report))
         real_body = _report_body((Path(real_report) / "report.md").read_text())
@@ -326,8 +327,9 @@ def write_two_stage_card(
     write_json(out / "close" / "model.json", _no_absolute_paths({**close_meta, "card": close_card}))
     write_json(out / "model.json", {"format": finder_meta["format"], "version": finder_meta["version"],
                                     "stages": {"finder": "finder", "close": "close"}, "card": card,
-                                    **({"gate": gate} if gate else {})})  # fmt: skip
-    card["gate"] = gate
+                                    **({"gate": gate} if gate else {}),
+                                    **({"mask": mask} if mask else {})})  # fmt: skip
+    card["gate"], card["mask"] = gate, mask
     real = _for_real_photos(train_data.get("config", {}).get("randomisation", {}), cfg)
     md = _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, (report / "report.md").read_text(),
                              real, real_body)  # fmt: skip
@@ -365,6 +367,16 @@ def _gate_lines(gate: dict[str, Any] | None) -> list[str]:
             f"{gate['frames_without_robot']}"
         )
     return [line]
+
+
+def _mask_lines(mask: dict[str, Any] | None) -> list[str]:
+    if not mask:
+        return []
+    on = ", ".join(f"`{g['data']}` ({g['preset']}, seed {g['seed']})" for g in mask["chosen_on"])
+    iou = mask["mean_iou"]
+    return [f"- Mask: the close look's crop pixels with a mask logit above {mask['logit']:g}, the threshold with the "
+            f"best mean mask IoU on {on} ({iou[format(mask['logit'], 'g')]}; at logit 0: {iou.get('0', '-')}; "
+            f"{mask['robot_frames']} robot frames)"]  # fmt: skip
 
 
 def _started_from(init: Path, depth: int = 0) -> dict[str, Any]:
@@ -505,6 +517,7 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         *_started_lines(card.get("close_started_from"), "The close look's schedule before it"),
         *_pretrained_lines(card.get("close_pretrained")),
         *_gate_lines(card.get("gate")),
+        *_mask_lines(card.get("mask")),
         f"- Wall time: close look {wall} on {t.get('hardware', 'unknown hardware')} ({t.get('processes', 1)} "
         f"process, {t.get('precision', '?')}); finder {f_wall} on {ft.get('hardware', 'unknown hardware')} "
         f"({ft.get('precision', '?')})",
