@@ -644,20 +644,12 @@ def test_the_no_robot_gate_is_chosen_on_validation_data_and_kept_with_the_model(
     assert gate["found_by_finder"] == len(scores) > 0
     assert gate["close_min_confidence"] == pytest.approx(np.quantile(scores, 0.01), abs=1e-4)
     assert gate["frames_without_robot"] == sum(not f.robot_visible for f in Dataset(empty_frames).frames)
-    # the mask's threshold: the logit whose answers, behind that gate, have the best mean IoU with the true masks
+    # the mask's threshold is chosen with it (this close look's logits are alike everywhere: every threshold ties,
+    # and the built-in one is kept; test_the_mask_threshold_chosen_... below has one to find)
     mask = json.loads((tmp_path / "m" / "model.json").read_text())["mask"]
-    assert loc.mask_logit == mask["logit"] and [g["data"] for g in mask["chosen_on"]] == ["frames", "frames"]
-    ious = {t: [] for t in MASK_LOGITS}
-    for d in (frames, empty_frames):
-        data = Dataset(d)
-        for f in (f for f in data.frames if f.robot_visible):
-            reading = loc.read(data.rgb(f), data.frame_intrinsics(f))
-            for t in MASK_LOGITS:
-                ious[t].append(0.0 if reading.look is None else mask_iou(reading.look.mask(reading.user, t)[None],
-                                                                         data.mask(f)[None]))  # fmt: skip
-    mean = {t: np.mean(v) for t, v in ious.items()}
-    assert mask["robot_frames"] == len(ious[0.0]) and mask["logit"] == max(mean, key=mean.get)
-    assert mask["mean_iou"]["0"] == pytest.approx(mean[0.0], abs=1e-4)
+    assert [g["data"] for g in mask["chosen_on"]] == ["frames", "frames"]
+    assert mask["logit"] == loc.mask_logit == 0.0 and set(mask["mean_iou"]) == {f"{t:g}" for t in MASK_LOGITS}
+    assert mask["robot_frames"] == sum(f.robot_visible for d in (frames, empty_frames) for f in Dataset(d).frames)
     bad = subprocess.run([sys.executable, "-m", "robloc.cli", *args[:-2], str(tmp_path / "nowhere")],
                          capture_output=True, text=True, timeout=300)  # fmt: skip
     assert bad.returncode == 2 and "not a folder" in bad.stderr and "Traceback" not in bad.stderr
@@ -686,6 +678,7 @@ def test_the_card_of_a_gated_model_carries_its_gate(two_stage, crops, frames, em
     evaluate(gated, frames, tmp_path / "report", part="all", progress=False, fit=False)
     out = write_two_stage_card(two_stage / "finder", close_run, tmp_path / "report", tmp_path / "shipped", "make x")
     assert json.loads((out / "model.json").read_text())["gate"] == gate
+    assert "mask" not in json.loads((out / "model.json").read_text())  # none chosen: none written
     assert Localiser.load(out).close_min_confidence == gate["close_min_confidence"]
     assert '"No robot" gate' in (out / "MODEL_CARD.md").read_text()
     # ... and its mask's threshold
@@ -726,16 +719,61 @@ def test_a_robot_sized_false_blob_costs_an_image_without_the_robot_what_its_hard
         TrainConfig.from_dict({"no_robot_pixels": 1.5})
 
 
+def _close_look_knowing_the_truth(loc: Localiser, data: Dataset, inside: float, outside: float) -> None:
+    """Make ``loc``'s close look answer mask logits ``inside`` on the true robot's pixels of each crop and
+    ``outside`` elsewhere (its other outputs its own): a close look whose best mask threshold is known."""
+    from robloc.warp import warp_image
+
+    truth = {hash(data.rgb(f).tobytes()): f for f in data.frames}
+    read, forward_close, state = loc.read, loc.forward_close, {}
+
+    def reading(rgb, intrinsics=None, box=None):
+        state["frame"] = truth[hash(np.asarray(rgb).tobytes())]
+        return read(rgb, intrinsics, box)
+
+    def close(crops, cameras):
+        out = dict(forward_close(crops, cameras))
+        f, s = state["frame"], crops.shape[-1]
+        robot = [warp_image(data.mask(f).astype(np.uint8), data.frame_intrinsics(f),
+                            Intrinsics(*map(float, c), s, s), nearest=True) > 0 for c in cameras]  # fmt: skip
+        out["mask_logits"] = np.where(np.stack(robot)[:, None], inside, outside).astype(np.float32)
+        return out
+
+    loc.read, loc.forward_close = reading, close
+
+
+def test_the_mask_threshold_chosen_is_the_one_that_gives_the_true_masks(two_stage, frames):
+    from robloc.evaluate.gate import choose_mask_logit
+
+    loc = Localiser.load(two_stage)
+    data = Dataset(frames)
+    _close_look_knowing_the_truth(loc, data, inside=1.2, outside=0.8)  # above 0.8, below 1.2: the robot exactly
+    chosen = choose_mask_logit(loc, [frames], progress=False)
+    assert chosen["logit"] == 1.0 and chosen["robot_frames"] == sum(f.robot_visible for f in data.frames)
+    iou = chosen["mean_iou"]
+    # the robot's pixels inside the crops beat the whole crops (below 0.8), which beat nothing (1.2 and above)
+    assert iou["1"] > iou["0"] == iou["0.5"] == iou["-1"] > iou["1.5"] == iou["3"] == 0.0
+    with pytest.raises(InputError, match="two-stage"):
+        choose_mask_logit(Localiser.load(two_stage / "finder"), [frames], progress=False)
+
+
 def test_the_mask_answered_is_the_crops_pixels_above_the_models_mask_logit(two_stage, frames):
     loc = Localiser.load(two_stage)
     data = Dataset(frames)
-    f = data.frames[0]
-    reading = loc.read(data.rgb(f), data.frame_intrinsics(f))
-    look = reading.look
-    np.testing.assert_array_equal(reading.mask, look.mask(reading.user))  # logit 0 where the model.json holds none
-    np.testing.assert_array_equal(look.mask(reading.user, 0.0), look.mask(reading.user, -0.0))
-    lo, hi = look.mask(reading.user, -2.0), look.mask(reading.user, 2.0)
-    assert not (hi & ~lo).any() and lo.sum() >= reading.mask.sum() >= hi.sum()  # a higher threshold: a subset
-    loc.mask_logit = 2.0
-    np.testing.assert_array_equal(loc.read(data.rgb(f), data.frame_intrinsics(f)).mask, hi)
-    assert loc.answer(loc.read(data.rgb(f), data.frame_intrinsics(f)), fit=False).mask.sum() == hi.sum()
+    f = next(f for f in data.frames if f.robot_visible)
+    rgb, K = data.rgb(f), data.frame_intrinsics(f)
+    assert loc.mask_logit == 0.0  # where the model.json holds none
+    _close_look_knowing_the_truth(loc, data, inside=1.2, outside=0.8)
+    at = {}
+    for logit in (0.0, 1.0, 2.0):
+        loc.mask_logit = logit
+        at[logit] = loc.read(rgb, K)
+    whole, robot, none = (at[t].mask for t in (0.0, 1.0, 2.0))
+    np.testing.assert_array_equal(whole, at[0.0].look.mask(at[0.0].user, 0.0))  # the whole crop is above 0
+    assert whole.sum() > robot.sum() > 0 == none.sum() and not (robot & ~whole).any()
+    assert mask_iou(robot[None], data.mask(f)[None]) > mask_iou(whole[None], data.mask(f)[None])
+    for logit in (1.0, 2.0):  # the threshold moves the mask answered, nothing else
+        np.testing.assert_array_equal(at[logit].box, at[0.0].box)
+        np.testing.assert_array_equal(at[logit].keypoints_px, at[0.0].keypoints_px)
+        assert at[logit].robot_found
+    assert loc.answer(at[1.0], fit=False).mask.sum() == robot.sum()

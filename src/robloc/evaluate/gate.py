@@ -15,7 +15,7 @@ from robloc.dataset.format import Dataset
 from robloc.errors import InputError
 from robloc.evaluate.metrics import mask_iou
 from robloc.infer.api import Localiser
-from robloc.infer.stages import CLOSE_MIN_MASK_SHARE, MASK_LOGITS
+from robloc.infer.stages import CLOSE_MIN_MASK_SHARE, MASK_LOGIT, MASK_LOGITS
 
 KEEP = 0.99  # of the robots the finder found, the share the gate lets through
 
@@ -56,6 +56,8 @@ def choose_mask_logit(
     threshold), with the mean IoU each threshold gave."""
     if not logits:
         raise InputError("no mask thresholds to choose from")
+    if not loc.two_stage:
+        raise InputError("a mask threshold is chosen for a two-stage model's close look: this model has none")
     ious, sets = [], []
     for d in data_dirs:
         data = Dataset(d)
@@ -71,6 +73,7 @@ def choose_mask_logit(
     if not ious:
         raise InputError("the data given show no robot: no mask threshold can be chosen from them")
     mean = np.mean(ious, axis=0)
-    best = int(np.argmax(mean))
+    # the best mean IoU; among equal ones the threshold nearest the built-in one (equal masks at every threshold)
+    best = min(range(len(logits)), key=lambda i: (-round(float(mean[i]), 12), abs(logits[i] - MASK_LOGIT)))
     return {"logit": float(logits[best]), "chosen_on": sets, "robot_frames": len(ious),
             "mean_iou": {f"{t:g}": round(float(m), 4) for t, m in zip(logits, mean, strict=True)}}  # fmt: skip

@@ -440,7 +440,7 @@ class Reading:
     finder_mask_pixels: int | None = None  # two stages: what the finder's mask covered, in its camera
     # (T, K, 3): the keypoints in each type's metres (a close look whose depth depends on the type), else None
     keypoints_cam_by_type: np.ndarray | None = None
-    look: CloseLook | None = None  # two stages: the close look whose keypoints and mask these are
+    look: CloseLook | None = None  # two stages: the last close look (its mask's logits, to choose a threshold on)
 
     def keypoints_as(self, type_index: int) -> np.ndarray | None:
         """The keypoints (K, 3) in the camera frame with the depths of robot type ``type_index``: the network's

@@ -60,6 +60,7 @@ SEARCH_MAX_EDGE = 0.02
 # stack --gate-data``: the one of MASK_LOGITS with the best mean mask IoU there; ``robloc.evaluate.gate``). The
 # boxes, the edge rule and the "no robot" gate keep logit 0 (docs/geometry.md, "The mask's threshold").
 MASK_LOGIT = 0.0
+# ... chosen among these: a grid around 0 wide enough that the best lies inside it (the shipped close look's: 1.5)
 MASK_LOGITS = (-1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0, 3.0)
 
 
@@ -87,9 +88,9 @@ class CloseLook:
     keypoints_cam_by_type: np.ndarray | None = None
     crop_logits: np.ndarray | None = None  # (S, S) the mask's logits (None: only ``crop_mask`` is known)
 
-    def mask(self, user: Intrinsics, logit: float = 0.0) -> np.ndarray:
+    def mask(self, user: Intrinsics, logit: float = MASK_LOGIT) -> np.ndarray:
         """The mask pasted back into the user's image (H, W) bool (False outside the crop): the crop's pixels
-        whose mask logit is above ``logit`` (the model's ``MASK_LOGIT``)."""
+        whose mask logit is above ``logit`` (a model's own is ``Localiser.mask_logit``)."""
         crop = self.crop_mask if self.crop_logits is None or logit == 0.0 else self.crop_logits > logit
         return unwarp_mask(crop.astype(np.uint8), user, self.crop)
 
@@ -193,7 +194,7 @@ def look_at_boxes(
             type_logits=out["type_logits"][i].astype(np.float64),
             crop_mask=out["mask_logits"][i, 0] > 0,
             keypoints_cam_by_type=None if by_type is None else by_type[i],
-            crop_logits=out["mask_logits"][i, 0],
+            crop_logits=out["mask_logits"][i, 0].copy(),  # not a view: the batch's outputs are let go
         )
         for i, (crop, square) in enumerate(cameras)
     ]
