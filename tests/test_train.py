@@ -280,6 +280,26 @@ def test_field_of_view_bands_are_the_grey_of_the_canonical_warp():
     assert torch.equal(banded[~touched], images[~touched])
 
 
+def test_a_backdrop_goes_behind_the_robot_and_only_a_windows_glare_reaches_it():
+    from robloc.train.data import backdrop
+
+    images = 0.2 + 0.3 * torch.rand(256, 3, 40, 48)
+    masks = torch.zeros(256, 40, 48)
+    masks[:, 10:30, 16:32] = 1  # the robot
+    assert backdrop(images, masks, torch.Generator().manual_seed(0), 0.0) is images
+    out = backdrop(images, masks, torch.Generator().manual_seed(0), 0.5)
+    assert torch.equal(out, backdrop(images, masks, torch.Generator().manual_seed(0), 0.5))  # the generator's alone
+    changed = (out - images).abs().amax((1, 2, 3)) > 1e-3
+    assert 96 < changed.sum() < 160 and float(out.min()) >= 0 and float(out.max()) <= 1
+    robot = masks[:, None].expand_as(images) > 0
+    assert (out[robot] >= images[robot] - 1e-6).all()  # on the robot only glare: brighter, never covered
+    burnt = (out[:, :, :, :] > 0.91).all(1) & (masks == 0)  # window pixels beside the robot: near white
+    coloured = ((out - images).abs().amax(1) > 1e-3) & (masks == 0) & ~burnt
+    assert burnt.any((1, 2)).sum() > 30 and coloured.any((1, 2)).sum() > 30  # both kinds, on about half each
+    veiled = (out[robot].view(-1) - images[robot].view(-1)).abs() > 1e-3
+    assert 0 < veiled.float().mean() < 0.5  # glare on some robots' pixels, not all
+
+
 def test_robot_look_changes_only_the_robots_pixels_of_about_its_share_of_images():
     from robloc.train.data import robot_look
 

@@ -46,6 +46,7 @@ class TrainConfig:
     camera_effects: float = 0.0  # share of images given each of train.data.sensor_and_lens's effects
     fov_bands: float = 0.0  # share of images given grey bands, as other cameras' images get (robloc.infer)
     robot_look: float = 0.0  # share of images whose robot pixels get train.data.robot_look's own brightness and tint
+    backdrop: float = 0.0  # share of images given train.data.backdrop's window or coloured block behind the robot
     # images without the robot: their mask loss over this share of their most robot-like pixels (0: all pixels)
     no_robot_pixels: float = 0.0
     precision: str = "auto"  # auto, fp32, bf16, fp16 (auto: bf16 on CPUs with native bf16 and on CUDA)
@@ -58,7 +59,8 @@ class TrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
-        for key, off in (("backbone_lr", 1.0), ("robot_look", 0.0), ("no_robot_pixels", 0.0), ("train_only", [])):
+        for key, off in (("backbone_lr", 1.0), ("robot_look", 0.0), ("backdrop", 0.0), ("no_robot_pixels", 0.0),
+                         ("train_only", [])):  # fmt: skip
             # runs recorded before these knobs resume as they were
             if d[key] == off:
                 del d[key]
@@ -85,7 +87,7 @@ class TrainConfig:
             raise InputError(f"steps and batch_size must be at least 1 (got {self.steps}, {self.batch_size})")
         if not (self.lr > 0 and self.lr_end > 0):
             raise InputError("lr and lr_end must be positive")
-        for name in ("camera_effects", "fov_bands", "robot_look", "no_robot_pixels"):
+        for name in ("camera_effects", "fov_bands", "robot_look", "backdrop", "no_robot_pixels"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise InputError(f"{name} is a share of images: between 0 and 1, got {getattr(self, name)}")
         if self.precision not in ("auto", "fp32", "bf16", "fp16"):

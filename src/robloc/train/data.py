@@ -171,6 +171,43 @@ def photometric(images: torch.Tensor, generator: torch.Generator, strength: floa
     return (images + noise).clamp_(0, 1).contiguous(memory_format=torch.channels_last)
 
 
+def backdrop(images: torch.Tensor, masks: torch.Tensor, generator: torch.Generator, probability: float) -> torch.Tensor:
+    """What real labs put behind a robot and renders do not, each image with ``probability``, vectorised: a block
+    of 15-60 % of each side, anywhere, drawn behind the robot (on the pixels ``masks`` (B, H, W) leaves off it):
+    half of them a sunlit window (near white, burnt out) whose glare also veils the robot's pixels beside it
+    (the block blurred over a tenth of the image's side, 30-80 % of it added), the others a flat saturated colour
+    (a red cabinet, a blue rack). On real photos the close look's mask runs into exactly these: a backlit window
+    behind the arm, a red object on the sill (docs/geometry.md, "The box from the close look's mask"). Labels
+    stay: the robot is where it was, and nothing is in front of it."""
+    if probability <= 0:
+        return images
+    b, c, h, w = images.shape
+    dtype = images.dtype
+
+    def uniform(lo: float, hi: float, *shape: int) -> torch.Tensor:
+        return (lo + (hi - lo) * torch.rand(b, *shape, generator=generator)).to(dtype)
+
+    on = torch.rand(b, generator=generator) < probability
+    window = torch.rand(b, generator=generator) < 0.5
+    side_u, side_v = uniform(0.15, 0.6) * w, uniform(0.15, 0.6) * h
+    cu, cv = uniform(0, 1) * w, uniform(0, 1) * h
+    inside_u = (torch.arange(w, dtype=dtype)[None] - cu[:, None]).abs() < side_u[:, None] / 2
+    inside_v = (torch.arange(h, dtype=dtype)[None] - cv[:, None]).abs() < side_v[:, None] / 2
+    block = (inside_v[:, :, None] & inside_u[:, None, :] & on[:, None, None])[:, None].to(dtype)  # (B, 1, H, W)
+    hue = torch.rand(b, c, 1, 1, generator=generator).to(dtype)
+    colour = hue / hue.amax(1, keepdim=True).clamp(min=1e-3) * uniform(0.5, 0.9)[:, None, None, None]
+    white = uniform(0.92, 1.0)[:, None, None, None].expand(b, c, 1, 1)
+    fill = torch.where(window[:, None, None, None], white, colour)
+    behind = block * (1 - masks[:, None].to(dtype))
+    images = images + behind * (fill - images)
+    radius = max(1, round(0.1 * max(h, w)))  # the glare: the window block blurred (a box filter, twice)
+    glow = F.avg_pool2d(block, 2 * radius + 1, stride=1, padding=radius, count_include_pad=False)
+    glow = F.avg_pool2d(glow, 2 * radius + 1, stride=1, padding=radius, count_include_pad=False)
+    veil = glow * (window[:, None, None, None].to(dtype) * uniform(0.3, 0.8)[:, None, None, None])
+    images = images + veil * (1 - images)
+    return images.clamp_(0, 1).contiguous(memory_format=torch.channels_last)
+
+
 def robot_look(
     images: torch.Tensor, masks: torch.Tensor, generator: torch.Generator, probability: float
 ) -> torch.Tensor:

@@ -33,7 +33,15 @@ from robloc.model import CROP_ARCHS, ModelConfig, check_data_fits, create_model,
 from robloc.system import describe
 from robloc.train.checkpoint import load_checkpoint, save_checkpoint
 from robloc.train.config import TrainConfig
-from robloc.train.data import DecodedSplit, JoinedSplits, field_of_view_bands, photometric, robot_look, sensor_and_lens
+from robloc.train.data import (
+    DecodedSplit,
+    JoinedSplits,
+    backdrop,
+    field_of_view_bands,
+    photometric,
+    robot_look,
+    sensor_and_lens,
+)
 from robloc.train.losses import total_loss
 
 # after the paper's four: terms of networks that find keypoints in the image (kpnet, cropnet)
@@ -351,6 +359,7 @@ def train(
             mine = np.sort(picks[env.rank * per_rank : (env.rank + 1) * per_rank])
             batch = train_set.batch(mine)
             generator = torch.Generator().manual_seed(int(rng.integers(2**62)))
+            batch["image"] = backdrop(batch["image"], batch["mask"], generator, cfg.backdrop)  # nothing drawn at 0
             batch["image"] = robot_look(batch["image"], batch["mask"], generator, cfg.robot_look)
             batch["image"] = photometric(batch["image"], generator, cfg.augment)
             batch["image"] = sensor_and_lens(batch["image"], generator, cfg.camera_effects)
