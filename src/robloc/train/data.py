@@ -200,11 +200,17 @@ def backdrop(images: torch.Tensor, masks: torch.Tensor, generator: torch.Generat
     fill = torch.where(window[:, None, None, None], white, colour)
     behind = block * (1 - masks[:, None].to(dtype))
     images = images + behind * (fill - images)
-    radius = max(1, round(0.1 * max(h, w)))  # the glare: the window block blurred (a box filter, twice)
-    glow = F.avg_pool2d(block, 2 * radius + 1, stride=1, padding=radius, count_include_pad=False)
-    glow = F.avg_pool2d(glow, 2 * radius + 1, stride=1, padding=radius, count_include_pad=False)
-    veil = glow * (window[:, None, None, None].to(dtype) * uniform(0.3, 0.8)[:, None, None, None])
-    images = images + veil * (1 - images)
+    strength = window.to(dtype) * uniform(0.3, 0.8)
+    glaring = torch.nonzero(on & window).flatten()
+    if len(glaring):  # the glare: the window block blurred (a box filter, twice, each a row then a column)
+        r = max(1, round(0.1 * max(h, w)))
+        glow = block[glaring]
+        for _ in range(2):
+            glow = F.avg_pool2d(glow, (1, 2 * r + 1), stride=1, padding=(0, r), count_include_pad=False)
+            glow = F.avg_pool2d(glow, (2 * r + 1, 1), stride=1, padding=(r, 0), count_include_pad=False)
+        veil = glow * strength[glaring, None, None, None]
+        images = images.clone()
+        images[glaring] += veil * (1 - images[glaring])
     return images.clamp_(0, 1).contiguous(memory_format=torch.channels_last)
 
 
