@@ -293,7 +293,7 @@ def test_a_backdrop_goes_behind_the_robot_and_only_a_windows_glare_reaches_it():
     assert 96 < changed.sum() < 160 and float(out.min()) >= 0 and float(out.max()) <= 1
     robot = masks[:, None].expand_as(images) > 0
     assert (out[robot] >= images[robot] - 1e-6).all()  # on the robot only glare: brighter, never covered
-    burnt = (out[:, :, :, :] > 0.91).all(1) & (masks == 0)  # window pixels beside the robot: near white
+    burnt = (out > 0.91).all(1) & (masks == 0)  # window pixels beside the robot: near white
     coloured = ((out - images).abs().amax(1) > 1e-3) & (masks == 0) & ~burnt
     assert burnt.any((1, 2)).sum() > 30 and coloured.any((1, 2)).sum() > 30  # both kinds, on about half each
     veiled = (out[robot].view(-1) - images[robot].view(-1)).abs() > 1e-3

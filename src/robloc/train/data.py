@@ -200,7 +200,7 @@ def backdrop(images: torch.Tensor, masks: torch.Tensor, generator: torch.Generat
     fill = torch.where(window[:, None, None, None], white, colour)
     behind = block * (1 - masks[:, None].to(dtype))
     images = images + behind * (fill - images)
-    strength = window.to(dtype) * uniform(0.3, 0.8)
+    strength = uniform(0.3, 0.8)  # drawn for every image (the generator's stream stays one), used on windows
     glaring = torch.nonzero(on & window).flatten()
     if len(glaring):  # the glare: the window block blurred (a box filter, twice, each a row then a column)
         r = max(1, round(0.1 * max(h, w)))
@@ -209,7 +209,6 @@ def backdrop(images: torch.Tensor, masks: torch.Tensor, generator: torch.Generat
             glow = F.avg_pool2d(glow, (1, 2 * r + 1), stride=1, padding=(0, r), count_include_pad=False)
             glow = F.avg_pool2d(glow, (2 * r + 1, 1), stride=1, padding=(r, 0), count_include_pad=False)
         veil = glow * strength[glaring, None, None, None]
-        images = images.clone()
         images[glaring] += veil * (1 - images[glaring])
     return images.clamp_(0, 1).contiguous(memory_format=torch.channels_last)
 
