@@ -113,6 +113,12 @@ def test_torch_gradient_matches_finite_differences():
         torch.testing.assert_close(jac[:, j], fd, atol=1e-7, rtol=0)
 
 
+@pytest.mark.parametrize("name", ROBOT_NAMES)
+def test_the_keypoint_skeleton_joins_each_keypoint_to_its_neighbours_in_the_tree(name):
+    robot = load_robot(name)
+    assert robot.bones == [(k, k + 1) for k in range(robot.n_keypoints - 1)]  # a serial arm, base to flange
+
+
 def test_bad_input():
     with pytest.raises(InputError, match="unknown robot 'ur7'"):
         load_robot("ur7")

@@ -85,6 +85,30 @@ def test_boxes_and_bad_crops():
         Intrinsics.kinect_v2().crop((10, 10, 5, 20), 64)
 
 
+def test_the_next_box_keeps_the_mask_parts_along_the_keypoint_skeleton_and_drops_a_far_speck():
+    from robloc.infer.stages import CloseLook, along_skeleton, box_of
+
+    user = Intrinsics.kinect_v2()
+    box = np.array([100.0, 100.0, 164.0, 164.0])  # a 64-px crop at scale one: crop pixel k is user pixel k + 100.5
+    crop = user.crop(box, 64)
+    mask = np.zeros((64, 64), bool)
+    mask[10:50, 20:26] = True  # the arm, up the crop
+    mask[48:54, 20:40] = True  # ... and a link out to the right
+    mask[55:58, 55:58] = True  # a speck at the crop's far corner, off the skeleton
+    mask[28:31, 27:29] = True  # a part beside the arm, on its band (a wrist the mask cut off)
+    kp = np.array([[23.0, 10.0], [23.0, 30.0], [23.0, 50.0], [38.0, 51.0]]) + 100.0
+    look = CloseLook(crop, box, kp, np.zeros((4, 3)), np.ones(4), np.zeros(3), mask)
+    bones = [(0, 1), (1, 2), (2, 3)]
+    kept = along_skeleton(look, user, bones, band=0.2)
+    assert not kept[55:58, 55:58].any() and kept[28:31, 27:29].all()
+    np.testing.assert_array_equal(kept | (mask & ~kept), mask)  # only whole parts go
+    assert along_skeleton(look, user, bones, band=0.0) is mask  # off: the whole mask
+    np.testing.assert_allclose(box_of(look, user, bones, 0.2), [120.0, 109.5, 140.0, 154.0])
+    np.testing.assert_allclose(box_of(look, user), [120.0, 109.5, 158.0, 158.0])  # no bones: to the speck
+    far = replace(look, keypoints_px=np.full((4, 2), 1e9))  # keypoints nowhere near any part: the whole mask
+    np.testing.assert_array_equal(along_skeleton(far, user, bones, band=0.2), mask)
+
+
 # -- data -------------------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def crops(tmp_path_factory) -> Path:

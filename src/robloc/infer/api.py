@@ -34,6 +34,7 @@ from robloc.infer.stages import (
     MASK_LOGIT,
     SEARCH_BELOW,
     SEARCH_TILES,
+    SKELETON_BAND,
     CloseLook,
     Found,
     box_of,
@@ -164,6 +165,8 @@ class Localiser:
         # finder's box (``SEARCH_TILES``: (share of the box's side, tiles per axis)): fewer is faster
         self.close_passes = CLOSE_PASSES
         self.search_tiles: tuple[tuple[float, int], ...] = SEARCH_TILES
+        # the next pass's box from the mask's parts along the keypoint skeleton (``SKELETON_BAND``); 0: all of it
+        self.skeleton_band = SKELETON_BAND
         self.config = model.config
         self.close = close.eval() if close is not None else None
         # a close look loaded alone (a cropnet run): each image is taken as its crop, e.g. crop data sets
@@ -171,6 +174,7 @@ class Localiser:
         self.canonical = Intrinsics.from_dict(self.config.intrinsics)
         self.keypoint_names = list(self.config.keypoint_names)
         self.robots = list(self.config.robots)
+        self.bones = load_robot(self.robots[0]).bones  # robots of one model share their keypoints
         if close is not None and (
             list(close.config.robots) != self.robots or list(close.config.keypoint_names) != self.keypoint_names
         ):
@@ -300,7 +304,7 @@ class Localiser:
                 if not sees_robot(look, self.close_min_confidence):
                     return Reading(user, assumed, False, logits, None, None, None, None, None, found.mask_pixels)
                 look, box = self._search(rgb, user, box, look)
-            looked_at, box = box, box_of(look, user)
+            looked_at, box = box, box_of(look, user, self.bones, self.skeleton_band)
             if box is None:
                 break
         if self.close_view_scales:  # the last box again at other crop sizes: the looks vote on the type

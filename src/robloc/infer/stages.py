@@ -62,6 +62,14 @@ SEARCH_MAX_EDGE = 0.02
 MASK_LOGIT = 0.0
 # ... chosen among these: a grid around 0 wide enough that the best lies inside it (the shipped close look's: 1.5)
 MASK_LOGITS = (-1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0, 3.0)
+# The next pass's box keeps only the parts of the close look's mask that touch a band this share of the crop's
+# side wide around its keypoint skeleton (the robot description's bones): on real photos the mask also fires on
+# sunlit windows and red furniture a fraction of the robot's size away, and a box grown to take them in makes the
+# robot look small and near. 0 keeps the whole mask. Chosen on the validation sets (fitted joints, freecam seed 13
+# / lab seed 11, cm): the whole mask 32.8 / 35.3, a band of 0.3 34.5 / 36.2, 0.4 32.4 / 37.0, 0.5 31.9 / 36.6
+# (the changed frames go both ways; medians 20.9 / 24.2 -> 19.9 / 23.9 at 0.4); docs/geometry.md, "The box
+# along the skeleton".
+SKELETON_BAND = 0.5
 
 
 @dataclass
@@ -242,10 +250,36 @@ def sees_robot(look: CloseLook, min_confidence: float = CLOSE_MIN_CONFIDENCE) ->
     return float(look.crop_mask.mean()) >= CLOSE_MIN_MASK_SHARE and float(look.confidence.mean()) >= min_confidence
 
 
-def box_of(look: CloseLook, user: Intrinsics) -> np.ndarray | None:
-    """The robot's box as a close look sees it: its mask and its confident keypoints in the image."""
+def along_skeleton(
+    look: CloseLook, user: Intrinsics, bones: list[tuple[int, int]], band: float = SKELETON_BAND
+) -> np.ndarray:
+    """The close look's crop mask (S, S) bool, only its connected parts that touch the band ``band`` times the
+    crop's side wide around the segments joining its keypoints (``Robot.bones``). The whole mask if it is one
+    part, ``band`` is 0, or no part touches the band."""
+    mask = look.crop_mask.astype(np.uint8)
+    if band <= 0 or not bones:
+        return look.crop_mask
+    n, parts = cv2.connectedComponents(mask, connectivity=8)
+    if n <= 2:  # the background and at most one part
+        return look.crop_mask
+    kp = map_pixels(look.keypoints_px, canonical_warp(look.crop, user))
+    kp = np.round(np.clip(kp, -4 * mask.shape[0], 5 * mask.shape[0])).astype(np.int64)  # far off: no overflow
+    road = np.zeros_like(mask)
+    width = max(1, round(band * mask.shape[0]))
+    for i, j in bones:
+        cv2.line(road, (int(kp[i, 0]), int(kp[i, 1])), (int(kp[j, 0]), int(kp[j, 1])), 1, width)
+    keep = np.unique(parts[(road > 0) & (mask > 0)])
+    keep = keep[keep > 0]
+    return np.isin(parts, keep) if len(keep) else look.crop_mask
+
+
+def box_of(
+    look: CloseLook, user: Intrinsics, bones: list[tuple[int, int]] | None = None, band: float = SKELETON_BAND
+) -> np.ndarray | None:
+    """The robot's box as a close look sees it: its mask (given the robot's ``bones``, only the parts along its
+    skeleton: ``along_skeleton``) and its confident keypoints in the image."""
     boxes = []
-    ys, xs = np.nonzero(look.crop_mask)
+    ys, xs = np.nonzero(along_skeleton(look, user, bones, band) if bones else look.crop_mask)
     if len(xs):  # the mask's box in the crop, mapped into the user's image and cut to it (as the image shows it)
         corners = map_pixels(np.array([[xs.min() - 0.5, ys.min() - 0.5], [xs.max() + 0.5, ys.max() + 0.5]]),
                              canonical_warp(user, look.crop))  # fmt: skip

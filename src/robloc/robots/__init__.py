@@ -55,6 +55,29 @@ class Robot:
         return len(self.keypoint_names)
 
     @property
+    def bones(self) -> list[tuple[int, int]]:
+        """The keypoint skeleton: pairs of keypoint indices (i < j) that the kinematic tree joins with no other
+        keypoint between them (a serial arm: a chain from the base to the flange)."""
+        frames = self.chain.frames
+        near: dict[int, set[int]] = {i: set() for i in range(len(frames))}
+        for i, f in enumerate(frames):
+            if f.parent >= 0:
+                near[i].add(f.parent)
+                near[f.parent].add(i)
+        owner = {f: k for k, f in enumerate(self.keypoint_frames)}
+        out = set()
+        for k, start in enumerate(self.keypoint_frames):
+            seen, todo = {start}, [start]
+            while todo:
+                for n in near[todo.pop()] - seen:
+                    seen.add(n)
+                    if n in owner:
+                        out.add((min(k, owner[n]), max(k, owner[n])))
+                    else:
+                        todo.append(n)
+        return sorted(out)
+
+    @property
     def reach(self) -> float:
         """Metres from the base to the farthest keypoint with the arm stretched out (q = 0 for the URs)."""
         return float(np.linalg.norm(self.keypoints(np.zeros(self.n_joints)), axis=-1).max())
