@@ -101,12 +101,27 @@ def test_the_next_box_keeps_the_mask_parts_along_the_keypoint_skeleton_and_drops
     bones = [(0, 1), (1, 2), (2, 3)]
     kept = along_skeleton(look, user, bones, band=0.2)
     assert not kept[55:58, 55:58].any() and kept[28:31, 27:29].all()
-    np.testing.assert_array_equal(kept | (mask & ~kept), mask)  # only whole parts go
+    _, parts = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    for part in range(1, parts.max() + 1):  # a part goes whole or stays whole
+        assert kept[parts == part].all() or not kept[parts == part].any()
+    assert kept.sum() == mask.sum() - 9
     assert along_skeleton(look, user, bones, band=0.0) is mask  # off: the whole mask
     np.testing.assert_allclose(box_of(look, user, bones, 0.2), [120.0, 109.5, 140.0, 154.0])
     np.testing.assert_allclose(box_of(look, user), [120.0, 109.5, 158.0, 158.0])  # no bones: to the speck
-    far = replace(look, keypoints_px=np.full((4, 2), 1e9))  # keypoints nowhere near any part: the whole mask
+    far = replace(look, keypoints_px=np.full((4, 2), 1e12))  # keypoints nowhere near any part: the whole mask
     np.testing.assert_array_equal(along_skeleton(far, user, bones, band=0.2), mask)
+    lost = look.keypoints_px.copy()
+    lost[3] = np.nan  # a keypoint not known: its bone is not drawn, the others are
+    np.testing.assert_array_equal(along_skeleton(replace(look, keypoints_px=lost), user, bones, band=0.2), kept)
+
+
+def test_the_skeleton_a_model_draws_is_its_robots_bones_by_keypoint_name():
+    from robloc.infer.api import _bones
+
+    names = load_robot("ur5").keypoint_names
+    assert _bones(["ur3", "ur5", "ur10"], names) == load_robot("ur5").bones
+    # a model whose keypoints are fewer or in another order gets the bones between its own keypoints
+    assert _bones(["ur5"], ["flange", "wrist_3", "base"]) == [(0, 1)]
 
 
 # -- data -------------------------------------------------------------------------------------------------------

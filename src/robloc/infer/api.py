@@ -137,6 +137,18 @@ class Prediction:
         return d
 
 
+def _bones(robots: list[str], keypoint_names: list[str]) -> list[tuple[int, int]]:
+    """The keypoint skeleton of a model's robots (``Robot.bones``) as indices of the model's keypoints: the bones
+    all its robots have, between keypoints the model has."""
+    index = {name: k for k, name in enumerate(keypoint_names)}
+    common = None
+    for name in robots:
+        robot = load_robot(name)
+        named = {tuple(robot.keypoint_names[k] for k in bone) for bone in robot.bones}
+        common = named if common is None else common & named
+    return sorted(tuple(sorted((index[a], index[b]))) for a, b in common or () if a in index and b in index)
+
+
 class Localiser:
     """A loaded model and everything needed to run it on images from any calibrated camera: one whole-frame
     network, or two stages (a whole-frame finder, then a close look at the robot: ``robloc.infer.stages``)."""
@@ -174,7 +186,7 @@ class Localiser:
         self.canonical = Intrinsics.from_dict(self.config.intrinsics)
         self.keypoint_names = list(self.config.keypoint_names)
         self.robots = list(self.config.robots)
-        self.bones = load_robot(self.robots[0]).bones  # robots of one model share their keypoints
+        self.bones = _bones(self.robots, self.keypoint_names)
         if close is not None and (
             list(close.config.robots) != self.robots or list(close.config.keypoint_names) != self.keypoint_names
         ):

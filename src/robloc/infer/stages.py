@@ -65,10 +65,11 @@ MASK_LOGITS = (-1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0, 3.0)
 # The next pass's box keeps only the parts of the close look's mask that touch a band this share of the crop's
 # side wide around its keypoint skeleton (the robot description's bones): on real photos the mask also fires on
 # sunlit windows and red furniture a fraction of the robot's size away, and a box grown to take them in makes the
-# robot look small and near. 0 keeps the whole mask. Chosen on the validation sets (fitted joints, freecam seed 13
-# / lab seed 11, cm): the whole mask 32.8 / 35.3, a band of 0.3 34.5 / 36.2, 0.4 32.4 / 37.0, 0.5 31.9 / 36.6
-# (the changed frames go both ways; medians 20.9 / 24.2 -> 19.9 / 23.9 at 0.4); docs/geometry.md, "The box
-# along the skeleton".
+# robot look small and near. 0 keeps the whole mask. Turned on for what it did on real-dev's photos (fitted
+# joints 22.6 -> 9.6 cm; so those photos no longer measure it unseen), the band chosen on the validation renders,
+# where the rule is a wash (fitted joints, freecam seed 13 / lab seed 11, cm): the whole mask 32.8 / 35.3, a band
+# of 0.3 34.5 / 36.2, 0.4 32.4 / 37.0, 0.5 31.9 / 36.6; the frames it changes go both ways (docs/geometry.md,
+# "The box along the skeleton").
 SKELETON_BAND = 0.5
 
 
@@ -263,11 +264,16 @@ def along_skeleton(
     if n <= 2:  # the background and at most one part
         return look.crop_mask
     kp = map_pixels(look.keypoints_px, canonical_warp(look.crop, user))
-    kp = np.round(np.clip(kp, -4 * mask.shape[0], 5 * mask.shape[0])).astype(np.int64)  # far off: no overflow
+    known = np.isfinite(kp).all(1)
+    # a keypoint far outside the crop is pulled to a square around it (the band's direction there changes; no
+    # such keypoint lies on the crop's robot anyway), so that drawing cannot overflow
+    side = mask.shape[0]
+    kp = np.round(np.clip(np.nan_to_num(kp), -4 * side, 5 * side)).astype(np.int64)
     road = np.zeros_like(mask)
-    width = max(1, round(band * mask.shape[0]))
+    width = max(1, round(band * side))
     for i, j in bones:
-        cv2.line(road, (int(kp[i, 0]), int(kp[i, 1])), (int(kp[j, 0]), int(kp[j, 1])), 1, width)
+        if known[i] and known[j]:
+            cv2.line(road, (int(kp[i, 0]), int(kp[i, 1])), (int(kp[j, 0]), int(kp[j, 1])), 1, width)
     keep = np.unique(parts[(road > 0) & (mask > 0)])
     keep = keep[keep > 0]
     return np.isin(parts, keep) if len(keep) else look.crop_mask

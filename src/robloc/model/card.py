@@ -538,7 +538,8 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
     if real_body:
         r = card["real_photos"]
         lines += ["## On real photographs", "", f"`robloc evaluate` on `{r['data']}`: {r['frames']} labelled real "
-                  f"photographs at {r['image_size'][0]}x{r['image_size'][1]} (never trained on).", "",
+                  f"photographs at {r['image_size'][0]}x{r['image_size'][1]} (never trained on, but measured while "
+                  "inference's settings were chosen, so not unseen: docs/sim-to-real.md).", "",
                   real_body, ""]  # fmt: skip
     lines += [
         "## Limits",

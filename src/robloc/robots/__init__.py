@@ -56,8 +56,8 @@ class Robot:
 
     @property
     def bones(self) -> list[tuple[int, int]]:
-        """The keypoint skeleton: pairs of keypoint indices (i < j) that the kinematic tree joins with no other
-        keypoint between them (a serial arm: a chain from the base to the flange)."""
+        """The keypoint skeleton: pairs of keypoint indices (i < j) whose frames the kinematic tree joins with no
+        other keypoint's frame between them (a serial arm: a chain from the base to the flange)."""
         frames = self.chain.frames
         near: dict[int, set[int]] = {i: set() for i in range(len(frames))}
         for i, f in enumerate(frames):
