@@ -107,7 +107,9 @@ class RerunView:
         rec.log("world/camera/keypoints", rr.Points2D(p.keypoints_px, radii=3.0, labels=list(p.keypoint_names),
                                                       colors=[255, 40, 40]))  # fmt: skip
         rec.log("world/keypoints", rr.Points3D(p.keypoints_cam, radii=0.02, colors=[255, 40, 40]))
-        rec.log("world/keypoints/chain", rr.LineStrips3D([p.keypoints_cam], radii=0.006, colors=[40, 220, 80]))
+        bones = load_robot(p.robot_type).bones if p.robot_type is not None else []
+        rec.log("world/keypoints/chain", rr.LineStrips3D([p.keypoints_cam[[i, j]] for i, j in bones], radii=0.006,
+                                                         colors=[40, 220, 80]))  # fmt: skip
         if p.T_cam_base is None or p.joint_angles is None or p.robot_type is None:
             return  # no fit: no robot to place
         self._robot_meshes(p.robot_type)
