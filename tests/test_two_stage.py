@@ -736,6 +736,36 @@ def test_the_card_of_a_gated_model_carries_its_gate(two_stage, crops, frames, em
     assert json.loads((out / "model.json").read_text())["card"]["close_pretrained"].endswith("MIT)")
 
 
+def test_a_card_measured_again_after_its_runs_are_gone(two_stage, crops, frames, tmp_path):
+    """`robloc model-card --remeasure`: the evaluation sections and model.json's numbers are the new report's,
+    the record of how the model was made stays, and a report of another model is refused with nothing written."""
+    import shutil
+
+    from robloc.model.card import remeasure_two_stage_card, write_two_stage_card
+
+    close_run = tmp_path / "close"
+    cfg = TrainConfig.from_dict(dict(model="cropnet_tiny", steps=4, batch_size=4, val_every=4, checkpoint_every=4,
+                                     log_every=1, augment=0.0))  # fmt: skip
+    train(cfg, crops, close_run, init=two_stage / "close", progress=False)  # from the close look that confirms
+    evaluate(two_stage, frames, tmp_path / "report", part="all", progress=False, fit=False)
+    shipped = write_two_stage_card(two_stage / "finder", close_run, tmp_path / "report", tmp_path / "shipped", "make x")
+    shutil.rmtree(close_run)  # the runs are gone; the folder is measured again with the fit on this time
+    before = (shipped / "MODEL_CARD.md").read_text()
+    made = before[: before.index("## Evaluation on unseen data")]
+    evaluate(shipped, frames, tmp_path / "again", part="all", progress=False)
+    remeasure_two_stage_card(shipped, tmp_path / "again")
+    after = (shipped / "MODEL_CARD.md").read_text()
+    metrics = json.loads((tmp_path / "again" / "metrics.json").read_text())
+    assert after.startswith(made) and after != before
+    assert after.rstrip().endswith(before.rstrip()[before.index("## Limits") :])
+    card = json.loads((shipped / "model.json").read_text())["card"]
+    assert card["evaluation"]["joint_error_cm"] == metrics["joint_error_cm"] and card["command"] == "make x"
+    # a report that scored another folder: refused, nothing changed
+    with pytest.raises(InputError, match="scored"):
+        remeasure_two_stage_card(shipped, tmp_path / "report")
+    assert (shipped / "MODEL_CARD.md").read_text() == after
+
+
 def test_a_robot_sized_false_blob_costs_an_image_without_the_robot_what_its_hardest_pixels_say():
     from robloc.train.losses import mask_loss
 

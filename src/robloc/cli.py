@@ -354,6 +354,16 @@ def cmd_export(args: argparse.Namespace) -> None:
 def cmd_model_card(args: argparse.Namespace) -> None:
     from robloc.model.card import write_model_card
 
+    if args.remeasure:
+        from robloc.model.card import remeasure_two_stage_card
+
+        if args.run or args.close_run or args.out or args.command:
+            raise InputError("--remeasure takes only --report and --real-report: the card keeps how it was made")
+        out = remeasure_two_stage_card(args.remeasure, args.report, args.real_report)
+        print(f"wrote {out}/model.json and MODEL_CARD.md with the new evaluation")
+        return
+    if not (args.run and args.out and args.command):
+        raise InputError("robloc model-card needs --run, --out and --command (or --remeasure MODEL)")
     if args.close_run:
         from robloc.model.card import write_two_stage_card
 
@@ -549,13 +559,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("model-card", help="a model folder with its model card, from a training run and its report")
-    p.add_argument("--run", required=True, help="the training run folder")
+    p.add_argument("--run", help="the training run folder")
     p.add_argument("--report", required=True, help="a `robloc evaluate` report on a test set the run never saw")
-    p.add_argument("--out", required=True, help="the model folder to write")
-    p.add_argument("--command", required=True, help="the command that makes it all, for the card")
+    p.add_argument("--out", help="the model folder to write")
+    p.add_argument("--command", help="the command that makes it all, for the card")
     p.add_argument("--real-report", help="a `robloc evaluate` report on labelled real photographs (optional)")
     p.add_argument(
         "--close-run", help="a close look's training run: --run is then the finder (a run or a model folder)"
+    )
+    p.add_argument(
+        "--remeasure",
+        metavar="MODEL",
+        help="a two-stage model folder whose card takes --report (and --real-report) as its evaluation, its record "
+        "of how it was made kept (the runs that made it may be gone); the reports must score this folder",
     )
     p.set_defaults(func=cmd_model_card)
 

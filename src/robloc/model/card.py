@@ -477,10 +477,70 @@ def _report_body(report_md: str) -> str:
     return body.split("\n## Figures")[0].replace("\n## ", "\n### ").strip()
 
 
+def _evaluation_lines(card: dict[str, Any], report_md: str, real_body: str | None) -> list[str]:
+    """A two-stage card's measured part: the evaluation on unseen renders and, where given, on real photographs
+    (everything from its "Evaluation on unseen data" heading to its "Limits")."""
+    te = card["test_data"]
+    lines = [
+        "## Evaluation on unseen data",
+        "",
+        f"`robloc evaluate` of both stages on a `{te['preset']}` test set generated with seed {te['seed']} "
+        f"(training never saw it): {te['frames']} frames at {te['image_size'][0]}x{te['image_size'][1]}, photos: "
+        f"{_photos(te)}. Every number is what `robloc predict` returns on those images.",
+        "",
+        _report_body(report_md),
+        "",
+    ]
+    if real_body:
+        r = card["real_photos"]
+        lines += ["## On real photographs", "", f"`robloc evaluate` on `{r['data']}`: {r['frames']} labelled real "
+                  f"photographs at {r['image_size'][0]}x{r['image_size'][1]} (never trained on, but measured while "
+                  "inference's settings were chosen, so not unseen: docs/sim-to-real.md).", "",
+                  real_body, ""]  # fmt: skip
+    return lines
+
+
+def remeasure_two_stage_card(model: str | Path, report: str | Path, real_report: str | Path | None = None) -> Path:
+    """Measure a two-stage model folder again (another test set, another machine's latency, inference changed
+    since it was made) when the runs that trained it are gone: ``report`` (and ``real_report``) must score this
+    very folder; the card's record of how it was made stays as it is, its evaluation and ``model.json``'s
+    ``card`` take the new reports'. Nothing is written unless both reports read."""
+    folder, report = Path(model), Path(report)
+    top = _read(folder / "model.json", "a robloc model folder")
+    card = top.get("card")
+    md_path = folder / "MODEL_CARD.md"
+    if "stages" not in top or not isinstance(card, dict) or not md_path.is_file():
+        raise InputError(f"{folder} is not a two-stage model folder with a card (robloc model-card --close-run)")
+    for rep in (report, *([Path(real_report)] if real_report else [])):
+        scored = _read(rep / "metrics.json", "a robloc evaluation report")["context"]["model"]
+        if model_folder(scored).resolve() != folder.resolve():
+            raise InputError(f"{rep} scored {scored}, not {folder}: measure the folder itself")
+    metrics = _read(report / "metrics.json", "a robloc evaluation report")
+    test_data = _read(Path(metrics["context"]["data"]) / "meta.json", "a robloc data set")
+    tr = card["close_train_data"]
+    if test_data.get("seed") == tr.get("seed") and test_data.get("preset") == tr.get("preset"):
+        raise InputError(f"the test set {metrics['context']['data']} has the training data's seed: not unseen data")
+    card = {**card, "test_data": _data_summary(test_data, metrics["context"]["part"]),
+            "evaluation": {k: metrics[k] for k in HEADLINE}}  # fmt: skip
+    real_body = None
+    if real_report is not None:
+        card["real_photos"] = _real_photos(Path(real_report))
+        real_body = _report_body((Path(real_report) / "report.md").read_text())
+    md = md_path.read_text()
+    start, end = md.find("## Evaluation on unseen data"), md.find("## Limits")
+    if start < 0 or end < start:
+        raise InputError(f"{md_path} has no evaluation section to replace")
+    new_md = md[:start] + "\n".join(_evaluation_lines(card, (report / "report.md").read_text(), real_body)) + "\n" + md[end:]
+    write_json(folder / "model.json", {**top, "card": card})
+    with atomic_path(md_path) as tmp:
+        tmp.write_text(new_md)
+    return folder
+
+
 def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_md, real, real_body) -> str:
     from robloc.infer.stages import CLOSE_PASSES, CLOSE_VIEW_SCALES
 
-    tr, te, t, ft = card["close_train_data"], card["test_data"], card["close_trained"], card["finder_trained"]
+    tr, t, ft = card["close_train_data"], card["close_trained"], card["finder_trained"]
     f_cfg, c_cfg = finder_meta["config"], close_meta["config"]
     crop = train_data["config"].get("crop") or {}
     wall = _wall(t)
@@ -526,22 +586,7 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         "",
         *(real or ["- nothing recorded"]),
         "",
-        "## Evaluation on unseen data",
-        "",
-        f"`robloc evaluate` of both stages on a `{te['preset']}` test set generated with seed {te['seed']} "
-        f"(training never saw it): {te['frames']} frames at {te['image_size'][0]}x{te['image_size'][1]}, photos: "
-        f"{_photos(te)}. Every number is what `robloc predict` returns on those images.",
-        "",
-        _report_body(report_md),
-        "",
-    ]
-    if real_body:
-        r = card["real_photos"]
-        lines += ["## On real photographs", "", f"`robloc evaluate` on `{r['data']}`: {r['frames']} labelled real "
-                  f"photographs at {r['image_size'][0]}x{r['image_size'][1]} (never trained on, but measured while "
-                  "inference's settings were chosen, so not unseen: docs/sim-to-real.md).", "",
-                  real_body, ""]  # fmt: skip
-    lines += [
+        *_evaluation_lines(card, report_md, real_body),
         "## Limits",
         "",
         "- Trained on renders only; real photographs differ (see docs/sim-to-real measurements).",
