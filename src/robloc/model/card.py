@@ -530,7 +530,8 @@ def remeasure_two_stage_card(model: str | Path, report: str | Path, real_report:
     start, end = md.find("## Evaluation on unseen data"), md.find("## Limits")
     if start < 0 or end < start:
         raise InputError(f"{md_path} has no evaluation section to replace")
-    new_md = md[:start] + "\n".join(_evaluation_lines(card, (report / "report.md").read_text(), real_body)) + "\n" + md[end:]
+    measured = "\n".join(_evaluation_lines(card, (report / "report.md").read_text(), real_body))
+    new_md = md[:start] + measured + "\n" + md[end:]
     write_json(folder / "model.json", {**top, "card": card})
     with atomic_path(md_path) as tmp:
         tmp.write_text(new_md)
