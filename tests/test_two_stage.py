@@ -55,6 +55,24 @@ def test_a_point_projects_through_the_crop_camera_as_through_the_camera_then_the
     np.testing.assert_allclose(map_pixels(crop.project(p), canonical_warp(K, crop)), px, atol=1e-9)
 
 
+def test_the_pasted_mask_edge_falls_where_the_crops_logits_cross_the_threshold():
+    """A crop 4x coarser than the image: a logit field falling along x crosses 1.5 between two crop pixels; the
+    bilinear paste puts the edge there to a user pixel, the thresholded crop warped by nearest on a crop block."""
+    from robloc.warp import unwarp_logits, unwarp_mask
+
+    user = Intrinsics(fx=500.0, fy=500.0, cx=80.0, cy=60.0, width=160, height=120)
+    crop = user.crop((40.0, 20.0, 120.0, 100.0), 20)  # 80 user pixels onto 20: 4 per crop pixel
+    logits = np.tile(10.0 - np.arange(20.0), (20, 1))  # 1.5 between crop columns 8 and 9: at 8.5
+    pasted = unwarp_logits(logits, user, crop, above=1.5)
+    blocky = unwarp_mask((logits > 1.5).astype(np.uint8), user, crop)
+    # crop x 8.5 is user x 40 + (8.5 + 0.5) * 4 = 76: pixels left of it are in, right of it out
+    row = pasted[60]
+    assert row[40:76].all() and not row[77:].any() and not row[:39].any()
+    assert not pasted[:19].any() and not pasted[101:].any()  # nothing outside the crop
+    assert np.argmin(blocky[60, 40:]) + 40 in (76, 77)  # the last in-block ends at crop column 8's right edge
+    assert abs(int(pasted.sum()) - int(blocky.sum())) <= 2 * 80  # the same mask, up to its edge pixels
+
+
 @pytest.mark.parametrize("K", CAMERAS)
 def test_box_to_crop_to_original_round_trip(K, rng):
     box = square_box(np.array([K.width * 0.3, K.height * 0.2, K.width * 0.6, K.height * 0.7]), 1.3)

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from robloc.camera import Intrinsics, points_box, square_box
-from robloc.warp import canonical_warp, map_pixels, unwarp_mask, warp_image
+from robloc.warp import canonical_warp, map_pixels, unwarp_logits, unwarp_mask, warp_image
 
 # A robot is found when the finder's mask has at least this many pixels in its canonical camera (256x212):
 # a robot 15 px tall there covers more than this. Measured on robot-free renders and photos: docs/geometry.md.
@@ -99,9 +99,11 @@ class CloseLook:
 
     def mask(self, user: Intrinsics, logit: float = MASK_LOGIT) -> np.ndarray:
         """The mask pasted back into the user's image (H, W) bool (False outside the crop): the crop's pixels
-        whose mask logit is above ``logit`` (a model's own is ``Localiser.mask_logit``)."""
-        crop = self.crop_mask if self.crop_logits is None or logit == 0.0 else self.crop_logits > logit
-        return unwarp_mask(crop.astype(np.uint8), user, self.crop)
+        whose mask logit is above ``logit`` (a model's own is ``Localiser.mask_logit``), the logits interpolated
+        to the user's pixels (``robloc.warp.unwarp_logits``) where they are known."""
+        if self.crop_logits is None:
+            return unwarp_mask(self.crop_mask.astype(np.uint8), user, self.crop)
+        return unwarp_logits(self.crop_logits, user, self.crop, logit)
 
 
 def find_robot(mask_canonical: np.ndarray, keypoints_px: np.ndarray, user: Intrinsics, canonical: Intrinsics) -> Found:
