@@ -74,5 +74,11 @@ def unwarp_logits(logits: np.ndarray, user: Intrinsics, canonical: Intrinsics, a
     512x424 against the thresholded mask warped by nearest neighbour). False outside the canonical image."""
     A = canonical_warp(user, canonical)
     out = cv2.warpAffine(np.asarray(logits, np.float32), A, user.size, flags=cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
-    return (out > above) & unwarp_mask(np.ones(logits.shape, np.uint8), user, canonical)
+                         borderMode=cv2.BORDER_REPLICATE) > above  # fmt: skip
+    # the canonical image's footprint, an axis-aligned rectangle (the map only scales and shifts): the user's pixel
+    # centres whose canonical point lies inside [-0.5, size - 0.5), as nearest-neighbour warping takes them
+    h, w = logits.shape
+    (u0, v0), (u1, v1) = np.ceil(map_pixels(np.array([[-0.5, -0.5], [w - 0.5, h - 0.5]]), A)).astype(np.int64)
+    inside = np.zeros_like(out)
+    inside[max(v0, 0) : max(v1, 0), max(u0, 0) : max(u1, 0)] = True
+    return out & inside

@@ -259,9 +259,9 @@ def along_skeleton(
     """The close look's crop mask (S, S) bool, only its connected parts that touch the band ``band`` times the
     crop's side wide around the segments joining its keypoints (``Robot.bones``). The whole mask if it is one
     part, ``band`` is 0, or no part touches the band."""
-    mask = look.crop_mask.astype(np.uint8)
     if band <= 0 or not bones:
         return look.crop_mask
+    mask = look.crop_mask.astype(np.uint8)
     n, parts = cv2.connectedComponents(mask, connectivity=8)
     if n <= 2:  # the background and at most one part
         return look.crop_mask
@@ -287,7 +287,7 @@ def box_of(
     """The robot's box as a close look sees it: its mask (given the robot's ``bones``, only the parts along its
     skeleton: ``along_skeleton``) and its confident keypoints in the image."""
     boxes = []
-    ys, xs = np.nonzero(along_skeleton(look, user, bones, band) if bones else look.crop_mask)
+    ys, xs = np.nonzero(along_skeleton(look, user, bones or [], band))
     if len(xs):  # the mask's box in the crop, mapped into the user's image and cut to it (as the image shows it)
         corners = map_pixels(np.array([[xs.min() - 0.5, ys.min() - 0.5], [xs.max() + 0.5, ys.max() + 0.5]]),
                              canonical_warp(user, look.crop))  # fmt: skip

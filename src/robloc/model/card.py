@@ -511,11 +511,11 @@ def remeasure_two_stage_card(model: str | Path, report: str | Path, real_report:
     md_path = folder / "MODEL_CARD.md"
     if "stages" not in top or not isinstance(card, dict) or not md_path.is_file():
         raise InputError(f"{folder} is not a two-stage model folder with a card (robloc model-card --close-run)")
-    for rep in (report, *([Path(real_report)] if real_report else [])):
-        scored = _read(rep / "metrics.json", "a robloc evaluation report")["context"]["model"]
-        if model_folder(scored).resolve() != folder.resolve():
-            raise InputError(f"{rep} scored {scored}, not {folder}: measure the folder itself")
-    metrics = _read(report / "metrics.json", "a robloc evaluation report")
+    reports = [report, *([Path(real_report)] if real_report else [])]
+    metrics, *_ = scored = [_read(rep / "metrics.json", "a robloc evaluation report") for rep in reports]
+    for rep, m in zip(reports, scored, strict=True):
+        if model_folder(m["context"]["model"]).resolve() != folder.resolve():
+            raise InputError(f"{rep} scored {m['context']['model']}, not {folder}: measure the folder itself")
     test_data = _read(Path(metrics["context"]["data"]) / "meta.json", "a robloc data set")
     tr = card["close_train_data"]
     if test_data.get("seed") == tr.get("seed") and test_data.get("preset") == tr.get("preset"):
