@@ -20,7 +20,7 @@ from robloc.errors import InputError
 from robloc.evaluate import evaluate
 from robloc.evaluate.metrics import mask_iou
 from robloc.infer import Localiser
-from robloc.infer.stages import MASK_LOGITS
+from robloc.infer.stages import MASK_LOGITS, Gate
 from robloc.model import create_model, load_model, model_config, save_model, save_two_stage
 from robloc.robots import load_robot
 from robloc.train.config import TrainConfig
@@ -690,16 +690,17 @@ def test_the_no_robot_gate_is_chosen_on_validation_data_and_kept_with_the_model(
     gate = json.loads((tmp_path / "m" / "model.json").read_text())["gate"]
     assert [g["data"] for g in gate["chosen_on"]] == ["frames", "frames"]  # names, never paths
     loc = Localiser.load(tmp_path / "m")
-    assert loc.close_min_confidence == gate["close_min_confidence"]
+    assert gate["features"] == ["confidence"]  # too few frames without a robot to weigh more features against
+    assert loc.gate == Gate.from_json(gate)
     scores = []
     for d in (frames, empty_frames):
         data = Dataset(d)
         for f in data.frames:
-            look = loc.first_look(data.rgb(f), data.frame_intrinsics(f))
-            if f.robot_visible and look is not None and look.crop_mask.mean() >= 0.01:
-                scores.append(look.confidence.mean())
+            first = loc.first_look(data.rgb(f), data.frame_intrinsics(f))
+            if f.robot_visible and first is not None and first[1].crop_mask.mean() >= 0.01:
+                scores.append(first[1].confidence.mean())
     assert gate["found_by_finder"] == len(scores) > 0
-    assert gate["close_min_confidence"] == pytest.approx(np.quantile(scores, 0.01), abs=1e-4)
+    assert gate["threshold"] == pytest.approx(np.quantile(scores, 0.01), abs=1e-6)
     assert gate["frames_without_robot"] == sum(not f.robot_visible for f in Dataset(empty_frames).frames)
     # the mask's threshold is chosen with it (this close look's logits are alike everywhere: every threshold ties,
     # and the built-in one is kept; test_the_mask_threshold_chosen_... below has one to find)
@@ -710,6 +711,59 @@ def test_the_no_robot_gate_is_chosen_on_validation_data_and_kept_with_the_model(
     bad = subprocess.run([sys.executable, "-m", "robloc.cli", *args[:-2], str(tmp_path / "nowhere")],
                          capture_output=True, text=True, timeout=300)  # fmt: skip
     assert bad.returncode == 2 and "not a folder" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_a_gate_fitted_against_robot_free_frames_keeps_its_share_and_scores_as_its_regression():
+    from robloc.evaluate.gate import fit_gate
+
+    rng = np.random.default_rng(0)
+    # two features: the first tells robots from robot-free frames only a little, the second much better
+    robots = np.stack([rng.normal(1.0, 1.0, 400), rng.normal(3.0, 1.0, 400)], 1)
+    empties = np.stack([rng.normal(0.0, 1.0, 300), rng.normal(-1.0, 1.0, 300)], 1)
+    names = ("confidence_log_odds", "sure_share_log_odds")
+    gate = fit_gate(robots, empties, names, keep=0.95)
+    z = (robots - gate.mean) / np.asarray(gate.scale)
+    scores = z @ np.asarray(gate.weights) + gate.bias
+    assert (scores >= gate.threshold).mean() == pytest.approx(0.95, abs=0.005)
+    assert abs(gate.weights[1]) > 2 * abs(gate.weights[0]) and gate.weights[1] > 0  # the telling feature weighs
+    rejected = (((empties - gate.mean) / np.asarray(gate.scale)) @ np.asarray(gate.weights) + gate.bias
+                < gate.threshold).mean()  # fmt: skip
+    alone = (empties[:, 0] < np.quantile(robots[:, 0], 0.05)).mean()
+    assert rejected > 0.9 > alone  # better than the weaker feature alone
+    assert Gate.from_json(gate.to_json()) == Gate.from_json(json.loads(json.dumps(gate.to_json())))
+    assert Gate.from_json({"close_min_confidence": 0.2}) == Gate(threshold=0.2)  # a model.json from before
+    assert Gate.from_json(None) == Gate()
+    with pytest.raises(InputError, match="does not know"):
+        Gate(features=("nonsense",))
+
+
+def test_the_gate_chosen_on_validation_data_is_the_gate_predict_applies(two_stage, frames, empty_frames, tmp_path,
+                                                                        monkeypatch):  # fmt: skip
+    """With frames drawn without the robot among the gate data, the gate weighs several features; what
+    choose_gate counts as confirmed is what the loaded model's read confirms."""
+    import robloc.evaluate.gate as gate_module
+    from robloc.evaluate.gate import FITTED_FEATURES, choose_gate
+
+    monkeypatch.setattr(gate_module, "MIN_EMPTY", 1)  # the tiny data have a few robot-free frames
+    folder = save_two_stage(two_stage / "finder", two_stage / "close", tmp_path / "m")
+    gate = choose_gate(Localiser.load(folder), [frames, empty_frames], progress=False)
+    assert tuple(gate["features"]) == FITTED_FEATURES and "confidence_alone" in gate
+    save_two_stage(two_stage / "finder", two_stage / "close", folder, extra={"gate": gate})
+    loc = Localiser.load(folder)
+    assert loc.gate == Gate.from_json(gate) and loc.gate.features == FITTED_FEATURES
+    confirmed = said_no = empty = 0
+    for d in (frames, empty_frames):
+        data = Dataset(d)
+        for f in data.frames:
+            found = loc.read(data.rgb(f), data.frame_intrinsics(f)).robot_found
+            first = loc.first_look(data.rgb(f), data.frame_intrinsics(f))
+            seen = first is not None and first[1].crop_mask.mean() >= 0.01
+            if f.robot_visible:
+                confirmed += seen and found
+            else:
+                empty += 1
+                said_no += not found
+    assert (confirmed, said_no, empty) == (gate["confirmed"], gate["said_no_robot"], gate["frames_without_robot"])
 
 
 def test_a_two_stage_folder_given_as_a_stage_gives_that_stage(two_stage, tmp_path):
@@ -736,7 +790,7 @@ def test_the_card_of_a_gated_model_carries_its_gate(two_stage, crops, frames, em
     out = write_two_stage_card(two_stage / "finder", close_run, tmp_path / "report", tmp_path / "shipped", "make x")
     assert json.loads((out / "model.json").read_text())["gate"] == gate
     assert "mask" not in json.loads((out / "model.json").read_text())  # none chosen: none written
-    assert Localiser.load(out).close_min_confidence == gate["close_min_confidence"]
+    assert Localiser.load(out).gate == Gate.from_json(gate)
     assert '"No robot" gate' in (out / "MODEL_CARD.md").read_text()
     # ... and its mask's threshold
     mask = {"logit": 1.5, "chosen_on": gate["chosen_on"], "robot_frames": 3, "mean_iou": {"0": 0.5, "1.5": 0.6}}
@@ -782,6 +836,16 @@ def test_a_card_measured_again_after_its_runs_are_gone(two_stage, crops, frames,
     with pytest.raises(InputError, match="scored"):
         remeasure_two_stage_card(shipped, tmp_path / "report")
     assert (shipped / "MODEL_CARD.md").read_text() == after
+    # a gate chosen again in the folder (robloc stack --model): the card's gate line says the new one
+    top = json.loads((shipped / "model.json").read_text())
+    gate = {**Gate(threshold=0.05).to_json(), "keep": 0.99, "chosen_on": [{"data": "frames", "preset": "tiny",
+            "seed": 6}], "robot_frames": 3, "found_by_finder": 3, "confirmed": 3}  # fmt: skip
+    (shipped / "model.json").write_text(json.dumps({**top, "gate": gate}))
+    evaluate(shipped, frames, tmp_path / "third", part="all", progress=False, fit=False)
+    remeasure_two_stage_card(shipped, tmp_path / "third")
+    third = (shipped / "MODEL_CARD.md").read_text()
+    assert third.count('"No robot" gate') == 1 and "mean keypoint confidence of 0.05 or more" in third
+    assert third.index('"No robot" gate') < third.index("- Wall time:") < third.index("## Evaluation on unseen data")
 
 
 def test_a_robot_sized_false_blob_costs_an_image_without_the_robot_what_its_hardest_pixels_say():

@@ -377,24 +377,47 @@ def cmd_model_card(args: argparse.Namespace) -> None:
 def cmd_stack(args: argparse.Namespace) -> None:
     from robloc.model import save_two_stage
 
+    for d in args.gate_data or ():
+        if not Path(d).is_dir():
+            raise InputError(f"--gate-data {d} is not a folder")
+    if args.model is not None:
+        if args.finder or args.close or args.out or not args.gate_data:
+            raise InputError("--model chooses a two-stage folder's settings again: give it --gate-data, not "
+                             "--finder, --close or --out")  # fmt: skip
+        _choose_settings(Path(args.model), args.gate_data)
+        print(f"chose the settings of {args.model} again: measure it anew (robloc evaluate), then robloc model-card "
+              f"--remeasure {args.model} --report REPORT")  # fmt: skip
+        return
+    if not (args.finder and args.close and args.out):
+        raise InputError("stack needs --finder, --close and --out (or --model and --gate-data)")
     out = save_two_stage(args.finder, args.close, args.out)
     if args.gate_data:
-        from robloc.evaluate.gate import choose_gate, choose_mask_logit
-        from robloc.infer import Localiser
-
-        for d in args.gate_data:
-            if not Path(d).is_dir():
-                raise InputError(f"--gate-data {d} is not a folder")
-        gate = choose_gate(Localiser.load(out), args.gate_data)
-        out = save_two_stage(args.finder, args.close, args.out, extra={"gate": gate})
-        print(f"'no robot' gate: mean keypoint confidence {gate['close_min_confidence']} keeps "
-              f"{gate['confirmed']} of the {gate['found_by_finder']} robots the finder found")  # fmt: skip
-        mask = choose_mask_logit(Localiser.load(out), args.gate_data)  # the answers behind that gate
-        out = save_two_stage(args.finder, args.close, args.out, extra={"gate": gate, "mask": mask})
-        iou = mask["mean_iou"][format(mask["logit"], "g")]
-        print(f"mask threshold: logit {mask['logit']:g} (mean IoU {iou} on the {mask['robot_frames']} robot frames; "
-              f"logit 0: {mask['mean_iou'].get('0')})")  # fmt: skip
+        _choose_settings(out, args.gate_data)
     print(f"wrote the two-stage model {out} (finder {args.finder}, close look {args.close})")
+
+
+def _choose_settings(folder: Path, gate_data: list[str]) -> None:
+    """A two-stage folder's "no robot" gate, then its mask threshold (the answers behind that gate), chosen on
+    ``gate_data`` and written into its model.json; everything else there is kept."""
+    from robloc.evaluate.gate import choose_gate, choose_mask_logit
+    from robloc.fileio import write_json
+    from robloc.infer import Localiser
+    from robloc.model import read_model_json
+
+    top = read_model_json(folder)
+    if "stages" not in top:
+        raise InputError(f"{folder} is not a two-stage model folder: a gate is a two-stage model's")
+    gate = choose_gate(Localiser.load(folder), gate_data)
+    write_json(folder / "model.json", {**top, "gate": gate})
+    said = (f"; 'no robot' on {gate['said_no_robot']} of the {gate['frames_without_robot']} frames without one"
+            if gate.get("frames_without_robot") else "")  # fmt: skip
+    print(f"'no robot' gate ({', '.join(gate['features'])}) keeps {gate['confirmed']} of the "
+          f"{gate['found_by_finder']} robots the finder found{said}")  # fmt: skip
+    mask = choose_mask_logit(Localiser.load(folder), gate_data)
+    write_json(folder / "model.json", {**top, "gate": gate, "mask": mask})
+    iou = mask["mean_iou"][format(mask["logit"], "g")]
+    print(f"mask threshold: logit {mask['logit']:g} (mean IoU {iou} on the {mask['robot_frames']} robot frames; "
+          f"logit 0: {mask['mean_iou'].get('0')})")  # fmt: skip
 
 
 def cmd_bench(args: argparse.Namespace) -> None:
@@ -409,7 +432,8 @@ def cmd_bench(args: argparse.Namespace) -> None:
             if backend == "onnx":
                 path = export_onnx(loc.model, Path(tmp) / "model.onnx")
                 close = export_onnx(loc.close, Path(tmp) / "close.onnx") if loc.two_stage else None
-                runner = Localiser(loc.model, backend="onnx", onnx_path=path, close=loc.close, close_onnx_path=close)
+                runner = Localiser(loc.model, backend="onnx", onnx_path=path, close=loc.close, close_onnx_path=close,
+                                   gate=loc.gate, mask_logit=loc.mask_logit)  # fmt: skip
             else:
                 runner = loc
             r = benchmark(runner, repeats=args.repeats)
@@ -576,14 +600,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_model_card)
 
     p = sub.add_parser("stack", help="a two-stage model folder from a finder and a close look")
-    p.add_argument("--finder", required=True, help="the whole-frame model (run or model folder, or `default`)")
-    p.add_argument("--close", required=True, help="the close-look model (a cropnet run or model folder)")
-    p.add_argument("--out", required=True, help="the two-stage model folder to write")
+    p.add_argument("--finder", help="the whole-frame model (run or model folder, or `default`)")
+    p.add_argument("--close", help="the close-look model (a cropnet run or model folder)")
+    p.add_argument("--out", help="the two-stage model folder to write")
     p.add_argument(
-        "--gate-data", nargs="+", metavar="DATA",
-        help="labelled validation data sets (never the test set) to choose the 'no robot' gate on (the close "
-        "look's confidence that keeps 99 %% of the robots the finder finds there) and the mask's threshold (the "
-        "logit with the best mean mask IoU there); without: the built-in ones",
+        "--gate-data",
+        nargs="+",
+        metavar="DATA",
+        help="labelled validation data sets (never the test set) to choose the 'no robot' gate on (a score of "
+        "the finder and the close look that keeps 99 %% of the robots the finder finds there, weighed against "
+        "their frames drawn without the robot) and the mask's threshold (the logit with the best mean mask IoU "
+        "there); without: the built-in ones",
+    )
+    p.add_argument(
+        "--model", help="instead of --finder/--close/--out: a two-stage model folder whose gate and mask "
+        "threshold are chosen again on --gate-data, in place (its card then wants model-card --remeasure)",
     )  # fmt: skip
     p.set_defaults(func=cmd_stack)
 

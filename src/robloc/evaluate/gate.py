@@ -1,7 +1,8 @@
-"""Choosing a two-stage model's settings on validation data: its "no robot" gate (the close look's mean keypoint
-confidence that keeps a chosen share of the robots the finder found) and its mask's threshold (the logit with the
-best mean mask IoU). Confidences and logits are the close look's own (each close look trained anew has others), so
-both are chosen per model and written into its ``model.json`` (``robloc stack``)."""
+"""Choosing a two-stage model's settings on validation data: its "no robot" gate (a score of the finder and the
+first close look, and the threshold that keeps a chosen share of the robots the finder found) and its mask's
+threshold (the logit with the best mean mask IoU). Confidences and logits are the close look's own (each close
+look trained anew has others), so both are chosen per model and written into its ``model.json`` (``robloc
+stack``)."""
 
 from __future__ import annotations
 
@@ -9,41 +10,101 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.optimize import minimize
 from tqdm import tqdm
 
 from robloc.dataset.format import Dataset
 from robloc.errors import InputError
 from robloc.evaluate.metrics import mask_iou
 from robloc.infer.api import Localiser
-from robloc.infer.stages import CLOSE_MIN_MASK_SHARE, MASK_LOGIT, MASK_LOGITS
+from robloc.infer.stages import CLOSE_MIN_MASK_SHARE, GATE_FEATURES, MASK_LOGIT, MASK_LOGITS, Gate
 
 KEEP = 0.99  # of the robots the finder found, the share the gate lets through
+# With frames drawn without the robot among the validation data (at least MIN_EMPTY of them where the finder saw
+# one), the gate weighs these features by a logistic regression of robots against those frames; without, it is
+# the close look's mean keypoint confidence alone. Chosen on lab seed 11 + 17 and freecam seed 13 + 19 (the
+# default's close look), each trained on one preset and scored on the other at the 99 % gate (robots kept /
+# robot-free frames said "no robot"): the confidence alone 0.987 / 0.806 and 0.991 / 0.807, these five 0.975 /
+# 0.986 and 0.996 / 0.967 (docs/geometry.md, "The no-robot gate from five features").
+FITTED_FEATURES = ("confidence_log_odds", "mask_probability_log_odds", "mask_share_log_odds", "sure_share_log_odds",
+                   "finder_peak_logit")  # fmt: skip
+MIN_EMPTY = 20
+L2 = 0.01  # on the standardised features' weights: a handful of features, a few hundred frames
+
+
+def fit_gate(robots: np.ndarray, empties: np.ndarray, features: tuple[str, ...], keep: float = KEEP) -> Gate:
+    """The gate of ``features`` (the rows of ``robots`` and ``empties``: their values on frames with and without a
+    robot) whose score is a logistic regression's log-odds of a robot (the two kinds weighed equally), and whose
+    threshold keeps ``keep`` of ``robots``."""
+    x = np.concatenate([robots, empties])
+    y = np.concatenate([np.ones(len(robots)), np.zeros(len(empties))])
+    mean, scale = x.mean(0), x.std(0)
+    scale = np.where(scale > 1e-9, scale, 1.0)
+    z = (x - mean) / scale
+    weight = np.where(y == 1, 0.5 / len(robots), 0.5 / len(empties))
+
+    def loss(w: np.ndarray) -> tuple[float, np.ndarray]:
+        s = z @ w[:-1] + w[-1]
+        p = 1.0 / (1.0 + np.exp(-s))
+        value = float((weight * (np.logaddexp(0.0, s) - y * s)).sum() + L2 * (w[:-1] ** 2).sum())
+        g = weight * (p - y)
+        return value, np.concatenate([z.T @ g + 2 * L2 * w[:-1], [g.sum()]])
+
+    w = minimize(loss, np.zeros(x.shape[1] + 1), jac=True, method="L-BFGS-B").x
+    gate = Gate(threshold=0.0, features=features, weights=tuple(map(float, w[:-1])), mean=tuple(map(float, mean)),
+                scale=tuple(map(float, scale)), bias=float(w[-1]))  # fmt: skip
+    scores = ((robots - mean) / scale) @ w[:-1] + w[-1]
+    return Gate(**{**gate.__dict__, "threshold": float(np.quantile(scores, 1.0 - keep))})
 
 
 def choose_gate(loc: Localiser, data_dirs: list[str | Path], keep: float = KEEP, progress: bool = True) -> dict:
-    """The gate (``close_min_confidence``) that keeps ``keep`` of the robots found on every frame showing one in
-    ``data_dirs`` (labelled data sets, validation seeds), and how it was chosen; frames drawn without the robot
-    say how often it then answers "no robot" where there is none."""
+    """The gate that keeps ``keep`` of the robots found on every frame showing one in ``data_dirs`` (labelled
+    data sets, validation seeds): FITTED_FEATURES weighed against the frames drawn without the robot where there
+    are MIN_EMPTY of them, else the mean keypoint confidence alone; how often it then answers "no robot" where
+    there is none, and how often the confidence alone would have."""
     if not 0.0 < keep <= 1.0:
         raise InputError(f"the share of robots to keep must be in (0, 1], got {keep}")
-    robots, empties, sets = [], [], []
+    robots, empties, sets, unseen, robot_frames = [], [], [], 0, 0
+    every = tuple(GATE_FEATURES)
     for d in data_dirs:
         data = Dataset(d)
         sets.append({"data": Path(d).name, "preset": data.meta.get("preset"), "seed": data.meta.get("seed")})
         for f in tqdm(data.frames, desc=f"gate {Path(d).name}", unit="frame", disable=not progress):
-            look = loc.first_look(data.rgb(f), data.frame_intrinsics(f))
-            score = -1.0 if look is None or look.crop_mask.mean() < CLOSE_MIN_MASK_SHARE else look.confidence.mean()
-            (robots if f.robot_visible else empties).append(float(score))
-    found = np.array([s for s in robots if s >= 0])
-    if not len(found):
+            robot_frames += bool(f.robot_visible)
+            first = loc.first_look(data.rgb(f), data.frame_intrinsics(f))
+            if first is None or first[1].crop_mask.mean() < CLOSE_MIN_MASK_SHARE:  # "no robot" whatever the gate
+                unseen += not f.robot_visible
+                continue
+            values = [GATE_FEATURES[name](*first) for name in every]
+            (robots if f.robot_visible else empties).append(values)
+    if not robots:
         raise InputError("the finder found no robot in the data given: no gate can be chosen from them")
-    gate = float(np.quantile(found, 1.0 - keep))
-    out: dict[str, Any] = {"close_min_confidence": round(gate, 4), "keep": keep, "chosen_on": sets,
-                           "robot_frames": len(robots), "found_by_finder": len(found),
-                           "confirmed": int((found >= gate).sum())}  # fmt: skip
-    if empties:
-        out["frames_without_robot"] = len(empties)
-        out["said_no_robot"] = int(sum(s < gate for s in empties))
+    r = np.array(robots)
+    e = np.array(empties).reshape(-1, len(every))
+    confidence = r[:, every.index("confidence")]
+    alone = Gate(threshold=float(np.quantile(confidence, 1.0 - keep)))
+    if len(e) >= MIN_EMPTY:
+        columns = [every.index(name) for name in FITTED_FEATURES]
+        gate = fit_gate(r[:, columns], e[:, columns], FITTED_FEATURES, keep)
+    else:
+        gate = alone
+
+    def passes(g: Gate, rows: np.ndarray) -> np.ndarray:
+        if not len(rows):
+            return np.zeros(0, bool)
+        columns = [every.index(name) for name in g.features]
+        z = (rows[:, columns] - np.asarray(g.mean)) / np.asarray(g.scale)
+        return z @ np.asarray(g.weights) + g.bias >= g.threshold
+
+    out: dict[str, Any] = {**gate.to_json(), "keep": keep, "chosen_on": sets, "robot_frames": robot_frames,
+                           "found_by_finder": len(r), "confirmed": int(passes(gate, r).sum())}  # fmt: skip
+    empty_frames = len(e) + unseen
+    if empty_frames:
+        out["frames_without_robot"] = empty_frames
+        out["said_no_robot"] = unseen + int((~passes(gate, e)).sum())
+        if gate is not alone:
+            out["confidence_alone"] = {"threshold": round(alone.threshold, 6),
+                                       "said_no_robot": unseen + int((~passes(alone, e)).sum())}  # fmt: skip
     return out
 
 

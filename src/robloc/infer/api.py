@@ -14,7 +14,7 @@ into the user's image.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +28,6 @@ from robloc.fit import Observation, TooFewKeypoints, fit_robot
 from robloc.infer.images import read_image
 from robloc.infer.onnx import _cached_onnx, _onnx_session
 from robloc.infer.stages import (
-    CLOSE_MIN_CONFIDENCE,
     CLOSE_PASSES,
     CLOSE_VIEW_SCALES,
     MASK_LOGIT,
@@ -37,13 +36,13 @@ from robloc.infer.stages import (
     SKELETON_BAND,
     CloseLook,
     Found,
+    Gate,
     box_of,
     find_robot,
     look_at_boxes,
     look_at_views,
     look_closely,
     search_boxes,
-    sees_robot,
     surest,
     together,
 )
@@ -160,12 +159,13 @@ class Localiser:
         onnx_path: str | Path | None = None,
         close: torch.nn.Module | None = None,
         close_onnx_path: str | Path | None = None,
-        close_min_confidence: float = CLOSE_MIN_CONFIDENCE,
+        gate: Gate | None = None,
         mask_logit: float = MASK_LOGIT,
     ):
         self.model = model.eval()
-        # the close look confirms the finder's robot at this mean keypoint confidence (its model's own: stack)
-        self.close_min_confidence = float(close_min_confidence)
+        # when the close look confirms the finder's robot (its model's own, chosen by stack; the built-in one: a
+        # mean keypoint confidence of CLOSE_MIN_CONFIDENCE); None: whenever its mask covers a little of its crop
+        self.gate = gate if gate is not None else Gate()
         # ... and answers with the mask of its crop's pixels whose logit is above this (its model's own: stack)
         self.mask_logit = float(mask_logit)
         # the close look's extra looks at its last box, which vote on the type (``CLOSE_VIEW_SCALES``); () skips
@@ -221,8 +221,7 @@ class Localiser:
         return cls(
             finder, backend=backend, onnx_path=_onnx_file(finder, stages[0], path, backend), close=close,
             close_onnx_path=_onnx_file(close, stages[1], path, backend),
-            close_min_confidence=gate.get("close_min_confidence", CLOSE_MIN_CONFIDENCE),
-            mask_logit=mask.get("logit", MASK_LOGIT),
+            gate=Gate.from_json(gate), mask_logit=mask.get("logit", MASK_LOGIT),
         )  # fmt: skip
 
     @classmethod
@@ -298,22 +297,21 @@ class Localiser:
         logits = out["type_logits"][0]
         raw = np.concatenate([out["base"][0][None], out["joints"][0]]).astype(np.float64)
         confidence = out.get("keypoint_confidence", np.ones((1, len(raw))))[0].astype(np.float64)
-        mask_canonical = (out["mask_logits"][0, 0] > 0).astype(np.uint8)
         raw_px = user.project(raw)
         if self.close is None:
-            mask = unwarp_mask(mask_canonical, user, self.canonical)
+            mask = unwarp_mask((out["mask_logits"][0, 0] > 0).astype(np.uint8), user, self.canonical)
             return Reading(user, assumed, True, logits, raw, raw_px, confidence, mask)
-        found = find_robot(mask_canonical, raw_px, user, self.canonical)
+        found = find_robot(out["mask_logits"][0, 0], raw_px, user, self.canonical)
         given_box = box
         if box is not None:
-            found = Found(True, np.asarray(box, dtype=np.float64), found.mask_pixels)
+            found = replace(found, robot_found=True, box=np.asarray(box, dtype=np.float64))
         if not found.robot_found:
             return Reading(user, assumed, False, logits, None, None, None, None, None, found.mask_pixels)
         box, look, size = found.box, None, self.close.config.input_size[0]
         for n in range(max(1, self.close_passes)):  # then again on the box the close look found
             look = look_closely(self.forward_close, rgb, user, box, size)
             if n == 0 and given_box is None:  # the finder's robot confirmed, then looked for inside its box
-                if not sees_robot(look, self.close_min_confidence):
+                if self.gate is not None and not self.gate.sees_robot(found, look):
                     return Reading(user, assumed, False, logits, None, None, None, None, None, found.mask_pixels)
                 look, box = self._search(rgb, user, box, look)
             looked_at, box = box, box_of(look, user, self.bones, self.skeleton_band)
@@ -327,18 +325,18 @@ class Localiser:
                        look.confidence, look.mask(user, self.mask_logit), look.box, found.mask_pixels,
                        look.keypoints_cam_by_type, look)  # fmt: skip
 
-    def first_look(self, rgb: np.ndarray, intrinsics: Intrinsics | None = None) -> CloseLook | None:
-        """Two stages: the close look on the finder's box, before it confirms the robot (None: the finder saw
-        none). What the "no robot" gate is chosen from (``robloc.evaluate.gate``)."""
+    def first_look(self, rgb: np.ndarray, intrinsics: Intrinsics | None = None) -> tuple[Found, CloseLook] | None:
+        """Two stages: what the finder found and the close look on its box, before the gate confirms the robot
+        (None: the finder saw none). What the "no robot" gate is chosen from (``robloc.evaluate.gate``)."""
         if self.close is None:
             raise InputError("a first close look needs a two-stage model")
         x, user, _ = self.preprocess(rgb, intrinsics)
         out = self.forward(x[None])
         raw = np.concatenate([out["base"][0][None], out["joints"][0]]).astype(np.float64)
-        found = find_robot((out["mask_logits"][0, 0] > 0).astype(np.uint8), user.project(raw), user, self.canonical)
+        found = find_robot(out["mask_logits"][0, 0], user.project(raw), user, self.canonical)
         if not found.robot_found:
             return None
-        return look_closely(self.forward_close, rgb, user, found.box, self.close.config.input_size[0])
+        return found, look_closely(self.forward_close, rgb, user, found.box, self.close.config.input_size[0])
 
     def _search(
         self, rgb: np.ndarray, user: Intrinsics, box: np.ndarray, look: CloseLook

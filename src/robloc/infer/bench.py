@@ -59,7 +59,7 @@ def benchmark(loc: Localiser, size: tuple[int, int] | None = None, repeats: int 
         stages["close_passes"] = loc.close_passes
         stages["close_views"] = len(loc.close_view_scales)  # more looks at the last box, in one batch
         first = loc.first_look(image, intrinsics)  # does this image's first look search inside the finder's box?
-        stages["searches"] = first is not None and float(first.confidence.mean()) < loc.search_below
+        stages["searches"] = first is not None and float(first[1].confidence.mean()) < loc.search_below
         below, loc.search_below = loc.search_below, 2.0  # every first look searches (confidences are below 1)
         try:
             stages["searching_fit_median_ms"] = _timed(lambda: loc.predict(image, intrinsics), repeats)[0]

@@ -13,23 +13,26 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Any
 
 import cv2
 import numpy as np
 
 from robloc.camera import Intrinsics, points_box, square_box
+from robloc.errors import InputError
 from robloc.warp import canonical_warp, map_pixels, unwarp_logits, unwarp_mask, warp_image
 
 # A robot is found when the finder's mask has at least this many pixels in its canonical camera (256x212):
 # a robot 15 px tall there covers more than this. Measured on robot-free renders and photos: docs/geometry.md.
 FOUND_MIN_PIXELS = 12
-# ... and the close look agrees: its mask covers at least this share of its crop and its keypoints' mean
-# confidence is at least a gate chosen for that close look on validation sets (not the test set) to keep 99 % of
-# robots: the 1st percentile of the robots' mean confidence (``robloc stack --gate-data``, written into the
-# two-stage model.json; ``robloc.evaluate.gate``). A two-stage folder without one uses this, the first workcell
-# close look's: 0.177 on lab seed 11 (300 frames at 512x424) and 0.175 on freecam seed 13 (500).
+# ... and the close look agrees (its first look, on the finder's box): its mask covers at least this share of its
+# crop, and the model's "no robot" gate (``Gate``) passes. A two-stage folder without a gate of its own uses the
+# first workcell close look's: mean keypoint confidence CLOSE_MIN_CONFIDENCE or more (0.177 on lab seed 11, 300
+# frames at 512x424, and 0.175 on freecam seed 13, 500, keeping 99 % of their robots).
 CLOSE_MIN_MASK_SHARE = 0.01
 CLOSE_MIN_CONFIDENCE = 0.17
+# The gate's mask pixels "surely robot": a crop mask logit above this (probability 0.95).
+SURE_LOGIT = 3.0
 BOX_SCALE = 1.1  # the crop's side / the box's longer side: inside the range the close look trained on
 MIN_CROP_SIDE_PX = 24.0  # in the user's image: a smaller box is grown to this
 # Close looks per image: the first on the finder's box, then each on the box the last one found. Chosen on the
@@ -80,6 +83,7 @@ class Found:
     robot_found: bool
     box: np.ndarray | None
     mask_pixels: int  # the finder's mask pixels in its own camera
+    peak_logit: float = 0.0  # the finder's highest mask logit anywhere in its camera
 
 
 @dataclass
@@ -106,13 +110,14 @@ class CloseLook:
         return unwarp_logits(self.crop_logits, user, self.crop, logit)
 
 
-def find_robot(mask_canonical: np.ndarray, keypoints_px: np.ndarray, user: Intrinsics, canonical: Intrinsics) -> Found:
-    """The robot's box from the finder's canonical mask (h, w) and keypoints (K, 2, in the user's pixels): the
-    box around the keypoints in the image and the mask's connected parts that touch it (the mask alone is
-    spotty on a distant robot, the keypoints alone miss the links' extent)."""
-    pixels = int(mask_canonical.sum())
+def find_robot(mask_logits: np.ndarray, keypoints_px: np.ndarray, user: Intrinsics, canonical: Intrinsics) -> Found:
+    """The robot's box from the finder's canonical mask logits (h, w) and keypoints (K, 2, in the user's pixels):
+    the box around the keypoints in the image and the connected parts of the mask (logit above 0) that touch it
+    (the mask alone is spotty on a distant robot, the keypoints alone miss the links' extent)."""
+    mask_canonical = (mask_logits > 0).astype(np.uint8)
+    pixels, peak = int(mask_canonical.sum()), float(mask_logits.max())
     if pixels < FOUND_MIN_PIXELS:
-        return Found(False, None, pixels)
+        return Found(False, None, pixels, peak)
     kp = np.asarray(keypoints_px, dtype=np.float64)
     kp = kp[user.in_image(kp)]
     # the mask's parts in the finder's own small camera (where the user's camera saw something), their boxes
@@ -136,9 +141,9 @@ def find_robot(mask_canonical: np.ndarray, keypoints_px: np.ndarray, user: Intri
         if near is None or (b[0] < near[2] and b[2] > near[0] and b[1] < near[3] and b[3] > near[1]):
             boxes.append(b)
     if not boxes:
-        return Found(False, None, pixels)
+        return Found(False, None, pixels, peak)
     b = np.stack(boxes)
-    return Found(True, np.array([b[:, 0].min(), b[:, 1].min(), b[:, 2].max(), b[:, 3].max()]), pixels)
+    return Found(True, np.array([b[:, 0].min(), b[:, 1].min(), b[:, 2].max(), b[:, 3].max()]), pixels, peak)
 
 
 def crop_camera(
@@ -248,9 +253,87 @@ def edge_share(look: CloseLook) -> float:
     return float(frame.mean())
 
 
-def sees_robot(look: CloseLook, min_confidence: float = CLOSE_MIN_CONFIDENCE) -> bool:
-    """Whether the close look confirms the finder's robot (``min_confidence``: its model's gate)."""
-    return float(look.crop_mask.mean()) >= CLOSE_MIN_MASK_SHARE and float(look.confidence.mean()) >= min_confidence
+def _log_odds(p: float) -> float:
+    p = min(max(p, 1e-4), 1.0 - 1e-4)
+    return float(np.log(p / (1.0 - p)))
+
+
+def _mask_probability(look: CloseLook) -> float:
+    """The close look's mean probability over its mask's pixels (0 without a mask or its logits)."""
+    if look.crop_logits is None or not look.crop_mask.any():
+        return 0.0
+    return float(np.mean(1.0 / (1.0 + np.exp(-look.crop_logits[look.crop_mask]))))
+
+
+# What a "no robot" gate can read of the finder and the first close look, each larger where a robot is likelier.
+# ``confidence`` is the gate of a model chosen on robots alone; the others are what a gate fitted on robots and
+# robot-free frames weighs (``robloc.evaluate.gate``): most robot-free boxes hold a pedestal, a cylinder or a
+# photo's object that the close look calls robot with a low confidence, a thin or unsure mask, or all three.
+GATE_FEATURES: dict[str, Callable[[Found, CloseLook], float]] = {
+    "confidence": lambda found, look: float(look.confidence.mean()),
+    "confidence_log_odds": lambda found, look: _log_odds(float(look.confidence.mean())),
+    "mask_probability_log_odds": lambda found, look: _log_odds(_mask_probability(look)),
+    "mask_share_log_odds": lambda found, look: _log_odds(float(look.crop_mask.mean())),
+    "sure_share_log_odds": lambda found, look: _log_odds(
+        float((look.crop_logits > SURE_LOGIT).mean()) if look.crop_logits is not None else 0.0
+    ),
+    "finder_peak_logit": lambda found, look: found.peak_logit,
+}
+
+
+@dataclass(frozen=True)
+class Gate:
+    """The "no robot" gate: the first close look confirms the finder's robot when its mask covers at least
+    CLOSE_MIN_MASK_SHARE of its crop and the score, a weighted sum of standardised ``GATE_FEATURES``, is at least
+    ``threshold``. One feature with weight 1, mean 0, scale 1 is a plain threshold on it (the built-in gate:
+    mean keypoint confidence ``CLOSE_MIN_CONFIDENCE``). Chosen per model on validation data
+    (``robloc.evaluate.gate.choose_gate``) and kept in its two-stage ``model.json``."""
+
+    threshold: float = CLOSE_MIN_CONFIDENCE
+    features: tuple[str, ...] = ("confidence",)
+    weights: tuple[float, ...] = (1.0,)
+    mean: tuple[float, ...] = (0.0,)
+    scale: tuple[float, ...] = (1.0,)
+    bias: float = 0.0
+
+    def __post_init__(self) -> None:
+        unknown = [f for f in self.features if f not in GATE_FEATURES]
+        if unknown:
+            raise InputError(f"the gate reads {unknown[0]!r}, which this robloc does not know")
+        n = len(self.features)
+        if not (n and len(self.weights) == len(self.mean) == len(self.scale) == n):
+            raise InputError("a gate needs a weight, a mean and a scale for each of its features")
+
+    def features_of(self, found: Found, look: CloseLook) -> np.ndarray:
+        return np.array([GATE_FEATURES[f](found, look) for f in self.features])
+
+    def score(self, found: Found, look: CloseLook) -> float:
+        z = (self.features_of(found, look) - np.asarray(self.mean)) / np.asarray(self.scale)
+        return float(z @ np.asarray(self.weights) + self.bias)
+
+    def sees_robot(self, found: Found, look: CloseLook) -> bool:
+        """Whether the first close ``look`` on the finder's box (``found``) confirms the robot."""
+        return float(look.crop_mask.mean()) >= CLOSE_MIN_MASK_SHARE and self.score(found, look) >= self.threshold
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any] | None) -> Gate:
+        """The gate a two-stage ``model.json`` keeps (``choose_gate``'s record; one of a model made before gates
+        had several features holds only ``close_min_confidence``); the built-in one for None or {}."""
+        if not d:
+            return cls()
+        if "features" not in d:
+            return cls(threshold=float(d["close_min_confidence"]))
+        try:
+            return cls(threshold=float(d["threshold"]), features=tuple(d["features"]),
+                       weights=tuple(map(float, d["weights"])), mean=tuple(map(float, d["mean"])),
+                       scale=tuple(map(float, d["scale"])), bias=float(d.get("bias", 0.0)))  # fmt: skip
+        except (KeyError, TypeError, ValueError) as e:
+            raise InputError(f"a model.json gate is malformed ({e})") from None
+
+    def to_json(self) -> dict[str, Any]:
+        return {"features": list(self.features), "weights": [round(w, 6) for w in self.weights],
+                "mean": [round(m, 6) for m in self.mean], "scale": [round(s, 6) for s in self.scale],
+                "bias": round(self.bias, 6), "threshold": round(self.threshold, 6)}  # fmt: skip
 
 
 def along_skeleton(

@@ -354,18 +354,33 @@ def _more_data_lines(more: list[dict[str, Any]] | None) -> list[str]:
     return lines
 
 
+GATE_LINE = '- "No robot" gate:'  # how the card's lines on the gate, the mask and the wall time begin
+MASK_LINE = "- Mask: the close look's crop pixels"
+WALL_LINE = "- Wall time:"
+
+
 def _gate_lines(gate: dict[str, Any] | None) -> list[str]:
     if not gate:
         return []
     on = ", ".join(f"`{g['data']}` ({g['preset']}, seed {g['seed']})" for g in gate["chosen_on"])
-    line = (f"- \"No robot\" gate: the close look confirms the finder's robot at a mean keypoint confidence of "
-            f"{gate['close_min_confidence']:g} or more, chosen on {on} to keep {100 * gate['keep']:.0f} % of the "
-            f"robots the finder found there ({gate['confirmed']} of {gate['found_by_finder']})")  # fmt: skip
+    if "features" not in gate:  # a gate of one feature, from before gates had several
+        rule = f"at a mean keypoint confidence of {gate['close_min_confidence']:g} or more"
+    elif list(gate["features"]) == ["confidence"]:
+        rule = f"at a mean keypoint confidence of {gate['threshold']:g} or more"
+    else:
+        rule = (f"where a logistic regression of {', '.join(gate['features'])} (robots against frames drawn without "
+                f"one) scores {gate['threshold']:g} or more")  # fmt: skip
+    line = (f"{GATE_LINE} the close look's first look confirms the finder's robot {rule}, chosen on {on} "
+            f"to keep {100 * gate['keep']:.0f} % of the robots the finder found there ({gate['confirmed']} of "
+            f"{gate['found_by_finder']})")  # fmt: skip
     if gate.get("frames_without_robot"):
         line += (
             f'; on their frames without a robot it said "no robot" on {gate["said_no_robot"]} of '
             f"{gate['frames_without_robot']}"
         )
+        alone = gate.get("confidence_alone")
+        if alone:
+            line += f" (the mean keypoint confidence alone, {alone['threshold']:.4g}: {alone['said_no_robot']})"
     return [line]
 
 
@@ -374,7 +389,7 @@ def _mask_lines(mask: dict[str, Any] | None) -> list[str]:
         return []
     on = ", ".join(f"`{g['data']}` ({g['preset']}, seed {g['seed']})" for g in mask["chosen_on"])
     iou = mask["mean_iou"]
-    return [f"- Mask: the close look's crop pixels with a mask logit above {mask['logit']:g}, the threshold with the "
+    return [f"{MASK_LINE} with a mask logit above {mask['logit']:g}, the threshold with the "
             f"best mean mask IoU on {on} ({iou[format(mask['logit'], 'g')]}; at logit 0: {iou.get('0', '-')}; "
             f"{mask['robot_frames']} robot frames)"]  # fmt: skip
 
@@ -531,7 +546,13 @@ def remeasure_two_stage_card(model: str | Path, report: str | Path, real_report:
     if start < 0 or end < start:
         raise InputError(f"{md_path} has no evaluation section to replace")
     measured = "\n".join(_evaluation_lines(card, (report / "report.md").read_text(), real_body))
-    new_md = md[:start] + measured + "\n" + md[end:]
+    # the gate's and the mask's lines say the settings the folder holds now (``robloc stack --model`` may have
+    # chosen them again): in their place, before the wall time
+    lines = [line for line in md[:start].split("\n") if not line.startswith((GATE_LINE, MASK_LINE))]
+    at = next((i for i, line in enumerate(lines) if line.startswith(WALL_LINE)), len(lines))
+    lines[at:at] = [*_gate_lines(top.get("gate")), *_mask_lines(top.get("mask"))]
+    head = "\n".join(lines)
+    new_md = head + measured + "\n" + md[end:]
     write_json(folder / "model.json", {**top, "card": card})
     with atomic_path(md_path) as tmp:
         tmp.write_text(new_md)
@@ -579,7 +600,7 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         *_pretrained_lines(card.get("close_pretrained")),
         *_gate_lines(card.get("gate")),
         *_mask_lines(card.get("mask")),
-        f"- Wall time: close look {wall} on {t.get('hardware', 'unknown hardware')} ({t.get('processes', 1)} "
+        f"{WALL_LINE} close look {wall} on {t.get('hardware', 'unknown hardware')} ({t.get('processes', 1)} "
         f"process, {t.get('precision', '?')}); finder {f_wall} on {ft.get('hardware', 'unknown hardware')} "
         f"({ft.get('precision', '?')})",
         "",
