@@ -71,6 +71,10 @@ CROP_FRAMES ?= 20000
 TEST_FRAMES ?= 1000
 TEST_SIZE ?= 512x424
 MODEL_PHOTOS ?= $(wildcard ../shared/backgrounds/grocery)
+# the validation sets the two-stage settings are chosen on (robloc stack --gate-data; never the test set): robots with a
+# fifth of their frames drawn without one, and two sets drawn without the robot that the "no robot" gate is weighed
+# against (docs/geometry.md)
+GATE_DATA = $(MODEL_OUT)/val-lab $(MODEL_OUT)/val-freecam $(MODEL_OUT)/val-empty-lab $(MODEL_OUT)/val-empty-freecam
 PHOTOS_FLAG = $(if $(MODEL_PHOTOS),--backgrounds $(MODEL_PHOTOS))
 REALDEV ?= ../shared/real-dev/ur10-lab
 HAVE_REALDEV = $(wildcard $(REALDEV)/labels.json)
@@ -114,8 +118,12 @@ model: $(STAMP)
 		--out $(MODEL_OUT)/val-lab
 	$(BIN)/robloc generate --preset freecam --frames 300 --size $(TEST_SIZE) --seed 13 --no-robot 0.2 --workers 2 \
 		$(PHOTOS_FLAG) --out $(MODEL_OUT)/val-freecam
+	$(BIN)/robloc generate --preset lab --frames 300 --size $(TEST_SIZE) --seed 17 --no-robot 1 --workers 2 $(PHOTOS_FLAG) \
+		--out $(MODEL_OUT)/val-empty-lab
+	$(BIN)/robloc generate --preset freecam --frames 300 --size $(TEST_SIZE) --seed 19 --no-robot 1 --workers 2 \
+		$(PHOTOS_FLAG) --out $(MODEL_OUT)/val-empty-freecam
 	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(MODEL_OUT)/close-lite-b --out $(MODEL_OUT)/two-stage \
-		--gate-data $(MODEL_OUT)/val-lab $(MODEL_OUT)/val-freecam
+		--gate-data $(GATE_DATA)
 	$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report
 	$(if $(HAVE_REALDEV),$(call import_realdev,$(MODEL_OUT)/realdev))
 	$(if $(HAVE_REALDEV),$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/realdev --split all \
@@ -167,7 +175,7 @@ plain-close: $(STAMP)
 	$(call train_or_resume,$(PLAIN_OUT)/close-types,--data $(PLAIN_OUT)/cell-crops $(PLAIN_OUT)/empty-crops \
 		--init $(PLAIN_OUT)/close4 --config configs/close-type-depth-head.toml)
 	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(PLAIN_OUT)/close-types --out $(PLAIN_OUT)/two-stage \
-		--gate-data $(MODEL_OUT)/val-lab $(MODEL_OUT)/val-freecam
+		--gate-data $(GATE_DATA)
 	$(BIN)/robloc evaluate --model $(PLAIN_OUT)/two-stage --data $(MODEL_OUT)/test --split all --out $(PLAIN_OUT)/report
 	$(if $(HAVE_REALDEV),$(BIN)/robloc evaluate --model $(PLAIN_OUT)/two-stage --data $(MODEL_OUT)/realdev --split all \
 		--out $(PLAIN_OUT)/report-real)
@@ -231,7 +239,7 @@ backbones: $(STAMP)
 		$(call train_or_resume,$(BACKBONE_OUT)/$$b,--data $(BACKBONE_OUT)/crops $(BACKBONE_OUT)/empty-crops \
 			--config configs/backbone-$$b.toml --steps $$steps); \
 		$(BIN)/robloc stack --finder default --close $(BACKBONE_OUT)/$$b --out $(BACKBONE_OUT)/two-stage-$$b \
-			--gate-data $(MODEL_OUT)/val-lab $(MODEL_OUT)/val-freecam; \
+			--gate-data $(GATE_DATA); \
 		m=$(BACKBONE_OUT)/two-stage-$$b; \
 		$(BIN)/robloc evaluate --model $$m --data $(MODEL_OUT)/test --split all --out $(BACKBONE_OUT)/report-$$b; \
 		reports="$$reports $(BACKBONE_OUT)/report-$$b"; \
