@@ -225,3 +225,37 @@ def test_bench_command(model_dir):
     r = run_cli("bench", "--model", str(model_dir), "--repeats", "5")
     assert r.returncode == 0, r.stderr
     assert "torch" in r.stdout and "onnx" in r.stdout and "ms median" in r.stdout and "cores" in r.stdout
+
+
+@pytest.mark.parametrize("name", ["kpnet_tiny", "cropnet_tiny", "cropnet_efflite0", "mocnn_tiny"])
+def test_batch_norms_folded_for_inference_compute_the_same_function(name):
+    import torch
+
+    from robloc.model import model_config
+    from robloc.model.fold import fold_batch_norms
+
+    cfg = model_config(name)
+    if cfg.widths.get("backbone") == "efflite0":  # no ImageNet weights needed: the function is what is checked
+        cfg.widths["backbone_widths"] = {**cfg.widths["backbone_widths"], "pretrained": False}
+    model = create_model(cfg)
+    generator = torch.Generator().manual_seed(0)
+    for m in model.modules():  # batch statistics that are not the identity, so folding them changes the weights
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.copy_(torch.randn(m.num_features, generator=generator) * 0.1)
+            m.running_var.copy_(torch.rand(m.num_features, generator=generator) + 0.5)
+    model.eval()
+    w, h = model.config.input_size
+    args = [torch.rand(2, 3, h, w, generator=generator)]
+    if getattr(model, "takes_camera", False):
+        args.append(torch.tensor([[2.0 * w, 2.0 * w, w / 2, h / 2]] * 2))
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    folded = fold_batch_norms(model)
+    with torch.no_grad():
+        want, got = model(*args), folded(*args)
+    for key in want:
+        assert torch.allclose(want[key], got[key], atol=1e-4, rtol=1e-4), key
+    assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())  # the model given is untouched
+    left = sum(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+    assert left < sum(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules())
+    if cfg.arch != "mocnn":  # the two-stage networks' every batch norm follows a convolution
+        assert left == 0

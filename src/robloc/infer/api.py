@@ -47,6 +47,7 @@ from robloc.infer.stages import (
     together,
 )
 from robloc.model import WEIGHTS_DIR, load_model, model_folder, read_model_json, shipped_model_dir, stage_folders
+from robloc.model.fold import fold_batch_norms
 from robloc.robots import load_robot
 from robloc.warp import unwarp_mask, warp_image
 
@@ -162,7 +163,9 @@ class Localiser:
         gate: Gate | None = None,
         mask_logit: float = MASK_LOGIT,
     ):
-        self.model = model.eval()
+        # the networks run as eval-mode copies with their batch norms folded into their convolutions (the same
+        # function, about a tenth less CPU time: ``robloc.model.fold``); the modules given are left as they are
+        self.model = fold_batch_norms(model)
         # when the close look confirms the finder's robot (its model's own, chosen by stack; the built-in one: a
         # mean keypoint confidence of CLOSE_MIN_CONFIDENCE); None: whenever its mask covers a little of its crop
         self.gate = gate if gate is not None else Gate()
@@ -180,7 +183,7 @@ class Localiser:
         # the next pass's box from the mask's parts along the keypoint skeleton (``SKELETON_BAND``); 0: all of it
         self.skeleton_band = SKELETON_BAND
         self.config = model.config
-        self.close = close.eval() if close is not None else None
+        self.close = fold_batch_norms(close) if close is not None else None
         # a close look loaded alone (a cropnet run): each image is taken as its crop, e.g. crop data sets
         self.close_alone = close is None and getattr(model, "takes_camera", False)
         self.canonical = Intrinsics.from_dict(self.config.intrinsics)
