@@ -723,11 +723,11 @@ def test_a_gate_fitted_against_robot_free_frames_keeps_its_share_and_scores_as_i
     names = ("confidence_log_odds", "sure_share_log_odds")
     gate = fit_gate(robots, empties, names, keep=0.95)
     z = (robots - gate.mean) / np.asarray(gate.scale)
-    scores = z @ np.asarray(gate.weights) + gate.bias
+    scores = z @ np.asarray(gate.weights) + gate.bias  # the score is the standardised features' weighted sum
+    assert np.allclose(gate.scores(robots), scores)
     assert (scores >= gate.threshold).mean() == pytest.approx(0.95, abs=0.005)
     assert abs(gate.weights[1]) > 2 * abs(gate.weights[0]) and gate.weights[1] > 0  # the telling feature weighs
-    rejected = (((empties - gate.mean) / np.asarray(gate.scale)) @ np.asarray(gate.weights) + gate.bias
-                < gate.threshold).mean()  # fmt: skip
+    rejected = (gate.scores(empties) < gate.threshold).mean()
     alone = (empties[:, 0] < np.quantile(robots[:, 0], 0.05)).mean()
     assert rejected > 0.9 > alone  # better than the weaker feature alone
     assert Gate.from_json(gate.to_json()) == Gate.from_json(json.loads(json.dumps(gate.to_json())))

@@ -6,6 +6,7 @@ stack``)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -53,8 +54,7 @@ def fit_gate(robots: np.ndarray, empties: np.ndarray, features: tuple[str, ...],
     w = minimize(loss, np.zeros(x.shape[1] + 1), jac=True, method="L-BFGS-B").x
     gate = Gate(threshold=0.0, features=features, weights=tuple(map(float, w[:-1])), mean=tuple(map(float, mean)),
                 scale=tuple(map(float, scale)), bias=float(w[-1]))  # fmt: skip
-    scores = ((robots - mean) / scale) @ w[:-1] + w[-1]
-    return Gate(**{**gate.__dict__, "threshold": float(np.quantile(scores, 1.0 - keep))})
+    return replace(gate, threshold=float(np.quantile(gate.scores(robots), 1.0 - keep)))
 
 
 def choose_gate(loc: Localiser, data_dirs: list[str | Path], keep: float = KEEP, progress: bool = True) -> dict:
@@ -90,11 +90,7 @@ def choose_gate(loc: Localiser, data_dirs: list[str | Path], keep: float = KEEP,
         gate = alone
 
     def passes(g: Gate, rows: np.ndarray) -> np.ndarray:
-        if not len(rows):
-            return np.zeros(0, bool)
-        columns = [every.index(name) for name in g.features]
-        z = (rows[:, columns] - np.asarray(g.mean)) / np.asarray(g.scale)
-        return z @ np.asarray(g.weights) + g.bias >= g.threshold
+        return g.scores(rows[:, [every.index(name) for name in g.features]]) >= g.threshold
 
     out: dict[str, Any] = {**gate.to_json(), "keep": keep, "chosen_on": sets, "robot_frames": robot_frames,
                            "found_by_finder": len(r), "confirmed": int(passes(gate, r).sum())}  # fmt: skip

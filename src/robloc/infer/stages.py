@@ -307,9 +307,13 @@ class Gate:
     def features_of(self, found: Found, look: CloseLook) -> np.ndarray:
         return np.array([GATE_FEATURES[f](found, look) for f in self.features])
 
+    def scores(self, values: np.ndarray) -> np.ndarray:
+        """The scores (N,) of feature values (N, F), in the order of ``features``."""
+        z = (np.asarray(values, dtype=np.float64) - np.asarray(self.mean)) / np.asarray(self.scale)
+        return z @ np.asarray(self.weights) + self.bias
+
     def score(self, found: Found, look: CloseLook) -> float:
-        z = (self.features_of(found, look) - np.asarray(self.mean)) / np.asarray(self.scale)
-        return float(z @ np.asarray(self.weights) + self.bias)
+        return float(self.scores(self.features_of(found, look)[None])[0])
 
     def sees_robot(self, found: Found, look: CloseLook) -> bool:
         """Whether the first close ``look`` on the finder's box (``found``) confirms the robot."""
