@@ -764,6 +764,12 @@ def test_the_gate_chosen_on_validation_data_is_the_gate_predict_applies(two_stag
                 empty += 1
                 said_no += not found
     assert (confirmed, said_no, empty) == (gate["confirmed"], gate["said_no_robot"], gate["frames_without_robot"])
+    loc.gate = None  # no gate: every first look whose mask covers 1 % of its crop confirms
+    data = Dataset(empty_frames)
+    for f in data.frames:
+        first = loc.first_look(data.rgb(f), data.frame_intrinsics(f))
+        seen = first is not None and first[1].crop_mask.mean() >= 0.01
+        assert loc.read(data.rgb(f), data.frame_intrinsics(f)).robot_found == seen
 
 
 def test_a_two_stage_folder_given_as_a_stage_gives_that_stage(two_stage, tmp_path):

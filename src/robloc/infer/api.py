@@ -28,6 +28,7 @@ from robloc.fit import Observation, TooFewKeypoints, fit_robot
 from robloc.infer.images import read_image
 from robloc.infer.onnx import _cached_onnx, _onnx_session
 from robloc.infer.stages import (
+    CLOSE_MIN_MASK_SHARE,
     CLOSE_PASSES,
     CLOSE_VIEW_SCALES,
     MASK_LOGIT,
@@ -314,7 +315,7 @@ class Localiser:
         for n in range(max(1, self.close_passes)):  # then again on the box the close look found
             look = look_closely(self.forward_close, rgb, user, box, size)
             if n == 0 and given_box is None:  # the finder's robot confirmed, then looked for inside its box
-                if self.gate is not None and not self.gate.sees_robot(found, look):
+                if not self._confirms(found, look):
                     return Reading(user, assumed, False, logits, None, None, None, None, None, found.mask_pixels)
                 look, box = self._search(rgb, user, box, look)
             looked_at, box = box, box_of(look, user, self.bones, self.skeleton_band)
@@ -340,6 +341,13 @@ class Localiser:
         if not found.robot_found:
             return None
         return found, look_closely(self.forward_close, rgb, user, found.box, self.close.config.input_size[0])
+
+    def _confirms(self, found: Found, look: CloseLook) -> bool:
+        """Whether the first close ``look`` on the finder's box confirms its robot (``gate``; without one, a
+        mask on at least CLOSE_MIN_MASK_SHARE of the crop)."""
+        if self.gate is None:
+            return float(look.crop_mask.mean()) >= CLOSE_MIN_MASK_SHARE
+        return self.gate.sees_robot(found, look)
 
     def _search(
         self, rgb: np.ndarray, user: Intrinsics, box: np.ndarray, look: CloseLook
