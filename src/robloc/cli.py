@@ -402,18 +402,21 @@ def _choose_settings(folder: Path, gate_data: list[str]) -> None:
     from robloc.evaluate.gate import choose_gate, choose_mask_logit
     from robloc.fileio import write_json
     from robloc.infer import Localiser
+    from robloc.infer.stages import Gate
     from robloc.model import read_model_json
 
     top = read_model_json(folder)
     if "stages" not in top:
         raise InputError(f"{folder} is not a two-stage model folder: a gate is a two-stage model's")
-    gate = choose_gate(Localiser.load(folder), gate_data)
+    loc = Localiser.load(folder)
+    gate = choose_gate(loc, gate_data)
     write_json(folder / "model.json", {**top, "gate": gate})
+    loc.gate = Gate.from_json(gate)  # the mask is chosen behind the new gate, on the answers predict will give
     said = (f"; 'no robot' on {gate['said_no_robot']} of the {gate['frames_without_robot']} frames without one"
             if gate.get("frames_without_robot") else "")  # fmt: skip
     print(f"'no robot' gate ({', '.join(gate['features'])}) keeps {gate['confirmed']} of the "
           f"{gate['found_by_finder']} robots the finder found{said}")  # fmt: skip
-    mask = choose_mask_logit(Localiser.load(folder), gate_data)
+    mask = choose_mask_logit(loc, gate_data)
     write_json(folder / "model.json", {**top, "gate": gate, "mask": mask})
     iou = mask["mean_iou"][format(mask["logit"], "g")]
     print(f"mask threshold: logit {mask['logit']:g} (mean IoU {iou} on the {mask['robot_frames']} robot frames; "

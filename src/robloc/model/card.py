@@ -363,13 +363,14 @@ def _gate_lines(gate: dict[str, Any] | None) -> list[str]:
     if not gate:
         return []
     on = ", ".join(f"`{g['data']}` ({g['preset']}, seed {g['seed']})" for g in gate["chosen_on"])
-    if "features" not in gate:  # a gate of one feature, from before gates had several
-        rule = f"at a mean keypoint confidence of {gate['close_min_confidence']:g} or more"
-    elif list(gate["features"]) == ["confidence"]:
-        rule = f"at a mean keypoint confidence of {gate['threshold']:g} or more"
+    from robloc.infer.stages import Gate
+
+    g = Gate.from_json(gate)  # either format: one feature from before gates had several, or the fitted one
+    if g.features == Gate().features:
+        rule = f"at a mean keypoint confidence of {g.threshold:g} or more"
     else:
-        rule = (f"where a logistic regression of {', '.join(gate['features'])} (robots against frames drawn without "
-                f"one) scores {gate['threshold']:g} or more")  # fmt: skip
+        rule = (f"where a logistic regression of {', '.join(g.features)} (robots against frames drawn without "
+                f"one) scores {g.threshold:g} or more")  # fmt: skip
     line = (f"{GATE_LINE} the close look's first look confirms the finder's robot {rule}, chosen on {on} "
             f"to keep {100 * gate['keep']:.0f} % of the robots the finder found there ({gate['confirmed']} of "
             f"{gate['found_by_finder']})")  # fmt: skip
