@@ -117,3 +117,52 @@ def test_a_network_keypoint_the_network_is_unsure_of_still_counts(rng):
             errors[make].append(np.linalg.norm(fit_robot(robot, obs, K).keypoints_cam[0] - kp[0]))
     assert Observation.from_network(kp, K, np.zeros(8)).confidence.min() == NETWORK_CONFIDENCE_FLOOR
     assert np.mean(errors["from_network"]) < np.mean(errors["from_points"]), errors
+
+
+def _silhouette(robot, q, T, K):
+    """The robot's mask from its surface: every visual vertex projected, closed into solid links."""
+    import cv2
+
+    from robloc.robots.meshes import link_vertices
+
+    R, p = robot.frame_poses(q)
+    points = []
+    for link, v in link_vertices(robot).items():
+        i = robot.chain.index(link)
+        points.append(p[i] + v @ R[i].T)
+    px = np.round(K.project(transform_points(T, np.concatenate(points)))).astype(int)
+    px = px[K.in_image(px)]
+    mask = np.zeros((K.height, K.width), np.uint8)
+    mask[px[:, 1], px[:, 0]] = 1
+    return cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)).astype(bool)
+
+
+def test_the_robots_outline_sharpens_the_camera_pose_from_given_angles(rng):
+    robot, K_big = load_robot("ur5"), Intrinsics.kinect_v2()
+    noise = np.random.default_rng(3)
+    errors = {0.0: [], 3.0: []}
+    for _ in range(8):
+        q, T, kp = _scene(robot, rng)
+        px = K_big.project(kp) + noise.normal(0, 4.0, (len(kp), 2))  # a network's keypoints, a few px off
+        mask = _silhouette(robot, q, T, K_big)
+        obs = Observation(px, kp[:, 2] * noise.uniform(0.9, 1.1, len(kp)), np.ones(len(kp)), mask=mask)
+        for w in errors:
+            fit = fit_robot(robot, obs, K_big, q=q, outline_weight=w)
+            errors[w].append(
+                (np.linalg.norm(fit.T_cam_base[:3, 3] - T[:3, 3]), _angle_deg(fit.T_cam_base[:3, :3], T[:3, :3]))
+            )
+    alone, outlined = np.median(errors[0.0], 0), np.median(errors[3.0], 0)
+    assert outlined[0] < 0.7 * alone[0] and outlined[1] < 0.6 * alone[1], (alone, outlined)  # 0.5, 0.33
+
+
+def test_the_outline_needs_a_mask_the_images_size():
+    robot = load_robot("ur5")
+    q = np.zeros(6)
+    kp = transform_points(look_at([2.0, 0.0, 1.0], [0.0, 0.0, 0.3]), robot.keypoints(q))
+    obs = Observation.from_points(kp, K, mask=np.ones((10, 10), bool))
+    with pytest.raises(InputError, match="mask must be the image's size"):
+        fit_robot(robot, obs, K, q=q, outline_weight=1.0)
+    # a mask with nothing in it leaves the fit to the keypoints
+    empty = Observation.from_points(kp, K, mask=np.zeros((K.height, K.width), bool))
+    fit = fit_robot(robot, empty, K, q=q, outline_weight=1.0)
+    np.testing.assert_allclose(fit.keypoints_cam, kp, atol=1e-5)

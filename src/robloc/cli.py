@@ -164,7 +164,7 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     if not Path(args.data).is_dir():
         raise InputError(f"--data {args.data} is not a folder")
     m = evaluate(args.model, args.data, args.out, part=args.split, protocol=args.protocol, fit=not args.no_fit,
-                 true_boxes=args.true_boxes)  # fmt: skip
+                 true_boxes=args.true_boxes, outline_weight=_outline(args))  # fmt: skip
     fitted = ""
     if "fitted" in m:
         f = m["fitted"]
@@ -195,10 +195,18 @@ def cmd_compare(args: argparse.Namespace) -> None:
         Path(args.out).write_text(table + "\n")
 
 
-def _localiser(model: str | None, backend: str):
+def _outline(args: argparse.Namespace) -> float:
+    if not np.isfinite(args.outline) or args.outline < 0:
+        raise InputError(f"--outline must be a weight of 0 or more, got {args.outline}")
+    return float(args.outline)
+
+
+def _localiser(model: str | None, backend: str, outline: float = 0.0):
     from robloc.infer import Localiser
 
-    return Localiser.load(model or "default", backend=backend)
+    loc = Localiser.load(model or "default", backend=backend)
+    loc.outline_weight = outline
+    return loc
 
 
 def cmd_predict(args: argparse.Namespace) -> int:
@@ -208,7 +216,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
 
     intrinsics = Intrinsics.from_yaml(args.intrinsics) if args.intrinsics else None
     q = _floats(args.joint_angles, 6, "--joint-angles") if args.joint_angles else None
-    loc = _localiser(args.model, args.backend)
+    loc = _localiser(args.model, args.backend, _outline(args))
     if args.robot is not None and args.robot not in loc.robots:
         raise InputError(f"--robot {args.robot!r} is not one this model knows ({', '.join(loc.robots)})")
     fit = not args.no_fit
@@ -252,7 +260,7 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
     from robloc.robots import load_robot
     from robloc.ros import is_bag
 
-    loc = _localiser(args.model, args.backend)
+    loc = _localiser(args.model, args.backend, _outline(args))
     if args.robot is not None and args.robot not in loc.robots:
         raise InputError(f"--robot {args.robot!r} is not one this model knows ({', '.join(loc.robots)})")
     intrinsics = Intrinsics.from_yaml(args.intrinsics) if args.intrinsics else None
@@ -534,6 +542,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="report folder")
     p.add_argument("--no-fit", action="store_true", help="score the raw network output only (faster)")
     p.add_argument("--true-boxes", action="store_true", help="two stages: start the close look from the true robot box")
+    p.add_argument("--outline", type=float, default=0.0, metavar="WEIGHT", help="weigh the robot's outline "
+                   "against the model's mask in the kinematic fit, WEIGHT times the keypoints (e.g. 3; default 0: "
+                   "keypoints alone): sharper where the masks are good (docs/geometry.md)")  # fmt: skip
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("compare", help="put several evaluation reports side by side")
@@ -558,6 +569,9 @@ def build_parser() -> argparse.ArgumentParser:
         "guesses, which fixes the scale and so the distance",
     )
     p.add_argument("--no-fit", action="store_true", help="report the network's raw output, without the kinematic fit")
+    p.add_argument("--outline", type=float, default=0.0, metavar="WEIGHT", help="weigh the robot's outline "
+                   "against the model's mask in the kinematic fit, WEIGHT times the keypoints (e.g. 3; default 0: "
+                   "keypoints alone): sharper where the masks are good (docs/geometry.md)")  # fmt: skip
     _add_bag_arguments(p)
     p.add_argument("--bag-out", help="the answers bag (default: OUT/NAME.robloc.bag, or a ROS 2 folder for ROS 2)")
     p.add_argument("--rerun", metavar="FILE.rrd", help="a 3D view of every answer, for the Rerun viewer "
@@ -577,6 +591,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", help=MODEL_HELP)
     p.add_argument("--backend", choices=["torch", "onnx"], default="torch")
     p.add_argument("--robot", help="which robot it is (one of the model's types), if you know")
+    p.add_argument("--outline", type=float, default=0.0, metavar="WEIGHT", help="weigh the robot's outline "
+                   "against the model's mask in the kinematic fit, WEIGHT times the keypoints (e.g. 3; default 0: "
+                   "keypoints alone): sharper where the masks are good (docs/geometry.md)")  # fmt: skip
     _add_bag_arguments(p)
     p.set_defaults(func=cmd_calibrate)
 

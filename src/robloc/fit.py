@@ -20,13 +20,17 @@ a few milliseconds per image on a CPU.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache
 
+import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from robloc.camera import Intrinsics
 from robloc.errors import InputError
-from robloc.robots import Robot
+from robloc.robots import Robot, load_robot
+from robloc.robots.meshes import surface_points
 
 GAUGE_JOINTS = (0, 5)  # q1 and q6: not observable from the keypoints (see the module's docstring)
 PRUNE_AFTER, KEEP_STARTS = 4, 3  # LM iterations on every start, then only on the best few
@@ -59,6 +63,18 @@ DEPTH_WEIGHT = 0.05
 # from the first step, exact keypoints could end in a mirrored arm)
 BASIN_DEPTH_WEIGHT = 0.5
 NETWORK_CONFIDENCE_FLOOR = 0.2  # the least weight the fit gives a keypoint a network placed (from_network)
+# The robot's outline: where an observation carries the robot's mask, the fitted robot's surface points should
+# project onto it and the mask's outline should lie on them. The whole term weighs ``outline_weight`` times the
+# keypoints together; its residuals are discounted as outliers from OUTLINE_SCALE_PX (a mask that spilled onto a
+# window, a link it missed). It joins once the starts are pruned (PRUNE_AFTER): the keypoints choose the basin,
+# the outline sharpens the pose in it. Off by default (0: keypoints alone): with the shipped close look's masks
+# it sharpens the camera pose from given joint angles on renders (freecam seed 13, median 10.7 -> 7.7 deg at
+# weight 3) but blurs it on real photos, whose masks are worse (real-dev 6.0 -> 11.3 deg; with the true masks
+# there 2.6 deg): docs/geometry.md, "The robot's outline in the fit".
+OUTLINE_WEIGHT = 0.0
+OUTLINE_SCALE_PX = 3.0
+OUTLINE_SURFACE_POINTS = 100  # per link: about 600 points on a UR
+OUTLINE_PIXELS = 200  # points taken along the mask's outline
 
 
 class TooFewKeypoints(InputError):
@@ -72,16 +88,29 @@ class Observation:
     keypoints_px: np.ndarray
     depth: np.ndarray
     confidence: np.ndarray
+    mask: np.ndarray | None = None  # (H, W) bool in the user's image: the robot's pixels (None: not known)
 
     @classmethod
-    def from_points(cls, keypoints_cam: np.ndarray, intrinsics: Intrinsics, confidence: np.ndarray | None = None):
+    def from_points(
+        cls,
+        keypoints_cam: np.ndarray,
+        intrinsics: Intrinsics,
+        confidence: np.ndarray | None = None,
+        mask: np.ndarray | None = None,
+    ) -> Observation:
         """From 3D keypoints in the camera frame (a network that regresses them, such as ``mocnn``)."""
         kp = np.asarray(keypoints_cam, dtype=np.float64)
         c = np.ones(len(kp)) if confidence is None else np.asarray(confidence, dtype=np.float64)
-        return cls(intrinsics.project(kp), kp[:, 2].copy(), c)
+        return cls(intrinsics.project(kp), kp[:, 2].copy(), c, mask)
 
     @classmethod
-    def from_network(cls, keypoints_cam: np.ndarray, intrinsics: Intrinsics, confidence: np.ndarray) -> Observation:
+    def from_network(
+        cls,
+        keypoints_cam: np.ndarray,
+        intrinsics: Intrinsics,
+        confidence: np.ndarray,
+        mask: np.ndarray | None = None,
+    ) -> Observation:
         """From a network's 3D keypoints and its keypoint confidences, floored at ``NETWORK_CONFIDENCE_FLOOR``.
 
         kpnet's confidence is its heatmap's sharpness, and training asks only for the heatmap's centre to be
@@ -89,14 +118,23 @@ class Observation:
         centres are its most accurate keypoints. Taken as weights as they are, the fit ignored exactly those
         (paper random split: fitted base 28 cm against 2.8 cm raw; floored: 4.2 cm)."""
         c = np.maximum(np.asarray(confidence, dtype=np.float64), NETWORK_CONFIDENCE_FLOOR)
-        return cls.from_points(keypoints_cam, intrinsics, c)
+        return cls.from_points(keypoints_cam, intrinsics, c, mask)
 
-    def check(self, n_keypoints: int) -> None:
+    def check(self, n_keypoints: int, intrinsics: Intrinsics | None = None) -> None:
         px, z, c = np.asarray(self.keypoints_px), np.asarray(self.depth), np.asarray(self.confidence)
         if px.shape != (n_keypoints, 2) or z.shape != (n_keypoints,) or c.shape != (n_keypoints,):
             raise InputError(
                 f"an observation needs ({n_keypoints}, 2) pixels and ({n_keypoints},) depths and confidences, "
                 f"got {px.shape}, {z.shape}, {c.shape}"
+            )
+        if (
+            self.mask is not None
+            and intrinsics is not None
+            and np.shape(self.mask) != (intrinsics.height, intrinsics.width)
+        ):
+            raise InputError(
+                f"an observation's mask must be the image's size ({intrinsics.height}, {intrinsics.width}), "
+                f"got {np.shape(self.mask)}"
             )
 
 
@@ -109,16 +147,18 @@ def fit_robot(
     depth_weight: float = DEPTH_WEIGHT,
     scale_px: float = 3.0,
     iterations: int = 30,
+    outline_weight: float = OUTLINE_WEIGHT,
 ) -> FitResult:
     """Fit ``robot`` to one image's keypoints: joint angles and ``T_cam_base``, or only ``T_cam_base`` when the
     joint angles ``q`` are given. ``depth_weight`` weighs a depth error against a sideways error of the same size
     (depth from one image is less sure than position in it); ``scale_px`` is where the robust loss starts to
-    discount a keypoint as an outlier."""
-    obs.check(robot.n_keypoints)
+    discount a keypoint as an outlier; ``outline_weight`` weighs the robot's outline against the observation's
+    mask, where it has one (``OUTLINE_WEIGHT``), against the keypoints."""
+    obs.check(robot.n_keypoints, intrinsics)
     if q is not None:
         q = robot.check_q(q)
-        return fit_camera(robot, [obs], intrinsics, [q], depth_weight, scale_px, iterations)
-    problem = _Problem(robot, [obs], intrinsics, None, depth_weight, scale_px)
+        return fit_camera(robot, [obs], intrinsics, [q], depth_weight, scale_px, iterations, outline_weight)
+    problem = _Problem(robot, [obs], intrinsics, None, depth_weight, scale_px, outline_weight)
     return problem.solve(_gauge_zero(_starts(robot)), iterations)
 
 
@@ -130,15 +170,16 @@ def fit_camera(
     depth_weight: float = DEPTH_WEIGHT,
     scale_px: float = 3.0,
     iterations: int = 30,
+    outline_weight: float = OUTLINE_WEIGHT,
 ) -> FitResult:
     """One ``T_cam_base`` for a fixed camera from several images with known joint angles (marker-free hand-eye
     calibration); the result's keypoints and residual are those of the first image."""
     if not observations or len(observations) != len(qs):
         raise InputError(f"fit_camera needs one joint-angle vector per image: {len(observations)} images, {len(qs)}")
     for o in observations:
-        o.check(robot.n_keypoints)
+        o.check(robot.n_keypoints, intrinsics)
     q_all = np.stack([robot.check_q(q) for q in qs])
-    problem = _Problem(robot, observations, intrinsics, q_all, depth_weight, scale_px)
+    problem = _Problem(robot, observations, intrinsics, q_all, depth_weight, scale_px, outline_weight)
     return problem.solve(q_all[:1], iterations)
 
 
@@ -172,8 +213,37 @@ def _gauge_zero(q: np.ndarray) -> np.ndarray:
     return q
 
 
+class _Outline:
+    """One image's robot mask as the fit reads it: how far each pixel lies outside the mask (0 on it) with the
+    distance's gradient, and up to ``n_pixels`` pixels along the mask's outline (not the image's border, where a
+    robot is cut, not outlined)."""
+
+    def __init__(self, mask: np.ndarray, n_pixels: int):
+        m = np.ascontiguousarray(mask, dtype=np.uint8)
+        self.distance = cv2.distanceTransform(1 - m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE).astype(np.float64)
+        self.grad_v, self.grad_u = np.gradient(self.distance)
+        inner = cv2.erode(m, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE)
+        v, u = np.nonzero((m > 0) & (inner == 0))
+        pick = np.unique(np.linspace(0, len(u) - 1, min(n_pixels, len(u))).astype(int)) if len(u) else []
+        self.pixels = np.stack([u[pick], v[pick]], -1).astype(np.float64)  # (B, 2)
+
+    def sample(self, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The distance and its gradient (d/du, d/dv) at pixels (u, v), bilinear, clamped to the image."""
+        h, w = self.distance.shape
+        u = np.clip(np.nan_to_num(u, nan=0.0), 0.0, w - 1.0)
+        v = np.clip(np.nan_to_num(v, nan=0.0), 0.0, h - 1.0)
+        u0, v0 = np.minimum(u.astype(int), w - 2), np.minimum(v.astype(int), h - 2)
+        fu, fv = u - u0, v - v0
+        out = []
+        for a in (self.distance, self.grad_u, self.grad_v):
+            top = a[v0, u0] * (1 - fu) + a[v0, u0 + 1] * fu
+            bottom = a[v0 + 1, u0] * (1 - fu) + a[v0 + 1, u0 + 1] * fu
+            out.append(top * (1 - fv) + bottom * fv)
+        return out[0], out[1], out[2]
+
+
 class _Problem:
-    def __init__(self, robot, observations, intrinsics, q_given, depth_weight, scale_px):
+    def __init__(self, robot, observations, intrinsics, q_given, depth_weight, scale_px, outline_weight=0.0):
         self.robot = robot
         self.K = intrinsics
         self.q_given = q_given  # (N, 6) or None
@@ -191,6 +261,20 @@ class _Problem:
         self.scale = scale_px
         self.free = [] if q_given is not None else [j for j in range(6) if j not in GAUGE_JOINTS]
         self._given_poses = None
+        # the outline term (OUTLINE_WEIGHT): every image needs a mask with an outline, else keypoints alone
+        masks = [o.mask for o in observations]
+        self.outlines = None
+        self.outline_on = False  # joins after PRUNE_AFTER
+        if outline_weight > 0 and all(m is not None and np.any(m) for m in masks):
+            outlines = [_Outline(m, OUTLINE_PIXELS) for m in masks]
+            if all(len(o.pixels) >= 3 for o in outlines):
+                self.outlines = outlines
+                self.surface_frames, self.surface_local, self.surface_moved = _surface(robot)
+                n_kp = robot.n_keypoints * 3  # the keypoints' residuals per image
+                p, b = len(self.surface_local), [len(o.pixels) for o in outlines]
+                # weights: the surface points' and the outline's residuals each half the keypoints' share
+                self.w_surface = np.sqrt(0.5 * outline_weight * n_kp / p)
+                self.w_outline = [np.sqrt(0.5 * outline_weight * n_kp / (2 * n)) for n in b]
 
     def poses(self, q):
         """Frame poses of each candidate, (S|1, N|1, F, 3, 3) and (S|1, N|1, F, 3): computed once when the joint
@@ -202,8 +286,9 @@ class _Problem:
             return self._given_poses
         return self.robot.frame_poses(q[:, None])
 
-    # residuals of many candidate solutions at once: R (S, 3, 3), t (S, 3), frame positions -> (S, N*K*3)
-    def residuals(self, R, t, pf):
+    # residuals of many candidate solutions at once: R (S, 3, 3), t (S, 3), frame poses -> (S, M): the
+    # keypoints' (N*K*3), then, with the outline on, per image its surface points' and its outline's
+    def residuals(self, R, t, Rf, pf):
         kp = pf[..., self.robot.keypoint_frames, :]  # (S|1, N|1, K, 3)
         cam = np.einsum("sij,snkj->snki", R, kp) + t[:, None, None, :]
         z = np.maximum(cam[..., 2], 1e-3)
@@ -213,7 +298,65 @@ class _Problem:
         ru = (u - self.px[..., 0]) * w
         rv = (v - self.px[..., 1]) * w
         rz = (z - self.z) * (self.K.fx / self.z) * self.depth_weight * w  # a depth error, in sideways pixels
-        return np.stack([ru, rv, rz], -1).reshape(len(R), -1)
+        r = np.stack([ru, rv, rz], -1).reshape(len(R), -1)
+        if not self.outline_on:
+            return r
+        return np.concatenate([r, *(part for part, _ in self._outline_terms(R, t, Rf, pf, jacobian=False))], -1)
+
+    def _surface(self, R, t, Rf, pf):
+        """The surface points in the base frame (S|1, N|1, P, 3), turned by R (S, N|1, P, 3) and in the camera."""
+        base = np.einsum("snpij,pj->snpi", Rf[..., self.surface_frames, :, :], self.surface_local)
+        base = base + pf[..., self.surface_frames, :]
+        rp = np.einsum("sij,snpj->snpi", R, base)
+        return base, rp, rp + t[:, None, None, :]
+
+    def _outline_terms(self, R, t, Rf, pf, jacobian: bool):
+        """Per image, the outline's residuals (S, P + 2B) and, with ``jacobian``, their Jacobian (S, P + 2B, n):
+        each surface point's distance outside the mask, then each outline pixel's offset from the nearest
+        projected surface point (its correspondence found anew at every pose, as in ICP)."""
+        base, rp, cam = self._surface(R, t, Rf, pf)
+        dcam = self._dcam(R, rp, base, Rf, pf, self.surface_frames, self.surface_moved) if jacobian else None
+        out = []
+        for n, outline in enumerate(self.outlines):
+            c = cam[:, min(n, cam.shape[1] - 1)]  # (S, P, 3)
+            z = np.maximum(c[..., 2], 1e-3)
+            u = self.K.fx * c[..., 0] / z + self.K.cx
+            v = self.K.fy * c[..., 1] / z + self.K.cy
+            d, du, dv = outline.sample(u, v)
+            nearest = np.stack([cKDTree(np.stack([u[i], v[i]], -1)).query(outline.pixels)[1] for i in range(len(u))])
+            take = np.arange(len(u))[:, None]
+            ou = (u[take, nearest] - outline.pixels[:, 0]) * self.w_outline[n]
+            ov = (v[take, nearest] - outline.pixels[:, 1]) * self.w_outline[n]
+            r = np.concatenate([d * self.w_surface, np.stack([ou, ov], -1).reshape(len(u), -1)], -1)
+            J = None
+            if jacobian:
+                P = _projection_jacobian(self.K, c, z)  # (S, P, 2, 3)
+                Jp = np.einsum("spac,spcm->spam", P, dcam[:, min(n, dcam.shape[1] - 1)])  # (S, P, 2, n)
+                J_in = (du[..., None] * Jp[:, :, 0] + dv[..., None] * Jp[:, :, 1]) * self.w_surface
+                J_out = Jp[take, nearest] * self.w_outline[n]  # (S, B, 2, n)
+                J = np.concatenate([J_in, J_out.reshape(len(u), -1, J_out.shape[-1])], 1)
+            out.append((r, J))
+        return out
+
+    def _dcam(self, R, rp, base, Rf, pf, frames, moved):
+        """d camera point / d (rotation increment, translation, free angles): (S, N, P, 3, n) for points ``base``
+        (S|1, N|1, P, 3) in the base frame (``rp``: turned by R) on chain frames ``frames`` (P,), each moved by
+        joint j where ``moved[j]`` (6, P)."""
+        shape = np.broadcast_shapes(rp.shape, base.shape)
+        # d cam / d (rotation increment) = -[R p]x ; d cam / d t = I
+        skew = np.zeros((*rp.shape, 3))
+        skew[..., 0, 1], skew[..., 0, 2] = rp[..., 2], -rp[..., 1]
+        skew[..., 1, 0], skew[..., 1, 2] = -rp[..., 2], rp[..., 0]
+        skew[..., 2, 0], skew[..., 2, 1] = rp[..., 1], -rp[..., 0]
+        blocks = [np.broadcast_to(skew, (*shape, 3)), np.broadcast_to(np.eye(3), (*shape, 3))]
+        if self.free:  # d p / d q_j = a_j x (p - o_j) below joint j, turned into the camera frame
+            joint_frames = [self.robot.joint_frames[j] for j in self.free]
+            axes = np.stack([self.robot.chain.frames[f].axis for f in joint_frames])  # (J, 3) in each joint's frame
+            a = np.einsum("snjab,jb->snja", Rf[..., joint_frames, :, :], axes)[..., None, :]  # (S, N, J, 1, 3)
+            d = base[..., None, :, :] - pf[..., joint_frames, None, :]  # (S, N, J, P, 3)
+            dp = np.cross(np.broadcast_to(a, d.shape), d) * moved[self.free][..., None]
+            blocks.append(np.einsum("sab,snjpb->snpaj", R, dp))
+        return np.concatenate(blocks, -1)
 
     def initial_pose(self, q_start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rigid fits (Kabsch, confidence-weighted) of each start's keypoints (S, 6) to the first image's lifted
@@ -243,33 +386,17 @@ class _Problem:
         kp = pf[..., self.robot.keypoint_frames, :]  # (S|1, N|1, K, 3)
         rp = np.einsum("sij,snkj->snki", R, kp)
         cam = rp + t[:, None, None, :]
-        x, y = cam[..., 0], cam[..., 1]
         z = np.maximum(cam[..., 2], 1e-3)
         w = np.sqrt(self.c)[None]
         zeros = np.zeros_like(z)
-        du = np.stack([self.K.fx / z, zeros, -self.K.fx * x / z**2], -1) * w[..., None]  # d r_u / d cam
-        dv = np.stack([zeros, self.K.fy / z, -self.K.fy * y / z**2], -1) * w[..., None]
         dz = np.stack([zeros, zeros, np.broadcast_to(self.K.fx / self.z * self.depth_weight, z.shape)], -1)
-        dz = dz * w[..., None]
-        D = np.stack([du, dv, dz], -2)  # (S, N, K, 3 residuals, 3 coordinates)
-        # d cam / d (rotation increment) = -[R p]x ; d cam / d t = I
-        skew = np.zeros((*rp.shape, 3))
-        skew[..., 0, 1], skew[..., 0, 2] = rp[..., 2], -rp[..., 1]
-        skew[..., 1, 0], skew[..., 1, 2] = -rp[..., 2], rp[..., 0]
-        skew[..., 2, 0], skew[..., 2, 1] = rp[..., 1], -rp[..., 0]
-        blocks = [D @ skew, np.broadcast_to(D, D.shape)]
-        if self.free:  # d p_k / d q_j = a_j x (p_k - o_j) below joint j, turned into the camera frame
-            frames = [self.robot.joint_frames[j] for j in self.free]
-            axes = np.stack([self.robot.chain.frames[f].axis for f in frames])  # (J, 3) in each joint's frame
-            a = np.einsum("snjab,jb->snja", Rf[..., frames, :, :], axes)[..., None, :]  # (S, N, J, 1, 3)
-            d = kp[..., None, :, :] - pf[..., frames, None, :]  # (S, N, J, K, 3)
-            dp = np.stack([a[..., 1] * d[..., 2] - a[..., 2] * d[..., 1], a[..., 2] * d[..., 0] - a[..., 0] * d[..., 2],
-                           a[..., 0] * d[..., 1] - a[..., 1] * d[..., 0]], -1)  # fmt: skip
-            dp = dp * self.robot.moved_by_joint[self.free][..., None]
-            dcam = np.einsum("sab,snjkb->snkja", R, dp)  # (S, N, K, J, 3)
-            blocks.append(np.einsum("snkrc,snkjc->snkrj", D, dcam))
-        J = np.concatenate(blocks, -1)  # (S, N, K, 3, n)
-        return J.reshape(len(R), -1, J.shape[-1])
+        D = np.concatenate([_projection_jacobian(self.K, cam, z), dz[..., None, :]], -2) * w[..., None, None]
+        dcam = self._dcam(R, rp, kp, Rf, pf, self.robot.keypoint_frames, self.robot.moved_by_joint)
+        J = np.einsum("snkrc,snkcm->snkrm", D, dcam)  # (S, N, K, 3 residuals, n)
+        J = J.reshape(len(R), -1, J.shape[-1])
+        if not self.outline_on:
+            return J
+        return np.concatenate([J, *(part for _, part in self._outline_terms(R, t, Rf, pf, jacobian=True))], 1)
 
     def solve(self, q_starts, iterations) -> FitResult:
         """Levenberg-Marquardt from each start (its pose first fitted rigidly to its own arm shape)."""
@@ -278,7 +405,7 @@ class _Problem:
         n = 6 + len(self.free)
         lam = np.full(len(q), 1e-3)
         Rf, pf = self.poses(q)
-        r = self.residuals(R, t, pf)
+        r = self.residuals(R, t, Rf, pf)
         cost = self._robust_cost(r)
         best_cost, stalled, it = np.inf, 0, 0
         for it in range(1, iterations + 1):
@@ -292,7 +419,7 @@ class _Problem:
             delta = -np.linalg.solve(A_damped, g[..., None])[..., 0]
             Rn, tn, qn = self._apply(R, t, q, delta)
             Rfn, pfn = self.poses(qn)
-            rn = self.residuals(Rn, tn, pfn)
+            rn = self.residuals(Rn, tn, Rfn, pfn)
             cost_n = self._robust_cost(rn)
             better = cost_n < cost
             gain = np.where(better, cost - cost_n, 0.0)
@@ -307,9 +434,11 @@ class _Problem:
                 R, t, q, r, cost, lam, gain = R[keep], t[keep], q[keep], r[keep], cost[keep], lam[keep], gain[keep]
                 if self.q_given is None:
                     Rf, pf = Rf[keep], pf[keep]
-            if it == PRUNE_AFTER and self.depth_weight != self.final_depth_weight:  # the basin is chosen
+            if it == PRUNE_AFTER and (self.depth_weight != self.final_depth_weight or self.outlines):
+                # the basin is chosen: the final depth weight, and the outline joins
                 self.depth_weight = self.final_depth_weight
-                r = self.residuals(R, t, pf)
+                self.outline_on = self.outlines is not None
+                r = self.residuals(R, t, Rf, pf)
                 cost = self._robust_cost(r)
                 best_cost = np.inf
             now = float(cost.min())
@@ -328,11 +457,50 @@ class _Problem:
         rms = float(np.sqrt((c * np.nan_to_num(res) ** 2).sum() / c.sum())) if c.sum() > 0 else float("inf")
         return FitResult(q_best, T, kp_cam, px, rms, self.q_given is not None, it)
 
+    def _scales(self, m: int) -> np.ndarray | float:
+        """Where the robust loss starts to discount each of ``m`` residuals: ``scale_px`` for the keypoints',
+        OUTLINE_SCALE_PX (times each residual's weight) for the outline's."""
+        if not self.outline_on:
+            return self.scale
+        scales = [np.full(self.px.shape[0] * self.px.shape[1] * 3, self.scale)]
+        for n, outline in enumerate(self.outlines):
+            scales.append(np.full(len(self.surface_local), OUTLINE_SCALE_PX * self.w_surface))
+            scales.append(np.full(2 * len(outline.pixels), OUTLINE_SCALE_PX * self.w_outline[n]))
+        out = np.concatenate(scales)
+        assert len(out) == m
+        return out
+
     def _irls_weights(self, r: np.ndarray) -> np.ndarray:
-        return 1.0 / (1.0 + (r / self.scale) ** 2)  # Cauchy
+        return 1.0 / (1.0 + (r / self._scales(r.shape[-1])) ** 2)  # Cauchy
 
     def _robust_cost(self, r: np.ndarray) -> np.ndarray:
-        return np.log1p((r / self.scale) ** 2).sum(-1)
+        # Cauchy, each residual's counted at its own scale: s^2 log(1 + r^2 / s^2) ~ r^2 near 0 (keypoints alone:
+        # in units of scale_px^2, as before)
+        s = self._scales(r.shape[-1])
+        return ((s / self.scale) ** 2 * np.log1p((r / s) ** 2)).sum(-1)
+
+
+@cache
+def _surface_of(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    robot = load_robot(name)
+    points = surface_points(robot, OUTLINE_SURFACE_POINTS)
+    frames = np.concatenate([np.full(len(v), f) for f, v in points.items()])
+    moved = np.array([np.isin(frames, sorted(robot.frames_moved_by(j))) for j in range(robot.n_joints)])
+    return frames, np.concatenate(list(points.values())), moved
+
+
+def _surface(robot: Robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points on the robot's surface for the outline: their chain frames (P,), coordinates in those frames (P, 3),
+    and which joints move them (joints, P); read once per robot."""
+    return _surface_of(robot.name)
+
+
+def _projection_jacobian(K: Intrinsics, cam: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """d (u, v) / d camera point (..., 2, 3) at camera points ``cam`` (..., 3) with depths ``z`` (clamped)."""
+    x, y, zeros = cam[..., 0], cam[..., 1], np.zeros_like(z)
+    du = np.stack([K.fx / z, zeros, -K.fx * x / z**2], -1)
+    dv = np.stack([zeros, K.fy / z, -K.fy * y / z**2], -1)
+    return np.stack([du, dv], -2)
 
 
 def _wrap(q: np.ndarray) -> np.ndarray:

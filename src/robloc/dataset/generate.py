@@ -53,7 +53,7 @@ from robloc.render.renderer import Renderer
 from robloc.render.sample import orbit_eye
 from robloc.render.textures import PhotoLibrary
 from robloc.robots import Robot, load_robot
-from robloc.robots.meshes import link_vertices
+from robloc.robots.meshes import surface_points
 from robloc.warp import PAD_GREY, canonical_warp, map_pixels
 
 MAX_ATTEMPTS = 40  # scene draws per frame before giving up (a valid frame is found within a few)
@@ -99,10 +99,7 @@ class FrameMaker:
         if robot.name not in self._scenes:
             rcfg = self.cfg.randomisation
             renderer = Renderer(robot, self.render_intrinsics, rcfg.scene_config())
-            points = {
-                robot.chain.index(link): v[:: max(1, len(v) // _SURFACE_POINTS_PER_LINK)]
-                for link, v in link_vertices(robot, renderer.scene_config.face_budget).items()
-            }
+            points = surface_points(robot, _SURFACE_POINTS_PER_LINK, renderer.scene_config.face_budget)
             self._scenes[robot.name] = (renderer, SceneRandomiser(renderer, rcfg, self.photos), points)
         return self._scenes[robot.name]
 

@@ -13,6 +13,7 @@ from robloc.evaluate import plots
 from robloc.evaluate.metrics import Targets, joint_errors
 from robloc.evaluate.predict import run_localiser
 from robloc.evaluate.report import baselines, compute_metrics, fitted_metrics, read_training_logs, write_report
+from robloc.fit import OUTLINE_WEIGHT
 from robloc.infer.api import Localiser
 from robloc.model import model_folder, read_model_json
 from robloc.system import describe
@@ -58,11 +59,14 @@ def evaluate(
     progress: bool = True,
     fit: bool = True,
     true_boxes: bool = False,
+    outline_weight: float = OUTLINE_WEIGHT,
 ) -> dict:
     """Evaluate a model (run folder or model folder) on ``protocol``/``part`` of a data set; write the report
-    (``metrics.json``, ``report.md``, figures) to ``out`` and return the metrics."""
+    (``metrics.json``, ``report.md``, figures) to ``out`` and return the metrics. ``outline_weight``: the
+    kinematic fit's (``robloc.fit.OUTLINE_WEIGHT``)."""
     model_path = Path(model_path)
     loc = Localiser.load(model_path)
+    loc.outline_weight = outline_weight
     data = Dataset(data_dir)
     if protocol is not None and protocol not in data.splits:
         raise InputError(f"{data_dir} has no split {protocol!r}: it has {', '.join(data.splits) or 'none'}")
@@ -74,6 +78,7 @@ def evaluate(
     metrics = compute_metrics(ev, data, robots, names, loc.canonical)
     if fitted is not None:
         metrics["fitted"] = fitted_metrics(fitted, ev, names)
+        metrics["fitted"]["outline_weight"] = float(outline_weight)
     train_targets = None
     if protocol and "train" in data.splits.get(protocol, {}) and part != "train":
         frames = data.split(protocol, "train")

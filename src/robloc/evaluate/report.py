@@ -286,7 +286,13 @@ def _fitted_lines(metrics: dict[str, Any]) -> list[str]:
         "",
         "## Raw network output and the kinematic fit, side by side",
         "",
-        "The last column fits with the true robot type, as `robloc predict --robot` does when the user says which.",
+        "The last column fits with the true robot type, as `robloc predict --robot` does when the user says which."
+        + (
+            f" The fit weighs the robot's outline against the mask, {f['outline_weight']:g} times the keypoints "
+            "(`--outline`)."
+            if f.get("outline_weight")
+            else ""
+        ),
         "",
         "| Measure | raw | fitted | fitted, robot type given |",
         "|---|---|---|---|",

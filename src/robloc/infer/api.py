@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from robloc.camera import Intrinsics, pixels_to_json
 from robloc.errors import InputError, RoblocError
-from robloc.fit import Observation, TooFewKeypoints, fit_robot
+from robloc.fit import OUTLINE_WEIGHT, Observation, TooFewKeypoints, fit_robot
 from robloc.infer.images import read_image
 from robloc.infer.onnx import _cached_onnx, _onnx_session
 from robloc.infer.stages import (
@@ -183,6 +183,9 @@ class Localiser:
         self.search_tiles: tuple[tuple[float, int], ...] = SEARCH_TILES
         # the next pass's box from the mask's parts along the keypoint skeleton (``SKELETON_BAND``); 0: all of it
         self.skeleton_band = SKELETON_BAND
+        # how much the fit weighs the robot's outline against the answer's mask (``robloc.fit.OUTLINE_WEIGHT``;
+        # 0: the keypoints alone, the default)
+        self.outline_weight = OUTLINE_WEIGHT
         self.config = model.config
         self.close = fold_batch_norms(close) if close is not None else None
         # a close look loaded alone (a cropnet run): each image is taken as its crop, e.g. crop data sets
@@ -395,8 +398,9 @@ class Localiser:
         kp_cam, kp_px, q, T, residual = raw_cam, r.keypoints_px, None, None, None
         if fit:
             try:
-                obs = Observation.from_network(raw_cam, r.user, r.confidence)
-                result = fit_robot(load_robot(robot_type), obs, r.user, q=joint_angles)
+                obs = self.observation(r, self.robots.index(robot_type))
+                result = fit_robot(load_robot(robot_type), obs, r.user, q=joint_angles,
+                                   outline_weight=self.outline_weight)  # fmt: skip
                 kp_cam, kp_px, q, T, residual = (
                     result.keypoints_cam, result.keypoints_px, result.q, result.T_cam_base, result.residual_px,
                 )  # fmt: skip
@@ -423,6 +427,12 @@ class Localiser:
             robot_type_given=robot is not None,
             box=r.box,
         )
+
+    def observation(self, r: Reading, type_index: int) -> Observation:
+        """What the fit takes from a reading where a robot was found, its depths read as robot type
+        ``type_index``'s; the mask with it when the fit weighs the outline (``outline_weight``)."""
+        mask = r.mask if self.outline_weight > 0 else None
+        return Observation.from_network(r.keypoints_as(type_index), r.user, r.confidence, mask=mask)
 
     def _nothing(self, r: Reading, joint_angles: np.ndarray | None, robot: str | None) -> Prediction:
         """The answer for an image where the finder saw no robot: said so, nothing invented."""

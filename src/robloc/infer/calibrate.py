@@ -23,7 +23,7 @@ from tqdm import tqdm
 from robloc.camera import Intrinsics
 from robloc.errors import InputError
 from robloc.fileio import atomic_path
-from robloc.fit import Observation, TooFewKeypoints, fit_camera
+from robloc.fit import OUTLINE_WEIGHT, Observation, TooFewKeypoints, fit_camera
 from robloc.infer.api import Localiser, softmax
 from robloc.robots import Robot, load_robot
 
@@ -89,9 +89,10 @@ class Calibration:
 
 def calibrate(
     robot: Robot, observations: list[Observation | None], qs: list[np.ndarray], intrinsics: Intrinsics,
-    sources: list[str], reasons: list[str] | None = None,
+    sources: list[str], reasons: list[str] | None = None, outline_weight: float = OUTLINE_WEIGHT,
 ) -> Calibration:  # fmt: skip
-    """One ``T_cam_base`` from per-image observations (None: nothing seen, with ``reasons``) and joint angles."""
+    """One ``T_cam_base`` from per-image observations (None: nothing seen, with ``reasons``) and joint angles
+    (``outline_weight``: the fit's, ``robloc.fit.fit_camera``)."""
     reasons = reasons or [""] * len(observations)
     frames = []
     for obs, q, source, why in zip(observations, qs, sources, reasons, strict=True):
@@ -99,7 +100,7 @@ def calibrate(
             frames.append(CalibrationFrame(source, False, why or "no robot found"))
             continue
         try:
-            r = fit_camera(robot, [obs], intrinsics, [q])
+            r = fit_camera(robot, [obs], intrinsics, [q], outline_weight=outline_weight)
         except TooFewKeypoints:
             frames.append(CalibrationFrame(source, False, "too few keypoints to fit"))
             continue
@@ -118,7 +119,8 @@ def calibrate(
             f"only {len(used)} of {len(frames)} images could be used (at least {MIN_FRAMES} are needed): "
             "more images where the robot is seen, in several poses"
         )
-    joint = fit_camera(robot, [observations[i] for i in used], intrinsics, [qs[i] for i in used])
+    joint = fit_camera(robot, [observations[i] for i in used], intrinsics, [qs[i] for i in used],
+                       outline_weight=outline_weight)  # fmt: skip
     T = joint.T_cam_base
     t_err = [np.linalg.norm(frames[i].T_cam_base[:3, 3] - T[:3, 3]) for i in used]
     r_err = [np.degrees(Rotation.from_matrix(frames[i].T_cam_base[:3, :3] @ T[:3, :3].T).magnitude()) for i in used]
@@ -149,11 +151,8 @@ def calibrate_images(
                 votes += softmax(r.type_logits)
         robot = loc.robots[int(votes.argmax())]
     kind = loc.robots.index(robot)  # the depths in that robot's metres
-    observations = [
-        Observation.from_network(r.keypoints_as(kind), r.user, r.confidence) if r.robot_found else None
-        for r in readings
-    ]
-    return calibrate(load_robot(robot), observations, qs, intrinsics, sources)
+    observations = [loc.observation(r, kind) if r.robot_found else None for r in readings]
+    return calibrate(load_robot(robot), observations, qs, intrinsics, sources, outline_weight=loc.outline_weight)
 
 
 def write_calibration(cal: Calibration, out: str | Path, camera_frame: str, base_frame: str) -> Path:

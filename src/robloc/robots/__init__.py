@@ -109,6 +109,10 @@ class Robot:
         _, p = self.chain.poses(q)
         return p[..., self.keypoint_frames, :]
 
+    def frames_moved_by(self, joint: int) -> set[int]:
+        """The chain frames that joint ``joint`` turns: its own frame and every frame below it."""
+        return self._descendants(self.joint_frames[joint]) | {self.joint_frames[joint]}
+
     def _descendants(self, frame: int) -> set[int]:
         out: set[int] = set()
         for i, f in enumerate(self.chain.frames):  # parents come before their children

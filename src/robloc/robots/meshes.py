@@ -67,6 +67,16 @@ def link_vertices(robot, face_budget: int = DEFAULT_FACE_BUDGET) -> dict[str, np
     return {link: np.concatenate(v) for link, v in out.items()}
 
 
+def surface_points(robot, per_link: int, face_budget: int = DEFAULT_FACE_BUDGET) -> dict[int, np.ndarray]:
+    """About ``per_link`` points on each link's visual surface (every n-th vertex of its meshes), in the link's
+    frame, keyed by the link's chain frame index: the robot's extent where boxes and outlines need it, without the
+    cost of every vertex."""
+    return {
+        robot.chain.index(link): v[:: max(1, len(v) // per_link)]
+        for link, v in link_vertices(robot, face_budget).items()
+    }
+
+
 def _convert(robot, face_budget: int, folder: Path) -> None:
     import trimesh  # imported here: only the first load of a robot converts meshes
 
