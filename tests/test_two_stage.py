@@ -934,3 +934,33 @@ def test_the_mask_answered_is_the_crops_pixels_above_the_models_mask_logit(two_s
         np.testing.assert_array_equal(at[logit].keypoints_px, at[0.0].keypoints_px)
         assert at[logit].robot_found
     assert loc.answer(at[1.0], fit=False).mask.sum() == robot.sum()
+
+
+def test_hard_negatives_are_the_finders_boxes_cut_as_the_close_look_sees_them(two_stage, crops, frames, tmp_path):
+    from robloc.dataset.negatives import finder_negatives
+    from robloc.infer.stages import crop_camera
+
+    empty = generate(preset_config("tiny", frames=4, size=(256, 212), no_robot=1.0), tmp_path / "empty", seed=9,
+                     progress=False)  # fmt: skip
+    out = finder_negatives(two_stage, [empty], tmp_path / "neg", progress=False)
+    neg, source, loc = Dataset(out), Dataset(empty), Localiser.load(two_stage)
+    size = loc.close.config.input_size[0]
+    assert neg.is_crops and len(neg) == len(source)  # this finder sees a robot everywhere: a box per frame
+    for f, g in zip(neg.frames, source.frames, strict=True):
+        found, user = loc.find(source.rgb(g), source.intrinsics)
+        crop, square = crop_camera(found.box, user, size)
+        assert not f.robot_visible and not neg.mask(f).any() and neg.frame_intrinsics(f) == crop
+        np.testing.assert_allclose(f.box, square, atol=1e-3)
+        np.testing.assert_allclose(f.keypoints_cam, g.keypoints_cam, atol=1e-6)  # the crop's camera frame is the same
+        cut = warp_image(source.rgb(g), user, crop).astype(int)
+        assert np.abs(neg.rgb(f).astype(int) - cut).mean() < 3.0  # the close look's own crop, but for JPEG
+    # the same model and frames give the same data set; a close look trains on it beside its crops
+    again = finder_negatives(two_stage, [empty], tmp_path / "again", progress=False)
+    for name in ("meta.json", "labels.jsonl", "splits.json"):
+        assert (out / name).read_bytes() == (again / name).read_bytes(), name
+    assert str(tmp_path) not in (out / "meta.json").read_text()  # no paths in saved files
+    cfg = TrainConfig.from_dict(dict(model="cropnet_tiny", steps=2, batch_size=4, val_every=2, checkpoint_every=2,
+                                     log_every=1, augment=0.0))  # fmt: skip
+    train(cfg, [crops, out], tmp_path / "run", progress=False)
+    with pytest.raises(InputError, match="frames with the robot"):
+        finder_negatives(two_stage, [frames], tmp_path / "bad", progress=False)

@@ -128,6 +128,14 @@ def cmd_dataset_import(args: argparse.Namespace) -> None:
     print(f"imported {args.images} into {root}")
 
 
+def cmd_dataset_negatives(args: argparse.Namespace) -> None:
+    from robloc.dataset.format import Dataset
+    from robloc.dataset.negatives import finder_negatives
+
+    out = finder_negatives(args.model, args.data, args.out, overwrite=args.overwrite)
+    print(f"wrote {len(Dataset(out))} hard negatives to {out}")
+
+
 def cmd_dataset_merge(args: argparse.Namespace) -> None:
     from robloc.dataset.generate import merge_shards
 
@@ -679,6 +687,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=cmd_dataset_merge)
+    p = ds.add_parser("negatives", help="hard negatives for a close look: crops of what a two-stage model's finder "
+                      "boxes in frames drawn without the robot")  # fmt: skip
+    p.add_argument("--model", required=True, help="a two-stage model folder or a shipped model's name")
+    p.add_argument("--data", nargs="+", required=True, help="data sets made with --no-robot 1 (whole frames)")
+    p.add_argument("--out", required=True)
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=cmd_dataset_negatives)
     return parser
 
 

@@ -332,15 +332,23 @@ class Localiser:
                        look.confidence, look.mask(user, self.mask_logit), look.box, found.mask_pixels,
                        look.keypoints_cam_by_type, look)  # fmt: skip
 
+    def find(self, rgb: np.ndarray, intrinsics: Intrinsics | None = None) -> tuple[Found, Intrinsics]:
+        """Two stages: what the finder alone says of one image (a robot or not, its box in the user's image), and
+        the user's intrinsics (assumed where not given). What hard negatives are cut from
+        (``robloc.dataset.negatives``)."""
+        if self.close is None:
+            raise InputError("the finder alone needs a two-stage model")
+        x, user, _ = self.preprocess(rgb, intrinsics)
+        out = self.forward(x[None])
+        raw = np.concatenate([out["base"][0][None], out["joints"][0]]).astype(np.float64)
+        return find_robot(out["mask_logits"][0, 0], user.project(raw), user, self.canonical), user
+
     def first_look(self, rgb: np.ndarray, intrinsics: Intrinsics | None = None) -> tuple[Found, CloseLook] | None:
         """Two stages: what the finder found and the close look on its box, before the gate confirms the robot
         (None: the finder saw none). What the "no robot" gate is chosen from (``robloc.evaluate.gate``)."""
         if self.close is None:
             raise InputError("a first close look needs a two-stage model")
-        x, user, _ = self.preprocess(rgb, intrinsics)
-        out = self.forward(x[None])
-        raw = np.concatenate([out["base"][0][None], out["joints"][0]]).astype(np.float64)
-        found = find_robot(out["mask_logits"][0, 0], user.project(raw), user, self.canonical)
+        found, user = self.find(rgb, intrinsics)
         if not found.robot_found:
             return None
         return found, look_closely(self.forward_close, rgb, user, found.box, self.close.config.input_size[0])
