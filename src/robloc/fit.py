@@ -457,26 +457,24 @@ class _Problem:
         rms = float(np.sqrt((c * np.nan_to_num(res) ** 2).sum() / c.sum())) if c.sum() > 0 else float("inf")
         return FitResult(q_best, T, kp_cam, px, rms, self.q_given is not None, it)
 
-    def _scales(self, m: int) -> np.ndarray | float:
-        """Where the robust loss starts to discount each of ``m`` residuals: ``scale_px`` for the keypoints',
-        OUTLINE_SCALE_PX (times each residual's weight) for the outline's."""
+    def _scales(self) -> np.ndarray | float:
+        """Where the robust loss starts to discount each residual: ``scale_px`` for the keypoints', and with the
+        outline on, OUTLINE_SCALE_PX (times each residual's weight) for the outline's."""
         if not self.outline_on:
             return self.scale
         scales = [np.full(self.px.shape[0] * self.px.shape[1] * 3, self.scale)]
         for n, outline in enumerate(self.outlines):
             scales.append(np.full(len(self.surface_local), OUTLINE_SCALE_PX * self.w_surface))
             scales.append(np.full(2 * len(outline.pixels), OUTLINE_SCALE_PX * self.w_outline[n]))
-        out = np.concatenate(scales)
-        assert len(out) == m
-        return out
+        return np.concatenate(scales)
 
     def _irls_weights(self, r: np.ndarray) -> np.ndarray:
-        return 1.0 / (1.0 + (r / self._scales(r.shape[-1])) ** 2)  # Cauchy
+        return 1.0 / (1.0 + (r / self._scales()) ** 2)  # Cauchy
 
     def _robust_cost(self, r: np.ndarray) -> np.ndarray:
         # Cauchy, each residual's counted at its own scale: s^2 log(1 + r^2 / s^2) ~ r^2 near 0 (keypoints alone:
         # in units of scale_px^2, as before)
-        s = self._scales(r.shape[-1])
+        s = self._scales()
         return ((s / self.scale) ** 2 * np.log1p((r / s) ** 2)).sum(-1)
 
 
