@@ -58,7 +58,9 @@ bench: $(STAMP)
 # `workcell` crops rendered with the crop camera of the Kinect V2 at 512x424 and 4,000 drawn without the robot,
 # trained with configs/backbone-efflite0.toml for 2240 steps (`make backbones`' 35 min: 1.4 h of a 2-core AMD
 # CPU beside another training, fp32), then on with configs/close-efflite0.toml (1.5 h there), then on 20,000 `lab`
-# crops beside those with configs/close-efflite0-more.toml (2.4 h there, alone; session 13). Its "no robot"
+# crops beside those with configs/close-efflite0-more.toml (2.4 h there, alone; session 13), then with 3,000 hard
+# negatives beside those (what the finder boxes in frames drawn without the robot, cut as the close look sees
+# them: `robloc dataset negatives`), configs/close-negatives.toml (43 min there, alone; session 18). Its "no robot"
 # gate is chosen on two validation sets (seeds 11 and 13, a fifth of their frames without the robot). Then a
 # free-camera test set at 512x424 with a seed training never saw, the evaluation of both stages as `robloc
 # predict` runs them, the labelled real photographs where they are (REALDEV=; never trained on), and the model
@@ -122,13 +124,22 @@ model: $(STAMP)
 		--out $(MODEL_OUT)/val-empty-lab
 	$(BIN)/robloc generate --preset freecam --frames 300 --size $(TEST_SIZE) --seed 19 --no-robot 1 --workers 2 \
 		$(PHOTOS_FLAG) --out $(MODEL_OUT)/val-empty-freecam
-	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(MODEL_OUT)/close-lite-b --out $(MODEL_OUT)/two-stage \
+	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(MODEL_OUT)/close-lite-b --out $(MODEL_OUT)/two-stage-b
+	$(BIN)/robloc generate --preset workcell --frames 2000 --size $(TEST_SIZE) --seed 26 --no-robot 1 --workers 2 \
+		$(PHOTOS_FLAG) --out $(MODEL_OUT)/neg-frames-cell
+	$(BIN)/robloc generate --preset lab --frames 1000 --size $(TEST_SIZE) --seed 27 --no-robot 1 --workers 2 $(PHOTOS_FLAG) \
+		--out $(MODEL_OUT)/neg-frames-lab
+	$(BIN)/robloc dataset negatives --model $(MODEL_OUT)/two-stage-b --data $(MODEL_OUT)/neg-frames-cell \
+		$(MODEL_OUT)/neg-frames-lab --out $(MODEL_OUT)/negatives
+	$(call train_or_resume,$(MODEL_OUT)/close-neg,--data $(MODEL_OUT)/cell-crops $(MODEL_OUT)/lab-crops \
+		$(MODEL_OUT)/empty-crops $(MODEL_OUT)/negatives --init $(MODEL_OUT)/close-lite-b --config configs/close-negatives.toml)
+	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(MODEL_OUT)/close-neg --out $(MODEL_OUT)/two-stage \
 		--gate-data $(GATE_DATA)
 	$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report
 	$(if $(HAVE_REALDEV),$(call import_realdev,$(MODEL_OUT)/realdev))
 	$(if $(HAVE_REALDEV),$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/realdev --split all \
 		--out $(MODEL_OUT)/report-real)
-	$(BIN)/robloc model-card --run $(MODEL_OUT)/finder --close-run $(MODEL_OUT)/close-lite-b --report $(MODEL_OUT)/report \
+	$(BIN)/robloc model-card --run $(MODEL_OUT)/finder --close-run $(MODEL_OUT)/close-neg --report $(MODEL_OUT)/report \
 		--out src/robloc/weights/default --command "make model" $(if $(HAVE_REALDEV),--real-report $(MODEL_OUT)/report-real)
 
 # The two-stage model's measurements beside `make model`'s report (docs/geometry.md): the close look from true

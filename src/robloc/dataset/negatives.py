@@ -74,6 +74,8 @@ def finder_negatives(
                      sum(f.robot == r for _, f, _, _ in boxes)} for r in loc.robots], config=config,
                      backgrounds=first.meta.get("backgrounds"))  # fmt: skip
     writer = DatasetWriter(out, meta, overwrite=overwrite)
+    if writer.already_complete:  # the same command ran to the end before
+        return writer.root
     empty = np.zeros((size, size), bool)
     for i, (d, f, crop, square) in enumerate(tqdm(boxes, desc="writing crops", unit="crop", disable=not progress)):
         if writer.is_done(i):

@@ -340,8 +340,11 @@ def write_two_stage_card(
 def _more_data(d: dict[str, Any]) -> dict[str, Any]:
     """A further training data set of a run, in the card's words (its folder's name, no path)."""
     meta = read_json(Path(d["path"]) / "meta.json", "a robloc data set")
-    return {"data": Path(d["path"]).name, **_data_summary(meta, d["split"]),
-            "no_robot": (meta.get("config") or {}).get("no_robot", 0.0)}  # fmt: skip
+    config = meta.get("config") or {}
+    out = {"data": Path(d["path"]).name, **_data_summary(meta, d["split"]), "no_robot": config.get("no_robot", 0.0)}
+    if "negatives" in config:  # hard negatives (robloc.dataset.negatives): which robot-free frames they came from
+        out["negatives_of"] = [{k: s[k] for k in ("preset", "seed", "frames")} for s in config["negatives"]["sources"]]
+    return out
 
 
 def _more_data_lines(more: list[dict[str, Any]] | None) -> list[str]:
@@ -349,6 +352,12 @@ def _more_data_lines(more: list[dict[str, Any]] | None) -> list[str]:
     for m in more or []:
         empty = f", {100 * m['no_robot']:.0f} % of them drawn without the robot (they teach 'no robot')"
         w, h = m["image_size"]
+        if m.get("negatives_of"):  # hard negatives: the finder's boxes on robot-free frames
+            frames = " and ".join(f"{s['frames']} `{s['preset']}` frames (seed {s['seed']})" for s in m["negatives_of"])
+            lines.append(f"- Also trained on `{m['data']}`: {m['frames']} hard negatives of {w}x{h}, the "
+                         f"finder's boxes on {frames} drawn without the robot, cut as the close look sees them "
+                         "(`robloc dataset negatives`)")  # fmt: skip
+            continue
         lines.append(f"- Also trained on `{m['data']}`: `{m['preset']}` preset, seed {m['seed']}, {m['frames']} "
                      f"images of {w}x{h}{empty if m['no_robot'] else ''}")  # fmt: skip
     return lines
@@ -404,6 +413,10 @@ def _started_from(init: Path, depth: int = 0) -> dict[str, Any]:
     meta = read_model_json(model_folder(init))
     cfg = record.get("train", {})
     own = meta.get("card") or {}
+    if not record and "close_steps" in own:  # a shipped close look's copy: its two-stage card's own record
+        own = {"steps": own["close_steps"], "batch_size": own.get("close_batch_size"),
+               "train_data": own.get("close_train_data", {}), "started_from": own.get("close_started_from"),
+               "close_pretrained": own.get("close_pretrained")}  # fmt: skip
     data = Path(record["data"]["path"]).name if "data" in record else own.get("train_data", {}).get("preset", "?")
     if not record:
         run = init
@@ -421,6 +434,8 @@ def _started_from(init: Path, depth: int = 0) -> dict[str, Any]:
     earlier = Path(record["init"]) if record.get("init") else None
     if earlier is not None and depth < 8 and (earlier.exists() or (earlier.parent / "config.json").is_file()):
         out["started_from"] = _started_from(earlier, depth + 1)
+    elif not record and own.get("started_from"):  # the runs before a shipped copy, as its card recorded them
+        out["started_from"] = own["started_from"]
     return out
 
 
