@@ -339,6 +339,72 @@ def test_the_last_box_is_looked_at_again_at_other_sizes_and_the_looks_vote_on_th
     np.testing.assert_array_equal(voted.mask, alone.mask)
 
 
+
+def test_the_wrist_pass_looks_at_the_distal_keypoints_and_takes_only_those_it_is_surer_of(two_stage, frames, tmp_path):
+    from robloc.camera import focus_box
+    from robloc.infer.stages import DISTAL_VIEW_SCALE, distal_box, look_closely, with_distal
+
+    distal = load_robot("ur5").distal_keypoints
+    assert distal == (4, 5, 6, 7)  # a six-joint arm's: what its elbow turns (the wrist's and the flange's)
+    px = np.array([[0, 0], [0, 100], [50, 200], [100, 300], [300, 300], [310, 305], [320, 300], [330, 310.0]])
+    box = focus_box(px, distal, 0.3)  # the wrist's pixel-edge box (31 x 11), grown to 0.3 of the 331-px extent
+    half = 0.3 * 331 / 2
+    np.testing.assert_allclose(box, [315 - half, 305 - half, 315 + half, 305 + half])
+    assert focus_box(np.full((8, 2), np.nan), distal, 0.3) is None
+
+    loc = Localiser.load(two_stage)
+    data = Dataset(frames)
+    f = data.frames[0]
+    rgb, K = data.rgb(f), data.intrinsics
+    size = loc.close.config.input_size[0]
+    look = look_closely(loc.forward_close, rgb, K, points_box(np.argwhere(data.mask(f))[:, ::-1]), size)
+    wrist = look_closely(loc.forward_close, rgb, K, distal_box(look, distal), size, scale=DISTAL_VIEW_SCALE)
+    wrist = replace(wrist, confidence=np.where(np.arange(8) % 2 == 0, 1.0, 0.0))  # surer of 0, 2, 4, 6
+    both = with_distal(look, wrist, distal)
+    taken = np.array([4, 6])
+    kept = np.setdiff1d(np.arange(8), taken)
+    np.testing.assert_array_equal(both.keypoints_px[taken], wrist.keypoints_px[taken])
+    np.testing.assert_array_equal(both.keypoints_cam[taken], wrist.keypoints_cam[taken])
+    np.testing.assert_array_equal(both.keypoints_px[kept], look.keypoints_px[kept])
+    np.testing.assert_array_equal(both.confidence[kept], look.confidence[kept])
+    assert both.crop_mask is look.crop_mask and both.box is look.box  # the mask and the box stay the robot's
+
+    # predict's path: only a two-stage folder that says so makes the wrist pass, and it moves distal keypoints only
+    plain = loc.read(rgb, K)
+    out = tmp_path / "distal"
+    run = subprocess.run([sys.executable, "-m", "robloc.cli", "stack", "--finder", str(two_stage), "--close",
+                          str(two_stage), "--out", str(out), "--distal"], capture_output=True, text=True)  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    with_wrist = Localiser.load(out)
+    assert Localiser.load(two_stage).distal == () and with_wrist.distal == distal
+    r = with_wrist.read(rgb, K)
+    np.testing.assert_array_equal(r.keypoints_px[:4], plain.keypoints_px[:4])
+    np.testing.assert_array_equal(r.mask, plain.mask)
+
+
+def test_distal_crops_are_cut_around_the_wrist(tmp_path):
+    from robloc.camera import focus_box
+
+    assert "focus" not in preset_config("lab", crop=160).to_dict()["crop"]  # crops made before the knob
+    cfg = preset_config("tiny", frames=6, size=(256, 212), crop=48, focus="distal")
+    assert cfg.to_dict()["crop"]["focus"] == "distal"
+    with pytest.raises(InputError, match="crop-focus"):
+        preset_config("tiny", focus="distal")  # a focus is for crops
+    generate(cfg, tmp_path / "d", seed=4, progress=False)
+    data = Dataset(tmp_path / "d")
+    source = data.intrinsics
+    for f in data.frames:
+        K = data.frame_intrinsics(f)
+        robot = load_robot(f.robot)
+        kp = source.project(transform_points(f.T_cam_base, robot.keypoints(f.q)))
+        wrist = focus_box(kp, robot.distal_keypoints)
+        side = K.width * source.fx / K.fx  # the crop's side in the frame's pixels
+        longer = max(wrist[2] - wrist[0], wrist[3] - wrist[1])
+        assert 1.3 * longer - 1e-6 <= side <= 2.2 * longer + 1e-6  # DISTAL_SCALE times the wrist's box
+        # its centre moved by at most the shift: the wrist's keypoints are in the crop
+        inside = K.in_image(f.keypoints_px[list(robot.distal_keypoints)])
+        assert inside.mean() >= 0.5
+
 def test_the_tiles_searched_inside_a_box_lie_in_it_at_their_shares_of_its_side():
     from robloc.infer.stages import search_boxes
 

@@ -274,6 +274,25 @@ def points_box(px: np.ndarray) -> np.ndarray | None:
     return np.array([px[:, 0].min() - 0.5, px[:, 1].min() - 0.5, px[:, 0].max() + 0.5, px[:, 1].max() + 0.5])
 
 
+# A focus box's sides are at least this share of the longer side of the box around all the keypoints: about a
+# third of the robot, the wrist's housings and the forearm's end with room around them.
+FOCUS_MIN_SHARE = 0.3
+
+
+def focus_box(px: np.ndarray, chosen: tuple[int, ...], min_share: float = FOCUS_MIN_SHARE) -> np.ndarray | None:
+    """The box (u0, v0, u1, v1) around the keypoints ``chosen`` of ``px`` (K, 2), each side grown about its
+    centre to at least ``min_share`` times the longer side of the box around all of them: where a close look
+    zooms in on part of a robot (the wrist's keypoints, close together), its training crops and inference's
+    take the part's box the same way. None where no chosen keypoint is finite."""
+    part, whole = points_box(np.asarray(px)[list(chosen)]), points_box(px)
+    if part is None:
+        return None
+    least = min_share * max(whole[2] - whole[0], whole[3] - whole[1])
+    u0, v0, u1, v1 = part
+    du, dv = max(0.0, least - (u1 - u0)) / 2, max(0.0, least - (v1 - v0)) / 2
+    return np.array([u0 - du, v0 - dv, u1 + du, v1 + dv])
+
+
 # -- extrinsics ---------------------------------------------------------------------------------------------
 def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0), roll: float = 0.0) -> np.ndarray:
     """``T_cam_base`` (4, 4) of a camera at ``eye`` looking at ``target`` (both in the base frame, metres).

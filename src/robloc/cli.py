@@ -62,7 +62,7 @@ def cmd_generate(args: argparse.Namespace) -> None:
     from robloc.dataset.presets import preset_config
 
     cfg = preset_config(args.preset, frames=args.frames, size=_size(args.size) if args.size else None, crop=args.crop,
-                        motion=args.motion, no_robot=args.no_robot)  # fmt: skip
+                        motion=args.motion, no_robot=args.no_robot, focus=args.crop_focus)  # fmt: skip
     shard = parse_shard(args.shard)
     root = generate(
         cfg,
@@ -397,7 +397,7 @@ def cmd_stack(args: argparse.Namespace) -> None:
         if not Path(d).is_dir():
             raise InputError(f"--gate-data {d} is not a folder")
     if args.model is not None:
-        if args.finder or args.close or args.out or not args.gate_data:
+        if args.finder or args.close or args.out or args.distal or not args.gate_data:
             raise InputError("--model chooses a two-stage folder's settings again: give it --gate-data, not "
                              "--finder, --close or --out")  # fmt: skip
         _choose_settings(Path(args.model), args.gate_data)
@@ -406,7 +406,7 @@ def cmd_stack(args: argparse.Namespace) -> None:
         return
     if not (args.finder and args.close and args.out):
         raise InputError("stack needs --finder, --close and --out (or --model and --gate-data)")
-    out = save_two_stage(args.finder, args.close, args.out)
+    out = save_two_stage(args.finder, args.close, args.out, {"distal_pass": True} if args.distal else None)
     if args.gate_data:
         _choose_settings(out, args.gate_data)
     print(f"wrote the two-stage model {out} (finder {args.finder}, close look {args.close})")
@@ -511,6 +511,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--crop", type=int, metavar="SIDE",
         help="close-look data: SIDE x SIDE crops around the robot, rendered with the crop camera of a --size frame",
+    )  # fmt: skip
+    p.add_argument(
+        "--crop-focus", choices=("robot", "distal"),
+        help="what --crop's crops are around: the whole robot (default) or its distal keypoints (the wrist, "
+        "for the close look's wrist pass)",
     )  # fmt: skip
     p.add_argument(
         "--no-robot", type=float, metavar="SHARE",
@@ -640,6 +645,11 @@ def build_parser() -> argparse.ArgumentParser:
         "their frames drawn without the robot) and the mask's threshold (the logit with the best mean mask IoU "
         "there); without: the built-in ones",
     )
+    p.add_argument(
+        "--distal", action="store_true",
+        help="the close look was trained on crops around the robot's distal keypoints too (robloc generate "
+        "--crop-focus distal): it looks once more at the wrist, whose keypoints it then takes where surer",
+    )  # fmt: skip
     p.add_argument(
         "--model", help="instead of --finder/--close/--out: a two-stage model folder whose gate and mask "
         "threshold are chosen again on --gate-data, in place (its card then wants model-card --remeasure)",

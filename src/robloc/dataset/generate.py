@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from robloc.camera import Intrinsics, look_at, points_box, square_box, transform_points
+from robloc.camera import Intrinsics, focus_box, look_at, points_box, square_box, transform_points
 from robloc.dataset.format import (
     META,
     PARTS,
@@ -122,6 +122,9 @@ class FrameMaker:
         c = self.cfg.crop
         px = self._surface_px(robot, points, q, T_cam_base)
         box = points_box(px[self.intrinsics.in_image(px)])
+        if c.focus == "distal":  # around the wrist's keypoints: a closer look at the chain's far end
+            kp = self.intrinsics.project(transform_points(T_cam_base, robot.keypoints(q)))
+            box = focus_box(kp, robot.distal_keypoints)
         square = square_box(box, scale=rng.uniform(*c.scale), min_side=4.0)
         side = square[2] - square[0]
         square = square + np.tile(rng.uniform(-c.shift, c.shift, 2) * side, 2)

@@ -44,6 +44,12 @@ class CameraRanges:
     min_height: float = 0.3  # above the floor
 
 
+# What a close look's crop can be around (``CropConfig.focus``); a distal crop's side is DISTAL_SCALE times the
+# longer side of its focus box (``robloc.camera.focus_box``, at least FOCUS_MIN_SHARE of the keypoints' extent).
+FOCI = ("robot", "distal")
+DISTAL_SCALE = (1.3, 2.2)
+
+
 @dataclass
 class CropConfig:
     """The close look's training views: each frame is the robot's box in the preset's camera, squared and
@@ -59,6 +65,11 @@ class CropConfig:
     # Where the crop reaches beyond the frame's image, inference's warp shows PAD_GREY (nothing was seen there):
     # paint it so and take it out of the mask. Off by default, so data sets made before it keep their meta.json.
     pad_outside: bool = False
+    # What the crop is around: "robot", the robot's box (what a finder sees); "distal", the box around the robot's
+    # distal keypoints (``Robot.distal_keypoints``, grown to FOCUS_MIN_SHARE of the keypoints' extent:
+    # ``robloc.camera.focus_box``), a closer look at the wrist where the keypoints lie close together. Data sets
+    # made before this knob keep their meta.json.
+    focus: str = "robot"
 
 
 @dataclass
@@ -112,8 +123,11 @@ class GeneratorConfig:
         d["randomisation"] = self.randomisation.to_dict()  # knobs newer than a data set are left out while off
         if d["crop"] is None:  # data sets made before crops existed keep their meta.json
             del d["crop"]
-        elif not d["crop"]["pad_outside"]:  # and those made before this knob
-            del d["crop"]["pad_outside"]
+        else:
+            if not d["crop"]["pad_outside"]:  # and those made before this knob
+                del d["crop"]["pad_outside"]
+            if d["crop"]["focus"] == "robot":  # ... and this one
+                del d["crop"]["focus"]
         if d["motion"] == "sines":  # and those made before stepped recordings
             del d["motion"]
         if d["no_robot"] == 0.0:  # and those made before frames without the robot
@@ -185,9 +199,15 @@ def preset_config(
     crop: int | None = None,
     motion: str | None = None,
     no_robot: float | None = None,
+    focus: str | None = None,
 ) -> GeneratorConfig:
     """The named preset, with ``frames`` and ``size`` overriding its defaults; ``crop`` (a side in pixels) makes
-    it the close look's data: robot-centred crops of the preset's frames at their camera's ``size``."""
+    it the close look's data: robot-centred crops of the preset's frames at their camera's ``size`` (``focus``
+    "distal": crops around the robot's distal keypoints instead, ``CropConfig.focus``)."""
+    if focus is not None and focus not in FOCI:
+        raise InputError(f"--crop-focus must be one of {', '.join(FOCI)}, got {focus!r}")
+    if focus is not None and crop is None:
+        raise InputError("--crop-focus is for close-look data: give --crop too")
     if crop is not None and crop < 16:
         raise InputError(f"--crop must be at least 16 pixels, got {crop}")
     if name not in PRESETS:
@@ -243,6 +263,8 @@ def preset_config(
         cfg = replace(cfg, motion=motion)
     if crop is not None:
         cfg = replace(cfg, crop=CropConfig(size=crop))
+        if focus == "distal":
+            cfg = replace(cfg, crop=CropConfig(size=crop, scale=DISTAL_SCALE, focus="distal"))
     if no_robot is not None:
         if not 0.0 <= no_robot <= 1.0:
             raise InputError(f"--no-robot is a share of frames: between 0 and 1, got {no_robot}")

@@ -31,6 +31,7 @@ from robloc.infer.stages import (
     CLOSE_MIN_MASK_SHARE,
     CLOSE_PASSES,
     CLOSE_VIEW_SCALES,
+    DISTAL_VIEW_SCALE,
     MASK_LOGIT,
     SEARCH_BELOW,
     SEARCH_TILES,
@@ -39,13 +40,14 @@ from robloc.infer.stages import (
     Found,
     Gate,
     box_of,
+    distal_box,
     find_robot,
     look_at_boxes,
-    look_at_views,
     look_closely,
     search_boxes,
     surest,
     together,
+    with_distal,
 )
 from robloc.model import WEIGHTS_DIR, load_model, model_folder, read_model_json, shipped_model_dir, stage_folders
 from robloc.model.fold import fold_batch_norms
@@ -183,6 +185,9 @@ class Localiser:
         self.search_tiles: tuple[tuple[float, int], ...] = SEARCH_TILES
         # the next pass's box from the mask's parts along the keypoint skeleton (``SKELETON_BAND``); 0: all of it
         self.skeleton_band = SKELETON_BAND
+        # the wrist pass's keypoints (``robloc.infer.stages.DISTAL_VIEW_SCALE``): () unless the two-stage model.json
+        # says its close look was trained on distal crops (``robloc stack --distal``)
+        self.distal: tuple[int, ...] = ()
         # how much the fit weighs the robot's outline against the answer's mask (``robloc.fit.OUTLINE_WEIGHT``;
         # 0: the keypoints alone, the default)
         self.outline_weight = OUTLINE_WEIGHT
@@ -225,11 +230,14 @@ class Localiser:
         finder, close = (load_model(f) for f in stages)
         chosen = read_model_json(folder)
         gate, mask = chosen.get("gate") or {}, chosen.get("mask") or {}
-        return cls(
+        loc = cls(
             finder, backend=backend, onnx_path=_onnx_file(finder, stages[0], path, backend), close=close,
             close_onnx_path=_onnx_file(close, stages[1], path, backend),
             gate=Gate.from_json(gate), mask_logit=mask.get("logit", MASK_LOGIT),
         )  # fmt: skip
+        if chosen.get("distal_pass"):
+            loc.distal = load_robot(loc.robots[0]).distal_keypoints
+        return loc
 
     @classmethod
     def from_pretrained(cls, name: str = "default", backend: str = "torch") -> Localiser:
@@ -324,8 +332,15 @@ class Localiser:
             looked_at, box = box, box_of(look, user, self.bones, self.skeleton_band)
             if box is None:
                 break
-        if self.close_view_scales:  # the last box again at other crop sizes: the looks vote on the type
-            views = look_at_views(self.forward_close, rgb, user, looked_at, size, self.close_view_scales)
+        # the last box again at other crop sizes (the looks vote on the type), and the wrist pass, in one batch
+        boxes, scales = [looked_at] * len(self.close_view_scales), list(self.close_view_scales)
+        wrist = distal_box(look, self.distal) if self.distal else None
+        if wrist is not None:
+            boxes, scales = [*boxes, wrist], [*scales, DISTAL_VIEW_SCALE]
+        if boxes:
+            views = look_at_boxes(self.forward_close, rgb, user, boxes, size, tuple(scales))
+            if wrist is not None:
+                look = with_distal(look, views.pop(), self.distal)
             look = together([look, *views])
         # the close view's type: it sees what tells a UR5 from a UR10
         return Reading(user, assumed, True, look.type_logits, look.keypoints_cam, look.keypoints_px,

@@ -18,7 +18,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from robloc.camera import Intrinsics, points_box, square_box
+from robloc.camera import Intrinsics, focus_box, points_box, square_box
 from robloc.errors import InputError
 from robloc.warp import canonical_warp, map_pixels, unwarp_logits, unwarp_mask, warp_image
 
@@ -74,6 +74,12 @@ MASK_LOGITS = (-1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0, 3.0)
 # of 0.3 34.5 / 36.2, 0.4 32.4 / 37.0, 0.5 31.9 / 36.6; the frames it changes go both ways (docs/geometry.md,
 # "The box along the skeleton").
 SKELETON_BAND = 0.5
+# The wrist pass: a close look trained on crops around the robot's distal keypoints too (``robloc generate
+# --crop-focus distal``) looks once more at the box around the last look's distal keypoints, its crop
+# DISTAL_VIEW_SCALE times that box's side (the middle of the training crops' DISTAL_SCALE), and those keypoints
+# are taken from that look where it is at least as sure of them (docs/geometry.md, "The wrist pass"). Only where
+# the two-stage model.json says its close look was trained for it (``robloc stack --distal``).
+DISTAL_VIEW_SCALE = 1.75
 
 
 @dataclass
@@ -223,6 +229,37 @@ def together(looks: list[CloseLook]) -> CloseLook:
     if len(looks) == 1:
         return first
     return replace(first, type_logits=np.mean([look.type_logits for look in looks], axis=0))
+
+
+def distal_box(look: CloseLook, distal: tuple[int, ...]) -> np.ndarray | None:
+    """The box in the user's image the wrist pass looks at: around ``look``'s ``distal`` keypoints, as the
+    distal training crops were made (``robloc.camera.focus_box``)."""
+    return focus_box(look.keypoints_px, distal)
+
+
+def with_distal(look: CloseLook, wrist: CloseLook, distal: tuple[int, ...]) -> CloseLook:
+    """``look`` with its ``distal`` keypoints (pixels, 3D points, per-type points and confidences) taken from the
+    wrist pass's ``wrist`` look wherever that look is at least as sure of them."""
+    take = np.zeros(len(look.confidence), bool)
+    take[list(distal)] = True
+    take &= wrist.confidence >= look.confidence
+    if not take.any():
+        return look
+
+    def merged(a: np.ndarray | None, b: np.ndarray | None, axis: int = 0) -> np.ndarray | None:
+        if a is None or b is None:
+            return a
+        shape = [1] * a.ndim
+        shape[axis] = len(take)
+        return np.where(take.reshape(shape), b, a)
+
+    return replace(
+        look,
+        keypoints_px=merged(look.keypoints_px, wrist.keypoints_px),
+        keypoints_cam=merged(look.keypoints_cam, wrist.keypoints_cam),
+        confidence=merged(look.confidence, wrist.confidence),
+        keypoints_cam_by_type=merged(look.keypoints_cam_by_type, wrist.keypoints_cam_by_type, axis=1),
+    )
 
 
 def search_boxes(box: np.ndarray, tiles: tuple[tuple[float, int], ...] = SEARCH_TILES) -> list[np.ndarray]:

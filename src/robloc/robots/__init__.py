@@ -55,6 +55,12 @@ class Robot:
         return len(self.keypoint_names)
 
     @property
+    def distal_keypoints(self) -> tuple[int, ...]:
+        """The keypoints the arm's middle joint turns (a six-joint arm's elbow: the wrist's and the flange's): close
+        together at the chain's far end, where a close look zooms in to tell them apart."""
+        return tuple(int(k) for k in np.flatnonzero(self.moved_by_joint[self.n_joints // 2 - 1]))
+
+    @property
     def bones(self) -> list[tuple[int, int]]:
         """The keypoint skeleton: pairs of keypoint indices (i < j) whose frames the kinematic tree joins with no
         other keypoint's frame between them (a serial arm: a chain from the base to the flange)."""
