@@ -339,7 +339,6 @@ def test_the_last_box_is_looked_at_again_at_other_sizes_and_the_looks_vote_on_th
     np.testing.assert_array_equal(voted.mask, alone.mask)
 
 
-
 def test_the_wrist_pass_looks_at_the_distal_keypoints_and_takes_only_those_it_is_surer_of(two_stage, frames, tmp_path):
     from robloc.camera import focus_box
     from robloc.infer.stages import DISTAL_VIEW_SCALE, distal_box, look_closely, with_distal
@@ -404,6 +403,7 @@ def test_distal_crops_are_cut_around_the_wrist(tmp_path):
         # its centre moved by at most the shift: the wrist's keypoints are in the crop
         inside = K.in_image(f.keypoints_px[list(robot.distal_keypoints)])
         assert inside.mean() >= 0.5
+
 
 def test_the_tiles_searched_inside_a_box_lie_in_it_at_their_shares_of_its_side():
     from robloc.infer.stages import search_boxes
