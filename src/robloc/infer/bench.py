@@ -58,6 +58,7 @@ def benchmark(loc: Localiser, size: tuple[int, int] | None = None, repeats: int 
         stages["close_look_ms"] = _timed(lambda: loc.forward_close(crop, camera), repeats)[0]
         stages["close_passes"] = loc.close_passes
         stages["close_views"] = len(loc.close_view_scales)  # more looks at the last box, in one batch
+        stages["wrist_pass"] = bool(loc.distal)  # ... with the look at the wrist in that batch
         first = loc.first_look(image, intrinsics)  # does this image's first look search inside the finder's box?
         stages["searches"] = first is not None and float(first[1].confidence.mean()) < loc.search_below
         below, loc.search_below = loc.search_below, 2.0  # every first look searches (confidences are below 1)

@@ -328,8 +328,10 @@ def write_two_stage_card(
     write_json(out / "model.json", {"format": finder_meta["format"], "version": finder_meta["version"],
                                     "stages": {"finder": "finder", "close": "close"}, "card": card,
                                     **({"gate": gate} if gate else {}),
-                                    **({"mask": mask} if mask else {})})  # fmt: skip
+                                    **({"mask": mask} if mask else {}),
+                                    **({"distal_pass": True} if scored.get("distal_pass") else {})})  # fmt: skip
     card["gate"], card["mask"] = gate, mask
+    card["distal_pass"] = bool(scored.get("distal_pass"))
     real = _for_real_photos(train_data.get("config", {}).get("randomisation", {}), cfg)
     md = _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, (report / "report.md").read_text(),
                              real, real_body)  # fmt: skip
@@ -344,6 +346,8 @@ def _more_data(d: dict[str, Any]) -> dict[str, Any]:
     out = {"data": Path(d["path"]).name, **_data_summary(meta, d["split"]), "no_robot": config.get("no_robot", 0.0)}
     if "negatives" in config:  # hard negatives (robloc.dataset.negatives): which robot-free frames they came from
         out["negatives_of"] = [{k: s[k] for k in ("preset", "seed", "frames")} for s in config["negatives"]["sources"]]
+    if (config.get("crop") or {}).get("focus", "robot") != "robot":  # crops around part of the robot
+        out["focus"] = config["crop"]["focus"]
     return out
 
 
@@ -358,11 +362,17 @@ def _more_data_lines(more: list[dict[str, Any]] | None) -> list[str]:
                          f"finder's boxes on {frames} drawn without the robot, cut as the close look sees them "
                          "(`robloc dataset negatives`)")  # fmt: skip
             continue
+        focus = (f", cut around the robot's {m['focus']} keypoints (the wrist pass's crops, `--crop-focus "
+                 f"{m['focus']}`)") if m.get("focus") else ""  # fmt: skip
         lines.append(f"- Also trained on `{m['data']}`: `{m['preset']}` preset, seed {m['seed']}, {m['frames']} "
-                     f"images of {w}x{h}{empty if m['no_robot'] else ''}")  # fmt: skip
+                     f"images of {w}x{h}{focus}{empty if m['no_robot'] else ''}")  # fmt: skip
     return lines
 
 
+WRIST_WORDS = (
+    ", and once more on the box around its distal keypoints (the wrist pass: those keypoints are taken from it "
+    "where it is surer of them)"
+)
 GATE_LINE = '- "No robot" gate:'  # how the card's lines on the gate, the mask and the wall time begin
 MASK_LINE = "- Mask: the close look's crop pixels"
 WALL_LINE = "- Wall time:"
@@ -595,7 +605,8 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         f"depth {DEPTH_WORDS[c_cfg.get('depth_units', 'metres')]}), "
         "cut from the user's image at its own resolution, "
         f"{CLOSE_PASSES} times (each time on the box the last look found), then on that box with "
-        f"{len(CLOSE_VIEW_SCALES)} more crop size(s), the looks voting on the type. `robloc.fit` fits the chain "
+        f"{len(CLOSE_VIEW_SCALES)} more crop size(s), the looks voting on the type"
+        f"{WRIST_WORDS if card.get('distal_pass') else ''}. `robloc.fit` fits the chain "
         "of the close look's robot type (or the one the user gives) to its "
         "keypoints and depths. See docs/geometry.md.",
         "",
