@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 
-.PHONY: setup demo test lint format bench model ablation plain-close cell look backbones compare paper protocols clean
+.PHONY: setup demo test lint format bench model ablation plain-close cell look wrist backbones compare paper protocols clean
 
 # torch first, pinned: `pip install torch==2.13.0` takes the CPU build from this machine's disk; any other
 # spec would download a multi-GB CUDA build. The project's own range (<=2.13.0) then keeps what is there.
@@ -230,6 +230,38 @@ look: $(STAMP)
 			$(BIN)/python benchmarks/twin_gap.py --data $(MODEL_OUT)/realdev --model $$m --out $(LOOK_OUT)/twin-$$run.json; \
 			reports="$$reports $(LOOK_OUT)/report-$$run-real $(LOOK_OUT)/report-$$run-real-true-boxes"; fi; \
 	done; $(BIN)/robloc compare $$reports --out $(LOOK_OUT)/table.md
+
+# The wrist pass (docs/geometry.md, "The wrist pass"; session 19, not kept): the shipped close look trained 1000 more
+# steps on robot crops and crops around the robot's distal keypoints (`--crop-focus distal`) with hard negatives
+# cut by the shipped model (configs/close-distal.toml, 47 min fp32 on a 2-core CPU), stacked behind the shipped
+# finder with the wrist pass (`stack --distal`) and without it, scored on make model's validation sets and the
+# real photographs (REALDEV=; never trained on). Run after `make model` (its validation sets); resumes.
+WRIST_OUT ?= out/wrist
+wrist: $(STAMP)
+	$(BIN)/robloc generate --preset workcell --crop 160 --crop-focus distal --frames 5000 --seed 31 --workers 2 \
+		$(PHOTOS_FLAG) --out $(WRIST_OUT)/cell-distal
+	$(BIN)/robloc generate --preset workcell --crop 160 --frames 10000 --seed 21 --workers 2 $(PHOTOS_FLAG) \
+		--out $(WRIST_OUT)/cell-crops
+	$(BIN)/robloc generate --preset lab --crop 160 --crop-focus distal --frames 3000 --seed 32 --workers 2 $(PHOTOS_FLAG) \
+		--out $(WRIST_OUT)/lab-distal
+	$(BIN)/robloc generate --preset lab --crop 160 --frames 6000 --seed 1 --workers 2 $(PHOTOS_FLAG) --out $(WRIST_OUT)/lab-crops
+	$(BIN)/robloc generate --preset workcell --crop 160 --frames 1500 --seed 25 --no-robot 1 --workers 2 $(PHOTOS_FLAG) \
+		--out $(WRIST_OUT)/empty-crops
+	$(BIN)/robloc generate --preset workcell --frames 1200 --size $(TEST_SIZE) --seed 26 --no-robot 1 --workers 2 \
+		$(PHOTOS_FLAG) --out $(WRIST_OUT)/neg-frames-cell
+	$(BIN)/robloc generate --preset lab --frames 600 --size $(TEST_SIZE) --seed 27 --no-robot 1 --workers 2 $(PHOTOS_FLAG) \
+		--out $(WRIST_OUT)/neg-frames-lab
+	$(BIN)/robloc dataset negatives --model default --data $(WRIST_OUT)/neg-frames-cell $(WRIST_OUT)/neg-frames-lab \
+		--out $(WRIST_OUT)/negatives
+	$(call train_or_resume,$(WRIST_OUT)/close,--data $(WRIST_OUT)/cell-crops $(WRIST_OUT)/lab-crops \
+		$(WRIST_OUT)/cell-distal $(WRIST_OUT)/lab-distal $(WRIST_OUT)/empty-crops $(WRIST_OUT)/negatives \
+		--init src/robloc/weights/default/close --config configs/close-distal.toml)
+	$(BIN)/robloc stack --finder default --close $(WRIST_OUT)/close --out $(WRIST_OUT)/two-stage-wrist --distal \
+		--gate-data $(GATE_DATA)
+	$(BIN)/robloc stack --finder default --close $(WRIST_OUT)/close --out $(WRIST_OUT)/two-stage --gate-data $(GATE_DATA)
+	set -e; for m in two-stage two-stage-wrist; do for d in val-freecam val-lab $(if $(HAVE_REALDEV),realdev); do \
+		$(BIN)/robloc evaluate --model $(WRIST_OUT)/$$m --data $(MODEL_OUT)/$$d --split all --out $(WRIST_OUT)/report-$$m-$$d; \
+	done; done
 
 # Sim-to-real, the backbone row of docs/sim-to-real.md: the close look trained from its first step with the plain
 # backbone and with the ImageNet EfficientNet-Lite0 one (configs/backbone-*.toml: the same data, augmentation and
