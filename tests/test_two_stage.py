@@ -341,7 +341,7 @@ def test_the_last_box_is_looked_at_again_at_other_sizes_and_the_looks_vote_on_th
 
 def test_the_wrist_pass_looks_at_the_distal_keypoints_and_takes_only_those_it_is_surer_of(two_stage, frames, tmp_path):
     from robloc.camera import focus_box
-    from robloc.infer.stages import DISTAL_VIEW_SCALE, distal_box, look_closely, with_distal
+    from robloc.infer.stages import DISTAL_VIEW_SCALE, look_closely, with_distal
 
     distal = load_robot("ur5").distal_keypoints
     assert distal == (4, 5, 6, 7)  # a six-joint arm's: what its elbow turns (the wrist's and the flange's)
@@ -357,7 +357,7 @@ def test_the_wrist_pass_looks_at_the_distal_keypoints_and_takes_only_those_it_is
     rgb, K = data.rgb(f), data.intrinsics
     size = loc.close.config.input_size[0]
     look = look_closely(loc.forward_close, rgb, K, points_box(np.argwhere(data.mask(f))[:, ::-1]), size)
-    wrist = look_closely(loc.forward_close, rgb, K, distal_box(look, distal), size, scale=DISTAL_VIEW_SCALE)
+    wrist = look_closely(loc.forward_close, rgb, K, focus_box(look.keypoints_px, distal), size, scale=DISTAL_VIEW_SCALE)
     wrist = replace(wrist, confidence=np.where(np.arange(8) % 2 == 0, 1.0, 0.0))  # surer of 0, 2, 4, 6
     both = with_distal(look, wrist, distal)
     taken = np.array([4, 6])

@@ -399,7 +399,7 @@ def cmd_stack(args: argparse.Namespace) -> None:
     if args.model is not None:
         if args.finder or args.close or args.out or args.distal or not args.gate_data:
             raise InputError("--model chooses a two-stage folder's settings again: give it --gate-data, not "
-                             "--finder, --close or --out")  # fmt: skip
+                             "--finder, --close, --out or --distal")  # fmt: skip
         _choose_settings(Path(args.model), args.gate_data)
         print(f"chose the settings of {args.model} again: measure it anew (robloc evaluate), then robloc model-card "
               f"--remeasure {args.model} --report REPORT")  # fmt: skip

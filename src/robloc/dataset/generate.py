@@ -120,11 +120,12 @@ class FrameMaker:
         """The close look's camera for one view, and the robot's box in the frame's camera it was made from: the
         box around the robot's surface inside the image (what a finder sees), squared, scaled and shifted."""
         c = self.cfg.crop
-        px = self._surface_px(robot, points, q, T_cam_base)
-        box = points_box(px[self.intrinsics.in_image(px)])
         if c.focus == "distal":  # around the wrist's keypoints: a closer look at the chain's far end
             kp = self.intrinsics.project(transform_points(T_cam_base, robot.keypoints(q)))
             box = focus_box(kp, robot.distal_keypoints)
+        else:
+            px = self._surface_px(robot, points, q, T_cam_base)
+            box = points_box(px[self.intrinsics.in_image(px)])
         square = square_box(box, scale=rng.uniform(*c.scale), min_side=4.0)
         side = square[2] - square[0]
         square = square + np.tile(rng.uniform(-c.shift, c.shift, 2) * side, 2)

@@ -262,9 +262,10 @@ def preset_config(
     if motion is not None:
         cfg = replace(cfg, motion=motion)
     if crop is not None:
-        cfg = replace(cfg, crop=CropConfig(size=crop))
-        if focus == "distal":
-            cfg = replace(cfg, crop=CropConfig(size=crop, scale=DISTAL_SCALE, focus="distal"))
+        distal = focus == "distal"
+        cfg = replace(
+            cfg, crop=CropConfig(size=crop, scale=DISTAL_SCALE, focus="distal") if distal else CropConfig(size=crop)
+        )
     if no_robot is not None:
         if not 0.0 <= no_robot <= 1.0:
             raise InputError(f"--no-robot is a share of frames: between 0 and 1, got {no_robot}")

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
-from robloc.camera import Intrinsics, pixels_to_json
+from robloc.camera import Intrinsics, focus_box, pixels_to_json
 from robloc.errors import InputError, RoblocError
 from robloc.fit import OUTLINE_WEIGHT, Observation, TooFewKeypoints, fit_robot
 from robloc.infer.images import read_image
@@ -40,7 +40,6 @@ from robloc.infer.stages import (
     Found,
     Gate,
     box_of,
-    distal_box,
     find_robot,
     look_at_boxes,
     look_closely,
@@ -334,7 +333,8 @@ class Localiser:
                 break
         # the last box again at other crop sizes (the looks vote on the type), and the wrist pass, in one batch
         boxes, scales = [looked_at] * len(self.close_view_scales), list(self.close_view_scales)
-        wrist = distal_box(look, self.distal) if self.distal else None
+        # the wrist pass's box is cut as its training crops were (``focus_box``)
+        wrist = focus_box(look.keypoints_px, self.distal) if self.distal else None
         if wrist is not None:
             boxes, scales = [*boxes, wrist], [*scales, DISTAL_VIEW_SCALE]
         if boxes:

@@ -18,7 +18,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from robloc.camera import Intrinsics, focus_box, points_box, square_box
+from robloc.camera import Intrinsics, points_box, square_box
 from robloc.errors import InputError
 from robloc.warp import canonical_warp, map_pixels, unwarp_logits, unwarp_mask, warp_image
 
@@ -229,12 +229,6 @@ def together(looks: list[CloseLook]) -> CloseLook:
     if len(looks) == 1:
         return first
     return replace(first, type_logits=np.mean([look.type_logits for look in looks], axis=0))
-
-
-def distal_box(look: CloseLook, distal: tuple[int, ...]) -> np.ndarray | None:
-    """The box in the user's image the wrist pass looks at: around ``look``'s ``distal`` keypoints, as the
-    distal training crops were made (``robloc.camera.focus_box``)."""
-    return focus_box(look.keypoints_px, distal)
 
 
 def with_distal(look: CloseLook, wrist: CloseLook, distal: tuple[int, ...]) -> CloseLook:
