@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 from robloc.camera import Intrinsics, points_box, square_box, transform_points
 from robloc.dataset.format import Dataset
@@ -275,6 +276,26 @@ def test_a_metres_close_look_widened_to_a_reading_per_type_starts_as_it_was():
     torch.testing.assert_close(after["joints"], before["joints"])
 
 
+def test_a_type_head_at_the_keypoints_starts_as_the_pooled_one_and_moves_no_keypoint():
+    torch.manual_seed(0)
+    pooled = create_model("cropnet_tiny").eval()
+    cfg = model_config("cropnet_tiny")
+    cfg.widths = {**cfg.widths, "keypoint_type": True}
+    both = create_model(cfg).eval()
+    missing, unexpected = both.load_state_dict(pooled.state_dict(), strict=False)
+    assert not unexpected and {k.rsplit(".", 2)[0] for k in missing} == {"type_at_keypoints"}
+    x, cam = torch.rand(2, 3, 64, 64), torch.tensor([[200.0, 200.0, 30.0, 33.0]] * 2)
+    with torch.no_grad():
+        before, after = pooled(x, cam), both(x, cam)
+    for k in ("type_logits", "keypoints_px", "keypoint_depth", "mask_logits"):
+        torch.testing.assert_close(after[k], before[k])
+    # the type loss trains the new head and leaves the heatmaps to the keypoints' own losses
+    both.train()
+    F.cross_entropy(both(x, cam)["type_logits"], torch.tensor([0, 2])).backward()
+    assert both.type_at_keypoints[2].weight.grad.abs().sum() > 0  # its last layer first: it starts at zero
+    assert both.heatmaps.weight.grad is None or not torch.any(both.heatmaps.weight.grad != 0)
+
+
 def test_sensor_and_lens_effects_keep_shape_and_range_and_are_off_at_zero():
     g = torch.Generator().manual_seed(0)
     x = torch.rand(4, 3, 32, 32)
@@ -332,8 +353,17 @@ def test_the_last_box_is_looked_at_again_at_other_sizes_and_the_looks_vote_on_th
     np.testing.assert_allclose(both.type_logits, np.mean([v.type_logits for v in views], axis=0))
     np.testing.assert_array_equal(both.keypoints_px, views[0].keypoints_px)
     assert both.crop_mask is views[0].crop_mask and together(views[:1]) is views[0]
+    # the shifted views: the box moved by its shares of its longer side each way, its size kept
+    from robloc.infer.stages import shifted_boxes
+
+    moved = np.array(shifted_boxes(box, (0.05, 0.1)))
+    side = max(box[2] - box[0], box[3] - box[1])
+    assert moved.shape == (8, 4) and np.allclose(moved[:, 2] - moved[:, 0], box[2] - box[0])
+    shift = (moved - box)[:, :2] / side
+    assert {tuple(np.round(d, 6)) for d in shift} == {(0.05, 0), (-0.05, 0), (0.1, 0), (-0.1, 0), (0, 0.05),
+                                                      (0, -0.05), (0, 0.1), (0, -0.1)}  # fmt: skip
     voted = loc.read(rgb, K)  # predict's path: the vote changes the type, nothing else
-    loc.close_view_scales = ()
+    loc.close_view_scales = loc.close_view_shifts = ()
     alone = loc.read(rgb, K)
     np.testing.assert_array_equal(voted.keypoints_px, alone.keypoints_px)
     np.testing.assert_array_equal(voted.mask, alone.mask)

@@ -28,9 +28,11 @@ from robloc.fit import OUTLINE_WEIGHT, Observation, TooFewKeypoints, fit_robot
 from robloc.infer.images import read_image
 from robloc.infer.onnx import _cached_onnx, _onnx_session
 from robloc.infer.stages import (
+    BOX_SCALE,
     CLOSE_MIN_MASK_SHARE,
     CLOSE_PASSES,
     CLOSE_VIEW_SCALES,
+    CLOSE_VIEW_SHIFTS,
     DISTAL_VIEW_SCALE,
     MASK_LOGIT,
     SEARCH_BELOW,
@@ -44,6 +46,7 @@ from robloc.infer.stages import (
     look_at_boxes,
     look_closely,
     search_boxes,
+    shifted_boxes,
     surest,
     together,
     with_distal,
@@ -176,6 +179,8 @@ class Localiser:
         # the close look's extra looks at its last box, which vote on the type (``CLOSE_VIEW_SCALES``); () skips
         # them: about 7 ms less per image on this 2-core CPU, the type a point or three less often right
         self.close_view_scales: tuple[float, ...] = CLOSE_VIEW_SCALES
+        # ... and the looks at it shifted by these shares of its side, four each (``CLOSE_VIEW_SHIFTS``); () skips them
+        self.close_view_shifts: tuple[float, ...] = CLOSE_VIEW_SHIFTS
         # a first close look less sure than this searches inside the finder's box (``SEARCH_BELOW``); 0 never does
         self.search_below = SEARCH_BELOW
         # close looks per image before the extra views (``CLOSE_PASSES``), and the squares searched inside the
@@ -331,8 +336,11 @@ class Localiser:
             looked_at, box = box, box_of(look, user, self.bones, self.skeleton_band)
             if box is None:
                 break
-        # the last box again at other crop sizes (the looks vote on the type), and the wrist pass, in one batch
+        # the last box again at other crop sizes and shifted (the looks vote on the type), and the wrist pass, in
+        # one batch
         boxes, scales = [looked_at] * len(self.close_view_scales), list(self.close_view_scales)
+        shifted = shifted_boxes(looked_at, self.close_view_shifts)
+        boxes, scales = [*boxes, *shifted], [*scales, *[BOX_SCALE] * len(shifted)]
         # the wrist pass's box is cut as its training crops were (``focus_box``)
         wrist = focus_box(look.keypoints_px, self.distal) if self.distal else None
         if wrist is not None:

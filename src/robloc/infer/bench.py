@@ -57,7 +57,8 @@ def benchmark(loc: Localiser, size: tuple[int, int] | None = None, repeats: int 
         camera = np.array([[4.0 * s[0], 4.0 * s[0], s[0] / 2, s[1] / 2]], np.float32)
         stages["close_look_ms"] = _timed(lambda: loc.forward_close(crop, camera), repeats)[0]
         stages["close_passes"] = loc.close_passes
-        stages["close_views"] = len(loc.close_view_scales)  # more looks at the last box, in one batch
+        # more looks at the last box, in one batch: other crop sizes, and shifted (four per shift)
+        stages["close_views"] = len(loc.close_view_scales) + 4 * len(loc.close_view_shifts)
         stages["wrist_pass"] = bool(loc.distal)  # ... with the look at the wrist in that batch
         first = loc.first_look(image, intrinsics)  # does this image's first look search inside the finder's box?
         stages["searches"] = first is not None and float(first[1].confidence.mean()) < loc.search_below

@@ -47,6 +47,13 @@ CLOSE_PASSES = 2
 # median over the looks too gained on renders but lost on real photos (real-dev 2D median 5.6 -> 39 px):
 # docs/geometry.md.
 CLOSE_VIEW_SCALES = (1.4,)
+# ... and with the crop of the passes (BOX_SCALE) shifted by each of these shares of the box's longer side left,
+# right, up and down: four more looks per share, in the same batch, voting on the type too (a mean over views
+# the close look reads a little differently). Chosen on the validation sets (session 20; type, freecam seed 13 /
+# lab seed 11, the shipped weights): without 86.4 / 82.6 %, shifts of 0.04 88.1 / 85.7, 0.06 88.1 / 86.5, 0.08
+# 87.3 / 83.5, 0.12 86.9 / 84.8, 0.04 + 0.08 + 0.12 + diagonals 88.1 / 86.1; real-dev 100 % with each. Their
+# depths averaged into the keypoints' gained nothing on renders and lost on the real photos (docs/geometry.md).
+CLOSE_VIEW_SHIFTS: tuple[float, ...] = ()  # (0.06,): measured, not yet the default
 # Where the first close look on the finder's box is unsure (its keypoints' mean confidence below SEARCH_BELOW), it
 # looks again inside that box, in one batch, on squares of these shares of the box's longer side tiled across
 # it (side share, tiles per axis), and goes on from the look it is surest of. A finder's box that took in a
@@ -184,6 +191,14 @@ def look_at_views(
 ) -> list[CloseLook]:
     """The close look on crops around ``box`` grown each of ``scales`` times, in one batch of the network."""
     return look_at_boxes(network, rgb, user, [box] * len(scales), size, scales)
+
+
+def shifted_boxes(box: np.ndarray, shifts: tuple[float, ...]) -> list[np.ndarray]:
+    """``box`` (u0, v0, u1, v1) moved by each of ``shifts`` (shares of its longer side) right, left, down and up."""
+    box = np.asarray(box, dtype=np.float64)
+    side = max(box[2] - box[0], box[3] - box[1])
+    moves = [(d, 0.0) for s in shifts for d in (s, -s)] + [(0.0, d) for s in shifts for d in (s, -s)]
+    return [box + side * np.array([du, dv, du, dv]) for du, dv in moves]
 
 
 def look_at_boxes(

@@ -586,7 +586,7 @@ def remeasure_two_stage_card(model: str | Path, report: str | Path, real_report:
 
 
 def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_md, real, real_body) -> str:
-    from robloc.infer.stages import CLOSE_PASSES, CLOSE_VIEW_SCALES
+    from robloc.infer.stages import CLOSE_PASSES, CLOSE_VIEW_SCALES, CLOSE_VIEW_SHIFTS
 
     tr, t, ft = card["close_train_data"], card["close_trained"], card["finder_trained"]
     f_cfg, c_cfg = finder_meta["config"], close_meta["config"]
@@ -605,7 +605,8 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         f"depth {DEPTH_WORDS[c_cfg.get('depth_units', 'metres')]}), "
         "cut from the user's image at its own resolution, "
         f"{CLOSE_PASSES} times (each time on the box the last look found), then on that box with "
-        f"{len(CLOSE_VIEW_SCALES)} more crop size(s), the looks voting on the type"
+        f"{len(CLOSE_VIEW_SCALES)} more crop size(s)"
+        f"{f' and {4 * len(CLOSE_VIEW_SHIFTS)} crops shifted' if CLOSE_VIEW_SHIFTS else ''}, the looks voting on the type"
         f"{WRIST_WORDS if card.get('distal_pass') else ''}. `robloc.fit` fits the chain "
         "of the close look's robot type (or the one the user gives) to its "
         "keypoints and depths. See docs/geometry.md.",

@@ -46,6 +46,11 @@ class CropHeadWidths:
     # a depth scale for the whole crop, read from the pooled coarse features (as the type is) and added to every
     # keypoint's log span: the robot's distance is one number its whole outline tells, not a keypoint's own pixels
     global_depth: bool = False
+    # the type also from the features where the keypoints are (a quarter of the crop's resolution, weighed by
+    # each keypoint's decoding window), added to the pooled features' logits: a UR5 and a UR10 are nearly scaled
+    # copies, and what tells them apart is how thick the wrists and links are for their length, which the coarse
+    # pooled features blur
+    keypoint_type: bool = False
 
 
 class CropNet(nn.Module):
@@ -82,6 +87,13 @@ class CropNet(nn.Module):
         self.confidence = nn.Conv2d(c, n_keypoints, 1)
         self.mask_out = nn.Conv2d(c, 1, 1)
         self.type_fc = nn.Sequential(nn.Linear(2 * c16, heads.fc), nn.ReLU(inplace=True), nn.Linear(heads.fc, n_types))
+        self.type_at_keypoints = None
+        if heads.keypoint_type:
+            self.type_at_keypoints = nn.Sequential(
+                nn.Linear(n_keypoints * c, heads.fc), nn.ReLU(inplace=True), nn.Linear(heads.fc, n_types)
+            )
+            nn.init.zeros_(self.type_at_keypoints[2].weight)
+            nn.init.zeros_(self.type_at_keypoints[2].bias)  # starts as the pooled features' type
         self.depth_global = None
         if heads.global_depth:
             rows = n_types if per_type_depths else 1
@@ -119,6 +131,9 @@ class CropNet(nn.Module):
         log_span = (p[:, None] * depth_maps).sum(-1)  # (B, T or 1, K)
         pooled = torch.cat([x16.float().mean((2, 3)), x16.float().amax((2, 3))], 1)
         type_logits = self.type_fc(pooled)
+        if self.type_at_keypoints is not None:  # the keypoints' windows chosen by the heatmaps, not by the type
+            at = torch.einsum("bkn,bcn->bkc", p.detach(), d4.float().flatten(2))  # (B, K, C)
+            type_logits = type_logits + self.type_at_keypoints(at.flatten(1))
         if self.depth_global is not None:
             log_span = log_span + self.depth_global(pooled)[:, :, None]
         log_span = log_span.clamp(-4.0, 3.0)
