@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 
-.PHONY: setup demo test lint format bench model ablation plain-close cell look wrist backbones compare paper protocols clean
+.PHONY: setup demo test lint format bench model ablation plain-close cell look wrist type-head backbones compare paper protocols clean
 
 # torch first, pinned: `pip install torch==2.13.0` takes the CPU build from this machine's disk; any other
 # spec would download a multi-GB CUDA build. The project's own range (<=2.13.0) then keeps what is there.
@@ -262,6 +262,24 @@ wrist: $(STAMP)
 	set -e; for m in two-stage two-stage-wrist; do for d in val-freecam val-lab $(if $(HAVE_REALDEV),realdev); do \
 		$(BIN)/robloc evaluate --model $(WRIST_OUT)/$$m --data $(MODEL_OUT)/$$d --split all --out $(WRIST_OUT)/report-$$m-$$d; \
 	done; done
+
+# The type head at the keypoints (docs/geometry.md, "The type vote's shifted looks, and a type head at the
+# keypoints"; session 20, not kept): the shipped close look with a second type head on the features where its
+# keypoints are, trained alone (configs/close-type-head.toml, 36 min fp32 on a 2-core CPU), stacked behind the
+# shipped finder and scored on make model's validation sets and the real photographs (REALDEV=; never trained on).
+# Run after `make model` (its validation sets); resumes.
+TYPE_OUT ?= out/type
+type-head: $(STAMP)
+	$(BIN)/robloc generate --preset workcell --crop 160 --frames 8000 --seed 21 --workers 2 $(PHOTOS_FLAG) \
+		--out $(TYPE_OUT)/cell-crops
+	$(BIN)/robloc generate --preset lab --crop 160 --frames 8000 --seed 1 --workers 2 $(PHOTOS_FLAG) --out $(TYPE_OUT)/lab-crops
+	$(call train_or_resume,$(TYPE_OUT)/close-type,--data $(TYPE_OUT)/cell-crops $(TYPE_OUT)/lab-crops \
+		--init src/robloc/weights/default/close --config configs/close-type-head.toml)
+	$(BIN)/robloc stack --finder default --close $(TYPE_OUT)/close-type --out $(TYPE_OUT)/two-stage --gate-data $(GATE_DATA)
+	set -e; for d in val-freecam val-lab $(if $(HAVE_REALDEV),realdev); do \
+		$(BIN)/robloc evaluate --model $(TYPE_OUT)/two-stage --data $(MODEL_OUT)/$$d --split all \
+			--out $(TYPE_OUT)/report-$$d; \
+	done
 
 # Sim-to-real, the backbone row of docs/sim-to-real.md: the close look trained from its first step with the plain
 # backbone and with the ImageNet EfficientNet-Lite0 one (configs/backbone-*.toml: the same data, augmentation and

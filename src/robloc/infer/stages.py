@@ -53,7 +53,7 @@ CLOSE_VIEW_SCALES = (1.4,)
 # lab seed 11, the shipped weights): without 86.4 / 82.6 %, shifts of 0.04 88.1 / 85.7, 0.06 88.1 / 86.5, 0.08
 # 87.3 / 83.5, 0.12 86.9 / 84.8, 0.04 + 0.08 + 0.12 + diagonals 88.1 / 86.1; real-dev 100 % with each. Their
 # depths averaged into the keypoints' gained nothing on renders and lost on the real photos (docs/geometry.md).
-CLOSE_VIEW_SHIFTS: tuple[float, ...] = ()  # (0.06,): measured, not yet the default
+CLOSE_VIEW_SHIFTS = (0.06,)
 # Where the first close look on the finder's box is unsure (its keypoints' mean confidence below SEARCH_BELOW), it
 # looks again inside that box, in one batch, on squares of these shares of the box's longer side tiled across
 # it (side share, tiles per axis), and goes on from the look it is surest of. A finder's box that took in a

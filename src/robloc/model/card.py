@@ -18,6 +18,7 @@ DEPTH_WORDS = {  # ModelConfig.depth_units
     "robot": "in units of the robot's reach, in metres by the type predict settles on",
     "type": "read once per robot type, predict taking its type's",
 }
+KEYPOINT_TYPE_WORDS = ", the type read from its pooled features and at its keypoints"  # CropHeadWidths.keypoint_type
 ARCH_WORDS = {
     "mocnn": "The paper's multi-objective CNN",
     "kpnet": "A keypoint network: per keypoint a heatmap and a depth map, lifted to 3D with the camera model",
@@ -602,11 +603,13 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         "robot's mask and keypoints give its box, or say there is no robot. Stage 2, the close look (`close/`): "
         f"{ARCH_WORDS['cropnet']} (`{c_cfg['arch']}`, {c_cfg['input_size'][0]}x{c_cfg['input_size'][1]}, "
         f"backbone `{c_cfg['widths'].get('backbone', 'plain')}`, "
-        f"depth {DEPTH_WORDS[c_cfg.get('depth_units', 'metres')]}), "
+        f"depth {DEPTH_WORDS[c_cfg.get('depth_units', 'metres')]}"
+        f"{KEYPOINT_TYPE_WORDS if c_cfg['widths'].get('keypoint_type') else ''}), "
         "cut from the user's image at its own resolution, "
         f"{CLOSE_PASSES} times (each time on the box the last look found), then on that box with "
         f"{len(CLOSE_VIEW_SCALES)} more crop size(s)"
-        f"{f' and {4 * len(CLOSE_VIEW_SHIFTS)} crops shifted' if CLOSE_VIEW_SHIFTS else ''}, the looks voting on the type"
+        f"{f' and {4 * len(CLOSE_VIEW_SHIFTS)} crops shifted' if CLOSE_VIEW_SHIFTS else ''}, the looks voting on the "
+        "type"
         f"{WRIST_WORDS if card.get('distal_pass') else ''}. `robloc.fit` fits the chain "
         "of the close look's robot type (or the one the user gives) to its "
         "keypoints and depths. See docs/geometry.md.",
