@@ -503,14 +503,15 @@ def test_the_close_looks_per_image_are_a_setting(two_stage, frames):
     forward_close = loc.forward_close
     loc.forward_close = lambda crops, cameras: batches.append(len(crops)) or forward_close(crops, cameras)
     calls = []
-    for passes, views in ((1, ()), (2, ()), (2, (1.4,))):
+    for passes, views, shifts in ((1, (), ()), (2, (), ()), (2, (1.4,), ()), (2, (1.4,), (0.06,))):
         batches.clear()
-        loc.close_passes, loc.close_view_scales = passes, views
+        loc.close_passes, loc.close_view_scales, loc.close_view_shifts = passes, views, shifts
         loc.read(data.rgb(f), data.intrinsics, box=true_box)
         calls.append(list(batches))
     assert calls[0] == [1]  # one look, one crop
     assert calls[1] in ([1], [1, 1])  # a second pass unless the first found no box to look at again
     assert calls[2] == [*calls[1], 1]  # then the other crop size, once
+    assert calls[3] == [*calls[1], 5]  # ... and four shifted crops, in the same batch
 
 
 def test_bench_times_each_stage_and_a_first_look_that_searches(two_stage):
