@@ -21,7 +21,7 @@ from robloc.errors import InputError
 from robloc.evaluate import evaluate
 from robloc.evaluate.metrics import mask_iou
 from robloc.infer import Localiser
-from robloc.infer.stages import MASK_LOGITS, Gate
+from robloc.infer.stages import GATE_FEATURES, MASK_LOGITS, Gate
 from robloc.model import create_model, load_model, model_config, save_model, save_two_stage
 from robloc.robots import load_robot
 from robloc.train.config import TrainConfig
@@ -867,6 +867,33 @@ def test_the_gate_chosen_on_validation_data_is_the_gate_predict_applies(two_stag
         first = loc.first_look(data.rgb(f), data.frame_intrinsics(f))
         seen = first is not None and first[1].crop_mask.mean() >= 0.01
         assert loc.read(data.rgb(f), data.frame_intrinsics(f)).robot_found == seen
+
+
+def test_a_gate_that_reads_the_last_pass_decides_once_the_passes_are_done(two_stage, frames):
+    """The gate's evidence is the first look on the finder's box and the last pass's look, the one whose
+    keypoints ``read`` answers with; a gate reading that look confirms or refuses there, and the first look's mask
+    share still rules first."""
+    loc = Localiser.load(two_stage)
+    data = Dataset(frames)
+    f = next(f for f in data.frames if f.robot_visible)
+    rgb, K = data.rgb(f), data.frame_intrinsics(f)
+    loc.gate = None
+    evidence = loc.gate_evidence(rgb, K)
+    assert evidence is not None
+    found, first, last = evidence
+    reading = loc.read(rgb, K)
+    assert np.allclose(last.keypoints_px, reading.keypoints_px) and np.allclose(last.confidence, reading.confidence)
+    seen = first.crop_mask.mean() >= 0.01
+    value = GATE_FEATURES["last_confidence_log_odds"](found, first, last)
+    assert value == GATE_FEATURES["confidence_log_odds"](found, last, first)  # the first look's feature, of the last
+    for threshold, said in ((value - 1e-6, True), (value + 1e-6, False)):
+        loc.gate = Gate(threshold=threshold, features=("last_confidence_log_odds",))
+        assert loc.gate.reads_last and loc.gate.sees_robot(found, first) == seen  # the first look's part alone
+        assert loc.gate.sees_robot(found, first, last) == (seen and said)
+        assert loc.read(rgb, K).robot_found == (seen and said)
+    with pytest.raises(ValueError, match="last pass"):
+        loc.gate.features_of(found, first)
+    assert not Gate().reads_last and Gate().sees_robot(found, first) == Gate().sees_robot(found, first, last)
 
 
 def test_a_two_stage_folder_given_as_a_stage_gives_that_stage(two_stage, tmp_path):

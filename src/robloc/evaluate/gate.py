@@ -25,10 +25,14 @@ KEEP = 0.99  # of the robots the finder found, the share the gate lets through
 # one), the gate weighs these features by a logistic regression of robots against those frames; without, it is
 # the close look's mean keypoint confidence alone. Chosen on lab seed 11 + 17 and freecam seed 13 + 19 (the
 # default's close look), each trained on one preset and scored on the other at the 99 % gate (robots kept /
-# robot-free frames said "no robot"): the confidence alone 0.987 / 0.806 and 0.991 / 0.807, these five 0.975 /
-# 0.986 and 0.996 / 0.967 (docs/geometry.md, "The no-robot gate from five features").
+# robot-free frames said "no robot"): the confidence alone 0.987 / 0.806 and 0.991 / 0.807, the first look's five
+# 0.975 / 0.986 and 0.996 / 0.967 (session 17's close look; session 18's: 0.979 / 0.981 and 0.996 / 0.970), and
+# with the last pass's four beside them 0.975 / 0.994 and 0.996 / 0.984 (session 18's close look; on the seed-7
+# test robots found 978 -> 989 of 1000, "no robot" on its robot-free windows 965 -> 966 of 990 and on freecam seed
+# 8 484 -> 485 of 500; docs/geometry.md, "The gate reads the last pass too").
 FITTED_FEATURES = ("confidence_log_odds", "mask_probability_log_odds", "mask_share_log_odds", "sure_share_log_odds",
-                   "finder_peak_logit")  # fmt: skip
+                   "finder_peak_logit", "last_confidence_log_odds", "last_mask_probability_log_odds",
+                   "last_mask_share_log_odds", "last_sure_share_log_odds")  # fmt: skip
 MIN_EMPTY = 20
 L2 = 0.01  # on the standardised features' weights: a handful of features, a few hundred frames
 
@@ -59,9 +63,10 @@ def fit_gate(robots: np.ndarray, empties: np.ndarray, features: tuple[str, ...],
 
 def choose_gate(loc: Localiser, data_dirs: list[str | Path], keep: float = KEEP, progress: bool = True) -> dict:
     """The gate that keeps ``keep`` of the robots found on every frame showing one in ``data_dirs`` (labelled
-    data sets, validation seeds): FITTED_FEATURES weighed against the frames drawn without the robot where there
-    are MIN_EMPTY of them, else the mean keypoint confidence alone; how often it then answers "no robot" where
-    there is none, and how often the confidence alone would have."""
+    data sets, validation seeds; each looked at to the end, ``Localiser.gate_evidence``): FITTED_FEATURES
+    weighed against the frames drawn without the robot where there are MIN_EMPTY of them, else the mean keypoint
+    confidence alone; how often it then answers "no robot" where there is none, and how often the confidence
+    alone would have."""
     if not 0.0 < keep <= 1.0:
         raise InputError(f"the share of robots to keep must be in (0, 1], got {keep}")
     robots, empties, sets, unseen, robot_frames = [], [], [], 0, 0
@@ -71,11 +76,11 @@ def choose_gate(loc: Localiser, data_dirs: list[str | Path], keep: float = KEEP,
         sets.append({"data": Path(d).name, "preset": data.meta.get("preset"), "seed": data.meta.get("seed")})
         for f in tqdm(data.frames, desc=f"gate {Path(d).name}", unit="frame", disable=not progress):
             robot_frames += bool(f.robot_visible)
-            first = loc.first_look(data.rgb(f), data.frame_intrinsics(f))
-            if first is None or first[1].crop_mask.mean() < CLOSE_MIN_MASK_SHARE:  # "no robot" whatever the gate
-                unseen += not f.robot_visible
+            evidence = loc.gate_evidence(data.rgb(f), data.frame_intrinsics(f))
+            if evidence is None or evidence[1].crop_mask.mean() < CLOSE_MIN_MASK_SHARE:  # "no robot" whatever
+                unseen += not f.robot_visible  # the gate
                 continue
-            values = [GATE_FEATURES[name](*first) for name in every]
+            values = [GATE_FEATURES[name](*evidence) for name in every]
             (robots if f.robot_visible else empties).append(values)
     if not robots:
         raise InputError("the finder found no robot in the data given: no gate can be chosen from them")

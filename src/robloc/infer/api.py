@@ -309,8 +309,25 @@ class Localiser:
         """What the networks say about one (H, W, 3) uint8 image, before any fit (``predict`` = ``read`` then
         ``answer``; evaluation calls them apart, to fit one reading several ways). ``box`` (u0, v0, u1, v1 in the
         user's image; two stages only) replaces the finder's box: evaluation's true boxes show the finder's share."""
+        return self._read(rgb, intrinsics, box)[0]
+
+    def gate_evidence(
+        self, rgb: np.ndarray, intrinsics: Intrinsics | None = None
+    ) -> tuple[Found, CloseLook, CloseLook] | None:
+        """Two stages: what the "no robot" gate reads of one image, the gate itself left out: what the finder
+        found, the first close look on its box and the last pass's look (None: the finder saw none). What the gate
+        is chosen from (``robloc.evaluate.gate``)."""
+        if self.close is None:
+            raise InputError("the gate's evidence needs a two-stage model")
+        return self._read(rgb, intrinsics, None, gate=False)[1]
+
+    def _read(
+        self, rgb: np.ndarray, intrinsics: Intrinsics | None, box: np.ndarray | None, gate: bool = True
+    ) -> tuple[Reading, tuple[Found, CloseLook, CloseLook] | None]:
+        """``read``, and what the gate reads of it (None for one stage, a given box, or no robot found); with
+        ``gate`` False every robot the finder found is looked at to the end."""
         if self.close_alone:
-            return self._read_as_crop(rgb, intrinsics)
+            return self._read_as_crop(rgb, intrinsics), None
         x, user, assumed = self.preprocess(rgb, intrinsics)
         out = self.forward(x[None])
         logits = out["type_logits"][0]
@@ -319,23 +336,28 @@ class Localiser:
         raw_px = user.project(raw)
         if self.close is None:
             mask = unwarp_mask((out["mask_logits"][0, 0] > 0).astype(np.uint8), user, self.canonical)
-            return Reading(user, assumed, True, logits, raw, raw_px, confidence, mask)
+            return Reading(user, assumed, True, logits, raw, raw_px, confidence, mask), None
         found = find_robot(out["mask_logits"][0, 0], raw_px, user, self.canonical)
         given_box = box
         if box is not None:
             found = replace(found, robot_found=True, box=np.asarray(box, dtype=np.float64))
+        nothing = Reading(user, assumed, False, logits, None, None, None, None, None, found.mask_pixels)
         if not found.robot_found:
-            return Reading(user, assumed, False, logits, None, None, None, None, None, found.mask_pixels)
-        box, look, size = found.box, None, self.close.config.input_size[0]
+            return nothing, None
+        box, look, first, size = found.box, None, None, self.close.config.input_size[0]
         for n in range(max(1, self.close_passes)):  # then again on the box the close look found
             look = look_closely(self.forward_close, rgb, user, box, size)
             if n == 0 and given_box is None:  # the finder's robot confirmed, then looked for inside its box
-                if not self._confirms(found, look):
-                    return Reading(user, assumed, False, logits, None, None, None, None, None, found.mask_pixels)
+                first = look
+                if gate and not self._confirms(found, look):
+                    return nothing, None
                 look, box = self._search(rgb, user, box, look)
             looked_at, box = box, box_of(look, user, self.bones, self.skeleton_band)
             if box is None:
                 break
+        evidence = None if first is None else (found, first, look)
+        if gate and evidence is not None and not self._confirms_last(*evidence):
+            return nothing, evidence  # a gate that reads the last pass's look
         # the last box again at other crop sizes and shifted (the looks vote on the type), and the wrist pass, in
         # one batch
         boxes, scales = [looked_at] * len(self.close_view_scales), list(self.close_view_scales)
@@ -351,9 +373,10 @@ class Localiser:
                 look = with_distal(look, views.pop(), self.distal)
             look = together([look, *views])
         # the close view's type: it sees what tells a UR5 from a UR10
-        return Reading(user, assumed, True, look.type_logits, look.keypoints_cam, look.keypoints_px,
-                       look.confidence, look.mask(user, self.mask_logit), look.box, found.mask_pixels,
-                       look.keypoints_cam_by_type, look)  # fmt: skip
+        reading = Reading(user, assumed, True, look.type_logits, look.keypoints_cam, look.keypoints_px,
+                          look.confidence, look.mask(user, self.mask_logit), look.box, found.mask_pixels,
+                          look.keypoints_cam_by_type, look)  # fmt: skip
+        return reading, evidence
 
     def find(self, rgb: np.ndarray, intrinsics: Intrinsics | None = None) -> tuple[Found, Intrinsics]:
         """Two stages: what the finder alone says of one image (a robot or not, its box in the user's image), and
@@ -368,7 +391,7 @@ class Localiser:
 
     def first_look(self, rgb: np.ndarray, intrinsics: Intrinsics | None = None) -> tuple[Found, CloseLook] | None:
         """Two stages: what the finder found and the close look on its box, before the gate confirms the robot
-        (None: the finder saw none). What the "no robot" gate is chosen from (``robloc.evaluate.gate``)."""
+        (None: the finder saw none)."""
         if self.close is None:
             raise InputError("a first close look needs a two-stage model")
         found, user = self.find(rgb, intrinsics)
@@ -378,10 +401,15 @@ class Localiser:
 
     def _confirms(self, found: Found, look: CloseLook) -> bool:
         """Whether the first close ``look`` on the finder's box confirms its robot (``gate``; without one, a
-        mask on at least CLOSE_MIN_MASK_SHARE of the crop)."""
+        mask on at least CLOSE_MIN_MASK_SHARE of the crop; a gate that reads the last pass's look answers for
+        the first look's part here, and the rest once the passes are done)."""
         if self.gate is None:
             return float(look.crop_mask.mean()) >= CLOSE_MIN_MASK_SHARE
         return self.gate.sees_robot(found, look)
+
+    def _confirms_last(self, found: Found, first: CloseLook, last: CloseLook) -> bool:
+        """Whether a gate that reads the last pass's look confirms the robot with it (True for any other)."""
+        return self.gate is None or not self.gate.reads_last or self.gate.sees_robot(found, first, last)
 
     def _search(
         self, rgb: np.ndarray, user: Intrinsics, box: np.ndarray, look: CloseLook

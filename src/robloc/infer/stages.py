@@ -311,29 +311,47 @@ def _mask_probability(look: CloseLook) -> float:
     return float(np.mean(1.0 / (1.0 + np.exp(-look.crop_logits[look.crop_mask]))))
 
 
-# What a "no robot" gate can read of the finder and the first close look, each larger where a robot is likelier.
-# ``confidence`` is the gate of a model chosen on robots alone; the others are what a gate fitted on robots and
-# robot-free frames weighs (``robloc.evaluate.gate``): most robot-free boxes hold a pedestal, a cylinder or a
-# photo's object that the close look calls robot with a low confidence, a thin or unsure mask, or all three.
-GATE_FEATURES: dict[str, Callable[[Found, CloseLook], float]] = {
-    "confidence": lambda found, look: float(look.confidence.mean()),
-    "confidence_log_odds": lambda found, look: _log_odds(float(look.confidence.mean())),
-    "mask_probability_log_odds": lambda found, look: _log_odds(_mask_probability(look)),
-    "mask_share_log_odds": lambda found, look: _log_odds(float(look.crop_mask.mean())),
-    "sure_share_log_odds": lambda found, look: _log_odds(
+# What a "no robot" gate can read of the finder, the first close look (on the finder's box) and the last pass's
+# look, each larger where a robot is likelier. ``confidence`` is the gate of a model chosen on robots alone; the
+# others are what a gate fitted on robots and robot-free frames weighs (``robloc.evaluate.gate``): most robot-free
+# boxes hold a pedestal, a cylinder or a photo's object that the close look calls robot with a low confidence, a
+# thin or unsure mask, or all three, and the passes' looks at it (searched, then on the box the first found) stay
+# unsure where a robot's grow sure.
+LOOK_FEATURES: dict[str, Callable[[CloseLook], float]] = {
+    "confidence_log_odds": lambda look: _log_odds(float(look.confidence.mean())),
+    "mask_probability_log_odds": lambda look: _log_odds(_mask_probability(look)),
+    "mask_share_log_odds": lambda look: _log_odds(float(look.crop_mask.mean())),
+    "sure_share_log_odds": lambda look: _log_odds(
         float((look.crop_logits > SURE_LOGIT).mean()) if look.crop_logits is not None else 0.0
     ),
-    "finder_peak_logit": lambda found, look: found.peak_logit,
+}
+GateFeature = Callable[[Found, CloseLook, CloseLook], float]  # (found, first look, last look) -> value
+
+
+def _of_first(feature: Callable[[CloseLook], float]) -> GateFeature:
+    return lambda found, first, last: feature(first)
+
+
+def _of_last(feature: Callable[[CloseLook], float]) -> GateFeature:
+    return lambda found, first, last: feature(last)
+
+
+GATE_FEATURES: dict[str, GateFeature] = {
+    "confidence": lambda found, first, last: float(first.confidence.mean()),
+    **{name: _of_first(f) for name, f in LOOK_FEATURES.items()},
+    "finder_peak_logit": lambda found, first, last: found.peak_logit,
+    **{f"last_{name}": _of_last(f) for name, f in LOOK_FEATURES.items()},
 }
 
 
 @dataclass(frozen=True)
 class Gate:
-    """The "no robot" gate: the first close look confirms the finder's robot when its mask covers at least
+    """The "no robot" gate: the close look confirms the finder's robot when its first look's mask covers at least
     CLOSE_MIN_MASK_SHARE of its crop and the score, a weighted sum of standardised ``GATE_FEATURES``, is at least
-    ``threshold``. One feature with weight 1, mean 0, scale 1 is a plain threshold on it (the built-in gate:
-    mean keypoint confidence ``CLOSE_MIN_CONFIDENCE``). Chosen per model on validation data
-    (``robloc.evaluate.gate.choose_gate``) and kept in its two-stage ``model.json``."""
+    ``threshold``. A gate that reads the last pass's look (a ``last_`` feature) scores once the passes are done;
+    any other on the first look, before the rest is looked at. One feature with weight 1, mean 0, scale 1 is a
+    plain threshold on it (the built-in gate: mean keypoint confidence ``CLOSE_MIN_CONFIDENCE``). Chosen per model
+    on validation data (``robloc.evaluate.gate.choose_gate``) and kept in its two-stage ``model.json``."""
 
     threshold: float = CLOSE_MIN_CONFIDENCE
     features: tuple[str, ...] = ("confidence",)
@@ -350,20 +368,33 @@ class Gate:
         if not (n and len(self.weights) == len(self.mean) == len(self.scale) == n):
             raise InputError("a gate needs a weight, a mean and a scale for each of its features")
 
-    def features_of(self, found: Found, look: CloseLook) -> np.ndarray:
-        return np.array([GATE_FEATURES[f](found, look) for f in self.features])
+    @property
+    def reads_last(self) -> bool:
+        """Whether the gate scores the last pass's look too (then only once the passes are done)."""
+        return any(f.startswith("last_") for f in self.features)
+
+    def features_of(self, found: Found, first: CloseLook, last: CloseLook | None = None) -> np.ndarray:
+        if last is None and self.reads_last:
+            raise ValueError("this gate reads the last pass's look")
+        return np.array([GATE_FEATURES[f](found, first, last) for f in self.features])
 
     def scores(self, values: np.ndarray) -> np.ndarray:
         """The scores (N,) of feature values (N, F), in the order of ``features``."""
         z = (np.asarray(values, dtype=np.float64) - np.asarray(self.mean)) / np.asarray(self.scale)
         return z @ np.asarray(self.weights) + self.bias
 
-    def score(self, found: Found, look: CloseLook) -> float:
-        return float(self.scores(self.features_of(found, look)[None])[0])
+    def score(self, found: Found, first: CloseLook, last: CloseLook | None = None) -> float:
+        return float(self.scores(self.features_of(found, first, last)[None])[0])
 
-    def sees_robot(self, found: Found, look: CloseLook) -> bool:
-        """Whether the first close ``look`` on the finder's box (``found``) confirms the robot."""
-        return float(look.crop_mask.mean()) >= CLOSE_MIN_MASK_SHARE and self.score(found, look) >= self.threshold
+    def sees_robot(self, found: Found, first: CloseLook, last: CloseLook | None = None) -> bool:
+        """Whether the close looks confirm the finder's robot (``found``): its ``first`` look on the finder's box
+        and, for a gate that reads it, the ``last`` pass's look. Without ``last``, a gate that reads it answers
+        for the first look's part alone (its mask's share), as ``predict`` asks before it goes on."""
+        if float(first.crop_mask.mean()) < CLOSE_MIN_MASK_SHARE:
+            return False
+        if last is None and self.reads_last:
+            return True
+        return self.score(found, first, last) >= self.threshold
 
     @classmethod
     def from_json(cls, d: dict[str, Any] | None) -> Gate:
