@@ -391,7 +391,8 @@ def _gate_lines(gate: dict[str, Any] | None) -> list[str]:
     else:
         rule = (f"where a logistic regression of {', '.join(g.features)} (robots against frames drawn without "
                 f"one) scores {g.threshold:g} or more")  # fmt: skip
-    line = (f"{GATE_LINE} the close look's first look confirms the finder's robot {rule}, chosen on {on} "
+    looks = "first look and its last pass's look confirm" if g.reads_last else "first look confirms"
+    line = (f"{GATE_LINE} the close look's {looks} the finder's robot {rule}, chosen on {on} "
             f"to keep {100 * gate['keep']:.0f} % of the robots the finder found there ({gate['confirmed']} of "
             f"{gate['found_by_finder']})")  # fmt: skip
     if gate.get("frames_without_robot"):
