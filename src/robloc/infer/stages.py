@@ -61,7 +61,12 @@ CLOSE_VIEW_SHIFTS = (0.06,)
 # answer: the close look is much surer on a crop that holds the robot alone (docs/geometry.md, "Searching the
 # finder's box").
 SEARCH_TILES = ((0.7, 2), (0.85, 2))
-SEARCH_BELOW = 0.6
+# Chosen again for session 18's close look (session 21; the validation sets under onnxruntime, freecam seed 13 /
+# lab seed 11: type, fitted joints with the predicted / the true type, median time per image): below 0.6 (83 % of
+# first looks search) 88.5 / 86.6 %, 30.9 / 33.9 and 28.5 / 30.1 cm, 288 / 281 ms; below 0.4 88.1 / 87.0 %, 31.3 /
+# 33.3 and 28.9 / 29.7 cm, 203 / 188 ms; never 87.6 / 85.3 %, 31.7 / 33.6 and 31.0 / 29.0 cm, 204 / 200 ms
+# (docs/geometry.md, "Searching the finder's box").
+SEARCH_BELOW = 0.4
 # ... a look inside the box whose mask runs into its crop's edge on more than this share of the edge's pixels has
 # cut the robot (it is surest of the part it sees and reads it as a smaller, farther robot): it is not taken.
 SEARCH_MAX_EDGE = 0.02
