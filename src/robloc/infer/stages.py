@@ -25,8 +25,9 @@ from robloc.warp import canonical_warp, map_pixels, unwarp_logits, unwarp_mask, 
 # A robot is found when the finder's mask has at least this many pixels in its canonical camera (256x212):
 # a robot 15 px tall there covers more than this. Measured on robot-free renders and photos: docs/geometry.md.
 FOUND_MIN_PIXELS = 12
-# ... and the close look agrees (its first look, on the finder's box): its mask covers at least this share of its
-# crop, and the model's "no robot" gate (``Gate``) passes. A two-stage folder without a gate of its own uses the
+# ... and the close look agrees: its first look's mask, on the finder's box, covers at least this share of its
+# crop, and the model's "no robot" gate (``Gate``: on the first look, or once the passes are done where it reads
+# the last pass's look too) passes. A two-stage folder without a gate of its own uses the
 # first workcell close look's: mean keypoint confidence CLOSE_MIN_CONFIDENCE or more (0.177 on lab seed 11, 300
 # frames at 512x424, and 0.175 on freecam seed 13, 500, keeping 99 % of their robots).
 CLOSE_MIN_MASK_SHARE = 0.01
