@@ -884,6 +884,7 @@ def test_a_gate_that_reads_the_last_pass_decides_once_the_passes_are_done(two_st
     reading = loc.read(rgb, K)
     assert np.allclose(last.keypoints_px, reading.keypoints_px) and np.allclose(last.confidence, reading.confidence)
     seen = first.crop_mask.mean() >= 0.01
+    assert seen  # the tiny model's first look has a mask: the gate, not the mask's share, decides below
     value = GATE_FEATURES["last_confidence_log_odds"](found, first, last)
     assert value == GATE_FEATURES["confidence_log_odds"](found, last, first)  # the first look's feature, of the last
     for threshold, said in ((value - 1e-6, True), (value + 1e-6, False)):

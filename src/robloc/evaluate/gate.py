@@ -1,8 +1,7 @@
-"""Choosing a two-stage model's settings on validation data: its "no robot" gate (a score of the finder and the
-first close look, and the threshold that keeps a chosen share of the robots the finder found) and its mask's
-threshold (the logit with the best mean mask IoU). Confidences and logits are the close look's own (each close
-look trained anew has others), so both are chosen per model and written into its ``model.json`` (``robloc
-stack``)."""
+"""Choosing a two-stage model's settings on validation data: its "no robot" gate (a score of the finder, the first close
+look and the last pass's look, and the threshold that keeps a chosen share of the robots the finder found) and its
+mask's threshold (the logit with the best mean mask IoU). Confidences and logits are the close look's own (each close
+look trained anew has others), so both are chosen per model and written into its ``model.json`` (``robloc stack``)."""
 
 from __future__ import annotations
 
