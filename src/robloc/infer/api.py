@@ -319,13 +319,14 @@ class Localiser:
         is chosen from (``robloc.evaluate.gate``)."""
         if self.close is None:
             raise InputError("the gate's evidence needs a two-stage model")
-        return self._read(rgb, intrinsics, None, gate=False)[1]
+        return self._read(rgb, intrinsics, None, evidence_only=True)[1]
 
     def _read(
-        self, rgb: np.ndarray, intrinsics: Intrinsics | None, box: np.ndarray | None, gate: bool = True
-    ) -> tuple[Reading, tuple[Found, CloseLook, CloseLook] | None]:
+        self, rgb: np.ndarray, intrinsics: Intrinsics | None, box: np.ndarray | None, evidence_only: bool = False
+    ) -> tuple[Reading | None, tuple[Found, CloseLook, CloseLook] | None]:
         """``read``, and what the gate reads of it (None for one stage, a given box, or no robot found); with
-        ``gate`` False every robot the finder found is looked at to the end."""
+        ``evidence_only`` the gate is left out, every robot the finder found is looked at through the passes, and
+        only what the gate reads is answered (no reading: the type vote's views are not looked at)."""
         if self.close_alone:
             return self._read_as_crop(rgb, intrinsics), None
         x, user, assumed = self.preprocess(rgb, intrinsics)
@@ -349,14 +350,16 @@ class Localiser:
             look = look_closely(self.forward_close, rgb, user, box, size)
             if n == 0 and given_box is None:  # the finder's robot confirmed, then looked for inside its box
                 first = look
-                if gate and not self._confirms(found, look):
+                if not evidence_only and not self._confirms(found, look):
                     return nothing, None
                 look, box = self._search(rgb, user, box, look)
             looked_at, box = box, box_of(look, user, self.bones, self.skeleton_band)
             if box is None:
                 break
         evidence = None if first is None else (found, first, look)
-        if gate and evidence is not None and not self._confirms_last(*evidence):
+        if evidence_only:
+            return None, evidence
+        if evidence is not None and not self._confirms_last(*evidence):
             return nothing, evidence  # a gate that reads the last pass's look
         # the last box again at other crop sizes and shifted (the looks vote on the type), and the wrist pass, in
         # one batch
