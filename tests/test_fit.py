@@ -102,6 +102,24 @@ def test_low_confidence_outliers_are_ignored_and_bad_input_refused(rng):
         fit_robot(robot, Observation.from_points(kp, K), K, q=np.zeros(5))
 
 
+def test_an_observations_own_robust_scale_makes_the_fit_independent_of_the_resolution(rng):
+    """The same noisy keypoints seen by a camera of 4x the resolution, their robust scale 4x too (as the close
+    look's share of its crop gives), fit to the same robot; a fixed scale in pixels does not."""
+    robot = load_robot("ur5")
+    big = K.scaled(4 * K.width, 4 * K.height)
+    for _ in range(3):
+        _, _, kp = _scene(robot, rng)
+        noisy = kp + rng.normal(scale=0.01, size=kp.shape)
+        noisy[6] += [0.3, 0.0, 0.0]  # one wild keypoint, which the robust loss discounts
+        small = fit_robot(robot, Observation.from_points(noisy, K, scale_px=3.0), K)
+        same = fit_robot(robot, Observation.from_points(noisy, big, scale_px=12.0), big)
+        fixed = fit_robot(robot, Observation.from_points(noisy, big), big)  # 3 px in the bigger image
+        np.testing.assert_allclose(same.keypoints_cam, small.keypoints_cam, atol=1e-6)
+        assert np.abs(fixed.keypoints_cam - small.keypoints_cam).max() > 1e-4
+    with pytest.raises(InputError, match="scale_px"):
+        fit_robot(robot, Observation.from_points(kp, K, scale_px=0.0), K)
+
+
 def test_a_network_keypoint_the_network_is_unsure_of_still_counts(rng):
     """A network's confidence is floored (kpnet's base and shoulder heatmaps are broad though their centres are
     right): the base, exact but said to be unsure, still anchors the fit against noise on the rest."""

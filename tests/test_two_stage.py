@@ -21,7 +21,7 @@ from robloc.errors import InputError
 from robloc.evaluate import evaluate
 from robloc.evaluate.metrics import mask_iou
 from robloc.infer import Localiser
-from robloc.infer.stages import GATE_FEATURES, MASK_LOGITS, Gate
+from robloc.infer.stages import FIT_SCALE_OF_CROP, GATE_FEATURES, MASK_LOGITS, Gate
 from robloc.model import create_model, load_model, model_config, save_model, save_two_stage
 from robloc.robots import load_robot
 from robloc.train.config import TrainConfig
@@ -609,6 +609,8 @@ def test_a_close_look_in_robot_sizes_takes_the_metres_of_the_type_predict_settle
     np.testing.assert_allclose(big.raw_keypoints_px, small.raw_keypoints_px)  # the same pixels, farther
     own = loc.answer(reading, fit=False)
     np.testing.assert_allclose(own.raw_keypoints_cam, reading.keypoints_as(loc.robots.index(own.robot_type)))
+    side = reading.box[2] - reading.box[0]  # the fit discounts outliers from a share of the crop it saw
+    assert loc.observation(reading, 0).scale_px == pytest.approx(FIT_SCALE_OF_CROP * side)
     fitted = loc.answer(reading, robot="ur10")
     if fitted.T_cam_base is not None:  # started from the UR10's metres: the base as far as the reading says
         assert np.linalg.norm(fitted.base_cam) > 0.5 * np.linalg.norm(big.raw_keypoints_cam[0])

@@ -65,14 +65,13 @@ BASIN_DEPTH_WEIGHT = 0.5
 NETWORK_CONFIDENCE_FLOOR = 0.2  # the least weight the fit gives a keypoint a network placed (from_network)
 # The robot's outline: where an observation carries the robot's mask, the fitted robot's surface points should
 # project onto it and the mask's outline should lie on them. The whole term weighs ``outline_weight`` times the
-# keypoints together; its residuals are discounted as outliers from OUTLINE_SCALE_PX (a mask that spilled onto a
+# keypoints together; its residuals are discounted as outliers from the keypoints' scale (a mask that spilled onto a
 # window, a link it missed). It joins once the starts are pruned (PRUNE_AFTER): the keypoints choose the basin,
 # the outline sharpens the pose in it. Off by default (0: keypoints alone): with the shipped close look's masks
 # it sharpens the camera pose from given joint angles on renders (freecam seed 13, median 10.7 -> 7.7 deg at
 # weight 3) but blurs it on real photos, whose masks are worse (real-dev 6.0 -> 11.3 deg; with the true masks
 # there 2.6 deg): docs/geometry.md, "The robot's outline in the fit".
 OUTLINE_WEIGHT = 0.0
-OUTLINE_SCALE_PX = 3.0
 OUTLINE_SURFACE_POINTS = 100  # per link: about 600 points on a UR
 OUTLINE_PIXELS = 200  # points taken along the mask's outline
 
@@ -89,6 +88,9 @@ class Observation:
     depth: np.ndarray
     confidence: np.ndarray
     mask: np.ndarray | None = None  # (H, W) bool in the user's image: the robot's pixels (None: not known)
+    # where the robust loss starts to discount this image's keypoints, in its pixels (None: the fit's
+    # ``scale_px``): a network's pixel error grows with the size it saw the robot at, not with the image's
+    scale_px: float | None = None
 
     @classmethod
     def from_points(
@@ -97,11 +99,12 @@ class Observation:
         intrinsics: Intrinsics,
         confidence: np.ndarray | None = None,
         mask: np.ndarray | None = None,
+        scale_px: float | None = None,
     ) -> Observation:
         """From 3D keypoints in the camera frame (a network that regresses them, such as ``mocnn``)."""
         kp = np.asarray(keypoints_cam, dtype=np.float64)
         c = np.ones(len(kp)) if confidence is None else np.asarray(confidence, dtype=np.float64)
-        return cls(intrinsics.project(kp), kp[:, 2].copy(), c, mask)
+        return cls(intrinsics.project(kp), kp[:, 2].copy(), c, mask, scale_px)
 
     @classmethod
     def from_network(
@@ -110,6 +113,7 @@ class Observation:
         intrinsics: Intrinsics,
         confidence: np.ndarray,
         mask: np.ndarray | None = None,
+        scale_px: float | None = None,
     ) -> Observation:
         """From a network's 3D keypoints and its keypoint confidences, floored at ``NETWORK_CONFIDENCE_FLOOR``.
 
@@ -118,7 +122,7 @@ class Observation:
         centres are its most accurate keypoints. Taken as weights as they are, the fit ignored exactly those
         (paper random split: fitted base 28 cm against 2.8 cm raw; floored: 4.2 cm)."""
         c = np.maximum(np.asarray(confidence, dtype=np.float64), NETWORK_CONFIDENCE_FLOOR)
-        return cls.from_points(keypoints_cam, intrinsics, c, mask)
+        return cls.from_points(keypoints_cam, intrinsics, c, mask, scale_px)
 
     def check(self, n_keypoints: int, intrinsics: Intrinsics | None = None) -> None:
         px, z, c = np.asarray(self.keypoints_px), np.asarray(self.depth), np.asarray(self.confidence)
@@ -127,6 +131,8 @@ class Observation:
                 f"an observation needs ({n_keypoints}, 2) pixels and ({n_keypoints},) depths and confidences, "
                 f"got {px.shape}, {z.shape}, {c.shape}"
             )
+        if self.scale_px is not None and not (np.isfinite(self.scale_px) and self.scale_px > 0):
+            raise InputError(f"an observation's scale_px must be a positive number of pixels, got {self.scale_px}")
         if (
             self.mask is not None
             and intrinsics is not None
@@ -152,7 +158,8 @@ def fit_robot(
     """Fit ``robot`` to one image's keypoints: joint angles and ``T_cam_base``, or only ``T_cam_base`` when the
     joint angles ``q`` are given. ``depth_weight`` weighs a depth error against a sideways error of the same size
     (depth from one image is less sure than position in it); ``scale_px`` is where the robust loss starts to
-    discount a keypoint as an outlier; ``outline_weight`` weighs the robot's outline against the observation's
+    discount a keypoint as an outlier, in pixels, for an observation without its own (``Observation.scale_px``);
+    ``outline_weight`` weighs the robot's outline against the observation's
     mask, where it has one (``OUTLINE_WEIGHT``), against the keypoints."""
     obs.check(robot.n_keypoints, intrinsics)
     if q is not None:
@@ -258,7 +265,10 @@ class _Problem:
         self.z = np.where(ok, self.z, 1.0)
         self.final_depth_weight = depth_weight
         self.depth_weight = max(depth_weight, BASIN_DEPTH_WEIGHT)  # until PRUNE_AFTER (see BASIN_DEPTH_WEIGHT)
-        self.scale = scale_px
+        self.scale = scale_px  # the cost's unit
+        # each image's own robust scale (Observation.scale_px), one per keypoint residual: (N * K * 3,)
+        self.obs_scale = np.array([scale_px if o.scale_px is None else float(o.scale_px) for o in observations])
+        self.kp_scales = np.repeat(self.obs_scale, robot.n_keypoints * 3)
         self.free = [] if q_given is not None else [j for j in range(6) if j not in GAUGE_JOINTS]
         self._given_poses = None
         # the outline term (OUTLINE_WEIGHT): every image needs a mask with an outline, else keypoints alone
@@ -458,14 +468,15 @@ class _Problem:
         return FitResult(q_best, T, kp_cam, px, rms, self.q_given is not None, it)
 
     def _scales(self) -> np.ndarray | float:
-        """Where the robust loss starts to discount each residual: ``scale_px`` for the keypoints', and with the
-        outline on, OUTLINE_SCALE_PX (times each residual's weight) for the outline's."""
+        """Where the robust loss starts to discount each residual: each image's scale (``Observation.scale_px``,
+        else ``scale_px``) for its keypoints', and with the outline on, the same scale (times each residual's
+        weight) for its outline's."""
         if not self.outline_on:
-            return self.scale
-        scales = [np.full(self.px.shape[0] * self.px.shape[1] * 3, self.scale)]
+            return self.kp_scales
+        scales = [self.kp_scales]
         for n, outline in enumerate(self.outlines):
-            scales.append(np.full(len(self.surface_local), OUTLINE_SCALE_PX * self.w_surface))
-            scales.append(np.full(2 * len(outline.pixels), OUTLINE_SCALE_PX * self.w_outline[n]))
+            scales.append(np.full(len(self.surface_local), self.obs_scale[n] * self.w_surface))
+            scales.append(np.full(2 * len(outline.pixels), self.obs_scale[n] * self.w_outline[n]))
         return np.concatenate(scales)
 
     def _irls_weights(self, r: np.ndarray) -> np.ndarray:

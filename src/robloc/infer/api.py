@@ -34,6 +34,7 @@ from robloc.infer.stages import (
     CLOSE_VIEW_SCALES,
     CLOSE_VIEW_SHIFTS,
     DISTAL_VIEW_SCALE,
+    FIT_SCALE_OF_CROP,
     MASK_LOGIT,
     SEARCH_BELOW,
     SEARCH_TILES,
@@ -492,9 +493,11 @@ class Localiser:
 
     def observation(self, r: Reading, type_index: int) -> Observation:
         """What the fit takes from a reading where a robot was found, its depths read as robot type
-        ``type_index``'s; the mask with it when the fit weighs the outline (``outline_weight``)."""
+        ``type_index``'s; the mask with it when the fit weighs the outline (``outline_weight``); a close look's
+        keypoints discounted as outliers from a share of its crop's side (``FIT_SCALE_OF_CROP``)."""
         mask = r.mask if self.outline_weight > 0 else None
-        return Observation.from_network(r.keypoints_as(type_index), r.user, r.confidence, mask=mask)
+        scale = None if r.box is None else FIT_SCALE_OF_CROP * float(r.box[2] - r.box[0])
+        return Observation.from_network(r.keypoints_as(type_index), r.user, r.confidence, mask=mask, scale_px=scale)
 
     def _nothing(self, r: Reading, joint_angles: np.ndarray | None, robot: str | None) -> Prediction:
         """The answer for an image where the finder saw no robot: said so, nothing invented."""

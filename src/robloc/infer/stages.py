@@ -71,6 +71,14 @@ SEARCH_BELOW = 0.4
 # ... a look inside the box whose mask runs into its crop's edge on more than this share of the edge's pixels has
 # cut the robot (it is surest of the part it sees and reads it as a smaller, farther robot): it is not taken.
 SEARCH_MAX_EDGE = 0.02
+# The kinematic fit's robust loss starts to discount a close look's keypoint at this share of its crop's side, in
+# the user's pixels (``Observation.scale_px``): the close look's error is a share of the crop it saw, so a fixed
+# 3 px meant a different loss for every camera resolution (3 px is 2.5 % of a 512x424 render's crops, 0.6 % of
+# a 1280x720 photo's). Chosen on the validation sets (freecam seed 13 / lab seed 11; fitted joints with the true
+# type, mean cm; camera from given angles, median deg): 3 px 28.9 / 29.7 cm, 11.8 / 14.1 deg; 1 % 28.6 / 29.0,
+# 13.4 / 15.5; 1.5 % 28.4 / 29.2, 12.3 / 14.4; 2 % 28.5 / 29.3, 11.5 / 14.0; 3 % 28.9 / 29.7, 12.1 / 14.4; 4 %
+# 29.5 / 30.5, 13.1 / 15.1 (docs/geometry.md, "The fit's robust scale").
+FIT_SCALE_OF_CROP = 0.02
 # The mask the close look answers with is its crop's pixels with a logit above this: 0 (probability one half)
 # unless its two-stage model.json holds the threshold chosen for that close look on validation data (``robloc
 # stack --gate-data``: the one of MASK_LOGITS with the best mean mask IoU there; ``robloc.evaluate.gate``). The
