@@ -60,7 +60,10 @@ bench: $(STAMP)
 # CPU beside another training, fp32), then on with configs/close-efflite0.toml (1.5 h there), then on 20,000 `lab`
 # crops beside those with configs/close-efflite0-more.toml (2.4 h there, alone; session 13), then with 3,000 hard
 # negatives beside those (what the finder boxes in frames drawn without the robot, cut as the close look sees
-# them: `robloc dataset negatives`), configs/close-negatives.toml (43 min there, alone; session 18). Its "no robot"
+# them: `robloc dataset negatives`), configs/close-negatives.toml (43 min there, alone; session 18), then its type
+# branch (the backbone's late blocks and type head copied and trained alone for the type, the rest frozen) on
+# 8,000 `workcell` and 8,000 `lab` crops, configs/close-type-branch.toml (38 min on this 2-core Xeon, fp32, alone;
+# session 22). Its "no robot"
 # gate is chosen on two validation sets (seeds 11 and 13, a fifth of their frames without the robot). Then a
 # free-camera test set at 512x424 with a seed training never saw, the evaluation of both stages as `robloc
 # predict` runs them, the labelled real photographs where they are (REALDEV=; never trained on), and the model
@@ -133,13 +136,19 @@ model: $(STAMP)
 		$(MODEL_OUT)/neg-frames-lab --out $(MODEL_OUT)/negatives
 	$(call train_or_resume,$(MODEL_OUT)/close-neg,--data $(MODEL_OUT)/cell-crops $(MODEL_OUT)/lab-crops \
 		$(MODEL_OUT)/empty-crops $(MODEL_OUT)/negatives --init $(MODEL_OUT)/close-lite-b --config configs/close-negatives.toml)
-	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(MODEL_OUT)/close-neg --out $(MODEL_OUT)/two-stage \
+	$(BIN)/robloc generate --preset workcell --crop 160 --frames 8000 --seed 21 --workers 2 $(PHOTOS_FLAG) \
+		--out $(MODEL_OUT)/type-cell-crops
+	$(BIN)/robloc generate --preset lab --crop 160 --frames 8000 --seed 1 --workers 2 $(PHOTOS_FLAG) \
+		--out $(MODEL_OUT)/type-lab-crops
+	$(call train_or_resume,$(MODEL_OUT)/close-branch,--data $(MODEL_OUT)/type-cell-crops $(MODEL_OUT)/type-lab-crops \
+		--init $(MODEL_OUT)/close-neg --config configs/close-type-branch.toml)
+	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(MODEL_OUT)/close-branch --out $(MODEL_OUT)/two-stage \
 		--gate-data $(GATE_DATA)
 	$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report
 	$(if $(HAVE_REALDEV),$(call import_realdev,$(MODEL_OUT)/realdev))
 	$(if $(HAVE_REALDEV),$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/realdev --split all \
 		--out $(MODEL_OUT)/report-real)
-	$(BIN)/robloc model-card --run $(MODEL_OUT)/finder --close-run $(MODEL_OUT)/close-neg --report $(MODEL_OUT)/report \
+	$(BIN)/robloc model-card --run $(MODEL_OUT)/finder --close-run $(MODEL_OUT)/close-branch --report $(MODEL_OUT)/report \
 		--out src/robloc/weights/default --command "make model" $(if $(HAVE_REALDEV),--real-report $(MODEL_OUT)/report-real)
 
 # The two-stage model's measurements beside `make model`'s report (docs/geometry.md): the close look from true

@@ -670,6 +670,33 @@ def test_the_efficientnet_lite0_backbone_is_the_pretrained_network_and_trains_wi
     assert not torch.equal(trained.backbone.blocks[3].project.weight, b.blocks[3].project.weight)
 
 
+def test_a_type_branch_starts_as_the_trunk_and_trained_alone_moves_the_type_and_nothing_else(crops, tmp_path):
+    """CropHeadWidths.type_branch: the efflite0 backbone's late blocks and the type head copied; trained alone
+    (train_only), only the type logits change: keypoints, depths, mask and confidences stay bit for bit."""
+    base = dict(model="cropnet_efflite0", steps=2, batch_size=2, val_every=2, checkpoint_every=2)
+    tiny = {"input_size": [64, 64], "widths": {"backbone": "efflite0", "backbone_widths": {"pretrained": False}}}
+    first = train(TrainConfig.from_dict(dict(base, model_overrides=tiny)), crops, tmp_path / "a", progress=False)
+    branch = {**tiny, "widths": {**tiny["widths"], "type_branch": True}}
+    cfg = TrainConfig.from_dict(dict(base, lr=1e-2, train_only=["type_blocks", "type_branch_fc"],
+                                     model_overrides=branch))  # fmt: skip
+    run = train(cfg, crops, tmp_path / "b", init=first / "model", progress=False)
+    before, after = load_model(first / "model").eval(), load_model(run).eval()
+    assert after.type_blocks is not None and before.type_blocks is None
+    x, cam = torch.rand(2, 3, 64, 64), torch.tensor([[80.0, 80.0, 31.5, 31.5]] * 2)
+    with torch.no_grad():
+        a, b = before(x, cam), after(x, cam)
+        started = create_model(load_model(run).config).eval()
+        missing, _ = started.load_state_dict(before.state_dict(), strict=False)
+        started.start_new_layers(missing)
+        torch.testing.assert_close(started(x, cam)["type_logits"], a["type_logits"])  # starts as the trunk
+    for k in ("keypoints_px", "keypoint_depth", "keypoint_confidence", "mask_logits"):
+        torch.testing.assert_close(b[k], a[k], rtol=0, atol=0)
+    assert not torch.allclose(b["type_logits"], a["type_logits"])
+    late = before.backbone.late_blocks[0].project.weight
+    assert not torch.equal(after.type_blocks[0].project.weight, late)
+    torch.testing.assert_close(after.backbone.late_blocks[0].project.weight, late, rtol=0, atol=0)
+
+
 def test_the_finder_takes_the_pretrained_backbone_by_its_config_word_on_frames_of_any_size():
     from robloc.model import create_model, model_config
 

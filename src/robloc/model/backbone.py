@@ -163,6 +163,11 @@ class EffLiteBackbone(nn.Module):
         return self
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        d4, x, _ = self.features(image)
+        return d4, x
+
+    def features(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``forward``'s two maps and the 1/16 stage's output (B, 112, H/16, W/16), where ``late_blocks`` start."""
         x = F.relu6(self.bn0(self.stem(image * 2.0 - 1.0)))
         features = {}
         for i, block in enumerate(self.blocks):
@@ -173,7 +178,12 @@ class EffLiteBackbone(nn.Module):
         d16 = self.dec16(self.lat16(x16) + F.interpolate(self.top(x), size=x16.shape[2:], mode="bilinear"))
         d8 = self.dec8(self.lat8(x8) + F.interpolate(d16, size=x8.shape[2:], mode="bilinear"))
         d4 = self.dec4(self.lat4(x4) + F.interpolate(d8, size=x4.shape[2:], mode="bilinear"))
-        return d4, x
+        return d4, x, x16
+
+    @property
+    def late_blocks(self) -> nn.ModuleList:
+        """The blocks after the 1/16 stage (to 1/32 and the coarsest features): what a branch copies."""
+        return self.blocks[self.tap16 + 1 :]
 
     def encoder_parameters(self) -> list[nn.Parameter]:
         """The parameters ImageNet weights fill (stem and blocks): a lower learning rate is for these, not for the

@@ -19,6 +19,7 @@ DEPTH_WORDS = {  # ModelConfig.depth_units
     "type": "read once per robot type, predict taking its type's",
 }
 KEYPOINT_TYPE_WORDS = ", the type read from its pooled features and at its keypoints"  # CropHeadWidths.keypoint_type
+TYPE_BRANCH_WORDS = ", the type read by a branch of its own (the backbone's late blocks, copied)"  # ... .type_branch
 ARCH_WORDS = {
     "mocnn": "The paper's multi-objective CNN",
     "kpnet": "A keypoint network: per keypoint a heatmap and a depth map, lifted to 3D with the camera model",
@@ -605,7 +606,8 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         f"{ARCH_WORDS['cropnet']} (`{c_cfg['arch']}`, {c_cfg['input_size'][0]}x{c_cfg['input_size'][1]}, "
         f"backbone `{c_cfg['widths'].get('backbone', 'plain')}`, "
         f"depth {DEPTH_WORDS[c_cfg.get('depth_units', 'metres')]}"
-        f"{KEYPOINT_TYPE_WORDS if c_cfg['widths'].get('keypoint_type') else ''}), "
+        f"{KEYPOINT_TYPE_WORDS if c_cfg['widths'].get('keypoint_type') else ''}"
+        f"{TYPE_BRANCH_WORDS if c_cfg['widths'].get('type_branch') else ''}), "
         "cut from the user's image at its own resolution, "
         f"{CLOSE_PASSES} times (each time on the box the last look found), then on that box with "
         f"{len(CLOSE_VIEW_SCALES)} more crop size(s)"

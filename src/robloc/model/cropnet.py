@@ -26,6 +26,7 @@ in the crop camera's frame, which is the user's camera frame (same centre, same 
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import torch
@@ -51,6 +52,11 @@ class CropHeadWidths:
     # copies, and what tells them apart is how thick the wrists and links are for their length, which the coarse
     # pooled features blur
     keypoint_type: bool = False
+    # the type from a branch of its own: the backbone's blocks after its 1/16 stage copied (they start as the
+    # trunk's, so the network starts as it was) and read by a copy of the type head, on the trunk's 1/16 features
+    # (detached). Trained alone, the type learns features of its own while the keypoints, depths, mask and
+    # confidences, which read the trunk, stay as they were bit for bit (an ``efflite0`` backbone)
+    type_branch: bool = False
 
 
 class CropNet(nn.Module):
@@ -94,6 +100,12 @@ class CropNet(nn.Module):
             )
             nn.init.zeros_(self.type_at_keypoints[2].weight)
             nn.init.zeros_(self.type_at_keypoints[2].bias)  # starts as the pooled features' type
+        self.type_blocks = self.type_branch_fc = None
+        if heads.type_branch:
+            if not hasattr(self.backbone, "late_blocks"):
+                raise ValueError("a type branch copies the late blocks of an efflite0 backbone")
+            self.type_blocks = copy.deepcopy(self.backbone.late_blocks)
+            self.type_branch_fc = copy.deepcopy(self.type_fc)
         self.depth_global = None
         if heads.global_depth:
             rows = n_types if per_type_depths else 1
@@ -112,8 +124,18 @@ class CropNet(nn.Module):
         self.register_buffer("grid_u", grid_u, persistent=False)
         self.register_buffer("grid_v", grid_v, persistent=False)
 
+    def start_new_layers(self, new: list[str]) -> None:
+        """After an ``--init`` from a network without them: the type branch starts as a copy of the trunk's late
+        blocks and type head (the other new layers start as their constructors made them)."""
+        if self.type_blocks is not None and any(n.startswith(("type_blocks", "type_branch_fc")) for n in new):
+            self.type_blocks.load_state_dict(self.backbone.late_blocks.state_dict())
+            self.type_branch_fc.load_state_dict(self.type_fc.state_dict())
+
     def forward(self, image: torch.Tensor, camera: torch.Tensor) -> dict[str, torch.Tensor]:
-        d4, x16 = self.backbone(image)
+        if self.type_blocks is not None:
+            d4, x16, mid = self.backbone.features(image)
+        else:
+            d4, x16 = self.backbone(image)
         b = image.shape[0]
         h4, w4 = d4.shape[2:]
         logits = self.heatmaps(d4).float().flatten(2)  # (B, K, h*w)
@@ -130,7 +152,13 @@ class CropNet(nn.Module):
         depth_maps = self.depths(d4).float().flatten(2).unflatten(1, (-1, self.n_keypoints))  # (B, T or 1, K, hw)
         log_span = (p[:, None] * depth_maps).sum(-1)  # (B, T or 1, K)
         pooled = torch.cat([x16.float().mean((2, 3)), x16.float().amax((2, 3))], 1)
-        type_logits = self.type_fc(pooled)
+        if self.type_blocks is not None:
+            t = mid.detach()
+            for block in self.type_blocks:
+                t = block(t)
+            type_logits = self.type_branch_fc(torch.cat([t.float().mean((2, 3)), t.float().amax((2, 3))], 1))
+        else:
+            type_logits = self.type_fc(pooled)
         if self.type_at_keypoints is not None:  # the keypoints' windows chosen by the heatmaps, not by the type
             at = torch.einsum("bkn,bcn->bkc", p.detach(), d4.float().flatten(2))  # (B, K, C)
             type_logits = type_logits + self.type_at_keypoints(at.flatten(1))

@@ -269,6 +269,8 @@ def train(
             if unexpected:
                 raise InputError(f"{init}: the model with {cfg.model_overrides} has no place for {unexpected[:3]}")
             new_layers = sorted({k.rsplit(".", 2)[0] for k in missing})
+            if hasattr(model, "start_new_layers"):  # new layers that start as copies of trained ones
+                model.start_new_layers(sorted(missing))
     else:
         model_cfg = ModelConfig.from_dict({**model_config(cfg.model).to_dict(), **cfg.model_overrides})
         # the network learns this data's camera: that is the canonical camera inference warps images into
