@@ -692,6 +692,11 @@ def test_a_type_branch_starts_as_the_trunk_and_trained_alone_moves_the_type_and_
     for k in ("keypoints_px", "keypoint_depth", "keypoint_confidence", "mask_logits"):
         torch.testing.assert_close(b[k], a[k], rtol=0, atol=0)
     assert not torch.allclose(b["type_logits"], a["type_logits"])
+    with torch.no_grad():  # a look whose type is not read skips the branch: the trunk's head, the rest the same
+        c = after(x, cam, type_needed=False)
+    for k in ("keypoints_px", "keypoint_depth", "keypoint_confidence", "mask_logits"):
+        torch.testing.assert_close(c[k], b[k], rtol=0, atol=0)
+    torch.testing.assert_close(c["type_logits"], a["type_logits"])
     late = before.backbone.late_blocks[0].project.weight
     assert not torch.equal(after.type_blocks[0].project.weight, late)
     torch.testing.assert_close(after.backbone.late_blocks[0].project.weight, late, rtol=0, atol=0)

@@ -265,9 +265,14 @@ class Localiser:
         """The whole-frame network's outputs for a batch (B, 3, h, w) float32."""
         return _run(self.model, self._session, {"image": batch})
 
-    def forward_close(self, crops: np.ndarray, cameras: np.ndarray) -> dict[str, np.ndarray]:
-        """The close look's outputs for crops (B, 3, S, S) float32 and their cameras (B, 4): fx, fy, cx, cy."""
-        return _run(self.close, self._close_session, {"image": crops, "camera": cameras})
+    def forward_close(self, crops: np.ndarray, cameras: np.ndarray, type_needed: bool = True) -> dict[str, np.ndarray]:
+        """The close look's outputs for crops (B, 3, S, S) float32 and their cameras (B, 4): fx, fy, cx, cy.
+        ``type_needed=False`` lets a close look with a type branch skip it under torch (its type logits are then
+        the trunk's: for looks whose type is not read)."""
+        return _run(self.close, self._close_session, {"image": crops, "camera": cameras}, type_needed)
+
+    def _untyped_close(self, crops: np.ndarray, cameras: np.ndarray) -> dict[str, np.ndarray]:
+        return self.forward_close(crops, cameras, type_needed=False)
 
     # -- the public call --------------------------------------------------------------------------------------
     def predict(
@@ -347,16 +352,21 @@ class Localiser:
         if not found.robot_found:
             return nothing, None
         box, look, first, size = found.box, None, None, self.close.config.input_size[0]
-        for n in range(max(1, self.close_passes)):  # then again on the box the close look found
-            look = look_closely(self.forward_close, rgb, user, box, size)
+        passes = max(1, self.close_passes)
+        for n in range(passes):  # then again on the box the close look found
+            # only the last pass's type is read (the type vote): the others may skip a type branch
+            network = self.forward_close if n == passes - 1 else self._untyped_close
+            look = look_closely(network, rgb, user, box, size)
             if n == 0 and given_box is None:  # the finder's robot confirmed, then looked for inside its box
                 first = look
                 if not evidence_only and not self._confirms(found, look):
                     return nothing, None
-                look, box = self._search(rgb, user, box, look)
+                look, box = self._search(rgb, user, box, look, network)
             looked_at, box = box, box_of(look, user, self.bones, self.skeleton_band)
             if box is None:
                 break
+        if n < passes - 1 and not evidence_only:  # the passes ended early: the look they ended on is typed
+            look = replace(look, type_logits=look_closely(self.forward_close, rgb, user, looked_at, size).type_logits)
         evidence = None if first is None else (found, first, look)
         if evidence_only:
             return None, evidence
@@ -416,14 +426,16 @@ class Localiser:
         return self.gate is None or not self.gate.reads_last or self.gate.sees_robot(found, first, last)
 
     def _search(
-        self, rgb: np.ndarray, user: Intrinsics, box: np.ndarray, look: CloseLook
+        self, rgb: np.ndarray, user: Intrinsics, box: np.ndarray, look: CloseLook, network: Any = None
     ) -> tuple[CloseLook, np.ndarray]:
         """The first close ``look``, on the finder's ``box``, and that box; if it is unsure (``search_below``), the
-        surest of it and the looks inside the box (``search_boxes``, one batch) and the box that one looked at."""
+        surest of it and the looks inside the box (``search_boxes``, one batch of ``network``, the close look by
+        default) and the box that one looked at."""
         if float(look.confidence.mean()) >= self.search_below or not self.search_tiles:
             return look, box
         boxes = search_boxes(box, self.search_tiles)
-        looks = [look, *look_at_boxes(self.forward_close, rgb, user, boxes, self.close.config.input_size[0])]
+        network = network or self.forward_close
+        looks = [look, *look_at_boxes(network, rgb, user, boxes, self.close.config.input_size[0])]
         best = surest(looks)
         return looks[best], [box, *boxes][best]
 
@@ -550,7 +562,9 @@ class Reading:
         return self.keypoints_cam_by_type[type_index]
 
 
-def _run(model: torch.nn.Module, session: Any, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+def _run(
+    model: torch.nn.Module, session: Any, inputs: dict[str, np.ndarray], type_needed: bool = True
+) -> dict[str, np.ndarray]:
     if session is not None:
         names = [o.name for o in session.get_outputs()]
         wanted = {i.name for i in session.get_inputs()}
@@ -560,7 +574,8 @@ def _run(model: torch.nn.Module, session: Any, inputs: dict[str, np.ndarray]) ->
         args = [torch.from_numpy(inputs["image"]).contiguous(memory_format=torch.channels_last)]
         if getattr(model, "takes_camera", False):
             args.append(torch.from_numpy(inputs["camera"]))
-        return {k: v.float().numpy() for k, v in model(*args).items()}
+        kwargs = {} if type_needed or getattr(model, "type_blocks", None) is None else {"type_needed": False}
+        return {k: v.float().numpy() for k, v in model(*args, **kwargs).items()}
 
 
 def _onnx_file(model: torch.nn.Module, folder: Path, path: str | Path, backend: str) -> Path | None:

@@ -131,8 +131,11 @@ class CropNet(nn.Module):
             self.type_blocks.load_state_dict(self.backbone.late_blocks.state_dict())
             self.type_branch_fc.load_state_dict(self.type_fc.state_dict())
 
-    def forward(self, image: torch.Tensor, camera: torch.Tensor) -> dict[str, torch.Tensor]:
-        if self.type_blocks is not None:
+    def forward(self, image: torch.Tensor, camera: torch.Tensor, type_needed: bool = True) -> dict[str, torch.Tensor]:
+        """``type_needed=False``: a look whose type nobody reads (a first pass, the search's looks) skips the type
+        branch and takes the trunk's type head, which the branch started from (an exported graph always runs it)."""
+        branch = self.type_blocks is not None and type_needed
+        if branch:
             d4, x16, mid = self.backbone.features(image)
         else:
             d4, x16 = self.backbone(image)
@@ -152,7 +155,7 @@ class CropNet(nn.Module):
         depth_maps = self.depths(d4).float().flatten(2).unflatten(1, (-1, self.n_keypoints))  # (B, T or 1, K, hw)
         log_span = (p[:, None] * depth_maps).sum(-1)  # (B, T or 1, K)
         pooled = torch.cat([x16.float().mean((2, 3)), x16.float().amax((2, 3))], 1)
-        if self.type_blocks is not None:
+        if branch:
             t = mid.detach()
             for block in self.type_blocks:
                 t = block(t)
