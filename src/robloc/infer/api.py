@@ -271,6 +271,11 @@ class Localiser:
         the trunk's: for looks whose type is not read)."""
         return _run(self.close, self._close_session, {"image": crops, "camera": cameras}, type_needed)
 
+    @property
+    def _skips_type(self) -> bool:
+        """Looks whose type is not read skip the close look's type branch: a torch close look that has one."""
+        return self._close_session is None and getattr(self.close, "type_blocks", None) is not None
+
     def _untyped_close(self, crops: np.ndarray, cameras: np.ndarray) -> dict[str, np.ndarray]:
         return self.forward_close(crops, cameras, type_needed=False)
 
@@ -355,7 +360,7 @@ class Localiser:
         passes = max(1, self.close_passes)
         for n in range(passes):  # then again on the box the close look found
             # only the last pass's type is read (the type vote): the others may skip a type branch
-            network = self.forward_close if n == passes - 1 else self._untyped_close
+            network = self._untyped_close if n < passes - 1 and self._skips_type else self.forward_close
             look = look_closely(network, rgb, user, box, size)
             if n == 0 and given_box is None:  # the finder's robot confirmed, then looked for inside its box
                 first = look
@@ -365,7 +370,7 @@ class Localiser:
             looked_at, box = box, box_of(look, user, self.bones, self.skeleton_band)
             if box is None:
                 break
-        if n < passes - 1 and not evidence_only:  # the passes ended early: the look they ended on is typed
+        if n < passes - 1 and self._skips_type and not evidence_only:  # ended early: the last look typed
             look = replace(look, type_logits=look_closely(self.forward_close, rgb, user, looked_at, size).type_logits)
         evidence = None if first is None else (found, first, look)
         if evidence_only:
