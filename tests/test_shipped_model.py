@@ -26,7 +26,9 @@ def test_it_ships_small_and_documented(loc):
     folder = shipped_model_dir()
     assert loc.two_stage
     size = sum(f.stat().st_size for f in folder.rglob("*") if f.is_file())
-    assert size <= 30e6, size  # the sim-to-real issue's limit (24.8 MB since session 22's type branch)
+    assert size <= 30e6, size  # the sim-to-real issue's limit (20.2 MB: the type branch in float16)
+    for f in folder.rglob("*"):
+        assert f.stat().st_size < 20e6, f  # the repository's limit for one tracked file
     card = (folder / "MODEL_CARD.md").read_text()
     meta = json.loads((folder / "model.json").read_text())["card"]
     assert meta["command"] in card and f"seed {meta['test_data']['seed']}" in card

@@ -932,11 +932,42 @@ def test_a_gate_that_reads_the_last_pass_decides_once_the_passes_are_done(two_st
 
 
 def test_a_two_stage_folder_given_as_a_stage_gives_that_stage(two_stage, tmp_path):
+    from safetensors.torch import load_file
+
     from robloc.model import save_two_stage
 
     out = save_two_stage(two_stage, two_stage, tmp_path / "again")  # as `robloc stack --finder default` does
     for name in ("finder", "close"):
-        assert (out / name / "model.safetensors").read_bytes() == (two_stage / name / "model.safetensors").read_bytes()
+        again, before = (load_file(str(d / name / "model.safetensors")) for d in (out, two_stage))
+        assert again.keys() == before.keys() and all(torch.equal(again[k], before[k]) for k in before)
+
+
+def test_half_precision_weights_store_the_named_layers_as_float16_and_load_as_their_rounding(two_stage, tmp_path):
+    """A two-stage folder stores the close look's type branch in float16 (``HALF_PRECISION_LAYERS``); named
+    layers' floats become float16, the rest and the integers keep their bytes, and ``load_model`` gives the float32
+    network the float16 rounding of the trained weights."""
+    from safetensors.torch import load, load_file
+
+    from robloc.model import HALF_PRECISION_LAYERS, half_precision_weights
+
+    assert HALF_PRECISION_LAYERS == ("type_blocks.", "type_branch_fc.")
+    full = load_file(str(two_stage.parent / "close_sure" / "model.safetensors"))
+    stored = load_file(str(two_stage / "close" / "model.safetensors"))  # the tiny close look has no type branch
+    assert all(torch.equal(stored[k], v) and stored[k].dtype == v.dtype for k, v in full.items())
+    folder = tmp_path / "half"
+    folder.mkdir()
+    (folder / "model.json").write_text((two_stage / "close" / "model.json").read_text())
+    (folder / "model.safetensors").write_bytes(
+        half_precision_weights(two_stage / "close" / "model.safetensors", ("heatmaps.", "mask_out."))
+    )
+    half = load(half_precision_weights(folder / "model.safetensors", ("heatmaps.", "mask_out.")))
+    loaded = load_model(folder).state_dict()
+    for k, v in full.items():
+        named = k.startswith(("heatmaps.", "mask_out.")) and v.is_floating_point()
+        assert half[k].dtype == (torch.float16 if named else v.dtype)  # converting twice: the same tensors
+        assert loaded[k].dtype == v.dtype
+        assert torch.equal(loaded[k], v.half().to(v.dtype) if named else v)
+    assert any(k.startswith("heatmaps.") for k in full) and any(v.dtype == torch.int64 for v in full.values())
 
 
 def test_the_card_of_a_gated_model_carries_its_gate(two_stage, crops, frames, empty_frames, tmp_path):

@@ -11,14 +11,15 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import load_file, save, save_file
 from torch import nn
 
 from robloc.camera import Intrinsics
 from robloc.errors import InputError
 from robloc.fileio import atomic_path, read_json, write_json
-from robloc.model.cropnet import CropHeadWidths, CropNet
+from robloc.model.cropnet import TYPE_BRANCH_LAYERS, CropHeadWidths, CropNet
 from robloc.model.kpnet import KeypointNet, KpnetWidths
 from robloc.model.mocnn import MocnnWidths, MultiObjectiveCNN
 from robloc.robots import ROBOT_NAMES, load_robot
@@ -142,10 +143,33 @@ def save_model(model: nn.Module, folder: str | Path, extra: dict[str, Any] | Non
     return folder
 
 
+# The layers a two-stage folder stores in half precision: the close look's type branch, which only the type reads
+# (2.4 M of its 5.5 M parameters: 21.7 -> 17.2 MB). Every other weight stays float32: the keypoints, depths and
+# mask feed discrete choices (the passes, the search, the gate) that magnify rounding; all in float16 moved the
+# real-dev photos' fitted joints 9.15 -> 10.38 cm (seed-7 renders unchanged within noise), these layers alone
+# changed nothing there (docs/inference.md, "Half-precision weights").
+HALF_PRECISION_LAYERS = TYPE_BRANCH_LAYERS
+
+
+def half_precision_weights(path: str | Path, layers: tuple[str, ...] = HALF_PRECISION_LAYERS) -> bytes:
+    """The safetensors file ``path`` with the floating-point tensors of ``layers`` (name prefixes) stored as
+    float16, everything else and the metadata kept: what a two-stage model folder holds. ``load_model`` casts them
+    back to the network's float32 (float16's rounding, about 5e-4 of each weight), so whatever scores or gates a
+    two-stage folder scores these very weights. Converting twice gives the same tensors."""
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            metadata = f.metadata()
+            state = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open has no __iter__)
+    except (SafetensorError, OSError, ValueError) as e:
+        raise InputError(f"{path} is not a readable safetensors file: {e}") from None
+    half = {k: v.to(torch.float16) if v.is_floating_point() and k.startswith(layers) else v for k, v in state.items()}
+    return save(half, metadata=metadata)
+
+
 def save_two_stage(finder: str | Path, close: str | Path, out: str | Path, extra: dict[str, Any] | None = None) -> Path:
     """A two-stage model folder: ``out/finder`` and ``out/close`` (copies of the two model folders) and a
     ``model.json`` that names them (``robloc.infer.stages``). A two-stage folder given for either (``default``,
-    say) gives its own stage of that name."""
+    say) gives its own stage of that name. The weights are stored in half precision (``half_precision_weights``)."""
     import shutil
 
     out = Path(out)
@@ -157,9 +181,11 @@ def save_two_stage(finder: str | Path, close: str | Path, out: str | Path, extra
             src = stages[i]
         dst = out / name
         dst.mkdir(parents=True, exist_ok=True)
-        for f in ("model.safetensors", "model.json"):
-            with atomic_path(dst / f) as tmp:
-                shutil.copyfile(src / f, tmp)
+        weights = half_precision_weights(src / "model.safetensors")
+        with atomic_path(dst / "model.safetensors") as tmp:
+            tmp.write_bytes(weights)
+        with atomic_path(dst / "model.json") as tmp:
+            shutil.copyfile(src / "model.json", tmp)
     write_json(out / "model.json", {"format": MODEL_FORMAT, "version": MODEL_VERSION,
                                     "stages": {"finder": "finder", "close": "close"}, **(extra or {})})  # fmt: skip
     return out

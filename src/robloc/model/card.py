@@ -11,7 +11,7 @@ from typing import Any
 
 from robloc.errors import InputError
 from robloc.fileio import atomic_path, read_json, write_json
-from robloc.model import model_folder, read_model_json
+from robloc.model import half_precision_weights, model_folder, read_model_json
 
 DEPTH_WORDS = {  # ModelConfig.depth_units
     "metres": "in metres",
@@ -285,9 +285,9 @@ def write_two_stage_card(
     record, close, close_meta, metrics, train_data, test_data = _records(close_run, report)
     # read everything first: ``finder`` may be the very folder being replaced (the shipped default)
     finder_card = (finder / "MODEL_CARD.md").read_text() if (finder / "MODEL_CARD.md").is_file() else None
-    weights = {
-        "finder": (finder / "model.safetensors").read_bytes(),
-        "close": (close / "model.safetensors").read_bytes(),
+    weights = {  # in half precision, as robloc stack stores the two-stage folder the report scored
+        "finder": half_precision_weights(finder / "model.safetensors"),
+        "close": half_precision_weights(close / "model.safetensors"),
     }
     for name, data in weights.items():
         (out / name).mkdir(parents=True, exist_ok=True)

@@ -38,6 +38,7 @@ from robloc.model.backbone import create_backbone, quarter_grid
 SPAN_PRIOR_M = 1.2  # the depth maps predict log(span / SPAN_PRIOR_M), span = z * W / fx
 SPAN_PRIOR_SIZES = 1.0  # with type sizes: log(span / (SPAN_PRIOR_SIZES * size)); a crop spans about one reach
 PEAK_WINDOW = 2  # heatmap cells either side of the peak that the sub-pixel decoding averages over
+TYPE_BRANCH_LAYERS = ("type_blocks.", "type_branch_fc.")  # the type branch's parameters (CropHeadWidths.type_branch)
 CONFIDENT_SHARE = 0.03  # the confidence's target: the keypoint within this share of the crop's side
 
 
@@ -127,7 +128,7 @@ class CropNet(nn.Module):
     def start_new_layers(self, new: list[str]) -> None:
         """After an ``--init`` from a network without them: the type branch starts as a copy of the trunk's late
         blocks and type head (the other new layers start as their constructors made them)."""
-        if self.type_blocks is not None and any(n.startswith(("type_blocks", "type_branch_fc")) for n in new):
+        if self.type_blocks is not None and any(n.startswith(TYPE_BRANCH_LAYERS) for n in new):
             self.type_blocks.load_state_dict(self.backbone.late_blocks.state_dict())
             self.type_branch_fc.load_state_dict(self.type_fc.state_dict())
 
