@@ -697,6 +697,13 @@ def test_a_type_branch_starts_as_the_trunk_and_trained_alone_moves_the_type_and_
     for k in ("keypoints_px", "keypoint_depth", "keypoint_confidence", "mask_logits"):
         torch.testing.assert_close(c[k], b[k], rtol=0, atol=0)
     torch.testing.assert_close(c["type_logits"], a["type_logits"])
+    with torch.no_grad():  # the type alone (the type vote's views): the trunk to 1/16, then the branch
+        torch.testing.assert_close(after.type_logits(x), b["type_logits"], rtol=0, atol=0)
+    with pytest.raises(ValueError, match="type branch"):
+        before.type_logits(x)
+    loc = Localiser(load_model(first / "model"), close=after)  # a torch Localiser reads the views' type so
+    crops, cameras = x.numpy(), cam.numpy()
+    np.testing.assert_array_equal(loc.close_types(crops, cameras), loc.forward_close(crops, cameras)["type_logits"])
     late = before.backbone.late_blocks[0].project.weight
     assert not torch.equal(after.type_blocks[0].project.weight, late)
     torch.testing.assert_close(after.backbone.late_blocks[0].project.weight, late, rtol=0, atol=0)

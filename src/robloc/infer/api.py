@@ -49,7 +49,8 @@ from robloc.infer.stages import (
     search_boxes,
     shifted_boxes,
     surest,
-    together,
+    types_at_boxes,
+    voted,
     with_distal,
 )
 from robloc.model import WEIGHTS_DIR, load_model, model_folder, read_model_json, shipped_model_dir, stage_folders
@@ -279,6 +280,15 @@ class Localiser:
     def _untyped_close(self, crops: np.ndarray, cameras: np.ndarray) -> dict[str, np.ndarray]:
         return self.forward_close(crops, cameras, type_needed=False)
 
+    def close_types(self, crops: np.ndarray, cameras: np.ndarray) -> np.ndarray:
+        """The close look's type logits (B, T) alone for crops and their cameras, as ``forward_close`` gives them;
+        a torch close look with a type branch runs only what the branch reads (``CropNet.type_logits``)."""
+        if not self._skips_type:
+            return self.forward_close(crops, cameras)["type_logits"]
+        with torch.no_grad():
+            image = torch.from_numpy(crops).contiguous(memory_format=torch.channels_last)
+            return self.close.type_logits(image).float().numpy()
+
     # -- the public call --------------------------------------------------------------------------------------
     def predict(
         self,
@@ -377,20 +387,17 @@ class Localiser:
             return None, evidence
         if evidence is not None and not self._confirms_last(*evidence):
             return nothing, evidence  # a gate that reads the last pass's look
-        # the last box again at other crop sizes and shifted (the looks vote on the type), and the wrist pass, in
-        # one batch
+        # the last box again at other crop sizes and shifted (the looks vote on the type), and the wrist pass
         boxes, scales = [looked_at] * len(self.close_view_scales), list(self.close_view_scales)
         shifted = shifted_boxes(looked_at, self.close_view_shifts)
         boxes, scales = [*boxes, *shifted], [*scales, *[BOX_SCALE] * len(shifted)]
         # the wrist pass's box is cut as its training crops were (``focus_box``)
         wrist = focus_box(look.keypoints_px, self.distal) if self.distal else None
         if wrist is not None:
-            boxes, scales = [*boxes, wrist], [*scales, DISTAL_VIEW_SCALE]
-        if boxes:
-            views = look_at_boxes(self.forward_close, rgb, user, boxes, size, tuple(scales))
-            if wrist is not None:
-                look = with_distal(look, views.pop(), self.distal)
-            look = together([look, *views])
+            wrist_look = look_at_boxes(self.forward_close, rgb, user, [wrist], size, (DISTAL_VIEW_SCALE,))[0]
+            look = with_distal(look, wrist_look, self.distal)
+        if boxes:  # the type's views: their type alone (under torch the trunk's finer maps are skipped)
+            look = voted(look, list(types_at_boxes(self.close_types, rgb, user, boxes, size, tuple(scales))))
         # the close view's type: it sees what tells a UR5 from a UR10
         reading = Reading(user, assumed, True, look.type_logits, look.keypoints_cam, look.keypoints_px,
                           look.confidence, look.mask(user, self.mask_logit), look.box, found.mask_pixels,

@@ -225,11 +225,8 @@ def look_at_boxes(
 ) -> list[CloseLook]:
     """The close look on the crop around each of ``boxes`` (grown ``scales`` times, one per box; BOX_SCALE where
     not given), in one batch of the network."""
-    scales = scales or (BOX_SCALE,) * len(boxes)
-    cameras = [crop_camera(box, user, size, s) for box, s in zip(boxes, scales, strict=True)]
-    images = np.stack([warp_image(rgb, user, crop) for crop, _ in cameras])
-    params = np.array([[c.fx, c.fy, c.cx, c.cy] for c, _ in cameras], dtype=np.float32)
-    out = network(images.transpose(0, 3, 1, 2).astype(np.float32) / 255.0, params)
+    cameras, images, params = _crops(rgb, user, boxes, size, scales)
+    out = network(images, params)
     points = np.concatenate([out["base"][:, None], out["joints"]], 1).astype(np.float64)  # (B, K, 3)
     by_type = None
     if "keypoint_depth_by_type" in out:  # each type's depths: the points slid along their rays
@@ -251,13 +248,43 @@ def look_at_boxes(
     ]
 
 
+def types_at_boxes(
+    network: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    rgb: np.ndarray,
+    user: Intrinsics,
+    boxes: list[np.ndarray],
+    size: int,
+    scales: tuple[float, ...] | None = None,
+) -> np.ndarray:
+    """The type logits (B, T) of the close look on the crops ``look_at_boxes`` would cut, from ``network``
+    (crops, cameras) -> type logits: the type vote's views, whose keypoints and masks nobody reads."""
+    _, images, params = _crops(rgb, user, boxes, size, scales)
+    return np.asarray(network(images, params), dtype=np.float64)
+
+
+def _crops(
+    rgb: np.ndarray, user: Intrinsics, boxes: list[np.ndarray], size: int, scales: tuple[float, ...] | None
+) -> tuple[list[tuple[Intrinsics, np.ndarray]], np.ndarray, np.ndarray]:
+    """The crop cameras (and squares) around ``boxes`` grown ``scales`` times (BOX_SCALE where not given), their
+    images as the network takes them (B, 3, S, S) in [0, 1] and their cameras' fx, fy, cx, cy (B, 4)."""
+    scales = scales or (BOX_SCALE,) * len(boxes)
+    cameras = [crop_camera(box, user, size, s) for box, s in zip(boxes, scales, strict=True)]
+    images = np.stack([warp_image(rgb, user, crop) for crop, _ in cameras])
+    params = np.array([[c.fx, c.fy, c.cx, c.cy] for c, _ in cameras], dtype=np.float32)
+    return cameras, images.transpose(0, 3, 1, 2).astype(np.float32) / 255.0, params
+
+
 def together(looks: list[CloseLook]) -> CloseLook:
     """Several looks at one robot as one answer: the first look's, with the type logits the looks give on
     average (a vote on the robot type; the keypoints stay the first look's)."""
-    first = looks[0]
-    if len(looks) == 1:
-        return first
-    return replace(first, type_logits=np.mean([look.type_logits for look in looks], axis=0))
+    return voted(looks[0], [look.type_logits for look in looks[1:]])
+
+
+def voted(look: CloseLook, others: list[np.ndarray]) -> CloseLook:
+    """``look`` with the mean of its type logits and those of ``others`` (more views' logits), the rest its own."""
+    if not others:
+        return look
+    return replace(look, type_logits=np.mean([look.type_logits, *others], axis=0))
 
 
 def with_distal(look: CloseLook, wrist: CloseLook, distal: tuple[int, ...]) -> CloseLook:

@@ -180,6 +180,14 @@ class EffLiteBackbone(nn.Module):
         d4 = self.dec4(self.lat4(x4) + F.interpolate(d8, size=x4.shape[2:], mode="bilinear"))
         return d4, x, x16
 
+    def to_16(self, image: torch.Tensor) -> torch.Tensor:
+        """The 1/16 stage's output alone (``features``' third map, the same computation): what a type branch
+        reads, without the finer taps, the late blocks and the decoder."""
+        x = F.relu6(self.bn0(self.stem(image * 2.0 - 1.0)))
+        for block in self.blocks[: self.tap16 + 1]:
+            x = block(x)
+        return x
+
     @property
     def late_blocks(self) -> nn.ModuleList:
         """The blocks after the 1/16 stage (to 1/32 and the coarsest features): what a branch copies."""

@@ -132,6 +132,19 @@ class CropNet(nn.Module):
             self.type_blocks.load_state_dict(self.backbone.late_blocks.state_dict())
             self.type_branch_fc.load_state_dict(self.type_fc.state_dict())
 
+    def type_logits(self, image: torch.Tensor) -> torch.Tensor:
+        """The type branch's logits (B, T) alone, as ``forward`` gives them (``type_at_keypoints`` unset): the
+        trunk to its 1/16 stage, then the branch; for looks whose type alone is read (the type vote's views)."""
+        if self.type_blocks is None or self.type_at_keypoints is not None:
+            raise ValueError("the type alone needs a type branch and no keypoint type head")
+        return self._branch_type(self.backbone.to_16(image))
+
+    def _branch_type(self, mid: torch.Tensor) -> torch.Tensor:
+        t = mid.detach()
+        for block in self.type_blocks:
+            t = block(t)
+        return self.type_branch_fc(torch.cat([t.float().mean((2, 3)), t.float().amax((2, 3))], 1))
+
     def forward(self, image: torch.Tensor, camera: torch.Tensor, type_needed: bool = True) -> dict[str, torch.Tensor]:
         """``type_needed=False``: a look whose type nobody reads (a first pass, the search's looks) skips the type
         branch and takes the trunk's type head, which the branch started from (an exported graph always runs it)."""
@@ -156,13 +169,7 @@ class CropNet(nn.Module):
         depth_maps = self.depths(d4).float().flatten(2).unflatten(1, (-1, self.n_keypoints))  # (B, T or 1, K, hw)
         log_span = (p[:, None] * depth_maps).sum(-1)  # (B, T or 1, K)
         pooled = torch.cat([x16.float().mean((2, 3)), x16.float().amax((2, 3))], 1)
-        if branch:
-            t = mid.detach()
-            for block in self.type_blocks:
-                t = block(t)
-            type_logits = self.type_branch_fc(torch.cat([t.float().mean((2, 3)), t.float().amax((2, 3))], 1))
-        else:
-            type_logits = self.type_fc(pooled)
+        type_logits = self._branch_type(mid) if branch else self.type_fc(pooled)
         if self.type_at_keypoints is not None:  # the keypoints' windows chosen by the heatmaps, not by the type
             at = torch.einsum("bkn,bcn->bkc", p.detach(), d4.float().flatten(2))  # (B, K, C)
             type_logits = type_logits + self.type_at_keypoints(at.flatten(1))
