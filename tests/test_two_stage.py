@@ -1011,7 +1011,7 @@ def test_the_card_of_a_gated_model_carries_its_gate(two_stage, crops, frames, em
     assert json.loads((out / "model.json").read_text())["card"]["close_pretrained"].endswith("MIT)")
 
 
-def test_a_card_measured_again_after_its_runs_are_gone(two_stage, crops, frames, tmp_path):
+def test_a_card_measured_again_after_its_runs_are_gone(two_stage, crops, frames, tmp_path, monkeypatch):
     """`robloc model-card --remeasure`: the evaluation sections and model.json's numbers are the new report's,
     the record of how the model was made stays, and a report of another model is refused with nothing written."""
     import shutil
@@ -1049,6 +1049,14 @@ def test_a_card_measured_again_after_its_runs_are_gone(two_stage, crops, frames,
     third = (shipped / "MODEL_CARD.md").read_text()
     assert third.count('"No robot" gate') == 1 and "mean keypoint confidence of 0.05 or more" in third
     assert third.index('"No robot" gate') < third.index("- Wall time:") < third.index("## Evaluation on unseen data")
+    # inference changed since (more views vote on the type): the card's description says how it runs now
+    import robloc.infer.stages as stages
+
+    now = f"with {len(stages.CLOSE_VIEW_SCALES)} more crop size(s)"
+    monkeypatch.setattr(stages, "CLOSE_VIEW_SCALES", (1.4, 1.6, 1.8, 2.0, 2.2, 2.4, 2.6))
+    remeasure_two_stage_card(shipped, tmp_path / "third")
+    fourth = (shipped / "MODEL_CARD.md").read_text()
+    assert now in third and fourth == third.replace(now, "with 7 more crop size(s)")
 
 
 def test_a_robot_sized_false_blob_costs_an_image_without_the_robot_what_its_hardest_pixels_say():

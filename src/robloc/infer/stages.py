@@ -46,8 +46,10 @@ CLOSE_PASSES = 2
 # Chosen on the validation sets (lab seed 11, freecam seed 13; type): no second look 85.6 / 85.2 %, at 1.25 85.6 /
 # 88.2, at 1.4 88.6 / 87.8, at 1.0, 1.25 and 1.4 86.9 / 88.2 (and 8 ms more than one). Taking the keypoints'
 # median over the looks too gained on renders but lost on real photos (real-dev 2D median 5.6 -> 39 px):
-# docs/geometry.md.
-CLOSE_VIEW_SCALES = (1.4,)
+# docs/geometry.md. Chosen again in session 23 for the type branch (type, freecam / lab validation, the views'
+# logits cached; with the shifts below): 1.4 alone 91.9 / 90.9 %, 1.25 + 1.4 91.9 / 91.8, 1.4 + 1.6 91.5 / 92.6,
+# 1.4 + 1.6 + 1.8 91.9 / 92.6, 1.25 to 2.0 (five sizes) 91.5 / 91.8, none 91.5 / 88.7 (docs/geometry.md).
+CLOSE_VIEW_SCALES = (1.4, 1.6, 1.8)
 # ... and with the crop of the passes (BOX_SCALE) shifted by each of these shares of the box's longer side left,
 # right, up and down: four more looks per share, in the same batch, voting on the type too (a mean over views
 # the close look reads a little differently). Chosen on the validation sets (session 20; type, freecam seed 13 /

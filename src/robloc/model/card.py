@@ -11,7 +11,7 @@ from typing import Any
 
 from robloc.errors import InputError
 from robloc.fileio import atomic_path, read_json, write_json
-from robloc.model import half_precision_weights, model_folder, read_model_json
+from robloc.model import half_precision_weights, model_folder, read_model_json, stage_folders
 
 DEPTH_WORDS = {  # ModelConfig.depth_units
     "metres": "in metres",
@@ -578,6 +578,10 @@ def remeasure_two_stage_card(model: str | Path, report: str | Path, real_report:
     # the gate's and the mask's lines say the settings the folder holds now (``robloc stack --model`` may have
     # chosen them again): in their place, before the wall time
     lines = [line for line in md[:start].split("\n") if not line.startswith((GATE_LINE, MASK_LINE))]
+    stages = stage_folders(folder)
+    if stages is not None:  # the description of inference as it is now (its passes and views may have changed)
+        f_cfg, c_cfg = (read_model_json(f)["config"] for f in stages)
+        lines = [_two_stage_description(card, f_cfg, c_cfg) if line.startswith("For ") else line for line in lines]
     at = next((i for i, line in enumerate(lines) if line.startswith(WALL_LINE)), len(lines))
     lines[at:at] = [*_gate_lines(top.get("gate")), *_mask_lines(top.get("mask"))]
     head = "\n".join(lines)
@@ -589,7 +593,6 @@ def remeasure_two_stage_card(model: str | Path, report: str | Path, real_report:
 
 
 def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_md, real, real_body) -> str:
-    from robloc.infer.stages import CLOSE_PASSES, CLOSE_VIEW_SCALES, CLOSE_VIEW_SHIFTS
 
     tr, t, ft = card["close_train_data"], card["close_trained"], card["finder_trained"]
     f_cfg, c_cfg = finder_meta["config"], close_meta["config"]
@@ -599,23 +602,7 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
     lines = [
         "# Model card: robloc default model (two stages)",
         "",
-        f"For {', '.join(c_cfg['robots'])}. Stage 1, the finder (`finder/`, its own card beside it): "
-        f"{ARCH_WORDS.get(f_cfg['arch'], f_cfg['arch'])} (`{f_cfg['arch']}`, {f_cfg['input_size'][0]}x"
-        f"{f_cfg['input_size'][1]} in the Kinect V2 camera model), on the whole image warped into its camera: the "
-        "robot's mask and keypoints give its box, or say there is no robot. Stage 2, the close look (`close/`): "
-        f"{ARCH_WORDS['cropnet']} (`{c_cfg['arch']}`, {c_cfg['input_size'][0]}x{c_cfg['input_size'][1]}, "
-        f"backbone `{c_cfg['widths'].get('backbone', 'plain')}`, "
-        f"depth {DEPTH_WORDS[c_cfg.get('depth_units', 'metres')]}"
-        f"{KEYPOINT_TYPE_WORDS if c_cfg['widths'].get('keypoint_type') else ''}"
-        f"{TYPE_BRANCH_WORDS if c_cfg['widths'].get('type_branch') else ''}), "
-        "cut from the user's image at its own resolution, "
-        f"{CLOSE_PASSES} times (each time on the box the last look found), then on that box with "
-        f"{len(CLOSE_VIEW_SCALES)} more crop size(s)"
-        f"{f' and {4 * len(CLOSE_VIEW_SHIFTS)} crops shifted' if CLOSE_VIEW_SHIFTS else ''}, the looks voting on the "
-        "type"
-        f"{WRIST_WORDS if card.get('distal_pass') else ''}. `robloc.fit` fits the chain "
-        "of the close look's robot type (or the one the user gives) to its "
-        "keypoints and depths. See docs/geometry.md.",
+        _two_stage_description(card, f_cfg, c_cfg),
         "",
         "## How it was made",
         "",
@@ -650,3 +637,29 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         "",
     ]
     return "\n".join(lines)
+
+
+def _two_stage_description(card: dict, f_cfg: dict, c_cfg: dict) -> str:
+    """The card's first paragraph: the two networks and how inference uses them (its passes and views as
+    ``robloc.infer.stages`` sets them now)."""
+    from robloc.infer.stages import CLOSE_PASSES, CLOSE_VIEW_SCALES, CLOSE_VIEW_SHIFTS
+
+    return (
+        f"For {', '.join(c_cfg['robots'])}. Stage 1, the finder (`finder/`, its own card beside it): "
+        f"{ARCH_WORDS.get(f_cfg['arch'], f_cfg['arch'])} (`{f_cfg['arch']}`, {f_cfg['input_size'][0]}x"
+        f"{f_cfg['input_size'][1]} in the Kinect V2 camera model), on the whole image warped into its camera: the "
+        "robot's mask and keypoints give its box, or say there is no robot. Stage 2, the close look (`close/`): "
+        f"{ARCH_WORDS['cropnet']} (`{c_cfg['arch']}`, {c_cfg['input_size'][0]}x{c_cfg['input_size'][1]}, "
+        f"backbone `{c_cfg['widths'].get('backbone', 'plain')}`, "
+        f"depth {DEPTH_WORDS[c_cfg.get('depth_units', 'metres')]}"
+        f"{KEYPOINT_TYPE_WORDS if c_cfg['widths'].get('keypoint_type') else ''}"
+        f"{TYPE_BRANCH_WORDS if c_cfg['widths'].get('type_branch') else ''}), "
+        "cut from the user's image at its own resolution, "
+        f"{CLOSE_PASSES} times (each time on the box the last look found), then on that box with "
+        f"{len(CLOSE_VIEW_SCALES)} more crop size(s)"
+        f"{f' and {4 * len(CLOSE_VIEW_SHIFTS)} crops shifted' if CLOSE_VIEW_SHIFTS else ''}, the looks voting on the "
+        "type"
+        f"{WRIST_WORDS if card.get('distal_pass') else ''}. `robloc.fit` fits the chain "
+        "of the close look's robot type (or the one the user gives) to its "
+        "keypoints and depths. See docs/geometry.md."
+    )
