@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -406,3 +407,28 @@ def test_stepped_recordings_move_one_joint_one_step_at_a_time_and_sines_keep_the
         np.count_nonzero(np.abs(b.q - a.q) > 1e-9) for fs in by_recording.values() for a, b in itertools.pairwise(fs)
     ]
     assert np.mean(np.array(moved) == 1) >= 0.5  # most moves turn one joint (others were redrawn for validity)
+
+
+def test_a_recordings_looks_stay_when_asked_and_data_sets_made_before_keep_their_meta(tmp_path):
+    """GeneratorConfig.looks: "per_recording" draws surfaces, lights and camera effects once per recording (a real
+    lab's frames differ by the robot's pose), "per_frame" (the default, left out of meta.json) anew each frame."""
+    assert "looks" not in preset_config("paper").to_dict()  # paper data made before keep their meta
+    with pytest.raises(InputError, match="paper preset"):
+        preset_config("lab", looks="per_recording")
+    with pytest.raises(InputError, match="--looks"):
+        preset_config("paper", looks="sometimes")
+    cfg = preset_config("paper", frames=18, size=(96, 80), looks="per_recording")
+    assert GeneratorConfig.from_dict(cfg.to_dict()).looks == "per_recording"
+    try:
+        steady = Dataset(generate(cfg, tmp_path / "steady", seed=0, progress=False))
+        changing = Dataset(generate(replace(cfg, looks="per_frame"), tmp_path / "changing", seed=0, progress=False))
+    except RenderBackendError as e:
+        pytest.skip(f"no OpenGL back end: {e}")
+
+    def difference(data: Dataset) -> float:  # between neighbouring frames of one recording, off the robot
+        recordings = [[f for f in data.frames if f.recording == r] for r in {f.recording for f in data.frames}]
+        a, b = max(recordings, key=len)[:2]
+        off = ~(data.mask(a) | data.mask(b))
+        return float(np.abs(data.rgb(a).astype(int) - data.rgb(b).astype(int))[off].mean())
+
+    assert difference(steady) < 0.5 * difference(changing)  # what is left: the moving arm's shadows and edges

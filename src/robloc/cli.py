@@ -62,7 +62,8 @@ def cmd_generate(args: argparse.Namespace) -> None:
     from robloc.dataset.presets import preset_config
 
     cfg = preset_config(args.preset, frames=args.frames, size=_size(args.size) if args.size else None, crop=args.crop,
-                        motion=args.motion, no_robot=args.no_robot, focus=args.crop_focus)  # fmt: skip
+                        motion=args.motion, no_robot=args.no_robot, focus=args.crop_focus,
+                        looks=args.looks)  # fmt: skip
     shard = parse_shard(args.shard)
     root = generate(
         cfg,
@@ -504,6 +505,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--motion", choices=["sines", "stepped"],
         help="paper: how each recording's joints move (sines, the default; or stepped, nested sweeps in steps, "
         "a frame after each move, as the paper describes its recordings)",
+    )  # fmt: skip
+    p.add_argument(
+        "--looks", choices=["per_frame", "per_recording"],
+        help="paper: whether surfaces, lights and camera effects change with every frame (per_frame, the default) "
+        "or stay for a whole recording as in a real lab (per_recording)",
     )  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="worker processes")

@@ -216,6 +216,9 @@ class FrameMaker:
         # without the robot: a draw of its own, so that the other frames of a data set stay as they were
         hidden = cfg.no_robot > 0 and np.random.default_rng([self.seed, 3_000_017, planned.id]).uniform() < cfg.no_robot
         best = None  # (mask fraction, frame, labels): what to keep if no draw reaches min_mask_fraction
+        # a recording whose looks stay: surfaces, lights and the camera's effects drawn once for all its frames
+        steady = rec is not None and cfg.looks == "per_recording"
+        looks_rng = np.random.default_rng([self.seed, 2_000_029, planned.recording_index]) if steady else rng
         for _ in range(MAX_ATTEMPTS):
             room = rec.room if rec else sample_room(rng, rcfg)
             randomiser.set_room(room)
@@ -237,7 +240,7 @@ class FrameMaker:
                 geometry_rng, interest = rng, robot.keypoints(q)
             renderer.set_pose(q)
             randomiser.place_surroundings(geometry_rng, room, T, interest, robot.reach)
-            randomiser.set_looks(rng)
+            randomiser.set_looks(looks_rng)
             K, box = self.crop_camera(rng, robot, points, q, T) if cfg.crop else (self.intrinsics, None)
             try:
                 frame = renderer.render(q, T, K)
@@ -267,7 +270,8 @@ class FrameMaker:
             small = cv2.resize(rgb, (max(4, round(size / zoom)),) * 2, interpolation=cv2.INTER_AREA)
             rgb = cv2.resize(camera_effects(small, rng, rcfg), (size, size), interpolation=cv2.INTER_LINEAR)
         else:
-            rgb = camera_effects(rgb, rng, rcfg)
+            effects_rng = np.random.default_rng([self.seed, 2_000_039, planned.recording_index]) if steady else rng
+            rgb = camera_effects(rgb, effects_rng, rcfg)
         mask = frame.mask
         if cfg.crop and cfg.crop.pad_outside:
             rgb, mask = _pad_outside(rgb, mask, K, self.intrinsics)

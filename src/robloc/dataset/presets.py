@@ -113,6 +113,11 @@ class GeneratorConfig:
     # empty mask, the label ``robot_visible`` false. What a network learns to answer "no robot" from
     # (robloc.train.losses).
     no_robot: float = 0.0
+    # How a recording's looks change (per_recording cameras): "per_frame", surfaces, lights, the robot's colours
+    # and the camera's effects drawn anew for every frame (the surroundings' layout stays); or "per_recording",
+    # drawn once per recording (the camera's settings and noise too), as a real lab's stay while the robot moves.
+    # Data sets made before this knob keep their meta.json.
+    looks: str = "per_frame"
 
     @property
     def intrinsics(self) -> Intrinsics:
@@ -132,6 +137,8 @@ class GeneratorConfig:
             del d["motion"]
         if d["no_robot"] == 0.0:  # and those made before frames without the robot
             del d["no_robot"]
+        if d["looks"] == "per_frame":  # and those made before a recording's looks could stay
+            del d["looks"]
         d["intrinsics"] = self.intrinsics.to_dict()
         return json_safe(d)
 
@@ -165,6 +172,7 @@ def json_safe(obj: Any) -> Any:
 
 
 MOTIONS = ("sines", "stepped")
+LOOKS = ("per_frame", "per_recording")
 
 
 def stepped_counts(frames: int, n_joints: int) -> tuple[int, ...]:
@@ -200,10 +208,12 @@ def preset_config(
     motion: str | None = None,
     no_robot: float | None = None,
     focus: str | None = None,
+    looks: str | None = None,
 ) -> GeneratorConfig:
     """The named preset, with ``frames`` and ``size`` overriding its defaults; ``crop`` (a side in pixels) makes
     it the close look's data: robot-centred crops of the preset's frames at their camera's ``size`` (``focus``
-    "distal": crops around the robot's distal keypoints instead, ``CropConfig.focus``)."""
+    "distal": crops around the robot's distal keypoints instead, ``CropConfig.focus``); ``looks`` (paper) whether a
+    recording's looks change with every frame (``GeneratorConfig.looks``)."""
     if focus is not None and focus not in FOCI:
         raise InputError(f"--crop-focus must be one of {', '.join(FOCI)}, got {focus!r}")
     if focus is not None and crop is None:
@@ -261,6 +271,12 @@ def preset_config(
         cfg = replace(cfg, image_size=size)
     if motion is not None:
         cfg = replace(cfg, motion=motion)
+    if looks is not None:
+        if looks not in LOOKS:
+            raise InputError(f"--looks must be one of {', '.join(LOOKS)}, got {looks!r}")
+        if cfg.camera_mode != "per_recording":
+            raise InputError("--looks is for recordings with a fixed camera: the paper preset")
+        cfg = replace(cfg, looks=looks)
     if crop is not None:
         distal = focus == "distal"
         cfg = replace(
