@@ -219,6 +219,7 @@ class FrameMaker:
         # a recording whose looks stay: surfaces, lights and the camera's effects drawn once for all its frames
         steady = rec is not None and cfg.looks == "per_recording"
         looks_rng = np.random.default_rng([self.seed, 2_000_029, planned.recording_index]) if steady else rng
+        effects_rng = np.random.default_rng([self.seed, 2_000_039, planned.recording_index]) if steady else rng
         for _ in range(MAX_ATTEMPTS):
             room = rec.room if rec else sample_room(rng, rcfg)
             randomiser.set_room(room)
@@ -268,9 +269,8 @@ class FrameMaker:
             # the sensor's own pixels: noise and blur happen there, then the crop is sampled up from them
             size = rgb.shape[1]
             small = cv2.resize(rgb, (max(4, round(size / zoom)),) * 2, interpolation=cv2.INTER_AREA)
-            rgb = cv2.resize(camera_effects(small, rng, rcfg), (size, size), interpolation=cv2.INTER_LINEAR)
+            rgb = cv2.resize(camera_effects(small, effects_rng, rcfg), (size, size), interpolation=cv2.INTER_LINEAR)
         else:
-            effects_rng = np.random.default_rng([self.seed, 2_000_039, planned.recording_index]) if steady else rng
             rgb = camera_effects(rgb, effects_rng, rcfg)
         mask = frame.mask
         if cfg.crop and cfg.crop.pad_outside:

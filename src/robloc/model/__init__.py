@@ -144,7 +144,7 @@ def save_model(model: nn.Module, folder: str | Path, extra: dict[str, Any] | Non
 
 
 # The layers a two-stage folder stores in half precision: the close look's type branch, which only the type reads
-# (2.4 M of its 5.5 M parameters: 21.7 -> 17.2 MB). Every other weight stays float32: the keypoints, depths and
+# (2.4 M of its 5.5 M parameters: 21.7 -> 17.4 MB). Every other weight stays float32: the keypoints, depths and
 # mask feed discrete choices (the passes, the search, the gate) that magnify rounding; all in float16 moved the
 # real-dev photos' fitted joints 9.15 -> 10.38 cm (seed-7 renders unchanged within noise), these layers alone
 # changed nothing there (docs/inference.md, "Half-precision weights").
@@ -169,7 +169,8 @@ def half_precision_weights(path: str | Path, layers: tuple[str, ...] = HALF_PREC
 def save_two_stage(finder: str | Path, close: str | Path, out: str | Path, extra: dict[str, Any] | None = None) -> Path:
     """A two-stage model folder: ``out/finder`` and ``out/close`` (copies of the two model folders) and a
     ``model.json`` that names them (``robloc.infer.stages``). A two-stage folder given for either (``default``,
-    say) gives its own stage of that name. The weights are stored in half precision (``half_precision_weights``)."""
+    say) gives its own stage of that name. The type branch's weights are stored in half precision
+    (``half_precision_weights``)."""
     import shutil
 
     out = Path(out)

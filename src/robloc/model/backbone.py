@@ -168,24 +168,25 @@ class EffLiteBackbone(nn.Module):
 
     def features(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``forward``'s two maps and the 1/16 stage's output (B, 112, H/16, W/16), where ``late_blocks`` start."""
-        x = F.relu6(self.bn0(self.stem(image * 2.0 - 1.0)))
-        features = {}
-        for i, block in enumerate(self.blocks):
+        taps: dict[int, torch.Tensor] = {}
+        x16 = self.to_16(image, taps)
+        x = x16
+        for block in self.late_blocks:
             x = block(x)
-            if i in (self.tap4, self.tap8, self.tap16):
-                features[i] = x
-        x4, x8, x16 = features[self.tap4], features[self.tap8], features[self.tap16]
+        x4, x8 = taps[self.tap4], taps[self.tap8]
         d16 = self.dec16(self.lat16(x16) + F.interpolate(self.top(x), size=x16.shape[2:], mode="bilinear"))
         d8 = self.dec8(self.lat8(x8) + F.interpolate(d16, size=x8.shape[2:], mode="bilinear"))
         d4 = self.dec4(self.lat4(x4) + F.interpolate(d8, size=x4.shape[2:], mode="bilinear"))
         return d4, x, x16
 
-    def to_16(self, image: torch.Tensor) -> torch.Tensor:
-        """The 1/16 stage's output alone (``features``' third map, the same computation): what a type branch
-        reads, without the finer taps, the late blocks and the decoder."""
+    def to_16(self, image: torch.Tensor, taps: dict[int, torch.Tensor] | None = None) -> torch.Tensor:
+        """The 1/16 stage's output: what a type branch reads (``CropNet.type_logits``) and where ``features``
+        goes on; ``taps`` (given) gets the 1/4 and 1/8 stages' outputs by block index."""
         x = F.relu6(self.bn0(self.stem(image * 2.0 - 1.0)))
-        for block in self.blocks[: self.tap16 + 1]:
+        for i, block in enumerate(self.blocks[: self.tap16 + 1]):
             x = block(x)
+            if taps is not None and i in (self.tap4, self.tap8):
+                taps[i] = x
         return x
 
     @property

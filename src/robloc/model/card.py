@@ -593,7 +593,6 @@ def remeasure_two_stage_card(model: str | Path, report: str | Path, real_report:
 
 
 def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_md, real, real_body) -> str:
-
     tr, t, ft = card["close_train_data"], card["close_trained"], card["finder_trained"]
     f_cfg, c_cfg = finder_meta["config"], close_meta["config"]
     crop = train_data["config"].get("crop") or {}
