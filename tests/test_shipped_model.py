@@ -78,7 +78,7 @@ def test_the_onnx_back_end_of_the_shipped_model_is_exported_once_into_the_cache(
     monkeypatch.setenv("ROBLOC_CACHE", str(tmp_path))
     onnx = Localiser.from_pretrained(backend="onnx")
     exported = sorted((tmp_path / "onnx").glob("*.onnx"))
-    assert len(exported) == 2  # a graph per stage
+    assert len(exported) == 4  # a graph per stage, and the close look's two parts (robloc.infer.onnx.CLOSE_PARTS)
     x = np.random.default_rng(0).random((2, 3, 212, 256), dtype=np.float32)
     a, b = loc.forward(x), onnx.forward(x)
     for name in a:
@@ -86,6 +86,12 @@ def test_the_onnx_back_end_of_the_shipped_model_is_exported_once_into_the_cache(
     crops = np.random.default_rng(1).random((2, 3, 160, 160), dtype=np.float32)
     cams = np.array([[700.0, 700.0, 80.0, 80.0]] * 2, np.float32)
     a, b = loc.forward_close(crops, cams), onnx.forward_close(crops, cams)
+    for name in ("keypoints_px", "keypoint_depth", "mask_logits", "type_logits", "keypoint_confidence"):
+        np.testing.assert_allclose(a[name], b[name], atol=2e-3, rtol=1e-3, err_msg=name)
+    # the looks that read less run graphs that compute less, and read what the whole graph reads
+    assert set(onnx._close_parts) == {"untyped", "type"} and onnx._skips_type
+    np.testing.assert_allclose(loc.close_types(crops, cams), onnx.close_types(crops, cams), atol=2e-3, rtol=1e-3)
+    a, b = loc._untyped_close(crops, cams), onnx._untyped_close(crops, cams)
     for name in ("keypoints_px", "keypoint_depth", "mask_logits", "type_logits", "keypoint_confidence"):
         np.testing.assert_allclose(a[name], b[name], atol=2e-3, rtol=1e-3, err_msg=name)
     again = Localiser.from_pretrained(backend="onnx")  # the cached files are used, not written again

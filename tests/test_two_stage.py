@@ -20,7 +20,7 @@ from robloc.dataset.presets import preset_config
 from robloc.errors import InputError
 from robloc.evaluate import evaluate
 from robloc.evaluate.metrics import mask_iou
-from robloc.infer import Localiser
+from robloc.infer import Localiser, export_graphs, export_onnx
 from robloc.infer.stages import FIT_SCALE_OF_CROP, GATE_FEATURES, MASK_LOGITS, Gate
 from robloc.model import create_model, load_model, model_config, save_model, save_two_stage
 from robloc.robots import load_robot
@@ -707,6 +707,19 @@ def test_a_type_branch_starts_as_the_trunk_and_trained_alone_moves_the_type_and_
     late = before.backbone.late_blocks[0].project.weight
     assert not torch.equal(after.type_blocks[0].project.weight, late)
     torch.testing.assert_close(after.backbone.late_blocks[0].project.weight, late, rtol=0, atol=0)
+    # under onnxruntime the same looks run graphs of their own (a graph runs whole whatever is asked of it)
+    graphs = export_graphs(after, tmp_path / "onnx" / "close.onnx")
+    assert [p.name for p in graphs] == ["close.onnx", "close-untyped.onnx", "close-type.onnx"]
+    assert [p.name for p in export_graphs(before, tmp_path / "onnx" / "plain.onnx")] == ["plain.onnx"]
+    with pytest.raises(InputError, match="no 'type' graph"):
+        export_onnx(before, tmp_path / "onnx" / "never.onnx", part="type")
+    onnx_loc = Localiser(load_model(first / "model"), backend="onnx", onnx_path=tmp_path / "onnx" / "plain.onnx",
+                         close=after, close_onnx_path=graphs[0])  # fmt: skip
+    assert set(onnx_loc._close_parts) == {"untyped", "type"} and onnx_loc._skips_type
+    np.testing.assert_allclose(onnx_loc.close_types(crops, cameras), loc.close_types(crops, cameras), atol=1e-4)
+    a, b = onnx_loc._untyped_close(crops, cameras), loc._untyped_close(crops, cameras)
+    for k in ("keypoints_px", "keypoint_depth", "keypoint_confidence", "mask_logits", "type_logits"):
+        np.testing.assert_allclose(a[k], b[k], atol=1e-4, err_msg=k)
 
 
 def test_the_finder_takes_the_pretrained_backbone_by_its_config_word_on_frames_of_any_size():

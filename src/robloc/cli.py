@@ -353,7 +353,7 @@ def _add_bag_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_export(args: argparse.Namespace) -> None:
-    from robloc.infer import export_onnx
+    from robloc.infer import export_graphs, export_onnx
     from robloc.model import model_folder, stage_folders
 
     loc = _localiser(args.model, "torch")
@@ -365,7 +365,8 @@ def cmd_export(args: argparse.Namespace) -> None:
         return
     finder, close = stage_folders(model_folder(args.model))  # a graph per stage, beside each stage's weights
     for net, folder in ((loc.model, finder), (loc.close, close)):
-        print(f"wrote {export_onnx(net, folder / 'model.onnx')}")
+        for path in export_graphs(net, folder / "model.onnx"):  # and a close look's parts (robloc.infer.onnx)
+            print(f"wrote {path}")
 
 
 def cmd_model_card(args: argparse.Namespace) -> None:
@@ -443,7 +444,7 @@ def _choose_settings(folder: Path, gate_data: list[str]) -> None:
 def cmd_bench(args: argparse.Namespace) -> None:
     import tempfile
 
-    from robloc.infer import Localiser, benchmark, export_onnx
+    from robloc.infer import Localiser, benchmark, export_graphs, export_onnx
 
     loc = _localiser(args.model, "torch")
     backends = ["torch", "onnx"] if args.backend == "both" else [args.backend]
@@ -451,7 +452,7 @@ def cmd_bench(args: argparse.Namespace) -> None:
         for backend in backends:
             if backend == "onnx":
                 path = export_onnx(loc.model, Path(tmp) / "model.onnx")
-                close = export_onnx(loc.close, Path(tmp) / "close.onnx") if loc.two_stage else None
+                close = export_graphs(loc.close, Path(tmp) / "close.onnx")[0] if loc.two_stage else None
                 runner = Localiser(loc.model, backend="onnx", onnx_path=path, close=loc.close, close_onnx_path=close,
                                    gate=loc.gate, mask_logit=loc.mask_logit)  # fmt: skip
             else:

@@ -8,9 +8,9 @@ from robloc.infer.api import Localiser, Prediction
 from robloc.infer.bench import benchmark
 from robloc.infer.files import VIDEO_SUFFIXES, overlay_prediction, predict_files, summary_line
 from robloc.infer.images import MAX_IMAGE_PIXELS, MIN_IMAGE_SIDE, read_image
-from robloc.infer.onnx import export_onnx
+from robloc.infer.onnx import export_graphs, export_onnx
 
 __all__ = [
-    "MAX_IMAGE_PIXELS", "MIN_IMAGE_SIDE", "VIDEO_SUFFIXES", "Localiser", "Prediction", "benchmark", "export_onnx",
-    "overlay_prediction", "predict_files", "read_image", "summary_line",
+    "MAX_IMAGE_PIXELS", "MIN_IMAGE_SIDE", "VIDEO_SUFFIXES", "Localiser", "Prediction", "benchmark", "export_graphs",
+    "export_onnx", "overlay_prediction", "predict_files", "read_image", "summary_line",
 ]  # fmt: skip

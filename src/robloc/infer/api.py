@@ -26,7 +26,7 @@ from robloc.camera import Intrinsics, focus_box, pixels_to_json
 from robloc.errors import InputError, RoblocError
 from robloc.fit import OUTLINE_WEIGHT, Observation, TooFewKeypoints, fit_robot
 from robloc.infer.images import read_image
-from robloc.infer.onnx import _cached_onnx, _onnx_session
+from robloc.infer.onnx import _cached_onnx, _onnx_session, _part_sessions, graph_parts
 from robloc.infer.stages import (
     BOX_SCALE,
     CLOSE_MIN_MASK_SHARE,
@@ -213,10 +213,12 @@ class Localiser:
             raise InputError(f"backend must be torch or onnx, got {backend!r}")
         self.backend = backend
         self._session = self._close_session = None
+        self._close_parts: dict = {}  # the close look's graphs that compute less ("untyped", "type"), where found
         if backend == "onnx":
             self._session = _onnx_session(onnx_path)
             if close is not None:
                 self._close_session = _onnx_session(close_onnx_path)
+                self._close_parts = _part_sessions(close, close_onnx_path)
 
     @property
     def two_stage(self) -> bool:
@@ -274,16 +276,24 @@ class Localiser:
 
     @property
     def _skips_type(self) -> bool:
-        """Looks whose type is not read skip the close look's type branch: a torch close look that has one."""
-        return self._close_session is None and getattr(self.close, "type_blocks", None) is not None
+        """Looks whose type is not read skip the close look's type branch: a torch close look that has one, or an
+        onnx one with its "untyped" graph (``robloc.infer.onnx.CLOSE_PARTS``)."""
+        if self._close_session is not None:
+            return "untyped" in self._close_parts
+        return getattr(self.close, "type_blocks", None) is not None
 
     def _untyped_close(self, crops: np.ndarray, cameras: np.ndarray) -> dict[str, np.ndarray]:
+        if "untyped" in self._close_parts:
+            return _run(self.close, self._close_parts["untyped"], {"image": crops, "camera": cameras})
         return self.forward_close(crops, cameras, type_needed=False)
 
     def close_types(self, crops: np.ndarray, cameras: np.ndarray) -> np.ndarray:
         """The close look's type logits (B, T) alone for crops and their cameras, as ``forward_close`` gives them;
-        a torch close look with a type branch runs only what the branch reads (``CropNet.type_logits``)."""
-        if not self._skips_type:
+        a close look with a type branch runs only what the branch reads (``CropNet.type_logits``; under onnx its
+        "type" graph)."""
+        if "type" in self._close_parts:
+            return _run(self.close, self._close_parts["type"], {"image": crops})["type_logits"]
+        if self._close_session is not None or "type" not in graph_parts(self.close):
             return self.forward_close(crops, cameras)["type_logits"]
         with torch.no_grad():
             image = torch.from_numpy(crops).contiguous(memory_format=torch.channels_last)

@@ -1,4 +1,6 @@
-"""ONNX: a network exported with its outputs named, and run under onnxruntime (a graph per stage)."""
+"""ONNX: a network exported with its outputs named, and run under onnxruntime (a graph per stage, and for a close
+look with a type branch two more graphs beside its whole one: onnxruntime runs every node of a graph whatever
+outputs are asked for, so the looks that read less get graphs that compute less)."""
 
 from __future__ import annotations
 
@@ -11,17 +13,46 @@ import torch
 from robloc.errors import InputError
 from robloc.fileio import atomic_path, cache_root
 
+# A close look's graphs beside its whole one (``part_path``): "untyped", its looks whose type nobody reads (a first
+# pass, the search's looks: ``CropNet.forward(type_needed=False)``, the type branch skipped), and "type", the type
+# vote's views, whose type alone is read (``CropNet.type_logits``: the trunk to its 1/16 stage and the branch; input
+# ``image`` alone, output ``type_logits``). Under torch the same looks skip the same layers.
+CLOSE_PARTS = ("untyped", "type")
 
-def export_onnx(model: torch.nn.Module, path: str | Path) -> Path:
+
+def graph_parts(model: torch.nn.Module) -> tuple[str, ...]:
+    """The parts of ``CLOSE_PARTS`` a network has graphs for: a close look with a type branch (both, or "untyped"
+    alone where a keypoint type head adds to the branch's logits); () for any other."""
+    if getattr(model, "type_blocks", None) is None:
+        return ()
+    return CLOSE_PARTS if getattr(model, "type_at_keypoints", None) is None else ("untyped",)
+
+
+def part_path(path: str | Path, part: str) -> Path:
+    """Where a graph's ``part`` lies beside its whole graph ``path``: model.onnx -> model-untyped.onnx."""
+    path = Path(path)
+    return path if part == "whole" else path.with_name(f"{path.stem}-{part}{path.suffix}")
+
+
+def export_onnx(model: torch.nn.Module, path: str | Path, part: str = "whole") -> Path:
     """Write the network as ONNX (batch size free): input ``image`` (B, 3, h, w) in [0, 1], and for a close-look
-    network also ``camera`` (B, 4), its crops' fx, fy, cx, cy."""
+    network also ``camera`` (B, 4), its crops' fx, fy, cx, cy. ``part``: "whole" (every output), or one of a close
+    look's ``CLOSE_PARTS`` (``graph_parts``), written to ``path`` as given."""
+    if part != "whole" and part not in graph_parts(model):
+        raise InputError(f"this network has no {part!r} graph (only a close look with a type branch has)")
     w, h = model.config.input_size
-    takes_camera = getattr(model, "takes_camera", False)
+    takes_camera = getattr(model, "takes_camera", False) and part != "type"
     dummy = (torch.rand(1, 3, h, w),) + ((torch.tensor([[2.0 * w, 2.0 * w, w / 2, h / 2]]),) if takes_camera else ())
     inputs = ["image", "camera"] if takes_camera else ["image"]
     net = copy.deepcopy(model).eval()  # tracing runs the network: the caller's batch-norm statistics stay
+
+    def call(*args: torch.Tensor) -> dict[str, torch.Tensor]:
+        if part == "type":
+            return {"type_logits": net.type_logits(*args)}
+        return net(*args, type_needed=False) if part == "untyped" else net(*args)
+
     with torch.no_grad():
-        names = list(net(*dummy))  # every output the architecture has
+        names = list(call(*dummy))  # every output the architecture (or the part) has
 
     class _Tuple(torch.nn.Module):
         def __init__(self, net: torch.nn.Module):
@@ -29,7 +60,7 @@ def export_onnx(model: torch.nn.Module, path: str | Path) -> Path:
             self.net = net
 
         def forward(self, *args: torch.Tensor):
-            out = self.net(*args)
+            out = call(*args)
             return tuple(out[n] for n in names)
 
     path = Path(path)
@@ -42,6 +73,11 @@ def export_onnx(model: torch.nn.Module, path: str | Path) -> Path:
     return path
 
 
+def export_graphs(model: torch.nn.Module, path: str | Path) -> list[Path]:
+    """The network's whole graph at ``path`` and its parts' beside it (``graph_parts``, ``part_path``)."""
+    return [export_onnx(model, part_path(path, part), part) for part in ("whole", *graph_parts(model))]
+
+
 def _onnx_session(path: str | Path | None):
     try:
         import onnxruntime as ort
@@ -49,17 +85,33 @@ def _onnx_session(path: str | Path | None):
         raise InputError("the onnx back end needs onnxruntime: pip install onnxruntime") from None
     options = ort.SessionOptions()
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    # Each session keeps its own thread pool, whose threads spin after a run waiting for more work: with a
+    # localiser's several sessions run one after another, the last one's spinning threads take the cores from
+    # the next. Off, the shipped model's whole path ran 315 -> 253 ms per image (30 seed-7 frames, this 2-core
+    # CPU; with the close look's parts 197 ms), though one graph alone runs 10-30 % slower without the spinning.
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     try:
         return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
     except Exception as e:  # onnxruntime raises its own exception types for unreadable models
         raise InputError(f"{path} is not a readable ONNX model ({str(e).splitlines()[0]})") from None
 
 
+def _part_sessions(model: torch.nn.Module, path: str | Path | None) -> dict:
+    """The sessions of the parts' graphs found beside ``path`` (a folder exported before they existed has none:
+    its looks then run the whole graph)."""
+    if path is None:
+        return {}
+    found = {part: part_path(path, part) for part in graph_parts(model)}
+    return {part: _onnx_session(p) for part, p in found.items() if p.is_file()}
+
+
 def _cached_onnx(model: torch.nn.Module, folder: Path) -> Path:
-    """The ONNX export of a shipped model, made once per weights file (keyed by its hash)."""
+    """The ONNX export of a shipped model, with its parts' (``export_graphs``), made once per weights file (keyed
+    by its hash)."""
     digest = hashlib.sha256((folder / "model.safetensors").read_bytes()).hexdigest()[:16]
     path = cache_root() / "onnx" / f"{digest}.onnx"
-    if not path.is_file():
-        path.parent.mkdir(parents=True, exist_ok=True)
-        export_onnx(model, path)
+    for part in ("whole", *graph_parts(model)):
+        if not part_path(path, part).is_file():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            export_onnx(model, part_path(path, part), part)
     return path
