@@ -173,7 +173,7 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     if not Path(args.data).is_dir():
         raise InputError(f"--data {args.data} is not a folder")
     m = evaluate(args.model, args.data, args.out, part=args.split, protocol=args.protocol, fit=not args.no_fit,
-                 true_boxes=args.true_boxes, outline_weight=_outline(args))  # fmt: skip
+                 true_boxes=args.true_boxes, outline_weight=_outline(args), fast=args.fast)  # fmt: skip
     fitted = ""
     if "fitted" in m:
         f = m["fitted"]
@@ -210,12 +210,16 @@ def _outline(args: argparse.Namespace) -> float:
     return float(args.outline)
 
 
-def _localiser(model: str | None, backend: str, outline: float = 0.0):
+def _localiser(model: str | None, backend: str, outline: float = 0.0, fast: bool = False):
     from robloc.infer import Localiser
 
-    loc = Localiser.load(model or "default", backend=backend)
+    loc = Localiser.load(model or "default", backend=backend, fast=fast)
     loc.outline_weight = outline
     return loc
+
+
+FAST_HELP = ("the speed setting: one close look per image (no second pass, no search, no type vote), about 3x "
+             "faster, the type and the 3D a little worse (docs/inference.md)")  # fmt: skip
 
 
 def cmd_predict(args: argparse.Namespace) -> int:
@@ -225,7 +229,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
 
     intrinsics = Intrinsics.from_yaml(args.intrinsics) if args.intrinsics else None
     q = _floats(args.joint_angles, 6, "--joint-angles") if args.joint_angles else None
-    loc = _localiser(args.model, args.backend, _outline(args))
+    loc = _localiser(args.model, args.backend, _outline(args), args.fast)
     if args.robot is not None and args.robot not in loc.robots:
         raise InputError(f"--robot {args.robot!r} is not one this model knows ({', '.join(loc.robots)})")
     fit = not args.no_fit
@@ -446,7 +450,7 @@ def cmd_bench(args: argparse.Namespace) -> None:
 
     from robloc.infer import Localiser, benchmark, export_graphs, export_onnx
 
-    loc = _localiser(args.model, "torch")
+    loc = _localiser(args.model, "torch", fast=args.fast)
     backends = ["torch", "onnx"] if args.backend == "both" else [args.backend]
     with tempfile.TemporaryDirectory() as tmp:
         for backend in backends:
@@ -455,6 +459,8 @@ def cmd_bench(args: argparse.Namespace) -> None:
                 close = export_graphs(loc.close, Path(tmp) / "close.onnx")[0] if loc.two_stage else None
                 runner = Localiser(loc.model, backend="onnx", onnx_path=path, close=loc.close, close_onnx_path=close,
                                    gate=loc.gate, mask_logit=loc.mask_logit)  # fmt: skip
+                if args.fast:
+                    runner.make_fast()
             else:
                 runner = loc
             r = benchmark(runner, repeats=args.repeats)
@@ -566,6 +572,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--outline", type=float, default=0.0, metavar="WEIGHT", help="weigh the robot's outline "
                    "against the model's mask in the kinematic fit, WEIGHT times the keypoints (e.g. 3; default 0: "
                    "keypoints alone): sharper where the masks are good (docs/geometry.md)")  # fmt: skip
+    p.add_argument("--fast", action="store_true", help=FAST_HELP)
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("compare", help="put several evaluation reports side by side")
@@ -593,6 +600,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--outline", type=float, default=0.0, metavar="WEIGHT", help="weigh the robot's outline "
                    "against the model's mask in the kinematic fit, WEIGHT times the keypoints (e.g. 3; default 0: "
                    "keypoints alone): sharper where the masks are good (docs/geometry.md)")  # fmt: skip
+    p.add_argument("--fast", action="store_true", help=FAST_HELP)
     _add_bag_arguments(p)
     p.add_argument("--bag-out", help="the answers bag (default: OUT/NAME.robloc.bag, or a ROS 2 folder for ROS 2)")
     p.add_argument("--rerun", metavar="FILE.rrd", help="a 3D view of every answer, for the Rerun viewer "
@@ -668,6 +676,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", help=MODEL_HELP)
     p.add_argument("--backend", choices=["torch", "onnx", "both"], default="both")
     p.add_argument("--repeats", type=int, default=100)
+    p.add_argument("--fast", action="store_true", help=FAST_HELP)
     p.set_defaults(func=cmd_bench)
 
     ds = sub.add_parser("dataset", help="check, show, import or merge data sets").add_subparsers(

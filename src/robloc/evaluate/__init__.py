@@ -60,12 +60,13 @@ def evaluate(
     fit: bool = True,
     true_boxes: bool = False,
     outline_weight: float = OUTLINE_WEIGHT,
+    fast: bool = False,
 ) -> dict:
     """Evaluate a model (run folder or model folder) on ``protocol``/``part`` of a data set; write the report
     (``metrics.json``, ``report.md``, figures) to ``out`` and return the metrics. ``outline_weight``: the
-    kinematic fit's (``robloc.fit.OUTLINE_WEIGHT``)."""
+    kinematic fit's (``robloc.fit.OUTLINE_WEIGHT``); ``fast``: the speed setting (``Localiser.make_fast``)."""
     model_path = Path(model_path)
-    loc = Localiser.load(model_path)
+    loc = Localiser.load(model_path, fast=fast)
     loc.outline_weight = outline_weight
     data = Dataset(data_dir)
     if protocol is not None and protocol not in data.splits:
@@ -76,6 +77,7 @@ def evaluate(
     cfg = loc.config
     robots, names = list(cfg.robots), list(cfg.keypoint_names)
     metrics = compute_metrics(ev, data, robots, names, loc.canonical)
+    metrics["fast"] = loc.fast
     if fitted is not None:
         metrics["fitted"] = fitted_metrics(fitted, ev, names)
         metrics["fitted"]["outline_weight"] = float(outline_weight)

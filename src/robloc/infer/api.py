@@ -144,6 +144,19 @@ class Prediction:
         return d
 
 
+# The speed setting (``Localiser.load(..., fast=True)``, ``robloc predict --fast``): one close look per image, on the
+# finder's box (no second pass, no search inside the box, no type vote). Measured in session 24 on this 2-core
+# Xeon under onnxruntime (30 seed-7 frames at 512x424, alone): 200-223 -> 71-84 ms per image with the fit, 38 ms
+# without; on the validation renders (freecam seed 13 / lab seed 11, docs/inference.md) the type 91.9 / 92.6 ->
+# 84.5 / 85.6 %, fitted joints 29.2 / 30.4 -> 33.1 / 33.5 cm, robots found 235 / 231 -> 233 / 229.
+FAST_SETTINGS: dict[str, Any] = {
+    "close_passes": 1,
+    "close_view_scales": (),
+    "close_view_shifts": (),
+    "search_below": 0.0,
+}
+
+
 def _bones(robots: list[str], keypoint_names: list[str]) -> list[tuple[int, int]]:
     """The keypoint skeleton of a model's robots (``Robot.bones``) as indices of the model's keypoints: the bones
     all its robots have, between keypoints the model has."""
@@ -224,12 +237,24 @@ class Localiser:
     def two_stage(self) -> bool:
         return self.close is not None
 
+    @property
+    def fast(self) -> bool:
+        """Whether the localiser runs the speed setting (``FAST_SETTINGS``: one close look per image)."""
+        return self.two_stage and all(getattr(self, k) == v for k, v in FAST_SETTINGS.items())
+
+    def make_fast(self) -> Localiser:
+        """The speed setting (``FAST_SETTINGS``): one close look per image, about 3x faster, the type and the 3D a
+        little worse; returns the localiser. A one-network model has nothing to leave out."""
+        for k, v in FAST_SETTINGS.items():
+            setattr(self, k, v)
+        return self
+
     @classmethod
-    def load(cls, path: str | Path, backend: str = "torch") -> Localiser:
+    def load(cls, path: str | Path, backend: str = "torch", fast: bool = False) -> Localiser:
         """A training run folder, a model folder (one network, or two stages: ``model.json`` naming a ``finder``
         and a ``close`` folder) or a shipped model's name; with ``backend="onnx"``, each network's ``model.onnx``
         (written by ``robloc export``) runs under onnxruntime. A shipped model has none: it is exported once into
-        the cache (``~/.cache/robloc/onnx``)."""
+        the cache (``~/.cache/robloc/onnx``). ``fast``: the speed setting (``make_fast``)."""
         folder = model_folder(path)
         stages = stage_folders(folder)
         if stages is None:
@@ -245,12 +270,12 @@ class Localiser:
         )  # fmt: skip
         if chosen.get("distal_pass"):
             loc.distal = load_robot(loc.robots[0]).distal_keypoints
-        return loc
+        return loc.make_fast() if fast else loc
 
     @classmethod
-    def from_pretrained(cls, name: str = "default", backend: str = "torch") -> Localiser:
+    def from_pretrained(cls, name: str = "default", backend: str = "torch", fast: bool = False) -> Localiser:
         """The model shipped inside the package (no download): ``default`` is described in its MODEL_CARD.md."""
-        return cls.load(shipped_model_dir(name), backend=backend)
+        return cls.load(shipped_model_dir(name), backend=backend, fast=fast)
 
     # -- the networks -----------------------------------------------------------------------------------------
     def preprocess(self, rgb: np.ndarray, intrinsics: Intrinsics | None) -> tuple[np.ndarray, Intrinsics, bool]:
