@@ -335,19 +335,20 @@ def test_a_tiny_two_stage_model_trains_and_predicts(two_stage, frames):
     json.dumps(p.to_json())
 
 
-def test_the_speed_setting_looks_once_per_image_and_says_so_in_its_report(two_stage, frames, tmp_path):
+def test_the_speed_setting_looks_only_through_the_passes_and_says_so_in_its_report(two_stage, frames, tmp_path):
     data = Dataset(frames)
     f = data.frames[0]
     loc = Localiser.load(two_stage)
     assert not loc.fast
     fast = Localiser.load(two_stage, fast=True)
-    assert fast.fast and fast.close_passes == 1 and fast.close_view_scales == () and fast.search_below == 0.0
+    assert fast.fast and fast.close_view_scales == fast.close_view_shifts == () and fast.search_below == 0.0
     crops_seen = []
     run = fast.forward_close
     fast.forward_close = lambda crops, cameras, type_needed=True: crops_seen.append(len(crops)) or run(crops, cameras)
     fast.close_types = lambda crops, cameras: crops_seen.append(len(crops)) or run(crops, cameras)["type_logits"]
     p = fast.predict(data.rgb(f), data.intrinsics)
-    assert p.robot_found and crops_seen == [1]  # one close look, nothing more
+    # the passes' looks, one crop each: no search's batch, no type vote's views
+    assert p.robot_found and 1 <= len(crops_seen) <= fast.close_passes and set(crops_seen) == {1}
     assert p.keypoints_px.shape == (8, 2) and p.T_cam_base is not None
     m = evaluate(two_stage, frames, tmp_path / "fast", part="all", progress=False, fit=False, fast=True)
     assert m["fast"] is True and "speed setting" in (tmp_path / "fast" / "report.md").read_text()

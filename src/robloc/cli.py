@@ -218,8 +218,8 @@ def _localiser(model: str | None, backend: str, outline: float = 0.0, fast: bool
     return loc
 
 
-FAST_HELP = ("the speed setting: one close look per image (no second pass, no search, no type vote), about 3x "
-             "faster, the type and the 3D a little worse (docs/inference.md)")  # fmt: skip
+FAST_HELP = ("the speed setting: the close look's passes alone (no search inside the finder's box, no type vote), "
+             "the type and the 3D a little worse (docs/inference.md)")  # fmt: skip
 
 
 def cmd_predict(args: argparse.Namespace) -> int:

@@ -195,7 +195,11 @@ def write_report(
         f"Data: `{context['data']}` ({context['preset']} preset), protocol `{context['protocol']}`, part "
         f"`{context['part']}`, {metrics['frames']} frames. The paper's numbers come from its own recordings "
         "(random 80/20 over nine fixed-camera recordings); ours from the data and split named here."
-        + (" Run with the speed setting (`--fast`): one close look per image." if metrics.get("fast") else ""),
+        + (
+            " Run with the speed setting (`--fast`): no search inside the finder's box, no type vote."
+            if metrics.get("fast")
+            else ""
+        ),
         "",
         "| Measure | robloc | MO-CNN (paper) | C-CNN (paper) |",
         "|---|---|---|---|",
@@ -267,7 +271,7 @@ def write_report(
         "## Speed",
         "",
         f"The networks with their warps (Localiser.read), batch 1, median, {context['input_size']}"
-        f"{' (the speed setting, --fast: one close look per image)' if metrics.get('fast') else ''}: "
+        f"{' (the speed setting, --fast: no search, no type vote)' if metrics.get('fast') else ''}: "
         f"{metrics['ms_per_image']:.1f} ms per image on "
         f"{context['hardware']} ({context['threads']} torch threads); the paper: 15 ms on a GTX 1080.",
         "",

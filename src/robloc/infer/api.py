@@ -144,11 +144,11 @@ class Prediction:
         return d
 
 
-# The speed setting (``Localiser.load(..., fast=True)``, ``robloc predict --fast``): one close look per image, on the
-# finder's box (no second pass, no search inside the box, no type vote). Measured in session 24 on this 2-core
-# Xeon under onnxruntime (30 seed-7 frames at 512x424, alone): 200-223 -> 71-84 ms per image with the fit, 38 ms
-# without; on the validation renders (freecam seed 13 / lab seed 11, docs/inference.md) the type 91.9 / 92.6 ->
-# 84.5 / 85.6 %, fitted joints 29.2 / 30.4 -> 33.1 / 33.5 cm, robots found 235 / 231 -> 233 / 229.
+# The speed setting (``Localiser.load(..., fast=True)``, ``robloc predict --fast``): the close look's passes, but no
+# search inside the finder's box and no type vote. Chosen on the validation renders (freecam seed 13 / lab seed 11,
+# onnxruntime; docs/inference.md, "The speed setting"): type 91.9 / 92.6 -> 90.2 / 87.0 %, fitted joints 29.2 /
+# 30.4 -> 30.9 / 34.4 cm; one pass instead of two would be faster still but loses the type 7 points there (84.5 /
+# 85.6 %) and, on the real photographs, the recentred box (real-dev fitted joints 9.2 -> 32.0 cm).
 FAST_SETTINGS: dict[str, Any] = {
     "close_passes": 1,
     "close_view_scales": (),
@@ -239,12 +239,12 @@ class Localiser:
 
     @property
     def fast(self) -> bool:
-        """Whether the localiser runs the speed setting (``FAST_SETTINGS``: one close look per image)."""
+        """Whether the localiser runs the speed setting (``FAST_SETTINGS``: no search, no type vote)."""
         return self.two_stage and all(getattr(self, k) == v for k, v in FAST_SETTINGS.items())
 
     def make_fast(self) -> Localiser:
-        """The speed setting (``FAST_SETTINGS``): one close look per image, about 3x faster, the type and the 3D a
-        little worse; returns the localiser. A one-network model has nothing to leave out."""
+        """The speed setting (``FAST_SETTINGS``): the close look's passes alone (no search, no type vote), the type
+        and the 3D a little worse; returns the localiser. A one-network model has nothing to leave out."""
         for k, v in FAST_SETTINGS.items():
             setattr(self, k, v)
         return self
