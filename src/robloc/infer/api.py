@@ -149,12 +149,7 @@ class Prediction:
 # onnxruntime; docs/inference.md, "The speed setting"): type 91.9 / 92.6 -> 90.2 / 87.0 %, fitted joints 29.2 /
 # 30.4 -> 30.9 / 34.4 cm; one pass instead of two would be faster still but loses the type 7 points there (84.5 /
 # 85.6 %) and, on the real photographs, the recentred box (real-dev fitted joints 9.2 -> 32.0 cm).
-FAST_SETTINGS: dict[str, Any] = {
-    "close_passes": 1,
-    "close_view_scales": (),
-    "close_view_shifts": (),
-    "search_below": 0.0,
-}
+FAST_SETTINGS: dict[str, Any] = {"close_view_scales": (), "close_view_shifts": (), "search_below": 0.0}
 
 
 def _bones(robots: list[str], keypoint_names: list[str]) -> list[tuple[int, int]]:
