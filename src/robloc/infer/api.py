@@ -147,8 +147,9 @@ class Prediction:
 # The speed setting (``Localiser.load(..., fast=True)``, ``robloc predict --fast``): the close look's passes, but no
 # search inside the finder's box and no type vote. Chosen on the validation renders (freecam seed 13 / lab seed 11,
 # onnxruntime; docs/inference.md, "The speed setting"): type 91.9 / 92.6 -> 90.2 / 87.0 %, fitted joints 29.2 /
-# 30.4 -> 30.9 / 34.4 cm; one pass instead of two would be faster still but loses the type 7 points there (84.5 /
-# 85.6 %) and, on the real photographs, the recentred box (real-dev fitted joints 9.2 -> 32.0 cm).
+# 30.4 -> 30.9 / 34.4 cm; one pass instead of two is a little faster (80 against 103 ms per image, paired) but loses
+# the type 7 points there (84.5 / 85.6 %) and, on the real photographs, the recentred box (real-dev fitted joints
+# 9.2 -> 32.0 cm).
 FAST_SETTINGS: dict[str, Any] = {"close_view_scales": (), "close_view_shifts": (), "search_below": 0.0}
 
 

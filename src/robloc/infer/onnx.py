@@ -110,8 +110,7 @@ def _cached_onnx(model: torch.nn.Module, folder: Path) -> Path:
     by its hash)."""
     digest = hashlib.sha256((folder / "model.safetensors").read_bytes()).hexdigest()[:16]
     path = cache_root() / "onnx" / f"{digest}.onnx"
-    for part in ("whole", *graph_parts(model)):
-        if not part_path(path, part).is_file():
-            path.parent.mkdir(parents=True, exist_ok=True)
-            export_onnx(model, part_path(path, part), part)
+    if not all(part_path(path, part).is_file() for part in ("whole", *graph_parts(model))):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        export_graphs(model, path)
     return path
