@@ -151,6 +151,23 @@ def test_precision_choice():
 
 
 # -- training -------------------------------------------------------------------------------------------------
+def test_the_learning_rate_falls_from_lr_to_lr_end_as_the_decay_says():
+    """Exponential (the default, a constant ratio per step) and cosine (near lr for longer) both start at lr and
+    end at lr_end; half way the exponential is at the geometric mean, the cosine at the arithmetic one."""
+    from robloc.train.loop import _lr
+
+    exp = tiny_cfg(steps=101, lr=1e-3, lr_end=1e-6)
+    cos = tiny_cfg(steps=101, lr=1e-3, lr_end=1e-6, lr_decay="cosine")
+    for cfg in (exp, cos):
+        assert _lr(cfg, 0) == pytest.approx(1e-3) and _lr(cfg, 100) == pytest.approx(1e-6)
+        assert all(_lr(cfg, s + 1) < _lr(cfg, s) for s in range(100))
+    assert _lr(exp, 50) == pytest.approx(1e-3 * 1e-3**0.5)
+    assert _lr(cos, 50) == pytest.approx((1e-3 + 1e-6) / 2)
+    assert "lr_decay" not in exp.to_dict() and cos.to_dict()["lr_decay"] == "cosine"  # old runs resume as they were
+    with pytest.raises(InputError, match="lr_decay"):
+        tiny_cfg(lr_decay="linear")
+
+
 def test_tiny_model_overfits_a_handful_of_frames(data, tmp_path):
     cfg = tiny_cfg(steps=150, lr=3e-3, lr_end=3e-3, batch_size=4, log_every=5, val_every=150, checkpoint_every=150)
     run = train(cfg, data, tmp_path / "run", progress=False)

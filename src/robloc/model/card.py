@@ -153,6 +153,11 @@ def _evaluated_on(te: dict[str, Any]) -> str:
             f"it): {te['frames']} frames at {size}, photos: {_photos(te)}.")  # fmt: skip
 
 
+def _decay(cfg: dict[str, Any]) -> str:
+    """How a run's learning rate fell (runs recorded before the knob decayed exponentially)."""
+    return "along half a cosine" if cfg.get("lr_decay") == "cosine" else "exponentially"
+
+
 def _photos(d: dict[str, Any]) -> str:
     p = d["photos"]
     return "none (procedural textures only)" if not p else f"{p['photos']} photos, sha256 `{p['sha256'][:16]}...`"
@@ -238,7 +243,7 @@ def _card_markdown(
         "validation only logged (the final weights are shipped, not the best on validation)",
         f"- Background photos: {_photos(tr)}",
         f"- Schedule: {card['steps']} steps of batch {card['batch_size']}, Adam, learning rate {cfg['lr']:g} decaying "
-        f"exponentially to {cfg['lr_end']:g}; loss weights {cfg['loss_weights']}; photometric augmentation "
+        f"{_decay(cfg)} to {cfg['lr_end']:g}; loss weights {cfg['loss_weights']}; photometric augmentation "
         f"{cfg['augment']}, camera effects on {100 * cfg.get('camera_effects', 0):.0f} % of images each; seed "
         f"{cfg['seed']}",
         *_started_lines(card.get("started_from"), "The first schedule"),
@@ -611,7 +616,7 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         f"side, native resolution {crop.get('native_resolution')}), seed {tr['seed']}, {tr['frames']} crops of "
         f"{tr['image_size'][0]}x{tr['image_size'][1]}, split `{tr['part']}`; background photos: {_photos(tr)}",
         f"- Close look's schedule: {card['close_steps']} steps of batch {card['close_batch_size']}, Adam, learning "
-        f"rate {cfg['lr']:g} decaying exponentially to {cfg['lr_end']:g}; loss weights {cfg['loss_weights']}; "
+        f"rate {cfg['lr']:g} decaying {_decay(cfg)} to {cfg['lr_end']:g}; loss weights {cfg['loss_weights']}; "
         f"photometric augmentation {cfg['augment']}, camera effects on {100 * cfg.get('camera_effects', 0):.0f} % "
         f"of crops each{_robot_look(cfg)}"
         f"{'; training only ' + ', '.join(cfg['train_only']) if cfg.get('train_only') else ''}; seed {cfg['seed']}",

@@ -21,6 +21,9 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 
+LR_DECAYS = ("exponential", "cosine")
+
+
 @dataclass
 class TrainConfig:
     """Defaults are the paper's (Section IV): batch 64, Adam, learning rate 1e-3 decaying to 1e-6, 8000 steps,
@@ -31,7 +34,11 @@ class TrainConfig:
     steps: int = 8000
     batch_size: int = 64  # the global batch, split over processes
     lr: float = 1e-3
-    lr_end: float = 1e-6  # exponential decay from lr to lr_end over the steps
+    lr_end: float = 1e-6  # the learning rate at the last step
+    # how it falls from lr to lr_end: "exponential" (a constant ratio per step: half the steps run below
+    # sqrt(lr * lr_end)) or "cosine" (half a cosine wave: it stays near lr for longer); the seed says only
+    # "gradually decreased"
+    lr_decay: str = "exponential"
     weight_decay: float = 0.0
     loss_weights: LossWeights = field(default_factory=LossWeights)
     split: str | None = None  # the data set's split to use (None: its first)
@@ -60,7 +67,7 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         for key, off in (("backbone_lr", 1.0), ("robot_look", 0.0), ("backdrop", 0.0), ("no_robot_pixels", 0.0),
-                         ("train_only", [])):  # fmt: skip
+                         ("train_only", []), ("lr_decay", "exponential")):  # fmt: skip
             # runs recorded before these knobs resume as they were
             if d[key] == off:
                 del d[key]
@@ -87,6 +94,8 @@ class TrainConfig:
             raise InputError(f"steps and batch_size must be at least 1 (got {self.steps}, {self.batch_size})")
         if not (self.lr > 0 and self.lr_end > 0):
             raise InputError("lr and lr_end must be positive")
+        if self.lr_decay not in LR_DECAYS:
+            raise InputError(f"lr_decay must be one of {', '.join(LR_DECAYS)}, got {self.lr_decay!r}")
         for name in ("camera_effects", "fov_bands", "robot_look", "backdrop", "no_robot_pixels"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise InputError(f"{name} is a share of images: between 0 and 1, got {getattr(self, name)}")
