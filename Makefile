@@ -350,11 +350,12 @@ PAPER ?= out/paper
 PAPER_MOTION ?= stepped
 # the stepped reproduction's MO-CNN is the shipped `paper` model (Localiser.from_pretrained("paper")): its card
 # and weights are written there
-PAPER_SHIP ?= $(if $(filter stepped,$(PAPER_MOTION)),$(if $(PAPER_LOOKS),,src/robloc/weights/paper))
+PAPER_SHIP ?= $(if $(filter stepped,$(PAPER_MOTION)),$(if $(filter-out per_recording,$(PAPER_LOOKS)),,src/robloc/weights/paper))
 PAPER_FRAMES ?=
-# PAPER_LOOKS=per_recording (with its own PAPER folder): each recording's surfaces, lights and camera effects drawn
-# once, as a real lab's stay while its robot moves (docs/paper-reproduction.md, "Is it the looks?"); empty: the
-# preset's default, drawn anew for every frame. Such a run does not replace the shipped `paper` model.
+# PAPER_LOOKS: empty, the preset's default (per_recording): each recording's surfaces, lights and camera effects drawn
+# once, as a real lab's stay while its robot moves (docs/paper-reproduction.md, "Is it the looks?"); per_frame (with
+# its own PAPER folder): drawn anew for every frame, the reproduction's earlier reading; such a run does not
+# replace the shipped `paper` model.
 PAPER_LOOKS ?=
 PAPER_FRAMES_FLAG = $(if $(PAPER_FRAMES),--frames $(PAPER_FRAMES)) $(if $(PAPER_LOOKS),--looks $(PAPER_LOOKS))
 # the C-CNN column's family: the shipped two stages trained on each split (configs/ccnn-*.toml; CCNN_STEPS= to change

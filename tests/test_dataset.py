@@ -410,9 +410,12 @@ def test_stepped_recordings_move_one_joint_one_step_at_a_time_and_sines_keep_the
 
 
 def test_a_recordings_looks_stay_when_asked_and_data_sets_made_before_keep_their_meta(tmp_path):
-    """GeneratorConfig.looks: "per_recording" draws surfaces, lights and camera effects once per recording (a real
-    lab's frames differ by the robot's pose), "per_frame" (the default, left out of meta.json) anew each frame."""
-    assert "looks" not in preset_config("paper").to_dict()  # paper data made before keep their meta
+    """GeneratorConfig.looks: "per_recording" (the paper preset's) draws surfaces, lights and camera effects once
+    per recording (a real lab's frames differ by the robot's pose), "per_frame" (left out of meta.json) anew each
+    frame."""
+    assert preset_config("paper").looks == "per_recording"
+    old = preset_config("paper", looks="per_frame").to_dict()
+    assert "looks" not in old and GeneratorConfig.from_dict(old).looks == "per_frame"  # data made before keep theirs
     with pytest.raises(InputError, match="paper preset"):
         preset_config("lab", looks="per_recording")
     with pytest.raises(InputError, match="--looks"):

@@ -7,8 +7,8 @@
 # seed (the same frames: generation is deterministic) and `robloc evaluate` scores the runs:
 #   .venv/bin/robloc generate --preset paper --motion stepped --seed 0 --out out/paper-stepped/data
 #   .venv/bin/robloc evaluate --model <files_at>/random --data out/paper-stepped/data --protocol random ...
-# LOOKS=per_recording renders each recording's looks once, as a real lab's (docs/paper-reproduction.md, "Is it the
-# looks?"); give the same --looks to the generate line here.
+# LOOKS=per_frame renders each frame's looks anew (the preset's default, per_recording, renders each recording's
+# once, as a real lab's: docs/paper-reproduction.md, "Is it the looks?").
 # The same commands run on a CPU (tested here with small numbers: STEPS=20 FRAMES=90 SKIP_WHEELS=1).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -29,7 +29,7 @@ for split in $SPLITS; do
      "/tmp/paper/$split/val.csv" "/tmp/paper/$split/config.json" "$OUT/$split/"
   python3 - "$OUT/$split/device.json" <<PYEOF
 import json, sys, torch
-json.dump({"device": torch.cuda.get_device_name() if torch.cuda.is_available() else "cpu", "motion": "$MOTION", "looks": "${LOOKS:-per_frame}",
+json.dump({"device": torch.cuda.get_device_name() if torch.cuda.is_available() else "cpu", "motion": "$MOTION", "looks": "${LOOKS:-per_recording}",
            "split": "$split", "render_s": $t1 - $t0, "train_s": $s1 - $s0}, open(sys.argv[1], "w"), indent=1)
 PYEOF
   cat "$OUT/$split/device.json"

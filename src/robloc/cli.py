@@ -515,8 +515,8 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     p.add_argument(
         "--looks", choices=["per_frame", "per_recording"],
-        help="paper: whether surfaces, lights and camera effects change with every frame (per_frame, the default) "
-        "or stay for a whole recording as in a real lab (per_recording)",
+        help="paper: whether surfaces, lights and camera effects change with every frame (per_frame) or stay for a "
+        "whole recording as in a real lab (per_recording, the default)",
     )  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="worker processes")

@@ -243,6 +243,8 @@ def preset_config(
             randomisation=RandomisationConfig(occluder_probability=0.15),
             # the joints as Section II moves them (measured against the sines: docs/paper-reproduction.md)
             motion="stepped",
+            # a real lab's looks stay while its robot moves (measured against per-frame looks: "Is it the looks?")
+            looks="per_recording",
         )
     elif name == "freecam":
         cfg = GeneratorConfig(preset="freecam", frames=frames or 20_000)
