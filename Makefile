@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 
-.PHONY: setup demo test lint format bench model ablation plain-close cell look wrist type-head backbones compare paper protocols clean
+.PHONY: setup demo test lint format bench model ablation plain-close cell look wrist type-head backbones compare paper paper-data paper-random paper-recording paper-ccnn protocols clean
 
 # torch first, pinned: `pip install torch==2.13.0` takes the CPU build from this machine's disk; any other
 # spec would download a multi-GB CUDA build. The project's own range (<=2.13.0) then keeps what is there.
@@ -363,14 +363,22 @@ PAPER_FRAMES_FLAG = $(if $(PAPER_FRAMES),--frames $(PAPER_FRAMES)) $(if $(PAPER_
 SHIPPED = src/robloc/weights/default
 CCNN_STEPS ?=
 CCNN_FLAGS = $(if $(CCNN_STEPS),--steps $(CCNN_STEPS))
-paper: $(STAMP)
+# Its steps are targets of their own too (paper-data, paper-random, paper-recording, paper-ccnn), so a session can
+# run the later ones without the first: `make paper-recording paper-ccnn PAPER=...`.
+paper-data: $(STAMP)
 	$(BIN)/robloc generate --preset paper $(PAPER_FRAMES_FLAG) $(if $(PAPER_MOTION),--motion $(PAPER_MOTION)) \
 		--out $(PAPER)/data --seed 0 --workers 2 $(if $(BACKGROUNDS),--backgrounds $(BACKGROUNDS))
+
+paper-random: paper-data
 	$(call train_or_resume,$(PAPER)/run,--data $(PAPER)/data --config configs/paper.toml)
 	$(BIN)/robloc evaluate --model $(PAPER)/run --data $(PAPER)/data --protocol random --out $(PAPER)/report-random
+
+paper-recording: paper-data
 	$(call train_or_resume,$(PAPER)/run-recording,--data $(PAPER)/data --config configs/paper.toml --split recording)
 	$(BIN)/robloc evaluate --model $(PAPER)/run-recording --data $(PAPER)/data --protocol recording \
 		--out $(PAPER)/report-recording
+
+paper-ccnn: paper-data
 	$(BIN)/robloc generate --preset paper --crop 160 $(PAPER_FRAMES_FLAG) --motion $(PAPER_MOTION) --seed 0 --workers 2 \
 		--out $(PAPER)/crops $(if $(BACKGROUNDS),--backgrounds $(BACKGROUNDS))
 	set -e; for split in random recording; do \
@@ -383,6 +391,8 @@ paper: $(STAMP)
 		$(BIN)/robloc evaluate --model $(PAPER)/ccnn-$$split --data $(PAPER)/data --protocol $$split \
 			--out $(PAPER)/report-ccnn-$$split; \
 	done
+
+paper: paper-random paper-recording paper-ccnn
 	$(BIN)/robloc compare $(PAPER)/report-random $(PAPER)/report-recording $(PAPER)/report-ccnn-random \
 		$(PAPER)/report-ccnn-recording --out $(PAPER)/comparison.md
 	$(if $(PAPER_SHIP),$(BIN)/robloc model-card --run $(PAPER)/run --report $(PAPER)/report-random --out $(PAPER_SHIP) \
