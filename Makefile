@@ -338,8 +338,8 @@ compare: $(STAMP)
 	done; $(BIN)/robloc compare $$reports --out $(COMPARE_OUT)/table.md
 
 # The paper's reproduction: its nine recordings, its random 80/20 split, its schedule (8000 x 64); and the same
-# schedule trained without one whole recording per robot, scored on those (about 2 x 1.1 h on a 2-core CPU in bf16); then
-# the C-CNN column's family on both splits: the shipped finder and close look trained on these recordings (their
+# schedule trained without one whole recording per robot, scored on those (about 2 x 1.1 h on a 2-core CPU, bf16);
+# then the C-CNN column's family on both splits: the shipped finder and close look trained on these recordings (their
 # frames and close-look crops of them) and scored the same way (about 2 x 30 min).
 # Every step continues where it stopped (data generation resumes, training resumes from its last checkpoint),
 # so an interrupted `make paper` is simply run again. BACKGROUNDS=DIR adds a folder of photos to the scenes.
