@@ -10,6 +10,7 @@ bounds on the random split's joint error, per test frame, using the data's own l
 - the nearest silhouette: the training frame of the same recording whose robot mask (downsampled, blurred) is
   nearest, its joints taken as the answer: what a network that memorises the masks it was trained on scores.
 
+Both also per keypoint (the random split's), to set beside a network's per-keypoint errors.
 For held-out recordings the nearest pose of the same robot in any training recording is measured in the base
 frame (the camera never seen).
 
@@ -55,6 +56,7 @@ def run(data_dir: str) -> dict:
         train = [frames[f.id] for f in data.split(split, "train")]
         test = [frames[f.id] for f in data.split(split, "test")]
         pose, silhouette = [], []
+        per_kp = {"nearest_pose": [], "nearest_silhouette": []}  # (test frames, keypoints) cm, same-camera only
         for rec in sorted({f.recording for f in test}):
             tr = [f for f in train if f.recording == rec]
             te = [f for f in test if f.recording == rec]
@@ -63,10 +65,13 @@ def run(data_dir: str) -> dict:
                 b = np.stack([f.keypoints_cam[1:] for f in te])
                 d = _joints_cm(b, a)
                 pose.append(d.min(1))
+                each = np.linalg.norm(b[:, None] - a[None], axis=-1) * 100  # (te, tr, keypoints)
+                per_kp["nearest_pose"].append(each[np.arange(len(te)), d.argmin(1)])
                 sa = np.stack([_silhouette(data, f) for f in tr])
                 sb = np.stack([_silhouette(data, f) for f in te])
                 dist = (sb**2).sum(1)[:, None] - 2 * sb @ sa.T + (sa**2).sum(1)[None]
                 silhouette.append(d[np.arange(len(te)), dist.argmin(1)])
+                per_kp["nearest_silhouette"].append(each[np.arange(len(te)), dist.argmin(1)])
             else:  # a recording never seen: the nearest pose of the same robot, in the base frame
                 robot = te[0].robot
                 same = [f for f in train if f.robot == robot]
@@ -76,6 +81,11 @@ def run(data_dir: str) -> dict:
         out[split] = {"nearest_pose": _summary(pose)}
         if silhouette:
             out[split]["nearest_silhouette"] = _summary(silhouette)
+            names = data.keypoint_names[1:]
+            out[split]["per_keypoint_mean_cm"] = {
+                way: dict(zip(names, np.concatenate(e).mean(0).round(2).tolist(), strict=True))
+                for way, e in per_kp.items()
+            }
     return out
 
 
@@ -92,6 +102,11 @@ def main() -> None:
     result = run(args.data)
     for split in ("random", "recording"):
         for way, s in result[split].items():
+            if way == "per_keypoint_mean_cm":
+                for w, kp in s.items():
+                    print(f"{args.data}, {split}: {w}, per keypoint (cm, mean): "
+                          + ", ".join(f"{k} {v:.2f}" for k, v in kp.items()))  # fmt: skip
+                continue
             print(f"{args.data} ({result['motion']}), {split}: {way}: joints {s['mean_cm']:.2f} / {s['median_cm']:.2f}"
                   f" cm mean / median, p90 {s['p90_cm']:.2f} ({s['frames']} test frames)")  # fmt: skip
     if args.out:
