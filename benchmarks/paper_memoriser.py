@@ -63,9 +63,9 @@ def run(data_dir: str) -> dict:
             if tr:  # the same camera: compare in its frame
                 a = np.stack([f.keypoints_cam[1:] for f in tr])
                 b = np.stack([f.keypoints_cam[1:] for f in te])
-                d = _joints_cm(b, a)
+                each = np.linalg.norm(b[:, None] - a[None], axis=-1) * 100  # (te, tr, keypoints), cm
+                d = each.mean(-1)  # _joints_cm(b, a), from the distances kept per keypoint
                 pose.append(d.min(1))
-                each = np.linalg.norm(b[:, None] - a[None], axis=-1) * 100  # (te, tr, keypoints)
                 per_kp["nearest_pose"].append(each[np.arange(len(te)), d.argmin(1)])
                 sa = np.stack([_silhouette(data, f) for f in tr])
                 sb = np.stack([_silhouette(data, f) for f in te])
