@@ -1,6 +1,5 @@
 """Data sets: presets and splits, reproducible and resumable generation, shards, checks, import, torch Dataset."""
 
-import itertools
 import json
 import shutil
 import signal
@@ -19,7 +18,7 @@ from PIL import Image
 from robloc.camera import Intrinsics, look_at
 from robloc.dataset.check import check_dataset
 from robloc.dataset.format import Dataset, meta_differences
-from robloc.dataset.generate import generate, merge_shards
+from robloc.dataset.generate import FrameMaker, generate, merge_shards
 from robloc.dataset.presets import PAPER_RECORDINGS, GeneratorConfig, frame_plan, make_splits, preset_config
 from robloc.dataset.torch_dataset import Augment, RobotImageDataset
 from robloc.errors import InputError, RenderBackendError
@@ -403,10 +402,25 @@ def test_stepped_recordings_move_one_joint_one_step_at_a_time_and_sines_keep_the
     for f in data.frames:
         by_recording.setdefault(f.recording, []).append(f)
     assert len(by_recording) == 9 and sum(len(v) for v in by_recording.values()) == len(data.frames)
-    moved = [
-        np.count_nonzero(np.abs(b.q - a.q) > 1e-9) for fs in by_recording.values() for a, b in itertools.pairwise(fs)
-    ]
-    assert np.mean(np.array(moved) == 1) >= 0.5  # most moves turn one joint (others were redrawn for validity)
+    # the program steps over the moves it cannot make (the preset's blocked_moves): every frame is one of its
+    # recording's grid poses, in the program's order, the same as a fresh process works them out
+    assert cfg.blocked_moves == "skip" and cfg.to_dict()["blocked_moves"] == "skip"
+    maker = FrameMaker(cfg, 0)
+    low, high = np.asarray(cfg.q_low), np.asarray(cfg.q_high)
+    try:
+        for index, rec in enumerate(cfg.recordings):
+            setup = maker._recording(index, load_robot(rec.robot))
+            frames = by_recording[rec.name]
+            np.testing.assert_allclose(np.stack([f.q for f in frames]), setup.program[: len(frames)], atol=1e-6)
+            grid = (np.stack([f.q for f in frames]) - low) / (high - low) * np.asarray(setup.counts) - setup.offsets
+            np.testing.assert_allclose(grid, np.round(grid), atol=1e-5)  # on the grid: no joint drawn at random
+            assert all(maker._reachable(load_robot(rec.robot), f.q, f.T_cam_base) for f in frames)
+    finally:
+        maker.close()
+    redraw = replace(cfg, blocked_moves="redraw")  # data sets made before the knob keep their meta.json
+    assert "blocked_moves" not in redraw.to_dict()
+    assert GeneratorConfig.from_dict(redraw.to_dict()).blocked_moves == "redraw"
+    assert preset_config("paper", motion="sines").blocked_moves == "redraw"  # a sine recording has no program
 
 
 def test_a_recordings_looks_stay_when_asked_and_data_sets_made_before_keep_their_meta(tmp_path):

@@ -74,6 +74,7 @@ class _RecordingSetup:
     points_of_interest: np.ndarray
     counts: tuple[int, ...] | None = None  # stepped motion: steps per joint
     offsets: np.ndarray | None = None  # stepped motion: where in its first step each joint's grid starts
+    program: np.ndarray | None = None  # stepped motion, blocked moves skipped: the recording's poses, in order
 
 
 class FrameMaker:
@@ -173,8 +174,37 @@ class FrameMaker:
             if cfg.motion == "stepped":  # drawn after the rest: sine recordings keep their draws
                 setup.counts = stepped_counts(rec.frames, len(cfg.q_low))
                 setup.offsets = rng.uniform(0.0, 1.0, len(cfg.q_low))
+                if cfg.blocked_moves == "skip":
+                    setup.counts, setup.program = self._stepped_program(setup, rec.frames, robot)
             self._recordings[index] = setup
         return self._recordings[index]
+
+    def _reachable(self, robot: Robot, q: np.ndarray, T_cam_base: np.ndarray) -> bool:
+        """Whether a recording can show pose q: no contact (itself, the floor) and enough of it in view."""
+        renderer, _, points = self._scene(robot)
+        renderer.set_pose(q)
+        return not renderer.robot_contacts() and self.view_share(robot, points, q, T_cam_base) >= self.cfg.min_in_view
+
+    def _stepped_program(self, rec: _RecordingSetup, frames: int, robot: Robot) -> tuple[tuple[int, ...], np.ndarray]:
+        """A recording whose program steps over the moves it cannot make: the nested sweep's reachable poses in
+        the program's order, a frame saved after each move, on the smallest grid that has ``frames`` of them
+        (``stepped_counts``'s, the joint with the fewest steps given one more until it does); the program stops
+        at the recording's last frame. The same in every worker: the room's props are hidden while it is
+        checked, as when a frame's pose is."""
+        _, randomiser, _ = self._scene(robot)
+        randomiser.set_room(rec.room)
+        lo, hi = np.asarray(self.cfg.q_low), np.asarray(self.cfg.q_high)
+        counts = list(stepped_counts(frames, len(lo)))
+        for _ in range(8 * len(lo)):
+            poses = (stepped_pose(i, tuple(counts), rec.offsets, lo, hi) for i in range(math.prod(counts)))
+            program = [q for q in poses if self._reachable(robot, q, rec.T_cam_base)]
+            if len(program) >= frames:
+                return tuple(counts), np.asarray(program[:frames])
+            counts[int(np.argmin(counts))] += 1  # the outermost of the joints with the fewest steps
+        raise GenerationError(
+            f"a stepped recording of {robot.name} reaches fewer than {frames} poses from its tripod: "
+            "loosen the preset's limits"
+        )
 
     def _sweep(self, frequencies: np.ndarray, phases: np.ndarray, t: float) -> np.ndarray:
         """Every joint through its range, in combination: incommensurate sines over the sampling range."""
@@ -188,6 +218,8 @@ class FrameMaker:
         the programmed motion would have gone round: keep the sweep's base and shoulder and redraw the rest, and
         failing that, redraw every joint."""
         lo, hi = np.asarray(self.cfg.q_low), np.asarray(self.cfg.q_high)
+        if rec.program is not None:  # reachable by construction
+            return rec.program[k].copy()
         if rec.counts is not None:
             q_sweep = stepped_pose(k, rec.counts, rec.offsets, lo, hi)
         else:

@@ -109,6 +109,12 @@ class GeneratorConfig:
     # or "stepped", the paper's words (Section II): a robot program steps the joints through their ranges in
     # nested loops, a frame saved after each move (``stepped_counts``, ``stepped_pose``).
     motion: str = "sines"
+    # What a stepped recording does where the program's next pose collides or leaves the view: "redraw", the
+    # joints after the shoulder drawn at random instead (such frames have no neighbour a step away); or "skip",
+    # the program goes on to its next move: the recording is the reachable poses of a grid grown until it has
+    # enough, a frame after each move (``FrameMaker._stepped_program``). Data sets made before this knob keep
+    # their meta.json.
+    blocked_moves: str = "redraw"
     # Share of frames drawn like the others but rendered without the robot (its tool and any other arm): an
     # empty mask, the label ``robot_visible`` false. What a network learns to answer "no robot" from
     # (robloc.train.losses).
@@ -135,6 +141,8 @@ class GeneratorConfig:
                 del d["crop"]["focus"]
         if d["motion"] == "sines":  # and those made before stepped recordings
             del d["motion"]
+        if d["blocked_moves"] == "redraw":  # and those made before blocked moves could be skipped
+            del d["blocked_moves"]
         if d["no_robot"] == 0.0:  # and those made before frames without the robot
             del d["no_robot"]
         if d["looks"] == "per_frame":  # and those made before a recording's looks could stay
@@ -172,6 +180,7 @@ def json_safe(obj: Any) -> Any:
 
 
 MOTIONS = ("sines", "stepped")
+BLOCKED_MOVES = ("redraw", "skip")
 LOOKS = ("per_frame", "per_recording")
 
 
@@ -240,9 +249,14 @@ def preset_config(
             frames=sum(r.frames for r in recordings),
             split="paper",
             min_in_view=0.85,
+            # near enough that the robot covers about the seed's "6-17 % of the whole image" (Section III-B):
+            # 9 % mean, where GeneratorConfig's 1-3.5 m gave 2 % (docs/paper-reproduction.md, "Image scale")
+            tripod_distance={"ur3": (0.55, 0.9), "ur5": (0.75, 1.3), "ur10": (1.0, 1.6)},
             randomisation=RandomisationConfig(occluder_probability=0.15),
             # the joints as Section II moves them (measured against the sines: docs/paper-reproduction.md)
             motion="stepped",
+            # a robot program steps over the moves it cannot make: every frame one of the program's poses
+            blocked_moves="skip",
             # a real lab's looks stay while its robot moves (measured against per-frame looks: "Is it the looks?")
             looks="per_recording",
         )
@@ -271,8 +285,8 @@ def preset_config(
         cfg = GeneratorConfig(preset="tiny", frames=frames or 24, image_size=(128, 106), min_mask_fraction=0.001)
     if size is not None:
         cfg = replace(cfg, image_size=size)
-    if motion is not None:
-        cfg = replace(cfg, motion=motion)
+    if motion is not None:  # blocked moves are a stepped program's: sine recordings keep their meta.json
+        cfg = replace(cfg, motion=motion, blocked_moves=cfg.blocked_moves if motion == "stepped" else "redraw")
     if looks is not None:
         if looks not in LOOKS:
             raise InputError(f"--looks must be one of {', '.join(LOOKS)}, got {looks!r}")
