@@ -405,7 +405,7 @@ def test_stepped_recordings_move_one_joint_one_step_at_a_time_and_sines_keep_the
     # the program steps over the moves it cannot make (the preset's blocked_moves): every frame is one of its
     # recording's grid poses, in the program's order, the same as a fresh process works them out
     assert cfg.blocked_moves == "skip" and cfg.to_dict()["blocked_moves"] == "skip"
-    maker = FrameMaker(cfg, 0)
+    maker = FrameMaker(GeneratorConfig.from_dict(data.meta["config"]), 0)  # as a fresh worker reads it
     low, high = np.asarray(cfg.q_low), np.asarray(cfg.q_high)
     try:
         for index, rec in enumerate(cfg.recordings):
@@ -421,6 +421,37 @@ def test_stepped_recordings_move_one_joint_one_step_at_a_time_and_sines_keep_the
     assert "blocked_moves" not in redraw.to_dict()
     assert GeneratorConfig.from_dict(redraw.to_dict()).blocked_moves == "redraw"
     assert preset_config("paper", motion="sines").blocked_moves == "redraw"  # a sine recording has no program
+
+
+def test_a_stepped_program_steps_over_blocked_moves_on_the_smallest_grid_that_has_its_frames(monkeypatch):
+    """FrameMaker._stepped_program with a stand-in for what the tripod can show (the elbow turned positive):
+    the recording is the first reachable grid poses in the program's order, the grid grown past
+    ``stepped_counts``'s until it has them; a program that reaches too little is the preset's error, soon."""
+    from types import SimpleNamespace
+
+    from robloc.dataset.generate import GenerationError
+    from robloc.dataset.presets import stepped_counts, stepped_pose
+
+    cfg = preset_config("paper")
+    low, high = np.asarray(cfg.q_low), np.asarray(cfg.q_high)
+    maker = FrameMaker(cfg, 0)
+    monkeypatch.setattr(maker, "_scene", lambda robot: (None, SimpleNamespace(set_room=lambda room: None), None))
+    calls = []
+    monkeypatch.setattr(maker, "_reachable", lambda robot, q, T: calls.append(q) or bool(q[2] > 0.1))
+    rec = SimpleNamespace(room=None, offsets=np.full(6, 0.5), T_cam_base=np.eye(4))
+    counts, program = maker._stepped_program(rec, 100, load_robot("ur3"))
+    first = stepped_counts(100, 6)
+    assert np.prod(counts) > np.prod(first)  # a third of the first grid is reachable: it had to grow
+    grid = np.stack([stepped_pose(i, counts, rec.offsets, low, high) for i in range(int(np.prod(counts)))])
+    np.testing.assert_allclose(program, grid[grid[:, 2] > 0.1][:100])  # in order, none skipped but the blocked
+    assert (np.diff(program, axis=0) != 0).any(axis=1).all()  # every frame a new pose
+    calls.clear()
+    monkeypatch.setattr(maker, "_reachable", lambda robot, q, T: calls.append(q) or False)
+    with pytest.raises(GenerationError, match="loosen"):
+        maker._stepped_program(rec, 5, load_robot("ur3"))
+    assert len(calls) < int(np.prod(stepped_counts(5, 6))) * 64 * 10  # it gives up within a few grids of its limit
+    with pytest.raises(InputError, match="blocked_moves"):
+        replace(cfg, blocked_moves="Skip")
 
 
 def test_a_recordings_looks_stay_when_asked_and_data_sets_made_before_keep_their_meta(tmp_path):

@@ -5,6 +5,7 @@ again and it goes on where it stopped).
 
 from __future__ import annotations
 
+import itertools
 import math
 import multiprocessing as mp
 import os
@@ -58,6 +59,9 @@ from robloc.warp import PAD_GREY, canonical_warp, map_pixels
 
 MAX_ATTEMPTS = 40  # scene draws per frame before giving up (a valid frame is found within a few)
 _SURFACE_POINTS_PER_LINK = 60
+# A stepped program that steps over blocked moves grows its grid until it has its recording's frames, up to this
+# many times its first grid's poses (the near tripods' UR3 reaches one in eleven): less is a preset's error.
+MAX_PROGRAM_GROWTH = 64
 
 
 class GenerationError(RoblocError):
@@ -180,30 +184,37 @@ class FrameMaker:
         return self._recordings[index]
 
     def _reachable(self, robot: Robot, q: np.ndarray, T_cam_base: np.ndarray) -> bool:
-        """Whether a recording can show pose q: no contact (itself, the floor) and enough of it in view."""
+        """Whether a recording can show pose q: no contact (itself, the floor), the camera outside the robot,
+        and enough of it in view."""
         renderer, _, points = self._scene(robot)
         renderer.set_pose(q)
-        return not renderer.robot_contacts() and self.view_share(robot, points, q, T_cam_base) >= self.cfg.min_in_view
+        return (
+            not renderer.robot_contacts()
+            and renderer.link_around_camera(q, T_cam_base) is None
+            and self.view_share(robot, points, q, T_cam_base) >= self.cfg.min_in_view
+        )
 
     def _stepped_program(self, rec: _RecordingSetup, frames: int, robot: Robot) -> tuple[tuple[int, ...], np.ndarray]:
         """A recording whose program steps over the moves it cannot make: the nested sweep's reachable poses in
         the program's order, a frame saved after each move, on the smallest grid that has ``frames`` of them
         (``stepped_counts``'s, the joint with the fewest steps given one more until it does); the program stops
-        at the recording's last frame. The same in every worker: the room's props are hidden while it is
-        checked, as when a frame's pose is."""
+        at the recording's last frame. The same in every worker: the surroundings earlier frames placed are
+        taken away (only the room's own support and floor stay) while it is checked, as when a frame's pose
+        is."""
         _, randomiser, _ = self._scene(robot)
         randomiser.set_room(rec.room)
         lo, hi = np.asarray(self.cfg.q_low), np.asarray(self.cfg.q_high)
         counts = list(stepped_counts(frames, len(lo)))
-        for _ in range(8 * len(lo)):
+        limit = MAX_PROGRAM_GROWTH * math.prod(counts)
+        while math.prod(counts) <= limit:
             poses = (stepped_pose(i, tuple(counts), rec.offsets, lo, hi) for i in range(math.prod(counts)))
-            program = [q for q in poses if self._reachable(robot, q, rec.T_cam_base)]
-            if len(program) >= frames:
-                return tuple(counts), np.asarray(program[:frames])
+            program = list(itertools.islice((q for q in poses if self._reachable(robot, q, rec.T_cam_base)), frames))
+            if len(program) == frames:
+                return tuple(counts), np.asarray(program)
             counts[int(np.argmin(counts))] += 1  # the outermost of the joints with the fewest steps
         raise GenerationError(
-            f"a stepped recording of {robot.name} reaches fewer than {frames} poses from its tripod: "
-            "loosen the preset's limits"
+            f"a stepped recording of {robot.name} reaches fewer than {frames} poses from its tripod on a grid "
+            f"{MAX_PROGRAM_GROWTH} times its first: loosen the preset's limits"
         )
 
     def _sweep(self, frequencies: np.ndarray, phases: np.ndarray, t: float) -> np.ndarray:
@@ -407,7 +418,7 @@ def generate(
     bar = tqdm(total=len(plan), initial=len(plan) - len(todo), unit="frame", desc=f"{cfg.preset}", disable=not progress)
     try:
         if workers == 1 or len(todo) <= 1:
-            maker = FrameMaker(cfg, seed, photos)
+            maker = FrameMaker(GeneratorConfig.from_dict(cfg.to_dict()), seed, photos)  # as the workers see it
             try:
                 for f in todo:
                     rgb, mask, record, quality = maker.make(f)

@@ -125,6 +125,10 @@ class GeneratorConfig:
     # Data sets made before this knob keep their meta.json.
     looks: str = "per_frame"
 
+    def __post_init__(self) -> None:
+        if self.blocked_moves not in BLOCKED_MOVES:
+            raise InputError(f"blocked_moves must be one of {', '.join(BLOCKED_MOVES)}, got {self.blocked_moves!r}")
+
     @property
     def intrinsics(self) -> Intrinsics:
         return Intrinsics.kinect_v2().scaled(*self.image_size)
@@ -250,7 +254,7 @@ def preset_config(
             split="paper",
             min_in_view=0.85,
             # near enough that the robot covers about the seed's "6-17 % of the whole image" (Section III-B):
-            # 9 % mean, where GeneratorConfig's 1-3.5 m gave 2 % (docs/paper-reproduction.md, "Image scale")
+            # 9 % mean, where GeneratorConfig's 1-3.5 m gave 2 % (docs/paper-reproduction.md, "Is it the image scale?")
             tripod_distance={"ur3": (0.55, 0.9), "ur5": (0.75, 1.3), "ur10": (1.0, 1.6)},
             randomisation=RandomisationConfig(occluder_probability=0.15),
             # the joints as Section II moves them (measured against the sines: docs/paper-reproduction.md)
@@ -285,7 +289,7 @@ def preset_config(
         cfg = GeneratorConfig(preset="tiny", frames=frames or 24, image_size=(128, 106), min_mask_fraction=0.001)
     if size is not None:
         cfg = replace(cfg, image_size=size)
-    if motion is not None:  # blocked moves are a stepped program's: sine recordings keep their meta.json
+    if motion is not None:  # blocked moves are a stepped program's: a sine recording has none
         cfg = replace(cfg, motion=motion, blocked_moves=cfg.blocked_moves if motion == "stepped" else "redraw")
     if looks is not None:
         if looks not in LOOKS:

@@ -252,16 +252,23 @@ class Renderer:
             cam.frustum_bottom = NEAR * bottom
             cam.orthographic = 0
 
-    def _check_camera_outside_robot(self, q: np.ndarray, T_cam_base: np.ndarray) -> None:
+    def link_around_camera(self, q: np.ndarray, T_cam_base: np.ndarray) -> int | None:
+        """The index of the robot's frame whose link (its convex hull) holds the camera at pose q, or None."""
         eye = invert_transform(T_cam_base)[:3, 3]
         R, p = self.robot.frame_poses(q)
         for index, (A, b) in self._hulls.items():
-            eye_link = R[index].T @ (eye - p[index])
-            if np.all(A @ eye_link + b < 0):
-                raise InputError(
-                    f"the camera at {np.round(eye, 3).tolist()} m (robot base frame) is inside the robot's "
-                    f"{self.robot.chain.frames[index].name}: move it further away"
-                )
+            if np.all(A @ (R[index].T @ (eye - p[index])) + b < 0):
+                return index
+        return None
+
+    def _check_camera_outside_robot(self, q: np.ndarray, T_cam_base: np.ndarray) -> None:
+        index = self.link_around_camera(q, T_cam_base)
+        if index is not None:
+            eye = invert_transform(T_cam_base)[:3, 3]
+            raise InputError(
+                f"the camera at {np.round(eye, 3).tolist()} m (robot base frame) is inside the robot's "
+                f"{self.robot.chain.frames[index].name}: move it further away"
+            )
 
 
 def _linear_depth(zbuf: np.ndarray) -> np.ndarray:
