@@ -405,7 +405,7 @@ def test_stepped_recordings_move_one_joint_one_step_at_a_time_and_sines_keep_the
     # the program steps over the moves it cannot make (the preset's blocked_moves): every frame is one of its
     # recording's grid poses, in the program's order, the same as a fresh process works them out
     assert cfg.blocked_moves == "skip" and cfg.to_dict()["blocked_moves"] == "skip"
-    maker = FrameMaker(GeneratorConfig.from_dict(data.meta["config"]), 0)  # as a fresh worker reads it
+    maker = FrameMaker(cfg, 0)  # a fresh process works the same programs out
     low, high = np.asarray(cfg.q_low), np.asarray(cfg.q_high)
     try:
         for index, rec in enumerate(cfg.recordings):

@@ -117,6 +117,6 @@ def test_the_paper_model_ships_small_with_its_card_and_reads_the_papers_recordin
     data = tmp_path / "paper"
     generate(preset_config("paper", frames=45, motion="stepped"), data, seed=0, progress=False)
     m = evaluate("paper", data, tmp_path / "report", part="all", progress=False, fit=False)
-    # (session 25's model: type 100 %, base 1.5 cm, IoU 0.76; its joints, 28 cm on these poses it never saw, are
-    # the random split's near-copies at work: docs/paper-reproduction.md)
+    # (session 27's model: type 100 %, base 1.96 cm, IoU 0.86; its joints, 25.7 cm on these poses it never saw,
+    # are the random split's near-copies at work: docs/paper-reproduction.md)
     assert m["type_accuracy"] >= 0.95 and m["base_error_cm"] < 3.0 and m["mask_iou"] > 0.6, m

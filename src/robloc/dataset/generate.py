@@ -418,7 +418,7 @@ def generate(
     bar = tqdm(total=len(plan), initial=len(plan) - len(todo), unit="frame", desc=f"{cfg.preset}", disable=not progress)
     try:
         if workers == 1 or len(todo) <= 1:
-            maker = FrameMaker(GeneratorConfig.from_dict(cfg.to_dict()), seed, photos)  # as the workers see it
+            maker = FrameMaker(cfg, seed, photos)
             try:
                 for f in todo:
                     rgb, mask, record, quality = maker.make(f)
