@@ -183,14 +183,15 @@ class FrameMaker:
             self._recordings[index] = setup
         return self._recordings[index]
 
-    def _reachable(self, robot: Robot, q: np.ndarray, T_cam_base: np.ndarray) -> bool:
-        """Whether a recording can show pose q: no contact (itself, the floor), the camera outside the robot,
-        and enough of it in view."""
+    def _reachable(self, robot: Robot, q: np.ndarray, T_cam_base: np.ndarray, camera: bool = True) -> bool:
+        """Whether a recording can show pose q: no contact (itself, the floor), the camera outside the robot
+        (``camera``; a redrawn pose is checked without it, as before it existed, so older data sets keep their
+        draws), and enough of it in view."""
         renderer, _, points = self._scene(robot)
         renderer.set_pose(q)
         return (
             not renderer.robot_contacts()
-            and renderer.link_around_camera(q, T_cam_base) is None
+            and (not camera or renderer.link_around_camera(q, T_cam_base) is None)
             and self.view_share(robot, points, q, T_cam_base) >= self.cfg.min_in_view
         )
 
@@ -222,15 +223,13 @@ class FrameMaker:
         lo, hi = np.asarray(self.cfg.q_low), np.asarray(self.cfg.q_high)
         return lo + (hi - lo) * (0.5 + 0.5 * np.sin(2 * np.pi * frequencies * t + phases))
 
-    def _sweep_pose(
-        self, rec: _RecordingSetup, k: int, rng: np.random.Generator, renderer: Renderer, robot: Robot, points
-    ) -> np.ndarray | None:
+    def _sweep_pose(self, rec: _RecordingSetup, k: int, rng: np.random.Generator, robot: Robot) -> np.ndarray | None:
         """Frame k's pose on the recording's sweep (t = k * step). Where that pose collides or leaves the view,
         the programmed motion would have gone round: keep the sweep's base and shoulder and redraw the rest, and
         failing that, redraw every joint."""
-        lo, hi = np.asarray(self.cfg.q_low), np.asarray(self.cfg.q_high)
         if rec.program is not None:  # reachable by construction
             return rec.program[k].copy()
+        lo, hi = np.asarray(self.cfg.q_low), np.asarray(self.cfg.q_high)
         if rec.counts is not None:
             q_sweep = stepped_pose(k, rec.counts, rec.offsets, lo, hi)
         else:
@@ -240,10 +239,7 @@ class FrameMaker:
             if attempt:
                 first = 2 if attempt < 30 else 0
                 q[first:] = rng.uniform(lo[first:], hi[first:])
-            renderer.set_pose(q)
-            if renderer.robot_contacts():
-                continue
-            if self.view_share(robot, points, q, rec.T_cam_base) >= self.cfg.min_in_view:
+            if self._reachable(robot, q, rec.T_cam_base, camera=False):
                 return q
         return None
 
@@ -267,7 +263,7 @@ class FrameMaker:
             room = rec.room if rec else sample_room(rng, rcfg)
             randomiser.set_room(room)
             if rec:
-                q = self._sweep_pose(rec, planned.index, rng, renderer, robot, points)
+                q = self._sweep_pose(rec, planned.index, rng, robot)
                 if q is None:
                     continue
                 T = rec.T_cam_base
