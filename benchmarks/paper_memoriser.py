@@ -11,10 +11,14 @@ bounds on the random split's joint error, per test frame, using the data's own l
   nearest, its joints taken as the answer: what a network that memorises the masks it was trained on scores.
 
 Both also per keypoint (the random split's), to set beside a network's per-keypoint errors.
+With ``--model``, the network's joint error on the random split's test frames split by whether they have a twin
+in training (a training frame of the same recording with every keypoint within ``TWIN_CM``): how much of the
+network's number is recall of frames it saw.
 For held-out recordings the nearest pose of the same robot in any training recording is measured in the base
 frame (the camera never seen).
 
     .venv/bin/python benchmarks/paper_memoriser.py --data out/paper-stepped/data --out memoriser.json
+    .venv/bin/python benchmarks/paper_memoriser.py --data out/paper-near/data --model paper --out memoriser.json
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from robloc.fileio import write_json
 
 MASK_SIZE = (128, 106)  # the silhouettes are compared at this size ...
 MASK_BLUR_PX = 1.5  # ... blurred, so that a mask one pixel off is near
+TWIN_CM = 0.1  # a training frame with every keypoint this near is a test frame's twin
 
 
 def _joints_cm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -50,7 +55,7 @@ def _summary(errors: list[np.ndarray]) -> dict[str, float]:
 
 def run(data_dir: str) -> dict:
     data = Dataset(data_dir)
-    out = {"data": str(data_dir), "motion": data.meta.get("config", {}).get("motion") or "sines"}
+    out = {"data": str(data_dir), "motion": data.meta.get("config", {}).get("motion") or "sines", "twins": {}}
     frames = {f.id: f for f in data.frames}
     for split in ("random", "recording"):
         train = [frames[f.id] for f in data.split(split, "train")]
@@ -66,6 +71,8 @@ def run(data_dir: str) -> dict:
                 each = np.linalg.norm(b[:, None] - a[None], axis=-1) * 100  # (te, tr, keypoints), cm
                 d = each.mean(-1)  # _joints_cm(b, a), from the distances kept per keypoint
                 pose.append(d.min(1))
+                if split == "random":
+                    out["twins"].update(zip((f.id for f in te), (each.max(-1).min(1) < TWIN_CM).tolist(), strict=True))
                 per_kp["nearest_pose"].append(each[np.arange(len(te)), d.argmin(1)])
                 sa = np.stack([_silhouette(data, f) for f in tr])
                 sb = np.stack([_silhouette(data, f) for f in te])
@@ -89,6 +96,24 @@ def run(data_dir: str) -> dict:
     return out
 
 
+def score_twins(model: str, data_dir: str, twins: dict) -> dict:
+    """The model's joint error (mean over the keypoints after the base, cm) on the random split's test frames
+    with a twin in training and on those without, as ``robloc evaluate`` scores them (raw, not fitted)."""
+    from robloc.evaluate.metrics import joint_errors
+    from robloc.evaluate.predict import run_localiser
+    from robloc.infer.api import Localiser
+
+    ev, _ = run_localiser(Localiser.load(model), Dataset(data_dir), "random", "test", fit=False)
+    err = joint_errors(ev.pred.joints, ev.gt.joints).mean(-1) * 100
+    has = np.array([twins[i] for i in ev.ids.tolist()])
+    return {
+        "model": model,
+        "all": _summary([err]),
+        "with_twin": _summary([err[has]]) if has.any() else None,
+        "without_twin": _summary([err[~has]]) if (~has).any() else None,
+    }
+
+
 def _in_base(frame) -> np.ndarray:
     T = np.asarray(frame.T_cam_base)
     return (np.asarray(frame.keypoints_cam[1:]) - T[:3, 3]) @ T[:3, :3]
@@ -97,9 +122,22 @@ def _in_base(frame) -> np.ndarray:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", required=True, help="a `paper` preset data set")
+    parser.add_argument("--model", help="also score this model (a run/model folder or a shipped name) on the "
+                        "random split's test frames with and without a twin in training")  # fmt: skip
     parser.add_argument("--out", help="write the figures here (JSON)")
     args = parser.parse_args()
     result = run(args.data)
+    twins = result.pop("twins")
+    result["twins"] = {"twin_cm": TWIN_CM, "test_frames": len(twins), "with_twin": sum(twins.values())}
+    print(f"{args.data}, random: {sum(twins.values())} of {len(twins)} test frames have a twin in training "
+          f"(every keypoint within {TWIN_CM * 10:.0f} mm)")  # fmt: skip
+    if args.model:
+        result["model"] = score_twins(args.model, args.data, twins)
+        for part in ("all", "with_twin", "without_twin"):
+            s = result["model"][part]
+            if s:
+                print(f"{args.model} on {part.replace('_', ' ')}: joints {s['mean_cm']:.2f} / {s['median_cm']:.2f}"
+                      f" cm mean / median, p90 {s['p90_cm']:.2f} ({s['frames']} frames)")  # fmt: skip
     for split in ("random", "recording"):
         for way, s in result[split].items():
             if way == "per_keypoint_mean_cm":
