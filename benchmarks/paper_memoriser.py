@@ -53,9 +53,11 @@ def _summary(errors: list[np.ndarray]) -> dict[str, float]:
             "p90_cm": float(np.percentile(e, 90))}  # fmt: skip
 
 
-def run(data_dir: str) -> dict:
+def run(data_dir: str) -> tuple[dict, dict[int, bool]]:
+    """The figures, and for each random-split test frame (by id) whether it has a twin in training."""
     data = Dataset(data_dir)
-    out = {"data": str(data_dir), "motion": data.meta.get("config", {}).get("motion") or "sines", "twins": {}}
+    out = {"data": str(data_dir), "motion": data.meta.get("config", {}).get("motion") or "sines"}
+    twins: dict[int, bool] = {}
     frames = {f.id: f for f in data.frames}
     for split in ("random", "recording"):
         train = [frames[f.id] for f in data.split(split, "train")]
@@ -72,7 +74,7 @@ def run(data_dir: str) -> dict:
                 d = each.mean(-1)  # _joints_cm(b, a), from the distances kept per keypoint
                 pose.append(d.min(1))
                 if split == "random":
-                    out["twins"].update(zip((f.id for f in te), (each.max(-1).min(1) < TWIN_CM).tolist(), strict=True))
+                    twins.update(zip((f.id for f in te), (each.max(-1).min(1) < TWIN_CM).tolist(), strict=True))
                 per_kp["nearest_pose"].append(each[np.arange(len(te)), d.argmin(1)])
                 sa = np.stack([_silhouette(data, f) for f in tr])
                 sb = np.stack([_silhouette(data, f) for f in te])
@@ -93,7 +95,8 @@ def run(data_dir: str) -> dict:
                 way: dict(zip(names, np.concatenate(e).mean(0).round(2).tolist(), strict=True))
                 for way, e in per_kp.items()
             }
-    return out
+    out["twins"] = {"twin_cm": TWIN_CM, "test_frames": len(twins), "with_twin": sum(twins.values())}
+    return out, twins
 
 
 def score_twins(model: str, data_dir: str, twins: dict) -> dict:
@@ -126,9 +129,7 @@ def main() -> None:
                         "random split's test frames with and without a twin in training")  # fmt: skip
     parser.add_argument("--out", help="write the figures here (JSON)")
     args = parser.parse_args()
-    result = run(args.data)
-    twins = result.pop("twins")
-    result["twins"] = {"twin_cm": TWIN_CM, "test_frames": len(twins), "with_twin": sum(twins.values())}
+    result, twins = run(args.data)
     print(f"{args.data}, random: {sum(twins.values())} of {len(twins)} test frames have a twin in training "
           f"(every keypoint within {TWIN_CM * 10:.0f} mm)")  # fmt: skip
     if args.model:
