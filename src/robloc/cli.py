@@ -173,7 +173,8 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     if not Path(args.data).is_dir():
         raise InputError(f"--data {args.data} is not a folder")
     m = evaluate(args.model, args.data, args.out, part=args.split, protocol=args.protocol, fit=not args.no_fit,
-                 true_boxes=args.true_boxes, outline_weight=_outline(args), fast=args.fast)  # fmt: skip
+                 true_boxes=args.true_boxes, outline_weight=_outline(args), fast=args.fast,
+                 refine=args.refine)  # fmt: skip
     fitted = ""
     if "fitted" in m:
         f = m["fitted"]
@@ -210,14 +211,17 @@ def _outline(args: argparse.Namespace) -> float:
     return float(args.outline)
 
 
-def _localiser(model: str | None, backend: str, outline: float = 0.0, fast: bool = False):
+def _localiser(model: str | None, backend: str, outline: float = 0.0, fast: bool = False, refine: bool = False):
     from robloc.infer import Localiser
 
-    loc = Localiser.load(model or "default", backend=backend, fast=fast)
+    loc = Localiser.load(model or "default", backend=backend, fast=fast, refine=refine)
     loc.outline_weight = outline
     return loc
 
 
+REFINE_HELP = ("render and compare after the fit: hypotheses scored against the close look's mask, the best refined "
+               "on the robot's silhouette; adds a quality score, the trusted keypoints and the rendered silhouette "
+               "(about 0.15 s an image on two cores; docs/geometry.md)")  # fmt: skip
 FAST_HELP = ("the speed setting: the close look's passes alone (no search inside the finder's box, no type vote), "
              "the type and the 3D a little worse (docs/inference.md)")  # fmt: skip
 
@@ -229,7 +233,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
 
     intrinsics = Intrinsics.from_yaml(args.intrinsics) if args.intrinsics else None
     q = _floats(args.joint_angles, 6, "--joint-angles") if args.joint_angles else None
-    loc = _localiser(args.model, args.backend, _outline(args), args.fast)
+    loc = _localiser(args.model, args.backend, _outline(args), args.fast, args.refine)
     if args.robot is not None and args.robot not in loc.robots:
         raise InputError(f"--robot {args.robot!r} is not one this model knows ({', '.join(loc.robots)})")
     fit = not args.no_fit
@@ -273,7 +277,7 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
     from robloc.robots import load_robot
     from robloc.ros import is_bag
 
-    loc = _localiser(args.model, args.backend, _outline(args))
+    loc = _localiser(args.model, args.backend, _outline(args), refine=args.refine)
     if args.robot is not None and args.robot not in loc.robots:
         raise InputError(f"--robot {args.robot!r} is not one this model knows ({', '.join(loc.robots)})")
     intrinsics = Intrinsics.from_yaml(args.intrinsics) if args.intrinsics else None
@@ -573,6 +577,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "against the model's mask in the kinematic fit, WEIGHT times the keypoints (e.g. 3; default 0: "
                    "keypoints alone): sharper where the masks are good (docs/geometry.md)")  # fmt: skip
     p.add_argument("--fast", action="store_true", help=FAST_HELP)
+    p.add_argument("--refine", action="store_true", help=REFINE_HELP)
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("compare", help="put several evaluation reports side by side")
@@ -601,6 +606,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "against the model's mask in the kinematic fit, WEIGHT times the keypoints (e.g. 3; default 0: "
                    "keypoints alone): sharper where the masks are good (docs/geometry.md)")  # fmt: skip
     p.add_argument("--fast", action="store_true", help=FAST_HELP)
+    p.add_argument("--refine", action="store_true", help=REFINE_HELP)
     _add_bag_arguments(p)
     p.add_argument("--bag-out", help="the answers bag (default: OUT/NAME.robloc.bag, or a ROS 2 folder for ROS 2)")
     p.add_argument("--rerun", metavar="FILE.rrd", help="a 3D view of every answer, for the Rerun viewer "
@@ -623,6 +629,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--outline", type=float, default=0.0, metavar="WEIGHT", help="weigh the robot's outline "
                    "against the model's mask in the kinematic fit, WEIGHT times the keypoints (e.g. 3; default 0: "
                    "keypoints alone): sharper where the masks are good (docs/geometry.md)")  # fmt: skip
+    p.add_argument("--refine", action="store_true", help=REFINE_HELP)
     _add_bag_arguments(p)
     p.set_defaults(func=cmd_calibrate)
 

@@ -169,6 +169,31 @@ def fit_robot(
     return problem.solve(_gauge_zero(_starts(robot)), iterations)
 
 
+def fit_candidates(
+    robot: Robot,
+    obs: Observation,
+    intrinsics: Intrinsics,
+    q: np.ndarray | None = None,
+    depth_weight: float = DEPTH_WEIGHT,
+    scale_px: float = 3.0,
+    iterations: int = 30,
+    outline_weight: float = OUTLINE_WEIGHT,
+    start: FitResult | None = None,
+    keep: int = KEEP_STARTS,
+) -> list[FitResult]:
+    """``fit_robot``'s answers from the ``keep`` starts it follows to the end (the arm's discrete ambiguities:
+    elbow, wrist), best first: the hypotheses render-and-compare weighs (``robloc.refine``). With ``start`` (a
+    fit's answer), one solution, from that answer's angles and pose."""
+    obs.check(robot.n_keypoints, intrinsics)
+    q_given = None if q is None else robot.check_q(q)[None]
+    problem = _Problem(robot, [obs], intrinsics, q_given, depth_weight, scale_px, outline_weight)
+    if start is not None:
+        q0 = q_given if q_given is not None else np.asarray(start.q, dtype=np.float64)[None]
+        pose = (start.T_cam_base[None, :3, :3], start.T_cam_base[None, :3, 3])
+        return problem.solve_all(q0, iterations, pose)
+    return problem.solve_all(q_given if q_given is not None else _gauge_zero(_starts(robot)), iterations, keep=keep)
+
+
 def fit_camera(
     robot: Robot,
     observations: list[Observation],
@@ -408,10 +433,18 @@ class _Problem:
             return J
         return np.concatenate([J, *(part for _, part in self._outline_terms(R, t, Rf, pf, jacobian=True))], 1)
 
-    def solve(self, q_starts, iterations) -> FitResult:
-        """Levenberg-Marquardt from each start (its pose first fitted rigidly to its own arm shape)."""
+    def solve(self, q_starts, iterations, pose=None) -> FitResult:
+        """Levenberg-Marquardt from each start (its pose first fitted rigidly to its own arm shape, or ``pose``:
+        (R (S, 3, 3), t (S, 3)) given); the best solution."""
+        return self.solve_all(q_starts, iterations, pose)[0]
+
+    def solve_all(self, q_starts, iterations, pose=None, keep=KEEP_STARTS) -> list[FitResult]:
+        """``solve``'s solutions from every start still followed at the end (``keep`` of them), best first."""
         q = q_starts.astype(np.float64).copy()
-        R, t = self.initial_pose(q)
+        R, t = self.initial_pose(q) if pose is None else (np.array(pose[0], float), np.array(pose[1], float))
+        if pose is not None:  # a start from an answer is in its basin already: the final weights from the first step
+            self.depth_weight = self.final_depth_weight
+            self.outline_on = self.outlines is not None
         n = 6 + len(self.free)
         lam = np.full(len(q), 1e-3)
         Rf, pf = self.poses(q)
@@ -439,11 +472,11 @@ class _Problem:
             if self.q_given is None:
                 Rf[better], pf[better] = Rfn[better], pfn[better]
             lam = np.where(better, lam * 0.3, lam * 10.0).clip(1e-9, 1e7)
-            if it == PRUNE_AFTER and len(R) > KEEP_STARTS:  # follow only the most promising starts further
-                keep = np.argsort(cost)[:KEEP_STARTS]
-                R, t, q, r, cost, lam, gain = R[keep], t[keep], q[keep], r[keep], cost[keep], lam[keep], gain[keep]
+            if it == PRUNE_AFTER and len(R) > keep:  # follow only the most promising starts further
+                kept = np.argsort(cost)[:keep]
+                R, t, q, r, cost, lam, gain = R[kept], t[kept], q[kept], r[kept], cost[kept], lam[kept], gain[kept]
                 if self.q_given is None:
-                    Rf, pf = Rf[keep], pf[keep]
+                    Rf, pf = Rf[kept], pf[kept]
             if it == PRUNE_AFTER and (self.depth_weight != self.final_depth_weight or self.outlines):
                 # the basin is chosen: the final depth weight, and the outline joins
                 self.depth_weight = self.final_depth_weight
@@ -456,16 +489,18 @@ class _Problem:
             best_cost = now
             if it > PRUNE_AFTER and stalled >= STALL_STEPS:  # the best start has stopped improving
                 break
-        best = int(np.argmin(cost))
-        q_best = self.q_given[0] if self.q_given is not None else _wrap(q[best])
+        return [self._result(q[i], R[i], t[i], it) for i in np.argsort(cost)]
+
+    def _result(self, q, R, t, iterations) -> FitResult:
+        q_best = self.q_given[0] if self.q_given is not None else _wrap(q)
         T = np.eye(4)
-        T[:3, :3], T[:3, 3] = R[best], t[best]
-        kp_cam = self.robot.keypoints(q_best) @ R[best].T + t[best]
+        T[:3, :3], T[:3, 3] = R, t
+        kp_cam = self.robot.keypoints(q_best) @ R.T + t
         px = self.K.project(kp_cam)
         res = np.linalg.norm(px - self.px[0], axis=-1)
         c = np.where(np.isfinite(res), self.c[0], 0.0)  # a fitted point behind the camera has no pixel
         rms = float(np.sqrt((c * np.nan_to_num(res) ** 2).sum() / c.sum())) if c.sum() > 0 else float("inf")
-        return FitResult(q_best, T, kp_cam, px, rms, self.q_given is not None, it)
+        return FitResult(q_best, T, kp_cam, px, rms, self.q_given is not None, iterations)
 
     def _scales(self) -> np.ndarray | float:
         """Where the robust loss starts to discount each residual: each image's scale (``Observation.scale_px``,

@@ -3,6 +3,7 @@ data set (``predict``), written up with figures beside the paper's numbers (``re
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -61,12 +62,14 @@ def evaluate(
     true_boxes: bool = False,
     outline_weight: float = OUTLINE_WEIGHT,
     fast: bool = False,
+    refine: bool = False,
 ) -> dict:
     """Evaluate a model (run folder or model folder) on ``protocol``/``part`` of a data set; write the report
     (``metrics.json``, ``report.md``, figures) to ``out`` and return the metrics. ``outline_weight``: the
-    kinematic fit's (``robloc.fit.OUTLINE_WEIGHT``); ``fast``: the speed setting (``Localiser.make_fast``)."""
+    kinematic fit's (``robloc.fit.OUTLINE_WEIGHT``); ``fast``: the speed setting (``Localiser.make_fast``); ``refine``:
+    render and compare after the fit (``Localiser.make_refined``)."""
     model_path = Path(model_path)
-    loc = Localiser.load(model_path, fast=fast)
+    loc = Localiser.load(model_path, fast=fast, refine=refine)
     loc.outline_weight = outline_weight
     data = Dataset(data_dir)
     if protocol is not None and protocol not in data.splits:
@@ -78,6 +81,7 @@ def evaluate(
     robots, names = list(cfg.robots), list(cfg.keypoint_names)
     metrics = compute_metrics(ev, data, robots, names, loc.canonical)
     metrics["fast"] = loc.fast
+    metrics["refine"] = None if loc.refine is None else asdict(loc.refine)
     if fitted is not None:
         metrics["fitted"] = fitted_metrics(fitted, ev, names)
         metrics["fitted"]["outline_weight"] = float(outline_weight)

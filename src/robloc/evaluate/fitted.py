@@ -30,12 +30,19 @@ class Fitted:
     calibration_translation_error_m: np.ndarray  # (N,)
     failed: int  # frames whose keypoints could not be fitted at all (NaN above)
     robot_type: np.ndarray | None = None  # (N,) the type predict returns with the fit (class index; -1: not fitted)
+    # render and compare (``Localiser.refine``), NaN without it: the answer's quality score, its rendered
+    # silhouette's IoU with the true mask, and the close look's mask's IoU beside it (both in the user's image)
+    quality: np.ndarray | None = None  # (N,)
+    silhouette_iou: np.ndarray | None = None  # (N,)
+    mask_iou: np.ndarray | None = None  # (N,)
 
 
-def score_fits(loc, readings: list, progress: bool = True) -> Fitted:
+def score_fits(loc, readings: list, progress: bool = True, true_mask=None) -> Fitted:
     """Fit every frame's reading (``Localiser.answer``, as ``robloc predict`` does) three ways and score each
     against the frame's truth: with the predicted robot type, with the true one (``--robot``), and with the true
-    type and joint angles (``--joint-angles``: the camera pose alone). ``readings``: (Frame, Reading) pairs."""
+    type and joint angles (``--joint-angles``: the camera pose alone). ``readings``: (Frame, Reading) pairs;
+    ``true_mask``: frame -> its true mask (H, W) bool, for the masks' IoU where render and compare gives a
+    silhouette."""
     n = len(readings)
     k = len(loc.keypoint_names)
     kp, kp_type_given = np.full((n, k, 3), np.nan), np.full((n, k, 3), np.nan)
@@ -43,6 +50,7 @@ def score_fits(loc, readings: list, progress: bool = True) -> Fitted:
     failed = 0
     angles = None
     types = np.full(n, -1, np.int64)
+    quality, sil_iou, mask_iou = (np.full(n, np.nan) for _ in range(3))
     for i, (frame, reading) in enumerate(tqdm(readings, desc="kinematic fit", unit="frame", disable=not progress)):
         fit = loc.answer(reading)
         if fit.T_cam_base is None:  # too few keypoints to fit: nothing to score
@@ -54,6 +62,11 @@ def score_fits(loc, readings: list, progress: bool = True) -> Fitted:
             angles = np.full((n, predicted.n_joints), np.nan)
         scored = [j for j in range(predicted.n_joints) if j not in GAUGE_JOINTS]
         kp[i], res[i] = fit.keypoints_cam, fit.fit_residual_px
+        if fit.quality is not None:
+            quality[i] = fit.quality
+        if fit.silhouette is not None and true_mask is not None:
+            truth = true_mask(frame)
+            sil_iou[i], mask_iou[i] = _iou(fit.silhouette, truth), _iou(fit.mask, truth)
         q_gt, T_gt = gauge_fixed(predicted, frame.q, frame.T_cam_base)
         rot[i] = rotation_errors_deg(fit.T_cam_base[:3, :3], T_gt[:3, :3])
         angles[i, scored] = angle_errors_deg(fit.joint_angles[scored], q_gt[scored])
@@ -65,4 +78,9 @@ def score_fits(loc, readings: list, progress: bool = True) -> Fitted:
             cal_t[i] = np.linalg.norm(calibration.T_cam_base[:3, 3] - frame.T_cam_base[:3, 3])
     if angles is None:
         angles = np.full((n, len(readings[0][0].q) if readings else 0), np.nan)
-    return Fitted(kp, kp_type_given, rot, angles, res, cal_rot, cal_t, failed, types)
+    return Fitted(kp, kp_type_given, rot, angles, res, cal_rot, cal_t, failed, types, quality, sil_iou, mask_iou)
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    union = (a | b).sum()
+    return float((a & b).sum() / union) if union else 1.0

@@ -50,6 +50,19 @@ def mask_iou(pred: np.ndarray, gt: np.ndarray) -> float:
     return float(iou.mean())
 
 
+def rank_correlation(score: np.ndarray, error: np.ndarray) -> float:
+    """Spearman's rank correlation of a quality score with an error, signed so that a score that is high where the
+    error is low reads positive (1: it orders the answers exactly as their errors do); NaN with fewer than 3
+    finite pairs."""
+    from scipy.stats import spearmanr
+
+    a, b = np.asarray(score, np.float64), np.asarray(error, np.float64)
+    ok = np.isfinite(a) & np.isfinite(b)
+    if ok.sum() < 3:
+        return float("nan")
+    return float(-spearmanr(a[ok], b[ok]).statistic)
+
+
 def type_accuracy(pred: np.ndarray, gt: np.ndarray) -> float:
     return float((np.asarray(pred) == np.asarray(gt)).mean())
 

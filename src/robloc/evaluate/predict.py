@@ -98,5 +98,5 @@ def run_localiser(
         np.array([f.id for f, r in readings if not r.robot_found], np.int64),
         len(empty), sum(not r.robot_found for r in empty),
     )  # fmt: skip
-    fitted = score_fits(loc, found, progress) if fit else None
+    fitted = score_fits(loc, found, progress, true_mask=data.mask) if fit else None
     return ev, fitted

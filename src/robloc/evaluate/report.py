@@ -25,6 +25,7 @@ from robloc.evaluate.metrics import (
     mask_iou,
     paper_metrics,
     pck_auc,
+    rank_correlation,
 )
 from robloc.evaluate.predict import Evaluated
 from robloc.fileio import read_json, write_json
@@ -128,6 +129,22 @@ def fitted_metrics(fitted: Fitted, ev: Evaluated, keypoint_names: list[str]) -> 
             "rotation_error_deg": _stats(fitted.calibration_rotation_error_deg),
             "translation_error_cm": _stats(fitted.calibration_translation_error_m * 100),
         },
+        **_refined_metrics(fitted, joint_errors(kp[:, 1:], gt_kp[:, 1:]).mean(1)),
+    }
+
+
+def _refined_metrics(fitted: Fitted, joint_error: np.ndarray) -> dict[str, Any]:
+    """Render and compare's own numbers, where it ran: the quality score against the fitted joints' error (rank
+    correlation: how well it orders the answers), the silhouette's and the close look's mask's IoU."""
+    if fitted.quality is None or not np.isfinite(fitted.quality).any():
+        return {}
+    return {
+        "refined": {
+            "quality": _stats(fitted.quality),
+            "quality_rank_correlation": rank_correlation(fitted.quality, joint_error),
+            "silhouette_iou": _stats(fitted.silhouette_iou),
+            "mask_iou": _stats(fitted.mask_iou),
+        }
     }
 
 
@@ -324,6 +341,15 @@ def _fitted_lines(metrics: dict[str, Any]) -> list[str]:
         f"With the joint angles given (hand-eye calibration from one image), mean / median: base rotation error "
         f"{_pair(g['rotation_error_deg'], 'deg')}, translation error {_pair(g['translation_error_cm'], 'cm')}.",
     ]
+    r = f.get("refined")
+    if r is not None:
+        lines += [
+            "",
+            "Render and compare (`--refine`): the answer's quality score orders the answers by their fitted joints' "
+            f"error with a rank correlation of {r['quality_rank_correlation']:.2f} (1: exactly); the answer's "
+            f"rendered silhouette has an IoU with the true mask of {_pair(r['silhouette_iou'], '')}, the close "
+            f"look's mask {_pair(r['mask_iou'], '')} (mean / median, in the image's own pixels).",
+        ]
     return lines
 
 

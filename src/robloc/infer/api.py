@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
-from robloc.camera import Intrinsics, focus_box, pixels_to_json
+from robloc.camera import Intrinsics, focus_box, pixels_to_json, square_box
 from robloc.errors import InputError, RoblocError
 from robloc.fit import OUTLINE_WEIGHT, Observation, TooFewKeypoints, fit_robot
 from robloc.infer.images import read_image
@@ -35,6 +35,7 @@ from robloc.infer.stages import (
     CLOSE_VIEW_SHIFTS,
     DISTAL_VIEW_SCALE,
     FIT_SCALE_OF_CROP,
+    GROW_TRIES,
     MASK_LOGIT,
     SEARCH_BELOW,
     SEARCH_TILES,
@@ -43,7 +44,9 @@ from robloc.infer.stages import (
     Found,
     Gate,
     box_of,
+    cut_share,
     find_robot,
+    grown_box,
     look_at_boxes,
     look_closely,
     search_boxes,
@@ -55,6 +58,8 @@ from robloc.infer.stages import (
 )
 from robloc.model import WEIGHTS_DIR, load_model, model_folder, read_model_json, shipped_model_dir, stage_folders
 from robloc.model.fold import fold_batch_norms
+from robloc.refine import Evidence, RefineSettings, refine
+from robloc.render.silhouette import silhouette_renderer
 from robloc.robots import load_robot
 from robloc.warp import unwarp_mask, warp_image
 
@@ -95,6 +100,12 @@ class Prediction:
     source: str | None = None
     robot_found: bool = True
     box: np.ndarray | None = None  # (4,) u0, v0, u1, v1: the close look's crop in the user's image (two stages)
+    # render and compare (``refine=True``; ``robloc.refine``): the answer's own silhouette (H, W) bool, often a
+    # better mask than the close look's; one quality score in (0, 1] (larger: the image explains the answer
+    # better; low answers are the ones to drop); which keypoints (K,) the answer explains
+    silhouette: np.ndarray | None = None
+    quality: float | None = None
+    trusted_keypoints: np.ndarray | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
@@ -135,6 +146,9 @@ class Prediction:
             "intrinsics": self.intrinsics.to_dict(),
             "intrinsics_assumed": self.intrinsics_assumed,
             "box": None if self.box is None else np.round(self.box, 2).tolist(),
+            "quality": None if self.quality is None else round(self.quality, 4),
+            "trusted_keypoints": None if self.trusted_keypoints is None else self.trusted_keypoints.tolist(),
+            "silhouette_fraction": None if self.silhouette is None else round(float(self.silhouette.mean()), 6),
             **self.extra,
         }
         if self.T_cam_base is not None:
@@ -198,6 +212,8 @@ class Localiser:
         # finder's box (``SEARCH_TILES``: (share of the box's side, tiles per axis)): fewer is faster
         self.close_passes = CLOSE_PASSES
         self.search_tiles: tuple[tuple[float, int], ...] = SEARCH_TILES
+        # looks at a crop grown where the last pass's mask runs into its sides (``GROW_TRIES``); 0 never grows it
+        self.grow_tries = GROW_TRIES
         # the next pass's box from the mask's parts along the keypoint skeleton (``SKELETON_BAND``); 0: all of it
         self.skeleton_band = SKELETON_BAND
         # the wrist pass's keypoints (``robloc.infer.stages.DISTAL_VIEW_SCALE``): () unless the two-stage model.json
@@ -206,6 +222,8 @@ class Localiser:
         # how much the fit weighs the robot's outline against the answer's mask (``robloc.fit.OUTLINE_WEIGHT``;
         # 0: the keypoints alone, the default)
         self.outline_weight = OUTLINE_WEIGHT
+        # render and compare after the fit (``robloc.refine``; two stages): None leaves it out (``make_refined``)
+        self.refine: RefineSettings | None = None
         self.config = model.config
         self.close = fold_batch_norms(close) if close is not None else None
         # a close look loaded alone (a cropnet run): each image is taken as its crop, e.g. crop data sets
@@ -245,8 +263,16 @@ class Localiser:
             setattr(self, k, v)
         return self
 
+    def make_refined(self, settings: RefineSettings | None = None) -> Localiser:
+        """Render and compare after the fit (``robloc.refine``, its ``settings`` or the chosen ones): every fitted
+        answer checked against the image, with a quality score and its silhouette; returns the localiser."""
+        if not self.two_stage:
+            raise InputError("render and compare needs a two-stage model (its close look's mask and crop)")
+        self.refine = settings or RefineSettings()
+        return self
+
     @classmethod
-    def load(cls, path: str | Path, backend: str = "torch", fast: bool = False) -> Localiser:
+    def load(cls, path: str | Path, backend: str = "torch", fast: bool = False, refine: bool = False) -> Localiser:
         """A training run folder, a model folder (one network, or two stages: ``model.json`` naming a ``finder``
         and a ``close`` folder) or a shipped model's name; with ``backend="onnx"``, each network's ``model.onnx``
         (written by ``robloc export``) runs under onnxruntime. A shipped model has none: it is exported once into
@@ -266,12 +292,16 @@ class Localiser:
         )  # fmt: skip
         if chosen.get("distal_pass"):
             loc.distal = load_robot(loc.robots[0]).distal_keypoints
-        return loc.make_fast() if fast else loc
+        if fast:
+            loc.make_fast()
+        return loc.make_refined() if refine else loc
 
     @classmethod
-    def from_pretrained(cls, name: str = "default", backend: str = "torch", fast: bool = False) -> Localiser:
+    def from_pretrained(
+        cls, name: str = "default", backend: str = "torch", fast: bool = False, refine: bool = False
+    ) -> Localiser:
         """The model shipped inside the package (no download): ``default`` is described in its MODEL_CARD.md."""
-        return cls.load(shipped_model_dir(name), backend=backend, fast=fast)
+        return cls.load(shipped_model_dir(name), backend=backend, fast=fast, refine=refine)
 
     # -- the networks -----------------------------------------------------------------------------------------
     def preprocess(self, rgb: np.ndarray, intrinsics: Intrinsics | None) -> tuple[np.ndarray, Intrinsics, bool]:
@@ -418,6 +448,7 @@ class Localiser:
             return None, evidence
         if evidence is not None and not self._confirms_last(*evidence):
             return nothing, evidence  # a gate that reads the last pass's look
+        look, looked_at = self._hold_robot(rgb, user, look, looked_at, size)
         # the last box again at other crop sizes and shifted (the looks vote on the type), and the wrist pass
         boxes, scales = [looked_at] * len(self.close_view_scales), list(self.close_view_scales)
         shifted = shifted_boxes(looked_at, self.close_view_shifts)
@@ -433,6 +464,8 @@ class Localiser:
         reading = Reading(user, assumed, True, look.type_logits, look.keypoints_cam, look.keypoints_px,
                           look.confidence, look.mask(user, self.mask_logit), look.box, found.mask_pixels,
                           look.keypoints_cam_by_type, look)  # fmt: skip
+        if self.refine is not None and look.crop_logits is not None:  # what render and compare checks against
+            reading.evidence = Evidence.from_crop(look.crop, look.crop_logits, rgb, user, self.refine.evidence_size)
         return reading, evidence
 
     def find(self, rgb: np.ndarray, intrinsics: Intrinsics | None = None) -> tuple[Found, Intrinsics]:
@@ -482,6 +515,23 @@ class Localiser:
         best = surest(looks)
         return looks[best], [box, *boxes][best]
 
+    def _hold_robot(
+        self, rgb: np.ndarray, user: Intrinsics, look: CloseLook, box: np.ndarray, size: int
+    ) -> tuple[CloseLook, np.ndarray]:
+        """A crop that holds the robot: while the ``look``'s mask runs into its crop's sides (``grown_box``), up to
+        ``grow_tries`` looks at the crop grown there, each kept where it cuts the robot less; the look and the box
+        it looked at (the square crop, as the next looks cut it)."""
+        for _ in range(self.grow_tries):
+            grown = grown_box(look, user)
+            if grown is None:
+                break
+            wider = look_closely(self.forward_close, rgb, user, grown, size, scale=1.0)
+            if cut_share(wider, user) >= cut_share(look, user):
+                break
+            # the looks after this one (the type vote's) grow their crops from a box as the passes' were cut
+            look, box = wider, square_box(grown, 1.0 / BOX_SCALE)
+        return look, box
+
     def _read_as_crop(self, rgb: np.ndarray, intrinsics: Intrinsics | None) -> Reading:
         """A close look alone on the whole image (its square, not grown): the crop data it was trained on."""
         h, w = rgb.shape[:2]
@@ -514,14 +564,25 @@ class Localiser:
         robot_type = robot or self.robots[int(probs.argmax())]
         raw_cam = r.keypoints_as(self.robots.index(robot_type))  # depths in the type's metres
         kp_cam, kp_px, q, T, residual = raw_cam, r.keypoints_px, None, None, None
+        silhouette = quality = trusted = None
         if fit:
             try:
-                obs = self.observation(r, self.robots.index(robot_type))
-                result = fit_robot(load_robot(robot_type), obs, r.user, q=joint_angles,
-                                   outline_weight=self.outline_weight)  # fmt: skip
+                refined = None
+                if self.refine is not None and r.evidence is not None:
+                    obs = self.observation(r, self.robots.index(robot_type), with_mask=True)
+                    refined = refine(load_robot(robot_type), obs, r.user, r.evidence, q=joint_angles,
+                                     settings=self.refine)  # fmt: skip
+                    result = refined.fit
+                else:
+                    obs = self.observation(r, self.robots.index(robot_type))
+                    result = fit_robot(load_robot(robot_type), obs, r.user, q=joint_angles,
+                                       outline_weight=self.outline_weight)  # fmt: skip
                 kp_cam, kp_px, q, T, residual = (
                     result.keypoints_cam, result.keypoints_px, result.q, result.T_cam_base, result.residual_px,
                 )  # fmt: skip
+                if refined is not None:
+                    quality, trusted = refined.quality, refined.trusted
+                    silhouette = silhouette_renderer(robot_type).render(q, T, r.user)
             except TooFewKeypoints:  # the raw output stands, marked unfitted
                 pass
         return Prediction(
@@ -544,13 +605,16 @@ class Localiser:
             joint_angles_given=joint_angles is not None,
             robot_type_given=robot is not None,
             box=r.box,
+            silhouette=silhouette,
+            quality=quality,
+            trusted_keypoints=trusted,
         )
 
-    def observation(self, r: Reading, type_index: int) -> Observation:
+    def observation(self, r: Reading, type_index: int, with_mask: bool = False) -> Observation:
         """What the fit takes from a reading where a robot was found, its depths read as robot type
-        ``type_index``'s; the mask with it when the fit weighs the outline (``outline_weight``); a close look's
-        keypoints discounted as outliers from a share of its crop's side (``FIT_SCALE_OF_CROP``)."""
-        mask = r.mask if self.outline_weight > 0 else None
+        ``type_index``'s; the mask with it when the fit weighs the outline (``outline_weight``) or ``with_mask``;
+        a close look's keypoints discounted as outliers from a share of its crop's side (``FIT_SCALE_OF_CROP``)."""
+        mask = r.mask if self.outline_weight > 0 or with_mask else None
         scale = None if r.box is None else FIT_SCALE_OF_CROP * float(r.box[2] - r.box[0])
         return Observation.from_network(r.keypoints_as(type_index), r.user, r.confidence, mask=mask, scale_px=scale)
 
@@ -596,6 +660,7 @@ class Reading:
     # (T, K, 3): the keypoints in each type's metres (a close look whose depth depends on the type), else None
     keypoints_cam_by_type: np.ndarray | None = None
     look: CloseLook | None = None  # two stages: the last close look (its mask's logits, to choose a threshold on)
+    evidence: Evidence | None = None  # what render and compare checks the answer against (``Localiser.refine``)
 
     def keypoints_as(self, type_index: int) -> np.ndarray | None:
         """The keypoints (K, 3) in the camera frame with the depths of robot type ``type_index``: the network's

@@ -25,6 +25,7 @@ from robloc.errors import InputError
 from robloc.fileio import atomic_path
 from robloc.fit import OUTLINE_WEIGHT, Observation, TooFewKeypoints, fit_camera
 from robloc.infer.api import Localiser, softmax
+from robloc.refine import Evidence, RefineSettings, refine
 from robloc.robots import Robot, load_robot
 
 MIN_FRAMES = 3  # fewer usable images than this: no calibration
@@ -90,17 +91,24 @@ class Calibration:
 def calibrate(
     robot: Robot, observations: list[Observation | None], qs: list[np.ndarray], intrinsics: Intrinsics,
     sources: list[str], reasons: list[str] | None = None, outline_weight: float = OUTLINE_WEIGHT,
+    evidences: list[Evidence | None] | None = None, settings: RefineSettings | None = None,
 ) -> Calibration:  # fmt: skip
     """One ``T_cam_base`` from per-image observations (None: nothing seen, with ``reasons``) and joint angles
-    (``outline_weight``: the fit's, ``robloc.fit.fit_camera``)."""
+    (``outline_weight``: the fit's, ``robloc.fit.fit_camera``). With each image's ``evidences`` (render and
+    compare, ``robloc.refine``, with ``settings``), each image's pose is refined against its image, and the joint
+    pose is the mean of the refined poses kept (their rotations' chordal mean, their translations' mean)."""
     reasons = reasons or [""] * len(observations)
+    evidences = evidences or [None] * len(observations)
     frames = []
-    for obs, q, source, why in zip(observations, qs, sources, reasons, strict=True):
+    for obs, q, source, why, ev in zip(observations, qs, sources, reasons, evidences, strict=True):
         if obs is None:
             frames.append(CalibrationFrame(source, False, why or "no robot found"))
             continue
         try:
-            r = fit_camera(robot, [obs], intrinsics, [q], outline_weight=outline_weight)
+            if ev is not None:
+                r = refine(robot, obs, intrinsics, ev, q=q, settings=settings).fit
+            else:
+                r = fit_camera(robot, [obs], intrinsics, [q], outline_weight=outline_weight)
         except TooFewKeypoints:
             frames.append(CalibrationFrame(source, False, "too few keypoints to fit"))
             continue
@@ -119,13 +127,19 @@ def calibrate(
             f"only {len(used)} of {len(frames)} images could be used (at least {MIN_FRAMES} are needed): "
             "more images where the robot is seen, in several poses"
         )
-    joint = fit_camera(robot, [observations[i] for i in used], intrinsics, [qs[i] for i in used],
-                       outline_weight=outline_weight)  # fmt: skip
-    T = joint.T_cam_base
+    if all(evidences[i] is not None for i in used):  # refined poses: their mean
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_matrix(np.stack([frames[i].T_cam_base[:3, :3] for i in used])).mean().as_matrix()
+        T[:3, 3] = np.mean([frames[i].T_cam_base[:3, 3] for i in used], axis=0)
+        residual = float(np.sqrt(np.mean([frames[i].residual_px**2 for i in used])))
+    else:
+        joint = fit_camera(robot, [observations[i] for i in used], intrinsics, [qs[i] for i in used],
+                           outline_weight=outline_weight)  # fmt: skip
+        T, residual = joint.T_cam_base, joint.residual_px
     t_err = [np.linalg.norm(frames[i].T_cam_base[:3, 3] - T[:3, 3]) for i in used]
     r_err = [np.degrees(Rotation.from_matrix(frames[i].T_cam_base[:3, :3] @ T[:3, :3].T).magnitude()) for i in used]
     return Calibration(
-        robot=robot.name, T_cam_base=T, residual_px=float(joint.residual_px),
+        robot=robot.name, T_cam_base=T, residual_px=float(residual),
         translation_spread_m=float(np.sqrt(np.mean(np.square(t_err)))),
         rotation_spread_deg=float(np.sqrt(np.mean(np.square(r_err)))), frames=frames,
     )  # fmt: skip
@@ -151,8 +165,11 @@ def calibrate_images(
                 votes += softmax(r.type_logits)
         robot = loc.robots[int(votes.argmax())]
     kind = loc.robots.index(robot)  # the depths in that robot's metres
-    observations = [loc.observation(r, kind) if r.robot_found else None for r in readings]
-    return calibrate(load_robot(robot), observations, qs, intrinsics, sources, outline_weight=loc.outline_weight)
+    refined = loc.refine is not None
+    observations = [loc.observation(r, kind, with_mask=refined) if r.robot_found else None for r in readings]
+    evidences = [r.evidence if r.robot_found else None for r in readings] if refined else None
+    return calibrate(load_robot(robot), observations, qs, intrinsics, sources, outline_weight=loc.outline_weight,
+                     evidences=evidences, settings=loc.refine)  # fmt: skip
 
 
 def write_calibration(cal: Calibration, out: str | Path, camera_frame: str, base_frame: str) -> Path:

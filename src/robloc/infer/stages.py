@@ -103,6 +103,13 @@ SKELETON_BAND = 0.5
 # are taken from that look where it is at least as sure of them (docs/geometry.md, "The wrist pass"). Only where
 # the two-stage model.json says its close look was trained for it (``robloc stack --distal``).
 DISTAL_VIEW_SCALE = 1.75
+# A crop that holds the robot: where the last pass's mask runs into a side of its crop (more than GROW_EDGE of that
+# side's pixels) and that side lies inside the image, the robot goes on beyond it: the crop is grown by GROW_SHARE
+# of its side on each such side and looked at again, at most GROW_TRIES times, each new look kept where it cuts the
+# robot less (``grown_box``; docs/geometry.md, "A crop that holds the robot").
+GROW_EDGE = 0.05
+GROW_SHARE = 0.3
+GROW_TRIES = 2
 
 
 @dataclass
@@ -340,6 +347,36 @@ def edge_share(look: CloseLook) -> float:
     m = look.crop_mask
     frame = np.concatenate([m[0], m[-1], m[1:-1, 0], m[1:-1, -1]])
     return float(frame.mean())
+
+
+def cut_sides(look: CloseLook, user: Intrinsics, min_share: float = GROW_EDGE) -> np.ndarray:
+    """Which sides of the crop (left, top, right, bottom) the close look's mask runs into, on more than
+    ``min_share`` of that side's pixels, where that side lies inside the user's image (a robot cut by the image's
+    own border is not cut by the crop)."""
+    m = look.crop_mask
+    share = np.array([m[:, 0].mean(), m[0].mean(), m[:, -1].mean(), m[-1].mean()])
+    u0, v0, u1, v1 = look.box
+    inside = np.array([u0 > 0.5, v0 > 0.5, u1 < user.width - 1.5, v1 < user.height - 1.5])
+    return (share > min_share) & inside
+
+
+def grown_box(look: CloseLook, user: Intrinsics, share: float = GROW_SHARE) -> np.ndarray | None:
+    """The close look's crop box grown by ``share`` of its side on each side its mask runs into (``cut_sides``),
+    or None where it cuts none."""
+    cut = cut_sides(look, user)
+    if not cut.any():
+        return None
+    box = np.asarray(look.box, dtype=np.float64)
+    side = float(box[2] - box[0])
+    return box + side * share * np.array([-cut[0], -cut[1], cut[2], cut[3]], dtype=np.float64)
+
+
+def cut_share(look: CloseLook, user: Intrinsics) -> float:
+    """How much of the crop's cut sides the mask covers (their pixels' mean; 0 where it cuts none)."""
+    m = look.crop_mask
+    sides = [m[:, 0], m[0], m[:, -1], m[-1]]
+    cut = cut_sides(look, user, 0.0)
+    return float(np.mean([s.mean() for s, c in zip(sides, cut, strict=True) if c])) if cut.any() else 0.0
 
 
 def _log_odds(p: float) -> float:

@@ -1,0 +1,367 @@
+"""Render and compare: the fitted robot checked against the image, and the answer the image explains best.
+
+The kinematic fit (``robloc.fit``) follows its keypoints wherever they land: on a rack behind the arm, on a
+gripper, inside a crop that cut the arm. Nothing there asks whether the robot it answers with looks like the
+picture. This module does: a hypothesis (joint angles, ``T_cam_base``, a robot type) is drawn as a silhouette
+(``robloc.render.silhouette``) in the close look's crop camera and compared with what the image shows there,
+
+- the close look's mask probabilities: one minus their soft IoU with the silhouette's pixel coverage;
+- the image's own edges, both ways: the silhouette's outline to the nearest image edge, and the image edges on
+  the close look's robot to the nearest point of the outline (each distance capped at ``edge_cap_px``), in units
+  of that cap;
+- the keypoints: their confidence-weighted Cauchy cost at the fit's robust scale (as ``robloc.fit`` counts it),
+
+weighed into one cost (``RefineSettings``). Global, then local: the hypotheses are the fit's solutions from
+every start it follows (elbow and wrist flips) at several depth scales (the whole robot read nearer or farther:
+the close look's depths are off by one number per image more than by anything else, docs/geometry.md), each
+scored; the best is then refined by the fit's own Levenberg-Marquardt with the robot's outline against the mask
+(analytic Jacobians through the kinematics: ``robloc.fit``, ``outline_weight``), and kept only where the image
+says it is better. Keypoints the answer does not explain (farther from its keypoint than ``trust_scales`` robust
+scales) are reported untrusted, and the answer's cost becomes one quality score in (0, 1].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import cv2
+import numpy as np
+
+from robloc.camera import Intrinsics
+from robloc.errors import InputError
+from robloc.fit import GAUGE_JOINTS, FitResult, Observation, TooFewKeypoints, fit_candidates
+from robloc.render.silhouette import silhouette_renderer
+from robloc.robots import Robot
+from robloc.warp import warp_image
+
+
+@dataclass(frozen=True)
+class RefineSettings:
+    """What render-and-compare weighs and how far it searches (chosen on validation renders: docs/geometry.md,
+    "Render and compare")."""
+
+    depth_scales: tuple[float, ...] = (0.92, 1.0, 1.08)  # hypotheses: the close look's depths times each
+    hypotheses: int = 3  # the fit's solutions kept per depth scale (its starts followed to the end)
+    mask_weight: float = 1.0  # the cost of (1 - soft IoU) with the close look's mask probabilities
+    edge_weight: float = 0.0  # the cost of the two-way edge distance, in units of edge_cap_px
+    keypoint_weight: float = 0.5  # the cost of the keypoints' mean robust cost
+    # the local step from the best hypothesis: "contour" (the silhouette's outline against the mask's, ``_local``),
+    # "outline" (the fit's own outline term against the mask: ``robloc.fit``, ``outline_weight``) or "none"
+    local_step: str = "contour"
+    local_iterations: int = 8  # the contour step's Levenberg-Marquardt iterations
+    outline_weight: float = 6.0  # the outline step's weight
+    contour_scale_px: float = 2.0  # where its robust loss starts to discount a contour residual (evidence pixels)
+    evidence_size: int = 80  # the comparison's pixels a side (the crop drawn down to it)
+    edge_cap_px: float = 4.0  # at evidence_size
+    trust_scales: float = 3.0  # a keypoint farther than this many robust scales from the answer's is untrusted
+
+    def __post_init__(self) -> None:
+        if not self.depth_scales or any(not (np.isfinite(s) and s > 0) for s in self.depth_scales):
+            raise InputError(f"depth_scales must be positive numbers, got {self.depth_scales}")
+        for name in ("mask_weight", "edge_weight", "keypoint_weight", "contour_scale_px"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise InputError(f"{name} must be a number >= 0, got {getattr(self, name)}")
+        if self.evidence_size < 8 or self.edge_cap_px <= 0 or self.trust_scales <= 0 or self.contour_scale_px <= 0:
+            raise InputError("evidence_size must be >= 8; edge_cap_px, trust_scales and contour_scale_px > 0")
+        if self.local_step not in ("contour", "outline", "none"):
+            raise InputError(f"local_step must be contour, outline or none, got {self.local_step!r}")
+        if self.local_iterations < 0 or self.hypotheses < 1:
+            raise InputError("local_iterations must be >= 0 and hypotheses >= 1")
+
+
+@dataclass
+class Evidence:
+    """What an image shows of its robot, in one camera (a close look's crop, drawn down to the comparison's
+    size): the close look's mask probabilities and the image's edges there."""
+
+    camera: Intrinsics
+    probability: np.ndarray  # (S, S) float32 in [0, 1]
+    edges: np.ndarray  # (S, S) bool: the image's edges (Canny)
+    edge_distance: np.ndarray = field(init=False)  # (S, S) float32: pixels to the nearest edge
+
+    def __post_init__(self) -> None:
+        e = np.ascontiguousarray(~self.edges, dtype=np.uint8)
+        self.edge_distance = cv2.distanceTransform(e, cv2.DIST_L2, 3).astype(np.float32)
+
+    @classmethod
+    def from_crop(cls, crop: Intrinsics, logits: np.ndarray, rgb: np.ndarray, user: Intrinsics, size: int) -> Evidence:
+        """From a close look's crop camera ``crop``, its mask logits (S, S) and the user's image ``rgb``."""
+        camera = crop.scaled(size, size)
+        p = (1.0 / (1.0 + np.exp(-np.asarray(logits, dtype=np.float32)))).astype(np.float32)
+        p = cv2.resize(p, (size, size), interpolation=cv2.INTER_AREA)
+        grey = cv2.cvtColor(warp_image(rgb, user, camera), cv2.COLOR_RGB2GRAY)
+        # thresholds from the crop's own gradients (a dim photo and a bright render get the same share of edges)
+        v = float(np.median(grey))
+        edges = cv2.Canny(cv2.GaussianBlur(grey, (3, 3), 0), int(max(0, 0.66 * v)), int(min(255, 1.33 * v) + 1))
+        return cls(camera, p, edges > 0)
+
+
+@dataclass
+class Comparison:
+    """How one hypothesis compares with the image's evidence; ``cost`` weighs the parts (``RefineSettings``)."""
+
+    soft_iou: float  # the silhouette's coverage against the close look's mask probabilities
+    edge_px: float  # the two-way edge distance, mean of both ways, at the evidence's size (capped)
+    keypoint_cost: float  # the keypoints' mean robust cost
+    cost: float
+
+
+@dataclass
+class Refined:
+    """The refinement's answer: the fit's form, how it compares with the image, and what it trusted."""
+
+    fit: FitResult
+    comparison: Comparison
+    trusted: np.ndarray  # (K,) bool: keypoints the answer explains
+    quality: float  # in (0, 1]: exp(-cost); larger is better
+    hypotheses: int  # how many were scored
+    refined: bool  # the local step was kept
+
+
+def compare(
+    robot: Robot,
+    fit: FitResult,
+    evidence: Evidence,
+    obs: Observation,
+    scale_px: float,
+    settings: RefineSettings,
+) -> Comparison:
+    """Score one hypothesis (``fit``'s angles and pose for ``robot``) against the image's ``evidence`` and the
+    keypoints ``obs`` (robust scale ``scale_px`` in the user's pixels)."""
+    renderer = silhouette_renderer(robot.name)
+    cover = renderer.coverage(renderer.vertices_cam(fit.q, fit.T_cam_base), evidence.camera)
+    p = evidence.probability
+    inter = float((cover * p).sum())
+    union = float((cover + p - cover * p).sum())
+    soft_iou = inter / union if union > 0 else 0.0
+    edge = _edge_distance(cover >= 0.5, p >= 0.5, evidence, settings.edge_cap_px) if settings.edge_weight else 0.0
+    d = np.linalg.norm(fit.keypoints_px - np.asarray(obs.keypoints_px), axis=-1)
+    c = np.where(np.isfinite(d), np.asarray(obs.confidence, dtype=np.float64), 0.0)
+    kp = float((c * np.log1p((np.nan_to_num(d, nan=0.0) / scale_px) ** 2)).sum() / max(c.sum(), 1e-9))
+    cost = settings.mask_weight * (1 - soft_iou) + settings.edge_weight * edge / settings.edge_cap_px
+    return Comparison(soft_iou, edge, kp, cost + settings.keypoint_weight * kp)
+
+
+def _edge_distance(silhouette: np.ndarray, robot: np.ndarray, evidence: Evidence, cap: float) -> float:
+    """Both ways: the silhouette's outline pixels to the image's nearest edge, and the image's edges on (or a cap
+    from) the close look's robot to the silhouette's nearest outline pixel; each capped at ``cap``."""
+    m = silhouette.astype(np.uint8)
+    outline = (m > 0) & (cv2.erode(m, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE) == 0)
+    if not outline.any():
+        return cap
+    to_image = float(np.minimum(evidence.edge_distance[outline], cap).mean())
+    near = cv2.dilate(robot.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=max(1, round(cap))) > 0
+    edges = evidence.edges & near
+    if not edges.any():
+        return to_image
+    to_outline = cv2.distanceTransform(np.ascontiguousarray(~outline, dtype=np.uint8), cv2.DIST_L2, 3)
+    return 0.5 * (to_image + float(np.minimum(to_outline[edges], cap).mean()))
+
+
+def refine(
+    robot: Robot,
+    obs: Observation,
+    user: Intrinsics,
+    evidence: Evidence,
+    q: np.ndarray | None = None,
+    settings: RefineSettings | None = None,
+    scale_px: float = 3.0,
+) -> Refined:
+    """The answer for ``robot`` that the image explains best: the fit's hypotheses at each depth scale, scored
+    against ``evidence``, the best refined locally with the outline against ``obs.mask`` (where it has one). With
+    joint angles ``q``, only ``T_cam_base`` is solved for. Raises ``TooFewKeypoints`` as the fit does."""
+    settings = settings or RefineSettings()
+    scale = float(obs.scale_px) if obs.scale_px is not None else scale_px
+    keypoints_only = replace(obs, mask=None)
+    scored: list[tuple[Comparison, FitResult, Observation]] = []
+    for s in settings.depth_scales:
+        scaled = replace(keypoints_only, depth=np.asarray(obs.depth, dtype=np.float64) * s)
+        for fit in fit_candidates(robot, scaled, user, q=q, scale_px=scale_px, keep=settings.hypotheses):
+            scored.append((compare(robot, fit, evidence, keypoints_only, scale, settings), fit, scaled))
+    if not scored:
+        raise TooFewKeypoints("no hypothesis could be fitted")
+    best_cmp, best, best_obs = min(scored, key=lambda x: x[0].cost)
+    refined = False
+    local = None
+    if settings.local_step == "contour" and settings.local_iterations > 0:
+        local, local_cmp = _local(robot, best, best_cmp, keypoints_only, user, evidence, q is None, settings, scale)
+    elif settings.local_step == "outline" and obs.mask is not None and np.any(obs.mask):
+        try:
+            local = fit_candidates(robot, replace(best_obs, mask=obs.mask), user, q=q, scale_px=scale_px,
+                                   outline_weight=settings.outline_weight, start=best)[0]  # fmt: skip
+            local_cmp = compare(robot, local, evidence, keypoints_only, scale, settings)
+        except TooFewKeypoints:
+            local = None
+    if local is not None and local_cmp.cost < best_cmp.cost:
+        best_cmp, best, refined = local_cmp, local, True
+    d = np.linalg.norm(best.keypoints_px - np.asarray(obs.keypoints_px), axis=-1)
+    c = np.where(np.isfinite(d), np.asarray(obs.confidence, dtype=np.float64), 0.0)
+    rms = float(np.sqrt((c * np.nan_to_num(d) ** 2).sum() / c.sum())) if c.sum() > 0 else float("inf")
+    best = replace(best, residual_px=rms)
+    trusted = np.isfinite(d) & (np.nan_to_num(d, nan=np.inf) <= settings.trust_scales * scale)
+    return Refined(best, best_cmp, trusted, float(np.exp(-best_cmp.cost)), len(scored), refined)
+
+
+def _contour(mask: np.ndarray) -> np.ndarray:
+    """The pixels (N, 2) (u, v) of ``mask``'s outline inside the image: its pixels with a neighbour outside it,
+    the image's own border left out (where a crop cut the robot it has no outline)."""
+    m = mask.astype(np.uint8)
+    edge = (m > 0) & (cv2.erode(m, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE) == 0)
+    edge[[0, -1], :] = False
+    edge[:, [0, -1]] = False
+    v, u = np.nonzero(edge)
+    return np.stack([u, v], -1).astype(np.float64)
+
+
+def _local(
+    robot: Robot,
+    start: FitResult,
+    start_cmp: Comparison,
+    obs: Observation,
+    user: Intrinsics,
+    evidence: Evidence,
+    angles_free: bool,
+    settings: RefineSettings,
+    scale: float,
+) -> tuple[FitResult, Comparison]:
+    """The local step: Levenberg-Marquardt on the silhouette's contour against the close look's mask and the
+    keypoints, from ``start``. Each iteration draws the silhouette, takes the mesh vertices on its outline, and
+    asks (both ways, robust) that they lie on the mask's outline and that each outline pixel of the mask has one
+    of them beside it (its nearest, found anew each time as in ICP), with the keypoints at ``keypoint_weight``.
+    Derivatives through the kinematics by automatic differentiation (torch); a step is kept only where the
+    comparison (``compare``) says the image explains it better."""
+    import torch
+
+    renderer = silhouette_renderer(robot.name)
+    cam = evidence.camera
+    target = _contour(evidence.probability >= 0.5)
+    if len(target) < 8:
+        return start, start_cmp
+    to_target = cv2.distanceTransform(
+        np.ascontiguousarray(1 - _mask_of(target, cam), dtype=np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
+    )
+    dist_map = torch.from_numpy(to_target.astype(np.float64))
+    free = [j for j in range(robot.n_joints) if j not in GAUGE_JOINTS] if angles_free else []
+    px_obs = torch.from_numpy(np.nan_to_num(np.asarray(obs.keypoints_px, dtype=np.float64)))
+    conf = np.where(np.isfinite(obs.keypoints_px).all(1), np.asarray(obs.confidence, dtype=np.float64), 0.0)
+    w_kp = torch.from_numpy(np.sqrt(conf * settings.keypoint_weight / max(conf.sum(), 1e-9)))
+    to_cam = cam.fx / user.fx  # evidence pixels per user pixel: every residual in evidence pixels
+    frames = torch.from_numpy(renderer.frames)
+    local = torch.from_numpy(renderer.local)
+    kp_frames = list(robot.keypoint_frames)
+    current, current_cmp, lam = start, start_cmp, 1e-2
+
+    def project(K: Intrinsics, p: torch.Tensor) -> torch.Tensor:
+        z = p[:, 2].clamp(min=1e-3)
+        return torch.stack([K.fx * p[:, 0] / z + K.cx, K.fy * p[:, 1] / z + K.cy], -1)
+
+    for _ in range(settings.local_iterations):
+        verts = renderer.vertices_cam(current.q, current.T_cam_base)
+        sil = renderer.coverage(verts, cam) >= 0.5
+        outline = _contour(sil)
+        if len(outline) < 8:
+            break
+        # the vertices on the silhouette's outline: within a pixel of it (at most 400 of them)
+        near_outline = cv2.distanceTransform(
+            np.ascontiguousarray(1 - _mask_of(outline, cam), dtype=np.uint8), cv2.DIST_L2, 3
+        )
+        uv = cam.project(verts)
+        inside = cam.in_image(uv) & (verts[:, 2] > 0)
+        on = np.flatnonzero(inside)
+        on = on[near_outline[np.round(uv[on, 1]).astype(int), np.round(uv[on, 0]).astype(int)] <= 1.0]
+        if len(on) < 8:
+            break
+        on = on[np.linspace(0, len(on) - 1, min(400, len(on))).astype(int)]
+        nearest = _nearest(uv[on], target)  # for each target outline pixel, its nearest contour vertex
+        R0 = torch.from_numpy(current.T_cam_base[:3, :3])
+        t0 = torch.from_numpy(current.T_cam_base[:3, 3])
+        q0 = torch.from_numpy(np.asarray(current.q, dtype=np.float64))
+        sel_frames, sel_local = frames[on], local[on]
+        tgt = torch.from_numpy(target)
+        n_a, n_b = len(on), len(target)
+
+        def residuals(x: torch.Tensor) -> torch.Tensor:
+            q = q0.clone()
+            if free:
+                q = q.index_add(0, torch.tensor(free), x[6:])
+            R, p = robot.frame_poses(q)
+            base = torch.einsum("vij,vj->vi", R[sel_frames], sel_local) + p[sel_frames]
+            dR = _rotvec_matrix(x[:3])
+            Rc, tc = dR @ R0, t0 + x[3:6]
+            uv_c = project(cam, base @ Rc.T + tc)
+            r_a = _bilinear(dist_map, uv_c)  # vertex -> the mask's outline: its distance there
+            r_b = (uv_c[nearest] - tgt).reshape(-1)
+            kp = project(user, p[kp_frames] @ Rc.T + tc)
+            r_kp = ((kp - px_obs) * w_kp[:, None]).reshape(-1) * to_cam * np.sqrt(n_a + n_b)
+            return torch.cat([r_a * np.sqrt(0.5 * n_b / n_a), r_b * np.sqrt(0.5), r_kp])
+
+        x0 = torch.zeros(6 + len(free), dtype=torch.float64)
+        r = residuals(x0).detach().numpy()
+        J = torch.func.jacfwd(residuals)(x0).detach().numpy()
+        s = settings.contour_scale_px
+        w = 1.0 / (1.0 + (r / s) ** 2)  # Cauchy
+        A = (J * w[:, None]).T @ J
+        g_ = (J * w[:, None]).T @ r
+        step = -np.linalg.solve(A + lam * np.diag(np.maximum(np.diag(A), 1e-9)), g_)
+        candidate = _moved(robot, current, step, free, user)
+        cmp = compare(robot, candidate, evidence, obs, scale, settings)
+        if cmp.cost < current_cmp.cost:
+            current, current_cmp, lam = candidate, cmp, max(lam * 0.3, 1e-6)
+        else:
+            lam *= 10.0
+    return current, current_cmp
+
+
+def _bilinear(image, uv):
+    """``image`` (H, W) sampled at pixels ``uv`` (N, 2) bilinearly, clamped to it; differentiable in ``uv``."""
+    import torch
+
+    h, w = image.shape
+    u = uv[:, 0].clamp(0, w - 1.001)
+    v = uv[:, 1].clamp(0, h - 1.001)
+    u0, v0 = u.detach().floor().long(), v.detach().floor().long()
+    fu, fv = u - u0, v - v0
+    top = image[v0, u0] * (1 - fu) + image[v0, u0 + 1] * fu
+    bottom = image[v0 + 1, u0] * (1 - fu) + image[v0 + 1, u0 + 1] * fu
+    return top * (1 - fv) + bottom * fv if torch.is_tensor(fv) else top
+
+
+def _mask_of(pixels: np.ndarray, cam: Intrinsics) -> np.ndarray:
+    m = np.zeros((cam.height, cam.width), np.uint8)
+    m[pixels[:, 1].astype(int), pixels[:, 0].astype(int)] = 1
+    return m
+
+
+def _nearest(points: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """For each of ``pixels`` (B, 2), the index of the nearest of ``points`` (P, 2)."""
+    from scipy.spatial import cKDTree
+
+    return cKDTree(points).query(pixels)[1]
+
+
+def _rotvec_matrix(w):
+    """Rodrigues' rotation matrix of a rotation vector (3,) in torch, smooth at zero."""
+    import torch
+
+    theta2 = (w * w).sum()
+    K = torch.zeros(3, 3, dtype=w.dtype)
+    K = K.index_put((torch.tensor([0, 0, 1, 1, 2, 2]), torch.tensor([1, 2, 0, 2, 0, 1])),
+                    torch.stack([-w[2], w[1], w[2], -w[0], -w[1], w[0]]))  # fmt: skip
+    # sin(t)/t and (1 - cos t)/t^2 by their series near zero (the step starts there)
+    a = 1 - theta2 / 6 + theta2**2 / 120
+    b = 0.5 - theta2 / 24 + theta2**2 / 720
+    return torch.eye(3, dtype=w.dtype) + a * K + b * (K @ K)
+
+
+def _moved(robot: Robot, fit: FitResult, step: np.ndarray, free: list[int], user: Intrinsics) -> FitResult:
+    """``fit`` moved by a local step (rotation vector, translation, free angles), its keypoints recomputed."""
+    from scipy.spatial.transform import Rotation
+
+    T = fit.T_cam_base.copy()
+    T[:3, :3] = Rotation.from_rotvec(step[:3]).as_matrix() @ T[:3, :3]
+    T[:3, 3] = T[:3, 3] + step[3:6]
+    q = np.asarray(fit.q, dtype=np.float64).copy()
+    if free:
+        q[free] += step[6:]
+    kp = robot.keypoints(q) @ T[:3, :3].T + T[:3, 3]
+    return replace(fit, q=q, T_cam_base=T, keypoints_cam=kp, keypoints_px=user.project(kp))

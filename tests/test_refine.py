@@ -1,0 +1,157 @@
+"""Render and compare: the CPU silhouette, the comparison with the image's evidence, and the refinement."""
+
+import cv2
+import numpy as np
+import pytest
+from conftest import random_q
+
+from robloc.camera import Intrinsics, look_at, transform_points
+from robloc.errors import InputError
+from robloc.fit import Observation, fit_robot
+from robloc.refine import Evidence, RefineSettings, compare, refine
+from robloc.render.silhouette import SilhouetteRenderer, _clustered, silhouette_renderer
+from robloc.robots import load_robot
+
+K = Intrinsics.kinect_v2()
+
+
+def _scene(robot, rng):
+    q = random_q(robot, rng)
+    q[1] = rng.uniform(-np.pi + 0.3, -0.3)
+    eye = rng.normal(size=3)
+    eye = eye / np.linalg.norm(eye) * rng.uniform(2.0, 2.6) * robot.reach
+    eye[2] = abs(eye[2]) + 0.5
+    return q, look_at(eye, [0.0, 0.0, 0.3 * robot.reach])
+
+
+def _crop_camera(robot, q, T, size=160):
+    px = K.project(transform_points(T, robot.keypoints(q)))
+    lo, hi = px.min(0), px.max(0)
+    c, side = (lo + hi) / 2, 1.4 * (hi - lo).max()
+    return K.crop(np.array([c[0] - side / 2, c[1] - side / 2, c[0] + side / 2, c[1] + side / 2]), size)
+
+
+def test_clustering_merges_a_cells_vertices_and_drops_the_triangles_that_collapse():
+    v = np.array([[0.0, 0, 0], [0.001, 0, 0], [1, 0, 0], [0, 1, 0]])
+    f = np.array([[0, 1, 2], [1, 2, 3], [0, 2, 3], [0, 2, 3]])
+    mv, mf = _clustered(v, f, 0.01)
+    assert len(mv) == 3 and len(mf) == 1  # (0, 1) merged: one triangle collapses, the repeat goes
+    np.testing.assert_allclose(sorted(mv[:, 0]), [0.0, 0.0005, 1.0])
+
+
+def test_the_silhouette_is_where_the_robot_is_and_follows_the_pose(rng):
+    robot = load_robot("ur5")
+    r = silhouette_renderer("ur5")
+    q, T = _scene(robot, rng)
+    sil = r.render(q, T, K)
+    assert sil.shape == (K.height, K.width) and 0.005 < sil.mean() < 0.5
+    # every keypoint in the image projects onto (or within a pixel or two of) the silhouette
+    px = K.project(transform_points(T, robot.keypoints(q)))
+    dist = cv2.distanceTransform((~sil).astype(np.uint8), cv2.DIST_L2, 3)
+    inside = K.in_image(px)
+    assert (dist[np.round(px[inside, 1]).astype(int), np.round(px[inside, 0]).astype(int)] < 3).all()
+    # moved sideways by 5 cm, the silhouette moves by fx * 5 cm / depth pixels
+    T2 = T.copy()
+    T2[0, 3] += 0.05
+    moved = r.render(q, T2, K)
+    shift = np.nonzero(moved)[1].mean() - np.nonzero(sil)[1].mean()
+    depth = transform_points(T, robot.keypoints(q))[:, 2].mean()
+    assert shift == pytest.approx(K.fx * 0.05 / depth, rel=0.25)
+    # behind the camera: nothing
+    T3 = T.copy()
+    T3[2, 3] = -5.0
+    assert not r.render(q, T3, K).any()
+
+
+def test_the_silhouettes_coverage_is_the_finer_fill_averaged_and_undoes_its_fat_edges(rng):
+    robot = load_robot("ur3")
+    r = SilhouetteRenderer(robot)
+    q, T = _scene(robot, rng)
+    v = r.vertices_cam(q, T)
+    cover = r.coverage(v, K, supersample=2)
+    assert cover.dtype == np.float32 and cover.min() >= 0 and cover.max() <= 1
+    assert set(np.unique(cover * 4).astype(int)) <= {0, 1, 2, 3, 4}
+    coarse = r.draw(v, K).astype(bool)  # every pixel a triangle touches: (all but rounding) a superset
+    assert ((cover > 0) & ~coarse).sum() <= 0.01 * (cover > 0).sum() and (cover >= 0.5).sum() < coarse.sum()
+    # the same area as a fill eight times finer, to a few per cent
+    fine = r.coverage(v, K, supersample=8)
+    assert cover.sum() == pytest.approx(fine.sum(), rel=0.05)
+
+
+def _evidence_of(robot, q, T, camera, size=160):
+    """Evidence as a perfect close look would give it: its mask the robot's true silhouette."""
+    sil = silhouette_renderer(robot.name).render(q, T, camera)
+    logits = np.where(sil, 6.0, -6.0).astype(np.float32)
+    rgb = np.zeros((K.height, K.width, 3), np.uint8)
+    full = silhouette_renderer(robot.name).render(q, T, K)
+    rgb[full] = 200  # a bright robot on black: its edges are the outline
+    return Evidence.from_crop(camera, logits, rgb, K, size)
+
+
+def test_the_true_pose_compares_best(rng):
+    robot = load_robot("ur5")
+    q, T = _scene(robot, rng)
+    camera = _crop_camera(robot, q, T)
+    ev = _evidence_of(robot, q, T, camera)
+    kp = transform_points(T, robot.keypoints(q))
+    obs = Observation.from_points(kp, K)
+    true = fit_robot(robot, obs, K, q=q)
+    settings = RefineSettings(edge_weight=0.5)
+    best = compare(robot, true, ev, obs, 3.0, settings)
+    assert best.soft_iou > 0.85 and best.keypoint_cost < 1e-3 and best.edge_px < 1.5
+    for dq, dt in (([0, 0, 0.15, 0, 0, 0], 0.0), ([0] * 6, 0.05)):  # the elbow bent, the robot moved
+        wrong = fit_robot(robot, obs, K, q=q)
+        wrong.q = q + np.array(dq)
+        wrong.T_cam_base = T.copy()
+        wrong.T_cam_base[1, 3] += dt
+        assert compare(robot, wrong, ev, obs, 3.0, settings).cost > best.cost + 0.05
+
+
+def test_refinement_with_a_true_mask_sharpens_the_camera_from_given_angles(rng):
+    robot = load_robot("ur5")
+    noise = np.random.default_rng(3)
+    errors = {"fit": [], "refined": []}
+    settings = RefineSettings(depth_scales=(1.0,), keypoint_weight=0.05, evidence_size=160)
+    for _ in range(8):
+        q, T = _scene(robot, rng)
+        kp = transform_points(T, robot.keypoints(q))
+        px = K.project(kp) + noise.normal(0, 4.0, (len(kp), 2))
+        ev = _evidence_of(robot, q, T, _crop_camera(robot, q, T))
+        obs = Observation(px, kp[:, 2] * noise.uniform(0.9, 1.1, len(kp)), np.ones(len(kp)))
+        fit = fit_robot(robot, obs, K, q=q)
+        out = refine(robot, obs, K, ev, q=q, settings=settings)
+        for name, r in (("fit", fit), ("refined", out.fit)):
+            errors[name].append([np.linalg.norm(r.T_cam_base[:3, 3] - T[:3, 3]), _angle_deg(r.T_cam_base, T)])
+        assert 0 < out.quality <= 1 and out.trusted.shape == (8,) and out.hypotheses == 1
+        assert out.comparison.soft_iou >= compare(robot, fit, ev, obs, 3.0, settings).soft_iou
+    fit, refined = np.median(errors["fit"], 0), np.median(errors["refined"], 0)
+    assert refined[0] < 0.75 * fit[0] and refined[1] < 0.5 * fit[1], (fit, refined)  # measured: 0.56, 0.25
+
+
+def _angle_deg(Ta, Tb):
+    return np.degrees(np.arccos(np.clip((np.trace(Ta[:3, :3].T @ Tb[:3, :3]) - 1) / 2, -1, 1)))
+
+
+def test_a_keypoint_the_answer_does_not_explain_is_untrusted_and_the_quality_falls_with_the_evidence(rng):
+    robot = load_robot("ur5")
+    q, T = _scene(robot, rng)
+    kp = transform_points(T, robot.keypoints(q))
+    px = K.project(kp)
+    px[5] += 80.0  # a wrist keypoint on a rack behind the arm
+    camera = _crop_camera(robot, q, T)
+    ev = _evidence_of(robot, q, T, camera)
+    mask = silhouette_renderer("ur5").render(q, T, K)
+    obs = Observation(px, kp[:, 2], np.ones(len(kp)), mask=mask, scale_px=3.0)
+    out = refine(robot, obs, K, ev, settings=RefineSettings(depth_scales=(1.0,)))
+    assert not out.trusted[5] and out.trusted.sum() >= 6
+    # the same answer against a mask of nothing at all compares worse
+    empty = Evidence(ev.camera, np.zeros_like(ev.probability), np.zeros_like(ev.edges))
+    worse = refine(robot, obs, K, empty, settings=RefineSettings(depth_scales=(1.0,)))
+    assert worse.quality < out.quality
+
+
+def test_refine_settings_refuse_what_cannot_be_weighed():
+    for bad in ({"depth_scales": ()}, {"depth_scales": (0.0,)}, {"mask_weight": -1.0}, {"evidence_size": 2},
+                {"keypoint_weight": float("nan")}):  # fmt: skip
+        with pytest.raises(InputError):
+            RefineSettings(**bad)
