@@ -107,11 +107,11 @@ def test_the_true_pose_compares_best(rng):
         assert compare(robot, wrong, ev, obs, 3.0, settings).cost > best.cost + 0.05
 
 
-def test_refinement_with_a_true_mask_sharpens_the_camera_from_given_angles(rng):
+def test_the_contour_step_on_a_true_mask_sharpens_the_camera_from_given_angles(rng):
     robot = load_robot("ur5")
     noise = np.random.default_rng(3)
     errors = {"fit": [], "refined": []}
-    settings = RefineSettings(depth_scales=(1.0,), keypoint_weight=0.05, evidence_size=160)
+    settings = RefineSettings(local_step="contour", keypoint_weight=0.05, evidence_size=160)
     for _ in range(8):
         q, T = _scene(robot, rng)
         kp = transform_points(T, robot.keypoints(q))

@@ -120,3 +120,28 @@ def test_the_paper_model_ships_small_with_its_card_and_reads_the_papers_recordin
     # (session 27's model: type 100 %, base 1.96 cm, IoU 0.86; its joints, 25.7 cm on these poses it never saw,
     # are the random split's near-copies at work: docs/paper-reproduction.md)
     assert m["type_accuracy"] >= 0.95 and m["base_error_cm"] < 3.0 and m["mask_iou"] > 0.6, m
+
+
+def test_a_crop_that_cut_an_upright_arm_is_grown_to_hold_it_and_render_and_compare_checks_the_answer(loc):
+    """A UR3 straight up, the close look started from a box that holds only its lower half (what a finder does to a
+    tall arm): the grown crop takes in the rest of it, and render and compare answers with a silhouette on the
+    robot and a quality score."""
+    robot = load_robot("ur3")
+    q = np.array([0.3, -1.5708, 0.0, -1.5708, 0.0, 0.0])  # the upper arm and forearm straight up
+    T = look_at([1.3, 0.6, 0.5], [0.0, 0.0, 0.35])
+    with Renderer(robot, KINECT) as r:
+        frame = r.render(q, T)
+    v, u = np.nonzero(frame.mask)
+    half = np.array([u.min(), (v.min() + v.max()) / 2, u.max(), v.max()], dtype=np.float64)  # the lower half
+    held = {}
+    for tries in (0, 2):
+        loc.grow_tries = tries
+        reading = loc.read(frame.rgb, KINECT, box=half)
+        u0, v0, u1, v1 = reading.box
+        held[tries] = frame.mask[max(0, int(v0)) : int(v1), max(0, int(u0)) : int(u1)].sum() / frame.mask.sum()
+    loc.grow_tries = 2
+    assert held[0] < 0.9 and held[2] > 0.97, held
+    refined = Localiser.from_pretrained(refine=True)
+    p = refined.predict(frame.rgb, KINECT, robot="ur3")
+    iou = (p.silhouette & frame.mask).sum() / (p.silhouette | frame.mask).sum()
+    assert iou > 0.5 and 0 < p.quality <= 1 and p.trusted_keypoints.sum() >= 4, (iou, p.quality)

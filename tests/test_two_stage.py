@@ -525,6 +525,7 @@ def test_the_close_looks_per_image_are_a_setting(two_stage, frames):
     batches = []
     forward_close = loc.forward_close
     loc.forward_close = lambda crops, cameras: batches.append(len(crops)) or forward_close(crops, cameras)
+    loc.grow_tries = 0  # this close look's mask covers every crop: a grown crop's look is tested apart
     calls = []
     for passes, views, shifts in ((1, (), ()), (2, (), ()), (2, (1.4,), ()), (2, (1.4,), (0.06,))):
         batches.clear()
@@ -1205,3 +1206,71 @@ def test_hard_negatives_are_the_finders_boxes_cut_as_the_close_look_sees_them(tw
     train(cfg, [crops, out], tmp_path / "run", progress=False)
     with pytest.raises(InputError, match="frames with the robot"):
         finder_negatives(two_stage, [frames], tmp_path / "bad", progress=False)
+
+
+# -- render and compare, and a crop that holds the robot ---------------------------------------------------------
+def test_a_crop_is_grown_on_the_sides_its_mask_runs_into_and_not_at_the_images_border(two_stage, frames):
+    from robloc.infer.stages import cut_share, cut_sides, grown_box, look_at_boxes
+
+    loc = Localiser.load(two_stage)
+    data = Dataset(frames)
+    f = data.frames[0]
+    K = data.intrinsics
+    box = np.array([40.0, 30.0, 100.0, 90.0])  # well inside the image
+    look = look_at_boxes(loc.forward_close, data.rgb(f), K, [box], loc.close.config.input_size[0])[0]
+    n = look.crop_mask.shape[0]
+    inside = np.zeros((n, n), bool)
+    inside[10:-10, 10:-10] = True
+    assert grown_box(replace(look, crop_mask=inside), K) is None and cut_share(replace(look, crop_mask=inside), K) == 0
+    upright = inside.copy()
+    upright[: n // 2, n // 2 - 4 : n // 2 + 4] = True  # an arm straight up, out of the crop's top
+    cut = replace(look, crop_mask=upright)
+    assert cut_sides(cut, K).tolist() == [False, True, False, False]
+    side = look.box[2] - look.box[0]
+    np.testing.assert_allclose(grown_box(cut, K), look.box + [0, -0.3 * side, 0, 0])
+    # the same mask in a crop at the image's top edge: the image cut the robot, not the crop
+    top = replace(cut, box=np.array([40.0, -0.5, 40.0 + side, -0.5 + side]))
+    assert not cut_sides(top, K).any() and grown_box(top, K) is None
+
+
+def test_the_close_look_looks_again_at_a_grown_crop_only_where_it_cut_the_robot_less(two_stage, frames):
+    loc = Localiser.load(two_stage)  # its close look's mask covers every crop: every crop cuts it
+    data = Dataset(frames)
+    f = data.frames[0]
+    true_box = points_box(np.argwhere(data.mask(f))[:, ::-1])
+    batches = []
+    forward_close = loc.forward_close
+    loc.forward_close = lambda crops, cameras: batches.append(len(crops)) or forward_close(crops, cameras)
+    loc.close_passes, loc.close_view_scales, loc.close_view_shifts = 1, (), ()
+    loc.grow_tries = 0
+    kept = loc.read(data.rgb(f), data.intrinsics, box=true_box)
+    assert batches == [1]
+    batches.clear()
+    loc.grow_tries = 2
+    grown = loc.read(data.rgb(f), data.intrinsics, box=true_box)
+    # one look at the grown crop; it cuts as much (its mask is everywhere), so the first look stays
+    assert batches == [1, 1] and np.array_equal(grown.box, kept.box)
+
+
+def test_render_and_compare_answers_with_a_quality_a_silhouette_and_the_trusted_keypoints(two_stage, frames, tmp_path):
+    loc = Localiser.load(two_stage, refine=True)
+    data = Dataset(frames)
+    f = data.frames[0]
+    p = loc.predict(data.rgb(f), data.intrinsics, robot=f.robot)
+    if p.T_cam_base is None:
+        pytest.skip("the tiny close look gave too few keypoints to fit")
+    assert 0 < p.quality <= 1 and p.trusted_keypoints.shape == (8,) and p.trusted_keypoints.dtype == bool
+    assert p.silhouette.shape == p.mask.shape and p.silhouette.any()
+    d = p.to_json()
+    assert d["quality"] == pytest.approx(p.quality, abs=1e-4) and len(d["trusted_keypoints"]) == 8
+    plain = Localiser.load(two_stage).predict(data.rgb(f), data.intrinsics, robot=f.robot)
+    assert plain.quality is None and plain.silhouette is None and plain.to_json()["quality"] is None
+    with pytest.raises(InputError, match="two-stage"):
+        Localiser(load_model(Path(two_stage) / "finder")).make_refined()
+    # evaluate with --refine scores exactly what predict returns, and reports the quality and the silhouette
+    metrics = evaluate(two_stage, frames, tmp_path / "report", part="all", progress=False, refine=True)
+    assert metrics["refine"]["local_step"] == "outline"
+    if "refined" in metrics["fitted"]:
+        r = metrics["fitted"]["refined"]
+        assert 0 < r["silhouette_iou"]["median"] <= 1 and 0 < r["quality"]["median"] <= 1
+        assert "Render and compare" in (tmp_path / "report" / "report.md").read_text()

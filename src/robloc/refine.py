@@ -23,6 +23,7 @@ scales) are reported untrusted, and the answer's cost becomes one quality score 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import cv2
 import numpy as np
@@ -40,33 +41,42 @@ class RefineSettings:
     """What render-and-compare weighs and how far it searches (chosen on validation renders: docs/geometry.md,
     "Render and compare")."""
 
-    depth_scales: tuple[float, ...] = (0.92, 1.0, 1.08)  # hypotheses: the close look's depths times each
-    hypotheses: int = 3  # the fit's solutions kept per depth scale (its starts followed to the end)
+    depth_scales: tuple[float, ...] = (1.0,)  # hypotheses: the close look's depths times each
+    hypotheses: int = 6  # the fit's solutions kept per depth scale (its starts followed to the end)
     mask_weight: float = 1.0  # the cost of (1 - soft IoU) with the close look's mask probabilities
     edge_weight: float = 0.0  # the cost of the two-way edge distance, in units of edge_cap_px
-    keypoint_weight: float = 0.5  # the cost of the keypoints' mean robust cost
+    keypoint_weight: float = 0.05  # the cost of the keypoints' mean robust cost
+    # then the best hypothesis's free joints, one at a time, turned by each of these steps either way (radians,
+    # coarse to fine), and its distance by each of depth_steps (shares), a turn kept where it compares better: the
+    # arm's other configurations near the keypoints' (a link the keypoints put on the wrong side)
+    sweep_steps: tuple[float, ...] = ()
+    depth_steps: tuple[float, ...] = ()
     # the local step from the best hypothesis: "contour" (the silhouette's outline against the mask's, ``_local``),
     # "outline" (the fit's own outline term against the mask: ``robloc.fit``, ``outline_weight``) or "none"
-    local_step: str = "contour"
+    local_step: str = "outline"
     local_iterations: int = 8  # the contour step's Levenberg-Marquardt iterations
     outline_weight: float = 6.0  # the outline step's weight
+    outline_scale: float = 1.0  # ... and its robust scale, times the keypoints' (a wider basin above 1)
+    local_starts: int = 1  # the local step runs from this many of the best hypotheses
     contour_scale_px: float = 2.0  # where its robust loss starts to discount a contour residual (evidence pixels)
     evidence_size: int = 80  # the comparison's pixels a side (the crop drawn down to it)
+    # the close look's mask as the comparison takes it: its probabilities (None), or its pixels above this logit
+    evidence_logit: float | None = None
     edge_cap_px: float = 4.0  # at evidence_size
     trust_scales: float = 3.0  # a keypoint farther than this many robust scales from the answer's is untrusted
 
     def __post_init__(self) -> None:
         if not self.depth_scales or any(not (np.isfinite(s) and s > 0) for s in self.depth_scales):
             raise InputError(f"depth_scales must be positive numbers, got {self.depth_scales}")
-        for name in ("mask_weight", "edge_weight", "keypoint_weight", "contour_scale_px"):
+        for name in ("mask_weight", "edge_weight", "keypoint_weight", "contour_scale_px", "outline_scale"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise InputError(f"{name} must be a number >= 0, got {getattr(self, name)}")
         if self.evidence_size < 8 or self.edge_cap_px <= 0 or self.trust_scales <= 0 or self.contour_scale_px <= 0:
             raise InputError("evidence_size must be >= 8; edge_cap_px, trust_scales and contour_scale_px > 0")
         if self.local_step not in ("contour", "outline", "none"):
             raise InputError(f"local_step must be contour, outline or none, got {self.local_step!r}")
-        if self.local_iterations < 0 or self.hypotheses < 1:
-            raise InputError("local_iterations must be >= 0 and hypotheses >= 1")
+        if self.local_iterations < 0 or self.hypotheses < 1 or self.local_starts < 1:
+            raise InputError("local_iterations must be >= 0, hypotheses and local_starts >= 1")
 
 
 @dataclass
@@ -84,10 +94,15 @@ class Evidence:
         self.edge_distance = cv2.distanceTransform(e, cv2.DIST_L2, 3).astype(np.float32)
 
     @classmethod
-    def from_crop(cls, crop: Intrinsics, logits: np.ndarray, rgb: np.ndarray, user: Intrinsics, size: int) -> Evidence:
-        """From a close look's crop camera ``crop``, its mask logits (S, S) and the user's image ``rgb``."""
+    def from_crop(
+        cls, crop: Intrinsics, logits: np.ndarray, rgb: np.ndarray, user: Intrinsics, size: int,
+        logit: float | None = None,
+    ) -> Evidence:  # fmt: skip
+        """From a close look's crop camera ``crop``, its mask logits (S, S) and the user's image ``rgb``: the
+        mask's probabilities, or (``logit``) 1 above that logit and 0 below."""
         camera = crop.scaled(size, size)
-        p = (1.0 / (1.0 + np.exp(-np.asarray(logits, dtype=np.float32)))).astype(np.float32)
+        logits = np.asarray(logits, dtype=np.float32)
+        p = (logits > logit).astype(np.float32) if logit is not None else 1.0 / (1.0 + np.exp(-logits))
         p = cv2.resize(p, (size, size), interpolation=cv2.INTER_AREA)
         grey = cv2.cvtColor(warp_image(rgb, user, camera), cv2.COLOR_RGB2GRAY)
         # thresholds from the crop's own gradients (a dim photo and a bright render get the same share of edges)
@@ -181,25 +196,71 @@ def refine(
     if not scored:
         raise TooFewKeypoints("no hypothesis could be fitted")
     best_cmp, best, best_obs = min(scored, key=lambda x: x[0].cost)
+    hypotheses = len(scored)
+    if settings.sweep_steps or settings.depth_steps:
+        best, best_cmp, n = _sweep(robot, best, best_cmp, evidence, keypoints_only, user, q is None, settings, scale)
+        hypotheses += n
     refined = False
-    local = None
-    if settings.local_step == "contour" and settings.local_iterations > 0:
-        local, local_cmp = _local(robot, best, best_cmp, keypoints_only, user, evidence, q is None, settings, scale)
-    elif settings.local_step == "outline" and obs.mask is not None and np.any(obs.mask):
-        try:
-            local = fit_candidates(robot, replace(best_obs, mask=obs.mask), user, q=q, scale_px=scale_px,
-                                   outline_weight=settings.outline_weight, start=best)[0]  # fmt: skip
-            local_cmp = compare(robot, local, evidence, keypoints_only, scale, settings)
-        except TooFewKeypoints:
-            local = None
-    if local is not None and local_cmp.cost < best_cmp.cost:
-        best_cmp, best, refined = local_cmp, local, True
+    # the local step from the best few hypotheses (the sweep's best in the first place), the best kept
+    starts = [(best, best_cmp, best_obs)]
+    starts += [(f, c, o) for c, f, o in sorted(scored, key=lambda x: x[0].cost)[1 : settings.local_starts]]
+    for start, start_cmp, start_obs in starts:
+        local = None
+        if settings.local_step == "contour" and settings.local_iterations > 0:
+            local, local_cmp = _local(robot, start, start_cmp, keypoints_only, user, evidence, q is None, settings,
+                                      scale)  # fmt: skip
+        elif settings.local_step == "outline" and obs.mask is not None and np.any(obs.mask):
+            try:
+                wide = replace(start_obs, mask=obs.mask, scale_px=scale * settings.outline_scale)
+                local = fit_candidates(robot, wide, user, q=q, scale_px=scale_px,
+                                       outline_weight=settings.outline_weight, start=start)[0]  # fmt: skip
+                local_cmp = compare(robot, local, evidence, keypoints_only, scale, settings)
+            except TooFewKeypoints:
+                local = None
+        if local is not None and local_cmp.cost < best_cmp.cost:
+            best_cmp, best, refined = local_cmp, local, True
     d = np.linalg.norm(best.keypoints_px - np.asarray(obs.keypoints_px), axis=-1)
     c = np.where(np.isfinite(d), np.asarray(obs.confidence, dtype=np.float64), 0.0)
     rms = float(np.sqrt((c * np.nan_to_num(d) ** 2).sum() / c.sum())) if c.sum() > 0 else float("inf")
     best = replace(best, residual_px=rms)
     trusted = np.isfinite(d) & (np.nan_to_num(d, nan=np.inf) <= settings.trust_scales * scale)
-    return Refined(best, best_cmp, trusted, float(np.exp(-best_cmp.cost)), len(scored), refined)
+    return Refined(best, best_cmp, trusted, float(np.exp(-best_cmp.cost)), hypotheses, refined)
+
+
+def _sweep(
+    robot: Robot,
+    start: FitResult,
+    start_cmp: Comparison,
+    evidence: Evidence,
+    obs: Observation,
+    user: Intrinsics,
+    angles_free: bool,
+    settings: RefineSettings,
+    scale: float,
+) -> tuple[FitResult, Comparison, int]:
+    """Coarse-to-fine coordinate search from ``start``: each free joint turned by each of ``sweep_steps`` either
+    way, then the robot moved along its viewing ray by each of ``depth_steps``, each change kept where it compares
+    better (``compare``); the best, its comparison and how many hypotheses were scored."""
+    free = [j for j in range(robot.n_joints) if j not in GAUGE_JOINTS] if angles_free else []
+    best, best_cmp, n = start, start_cmp, 0
+    moves = [("q", j, d) for d in settings.sweep_steps for j in free] + [("z", 0, d) for d in settings.depth_steps]
+    for kind, j, d in moves:
+        for sign in (1.0, -1.0):
+            if kind == "q":
+                q = np.asarray(best.q, dtype=np.float64).copy()
+                q[j] += sign * d
+                T = best.T_cam_base
+            else:
+                q, T = best.q, best.T_cam_base.copy()
+                T[:3, 3] *= 1.0 + sign * d  # along the ray through the base: nearer or farther
+            kp = robot.keypoints(q) @ T[:3, :3].T + T[:3, 3]
+            candidate = replace(best, q=q, T_cam_base=T, keypoints_cam=kp, keypoints_px=user.project(kp))
+            cmp = compare(robot, candidate, evidence, obs, scale, settings)
+            n += 1
+            if cmp.cost < best_cmp.cost:
+                best, best_cmp = candidate, cmp
+                break
+    return best, best_cmp, n
 
 
 def _contour(mask: np.ndarray) -> np.ndarray:
@@ -251,10 +312,6 @@ def _local(
     kp_frames = list(robot.keypoint_frames)
     current, current_cmp, lam = start, start_cmp, 1e-2
 
-    def project(K: Intrinsics, p: torch.Tensor) -> torch.Tensor:
-        z = p[:, 2].clamp(min=1e-3)
-        return torch.stack([K.fx * p[:, 0] / z + K.cx, K.fy * p[:, 1] / z + K.cy], -1)
-
     for _ in range(settings.local_iterations):
         verts = renderer.vertices_cam(current.q, current.T_cam_base)
         sil = renderer.coverage(verts, cam) >= 0.5
@@ -273,31 +330,14 @@ def _local(
             break
         on = on[np.linspace(0, len(on) - 1, min(400, len(on))).astype(int)]
         nearest = _nearest(uv[on], target)  # for each target outline pixel, its nearest contour vertex
-        R0 = torch.from_numpy(current.T_cam_base[:3, :3])
-        t0 = torch.from_numpy(current.T_cam_base[:3, 3])
-        q0 = torch.from_numpy(np.asarray(current.q, dtype=np.float64))
-        sel_frames, sel_local = frames[on], local[on]
-        tgt = torch.from_numpy(target)
-        n_a, n_b = len(on), len(target)
-
-        def residuals(x: torch.Tensor) -> torch.Tensor:
-            q = q0.clone()
-            if free:
-                q = q.index_add(0, torch.tensor(free), x[6:])
-            R, p = robot.frame_poses(q)
-            base = torch.einsum("vij,vj->vi", R[sel_frames], sel_local) + p[sel_frames]
-            dR = _rotvec_matrix(x[:3])
-            Rc, tc = dR @ R0, t0 + x[3:6]
-            uv_c = project(cam, base @ Rc.T + tc)
-            r_a = _bilinear(dist_map, uv_c)  # vertex -> the mask's outline: its distance there
-            r_b = (uv_c[nearest] - tgt).reshape(-1)
-            kp = project(user, p[kp_frames] @ Rc.T + tc)
-            r_kp = ((kp - px_obs) * w_kp[:, None]).reshape(-1) * to_cam * np.sqrt(n_a + n_b)
-            return torch.cat([r_a * np.sqrt(0.5 * n_b / n_a), r_b * np.sqrt(0.5), r_kp])
-
+        ctx = _ContourStep(
+            robot, cam, user, torch.from_numpy(current.T_cam_base[:3, :3]), torch.from_numpy(current.T_cam_base[:3, 3]),
+            torch.from_numpy(np.asarray(current.q, dtype=np.float64)), free, frames[on], local[on], kp_frames,
+            dist_map, torch.from_numpy(nearest), torch.from_numpy(target), px_obs, w_kp * to_cam,
+        )  # fmt: skip
         x0 = torch.zeros(6 + len(free), dtype=torch.float64)
-        r = residuals(x0).detach().numpy()
-        J = torch.func.jacfwd(residuals)(x0).detach().numpy()
+        r = ctx.residuals(x0).detach().numpy()
+        J = torch.func.jacfwd(ctx.residuals)(x0).detach().numpy()
         s = settings.contour_scale_px
         w = 1.0 / (1.0 + (r / s) ** 2)  # Cauchy
         A = (J * w[:, None]).T @ J
@@ -310,6 +350,51 @@ def _local(
         else:
             lam *= 10.0
     return current, current_cmp
+
+
+@dataclass
+class _ContourStep:
+    """One contour iteration's residuals as a function of the step x (rotation vector, translation, free
+    angles), all in evidence pixels: the outline vertices' distance to the mask's outline, each mask outline
+    pixel's offset from its nearest outline vertex, and the keypoints (in torch, for their derivatives)."""
+
+    robot: Robot
+    cam: Intrinsics
+    user: Intrinsics
+    R0: Any
+    t0: Any
+    q0: Any
+    free: list[int]
+    frames: Any  # (P,) the outline vertices' chain frames
+    local: Any  # (P, 3) ... and their coordinates there
+    kp_frames: list[int]
+    dist_map: Any  # (S, S) pixels to the mask's outline
+    nearest: Any  # (B,) for each mask outline pixel, its nearest outline vertex
+    target: Any  # (B, 2) the mask's outline pixels
+    px_obs: Any  # (K, 2) the keypoints, user pixels
+    w_kp: Any  # (K,) their weights, in evidence pixels per user pixel
+
+    def residuals(self, x: Any) -> Any:
+        import torch
+
+        q = self.q0.index_add(0, torch.tensor(self.free), x[6:]) if self.free else self.q0
+        R, p = self.robot.frame_poses(q)
+        base = torch.einsum("vij,vj->vi", R[self.frames], self.local) + p[self.frames]
+        Rc, tc = _rotvec_matrix(x[:3]) @ self.R0, self.t0 + x[3:6]
+        uv = _project(self.cam, base @ Rc.T + tc)
+        n_a, n_b = len(self.frames), len(self.target)
+        r_a = _bilinear(self.dist_map, uv)  # vertex -> the mask's outline: its distance there
+        r_b = (uv[self.nearest] - self.target).reshape(-1)
+        kp = _project(self.user, p[self.kp_frames] @ Rc.T + tc)
+        r_kp = ((kp - self.px_obs) * self.w_kp[:, None]).reshape(-1) * np.sqrt(n_a + n_b)
+        return torch.cat([r_a * np.sqrt(0.5 * n_b / n_a), r_b * np.sqrt(0.5), r_kp])
+
+
+def _project(K: Intrinsics, p: Any) -> Any:
+    import torch
+
+    z = p[:, 2].clamp(min=1e-3)
+    return torch.stack([K.fx * p[:, 0] / z + K.cx, K.fy * p[:, 1] / z + K.cy], -1)
 
 
 def _bilinear(image, uv):

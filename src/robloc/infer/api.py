@@ -465,7 +465,8 @@ class Localiser:
                           look.confidence, look.mask(user, self.mask_logit), look.box, found.mask_pixels,
                           look.keypoints_cam_by_type, look)  # fmt: skip
         if self.refine is not None and look.crop_logits is not None:  # what render and compare checks against
-            reading.evidence = Evidence.from_crop(look.crop, look.crop_logits, rgb, user, self.refine.evidence_size)
+            reading.evidence = Evidence.from_crop(look.crop, look.crop_logits, rgb, user, self.refine.evidence_size,
+                                                  self.refine.evidence_logit)  # fmt: skip
         return reading, evidence
 
     def find(self, rgb: np.ndarray, intrinsics: Intrinsics | None = None) -> tuple[Found, Intrinsics]:

@@ -131,7 +131,7 @@ def calibrate(
         T = np.eye(4)
         T[:3, :3] = Rotation.from_matrix(np.stack([frames[i].T_cam_base[:3, :3] for i in used])).mean().as_matrix()
         T[:3, 3] = np.mean([frames[i].T_cam_base[:3, 3] for i in used], axis=0)
-        residual = float(np.sqrt(np.mean([frames[i].residual_px**2 for i in used])))
+        residual = float(np.sqrt(np.mean([frames[i].residual_px ** 2 for i in used])))
     else:
         joint = fit_camera(robot, [observations[i] for i in used], intrinsics, [qs[i] for i in used],
                            outline_weight=outline_weight)  # fmt: skip

@@ -104,11 +104,12 @@ SKELETON_BAND = 0.5
 # the two-stage model.json says its close look was trained for it (``robloc stack --distal``).
 DISTAL_VIEW_SCALE = 1.75
 # A crop that holds the robot: where the last pass's mask runs into a side of its crop (more than GROW_EDGE of that
-# side's pixels) and that side lies inside the image, the robot goes on beyond it: the crop is grown by GROW_SHARE
+# side's pixels), or a keypoint lies at it, and that side lies inside the image, the robot goes on beyond it: the crop is grown by GROW_SHARE
 # of its side on each such side and looked at again, at most GROW_TRIES times, each new look kept where it cuts the
 # robot less (``grown_box``; docs/geometry.md, "A crop that holds the robot").
 GROW_EDGE = 0.05
-GROW_SHARE = 0.3
+GROW_KEYPOINT_EDGE = 0.02  # (the passes' crops hold their keypoints' box with 5 % to spare on each side)
+GROW_SHARE = 0.5
 GROW_TRIES = 2
 
 
@@ -351,10 +352,19 @@ def edge_share(look: CloseLook) -> float:
 
 def cut_sides(look: CloseLook, user: Intrinsics, min_share: float = GROW_EDGE) -> np.ndarray:
     """Which sides of the crop (left, top, right, bottom) the close look's mask runs into, on more than
-    ``min_share`` of that side's pixels, where that side lies inside the user's image (a robot cut by the image's
-    own border is not cut by the crop)."""
+    ``min_share`` of that side's pixels, or one of its keypoints lies at or beyond it (within GROW_KEYPOINT_EDGE
+    of the crop's side), where that side lies inside the user's image (a robot cut by the image's own border is not cut
+    by the crop)."""
     m = look.crop_mask
     share = np.array([m[:, 0].mean(), m[0].mean(), m[:, -1].mean(), m[-1].mean()])
+    n = m.shape[0]
+    kp = map_pixels(look.keypoints_px, canonical_warp(look.crop, user))
+    kp = kp[np.isfinite(kp).all(1)]
+    near = GROW_KEYPOINT_EDGE * n
+    if len(kp):
+        at = np.array([kp[:, 0].min() < near, kp[:, 1].min() < near, kp[:, 0].max() > n - 1 - near,
+                       kp[:, 1].max() > n - 1 - near])  # fmt: skip
+        share = np.where(at, np.inf, share)
     u0, v0, u1, v1 = look.box
     inside = np.array([u0 > 0.5, v0 > 0.5, u1 < user.width - 1.5, v1 < user.height - 1.5])
     return (share > min_share) & inside
@@ -368,7 +378,7 @@ def grown_box(look: CloseLook, user: Intrinsics, share: float = GROW_SHARE) -> n
         return None
     box = np.asarray(look.box, dtype=np.float64)
     side = float(box[2] - box[0])
-    return box + side * share * np.array([-cut[0], -cut[1], cut[2], cut[3]], dtype=np.float64)
+    return box + side * share * np.array([-1.0, -1.0, 1.0, 1.0]) * cut
 
 
 def cut_share(look: CloseLook, user: Intrinsics) -> float:
