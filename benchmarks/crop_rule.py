@@ -52,11 +52,18 @@ def measure(loc: Localiser, data: Dataset, frames: int, share: float, tries: int
                 inside = truth[max(0, v0) : max(0, v1), max(0, u0) : max(0, u1)].sum()
                 row["held"].append(float(inside / truth.sum()))
                 row["j"].append(float(np.linalg.norm(p.keypoints_cam - f.keypoints_cam, axis=-1)[1:].mean() * 100))
+    return {k: _summary(v) for k, v in out.items()}
+
+
+def _summary(v: dict[str, list[float]]) -> dict[str, float]:
+    held = np.array(v["held"])
     return {
-        k: {"frames": len(v["px"]), "px_median": float(np.median(v["px"])), "held_median": float(np.median(v["held"])),
-            "held_below_95": float(np.mean(np.array(v["held"]) < 0.95)), "joints_mean": float(np.mean(v["j"])),
-            "joints_median": float(np.median(v["j"]))}  # fmt: skip
-        for k, v in out.items()
+        "frames": len(v["px"]),
+        "px_median": float(np.median(v["px"])),
+        "held_median": float(np.median(held)),
+        "held_below_95": float(np.mean(held < 0.95)),
+        "joints_mean": float(np.mean(v["j"])),
+        "joints_median": float(np.median(v["j"])),
     }
 
 

@@ -139,7 +139,7 @@ def test_a_crop_that_cut_an_upright_arm_is_grown_to_hold_it_and_render_and_compa
         reading = loc.read(frame.rgb, KINECT, box=half)
         u0, v0, u1, v1 = reading.box
         held[tries] = frame.mask[max(0, int(v0)) : int(v1), max(0, int(u0)) : int(u1)].sum() / frame.mask.sum()
-    loc.grow_tries = 2
+    loc.grow_tries = 0  # as loaded: the crop grows with render and compare
     assert held[0] < 0.9 and held[2] > 0.97, held
     refined = Localiser.from_pretrained(refine=True)
     p = refined.predict(frame.rgb, KINECT, robot="ur3")

@@ -1270,6 +1270,18 @@ def test_render_and_compare_answers_with_a_quality_a_silhouette_and_the_trusted_
     # evaluate with --refine scores exactly what predict returns, and reports the quality and the silhouette
     metrics = evaluate(two_stage, frames, tmp_path / "report", part="all", progress=False, refine=True)
     assert metrics["refine"]["local_step"] == "outline"
+    # the command line: --refine writes the silhouette beside the overlay, and the JSON and the line say the quality
+    from PIL import Image
+
+    Image.fromarray(data.rgb(f)).save(tmp_path / "frame.png")
+    K_yaml = tmp_path / "camera.yaml"
+    data.intrinsics.to_yaml(K_yaml)
+    args = ["predict", str(tmp_path / "frame.png"), "--model", str(two_stage), "--intrinsics", str(K_yaml),
+            "--robot", f.robot, "--refine", "--out", str(tmp_path / "out")]  # fmt: skip
+    out = subprocess.run([sys.executable, "-m", "robloc.cli", *args], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "quality" in out.stdout and (tmp_path / "out" / "frame.silhouette.png").is_file()
+    assert json.loads((tmp_path / "out" / "frame.json").read_text())["quality"] > 0
     if "refined" in metrics["fitted"]:
         r = metrics["fitted"]["refined"]
         assert 0 < r["silhouette_iou"]["median"] <= 1 and 0 < r["quality"]["median"] <= 1

@@ -212,8 +212,11 @@ class Localiser:
         # finder's box (``SEARCH_TILES``: (share of the box's side, tiles per axis)): fewer is faster
         self.close_passes = CLOSE_PASSES
         self.search_tiles: tuple[tuple[float, int], ...] = SEARCH_TILES
-        # looks at a crop grown where the last pass's mask runs into its sides (``GROW_TRIES``); 0 never grows it
-        self.grow_tries = GROW_TRIES
+        # looks at a crop grown where the last pass's mask runs into its sides (``GROW_TRIES``, which render and
+        # compare turns on: ``make_refined``); 0 never grows it
+        self.grow_tries = 0
+        # ... and keeps a grown crop's look only where the close look is at least as sure of its keypoints there
+        self.grow_surer = True
         # the next pass's box from the mask's parts along the keypoint skeleton (``SKELETON_BAND``); 0: all of it
         self.skeleton_band = SKELETON_BAND
         # the wrist pass's keypoints (``robloc.infer.stages.DISTAL_VIEW_SCALE``): () unless the two-stage model.json
@@ -265,10 +268,12 @@ class Localiser:
 
     def make_refined(self, settings: RefineSettings | None = None) -> Localiser:
         """Render and compare after the fit (``robloc.refine``, its ``settings`` or the chosen ones): every fitted
-        answer checked against the image, with a quality score and its silhouette; returns the localiser."""
+        answer checked against the image, with a quality score and its silhouette, and the close look's crop grown
+        where it cut the robot (``grow_tries``); returns the localiser."""
         if not self.two_stage:
             raise InputError("render and compare needs a two-stage model (its close look's mask and crop)")
         self.refine = settings or RefineSettings()
+        self.grow_tries = GROW_TRIES  # and a crop that holds the robot
         return self
 
     @classmethod
@@ -527,7 +532,9 @@ class Localiser:
             if grown is None:
                 break
             wider = look_closely(self.forward_close, rgb, user, grown, size, scale=1.0)
-            if cut_share(wider, user) >= cut_share(look, user):
+            if cut_share(wider, user) >= cut_share(look, user) or (
+                self.grow_surer and wider.confidence.mean() < look.confidence.mean()
+            ):
                 break
             # the looks after this one (the type vote's) grow their crops from a box as the passes' were cut
             look, box = wider, square_box(grown, 1.0 / BOX_SCALE)

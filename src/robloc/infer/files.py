@@ -35,6 +35,9 @@ def summary_line(name: str, p: Prediction) -> str:
     b = p.base_cam
     assumed = " (intrinsics assumed)" if p.intrinsics_assumed else ""
     fit = "" if p.fit_residual_px is None else f", fit residual {p.fit_residual_px:.1f} px"
+    if p.quality is not None:
+        trusted = f"{int(p.trusted_keypoints.sum())}/{len(p.trusted_keypoints)}"
+        fit += f", quality {p.quality:.2f} ({trusted} keypoints trusted)"
     sure = "given" if p.robot_type_given else f"{100 * p.type_probs[p.robot_type]:.0f} %"
     return (
         f"{name}: {p.robot_type} ({sure}), base at ({b[0]:+.2f}, {b[1]:+.2f}, "
@@ -69,6 +72,8 @@ def predict_files(
             p = loc.predict(rgb, intrinsics, joint_angles, fit, robot)
             p.source = str(path)
             write_image(out / f"{path.stem}.overlay.png", overlay_prediction(rgb, p))
+            if p.silhouette is not None:  # render and compare: the answer's own silhouette, a mask of its own
+                write_image(out / f"{path.stem}.silhouette.png", p.silhouette.astype(np.uint8) * 255)
             write_json(out / f"{path.stem}.json", p.to_json())
             if view is not None:
                 view.log(view.next_step(), rgb, p)

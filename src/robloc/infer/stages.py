@@ -104,9 +104,11 @@ SKELETON_BAND = 0.5
 # the two-stage model.json says its close look was trained for it (``robloc stack --distal``).
 DISTAL_VIEW_SCALE = 1.75
 # A crop that holds the robot: where the last pass's mask runs into a side of its crop (more than GROW_EDGE of that
-# side's pixels), or a keypoint lies at it, and that side lies inside the image, the robot goes on beyond it: the crop is grown by GROW_SHARE
-# of its side on each such side and looked at again, at most GROW_TRIES times, each new look kept where it cuts the
-# robot less (``grown_box``; docs/geometry.md, "A crop that holds the robot").
+# side's pixels), or a keypoint lies at it, and that side lies inside the image, the robot goes on beyond it: the
+# crop is grown by GROW_SHARE of its side on each such side and looked at again, at most GROW_TRIES times, each new
+# look kept where it cuts the robot less and the close look is at least as sure of its keypoints (``grown_box``;
+# chosen on renders made to break the crop: docs/geometry.md, "A crop that holds the robot"). On with render and
+# compare (``Localiser.make_refined``).
 GROW_EDGE = 0.05
 GROW_KEYPOINT_EDGE = 0.02  # (the passes' crops hold their keypoints' box with 5 % to spare on each side)
 GROW_SHARE = 0.5
