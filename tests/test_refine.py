@@ -155,3 +155,26 @@ def test_refine_settings_refuse_what_cannot_be_weighed():
                 {"keypoint_weight": float("nan")}):  # fmt: skip
         with pytest.raises(InputError):
             RefineSettings(**bad)
+
+
+def test_calibrate_refines_each_images_pose_and_averages_them(rng):
+    from robloc.infer.calibrate import calibrate
+
+    robot = load_robot("ur5")
+    noise = np.random.default_rng(5)
+    _, T = _scene(robot, rng)  # one fixed camera, four arm poses
+    observations, evidences, qs = [], [], []
+    for _ in range(4):
+        q = random_q(robot, rng)
+        q[1] = rng.uniform(-np.pi + 0.3, -0.3)
+        kp = transform_points(T, robot.keypoints(q))
+        px = K.project(kp) + noise.normal(0, 3.0, (len(kp), 2))
+        mask = silhouette_renderer("ur5").render(q, T, K)
+        observations.append(Observation(px, kp[:, 2], np.ones(len(kp)), mask=mask, scale_px=3.0))
+        evidences.append(_evidence_of(robot, q, T, _crop_camera(robot, q, T), size=80))
+        qs.append(q)
+    sources = [f"image{i}" for i in range(4)]
+    cal = calibrate(robot, observations, qs, K, sources, evidences=evidences, settings=RefineSettings())
+    assert cal.used == 4 and np.linalg.norm(cal.T_cam_base[:3, 3] - T[:3, 3]) < 0.05
+    R = cal.T_cam_base[:3, :3]
+    assert _angle_deg(cal.T_cam_base, T) < 5.0 and np.allclose(R @ R.T, np.eye(3))

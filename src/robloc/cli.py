@@ -467,6 +467,8 @@ def cmd_bench(args: argparse.Namespace) -> None:
                     runner.make_fast()
             else:
                 runner = loc
+            if args.refine:  # "with the kinematic fit" is then with render and compare too
+                runner.make_refined()
             r = benchmark(runner, repeats=args.repeats)
             print(
                 f"{r['arch']} {backend:5s} {r['image']} ({r['content']}): {r['median_ms']:.2f} ms median, "
@@ -684,6 +686,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=["torch", "onnx", "both"], default="both")
     p.add_argument("--repeats", type=int, default=100)
     p.add_argument("--fast", action="store_true", help=FAST_HELP)
+    p.add_argument("--refine", action="store_true", help="time the fit with render and compare (--refine) after it")
     p.set_defaults(func=cmd_bench)
 
     ds = sub.add_parser("dataset", help="check, show, import or merge data sets").add_subparsers(

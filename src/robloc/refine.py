@@ -12,11 +12,13 @@ picture. This module does: a hypothesis (joint angles, ``T_cam_base``, a robot t
 - the keypoints: their confidence-weighted Cauchy cost at the fit's robust scale (as ``robloc.fit`` counts it),
 
 weighed into one cost (``RefineSettings``). Global, then local: the hypotheses are the fit's solutions from
-every start it follows (elbow and wrist flips) at several depth scales (the whole robot read nearer or farther:
-the close look's depths are off by one number per image more than by anything else, docs/geometry.md), each
-scored; the best is then refined by the fit's own Levenberg-Marquardt with the robot's outline against the mask
-(analytic Jacobians through the kinematics: ``robloc.fit``, ``outline_weight``), and kept only where the image
-says it is better. Keypoints the answer does not explain (farther from its keypoint than ``trust_scales`` robust
+every start it follows to the end (elbow and wrist flips), at each of ``depth_scales`` (the whole robot read
+nearer or farther), each scored; the best (after an optional coordinate sweep of the joints and the distance) is
+then refined, by the fit's own Levenberg-Marquardt with the robot's outline against the mask (analytic Jacobians
+through the kinematics: ``robloc.fit``, ``outline_weight``; the chosen step) or by a contour step on the
+silhouette's own outline (derivatives by automatic differentiation; the better one with a true mask), and kept
+only where the image says it is better. Settings chosen on validation renders: docs/geometry.md, "Render and
+compare". Keypoints the answer does not explain (farther from its keypoint than ``trust_scales`` robust
 scales) are reported untrusted, and the answer's cost becomes one quality score in (0, 1].
 """
 
