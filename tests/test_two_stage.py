@@ -1210,7 +1210,7 @@ def test_hard_negatives_are_the_finders_boxes_cut_as_the_close_look_sees_them(tw
 
 # -- render and compare, and a crop that holds the robot ---------------------------------------------------------
 def test_a_crop_is_grown_on_the_sides_its_mask_runs_into_and_not_at_the_images_border(two_stage, frames):
-    from robloc.infer.stages import cut_share, cut_sides, grown_box, look_at_boxes
+    from robloc.infer.stages import GROW_SHARE, cut_share, cut_sides, grown_box, look_at_boxes
 
     loc = Localiser.load(two_stage)
     data = Dataset(frames)
@@ -1227,7 +1227,7 @@ def test_a_crop_is_grown_on_the_sides_its_mask_runs_into_and_not_at_the_images_b
     cut = replace(look, crop_mask=upright)
     assert cut_sides(cut, K).tolist() == [False, True, False, False]
     side = look.box[2] - look.box[0]
-    np.testing.assert_allclose(grown_box(cut, K), look.box + [0, -0.3 * side, 0, 0])
+    np.testing.assert_allclose(grown_box(cut, K), look.box + [0, -GROW_SHARE * side, 0, 0])
     # the same mask in a crop at the image's top edge: the image cut the robot, not the crop
     top = replace(cut, box=np.array([40.0, -0.5, 40.0 + side, -0.5 + side]))
     assert not cut_sides(top, K).any() and grown_box(top, K) is None

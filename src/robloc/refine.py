@@ -54,7 +54,8 @@ class RefineSettings:
     sweep_steps: tuple[float, ...] = ()
     depth_steps: tuple[float, ...] = ()
     # the local step from the best hypothesis: "contour" (the silhouette's outline against the mask's, ``_local``),
-    # "outline" (the fit's own outline term against the mask: ``robloc.fit``, ``outline_weight``) or "none"
+    # "outline" (the fit's own outline term against the mask: ``robloc.fit``, ``outline_weight``), "both" (the
+    # outline step, then the contour step from where it ends) or "none"
     local_step: str = "outline"
     local_iterations: int = 8  # the contour step's Levenberg-Marquardt iterations
     outline_weight: float = 6.0  # the outline step's weight
@@ -75,8 +76,8 @@ class RefineSettings:
                 raise InputError(f"{name} must be a number >= 0, got {getattr(self, name)}")
         if self.evidence_size < 8 or self.edge_cap_px <= 0 or self.trust_scales <= 0 or self.contour_scale_px <= 0:
             raise InputError("evidence_size must be >= 8; edge_cap_px, trust_scales and contour_scale_px > 0")
-        if self.local_step not in ("contour", "outline", "none"):
-            raise InputError(f"local_step must be contour, outline or none, got {self.local_step!r}")
+        if self.local_step not in ("contour", "outline", "both", "none"):
+            raise InputError(f"local_step must be contour, outline, both or none, got {self.local_step!r}")
         if self.local_iterations < 0 or self.hypotheses < 1 or self.local_starts < 1:
             raise InputError("local_iterations must be >= 0, hypotheses and local_starts >= 1")
 
@@ -207,19 +208,21 @@ def refine(
     starts = [(best, best_cmp, best_obs)]
     starts += [(f, c, o) for c, f, o in sorted(scored, key=lambda x: x[0].cost)[1 : settings.local_starts]]
     for start, start_cmp, start_obs in starts:
-        local = None
-        if settings.local_step == "contour" and settings.local_iterations > 0:
-            local, local_cmp = _local(robot, start, start_cmp, keypoints_only, user, evidence, q is None, settings,
-                                      scale)  # fmt: skip
-        elif settings.local_step == "outline" and obs.mask is not None and np.any(obs.mask):
+        local, local_cmp = start, start_cmp
+        if settings.local_step in ("outline", "both") and obs.mask is not None and np.any(obs.mask):
             try:
                 wide = replace(start_obs, mask=obs.mask, scale_px=scale * settings.outline_scale)
-                local = fit_candidates(robot, wide, user, q=q, scale_px=scale_px,
+                moved = fit_candidates(robot, wide, user, q=q, scale_px=scale_px,
                                        outline_weight=settings.outline_weight, start=start)[0]  # fmt: skip
-                local_cmp = compare(robot, local, evidence, keypoints_only, scale, settings)
+                moved_cmp = compare(robot, moved, evidence, keypoints_only, scale, settings)
+                if moved_cmp.cost < local_cmp.cost:
+                    local, local_cmp = moved, moved_cmp
             except TooFewKeypoints:
-                local = None
-        if local is not None and local_cmp.cost < best_cmp.cost:
+                pass
+        if settings.local_step in ("contour", "both") and settings.local_iterations > 0:
+            local, local_cmp = _local(robot, local, local_cmp, keypoints_only, user, evidence, q is None, settings,
+                                      scale)  # fmt: skip
+        if local_cmp.cost < best_cmp.cost:
             best_cmp, best, refined = local_cmp, local, True
     d = np.linalg.norm(best.keypoints_px - np.asarray(obs.keypoints_px), axis=-1)
     c = np.where(np.isfinite(d), np.asarray(obs.confidence, dtype=np.float64), 0.0)
