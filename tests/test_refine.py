@@ -178,3 +178,24 @@ def test_calibrate_refines_each_images_pose_and_averages_them(rng):
     assert cal.used == 4 and np.linalg.norm(cal.T_cam_base[:3, 3] - T[:3, 3]) < 0.05
     R = cal.T_cam_base[:3, :3]
     assert _angle_deg(cal.T_cam_base, T) < 5.0 and np.allclose(R @ R.T, np.eye(3))
+
+
+@pytest.mark.parametrize("angles_free", [False, True])
+def test_the_contour_steps_jacobian_is_its_residuals_derivative(rng, angles_free):
+    from robloc.refine import _ContourStep
+
+    robot = load_robot("ur5")
+    q, T = _scene(robot, rng)
+    cam = _crop_camera(robot, q, T, 80)
+    r = silhouette_renderer("ur5")
+    pick = np.linspace(0, len(r.frames) - 1, 50).astype(int)
+    distance = cv2.GaussianBlur(rng.uniform(0, 20, (80, 80)), (9, 9), 3)  # smooth: the bilinear patch is its slope
+    free = [1, 2, 3, 4] if angles_free else []
+    kp = K.project(transform_points(T, robot.keypoints(q))) + rng.normal(0, 3, (8, 2))
+    step = _ContourStep(robot, cam, K, T[:3, :3], T[:3, 3], q, free, r.frames[pick], r.local[pick], distance,
+                        rng.integers(0, 50, 30), rng.uniform(0, 80, (30, 2)), kp, np.full(8, 0.1))  # fmt: skip
+    J = step.jacobian()
+    n = 6 + len(free)
+    numeric = np.stack([(step.residuals(e) - step.residuals(-e)) / 2e-6 for e in np.eye(n) * 1e-6], -1)
+    # the distance's bilinear patches have kinks at pixel edges: compare where a step stays in one patch
+    np.testing.assert_allclose(J, numeric, rtol=1e-3, atol=1e-3 * np.abs(numeric).max())

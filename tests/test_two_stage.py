@@ -1269,7 +1269,7 @@ def test_render_and_compare_answers_with_a_quality_a_silhouette_and_the_trusted_
         Localiser(load_model(Path(two_stage) / "finder")).make_refined()
     # evaluate with --refine scores exactly what predict returns, and reports the quality and the silhouette
     metrics = evaluate(two_stage, frames, tmp_path / "report", part="all", progress=False, refine=True)
-    assert metrics["refine"]["local_step"] == "outline"
+    assert metrics["refine"]["local_step"] == "both"
     # the command line: --refine writes the silhouette beside the overlay, and the JSON and the line say the quality
     from PIL import Image
 

@@ -15,8 +15,8 @@ weighed into one cost (``RefineSettings``). Global, then local: the hypotheses a
 every start it follows to the end (elbow and wrist flips), at each of ``depth_scales`` (the whole robot read
 nearer or farther), each scored; the best (after an optional coordinate sweep of the joints and the distance) is
 then refined, by the fit's own Levenberg-Marquardt with the robot's outline against the mask (analytic Jacobians
-through the kinematics: ``robloc.fit``, ``outline_weight``; the chosen step) or by a contour step on the
-silhouette's own outline (derivatives by automatic differentiation; the better one with a true mask), and kept
+through the kinematics: ``robloc.fit``, ``outline_weight``), then by a contour step on the silhouette's own
+outline (analytic derivatives too; the better one with a true mask), each kept
 only where the image says it is better. Settings chosen on validation renders: docs/geometry.md, "Render and
 compare". Keypoints the answer does not explain (farther from its keypoint than ``trust_scales`` robust
 scales) are reported untrusted, and the answer's cost becomes one quality score in (0, 1].
@@ -47,7 +47,7 @@ class RefineSettings:
     hypotheses: int = 6  # the fit's solutions kept per depth scale (its starts followed to the end)
     mask_weight: float = 1.0  # the cost of (1 - soft IoU) with the close look's mask probabilities
     edge_weight: float = 0.0  # the cost of the two-way edge distance, in units of edge_cap_px
-    keypoint_weight: float = 0.05  # the cost of the keypoints' mean robust cost
+    keypoint_weight: float = 0.2  # the cost of the keypoints' mean robust cost
     # then the best hypothesis's free joints, one at a time, turned by each of these steps either way (radians,
     # coarse to fine), and its distance by each of depth_steps (shares), a turn kept where it compares better: the
     # arm's other configurations near the keypoints' (a link the keypoints put on the wrong side)
@@ -56,7 +56,7 @@ class RefineSettings:
     # the local step from the best hypothesis: "contour" (the silhouette's outline against the mask's, ``_local``),
     # "outline" (the fit's own outline term against the mask: ``robloc.fit``, ``outline_weight``), "both" (the
     # outline step, then the contour step from where it ends) or "none"
-    local_step: str = "outline"
+    local_step: str = "both"
     local_iterations: int = 8  # the contour step's Levenberg-Marquardt iterations
     outline_weight: float = 6.0  # the outline step's weight
     outline_scale: float = 1.0  # ... and its robust scale, times the keypoints' (a wider basin above 1)
@@ -294,10 +294,8 @@ def _local(
     keypoints, from ``start``. Each iteration draws the silhouette, takes the mesh vertices on its outline, and
     asks (both ways, robust) that they lie on the mask's outline and that each outline pixel of the mask has one
     of them beside it (its nearest, found anew each time as in ICP), with the keypoints at ``keypoint_weight``.
-    Derivatives through the kinematics by automatic differentiation (torch); a step is kept only where the
+    Analytic derivatives through the kinematics (``_ContourStep.jacobian``); a step is kept only where the
     comparison (``compare``) says the image explains it better."""
-    import torch
-
     renderer = silhouette_renderer(robot.name)
     cam = evidence.camera
     target = _contour(evidence.probability >= 0.5)
@@ -305,22 +303,15 @@ def _local(
         return start, start_cmp
     to_target = cv2.distanceTransform(
         np.ascontiguousarray(1 - _mask_of(target, cam), dtype=np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
-    )
-    dist_map = torch.from_numpy(to_target.astype(np.float64))
+    ).astype(np.float64)
     free = [j for j in range(robot.n_joints) if j not in GAUGE_JOINTS] if angles_free else []
-    px_obs = torch.from_numpy(np.nan_to_num(np.asarray(obs.keypoints_px, dtype=np.float64)))
+    px_obs = np.nan_to_num(np.asarray(obs.keypoints_px, dtype=np.float64))
     conf = np.where(np.isfinite(obs.keypoints_px).all(1), np.asarray(obs.confidence, dtype=np.float64), 0.0)
-    w_kp = torch.from_numpy(np.sqrt(conf * settings.keypoint_weight / max(conf.sum(), 1e-9)))
-    to_cam = cam.fx / user.fx  # evidence pixels per user pixel: every residual in evidence pixels
-    frames = torch.from_numpy(renderer.frames)
-    local = torch.from_numpy(renderer.local)
-    kp_frames = list(robot.keypoint_frames)
+    w_kp = np.sqrt(conf * settings.keypoint_weight / max(conf.sum(), 1e-9)) * cam.fx / user.fx  # evidence px
     current, current_cmp, lam = start, start_cmp, 1e-2
-
     for _ in range(settings.local_iterations):
         verts = renderer.vertices_cam(current.q, current.T_cam_base)
-        sil = renderer.coverage(verts, cam) >= 0.5
-        outline = _contour(sil)
+        outline = _contour(renderer.coverage(verts, cam) >= 0.5)
         if len(outline) < 8:
             break
         # the vertices on the silhouette's outline: within a pixel of it (at most 400 of them)
@@ -328,26 +319,21 @@ def _local(
             np.ascontiguousarray(1 - _mask_of(outline, cam), dtype=np.uint8), cv2.DIST_L2, 3
         )
         uv = cam.project(verts)
-        inside = cam.in_image(uv) & (verts[:, 2] > 0)
-        on = np.flatnonzero(inside)
+        on = np.flatnonzero(cam.in_image(uv) & (verts[:, 2] > 0))
         on = on[near_outline[np.round(uv[on, 1]).astype(int), np.round(uv[on, 0]).astype(int)] <= 1.0]
         if len(on) < 8:
             break
         on = on[np.linspace(0, len(on) - 1, min(400, len(on))).astype(int)]
-        nearest = _nearest(uv[on], target)  # for each target outline pixel, its nearest contour vertex
-        ctx = _ContourStep(
-            robot, cam, user, torch.from_numpy(current.T_cam_base[:3, :3]), torch.from_numpy(current.T_cam_base[:3, 3]),
-            torch.from_numpy(np.asarray(current.q, dtype=np.float64)), free, frames[on], local[on], kp_frames,
-            dist_map, torch.from_numpy(nearest), torch.from_numpy(target), px_obs, w_kp * to_cam,
+        step_problem = _ContourStep(
+            robot, cam, user, current.T_cam_base[:3, :3], current.T_cam_base[:3, 3],
+            np.asarray(current.q, dtype=np.float64), free, renderer.frames[on], renderer.local[on], to_target,
+            _nearest(uv[on], target), target, px_obs, w_kp,
         )  # fmt: skip
-        x0 = torch.zeros(6 + len(free), dtype=torch.float64)
-        r = ctx.residuals(x0).detach().numpy()
-        J = torch.func.jacfwd(ctx.residuals)(x0).detach().numpy()
-        s = settings.contour_scale_px
-        w = 1.0 / (1.0 + (r / s) ** 2)  # Cauchy
+        r, J = step_problem.residuals(np.zeros(6 + len(free))), step_problem.jacobian()
+        w = 1.0 / (1.0 + (r / settings.contour_scale_px) ** 2)  # Cauchy
         A = (J * w[:, None]).T @ J
-        g_ = (J * w[:, None]).T @ r
-        step = -np.linalg.solve(A + lam * np.diag(np.maximum(np.diag(A), 1e-9)), g_)
+        g = (J * w[:, None]).T @ r
+        step = -np.linalg.solve(A + lam * np.diag(np.maximum(np.diag(A), 1e-9)), g)
         candidate = _moved(robot, current, step, free, user)
         cmp = compare(robot, candidate, evidence, obs, scale, settings)
         if cmp.cost < current_cmp.cost:
@@ -359,61 +345,102 @@ def _local(
 
 @dataclass
 class _ContourStep:
-    """One contour iteration's residuals as a function of the step x (rotation vector, translation, free
-    angles), all in evidence pixels: the outline vertices' distance to the mask's outline, each mask outline
-    pixel's offset from its nearest outline vertex, and the keypoints (in torch, for their derivatives)."""
+    """One contour iteration's residuals as a function of the step x (rotation vector, translation, free angles),
+    all in evidence pixels: the outline vertices' distance to the mask's outline, each mask outline pixel's offset
+    from its nearest outline vertex, and the keypoints; with their Jacobian at x = 0."""
 
     robot: Robot
     cam: Intrinsics
     user: Intrinsics
-    R0: Any
-    t0: Any
-    q0: Any
+    R0: np.ndarray  # (3, 3) the current T_cam_base
+    t0: np.ndarray  # (3,)
+    q0: np.ndarray  # (n_joints,)
     free: list[int]
-    frames: Any  # (P,) the outline vertices' chain frames
-    local: Any  # (P, 3) ... and their coordinates there
-    kp_frames: list[int]
-    dist_map: Any  # (S, S) pixels to the mask's outline
-    nearest: Any  # (B,) for each mask outline pixel, its nearest outline vertex
-    target: Any  # (B, 2) the mask's outline pixels
-    px_obs: Any  # (K, 2) the keypoints, user pixels
-    w_kp: Any  # (K,) their weights, in evidence pixels per user pixel
+    frames: np.ndarray  # (P,) the outline vertices' chain frames
+    local: np.ndarray  # (P, 3) ... and their coordinates there
+    distance: np.ndarray  # (S, S) pixels to the mask's outline
+    nearest: np.ndarray  # (B,) for each mask outline pixel, its nearest outline vertex
+    target: np.ndarray  # (B, 2) the mask's outline pixels
+    px_obs: np.ndarray  # (K, 2) the keypoints, user pixels
+    w_kp: np.ndarray  # (K,) their weights, evidence pixels per user pixel
 
-    def residuals(self, x: Any) -> Any:
-        import torch
-
-        q = self.q0.index_add(0, torch.tensor(self.free), x[6:]) if self.free else self.q0
-        R, p = self.robot.frame_poses(q)
-        base = torch.einsum("vij,vj->vi", R[self.frames], self.local) + p[self.frames]
-        Rc, tc = _rotvec_matrix(x[:3]) @ self.R0, self.t0 + x[3:6]
-        uv = _project(self.cam, base @ Rc.T + tc)
+    def _weights(self) -> tuple[float, float, float]:
         n_a, n_b = len(self.frames), len(self.target)
-        r_a = _bilinear(self.dist_map, uv)  # vertex -> the mask's outline: its distance there
+        return np.sqrt(0.5 * n_b / n_a), np.sqrt(0.5), np.sqrt(n_a + n_b)
+
+    def _points(self, x: np.ndarray):
+        q = self.q0.copy()
+        q[self.free] += x[6:]
+        Rf, pf = self.robot.frame_poses(q)
+        base = np.einsum("vij,vj->vi", Rf[self.frames], self.local) + pf[self.frames]
+        from scipy.spatial.transform import Rotation
+
+        R = Rotation.from_rotvec(x[:3]).as_matrix() @ self.R0
+        t = self.t0 + x[3:6]
+        return Rf, pf, base, R, t
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        _, pf, base, R, t = self._points(np.asarray(x, dtype=np.float64))
+        w_a, w_b, w_k = self._weights()
+        uv = self.cam.project(base @ R.T + t)
+        r_a = _bilinear(self.distance, uv)[0]
         r_b = (uv[self.nearest] - self.target).reshape(-1)
-        kp = _project(self.user, p[self.kp_frames] @ Rc.T + tc)
-        r_kp = ((kp - self.px_obs) * self.w_kp[:, None]).reshape(-1) * np.sqrt(n_a + n_b)
-        return torch.cat([r_a * np.sqrt(0.5 * n_b / n_a), r_b * np.sqrt(0.5), r_kp])
+        kp = self.user.project(pf[self.robot.keypoint_frames] @ R.T + t)
+        r_k = ((kp - self.px_obs) * self.w_kp[:, None]).reshape(-1)
+        return np.concatenate([r_a * w_a, r_b * w_b, r_k * w_k])
+
+    def jacobian(self) -> np.ndarray:
+        """d residuals / d x at x = 0 (M, 6 + free): d cam / d rotation increment = -[R p]x, / d translation =
+        I, / d q_j = R (a_j x (p - o_j)) below joint j; then through the projection and the distance's gradient."""
+        Rf, pf, base, R, t = self._points(np.zeros(6 + len(self.free)))
+        w_a, w_b, w_k = self._weights()
+
+        def dcam(points: np.ndarray, frames: np.ndarray) -> np.ndarray:  # (N, 3, n)
+            rp = points @ R.T
+            skew = np.zeros((len(rp), 3, 3))
+            skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = rp[:, 2], -rp[:, 1], rp[:, 0]
+            skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = -rp[:, 2], rp[:, 1], -rp[:, 0]
+            blocks = [skew, np.broadcast_to(np.eye(3), (len(rp), 3, 3))]
+            for j in self.free:
+                f = self.robot.joint_frames[j]
+                a = Rf[f] @ self.robot.chain.frames[f].axis
+                moved = np.isin(frames, sorted(self.robot.frames_moved_by(j)))
+                blocks.append(((np.cross(a, points - pf[f]) * moved[:, None]) @ R.T)[..., None])
+            return np.concatenate(blocks, -1)
+
+        def project_jacobian(K: Intrinsics, c: np.ndarray) -> np.ndarray:  # (N, 2, 3)
+            z = np.maximum(c[:, 2], 1e-3)
+            zero = np.zeros_like(z)
+            du = np.stack([K.fx / z, zero, -K.fx * c[:, 0] / z**2], -1)
+            dv = np.stack([zero, K.fy / z, -K.fy * c[:, 1] / z**2], -1)
+            return np.stack([du, dv], 1)
+
+        cam_pts = base @ R.T + t
+        D = np.einsum("nac,ncm->nam", project_jacobian(self.cam, cam_pts), dcam(base, self.frames))  # (P, 2, n)
+        _, grad_u, grad_v = _bilinear(self.distance, self.cam.project(cam_pts), with_gradient=True)
+        J_a = (grad_u[:, None] * D[:, 0] + grad_v[:, None] * D[:, 1]) * w_a
+        J_b = D[self.nearest].reshape(-1, D.shape[-1]) * w_b
+        kf = np.array(self.robot.keypoint_frames)
+        kp = pf[kf]
+        Dk = np.einsum("nac,ncm->nam", project_jacobian(self.user, kp @ R.T + t), dcam(kp, kf))
+        J_k = (Dk * self.w_kp[:, None, None]).reshape(-1, Dk.shape[-1]) * w_k
+        return np.concatenate([J_a, J_b, J_k])
 
 
-def _project(K: Intrinsics, p: Any) -> Any:
-    import torch
-
-    z = p[:, 2].clamp(min=1e-3)
-    return torch.stack([K.fx * p[:, 0] / z + K.cx, K.fy * p[:, 1] / z + K.cy], -1)
-
-
-def _bilinear(image, uv):
-    """``image`` (H, W) sampled at pixels ``uv`` (N, 2) bilinearly, clamped to it; differentiable in ``uv``."""
-    import torch
-
+def _bilinear(image: np.ndarray, uv: np.ndarray, with_gradient: bool = False):
+    """``image`` (H, W) sampled at pixels ``uv`` (N, 2) bilinearly, clamped to it: the values (N,), and with
+    ``with_gradient`` the bilinear patch's own derivatives d/du, d/dv (N,) (the derivative of the values)."""
     h, w = image.shape
-    u = uv[:, 0].clamp(0, w - 1.001)
-    v = uv[:, 1].clamp(0, h - 1.001)
-    u0, v0 = u.detach().floor().long(), v.detach().floor().long()
+    u = np.clip(np.nan_to_num(uv[:, 0]), 0, w - 1.001)
+    v = np.clip(np.nan_to_num(uv[:, 1]), 0, h - 1.001)
+    u0, v0 = u.astype(int), v.astype(int)
     fu, fv = u - u0, v - v0
-    top = image[v0, u0] * (1 - fu) + image[v0, u0 + 1] * fu
-    bottom = image[v0 + 1, u0] * (1 - fu) + image[v0 + 1, u0 + 1] * fu
-    return top * (1 - fv) + bottom * fv if torch.is_tensor(fv) else top
+    a, b = image[v0, u0], image[v0, u0 + 1]
+    c, d = image[v0 + 1, u0], image[v0 + 1, u0 + 1]
+    value = (a * (1 - fu) + b * fu) * (1 - fv) + (c * (1 - fu) + d * fu) * fv
+    if not with_gradient:
+        return value, None, None
+    return value, (b - a) * (1 - fv) + (d - c) * fv, (c - a) * (1 - fu) + (d - b) * fu
 
 
 def _mask_of(pixels: np.ndarray, cam: Intrinsics) -> np.ndarray:
@@ -427,20 +454,6 @@ def _nearest(points: np.ndarray, pixels: np.ndarray) -> np.ndarray:
     from scipy.spatial import cKDTree
 
     return cKDTree(points).query(pixels)[1]
-
-
-def _rotvec_matrix(w):
-    """Rodrigues' rotation matrix of a rotation vector (3,) in torch, smooth at zero."""
-    import torch
-
-    theta2 = (w * w).sum()
-    K = torch.zeros(3, 3, dtype=w.dtype)
-    K = K.index_put((torch.tensor([0, 0, 1, 1, 2, 2]), torch.tensor([1, 2, 0, 2, 0, 1])),
-                    torch.stack([-w[2], w[1], w[2], -w[0], -w[1], w[0]]))  # fmt: skip
-    # sin(t)/t and (1 - cos t)/t^2 by their series near zero (the step starts there)
-    a = 1 - theta2 / 6 + theta2**2 / 120
-    b = 0.5 - theta2 / 24 + theta2**2 / 720
-    return torch.eye(3, dtype=w.dtype) + a * K + b * (K @ K)
 
 
 def _moved(robot: Robot, fit: FitResult, step: np.ndarray, free: list[int], user: Intrinsics) -> FitResult:
