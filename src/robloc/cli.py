@@ -221,7 +221,7 @@ def _localiser(model: str | None, backend: str, outline: float = 0.0, fast: bool
 
 REFINE_HELP = ("render and compare after the fit: hypotheses scored against the close look's mask, the best refined "
                "on the robot's silhouette; adds a quality score, the trusted keypoints and the rendered silhouette "
-               "(about 0.15 s an image on two cores; docs/geometry.md)")  # fmt: skip
+               "(about 0.14 s more an image on two cores; docs/geometry.md)")  # fmt: skip
 FAST_HELP = ("the speed setting: the close look's passes alone (no search inside the finder's box, no type vote), "
              "the type and the 3D a little worse (docs/inference.md)")  # fmt: skip
 

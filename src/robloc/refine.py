@@ -25,7 +25,6 @@ scales) are reported untrusted, and the answer's cost becomes one quality score 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Any
 
 import cv2
 import numpy as np
@@ -308,8 +307,10 @@ def _local(
     px_obs = np.nan_to_num(np.asarray(obs.keypoints_px, dtype=np.float64))
     conf = np.where(np.isfinite(obs.keypoints_px).all(1), np.asarray(obs.confidence, dtype=np.float64), 0.0)
     w_kp = np.sqrt(conf * settings.keypoint_weight / max(conf.sum(), 1e-9)) * cam.fx / user.fx  # evidence px
-    current, current_cmp, lam = start, start_cmp, 1e-2
+    current, current_cmp, lam, refused = start, start_cmp, 1e-2, 0
     for _ in range(settings.local_iterations):
+        if refused >= 2:  # two steps in a row the image did not take: the damping says it has converged
+            break
         verts = renderer.vertices_cam(current.q, current.T_cam_base)
         outline = _contour(renderer.coverage(verts, cam) >= 0.5)
         if len(outline) < 8:
@@ -337,9 +338,9 @@ def _local(
         candidate = _moved(robot, current, step, free, user)
         cmp = compare(robot, candidate, evidence, obs, scale, settings)
         if cmp.cost < current_cmp.cost:
-            current, current_cmp, lam = candidate, cmp, max(lam * 0.3, 1e-6)
+            current, current_cmp, lam, refused = candidate, cmp, max(lam * 0.3, 1e-6), 0
         else:
-            lam *= 10.0
+            lam, refused = lam * 10.0, refused + 1
     return current, current_cmp
 
 
