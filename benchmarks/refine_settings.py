@@ -23,7 +23,7 @@ import numpy as np
 from tqdm import tqdm
 
 from robloc.dataset.format import Dataset
-from robloc.evaluate.metrics import rank_correlation, rotation_errors_deg
+from robloc.evaluate.metrics import mask_iou, rank_correlation, rotation_errors_deg
 from robloc.fit import TooFewKeypoints, fit_robot
 from robloc.infer.api import Localiser
 from robloc.refine import Evidence, RefineSettings, refine
@@ -70,7 +70,7 @@ def measure(loc: Localiser, data: Dataset, frames: int, variants: dict[str, dict
             row["b"].append(e[0] * 100)
             row["cr"].append(rotation_errors_deg(camera.T_cam_base[:3, :3], f.T_cam_base[:3, :3]))
             row["ct"].append(np.linalg.norm(camera.T_cam_base[:3, 3] - f.T_cam_base[:3, 3]) * 100)
-            row["iou"].append((sil & truth).sum() / max(1, (sil | truth).sum()))
+            row["iou"].append(mask_iou(sil[None], truth[None]))
             row["q"].append(quality)
             row["t"].append(t * 1000)
     return {

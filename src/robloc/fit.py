@@ -161,12 +161,7 @@ def fit_robot(
     discount a keypoint as an outlier, in pixels, for an observation without its own (``Observation.scale_px``);
     ``outline_weight`` weighs the robot's outline against the observation's
     mask, where it has one (``OUTLINE_WEIGHT``), against the keypoints."""
-    obs.check(robot.n_keypoints, intrinsics)
-    if q is not None:
-        q = robot.check_q(q)
-        return fit_camera(robot, [obs], intrinsics, [q], depth_weight, scale_px, iterations, outline_weight)
-    problem = _Problem(robot, [obs], intrinsics, None, depth_weight, scale_px, outline_weight)
-    return problem.solve(_gauge_zero(_starts(robot)), iterations)
+    return fit_candidates(robot, obs, intrinsics, q, depth_weight, scale_px, iterations, outline_weight)[0]
 
 
 def fit_candidates(

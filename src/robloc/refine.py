@@ -121,6 +121,7 @@ class Comparison:
     edge_px: float  # the two-way edge distance, mean of both ways, at the evidence's size (capped)
     keypoint_cost: float  # the keypoints' mean robust cost
     cost: float
+    coverage: np.ndarray | None = field(default=None, repr=False)  # (S, S) the silhouette it was scored on
 
 
 @dataclass
@@ -156,14 +157,13 @@ def compare(
     c = np.where(np.isfinite(d), np.asarray(obs.confidence, dtype=np.float64), 0.0)
     kp = float((c * np.log1p((np.nan_to_num(d, nan=0.0) / scale_px) ** 2)).sum() / max(c.sum(), 1e-9))
     cost = settings.mask_weight * (1 - soft_iou) + settings.edge_weight * edge / settings.edge_cap_px
-    return Comparison(soft_iou, edge, kp, cost + settings.keypoint_weight * kp)
+    return Comparison(soft_iou, edge, kp, cost + settings.keypoint_weight * kp, cover)
 
 
 def _edge_distance(silhouette: np.ndarray, robot: np.ndarray, evidence: Evidence, cap: float) -> float:
     """Both ways: the silhouette's outline pixels to the image's nearest edge, and the image's edges on (or a cap
     from) the close look's robot to the silhouette's nearest outline pixel; each capped at ``cap``."""
-    m = silhouette.astype(np.uint8)
-    outline = (m > 0) & (cv2.erode(m, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE) == 0)
+    outline = _outline_mask(silhouette)
     if not outline.any():
         return cap
     to_image = float(np.minimum(evidence.edge_distance[outline], cap).mean())
@@ -267,11 +267,16 @@ def _sweep(
     return best, best_cmp, n
 
 
-def _contour(mask: np.ndarray) -> np.ndarray:
-    """The pixels (N, 2) (u, v) of ``mask``'s outline inside the image: its pixels with a neighbour outside it,
-    the image's own border left out (where a crop cut the robot it has no outline)."""
+def _outline_mask(mask: np.ndarray) -> np.ndarray:
+    """``mask``'s outline (H, W) bool: its pixels with a neighbour outside it."""
     m = mask.astype(np.uint8)
-    edge = (m > 0) & (cv2.erode(m, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE) == 0)
+    return (m > 0) & (cv2.erode(m, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE) == 0)
+
+
+def _contour(mask: np.ndarray) -> np.ndarray:
+    """The pixels (N, 2) (u, v) of ``mask``'s outline inside the image (``_outline_mask``), the image's own border
+    left out (where a crop cut the robot it has no outline)."""
+    edge = _outline_mask(mask)
     edge[[0, -1], :] = False
     edge[:, [0, -1]] = False
     v, u = np.nonzero(edge)
@@ -312,7 +317,8 @@ def _local(
         if refused >= 2:  # two steps in a row the image did not take: the damping says it has converged
             break
         verts = renderer.vertices_cam(current.q, current.T_cam_base)
-        outline = _contour(renderer.coverage(verts, cam) >= 0.5)
+        cover = current_cmp.coverage if current_cmp.coverage is not None else renderer.coverage(verts, cam)
+        outline = _contour(cover >= 0.5)  # the silhouette the comparison drew for it
         if len(outline) < 8:
             break
         # the vertices on the silhouette's outline: within a pixel of it (at most 400 of them)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
-from robloc.evaluate.metrics import angle_errors_deg, rotation_errors_deg
+from robloc.evaluate.metrics import angle_errors_deg, mask_iou, rotation_errors_deg
 from robloc.fit import GAUGE_JOINTS, gauge_fixed
 from robloc.robots import load_robot
 
@@ -50,7 +50,7 @@ def score_fits(loc, readings: list, progress: bool = True, true_mask=None) -> Fi
     failed = 0
     angles = None
     types = np.full(n, -1, np.int64)
-    quality, sil_iou, mask_iou = (np.full(n, np.nan) for _ in range(3))
+    quality, sil_iou, masks_iou = (np.full(n, np.nan) for _ in range(3))
     for i, (frame, reading) in enumerate(tqdm(readings, desc="kinematic fit", unit="frame", disable=not progress)):
         fit = loc.answer(reading)
         if fit.T_cam_base is None:  # too few keypoints to fit: nothing to score
@@ -65,8 +65,8 @@ def score_fits(loc, readings: list, progress: bool = True, true_mask=None) -> Fi
         if fit.quality is not None:
             quality[i] = fit.quality
         if fit.silhouette is not None and true_mask is not None:
-            truth = true_mask(frame)
-            sil_iou[i], mask_iou[i] = _iou(fit.silhouette, truth), _iou(fit.mask, truth)
+            truth = true_mask(frame)[None]
+            sil_iou[i], masks_iou[i] = mask_iou(fit.silhouette[None], truth), mask_iou(fit.mask[None], truth)
         q_gt, T_gt = gauge_fixed(predicted, frame.q, frame.T_cam_base)
         rot[i] = rotation_errors_deg(fit.T_cam_base[:3, :3], T_gt[:3, :3])
         angles[i, scored] = angle_errors_deg(fit.joint_angles[scored], q_gt[scored])
@@ -78,9 +78,4 @@ def score_fits(loc, readings: list, progress: bool = True, true_mask=None) -> Fi
             cal_t[i] = np.linalg.norm(calibration.T_cam_base[:3, 3] - frame.T_cam_base[:3, 3])
     if angles is None:
         angles = np.full((n, len(readings[0][0].q) if readings else 0), np.nan)
-    return Fitted(kp, kp_type_given, rot, angles, res, cal_rot, cal_t, failed, types, quality, sil_iou, mask_iou)
-
-
-def _iou(a: np.ndarray, b: np.ndarray) -> float:
-    union = (a | b).sum()
-    return float((a & b).sum() / union) if union else 1.0
+    return Fitted(kp, kp_type_given, rot, angles, res, cal_rot, cal_t, failed, types, quality, sil_iou, masks_iou)

@@ -215,8 +215,6 @@ class Localiser:
         # looks at a crop grown where the last pass's mask runs into its sides (``GROW_TRIES``, which render and
         # compare turns on: ``make_refined``); 0 never grows it
         self.grow_tries = 0
-        # ... and keeps a grown crop's look only where the close look is at least as sure of its keypoints there
-        self.grow_surer = True
         # the next pass's box from the mask's parts along the keypoint skeleton (``SKELETON_BAND``); 0: all of it
         self.skeleton_band = SKELETON_BAND
         # the wrist pass's keypoints (``robloc.infer.stages.DISTAL_VIEW_SCALE``): () unless the two-stage model.json
@@ -525,16 +523,15 @@ class Localiser:
         self, rgb: np.ndarray, user: Intrinsics, look: CloseLook, box: np.ndarray, size: int
     ) -> tuple[CloseLook, np.ndarray]:
         """A crop that holds the robot: while the ``look``'s mask runs into its crop's sides (``grown_box``), up to
-        ``grow_tries`` looks at the crop grown there, each kept where it cuts the robot less; the look and the box
+        ``grow_tries`` looks at the crop grown there, each kept where it cuts the robot less and the close look is at
+        least as sure of its keypoints; the look and the box
         it looked at (the square crop, as the next looks cut it)."""
         for _ in range(self.grow_tries):
             grown = grown_box(look, user)
             if grown is None:
                 break
             wider = look_closely(self.forward_close, rgb, user, grown, size, scale=1.0)
-            if cut_share(wider, user) >= cut_share(look, user) or (
-                self.grow_surer and wider.confidence.mean() < look.confidence.mean()
-            ):
+            if cut_share(wider, user) >= cut_share(look, user) or wider.confidence.mean() < look.confidence.mean():
                 break
             # the looks after this one (the type vote's) grow their crops from a box as the passes' were cut
             look, box = wider, square_box(grown, 1.0 / BOX_SCALE)

@@ -73,7 +73,7 @@ def predict_files(
             p.source = str(path)
             write_image(out / f"{path.stem}.overlay.png", overlay_prediction(rgb, p))
             if p.silhouette is not None:  # render and compare: the answer's own silhouette, a mask of its own
-                write_image(out / f"{path.stem}.silhouette.png", p.silhouette.astype(np.uint8) * 255)
+                write_image(out / f"{path.stem}.silhouette.png", p.silhouette)
             write_json(out / f"{path.stem}.json", p.to_json())
             if view is not None:
                 view.log(view.next_step(), rgb, p)
