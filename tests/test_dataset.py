@@ -424,8 +424,8 @@ def test_stepped_recordings_move_one_joint_one_step_at_a_time_and_sines_keep_the
 
 
 def test_a_stepped_program_steps_over_blocked_moves_on_the_smallest_grid_that_has_its_frames(monkeypatch):
-    """FrameMaker._stepped_program with a stand-in for what the tripod can show (the elbow turned positive):
-    the recording is the first reachable grid poses in the program's order, the grid grown past
+    """FrameMaker._stepped_program with a stand-in for what the tripod can show (``_reachable_many``: the elbow
+    turned positive): the recording is the first reachable grid poses in the program's order, the grid grown past
     ``stepped_counts``'s until it has them; a program that reaches too little is the preset's error, soon."""
     from types import SimpleNamespace
 
@@ -437,7 +437,7 @@ def test_a_stepped_program_steps_over_blocked_moves_on_the_smallest_grid_that_ha
     maker = FrameMaker(cfg, 0)
     monkeypatch.setattr(maker, "_scene", lambda robot: (None, SimpleNamespace(set_room=lambda room: None), None))
     calls = []
-    monkeypatch.setattr(maker, "_reachable", lambda robot, q, T: calls.append(q) or bool(q[2] > 0.1))
+    monkeypatch.setattr(maker, "_reachable_many", lambda robot, qs, T: calls.extend(qs) or qs[:, 2] > 0.1)
     rec = SimpleNamespace(room=None, offsets=np.full(6, 0.5), T_cam_base=np.eye(4))
     counts, program = maker._stepped_program(rec, 100, load_robot("ur3"))
     first = stepped_counts(100, 6)
@@ -446,7 +446,7 @@ def test_a_stepped_program_steps_over_blocked_moves_on_the_smallest_grid_that_ha
     np.testing.assert_allclose(program, grid[grid[:, 2] > 0.1][:100])  # in order, none skipped but the blocked
     assert (np.diff(program, axis=0) != 0).any(axis=1).all()  # every frame a new pose
     calls.clear()
-    monkeypatch.setattr(maker, "_reachable", lambda robot, q, T: calls.append(q) or False)
+    monkeypatch.setattr(maker, "_reachable_many", lambda robot, qs, T: calls.extend(qs) or np.zeros(len(qs), bool))
     with pytest.raises(GenerationError, match="loosen"):
         maker._stepped_program(rec, 5, load_robot("ur3"))
     assert len(calls) < int(np.prod(stepped_counts(5, 6))) * 64 * 10  # it gives up within a few grids of its limit

@@ -121,7 +121,7 @@ def test_save_load_round_trip(tmp_path):
         torch.testing.assert_close(a[k], b[k])
     assert again.config == model.config
     (tmp_path / "m" / "model.safetensors").write_bytes(b"not a tensor file")
-    with pytest.raises(InputError, match="corrupt"):
+    with pytest.raises(InputError, match="damaged"):
         load_model(tmp_path / "m")
     with pytest.raises(InputError, match="unknown architecture"):
         create_model(ModelConfig(arch="resnet9000"))

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -43,6 +45,10 @@ def cmd_render(args: argparse.Namespace) -> None:
 
     robot = load_robot(args.robot)
     q = robot.check_q(_floats(args.q, None, "--q")) if args.q else None
+    if q is not None:
+        from robloc.robots import warn_if_degrees
+
+        warn_if_degrees(q, "--q")
     intrinsics = Intrinsics.from_yaml(args.intrinsics) if args.intrinsics else Intrinsics.kinect_v2()
     if args.size:
         intrinsics = intrinsics.scaled(*_size(args.size))
@@ -228,19 +234,30 @@ FAST_HELP = ("the speed setting: the close look's passes alone (no search inside
 
 def cmd_predict(args: argparse.Namespace) -> int:
     from robloc.camera import Intrinsics
-    from robloc.infer import predict_files
+    from robloc.infer.files import predict_files
     from robloc.ros import is_bag
 
     intrinsics = Intrinsics.from_yaml(args.intrinsics) if args.intrinsics else None
-    q = _floats(args.joint_angles, 6, "--joint-angles") if args.joint_angles else None
-    loc = _localiser(args.model, args.backend, _outline(args), args.fast, args.refine)
-    if args.robot is not None and args.robot not in loc.robots:
-        raise InputError(f"--robot {args.robot!r} is not one this model knows ({', '.join(loc.robots)})")
-    fit = not args.no_fit
+    q = _floats(args.joint_angles, None, "--joint-angles") if args.joint_angles else None
+    if q is not None:
+        from robloc.robots import warn_if_degrees
+
+        warn_if_degrees(q, "--joint-angles")
     bags = [i for i in args.inputs if is_bag(i)]
     files = [i for i in args.inputs if not is_bag(i)]
     if bags and q is not None:
         raise InputError("--joint-angles are for images and videos; a bag's come from --joint-states-topic")
+
+    @functools.cache
+    def model():  # loaded once the first input has been read: a bad file is refused without waiting for it
+        loc = _localiser(args.model, args.backend, _outline(args), args.fast, args.refine)
+        if args.robot is not None and args.robot not in loc.robots:
+            raise InputError(f"--robot {args.robot!r} is not one this model knows ({', '.join(loc.robots)})")
+        if q is not None:
+            _check_joint_angles(q, [args.robot] if args.robot else loc.robots, "--joint-angles")
+        return loc
+
+    fit = not args.no_fit
     view = None
     if args.rerun or args.rerun_spawn:
         from robloc.infer.view3d import RerunView
@@ -249,18 +266,19 @@ def cmd_predict(args: argparse.Namespace) -> int:
     try:
         errors = []
         if files:
-            errors = predict_files(loc, files, args.out, intrinsics, joint_angles=q, fit=fit, robot=args.robot,
+            errors = predict_files(model, files, args.out, intrinsics, joint_angles=q, fit=fit, robot=args.robot,
                                    view=view)  # fmt: skip
-        if bags:
+        for bag in bags:
             from robloc.ros.predict import predict_bag
 
-            for bag in bags:
-                try:
-                    predict_bag(loc, bag, args.out, _bag_options(args), intrinsics, fit=fit, robot=args.robot,
-                                view=view)  # fmt: skip
-                except InputError as e:
-                    errors.append(str(e))
-                    print(f"robloc: error: {e}", file=sys.stderr)
+            try:
+                if not Path(bag).exists():
+                    raise InputError(f"{bag} does not exist")
+                predict_bag(model(), bag, args.out, _bag_options(args), intrinsics, fit=fit, robot=args.robot,
+                            view=view)  # fmt: skip
+            except InputError as e:
+                errors.append(str(e))
+                print(f"robloc: error: {e}", file=sys.stderr)
     finally:
         if view is not None:
             view.close()
@@ -269,20 +287,40 @@ def cmd_predict(args: argparse.Namespace) -> int:
     return 2 if errors else 0
 
 
+def _check_joint_angles(q: np.ndarray, robots: Sequence[str], what: str) -> None:
+    """Joint angles a user gave (``(n,)`` or rows ``(N, n)``) for one of ``robots``: their count."""
+    from robloc.robots import load_robot
+
+    counts = {load_robot(r).n_joints for r in robots}
+    if q.shape[-1] not in counts:
+        raise InputError(f"{what}: {q.shape[-1]} joint angles given, the robot has "
+                         f"{' or '.join(map(str, sorted(counts)))}")  # fmt: skip
+
+
 def cmd_calibrate(args: argparse.Namespace) -> None:
     from robloc.camera import Intrinsics
-    from robloc.dataset.importer import read_joints
-    from robloc.infer.calibrate import calibrate_images, write_calibration
-    from robloc.infer.images import read_image
-    from robloc.robots import load_robot
     from robloc.ros import is_bag
+
+    intrinsics = Intrinsics.from_yaml(args.intrinsics) if args.intrinsics else None
+    bag = is_bag(args.input)
+    if not bag:  # the CSV and its images are checked before the model is loaded
+        from robloc.dataset.importer import read_joints
+
+        if intrinsics is None:
+            raise InputError("calibrating from image files needs the camera's --intrinsics")
+        rows = read_joints(args.input)  # image files named relative to the CSV
+        base = Path(args.input).parent
+        missing = [name for name, _ in rows if not (base / name).is_file()]
+        if len(missing) == len(rows):
+            raise InputError(f"none of the {len(rows)} images {args.input} names is there (looked in {base}/)")
+    from robloc.infer.calibrate import calibrate_images, write_calibration
+    from robloc.robots import load_robot
 
     loc = _localiser(args.model, args.backend, _outline(args), refine=args.refine)
     if args.robot is not None and args.robot not in loc.robots:
         raise InputError(f"--robot {args.robot!r} is not one this model knows ({', '.join(loc.robots)})")
-    intrinsics = Intrinsics.from_yaml(args.intrinsics) if args.intrinsics else None
     camera_frame = args.camera_frame
-    if is_bag(args.input):
+    if bag:
         from robloc.ros.bags import Bag, message_time
         from robloc.ros.predict import open_inputs, robot_joint_names
 
@@ -291,7 +329,6 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
             raise InputError("calibrating from a bag needs its joint angles: give --joint-states-topic")
         with Bag(args.input) as bag:
             topic, K, states = open_inputs(bag, opts, intrinsics, robot_joint_names(loc, args.robot))
-            # which images have a joint state close in time (read without decoding), then those, one at a time
             timed, seen = [], 0  # one pass, keeping no pixels: which images have a joint state close in time
             for i, t, msg, _ in bag.chosen(topic, opts.every, opts.start_s, opts.end_s):
                 seen += 1
@@ -311,13 +348,19 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
             )
             cal = calibrate_images(loc, images, K, args.robot, total=len(timed))
     else:
-        if intrinsics is None:
-            raise InputError("calibrating from image files needs the camera's --intrinsics")
-        robots = {len(load_robot(r).joint_names) for r in ([args.robot] if args.robot else loc.robots)}
-        rows = read_joints(args.input, robots.pop())  # image files named relative to the CSV
-        base = Path(args.input).parent
-        images = ((read_image(base / name), q, name) for name, q in rows)
-        cal = calibrate_images(loc, images, intrinsics, args.robot, total=len(rows))
+        from robloc.infer.images import read_image
+
+        _check_joint_angles(np.stack([q for _, q in rows]), [args.robot] if args.robot else loc.robots,
+                            f"joints file {args.input}")  # fmt: skip
+
+        def images():  # one at a time; a file that cannot be read is left out, said so, and the rest go on
+            for name, q in rows:
+                try:
+                    yield read_image(base / name), q, name
+                except InputError as e:
+                    yield e, q, name
+
+        cal = calibrate_images(loc, images(), intrinsics, args.robot, total=len(rows))
     camera_frame = camera_frame or "camera"
     base_frame = args.base_frame or load_robot(cal.robot).description.base_frame  # the robot's own base
     out = write_calibration(cal, args.out, camera_frame, base_frame)
@@ -734,12 +777,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"robloc: warning: {message}", file=sys.stderr)  # one line, no source line under it
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    warnings.showwarning = _show_warning
     try:
         status = args.func(args)
     except RoblocError as e:
         print(f"robloc: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # the system's refusal (a full disk, a folder not writable): what it said, and where
+        where = f": {e.filename}" if e.filename else ""
+        print(f"robloc: error: {e.strerror or e}{where} (what was written before is kept)", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("robloc: interrupted", file=sys.stderr)

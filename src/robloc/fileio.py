@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import socket
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -34,6 +35,71 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         os.replace(tmp_path, path)
     finally:
         tmp_path.unlink(missing_ok=True)
+
+
+LOCK_FILE = ".robloc.lock"
+
+
+@contextlib.contextmanager
+def folder_lock(folder: str | Path, what: str) -> Iterator[None]:
+    """One writer at a time in ``folder`` (``what``: the command, for the message): a lock file holds the owner's
+    pid and host; a second writer is refused with who holds it; a lock whose process is gone (killed, say) is
+    stale and taken over, and the temporaries its writer left half-written are removed. Removed when the writer
+    is done."""
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise InputError(f"--out {folder} exists and is not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"cannot write to {folder}: {e.strerror or e}") from None
+    lock = folder / LOCK_FILE
+    me = {"pid": os.getpid(), "host": socket.gethostname(), "command": what}
+    for _ in range(3):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666 & ~_UMASK)
+        except FileExistsError:
+            owner = _lock_owner(lock)
+            if owner is not None and _alive(owner):
+                raise InputError(f"{folder} is being written by another robloc {owner.get('command', '')} (pid "
+                                 f"{owner.get('pid')} on {owner.get('host')}): wait for it to end, or stop it "
+                                 "first") from None  # fmt: skip
+            lock.unlink(missing_ok=True)  # stale: its writer is gone
+            continue
+        with os.fdopen(fd, "w") as f:
+            json.dump(me, f)
+        break
+    else:
+        raise InputError(f"{folder}: could not take its lock file {lock}")
+    try:
+        for tmp in folder.rglob(".*.tmp*"):  # what a writer killed mid-file left (atomic_path's temporaries)
+            if tmp.is_file():
+                tmp.unlink(missing_ok=True)
+        yield
+    finally:
+        if _lock_owner(lock) == me:
+            lock.unlink(missing_ok=True)
+
+
+def _lock_owner(lock: Path) -> dict[str, Any] | None:
+    try:
+        owner = json.loads(lock.read_text())
+    except (OSError, ValueError):
+        return None  # gone, or half-written by a writer killed while taking it: stale
+    return owner if isinstance(owner, dict) else None
+
+
+def _alive(owner: dict[str, Any]) -> bool:
+    """Whether a lock's owner still runs: its pid alive, on this host (another host's lock is taken as held)."""
+    if owner.get("host") != socket.gethostname():
+        return True
+    try:
+        os.kill(int(owner["pid"]), 0)
+    except (KeyError, TypeError, ValueError, ProcessLookupError):
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
 
 
 def read_text(path: str | Path, what: str) -> str:

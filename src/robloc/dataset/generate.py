@@ -5,11 +5,11 @@ again and it goes on where it stopped).
 
 from __future__ import annotations
 
-import itertools
 import math
 import multiprocessing as mp
 import os
 import shutil
+from collections import Counter
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -40,7 +40,7 @@ from robloc.dataset.presets import (
     stepped_pose,
 )
 from robloc.errors import InputError, RoblocError
-from robloc.fileio import atomic_path, write_json
+from robloc.fileio import atomic_path, folder_lock, write_json
 from robloc.groundtruth import frame_labels
 from robloc.render.randomise import (
     Room,
@@ -57,7 +57,14 @@ from robloc.robots import Robot, load_robot
 from robloc.robots.meshes import surface_points
 from robloc.warp import PAD_GREY, canonical_warp, map_pixels
 
-MAX_ATTEMPTS = 40  # scene draws per frame before giving up (a valid frame is found within a few)
+MAX_ATTEMPTS = 40  # scene draws per frame at each step of RELAXATIONS (a valid frame is found within a few)
+# Where MAX_ATTEMPTS draws of a frame find no valid scene (none shows any of the robot), the frame is drawn on from
+# a sub-stream of its seed, never given up, each step more lenient: the recording's surroundings drawn again for
+# this frame alone (a tripod's lab keeps them otherwise; a free camera's frames draw their own anyway), then no
+# surroundings (the room's support and floor, the backdrop photo). Deterministic: the same bytes with any workers.
+RELAXATIONS = ("as drawn", "own surroundings", "no surroundings")
+PROGRAM_CHUNK = 256  # a stepped program's poses checked at once
+MAX_TRIPODS = 20  # tripods drawn for a stepped recording that must reach its frames' poses
 _SURFACE_POINTS_PER_LINK = 60
 # A stepped program that steps over blocked moves grows its grid until it has its recording's frames, up to this
 # many times its first grid's poses (the near tripods' UR3 reaches one in eleven): less is a preset's error.
@@ -94,6 +101,7 @@ class FrameMaker:
         self.render_intrinsics = self.intrinsics.crop((-0.5, -0.5, 0.5, 0.5), c.size) if c else self.intrinsics
         self._scenes: dict[str, tuple[Renderer, SceneRandomiser, dict[int, np.ndarray]]] = {}
         self._recordings: dict[int, _RecordingSetup] = {}
+        self.relaxed: Counter[str] = Counter()  # frames (and recordings' tripods) that needed RELAXATIONS' steps
 
     def close(self) -> None:
         for renderer, _, _ in self._scenes.values():
@@ -109,9 +117,14 @@ class FrameMaker:
         return self._scenes[robot.name]
 
     # -- pieces of a frame -------------------------------------------------------------------------------------
-    def _surface_px(self, robot: Robot, points: dict[int, np.ndarray], q: np.ndarray, T_cam_base: np.ndarray):
-        R, p = robot.frame_poses(q)
-        world = np.concatenate([p[i] + pts @ R[i].T for i, pts in points.items()])
+    def _surface_px(self, robot: Robot, points: dict[int, np.ndarray], q: np.ndarray, T_cam_base: np.ndarray,
+                    poses: tuple[np.ndarray, np.ndarray] | None = None):  # fmt: skip
+        """Pixels of the robot's sampled surface at pose q ``(n_joints,)`` or many ``(N, n_joints)`` (``poses``:
+        their ``Robot.frame_poses``, where known)."""
+        R, p = robot.frame_poses(q) if poses is None else poses
+        world = np.concatenate(
+            [p[..., i, None, :] + pts @ np.swapaxes(R[..., i, :, :], -1, -2) for i, pts in points.items()], axis=-2
+        )
         return self.intrinsics.project(transform_points(T_cam_base, world))
 
     def view_share(self, robot: Robot, points: dict[int, np.ndarray], q: np.ndarray, T_cam_base: np.ndarray) -> float:
@@ -141,7 +154,7 @@ class FrameMaker:
         for _ in range(30):
             q = rng.uniform(lo, hi)
             renderer.set_pose(q)
-            if not renderer.robot_contacts():
+            if not renderer.in_contact():
                 return q
         return None
 
@@ -161,27 +174,39 @@ class FrameMaker:
 
     def _recording(self, index: int, robot: Robot) -> _RecordingSetup:
         if index not in self._recordings:
-            rng = np.random.default_rng([self.seed, 1_000_003, index])
-            cfg = self.cfg
-            room = sample_room(rng, cfg.randomisation)
-            dist = rng.uniform(*cfg.tripod_distance.get(robot.name, (1.0, 3.5)))
-            target = np.array([0.0, 0.0, 0.3 * robot.reach]) + rng.uniform(-0.15, 0.15, 3)
-            eye = orbit_eye(target, rng.uniform(0, 360), rng.uniform(*cfg.tripod_elevation), dist)
-            eye[2] = max(eye[2], -room.height + 0.5)
-            T = look_at(eye, target, roll=math.radians(rng.uniform(-3, 3)))
-            frequencies = rng.permutation(np.array([1.0, 1.37, 1.71, 2.23, 2.89, 3.41]))
-            phases = rng.uniform(0, 2 * np.pi, 6)
-            rec = cfg.recordings[index]
-            step = rng.uniform(0.7, 1.3) / max(1, rec.frames)  # a recording-specific step along the sweep
-            mid = self._sweep(frequencies, phases, 0.5)
-            setup = _RecordingSetup(room, T, frequencies, phases, step, robot.keypoints(mid))
-            if cfg.motion == "stepped":  # drawn after the rest: sine recordings keep their draws
-                setup.counts = stepped_counts(rec.frames, len(cfg.q_low))
-                setup.offsets = rng.uniform(0.0, 1.0, len(cfg.q_low))
-                if cfg.blocked_moves == "skip":
-                    setup.counts, setup.program = self._stepped_program(setup, rec.frames, robot)
-            self._recordings[index] = setup
+            for tripod in range(MAX_TRIPODS):
+                try:
+                    self._recordings[index] = self._draw_recording(index, robot, tripod)
+                    break
+                except GenerationError:
+                    if tripod == MAX_TRIPODS - 1:
+                        raise
+                    self.relaxed["another tripod"] += 1
         return self._recordings[index]
+
+    def _draw_recording(self, index: int, robot: Robot, tripod: int) -> _RecordingSetup:
+        """Recording ``index``'s lab, tripod and motion; ``tripod`` > 0: drawn again from a sub-stream, where
+        the first tripod's stepped program could not reach its frames' poses."""
+        rng = np.random.default_rng([self.seed, 1_000_003, index, *([tripod] if tripod else [])])
+        cfg = self.cfg
+        room = sample_room(rng, cfg.randomisation)
+        dist = rng.uniform(*cfg.tripod_distance.get(robot.name, (1.0, 3.5)))
+        target = np.array([0.0, 0.0, 0.3 * robot.reach]) + rng.uniform(-0.15, 0.15, 3)
+        eye = orbit_eye(target, rng.uniform(0, 360), rng.uniform(*cfg.tripod_elevation), dist)
+        eye[2] = max(eye[2], -room.height + 0.5)
+        T = look_at(eye, target, roll=math.radians(rng.uniform(-3, 3)))
+        frequencies = rng.permutation(np.array([1.0, 1.37, 1.71, 2.23, 2.89, 3.41]))
+        phases = rng.uniform(0, 2 * np.pi, 6)
+        rec = cfg.recordings[index]
+        step = rng.uniform(0.7, 1.3) / max(1, rec.frames)  # a recording-specific step along the sweep
+        mid = self._sweep(frequencies, phases, 0.5)
+        setup = _RecordingSetup(room, T, frequencies, phases, step, robot.keypoints(mid))
+        if cfg.motion == "stepped":  # drawn after the rest: sine recordings keep their draws
+            setup.counts = stepped_counts(rec.frames, len(cfg.q_low))
+            setup.offsets = rng.uniform(0.0, 1.0, len(cfg.q_low))
+            if cfg.blocked_moves == "skip":
+                setup.counts, setup.program = self._stepped_program(setup, rec.frames, robot)
+        return setup
 
     def _reachable(self, robot: Robot, q: np.ndarray, T_cam_base: np.ndarray, camera: bool = True) -> bool:
         """Whether a recording can show pose q: no contact (itself, the floor), the camera outside the robot
@@ -190,10 +215,22 @@ class FrameMaker:
         renderer, _, points = self._scene(robot)
         renderer.set_pose(q)
         return (
-            not renderer.robot_contacts()
+            not renderer.in_contact()
             and (not camera or renderer.link_around_camera(q, T_cam_base) is None)
             and self.view_share(robot, points, q, T_cam_base) >= self.cfg.min_in_view
         )
+
+    def _reachable_many(self, robot: Robot, qs: np.ndarray, T_cam_base: np.ndarray) -> np.ndarray:
+        """``_reachable`` (with the camera) of many poses ``(N, n_joints)`` at once: the geometric checks for
+        all of them together, the contacts only where those pass."""
+        renderer, _, points = self._scene(robot)
+        poses = robot.frame_poses(qs)
+        share = self.intrinsics.in_image(self._surface_px(robot, points, qs, T_cam_base, poses)).mean(axis=-1)
+        ok = (share >= self.cfg.min_in_view) & ~renderer.camera_inside_robot(poses, T_cam_base)
+        for i in np.flatnonzero(ok):
+            renderer.set_pose(qs[i])
+            ok[i] = not renderer.in_contact()
+        return ok
 
     def _stepped_program(self, rec: _RecordingSetup, frames: int, robot: Robot) -> tuple[tuple[int, ...], np.ndarray]:
         """A recording whose program steps over the moves it cannot make: the nested sweep's reachable poses in
@@ -208,10 +245,13 @@ class FrameMaker:
         counts = list(stepped_counts(frames, len(lo)))
         limit = MAX_PROGRAM_GROWTH * math.prod(counts)
         while math.prod(counts) <= limit:
-            poses = (stepped_pose(i, tuple(counts), rec.offsets, lo, hi) for i in range(math.prod(counts)))
-            program = list(itertools.islice((q for q in poses if self._reachable(robot, q, rec.T_cam_base)), frames))
-            if len(program) == frames:
-                return tuple(counts), np.asarray(program)
+            program, total = [], math.prod(counts)
+            for start in range(0, total, PROGRAM_CHUNK):  # the program's poses in order, checked a chunk at once
+                poses = np.array([stepped_pose(i, tuple(counts), rec.offsets, lo, hi)
+                                  for i in range(start, min(total, start + PROGRAM_CHUNK))])  # fmt: skip
+                program.extend(poses[self._reachable_many(robot, poses, rec.T_cam_base)])
+                if len(program) >= frames:
+                    return tuple(counts), np.asarray(program[:frames])
             counts[int(np.argmin(counts))] += 1  # the outermost of the joints with the fewest steps
         raise GenerationError(
             f"a stepped recording of {robot.name} reaches fewer than {frames} poses from its tripod on a grid "
@@ -259,7 +299,10 @@ class FrameMaker:
         steady = rec is not None and cfg.looks == "per_recording"
         looks_rng = np.random.default_rng([self.seed, 2_000_029, planned.recording_index]) if steady else rng
         effects_rng = np.random.default_rng([self.seed, 2_000_039, planned.recording_index]) if steady else rng
-        for _ in range(MAX_ATTEMPTS):
+        for attempt in range(MAX_ATTEMPTS * len(RELAXATIONS)):
+            relax = attempt // MAX_ATTEMPTS
+            if attempt % MAX_ATTEMPTS == 0 and best is not None and best[0] > 0.0:
+                break  # the draws so far show the robot: keep the best of them
             room = rec.room if rec else sample_room(rng, rcfg)
             randomiser.set_room(room)
             if rec:
@@ -267,8 +310,9 @@ class FrameMaker:
                 if q is None:
                     continue
                 T = rec.T_cam_base
-                # a static lab: the same surroundings in every frame of a recording
-                geometry_rng = np.random.default_rng([self.seed, 2_000_003, planned.recording_index])
+                # a static lab: the same surroundings in every frame of a recording (relaxed: this frame's own)
+                stream = [planned.recording_index] if relax == 0 else [4_000_037, planned.id, attempt]
+                geometry_rng = np.random.default_rng([self.seed, 2_000_003, *stream])
                 interest = rec.points_of_interest
             else:
                 q = self._free_pose(rng, renderer)
@@ -279,7 +323,7 @@ class FrameMaker:
                     continue
                 geometry_rng, interest = rng, robot.keypoints(q)
             renderer.set_pose(q)
-            randomiser.place_surroundings(geometry_rng, room, T, interest, robot.reach)
+            randomiser.place_surroundings(geometry_rng, room, T, interest, robot.reach, bare=relax >= 2)
             randomiser.set_looks(looks_rng)
             K, box = self.crop_camera(rng, robot, points, q, T) if cfg.crop else (self.intrinsics, None)
             try:
@@ -294,10 +338,13 @@ class FrameMaker:
                 best = (labels.mask_fraction, frame, labels, K, box, shown)
             if labels.mask_fraction >= cfg.min_mask_fraction:
                 break
-        if best is None or best[0] == 0.0:
+        if best is None or best[0] == 0.0:  # not even the robot alone in its room: the preset cannot show it
             raise GenerationError(
-                f"no valid scene for frame {planned.id} after {MAX_ATTEMPTS} draws: loosen the preset's limits"
+                f"no draw of frame {planned.id} shows the robot, even without surroundings "
+                f"({MAX_ATTEMPTS * len(RELAXATIONS)} draws): the preset's cameras cannot see it; please report it"
             )
+        if relax:
+            self.relaxed[RELAXATIONS[relax]] += 1
         _, with_robot, labels, K, box, frame = best
         rgb = composite_backdrop(frame.rgb, frame.depth, rng, self.photos)
         robot_pixels = with_robot.mask & np.isfinite(with_robot.depth)  # the windows stay behind where it would be
@@ -397,9 +444,18 @@ def generate(
     overwrite: bool = False,
     progress: bool = True,
 ) -> Path:
-    """Generate (or finish) the data set ``cfg`` with ``seed`` in ``out``; returns ``out``."""
+    """Generate (or finish) the data set ``cfg`` with ``seed`` in ``out``; returns ``out``. One run at a time in
+    ``out`` (``folder_lock``)."""
     if workers < 1:
         raise InputError(f"--workers must be at least 1, got {workers}")
+    with folder_lock(out, "generate"):
+        return _generate(cfg, Path(out), seed, workers, photos_dir, shard, overwrite, progress)
+
+
+def _generate(
+    cfg: GeneratorConfig, out: Path, seed: int, workers: int, photos_dir: str | Path | None,
+    shard: tuple[int, int] | None, overwrite: bool, progress: bool,
+) -> Path:  # fmt: skip
     photos = PhotoLibrary(photos_dir) if photos_dir else None
     if photos is not None and cfg.backgrounds_sha256 is None:
         cfg = replace(cfg, backgrounds_sha256=photos.content_hash())

@@ -10,7 +10,6 @@ from typing import Any
 
 import numpy as np
 import yaml
-from PIL import Image
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
@@ -18,11 +17,12 @@ from robloc.camera import Intrinsics, check_transform
 from robloc.dataset.format import DatasetWriter, make_meta
 from robloc.dataset.presets import json_safe
 from robloc.errors import InputError
-from robloc.fileio import read_json
+from robloc.fileio import folder_lock, read_json
 from robloc.groundtruth import frame_labels
+from robloc.infer.images import read_image
 from robloc.render.renderer import Renderer
 from robloc.render.scene import SceneConfig
-from robloc.robots import Robot, load_robot
+from robloc.robots import Robot, load_robot, warn_if_degrees
 
 
 def read_extrinsics(path: str | Path) -> np.ndarray:
@@ -54,31 +54,49 @@ def read_extrinsics(path: str | Path) -> np.ndarray:
         raise InputError(f"extrinsics file {path}: {e}") from None
 
 
-def read_joints(path: str | Path, n_joints: int) -> list[tuple[str, np.ndarray]]:
-    """Rows of ``image,<6 joint angles in radians>`` with a header line; the first column names the image file."""
+def read_joints(path: str | Path, n_joints: int | None = None) -> list[tuple[str, np.ndarray]]:
+    """Rows of ``image,<joint angles in radians>`` (``n_joints`` of them; None: as many as the rows have), with or
+    without a header line (a first row whose angles are not all numbers is one); the first column names the image
+    file. A bad row is an error that names its line; angles that look like degrees are warned about."""
     path = Path(path)
     try:
         with path.open(newline="") as f:
-            rows = list(csv.reader(f))
-    except OSError as e:
-        raise InputError(f"cannot read joints file {path}: {e.strerror or e}") from None
-    if len(rows) < 2:
-        raise InputError(f"joints file {path} needs a header line and at least one row")
-    header, body = rows[0], [r for r in rows[1:] if r]
-    if len(header) != n_joints + 1:
-        raise InputError(f"joints file {path}: header has {len(header)} columns, need image + {n_joints} joints")
+            rows = [(n, r) for n, r in enumerate(csv.reader(f), 1) if any(c.strip() for c in r)]
+    except (OSError, UnicodeDecodeError, csv.Error) as e:
+        raise InputError(f"cannot read joints file {path}: {getattr(e, 'strerror', None) or e}") from None
+    if rows and not _numbers(rows[0][1][1:]):  # a header line
+        header = rows.pop(0)[1]
+        if n_joints is None:
+            n_joints = len(header) - 1
+        elif len(header) != n_joints + 1:
+            raise InputError(f"joints file {path}: header has {len(header)} columns, need image + {n_joints} joints")
+    if not rows:
+        raise InputError(f"joints file {path} has no rows of image,<joint angles>")
+    if n_joints is None:
+        n_joints = len(rows[0][1]) - 1
+    if n_joints < 1:
+        raise InputError(f"joints file {path} line {rows[0][0]}: need an image name and its joint angles")
     out = []
-    for n, row in enumerate(body, 2):
+    for n, row in rows:
         if len(row) != n_joints + 1:
-            raise InputError(f"joints file {path} line {n}: {len(row)} columns, need {n_joints + 1}")
-        try:
-            q = np.array([float(x) for x in row[1:]])
-        except ValueError:
-            raise InputError(f"joints file {path} line {n}: joint angles must be numbers") from None
+            raise InputError(f"joints file {path} line {n}: {len(row)} columns, need {n_joints + 1} (image + joints)")
+        q = _numbers(row[1:])
+        if q is None:
+            raise InputError(f"joints file {path} line {n}: joint angles must be numbers, got {row[1:]}")
         if not np.all(np.isfinite(q)):
             raise InputError(f"joints file {path} line {n}: joint angles must be finite")
+        if not row[0].strip():
+            raise InputError(f"joints file {path} line {n}: the first column must name the image")
         out.append((row[0].strip(), q))
+    warn_if_degrees(np.stack([q for _, q in out]), f"joints file {path}")
     return out
+
+
+def _numbers(cells: list[str]) -> np.ndarray | None:
+    try:
+        return np.array([float(c) for c in cells], dtype=np.float64) if cells else None
+    except ValueError:
+        return None
 
 
 def read_labels(path: str | Path) -> tuple[str, list[tuple[str, np.ndarray, np.ndarray]]]:
@@ -146,12 +164,7 @@ def import_recording(
 
     def frames():
         for name, q, T in rows:
-            try:
-                with Image.open(images / name) as im:
-                    rgb = np.asarray(im.convert("RGB"))
-            except OSError as e:
-                raise InputError(f"{images / name} is not a readable image ({e})") from None
-            yield name, rgb, q, T
+            yield name, read_image(images / name), q, T  # refused as predict refuses it: one line
 
     config = {"source": source, "T_cam_base": json_safe([T.tolist() for _, _, T in rows])}
     return write_recording(robot, K, frames(), len(rows), images.name, config, out, overwrite, progress)
@@ -164,16 +177,27 @@ def write_recording(
     """A data set of a real recording's ``total`` frames (source name, rgb, q, T_cam_base), each labelled and
     masked from the robot model by the same code as renders; a random 80/20 split and an ``all`` split.
     ``config`` (where the recording came from) goes into meta.json."""
-    count = 0
     meta = make_meta(
         preset="import", seed=None, robots=[robot.name], keypoint_names=robot.keypoint_names, intrinsics=K,
         frames=total, recordings=[{"name": name, "robot": robot.name, "frames": total}], config=config,
     )  # fmt: skip
+    with folder_lock(out, "dataset import"):
+        return _write_recording(robot, K, frames, total, name, meta, Path(out), overwrite, progress)
+
+
+def _write_recording(
+    robot: Robot, K: Intrinsics, frames: Iterable[tuple[str, np.ndarray, np.ndarray, np.ndarray]], total: int,
+    name: str, meta: dict[str, Any], out: Path, overwrite: bool, progress: bool,
+) -> Path:  # fmt: skip
+    count = 0
     writer = DatasetWriter(out, meta, overwrite=overwrite)
     with Renderer(robot, K, SceneConfig(floor=False)) as renderer:
         for fid, (image, rgb, q, T) in enumerate(tqdm(frames, total=total, desc="importing", unit="frame",
                                                        disable=not progress)):  # fmt: skip
             robot.check_q(q)
+            if writer.is_done(fid):  # an import stopped before: its whole frames are kept
+                count += 1
+                continue
             if (rgb.shape[1], rgb.shape[0]) != K.size:
                 raise InputError(f"{image} is {rgb.shape[1]}x{rgb.shape[0]}, the intrinsics say {K.width}x{K.height}")
             frame = renderer.render(q, T)

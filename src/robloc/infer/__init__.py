@@ -4,13 +4,20 @@ path: find the robot, then look closely), ``images`` (reading a user's image), `
 overlays and JSON out), ``onnx`` (export and the onnxruntime back end), ``bench`` (speed).
 """
 
-from robloc.infer.api import Localiser, Prediction
-from robloc.infer.bench import benchmark
-from robloc.infer.files import VIDEO_SUFFIXES, overlay_prediction, predict_files, summary_line
-from robloc.infer.images import MAX_IMAGE_PIXELS, MIN_IMAGE_SIDE, read_image
-from robloc.infer.onnx import export_graphs, export_onnx
+from typing import Any
 
-__all__ = [
-    "MAX_IMAGE_PIXELS", "MIN_IMAGE_SIDE", "VIDEO_SUFFIXES", "Localiser", "Prediction", "benchmark", "export_graphs",
-    "export_onnx", "overlay_prediction", "predict_files", "read_image", "summary_line",
-]  # fmt: skip
+# what each name is imported from, on first use: reading an image (robloc.infer.images) must not wait for torch
+_LAZY = {
+    "Localiser": "api", "Prediction": "api", "benchmark": "bench", "VIDEO_SUFFIXES": "files",
+    "overlay_prediction": "files", "predict_files": "files", "summary_line": "files", "MAX_IMAGE_PIXELS": "images",
+    "MIN_IMAGE_SIDE": "images", "read_image": "images", "export_graphs": "onnx", "export_onnx": "onnx",
+}  # fmt: skip
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(f"robloc.infer.{_LAZY[name]}"), name)
+    raise AttributeError(f"module 'robloc.infer' has no attribute {name!r}")

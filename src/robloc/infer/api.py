@@ -18,6 +18,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
@@ -25,7 +26,7 @@ from scipy.spatial.transform import Rotation
 from robloc.camera import Intrinsics, focus_box, pixels_to_json, square_box
 from robloc.errors import InputError, RoblocError
 from robloc.fit import OUTLINE_WEIGHT, Observation, TooFewKeypoints, fit_robot
-from robloc.infer.images import read_image
+from robloc.infer.images import read_image, reduced, reduction
 from robloc.infer.onnx import _cached_onnx, _onnx_session, _part_sessions, graph_parts
 from robloc.infer.stages import (
     BOX_SCALE,
@@ -107,6 +108,26 @@ class Prediction:
     quality: float | None = None
     trusted_keypoints: np.ndarray | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+
+    def in_camera(self, intrinsics: Intrinsics) -> Prediction:
+        """The same answer in pixels of ``intrinsics``, the same camera at another resolution (the 3D does not
+        change): a photo looked at reduced, answered in its own pixels."""
+        sx, sy = intrinsics.width / self.intrinsics.width, intrinsics.height / self.intrinsics.height
+        scale = np.array([sx, sy])
+
+        def px(a: np.ndarray | None) -> np.ndarray | None:
+            return None if a is None else (np.asarray(a, dtype=np.float64).reshape(-1, 2) + 0.5) * scale - 0.5
+
+        def image(a: np.ndarray | None) -> np.ndarray | None:
+            if a is None:
+                return None
+            size = (intrinsics.width, intrinsics.height)
+            return cv2.resize(a.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST).astype(a.dtype)
+
+        box = None if self.box is None else px(self.box).reshape(4)
+        return replace(self, mask=image(self.mask), keypoints_px=px(self.keypoints_px),
+                       raw_keypoints_px=px(self.raw_keypoints_px), box=box, silhouette=image(self.silhouette),
+                       intrinsics=intrinsics, extra=dict(self.extra))  # fmt: skip
 
     def to_json(self) -> dict[str, Any]:
         if not self.robot_found:
@@ -384,8 +405,20 @@ class Localiser:
                     results.append(e)
             return results
         t0 = time.perf_counter()
-        reading = self.read(read_image(image), intrinsics)
-        p = self.answer(reading, joint_angles, fit, robot)
+        rgb = read_image(image)
+        h, w = rgb.shape[:2]
+        factor = reduction(w, h)
+        if factor == 1:
+            p = self.answer(self.read(rgb, intrinsics), joint_angles, fit, robot)
+        else:  # a photo too large to look at whole: reduced, the camera with it; the answer in its own pixels
+            if intrinsics is not None and intrinsics.size != (w, h):
+                raise InputError(f"the image is {w}x{h} but the intrinsics are for {intrinsics.width}x"
+                                 f"{intrinsics.height}")  # fmt: skip
+            small = reduced(rgb, factor)
+            k_small = None if intrinsics is None else intrinsics.scaled(small.shape[1], small.shape[0])
+            p = self.answer(self.read(small, k_small), joint_angles, fit, robot)
+            p = p.in_camera(intrinsics if intrinsics is not None else p.intrinsics.scaled(w, h))
+            p.extra["reduced_to"] = [small.shape[1], small.shape[0]]
         p.source = str(image) if isinstance(image, (str, Path)) else None
         p.time_ms = (time.perf_counter() - t0) * 1000
         return p

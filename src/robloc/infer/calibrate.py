@@ -10,6 +10,7 @@ poses around it says how far to trust it. Written as YAML with the 4x4 matrix, t
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,7 +22,7 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from robloc.camera import Intrinsics
-from robloc.errors import InputError
+from robloc.errors import InputError, RoblocError
 from robloc.fileio import atomic_path
 from robloc.fit import OUTLINE_WEIGHT, Observation, TooFewKeypoints, fit_camera
 from robloc.infer.api import Localiser, softmax
@@ -150,26 +151,34 @@ def calibrate_images(
     robot: str | None = None, total: int | None = None,
 ) -> Calibration:  # fmt: skip
     """Read each (rgb, joint angles, source) with the localiser, then ``calibrate``. The robot type: ``robot``,
-    or the one the images' type probabilities favour together."""
-    readings, qs, sources = [], [], []
+    or the one the images' type probabilities favour together. An image given as the ``RoblocError`` that
+    reading it raised is left out with that reason, said on one line."""
+    readings, qs, sources, reasons = [], [], [], []
     for rgb, q, source in tqdm(images, total=total, unit="image", desc="reading"):
-        readings.append(loc.read(rgb, intrinsics))
+        if isinstance(rgb, RoblocError):
+            print(f"robloc: note: {source} left out: {rgb}", file=sys.stderr)
+            readings.append(None)
+            reasons.append(str(rgb))
+        else:
+            readings.append(loc.read(rgb, intrinsics))
+            reasons.append("")
         qs.append(np.asarray(q, np.float64))
         sources.append(source)
     if not readings:
         raise InputError("no images to calibrate from")
+    found = [r if r is not None and r.robot_found else None for r in readings]
     if robot is None:
         votes = np.zeros(len(loc.robots))
-        for r in readings:
-            if r.robot_found:
+        for r in found:
+            if r is not None:
                 votes += softmax(r.type_logits)
         robot = loc.robots[int(votes.argmax())]
     kind = loc.robots.index(robot)  # the depths in that robot's metres
     refined = loc.refine is not None
-    observations = [loc.observation(r, kind, with_mask=refined) if r.robot_found else None for r in readings]
-    evidences = [r.evidence if r.robot_found else None for r in readings] if refined else None
-    return calibrate(load_robot(robot), observations, qs, intrinsics, sources, outline_weight=loc.outline_weight,
-                     evidences=evidences, settings=loc.refine)  # fmt: skip
+    observations = [None if r is None else loc.observation(r, kind, with_mask=refined) for r in found]
+    evidences = [None if r is None else r.evidence for r in found] if refined else None
+    return calibrate(load_robot(robot), observations, qs, intrinsics, sources, reasons,
+                     outline_weight=loc.outline_weight, evidences=evidences, settings=loc.refine)  # fmt: skip
 
 
 def write_calibration(cal: Calibration, out: str | Path, camera_frame: str, base_frame: str) -> Path:

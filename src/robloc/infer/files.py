@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -14,8 +16,10 @@ from tqdm import tqdm
 from robloc.camera import Intrinsics
 from robloc.errors import InputError
 from robloc.fileio import atomic_path, write_image, write_json
-from robloc.infer.api import Localiser, Prediction
 from robloc.infer.images import read_image
+
+if TYPE_CHECKING:  # the model is loaded when the first input has been read
+    from robloc.infer.api import Localiser, Prediction
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm")
 
@@ -46,7 +50,7 @@ def summary_line(name: str, p: Prediction) -> str:
 
 
 def predict_files(
-    loc: Localiser,
+    loc: Localiser | Callable[[], Localiser],
     inputs: list[str | Path],
     out: str | Path,
     intrinsics: Intrinsics | None = None,
@@ -57,20 +61,40 @@ def predict_files(
 ) -> list[str]:
     """Run on image and video files, writing an overlay and a JSON file per image (an annotated video and a
     JSON-lines file per video); returns the one-line errors of the inputs that failed (the rest are done).
-    ``view`` (a ``robloc.infer.view3d.RerunView``) gets every answer in 3D as well."""
+    ``view`` (a ``robloc.infer.view3d.RerunView``) gets every answer in 3D as well. ``loc`` may be a function
+    that loads the model: it is called once, when the first input has been read and found good (bad files are
+    refused before the model's seconds of loading; an error it raises stops the call)."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    errors = []
+    errors: list[str] = []
+
+    def refuse(e: InputError) -> None:  # one line, and on to the next input
+        errors.append(str(e))
+        print(f"robloc: error: {e}", file=sys.stderr)
+
+    model = functools.cache(loc) if callable(loc) else (lambda: loc)
     for item in inputs:
         path = Path(item)
+        video = path.suffix.lower() in VIDEO_SUFFIXES
         try:
-            if path.suffix.lower() in VIDEO_SUFFIXES:
-                _predict_video(loc, path, out, intrinsics, joint_angles, fit, robot, view)
+            if video:
+                _open_video(path).release()  # that it opens; read as it runs
+            else:
+                rgb = read_image(path)
+        except InputError as e:
+            refuse(e)
+            continue
+        localiser = model()  # read first, then loaded (once): a model that cannot be is the whole call's error
+        try:
+            if video:
+                _predict_video(localiser, path, out, intrinsics, joint_angles, fit, robot, view)
                 print(f"{path.name}: wrote {out / path.stem}.annotated.mp4 and {path.stem}.jsonl")
                 continue
-            rgb = read_image(path)
-            p = loc.predict(rgb, intrinsics, joint_angles, fit, robot)
+            p = localiser.predict(rgb, intrinsics, joint_angles, fit, robot)
             p.source = str(path)
+            if "reduced_to" in p.extra:
+                w, h = p.extra["reduced_to"]
+                print(f"robloc: note: {path.name} is {rgb.shape[1]}x{rgb.shape[0]}: looked at reduced to {w}x{h} "
+                      "(the intrinsics with it); the answer is in its own pixels", file=sys.stderr)  # fmt: skip
             write_image(out / f"{path.stem}.overlay.png", overlay_prediction(rgb, p))
             if p.silhouette is not None:  # render and compare: the answer's own silhouette, a mask of its own
                 write_image(out / f"{path.stem}.silhouette.png", p.silhouette)
@@ -79,9 +103,18 @@ def predict_files(
                 view.log(view.next_step(), rgb, p)
             print(summary_line(path.name, p))
         except InputError as e:
-            errors.append(str(e))
-            print(f"robloc: error: {e}", file=sys.stderr)
+            refuse(e)
     return errors
+
+
+def _open_video(path: Path) -> cv2.VideoCapture:
+    if not path.is_file():
+        raise InputError(f"{path} does not exist" if not path.exists() else f"{path} is not a file")
+    capture = cv2.VideoCapture(str(path))
+    if not capture.isOpened():
+        capture.release()
+        raise InputError(f"{path} is not a readable video")
+    return capture
 
 
 def _predict_video(
@@ -94,9 +127,7 @@ def _predict_video(
     robot: str | None,
     view: Any = None,
 ) -> None:
-    capture = cv2.VideoCapture(str(path))
-    if not capture.isOpened():
-        raise InputError(f"{path} is not a readable video")
+    capture = _open_video(path)
     fps = capture.get(cv2.CAP_PROP_FPS) or 25.0
     count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))  # an estimate: only for the progress bar
     video_path, lines_path = out / f"{path.stem}.annotated.mp4", out / f"{path.stem}.jsonl"

@@ -2,21 +2,39 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
 from robloc.errors import InputError
 
-MAX_IMAGE_PIXELS = 50_000_000  # refuse larger images (a 8K photo has 33 M)
+MAX_IMAGE_PIXELS = 50_000_000  # larger photos are looked at reduced (``reduction``; a 8K photo has 33 M)
+REFUSED_PIXELS = 600_000_000  # a file that says it is larger is refused before it is decoded: not a photograph
 MIN_IMAGE_SIDE = 16
+Image.MAX_IMAGE_PIXELS = REFUSED_PIXELS  # PIL's own guard against decompression bombs, at the same size as ours
+
+
+def reduction(width: int, height: int) -> int:
+    """The integer factor a ``width`` x ``height`` image is reduced by to be looked at: 1 up to
+    ``MAX_IMAGE_PIXELS``, else the smallest that brings it under (a phone's or DSLR's 9000x6000: 2)."""
+    return max(1, math.ceil(math.sqrt(width * height / MAX_IMAGE_PIXELS)))
+
+
+def reduced(rgb: np.ndarray, factor: int) -> np.ndarray:
+    """``rgb`` (H, W, 3) reduced by ``factor``: each pixel the mean of the ones it covers."""
+    h, w = rgb.shape[:2]
+    return cv2.resize(rgb, (w // factor, h // factor), interpolation=cv2.INTER_AREA)
 
 
 def read_image(image: Any) -> np.ndarray:
     """A path, a PIL image or an (H, W, 3) uint8 array -> (H, W, 3) uint8 RGB.
 
+    Images over ``MAX_IMAGE_PIXELS`` are read whole (``Localiser.predict`` then looks at them reduced, see
+    ``reduction``); only files that claim more than ``REFUSED_PIXELS`` are refused, before decoding.
     The network saw 8-bit colour photographs only, so anything else is refused with an ``InputError`` that
     says what it is, rather than guessed at: grey (one channel), an alpha channel (what is behind a transparent
     pixel?), 16-bit or float samples (which range is white?). Palette and CMYK images are colour and converted.
@@ -27,8 +45,8 @@ def read_image(image: Any) -> np.ndarray:
         name = str(path)
         try:
             with Image.open(path) as im:
-                if im.width * im.height > MAX_IMAGE_PIXELS:
-                    raise InputError(f"{path} is {im.width}x{im.height}: larger than {MAX_IMAGE_PIXELS} pixels")
+                if im.width * im.height > REFUSED_PIXELS:
+                    raise InputError(f"{path} is {im.width}x{im.height}: larger than {REFUSED_PIXELS} pixels")
                 image = _from_pil(im, str(path))
         except FileNotFoundError:
             raise InputError(f"{path} does not exist") from None
@@ -45,8 +63,8 @@ def read_image(image: Any) -> np.ndarray:
     h, w = image.shape[:2]
     if min(h, w) < MIN_IMAGE_SIDE:
         raise InputError(f"{name} is {w}x{h}: too small to find a robot in (at least {MIN_IMAGE_SIDE} px a side)")
-    if h * w > MAX_IMAGE_PIXELS:
-        raise InputError(f"{name} is {w}x{h}: larger than {MAX_IMAGE_PIXELS} pixels")
+    if h * w > REFUSED_PIXELS:
+        raise InputError(f"{name} is {w}x{h}: larger than {REFUSED_PIXELS} pixels")
     return np.ascontiguousarray(image)
 
 

@@ -6,6 +6,7 @@ was trained for, robot types, keypoint names): ``load_model(path)`` needs nothin
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -26,6 +27,7 @@ from robloc.robots import ROBOT_NAMES, load_robot
 
 MODEL_FORMAT = "robloc-model"
 MODEL_VERSION = 1
+WEIGHTS_FILE = "model.safetensors"  # beside model.json, whose "sha256" says what it must hash to
 NETWORK_SIZE = (256, 212)
 DEPTH_UNITS = ("metres", "robot", "type")
 
@@ -129,18 +131,44 @@ def create_model(config: ModelConfig | str) -> nn.Module:
 
 
 def save_model(model: nn.Module, folder: str | Path, extra: dict[str, Any] | None = None) -> Path:
-    """Write ``folder/model.safetensors`` and ``folder/model.json`` (config plus ``extra``), atomically."""
+    """Write ``folder/model.safetensors`` and ``folder/model.json`` (config plus ``extra``, and the weights'
+    sha256), atomically."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     module = model.module if hasattr(model, "module") else model  # DDP wraps the network
     state = {k: v.detach().to("cpu").contiguous() for k, v in module.state_dict().items()}
-    with atomic_path(folder / "model.safetensors") as tmp:
+    with atomic_path(folder / WEIGHTS_FILE) as tmp:
         save_file(state, str(tmp), metadata={"format": MODEL_FORMAT, "version": str(MODEL_VERSION)})
     write_json(
         folder / "model.json",
         {"format": MODEL_FORMAT, "version": MODEL_VERSION, "config": module.config.to_dict(), **(extra or {})},
     )
+    record_weights(folder)
     return folder
+
+
+def weights_digest(path: str | Path) -> str:
+    """The sha256 of a weights file, hex."""
+    with Path(path).open("rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def record_weights(folder: str | Path) -> None:
+    """Write into ``folder/model.json`` the sha256 of the weights beside it (``load_model`` checks it): called by
+    everything that writes a model folder's weights, last."""
+    folder = Path(folder)
+    meta = read_model_json(folder)
+    write_json(folder / "model.json", {**meta, "sha256": {WEIGHTS_FILE: weights_digest(folder / WEIGHTS_FILE)}})
+
+
+def check_weights(folder: Path, meta: dict[str, Any]) -> None:
+    """Refuse weights whose sha256 is not the one their model.json records (a download cut short, a disk's
+    damage); folders written before robloc recorded it are taken as they are."""
+    expected = (meta.get("sha256") or {}).get(WEIGHTS_FILE)
+    path = folder / WEIGHTS_FILE
+    if expected is not None and path.is_file() and weights_digest(path) != expected:
+        raise InputError(f"{path} is damaged: its sha256 is not the one {folder / 'model.json'} records; copy or "
+                         "download the model folder again")  # fmt: skip
 
 
 # The layers a two-stage folder stores in half precision: the close look's type branch, which only the type reads
@@ -187,6 +215,7 @@ def save_two_stage(finder: str | Path, close: str | Path, out: str | Path, extra
             tmp.write_bytes(weights)
         with atomic_path(dst / "model.json") as tmp:
             shutil.copyfile(src / "model.json", tmp)
+        record_weights(dst)  # its own weights' sha256: the half-precision ones
     write_json(out / "model.json", {"format": MODEL_FORMAT, "version": MODEL_VERSION,
                                     "stages": {"finder": "finder", "close": "close"}, **(extra or {})})  # fmt: skip
     return out
@@ -210,6 +239,10 @@ def read_model_json(folder: Path) -> dict[str, Any]:
     meta = read_json(path, f"{folder} holds no model.json: not a robloc model")
     if not isinstance(meta, dict) or meta.get("format") != MODEL_FORMAT:
         raise InputError(f"{path} is not a robloc model file")
+    version = meta.get("version", 1)
+    if not isinstance(version, int) or version > MODEL_VERSION:
+        raise InputError(f"{path} was written by a newer robloc (model format version {version}; this one reads "
+                         f"up to {MODEL_VERSION}): upgrade robloc to load it")  # fmt: skip
     return meta
 
 
@@ -244,8 +277,9 @@ def load_model(path: str | Path, map_location: str = "cpu") -> nn.Module:
     folder = model_folder(path)
     meta = read_model_json(folder)
     model = create_model(ModelConfig.from_dict(meta["config"]))
+    check_weights(folder, meta)
     try:
-        state = load_file(str(folder / "model.safetensors"), device=map_location)
+        state = load_file(str(folder / WEIGHTS_FILE), device=map_location)
     except FileNotFoundError:
         raise InputError(f"{folder} has model.json but no model.safetensors") from None
     except (SafetensorError, OSError, ValueError) as e:

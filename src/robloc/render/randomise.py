@@ -283,6 +283,11 @@ class SceneRandomiser:
             ]
         )
         self._tool = [g for g in range(m.ngeom) if m.geom(g).name.startswith(TOOL_PREFIX)]
+        # The compiler marks a geom that sits at its body's frame (or turned as it) so that its pose is copied
+        # from the body's and its own geom_pos / geom_quat are never read again: props and tool parts are moved
+        # and turned here after compiling, so they must be posed from their own.
+        for g in (*self._props, *self._tool):
+            m.geom_sameframe[g] = mj.mjtSameFrame.mjSAMEFRAME_NONE
         twin_root = mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, f"{TWIN_PREFIX}root")
         self._twin_mocap = int(m.body_mocapid[twin_root]) if twin_root >= 0 else -1
         self._twin_geoms = np.array(
@@ -352,11 +357,17 @@ class SceneRandomiser:
         T_cam_base: np.ndarray,
         points_of_interest: np.ndarray,
         reach: float,
+        bare: bool = False,
     ) -> None:
         """Walls, furniture, distractors and occluders placed for this camera: none between camera and robot
         but the occluders, which are placed on lines of sight to ``points_of_interest`` (N, 3). Props the
-        robot passes through are hidden. Call after ``set_room`` and ``Renderer.set_pose``."""
+        robot passes through are hidden. Call after ``set_room`` and ``Renderer.set_pose``. ``bare``: none of
+        them, nor a second arm (the room's support and floor alone)."""
         cfg = self.cfg
+        if bare:
+            if self._twin_mocap >= 0:
+                self.renderer.data.mocap_pos[self._twin_mocap] = (0.0, 0.0, -50.0)
+            return
         eye = invert_transform(T_cam_base)[:3, 3]
         away = math.atan2(-eye[1], -eye[0])  # horizontal direction from the camera past the robot
         floor = self.floor_z

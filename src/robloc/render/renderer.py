@@ -97,6 +97,7 @@ class Renderer:
             if self.model.geom(g).name.startswith(TOOL_PREFIX):
                 self._geom_link[g] = -1
         self._hulls = _link_hulls(robot, self.scene_config)
+        self._robot_geom: np.ndarray | None = None  # per geom: whether it is the robot's (in_contact)
 
     # -- scene edits between frames ---------------------------------------------------------------------------
     def upload_texture(self, index: int, pixels: np.ndarray) -> None:
@@ -110,6 +111,21 @@ class Renderer:
         self.model.tex_data[adr : adr + size] = np.ascontiguousarray(pixels, dtype=np.uint8).ravel()
         self._ctx.make_current()
         mj.mjr_uploadTexture(self.model, self._con, texid)
+
+    def in_contact(self) -> bool:
+        """``bool(robot_contacts())``, without naming the pairs: whether the robot touches itself or anything."""
+        mj = self._mj
+        mj.mj_kinematics(self.model, self.data)
+        mj.mj_collision(self.model, self.data)
+        n = self.data.ncon
+        if n == 0:
+            return False
+        c = self.data.contact
+        if self._robot_geom is None:
+            bodies = [self.model.body(b).name.startswith(ROBOT_PREFIX) for b in range(self.model.nbody)]
+            self._robot_geom = np.asarray(bodies)[self.model.geom_bodyid]
+        robot = self._robot_geom[c.geom1[:n]] | self._robot_geom[c.geom2[:n]]
+        return bool(np.any(robot & (c.dist[:n] <= 0)))
 
     def robot_contacts(self) -> list[tuple[str, str]]:
         """Pairs (robot link, other) in contact at the current pose: self-collision, floor, props.
@@ -260,6 +276,16 @@ class Renderer:
             if np.all(A @ (R[index].T @ (eye - p[index])) + b < 0):
                 return index
         return None
+
+    def camera_inside_robot(self, poses: tuple[np.ndarray, np.ndarray], T_cam_base: np.ndarray) -> np.ndarray:
+        """For many poses at once (``Robot.frame_poses`` of ``(N, n_joints)``): whether a link holds the camera."""
+        eye = invert_transform(T_cam_base)[:3, 3]
+        R, p = poses
+        inside = np.zeros(len(p), dtype=bool)
+        for index, (A, b) in self._hulls.items():
+            local = np.einsum("nji,nj->ni", R[:, index], eye - p[:, index])  # R.T @ (eye - p), per pose
+            inside |= np.all(local @ A.T + b < 0, axis=-1)
+        return inside
 
     def _check_camera_outside_robot(self, q: np.ndarray, T_cam_base: np.ndarray) -> None:
         index = self.link_around_camera(q, T_cam_base)

@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections import deque
 from functools import cache
 from typing import Any
@@ -20,7 +21,18 @@ from robloc.robots.kinematics import Frame, KinematicChain
 ROBOT_NAMES: tuple[str, ...] = ("ur3", "ur5", "ur10")
 """The robots of the paper (Universal Robots CB3). ``available_descriptions()`` lists every description file."""
 
-__all__ = ["ROBOT_NAMES", "Robot", "available_descriptions", "load_robot"]
+__all__ = ["ROBOT_NAMES", "Robot", "available_descriptions", "load_robot", "warn_if_degrees"]
+
+
+def warn_if_degrees(q: Any, what: str) -> bool:
+    """Warn (and say True) where joint angles a user gave look like degrees: any beyond one turn either way.
+    robloc takes radians; a revolute joint past 2 pi is rare, so the angles are kept and only questioned."""
+    values = np.abs(np.asarray(q, dtype=np.float64))
+    if values.size and np.nanmax(values) > 2 * np.pi + 1e-6:
+        warnings.warn(f"{what}: joint angles beyond 2 pi ({np.nanmax(values):.4g}): robloc takes radians, not "
+                      "degrees", stacklevel=2)  # fmt: skip
+        return True
+    return False
 
 
 class Robot:

@@ -28,7 +28,7 @@ from robloc.camera import Intrinsics
 from robloc.dataset.format import Dataset, meta_hash
 from robloc.errors import InputError, RoblocError
 from robloc.evaluate.metrics import Predictions, Targets, paper_metrics
-from robloc.fileio import read_json, write_json
+from robloc.fileio import folder_lock, read_json, write_json
 from robloc.model import CROP_ARCHS, ModelConfig, check_data_fits, create_model, load_model, model_config, save_model
 from robloc.system import describe
 from robloc.train.checkpoint import load_checkpoint, save_checkpoint
@@ -245,9 +245,18 @@ def train(
     progress: bool = True,
 ) -> Path:
     """Train (or resume) a model on the data set in ``data_dir`` (or several, as one: the first one's validation
-    part is the run's); returns the run folder."""
+    part is the run's); returns the run folder. One run at a time in ``out`` (``folder_lock``)."""
     cfg.validate()
-    out = Path(out)
+    if int(os.environ.get("RANK", "0")) != 0:  # torchrun's other processes: the first one holds the lock
+        return _train(cfg, data_dir, Path(out), resume, init, progress)
+    with folder_lock(out, "train"):
+        return _train(cfg, data_dir, Path(out), resume, init, progress)
+
+
+def _train(
+    cfg: TrainConfig, data_dir: str | Path | list[str | Path], out: Path, resume: bool, init: str | Path | None,
+    progress: bool,
+) -> Path:  # fmt: skip
     dirs = [data_dir] if isinstance(data_dir, (str, Path)) else list(data_dir)
     if not dirs:
         raise InputError("give at least one data set to train on")
