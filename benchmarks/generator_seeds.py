@@ -31,6 +31,9 @@ CASES = {
 }
 
 
+CHUNK = 10  # seeds per job
+
+
 def _frames(cfg, per_seed: int):
     from robloc.dataset.presets import frame_plan
 
@@ -43,25 +46,30 @@ def _frames(cfg, per_seed: int):
     return [f for frames in ends.values() for f in {frames[0].id: frames[0], frames[-1].id: frames[-1]}.values()]
 
 
-def _one(job: tuple[str, int]) -> tuple[str, int, int, list[str], Counter]:
+def _chunk(job: tuple[str, list[int]]) -> tuple[str, int, int, list[str], Counter]:
+    """One preset's frames for a run of seeds, by one FrameMaker (its renderers built once; a frame follows from
+    its seed and id alone, so reusing them changes nothing)."""
     from robloc.dataset.generate import FrameMaker
     from robloc.dataset.presets import preset_config
 
-    name, seed = job
+    name, seeds = job
     kwargs, per_seed = CASES[name]
     cfg = preset_config(name.split("-")[0], **kwargs)
-    maker = FrameMaker(cfg, seed)
+    maker = FrameMaker(cfg, seeds[0])
     failures, made = [], 0
     try:
-        for f in _frames(cfg, per_seed):
-            try:
-                maker.make(f)
-                made += 1
-            except Exception as e:
-                failures.append(f"seed {seed} frame {f.id}: {type(e).__name__}: {e}")
+        for seed in seeds:
+            maker.seed = seed
+            maker._recordings.clear()  # a recording's tripod and lab follow from the seed
+            for f in _frames(cfg, per_seed):
+                try:
+                    maker.make(f)
+                    made += 1
+                except Exception as e:  # every failure is what this counts
+                    failures.append(f"seed {seed} frame {f.id}: {type(e).__name__}: {e}")
     finally:
         maker.close()
-    return name, seed, made, failures, maker.relaxed
+    return name, len(seeds), made, failures, maker.relaxed
 
 
 def main() -> None:
@@ -72,14 +80,18 @@ def main() -> None:
     parser.add_argument("--presets", nargs="+", default=list(CASES), choices=list(CASES))
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
-    jobs = [(name, s) for name in args.presets for s in range(args.first_seed, args.first_seed + args.seeds)]
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    jobs = [(name, seeds[i : i + CHUNK]) for name in args.presets for i in range(0, len(seeds), CHUNK)]
     made, failures, relaxed = Counter(), {n: [] for n in args.presets}, {n: Counter() for n in args.presets}
     t0 = time.perf_counter()
     with mp.get_context("spawn").Pool(args.workers) as pool:
-        for name, _, n, failed, r in tqdm(pool.imap_unordered(_one, jobs), total=len(jobs), unit="seed"):
+        bar = tqdm(total=len(args.presets) * len(seeds), unit="seed")
+        for name, done, n, failed, r in pool.imap_unordered(_chunk, jobs):
+            bar.update(done)
             made[name] += n
             failures[name] += failed
             relaxed[name] += r
+    bar.close()
     print(f"seeds {args.first_seed}..{args.first_seed + args.seeds - 1}, {time.perf_counter() - t0:.0f} s")
     print("| preset | frames made | failures | relaxed (frames) |")
     print("|---|---|---|---|")

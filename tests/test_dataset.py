@@ -480,3 +480,54 @@ def test_a_recordings_looks_stay_when_asked_and_data_sets_made_before_keep_their
         return float(np.abs(data.rgb(a).astype(int) - data.rgb(b).astype(int))[off].mean())
 
     assert difference(steady) < 0.5 * difference(changing)  # what is left: the moving arm's shadows and edges
+
+
+def test_a_frame_no_draw_shows_is_drawn_on_without_surroundings_never_given_up(monkeypatch):
+    """Where every draw of a frame hides the robot (here the surroundings always put a ball in front of the
+    camera), it is drawn on through RELAXATIONS, deterministically, and made with the bare room."""
+    from robloc.camera import invert_transform
+    from robloc.render.randomise import Prop, SceneRandomiser
+
+    real = SceneRandomiser.place_surroundings
+
+    def blinded(self, rng, room, T, interest, reach, bare=False):
+        real(self, rng, room, T, interest, reach, bare)
+        if not bare:  # a ball between the camera and the robot, filling the view
+            eye = invert_transform(T)[:3, 3]
+            self._place(Prop("sphere", (0.45 * np.linalg.norm(eye), 0.0, 0.0), tuple(eye / 2), (1, 0, 0, 0)))
+
+    monkeypatch.setattr(SceneRandomiser, "place_surroundings", blinded)
+    cfg = preset_config("tiny", frames=2)
+    made = []
+    for _ in range(2):
+        maker = FrameMaker(cfg, 0)
+        made.append(maker.make(frame_plan(cfg)[0]))
+        maker.close()
+        assert maker.relaxed == {"no surroundings": 1}
+    assert made[0][1].any() and np.array_equal(made[0][0], made[1][0])  # the robot seen; the same both times
+
+
+def test_the_batched_reachability_checks_say_what_the_single_ones_say():
+    """FrameMaker._reachable_many (a stepped program's chunks) against _reachable pose by pose, and
+    Renderer.in_contact against robot_contacts."""
+    from robloc.render.randomise import sample_room
+
+    cfg = preset_config("paper")
+    maker = FrameMaker(cfg, 3)
+    robot = load_robot("ur3")
+    rec = maker._recording(0, robot)
+    renderer, randomiser, _ = maker._scene(robot)
+    randomiser.set_room(rec.room)
+    rng = np.random.default_rng(0)
+    qs = rng.uniform(cfg.q_low, cfg.q_high, (300, 6))
+    many = maker._reachable_many(robot, qs, rec.T_cam_base)
+    assert many.tolist() == [maker._reachable(robot, q, rec.T_cam_base) for q in qs] and 0 < many.sum() < 300
+    contacts = 0
+    for q in qs[:100]:
+        randomiser.set_room(sample_room(rng, cfg.randomisation))
+        renderer.set_pose(q)
+        said = bool(renderer.robot_contacts())
+        assert renderer.in_contact() == said
+        contacts += said
+    assert 0 < contacts < 100
+    maker.close()

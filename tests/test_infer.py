@@ -13,7 +13,7 @@ from PIL import Image
 from robloc.camera import Intrinsics, look_at, transform_points
 from robloc.errors import InputError, RoblocError
 from robloc.infer import Localiser, Prediction, export_onnx, read_image
-from robloc.model import create_model, save_model
+from robloc.model import create_model, record_weights, save_model
 from robloc.render import Renderer
 from robloc.robots import load_robot
 from robloc.warp import canonical_warp
@@ -152,7 +152,6 @@ def test_predict_command_and_bad_input(model_dir, tmp_path):
     Image.fromarray(np.full((120, 160), 100, np.uint8)).save(tmp_path / "grey.png")
     Image.fromarray(np.full((120, 160, 4), 100, np.uint8)).save(tmp_path / "rgba.png")
     Image.fromarray(np.full((120, 160), 40000, np.uint16)).save(tmp_path / "deep.png")
-    Image.new("RGB", (8000, 7000)).save(tmp_path / "huge.png")  # 56 M pixels: over the limit
     expected = {
         "notes.jpg": "not a readable image",
         "empty.png": "not a readable image",
@@ -161,7 +160,6 @@ def test_predict_command_and_bad_input(model_dir, tmp_path):
         "grey.png": "grayscale",
         "rgba.png": "alpha",
         "deep.png": "16-bit",
-        "huge.png": "larger than",
     }
     inputs = [str(tmp_path / n) for n in expected]
     out = tmp_path / "out"
@@ -190,6 +188,7 @@ def test_predict_command_and_bad_input(model_dir, tmp_path):
     corrupt = tmp_path / "corrupt"
     shutil.copytree(model_dir, corrupt)
     (corrupt / "model.safetensors").write_bytes(b"\x00" * 64)
+    record_weights(corrupt)  # its model.json says so: past the sha256 check, to the reading
     other_arch = tmp_path / "other_arch"
     shutil.copytree(model_dir, other_arch)
     meta = json.loads((other_arch / "model.json").read_text())
@@ -198,6 +197,7 @@ def test_predict_command_and_bad_input(model_dir, tmp_path):
     other_widths = tmp_path / "other_widths"
     save_model(create_model("mocnn"), other_widths)
     (other_widths / "model.safetensors").write_bytes((model_dir / "model.safetensors").read_bytes())
+    record_weights(other_widths)
     for folder, words in ((corrupt, "corrupt"), (other_arch, "unknown architecture"), (other_widths, "do not fit")):
         r = run_cli("predict", str(good), "--model", str(folder), "--out", str(out))
         assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
@@ -259,3 +259,22 @@ def test_batch_norms_folded_for_inference_compute_the_same_function(name):
     assert left < sum(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules())
     if cfg.arch != "mocnn":  # the two-stage networks' every batch norm follows a convolution
         assert left == 0
+
+
+def test_a_photo_too_large_to_look_at_whole_is_answered_reduced_in_its_own_pixels(monkeypatch):
+    """Over MAX_IMAGE_PIXELS a photo is looked at reduced by an integer factor, the intrinsics with it, and the
+    answer given in the photo's own pixels: the same as looking at the reduced photo, mapped back."""
+    import robloc.infer.images as images
+
+    monkeypatch.setattr(images, "MAX_IMAGE_PIXELS", 100_000)  # a 640x480 photo stands for a 9000x6000 one
+    assert images.reduction(640, 480) == 2 and images.reduction(300, 300) == 1
+    rng = np.random.default_rng(5)
+    big = rng.integers(0, 255, (480, 640, 3), dtype=np.uint8)
+    K = Intrinsics(fx=500.0, fy=500.0, cx=319.5, cy=239.5, width=640, height=480)
+    loc = Localiser.from_pretrained()
+    p = loc.predict(big, K)
+    small = images.reduced(big, 2)
+    q = loc.predict(small, K.scaled(320, 240))
+    assert p.extra["reduced_to"] == [320, 240] and p.intrinsics == K and p.mask.shape == (480, 640)
+    np.testing.assert_allclose(p.keypoints_px, (q.keypoints_px + 0.5) * 2 - 0.5)
+    np.testing.assert_allclose(p.keypoints_cam, q.keypoints_cam)

@@ -173,3 +173,25 @@ def test_props_moved_after_compiling_still_collide():
         r.model.geom_aabb[g] = (0, 0, 0, 0.1, 0.1, 0.1)
         r.model.geom_rbound[g] = 0.18
         assert any(other == "prop0" for _, other in r.robot_contacts())
+
+
+def test_props_and_tool_parts_are_posed_from_their_own_position_and_turn():
+    """MuJoCo's compiler marks a geom built at its body's frame so that its pose is copied from the body's; the
+    randomiser moves and turns props and tool parts after compiling, so they must be posed from their own (a
+    wall turned 90 degrees about z is drawn turned)."""
+    import math
+
+    import mujoco
+
+    from robloc.dataset.presets import preset_config
+    from robloc.render.randomise import Prop, SceneRandomiser, _yaw_quat
+
+    rcfg = preset_config("workcell").randomisation
+    renderer = Renderer(load_robot("ur5"), Intrinsics.kinect_v2().scaled(64, 53), rcfg.scene_config())
+    randomiser = SceneRandomiser(renderer, rcfg)
+    g = randomiser._place(Prop("box", (0.05, 3.0, 1.0), (2.0, 1.0, 0.5), _yaw_quat(math.pi / 2), "wall"))
+    mujoco.mj_kinematics(renderer.model, renderer.data)
+    R = renderer.data.geom_xmat[g].reshape(3, 3)
+    np.testing.assert_allclose(R, [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-9)
+    np.testing.assert_allclose(renderer.data.geom_xpos[g], (2.0, 1.0, 0.5))
+    renderer.close()

@@ -242,6 +242,8 @@ def cmd_predict(args: argparse.Namespace) -> int:
     if q is not None:
         from robloc.robots import warn_if_degrees
 
+        if not np.all(np.isfinite(q)):
+            raise InputError(f"--joint-angles must be finite numbers, got {args.joint_angles!r}")
         warn_if_degrees(q, "--joint-angles")
     bags = [i for i in args.inputs if is_bag(i)]
     files = [i for i in args.inputs if not is_bag(i)]

@@ -19,7 +19,7 @@ from robloc.dataset.presets import json_safe
 from robloc.errors import InputError
 from robloc.fileio import folder_lock, read_json
 from robloc.groundtruth import frame_labels
-from robloc.infer.images import read_image
+from robloc.infer.images import image_size, read_image
 from robloc.render.renderer import Renderer
 from robloc.render.scene import SceneConfig
 from robloc.robots import Robot, load_robot, warn_if_degrees
@@ -64,7 +64,7 @@ def read_joints(path: str | Path, n_joints: int | None = None) -> list[tuple[str
             rows = [(n, r) for n, r in enumerate(csv.reader(f), 1) if any(c.strip() for c in r)]
     except (OSError, UnicodeDecodeError, csv.Error) as e:
         raise InputError(f"cannot read joints file {path}: {getattr(e, 'strerror', None) or e}") from None
-    if rows and not _numbers(rows[0][1][1:]):  # a header line
+    if rows and _numbers(rows[0][1][1:]) is None:  # a header line
         header = rows.pop(0)[1]
         if n_joints is None:
             n_joints = len(header) - 1
@@ -121,6 +121,9 @@ def read_labels(path: str | Path) -> tuple[str, list[tuple[str, np.ndarray, np.n
             raise InputError(f"labels file {path} frame {n}: needs image, q and a 4x4 T_cam_base ({e})") from None
         except InputError as e:
             raise InputError(f"labels file {path} frame {n}: {e}") from None
+    for _, q, _ in rows:
+        if warn_if_degrees(q, f"labels file {path}"):
+            break
     return robots.pop(), rows
 
 
@@ -157,10 +160,13 @@ def import_recording(
         T = read_extrinsics(extrinsics)
         rows = [(name, q, T) for name, q in read_joints(joints, robot.n_joints)]
         source = {"images": str(images), "joints": str(joints), "extrinsics": str(extrinsics)}
-    for name, q, _ in rows:
+    for name, q, _ in rows:  # all of it checked before anything is written
         robot.check_q(q)
         if not (images / name).is_file():
             raise InputError(f"the recording names {name!r}, which is not in {images}")
+        size = image_size(images / name)
+        if size != K.size:
+            raise InputError(f"{images / name} is {size[0]}x{size[1]}, the intrinsics say {K.width}x{K.height}")
 
     def frames():
         for name, q, T in rows:

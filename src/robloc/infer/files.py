@@ -80,6 +80,9 @@ def predict_files(
                 _open_video(path).release()  # that it opens; read as it runs
             else:
                 rgb = read_image(path)
+                if intrinsics is not None and intrinsics.size != (rgb.shape[1], rgb.shape[0]):
+                    raise InputError(f"{path} is {rgb.shape[1]}x{rgb.shape[0]} but the intrinsics are for "
+                                     f"{intrinsics.width}x{intrinsics.height}")  # fmt: skip
         except InputError as e:
             refuse(e)
             continue

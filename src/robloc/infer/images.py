@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
+import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -13,9 +16,10 @@ from PIL import Image, UnidentifiedImageError
 from robloc.errors import InputError
 
 MAX_IMAGE_PIXELS = 50_000_000  # larger photos are looked at reduced (``reduction``; a 8K photo has 33 M)
-REFUSED_PIXELS = 600_000_000  # a file that says it is larger is refused before it is decoded: not a photograph
+# a file that says it is larger is refused before it is decoded (not a photograph: a 16K one has 132 M); under
+# PIL's own guard against decompression bombs (twice its Image.MAX_IMAGE_PIXELS), whose warning it replaces
+REFUSED_PIXELS = 150_000_000
 MIN_IMAGE_SIDE = 16
-Image.MAX_IMAGE_PIXELS = REFUSED_PIXELS  # PIL's own guard against decompression bombs, at the same size as ours
 
 
 def reduction(width: int, height: int) -> int:
@@ -41,19 +45,9 @@ def read_image(image: Any) -> np.ndarray:
     """
     name = "the image"
     if isinstance(image, (str, Path)):
-        path = Path(image)
-        name = str(path)
-        try:
-            with Image.open(path) as im:
-                if im.width * im.height > REFUSED_PIXELS:
-                    raise InputError(f"{path} is {im.width}x{im.height}: larger than {REFUSED_PIXELS} pixels")
-                image = _from_pil(im, str(path))
-        except FileNotFoundError:
-            raise InputError(f"{path} does not exist") from None
-        except IsADirectoryError:
-            raise InputError(f"{path} is a folder, not an image") from None
-        except (UnidentifiedImageError, OSError, Image.DecompressionBombError) as e:
-            raise InputError(f"{path} is not a readable image ({str(e).splitlines()[0]})") from None
+        name = str(image)
+        with _opened(Path(image)) as im:
+            image = _from_pil(im, name)
     elif isinstance(image, Image.Image):
         image = _from_pil(image, "the image")
     else:
@@ -61,11 +55,45 @@ def read_image(image: Any) -> np.ndarray:
         if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
             raise InputError(f"an image array must be (H, W, 3) uint8 RGB, got {image.shape} {image.dtype}")
     h, w = image.shape[:2]
+    _check_size(w, h, name)
+    return np.ascontiguousarray(image)
+
+
+def image_size(path: str | Path) -> tuple[int, int]:
+    """(width, height) of an image file that ``read_image`` would take, from its header alone (nothing decoded):
+    a recording's images checked before anything is written. A file damaged past its header is found when read."""
+    with _opened(Path(path)) as im:
+        _refused_mode(im, str(path))
+        _check_size(im.width, im.height, str(path))
+        return im.width, im.height
+
+
+@contextlib.contextmanager
+def _opened(path: Path) -> Iterator[Image.Image]:
+    """The image file opened (its header read), every failure of it one ``InputError``."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # ours says it in one line
+            im = Image.open(path)
+        with im:
+            if im.width * im.height > REFUSED_PIXELS:
+                raise InputError(f"{path} is {im.width}x{im.height}: larger than {REFUSED_PIXELS} pixels")
+            yield im
+    except FileNotFoundError:
+        raise InputError(f"{path} does not exist") from None
+    except IsADirectoryError:
+        raise InputError(f"{path} is a folder, not an image") from None
+    except Image.DecompressionBombError:
+        raise InputError(f"{path} is larger than {REFUSED_PIXELS} pixels: not a photograph robloc reads") from None
+    except (UnidentifiedImageError, OSError) as e:
+        raise InputError(f"{path} is not a readable image ({str(e).splitlines()[0]})") from None
+
+
+def _check_size(w: int, h: int, name: str) -> None:
     if min(h, w) < MIN_IMAGE_SIDE:
         raise InputError(f"{name} is {w}x{h}: too small to find a robot in (at least {MIN_IMAGE_SIDE} px a side)")
     if h * w > REFUSED_PIXELS:
         raise InputError(f"{name} is {w}x{h}: larger than {REFUSED_PIXELS} pixels")
-    return np.ascontiguousarray(image)
 
 
 _REFUSED_MODES = {
@@ -82,6 +110,12 @@ _REFUSED_MODES = {
 
 
 def _from_pil(im: Image.Image, name: str) -> np.ndarray:
+    _refused_mode(im, name)
+    im.load()  # decode it all: a truncated file fails here, not later
+    return np.asarray(im.convert("RGB"))
+
+
+def _refused_mode(im: Image.Image, name: str) -> None:
     mode = im.mode
     if mode.startswith("I;16") or mode in ("RGB;16", "BGR;16"):
         what = "a 16-bit image"
@@ -94,5 +128,3 @@ def _from_pil(im: Image.Image, name: str) -> np.ndarray:
             f"{name} is {what} (mode {mode}): robloc needs 8-bit colour (RGB); convert it first, "
             "for example with PIL: Image.open(path).convert('RGB')"
         )
-    im.load()  # decode it all: a truncated file fails here, not later
-    return np.asarray(im.convert("RGB"))

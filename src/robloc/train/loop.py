@@ -260,6 +260,8 @@ def _train(
     dirs = [data_dir] if isinstance(data_dir, (str, Path)) else list(data_dir)
     if not dirs:
         raise InputError("give at least one data set to train on")
+    # a run killed before its first checkpoint resumes from its start (its config still checked against it)
+    restart = resume and not (out / "checkpoint.safetensors").is_file() and (out / "config.json").is_file()
     data, *more = (Dataset(d) for d in dirs)
     env = _setup(cfg)
     torch.manual_seed(cfg.seed)
@@ -292,7 +294,7 @@ def _train(
     # a pretrained backbone starts from its weights (a resumed run from its checkpoint, an --init from its model)
     backbone = getattr(model, "backbone", None)
     pretrained = None
-    if init is None and not resume and getattr(getattr(backbone, "widths", None), "pretrained", False):
+    if init is None and (not resume or restart) and getattr(getattr(backbone, "widths", None), "pretrained", False):
         pretrained = backbone.load_pretrained()
     parts = []  # (data set, split, train ids) of each
     for d in [data, *more]:
@@ -345,7 +347,7 @@ def _train(
     optimizer = torch.optim.Adam(_param_groups(model, cfg), lr=cfg.lr, weight_decay=cfg.weight_decay)
     start, best, scaler_state, wall_before = 0, math.inf, None, 0.0
     timed_from = 0  # the first step whose time the record counts (a checkpoint before wall times: its step)
-    if resume:
+    if resume and not restart:
         meta = load_checkpoint(out / "checkpoint.safetensors", model, optimizer)
         start, best = int(meta["step"]), float(meta["extra"].get("best", math.inf))
         scaler_state = meta["extra"].get("scaler")
@@ -427,7 +429,7 @@ def _train(
         hardware = describe() if env.device.type == "cpu" else torch.cuda.get_device_name(env.device)
         trained = {"wall_s": round(wall_before + time.perf_counter() - t_start, 1), "hardware": hardware,
                    "processes": env.world, "precision": env.precision,
-                   "resumed_at": start if resume else None}  # fmt: skip
+                   "resumed_at": start if resume and not restart else None}  # fmt: skip
         if timed_from:
             trained["wall_s_from_step"] = timed_from
         save_model(model, out / "model", extra={"step": cfg.steps, **trained_on, "trained": trained})
