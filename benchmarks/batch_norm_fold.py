@@ -16,8 +16,9 @@ import torch
 
 from robloc.infer import Localiser
 from robloc.infer.bench import _bench_image
-from robloc.model import load_model, model_folder, stage_folders
+from robloc.model import load_model
 from robloc.system import cpu_name
+from robloc.weights import model_folder, stage_folders
 
 
 def run(model: str, rounds: int) -> dict:

@@ -13,10 +13,11 @@ from PIL import Image
 from robloc.camera import Intrinsics, look_at, transform_points
 from robloc.errors import InputError, RoblocError
 from robloc.infer import Localiser, Prediction, export_onnx, read_image
-from robloc.model import create_model, record_weights, save_model
+from robloc.model import create_model, save_model
 from robloc.render import Renderer
 from robloc.robots import load_robot
 from robloc.warp import canonical_warp
+from robloc.weights import record_weights
 
 CANONICAL = Intrinsics.kinect_v2().scaled(256, 212)
 # a 1280x720 camera with fx = 922, at a quarter of its resolution (the same field of view, a faster test)

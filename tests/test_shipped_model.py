@@ -8,9 +8,9 @@ import pytest
 
 from robloc.camera import Intrinsics, look_at
 from robloc.infer import Localiser
-from robloc.model import shipped_model_dir
 from robloc.render import Renderer
 from robloc.robots import load_robot
+from robloc.weights import shipped_model_dir
 
 # the camera of the real photographs robloc is judged on: 1280x720, fx about 922
 HD = Intrinsics(fx=922.0, fy=922.0, cx=639.5, cy=359.5, width=1280, height=720)

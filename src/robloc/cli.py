@@ -151,6 +151,9 @@ def cmd_dataset_merge(args: argparse.Namespace) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> None:
+    for d in args.data:  # before the heavy imports
+        if not Path(d).is_dir():
+            raise InputError(f"--data {d} is not a folder")
     from robloc.train.config import TrainConfig
     from robloc.train.loop import train
 
@@ -166,18 +169,16 @@ def cmd_train(args: argparse.Namespace) -> None:
         if v is not None
     }
     cfg = TrainConfig.from_file(args.config, overrides) if args.config else TrainConfig.from_dict(overrides)
-    for d in args.data:
-        if not Path(d).is_dir():
-            raise InputError(f"--data {d} is not a folder")
     run = train(cfg, args.data[0] if len(args.data) == 1 else args.data, args.out, resume=args.resume, init=args.init)
     print(f"trained {cfg.model} for {cfg.steps} steps: {run}/model (best on validation: {run}/best)")
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
-    from robloc.evaluate import evaluate
-
     if not Path(args.data).is_dir():
         raise InputError(f"--data {args.data} is not a folder")
+    _check_model(args.model)
+    from robloc.evaluate import evaluate
+
     m = evaluate(args.model, args.data, args.out, part=args.split, protocol=args.protocol, fit=not args.no_fit,
                  true_boxes=args.true_boxes, outline_weight=_outline(args), fast=args.fast,
                  refine=args.refine)  # fmt: skip
@@ -217,7 +218,15 @@ def _outline(args: argparse.Namespace) -> float:
     return float(args.outline)
 
 
+def _check_model(model: str | None) -> None:
+    """That ``model`` names a model folder (its model.json read), before torch is imported to load it."""
+    from robloc.weights import model_folder, read_model_json
+
+    read_model_json(model_folder(model or "default"))
+
+
 def _localiser(model: str | None, backend: str, outline: float = 0.0, fast: bool = False, refine: bool = False):
+    _check_model(model)
     from robloc.infer import Localiser
 
     loc = Localiser.load(model or "default", backend=backend, fast=fast, refine=refine)
@@ -406,8 +415,9 @@ def _add_bag_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_export(args: argparse.Namespace) -> None:
+    _check_model(args.model)
     from robloc.infer import export_graphs, export_onnx
-    from robloc.model import model_folder, stage_folders
+    from robloc.weights import model_folder, stage_folders
 
     loc = _localiser(args.model, "torch")
     if not loc.two_stage:
@@ -474,7 +484,7 @@ def _choose_settings(folder: Path, gate_data: list[str]) -> None:
     from robloc.fileio import write_json
     from robloc.infer import Localiser
     from robloc.infer.stages import Gate
-    from robloc.model import read_model_json
+    from robloc.weights import read_model_json
 
     top = read_model_json(folder)
     if "stages" not in top:
@@ -497,6 +507,7 @@ def _choose_settings(folder: Path, gate_data: list[str]) -> None:
 def cmd_bench(args: argparse.Namespace) -> None:
     import tempfile
 
+    _check_model(args.model)
     from robloc.infer import Localiser, benchmark, export_graphs, export_onnx
 
     loc = _localiser(args.model, "torch", fast=args.fast)

@@ -22,8 +22,8 @@ from robloc.dataset.format import Dataset, DatasetWriter, make_meta, meta_hash
 from robloc.errors import InputError
 from robloc.infer.api import Localiser
 from robloc.infer.stages import crop_camera
-from robloc.model import model_folder, stage_folders
 from robloc.warp import warp_image
+from robloc.weights import model_folder, stage_folders
 
 JPEG_QUALITY = 95
 

@@ -16,8 +16,8 @@ from robloc.evaluate.predict import run_localiser
 from robloc.evaluate.report import baselines, compute_metrics, fitted_metrics, read_training_logs, write_report
 from robloc.fit import OUTLINE_WEIGHT
 from robloc.infer.api import Localiser
-from robloc.model import model_folder, read_model_json
 from robloc.system import describe
+from robloc.weights import model_folder, read_model_json
 
 
 def _refuse_seen_frames(model_path: Path, data: Dataset, protocol: str | None, part: str) -> None:

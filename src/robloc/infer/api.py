@@ -57,12 +57,13 @@ from robloc.infer.stages import (
     voted,
     with_distal,
 )
-from robloc.model import WEIGHTS_DIR, load_model, model_folder, read_model_json, shipped_model_dir, stage_folders
+from robloc.model import load_model
 from robloc.model.fold import fold_batch_norms
 from robloc.refine import Evidence, RefineSettings, refine
 from robloc.render.silhouette import silhouette_renderer
 from robloc.robots import load_robot
 from robloc.warp import unwarp_mask, warp_image
+from robloc.weights import WEIGHTS_DIR, model_folder, read_model_json, shipped_model_dir, stage_folders
 
 
 @dataclass

@@ -11,7 +11,7 @@ import torch
 
 from robloc.errors import InputError
 from robloc.fileio import atomic_path, cache_root
-from robloc.model import WEIGHTS_FILE, weights_digest
+from robloc.weights import WEIGHTS_FILE, weights_digest
 
 # A close look's graphs beside its whole one (``part_path``): "untyped", its looks whose type nobody reads (a first
 # pass, the search's looks: ``CropNet.forward(type_needed=False)``, the type branch skipped), and "type", the type

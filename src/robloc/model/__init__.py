@@ -6,7 +6,6 @@ was trained for, robot types, keypoint names): ``load_model(path)`` needs nothin
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -19,15 +18,22 @@ from torch import nn
 
 from robloc.camera import Intrinsics
 from robloc.errors import InputError
-from robloc.fileio import atomic_path, read_json, write_json
+from robloc.fileio import atomic_path, write_json
 from robloc.model.cropnet import TYPE_BRANCH_LAYERS, CropHeadWidths, CropNet
 from robloc.model.kpnet import KeypointNet, KpnetWidths
 from robloc.model.mocnn import MocnnWidths, MultiObjectiveCNN
 from robloc.robots import ROBOT_NAMES, load_robot
+from robloc.weights import (
+    MODEL_FORMAT,
+    MODEL_VERSION,
+    WEIGHTS_FILE,
+    check_weights,
+    model_folder,
+    read_model_json,
+    record_weights,
+    stage_folders,
+)
 
-MODEL_FORMAT = "robloc-model"
-MODEL_VERSION = 1
-WEIGHTS_FILE = "model.safetensors"  # beside model.json, whose "sha256" says what it must hash to
 NETWORK_SIZE = (256, 212)
 DEPTH_UNITS = ("metres", "robot", "type")
 
@@ -147,30 +153,6 @@ def save_model(model: nn.Module, folder: str | Path, extra: dict[str, Any] | Non
     return folder
 
 
-def weights_digest(path: str | Path) -> str:
-    """The sha256 of a weights file, hex."""
-    with Path(path).open("rb") as f:
-        return hashlib.file_digest(f, "sha256").hexdigest()
-
-
-def record_weights(folder: str | Path) -> None:
-    """Write into ``folder/model.json`` the sha256 of the weights beside it (``load_model`` checks it): called by
-    everything that writes a model folder's weights, last."""
-    folder = Path(folder)
-    meta = read_model_json(folder)
-    write_json(folder / "model.json", {**meta, "sha256": {WEIGHTS_FILE: weights_digest(folder / WEIGHTS_FILE)}})
-
-
-def check_weights(folder: Path, meta: dict[str, Any]) -> None:
-    """Refuse weights whose sha256 is not the one their model.json records (a download cut short, a disk's
-    damage); folders written before robloc recorded it are taken as they are."""
-    expected = (meta.get("sha256") or {}).get(WEIGHTS_FILE)
-    path = folder / WEIGHTS_FILE
-    if expected is not None and path.is_file() and weights_digest(path) != expected:
-        raise InputError(f"{path} is damaged: its sha256 is not the one {folder / 'model.json'} records; copy or "
-                         "download the model folder again")  # fmt: skip
-
-
 # The layers a two-stage folder stores in half precision: the close look's type branch, which only the type reads
 # (2.4 M of its 5.5 M parameters: 21.7 -> 17.4 MB). Every other weight stays float32: the keypoints, depths and
 # mask feed discrete choices (the passes, the search, the gate) that magnify rounding; all in float16 moved the
@@ -219,57 +201,6 @@ def save_two_stage(finder: str | Path, close: str | Path, out: str | Path, extra
     write_json(out / "model.json", {"format": MODEL_FORMAT, "version": MODEL_VERSION,
                                     "stages": {"finder": "finder", "close": "close"}, **(extra or {})})  # fmt: skip
     return out
-
-
-def stage_folders(folder: Path) -> tuple[Path, Path] | None:
-    """The finder's and the close look's folders of a two-stage model folder (``save_two_stage``), or None for a
-    one-network model folder."""
-    meta = read_model_json(folder)
-    stages = meta.get("stages")
-    if stages is None:
-        return None
-    try:
-        return folder / stages["finder"], folder / stages["close"]
-    except (KeyError, TypeError):
-        raise InputError(f"{folder / 'model.json'}: 'stages' must name a finder and a close folder") from None
-
-
-def read_model_json(folder: Path) -> dict[str, Any]:
-    path = folder / "model.json"
-    meta = read_json(path, f"{folder} holds no model.json: not a robloc model")
-    if not isinstance(meta, dict) or meta.get("format") != MODEL_FORMAT:
-        raise InputError(f"{path} is not a robloc model file")
-    version = meta.get("version", 1)
-    if not isinstance(version, int) or version > MODEL_VERSION:
-        raise InputError(f"{path} was written by a newer robloc (model format version {version}; this one reads "
-                         f"up to {MODEL_VERSION}): upgrade robloc to load it")  # fmt: skip
-    return meta
-
-
-SHIPPED_MODELS = ("default", "paper")  # in the package: robloc/weights/NAME (see its MODEL_CARD.md)
-WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
-
-
-def shipped_model_dir(name: str = "default") -> Path:
-    """The folder of a model that ships inside the package."""
-    if name not in SHIPPED_MODELS:
-        raise InputError(f"no shipped model is called {name!r}: the package has {', '.join(SHIPPED_MODELS)}")
-    folder = WEIGHTS_DIR / name
-    if not (folder / "model.json").is_file():
-        raise InputError(f"the shipped model {name!r} is missing from this installation ({folder})")
-    return folder
-
-
-def model_folder(path: str | Path) -> Path:
-    """The model folder meant by ``path``: a model folder, one of its files, a training run folder (its final
-    model), or the name of a shipped model (``default``) where no such file or folder exists."""
-    path = Path(path)
-    if not path.exists() and str(path) in SHIPPED_MODELS:
-        return shipped_model_dir(str(path))
-    folder = path.parent if path.suffix in (".safetensors", ".json") else path
-    if (folder / "model" / "model.json").is_file() and not (folder / "model.json").is_file():
-        folder = folder / "model"  # a training run folder: its final model
-    return folder
 
 
 def load_model(path: str | Path, map_location: str = "cpu") -> nn.Module:

@@ -11,7 +11,8 @@ from typing import Any
 
 from robloc.errors import InputError
 from robloc.fileio import atomic_path, read_json, write_json
-from robloc.model import half_precision_weights, model_folder, read_model_json, record_weights, stage_folders
+from robloc.model import half_precision_weights
+from robloc.weights import model_folder, read_model_json, record_weights, stage_folders
 
 DEPTH_WORDS = {  # ModelConfig.depth_units
     "metres": "in metres",
@@ -268,6 +269,7 @@ def _card_markdown(
         "- Depth from one image comes from apparent size, and a UR3 near looks like a UR10 far: the type and the "
         "distance are confused together where the scene gives no scale.",
         "- UR3, UR5 and UR10 only, on the keypoints named in `model.json`.",
+        *(f"- {limit}" for limit in card.get("limits", [])),
         "",
     ]
     return "\n".join(lines)
@@ -641,6 +643,7 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         "",
         "- Trained on renders only; real photographs differ (see docs/sim-to-real measurements).",
         f"- UR3, UR5 and UR10 only, on the keypoints named in `model.json`; {_tools(train_data)}.",
+        *(f"- {limit}" for limit in card.get("limits", [])),
         "",
     ]
     return "\n".join(lines)

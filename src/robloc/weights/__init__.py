@@ -1,0 +1,91 @@
+"""Model folders on disk, without torch: where the shipped ones are (this package's folders ``default/`` and
+``paper/``), which folder a path means, what its ``model.json`` says, and whether its weights are whole. Light, so
+that a command can refuse a wrong ``--model`` before the networks' libraries load."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import Any
+
+from robloc.errors import InputError
+from robloc.fileio import read_json, write_json
+
+MODEL_FORMAT = "robloc-model"
+MODEL_VERSION = 1
+WEIGHTS_FILE = "model.safetensors"  # beside model.json, whose "sha256" says what it must hash to
+
+
+def weights_digest(path: str | Path) -> str:
+    """The sha256 of a weights file, hex."""
+    with Path(path).open("rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def record_weights(folder: str | Path) -> None:
+    """Write into ``folder/model.json`` the sha256 of the weights beside it (``load_model`` checks it): called by
+    everything that writes a model folder's weights, last."""
+    folder = Path(folder)
+    meta = read_model_json(folder)
+    write_json(folder / "model.json", {**meta, "sha256": {WEIGHTS_FILE: weights_digest(folder / WEIGHTS_FILE)}})
+
+
+def check_weights(folder: Path, meta: dict[str, Any]) -> None:
+    """Refuse weights whose sha256 is not the one their model.json records (a download cut short, a disk's
+    damage); folders written before robloc recorded it are taken as they are."""
+    expected = (meta.get("sha256") or {}).get(WEIGHTS_FILE)
+    path = folder / WEIGHTS_FILE
+    if expected is not None and path.is_file() and weights_digest(path) != expected:
+        raise InputError(f"{path} is damaged: its sha256 is not the one {folder / 'model.json'} records; copy or "
+                         "download the model folder again")  # fmt: skip
+
+
+def stage_folders(folder: Path) -> tuple[Path, Path] | None:
+    """The finder's and the close look's folders of a two-stage model folder (``save_two_stage``), or None for a
+    one-network model folder."""
+    meta = read_model_json(folder)
+    stages = meta.get("stages")
+    if stages is None:
+        return None
+    try:
+        return folder / stages["finder"], folder / stages["close"]
+    except (KeyError, TypeError):
+        raise InputError(f"{folder / 'model.json'}: 'stages' must name a finder and a close folder") from None
+
+
+def read_model_json(folder: Path) -> dict[str, Any]:
+    path = folder / "model.json"
+    meta = read_json(path, f"{folder} holds no model.json: not a robloc model")
+    if not isinstance(meta, dict) or meta.get("format") != MODEL_FORMAT:
+        raise InputError(f"{path} is not a robloc model file")
+    version = meta.get("version", 1)
+    if not isinstance(version, int) or version > MODEL_VERSION:
+        raise InputError(f"{path} was written by a newer robloc (model format version {version}; this one reads "
+                         f"up to {MODEL_VERSION}): upgrade robloc to load it")  # fmt: skip
+    return meta
+
+
+SHIPPED_MODELS = ("default", "paper")  # in the package: robloc/weights/NAME (see its MODEL_CARD.md)
+WEIGHTS_DIR = Path(__file__).resolve().parent
+
+
+def shipped_model_dir(name: str = "default") -> Path:
+    """The folder of a model that ships inside the package."""
+    if name not in SHIPPED_MODELS:
+        raise InputError(f"no shipped model is called {name!r}: the package has {', '.join(SHIPPED_MODELS)}")
+    folder = WEIGHTS_DIR / name
+    if not (folder / "model.json").is_file():
+        raise InputError(f"the shipped model {name!r} is missing from this installation ({folder})")
+    return folder
+
+
+def model_folder(path: str | Path) -> Path:
+    """The model folder meant by ``path``: a model folder, one of its files, a training run folder (its final
+    model), or the name of a shipped model (``default``) where no such file or folder exists."""
+    path = Path(path)
+    if not path.exists() and str(path) in SHIPPED_MODELS:
+        return shipped_model_dir(str(path))
+    folder = path.parent if path.suffix in (".safetensors", ".json") else path
+    if (folder / "model" / "model.json").is_file() and not (folder / "model.json").is_file():
+        folder = folder / "model"  # a training run folder: its final model
+    return folder
