@@ -531,3 +531,18 @@ def test_the_batched_reachability_checks_say_what_the_single_ones_say():
         contacts += said
     assert 0 < contacts < 100
     maker.close()
+
+
+@pytest.mark.parametrize("preset", ["paper", "freecam", "lab", "workcell", "tiny"])
+def test_every_preset_makes_its_hard_places_for_several_seeds(preset):
+    """A few seeds of each preset's hard places (the paper's recordings' first frames: a tripod, a lab and a
+    stepped program drawn for each), small; never an error (the 200-seed sweep is benchmarks/generator_seeds.py)."""
+    cfg = preset_config(preset, size=(96, 80), frames=None if preset == "paper" else 3)
+    plan = frame_plan(cfg)
+    firsts = [f for f in plan if f.index == 0][:3] if preset == "paper" else plan[:2]
+    for seed in (101, 4242, 90001):
+        maker = FrameMaker(cfg, seed)
+        for f in firsts:
+            rgb, mask, record, _ = maker.make(f)
+            assert rgb.shape == (80, 96, 3) and mask.any() and record["mask_fraction"] > 0
+        maker.close()

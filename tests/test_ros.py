@@ -366,3 +366,64 @@ def test_a_recording_imported_from_its_bag_has_the_renders_labels(frames, tmp_pa
         import_bag(bag_path, "ur10", tmp_path / "x", opts, tf_frames=("camera_color_optical_frame", "tool0"))
     with pytest.raises(InputError, match="--extrinsics FILE or --tf-frames"):
         import_bag(bag_path, "ur10", tmp_path / "y", opts)
+
+
+def _odd_bag(path: Path, data: Dataset, images: str = "raw", info_size: tuple[int, int] | None = None,
+             joint_names: list[str] | None = None) -> None:  # fmt: skip
+    """A ROS 1 bag that is wrong in one way: ``images`` "none" (no image topic), "junk" (CompressedImage frames
+    that do not decode) or "raw"; ``info_size``: camera_info for another image size; ``joint_names``: the joint
+    states' names (some of the robot's missing)."""
+    from rosbags.rosbag1 import Writer
+
+    ts, K = typestore(True), data.intrinsics
+    with Writer(path) as writer:
+        joint_c = writer.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=ts)
+        if images == "junk":
+            image_c = writer.add_connection("/camera/image/compressed", "sensor_msgs/msg/CompressedImage", typestore=ts)
+        elif images == "raw":
+            image_c = writer.add_connection("/camera/color/image_raw", "sensor_msgs/msg/Image", typestore=ts)
+        info_c = writer.add_connection("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts)
+        for i, f in enumerate(data.frames):
+            t = T0 + i * STEP
+            if images == "junk":
+                msg = make(ts, "sensor_msgs/msg/CompressedImage", header=header(ts, t, "cam"), format="jpeg",
+                           data=np.frombuffer(b"\xff\xd8 not a jpeg", np.uint8))  # fmt: skip
+                writer.write(image_c, t, serialize(ts, msg, "sensor_msgs/msg/CompressedImage", True))
+            elif images == "raw":
+                rgb = data.rgb(f)
+                msg = make(ts, "sensor_msgs/msg/Image", header=header(ts, t, "cam"), height=K.height, width=K.width,
+                           encoding="rgb8", step=K.width * 3, data=rgb.ravel())  # fmt: skip
+                writer.write(image_c, t, serialize(ts, msg, "sensor_msgs/msg/Image", True))
+            w, h = info_size or (K.width, K.height)
+            k = np.array([K.fx, 0, K.cx, 0, K.fy, K.cy, 0, 0, 1], np.float64)
+            info = make(ts, "sensor_msgs/msg/CameraInfo", header=header(ts, t, "cam"), height=h, width=w,
+                        distortion_model="plumb_bob", K=k, D=np.zeros(5))  # fmt: skip
+            writer.write(info_c, t, serialize(ts, info, "sensor_msgs/msg/CameraInfo", True))
+            names = joint_names or [PREFIX + n for n in load_robot("ur10").joint_names]
+            js = make(ts, "sensor_msgs/msg/JointState", header=header(ts, t, ""), name=names,
+                      position=np.asarray(f.q[: len(names)], np.float64))  # fmt: skip
+            writer.write(joint_c, t, serialize(ts, js, "sensor_msgs/msg/JointState", True))
+
+
+def test_bags_wrong_in_other_ways_get_one_line(frames, tmp_path):
+    """No image topic, compressed frames that do not decode, camera_info for another size, joint states without
+    some of the robot's joints: each one line (the command line: exit 2, no traceback)."""
+    data = Dataset(frames)
+    K = data.intrinsics
+    cases = {
+        "none": ({"images": "none"}, {}, "has no image topic"),
+        "junk": ({"images": "junk"}, {}, "is not a readable compressed image"),
+        "sized": ({"info_size": (K.width * 2, K.height * 2)}, {}, f"{K.width}x{K.height}"),
+        "joints": ({"joint_names": [PREFIX + "shoulder_pan_joint"]}, {"joint_states_topic": "/joint_states"},
+                   "has no joint 'shoulder_lift_joint'"),
+    }  # fmt: skip
+    loc = Localiser.from_pretrained()
+    for name, (kind, options, words) in cases.items():
+        bag = tmp_path / f"{name}.bag"
+        _odd_bag(bag, data, **kind)
+        with pytest.raises(InputError, match=words):
+            predict_bag(loc, bag, tmp_path / f"o_{name}", BagOptions(**options), robot="ur10")
+    args = ["predict", str(tmp_path / "junk.bag"), "--out", str(tmp_path / "cli")]
+    out = subprocess.run([sys.executable, "-m", "robloc.cli", *args], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert "not a readable compressed image" in out.stderr.strip().splitlines()[-1]

@@ -117,9 +117,12 @@ def test_the_paper_model_ships_small_with_its_card_and_reads_the_papers_recordin
     data = tmp_path / "paper"
     generate(preset_config("paper", frames=45, motion="stepped"), data, seed=0, progress=False)
     m = evaluate("paper", data, tmp_path / "report", part="all", progress=False, fit=False)
-    # (session 27's model: type 100 %, base 1.96 cm, IoU 0.86; its joints, 25.7 cm on these poses it never saw,
-    # are the random split's near-copies at work: docs/paper-reproduction.md)
-    assert m["type_accuracy"] >= 0.95 and m["base_error_cm"] < 3.0 and m["mask_iou"] > 0.6, m
+    # The recordings' tripods and programs are the ones it trained on, their labs not: its training data were
+    # rendered with every prop unturned (docs/datasets.md, "Props and tool parts are posed from their own turn"),
+    # these with the walls and furniture turned as meant: type 100 %, base 5.85 cm, IoU 0.82 (on the unturned
+    # labs it memorised: base 1.96 cm, IoU 0.86; its joints, 25.7 cm on poses it never saw, are the random
+    # split's near-copies at work: docs/paper-reproduction.md)
+    assert m["type_accuracy"] >= 0.95 and m["base_error_cm"] < 8.0 and m["mask_iou"] > 0.6, m
 
 
 def test_a_crop_that_cut_an_upright_arm_is_grown_to_hold_it_and_render_and_compare_checks_the_answer(loc):

@@ -993,6 +993,7 @@ def test_half_precision_weights_store_the_named_layers_as_float16_and_load_as_th
     from safetensors.torch import load, load_file
 
     from robloc.model import HALF_PRECISION_LAYERS, half_precision_weights
+    from robloc.weights import record_weights
 
     assert HALF_PRECISION_LAYERS == ("type_blocks.", "type_branch_fc.")
     full = load_file(str(two_stage.parent / "close_sure" / "model.safetensors"))
@@ -1004,6 +1005,7 @@ def test_half_precision_weights_store_the_named_layers_as_float16_and_load_as_th
     (folder / "model.safetensors").write_bytes(
         half_precision_weights(two_stage / "close" / "model.safetensors", ("heatmaps.", "mask_out."))
     )
+    record_weights(folder)  # a model folder made by hand: its weights' sha256 recorded as robloc's writers do
     half = load(half_precision_weights(folder / "model.safetensors", ("heatmaps.", "mask_out.")))
     loaded = load_model(folder).state_dict()
     for k, v in full.items():

@@ -572,8 +572,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="data set folder (an unfinished one is continued)")
     p.add_argument(
         "--motion", choices=["sines", "stepped"],
-        help="paper: how each recording's joints move (sines, the default; or stepped, nested sweeps in steps, "
-        "a frame after each move, as the paper describes its recordings)",
+        help="paper: how each recording's joints move (stepped, the default: nested sweeps in steps, a frame after "
+        "each move, as the paper describes its recordings; or sines)",
     )  # fmt: skip
     p.add_argument(
         "--looks", choices=["per_frame", "per_recording"],
