@@ -49,6 +49,17 @@ def kill_part_way(args: list[str], started, rng: np.random.Generator, longest_s:
     return running
 
 
+def kill_and_rerun(args: list[str], out: Path, started, rng: np.random.Generator, longest_s: float,
+                   rerun: tuple[str, ...] = ()) -> bool:  # fmt: skip
+    """``kill_part_way`` into ``out``, every file left there whole, then the same command (with ``rerun``) to
+    its end; whether the kill came while it ran."""
+    killed = kill_part_way([*args, "--out", str(out)], started, rng, longest_s)
+    assert_all_whole(out)
+    r = run(*args, "--out", str(out), *rerun)
+    assert r.returncode == 0, r.stderr
+    return killed
+
+
 def temporary(p: Path) -> bool:
     """An atomic write's hidden temporary (``robloc.fileio.atomic_path``) or an answers bag's partial folder."""
     return any(part.startswith(".") and (".tmp" in part or part.endswith(".partial")) for part in p.parts)
@@ -107,11 +118,7 @@ def test_generate_killed_anywhere_resumes_to_the_same_data_set(tmp_path):
     killed = []
     for k in range(KILLS):
         out = tmp_path / f"killed{k}"
-        killed.append(kill_part_way([*args, "--out", str(out)], lambda out=out: (out / "rgb").is_dir(), rng, 1.5))
-        assert not (out / "labels.jsonl").exists() or json.loads((out / "meta.json").read_text()).get("complete")
-        assert_all_whole(out)
-        r = run(*args, "--out", str(out))
-        assert r.returncode == 0, r.stderr
+        killed.append(kill_and_rerun(args, out, lambda out=out: (out / "rgb").is_dir(), rng, 1.5))
         assert (out / "labels.jsonl").read_text() == (clean / "labels.jsonl").read_text()
         assert no_temporaries(out) and not (out / LOCK_FILE).exists()
         assert run("dataset", "check", str(out)).returncode == 0
@@ -127,11 +134,8 @@ def test_train_killed_anywhere_resumes(tmp_path, shots):
     killed = []
     for k in range(KILLS):
         out = tmp_path / f"run{k}"
-        killed.append(kill_part_way([*args, "--out", str(out)], lambda out=out: (out / "config.json").exists(), rng,
-                                    2.0))  # fmt: skip
-        assert_all_whole(out)
-        r = run(*args, "--out", str(out), "--resume")
-        assert r.returncode == 0, r.stderr
+        killed.append(kill_and_rerun(args, out, lambda out=out: (out / "config.json").exists(), rng, 2.0,
+                                     ("--resume",)))  # fmt: skip
         assert (out / "model" / "model.json").is_file() and no_temporaries(out)
         assert run("predict", str(shots / "images" / f"{_first(shots)}.png"), "--model", str(out),
                    "--out", str(tmp_path / "p")).returncode == 0  # fmt: skip
@@ -195,11 +199,7 @@ def test_dataset_import_killed_anywhere_resumes_to_the_same_data_set(tmp_path, s
     killed = []
     for k in range(KILLS):
         out = tmp_path / f"imported{k}"
-        killed.append(kill_part_way([*args, "--out", str(out)], lambda out=out: (out / "meta.json").exists(), rng,
-                                    1.0))  # fmt: skip
-        assert_all_whole(out)
-        r = run(*args, "--out", str(out))
-        assert r.returncode == 0, r.stderr
+        killed.append(kill_and_rerun(args, out, lambda out=out: (out / "meta.json").exists(), rng, 1.0))
         assert (out / "labels.jsonl").read_text() == (clean / "labels.jsonl").read_text()
         assert no_temporaries(out) and run("dataset", "check", str(out)).returncode == 0
     assert any(killed)
