@@ -546,3 +546,22 @@ def test_every_preset_makes_its_hard_places_for_several_seeds(preset):
             rgb, mask, record, _ = maker.make(f)
             assert rgb.shape == (80, 96, 3) and mask.any() and record["mask_fraction"] > 0
         maker.close()
+
+
+def test_a_data_set_of_another_generator_version_is_not_continued(tmp_path):
+    """meta.json's ``generator`` (GENERATOR_VERSION) enters the data set's hash: an unfinished data set rendered
+    by another version of the generator is refused rather than continued with frames of another look."""
+    from robloc.dataset.format import meta_hash, read_meta
+    from robloc.dataset.generate import GENERATOR_VERSION
+    from robloc.fileio import write_json
+
+    cfg = preset_config("tiny", frames=2, size=(64, 53))
+    out = generate(cfg, tmp_path / "d", seed=1, progress=False)
+    meta = read_meta(out)
+    assert meta["generator"] == GENERATOR_VERSION
+    older = {k: v for k, v in meta.items() if k != "generator"} | {"complete": False}
+    assert meta_hash(older) != meta_hash(meta) == meta_hash(meta | {"complete": False})
+    assert meta_hash(older) == meta_hash(meta, leave_out=("generator",))
+    write_json(out / "meta.json", older)
+    with pytest.raises(InputError, match="differs in generator"):
+        generate(cfg, out, seed=1, progress=False)

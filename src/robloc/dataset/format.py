@@ -59,10 +59,12 @@ def make_meta(
     config: dict[str, Any],
     backgrounds: dict[str, Any] | None = None,
     shard: tuple[int, int] | None = None,
+    generator: int | None = None,
 ) -> dict[str, Any]:
     """The content of ``meta.json``. Nothing in it depends on the machine or the time, so two runs of the same
-    command write the same file."""
-    return {
+    command write the same file. ``generator``: the renderer's version for generated data
+    (``robloc.dataset.generate.GENERATOR_VERSION``; left out where None, as in data sets made before it)."""
+    meta = {
         "format": FORMAT_NAME,
         "version": FORMAT_VERSION,
         "preset": preset,
@@ -79,11 +81,15 @@ def make_meta(
         "complete": False,
         "robloc_version": __version__,
     }
+    if generator is not None:
+        meta["generator"] = generator
+    return meta
 
 
-def meta_hash(meta: dict[str, Any]) -> str:
-    """A short hash of what defines a data set (its meta without the completion flag): training records it."""
-    core = {k: v for k, v in meta.items() if k != "complete"}
+def meta_hash(meta: dict[str, Any], leave_out: tuple[str, ...] = ()) -> str:
+    """A short hash of what defines a data set (its meta without the completion flag, and without ``leave_out``):
+    training records it."""
+    core = {k: v for k, v in meta.items() if k != "complete" and k not in leave_out}
     return hashlib.sha256(json.dumps(core, sort_keys=True).encode()).hexdigest()[:16]
 
 

@@ -28,7 +28,9 @@ def _refuse_seen_frames(model_path: Path, data: Dataset, protocol: str | None, p
     except InputError:
         return
     for trained_on in [meta.get("data") or {}, *meta.get("more_data", [])]:
-        if trained_on.get("meta_hash") != meta_hash(data.meta) or trained_on.get("split") not in data.splits:
+        # the same frames rendered by another generator version are the same poses and cameras: seen too
+        same = {meta_hash(data.meta), meta_hash(data.meta, leave_out=("generator",))}
+        if trained_on.get("meta_hash") not in same or trained_on.get("split") not in data.splits:
             continue
         seen = {f.id for f in data.split(trained_on["split"], "train")}
         overlap = seen & {f.id for f in data.split(protocol, part)}
