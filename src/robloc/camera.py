@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from robloc.errors import InputError
+from robloc.errors import InputError, RoblocWarning
 from robloc.fileio import read_text
 
 # libfreenect2's default IR intrinsics of the Kinect V2, the camera the paper recorded with.
@@ -246,7 +246,9 @@ def _intrinsics_from_camera_info(d: dict[str, Any]) -> Intrinsics:
         fx, fy, cx, cy = p[0], p[5], p[2], p[6]
     elif distorted:
         warnings.warn(
-            "the camera has lens distortion; robloc assumes rectified images: undistort them first", stacklevel=3
+            "the camera has lens distortion; robloc assumes rectified images: undistort them first",
+            RoblocWarning,
+            stacklevel=3,
         )
     try:
         return Intrinsics(fx=float(fx), fy=float(fy), cx=float(cx), cy=float(cy), width=width, height=height)

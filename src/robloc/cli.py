@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from robloc.errors import InputError, RoblocError
+from robloc.errors import InputError, RoblocError, RoblocWarning
 
 
 class _Parser(argparse.ArgumentParser):
@@ -790,8 +790,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+_SHOW_WARNING = warnings.showwarning
+
+
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
-    print(f"robloc: warning: {message}", file=sys.stderr)  # one line, no source line under it
+    if issubclass(category, RoblocWarning):  # robloc's own: one line, no source line under it
+        print(f"robloc: warning: {message}", file=sys.stderr)
+    else:
+        _SHOW_WARNING(message, category, filename, lineno, file, line)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

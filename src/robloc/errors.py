@@ -11,3 +11,8 @@ class InputError(RoblocError, ValueError):
 
 class RenderBackendError(RoblocError, RuntimeError):
     """No OpenGL back end for offscreen rendering could be set up."""
+
+
+class RoblocWarning(UserWarning):
+    """Input robloc takes but questions (joint angles that look like degrees, a camera with lens distortion): the
+    CLI prints it on one line, ``robloc: warning: ...``."""

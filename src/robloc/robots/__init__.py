@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from robloc.errors import InputError
+from robloc.errors import InputError, RoblocWarning
 from robloc.robots.description import Description, available_descriptions, read_description, rpy_matrix
 from robloc.robots.kinematics import Frame, KinematicChain
 
@@ -30,7 +30,7 @@ def warn_if_degrees(q: Any, what: str) -> bool:
     values = np.abs(np.asarray(q, dtype=np.float64))
     if values.size and np.nanmax(values) > 2 * np.pi + 1e-6:
         warnings.warn(f"{what}: joint angles beyond 2 pi ({np.nanmax(values):.4g}): robloc takes radians, not "
-                      "degrees", stacklevel=2)  # fmt: skip
+                      "degrees", RoblocWarning, stacklevel=2)  # fmt: skip
         return True
     return False
 
