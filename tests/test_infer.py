@@ -279,3 +279,20 @@ def test_a_photo_too_large_to_look_at_whole_is_answered_reduced_in_its_own_pixel
     assert p.extra["reduced_to"] == [320, 240] and p.intrinsics == K and p.mask.shape == (480, 640)
     np.testing.assert_allclose(p.keypoints_px, (q.keypoints_px + 0.5) * 2 - 0.5)
     np.testing.assert_allclose(p.keypoints_cam, q.keypoints_cam)
+
+
+def test_crops_of_one_zoom_share_one_area_filter_and_are_the_same_pixels():
+    """``warp_image(..., shrunk=)``: crops that shrink the image alike (the type vote's shifted views) filter it
+    once; every crop is the pixels it is without the sharing."""
+    from robloc.infer.stages import crop_camera, shifted_boxes
+    from robloc.warp import warp_image
+
+    rng = np.random.default_rng(2)
+    image = rng.integers(0, 255, (720, 1280, 3), dtype=np.uint8)
+    K = Intrinsics(fx=920.0, fy=920.0, cx=639.5, cy=359.5, width=1280, height=720)
+    box = np.array([300.0, 100.0, 800.0, 650.0])  # 550 px: a 160 px crop shrinks it more than twice
+    shrunk: dict = {}
+    for b in [box, *shifted_boxes(box, (0.06,))]:
+        crop, _ = crop_camera(b, K, 160, 1.4)
+        np.testing.assert_array_equal(warp_image(image, K, crop, shrunk=shrunk), warp_image(image, K, crop))
+    assert len(shrunk) == 1

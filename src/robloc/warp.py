@@ -39,9 +39,13 @@ def same_camera(a: Intrinsics, b: Intrinsics, tolerance_px: float = 0.05) -> boo
     return a.size == b.size and np.allclose([a.fx, a.fy, a.cx, a.cy], [b.fx, b.fy, b.cx, b.cy], atol=tolerance_px)
 
 
-def warp_image(image: np.ndarray, user: Intrinsics, canonical: Intrinsics, nearest: bool = False) -> np.ndarray:
+def warp_image(
+    image: np.ndarray, user: Intrinsics, canonical: Intrinsics, nearest: bool = False,
+    shrunk: dict[tuple[int, int], np.ndarray] | None = None,
+) -> np.ndarray:  # fmt: skip
     """The user's image (H, W[, C]) as the canonical camera would have seen it: PAD_GREY outside the user's view
-    (0 for a mask, ``nearest=True``)."""
+    (0 for a mask, ``nearest=True``). ``shrunk``: the image's area-filtered copies by size, kept between calls on
+    the same image (crops of one zoom shrink it alike: one filter for all of them, the same pixels)."""
     A = canonical_warp(user, canonical)
     size = (canonical.width, canonical.height)
     h, w = image.shape[:2]
@@ -50,7 +54,12 @@ def warp_image(image: np.ndarray, user: Intrinsics, canonical: Intrinsics, neare
     if scale < 0.5 and not nearest:
         # Shrinking a lot aliases: first an area filter to about the target scale (as the training's resize),
         # then the exact affine warp from there. Pixel centres: u' = s u + (s - 1) / 2.
-        src = cv2.resize(image, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
+        target = (max(1, round(w * scale)), max(1, round(h * scale)))
+        src = None if shrunk is None else shrunk.get(target)
+        if src is None:
+            src = cv2.resize(image, target, interpolation=cv2.INTER_AREA)
+            if shrunk is not None:
+                shrunk[target] = src
         sx, sy = src.shape[1] / w, src.shape[0] / h
         A = np.array([[sx], [sy]]) * A
         A[:, 2] += [(sx - 1) / 2, (sy - 1) / 2]

@@ -281,7 +281,8 @@ def _crops(
     images as the network takes them (B, 3, S, S) in [0, 1] and their cameras' fx, fy, cx, cy (B, 4)."""
     scales = scales or (BOX_SCALE,) * len(boxes)
     cameras = [crop_camera(box, user, size, s) for box, s in zip(boxes, scales, strict=True)]
-    images = np.stack([warp_image(rgb, user, crop) for crop, _ in cameras])
+    shrunk: dict[tuple[int, int], np.ndarray] = {}  # crops of one zoom (the shifted views) shrink the image alike
+    images = np.stack([warp_image(rgb, user, crop, shrunk=shrunk) for crop, _ in cameras])
     params = np.array([[c.fx, c.fy, c.cx, c.cy] for c, _ in cameras], dtype=np.float32)
     return cameras, images.transpose(0, 3, 1, 2).astype(np.float32) / 255.0, params
 
