@@ -69,6 +69,9 @@ RELAXATIONS = ("as drawn", "own surroundings", "no surroundings")
 GENERATOR_VERSION = 2
 PROGRAM_CHUNK = 256  # a stepped program's poses checked at once
 MAX_TRIPODS = 20  # tripods drawn for a stepped recording that must reach its frames' poses
+# a sine recording's joints sweep at these frequencies (incommensurate, so the joints combine), a robot with n joints
+# the first n; more joints than listed is a description this generator does not know how to sweep
+SWEEP_FREQUENCIES = (1.0, 1.37, 1.71, 2.23, 2.89, 3.41, 3.97, 4.53, 5.09)
 _SURFACE_POINTS_PER_LINK = 60
 # A stepped program that steps over blocked moves grows its grid until it has its recording's frames, up to this
 # many times its first grid's poses (the near tripods' UR3 reaches one in eleven): less is a preset's error.
@@ -199,8 +202,9 @@ class FrameMaker:
         eye = orbit_eye(target, rng.uniform(0, 360), rng.uniform(*cfg.tripod_elevation), dist)
         eye[2] = max(eye[2], -room.height + 0.5)
         T = look_at(eye, target, roll=math.radians(rng.uniform(-3, 3)))
-        frequencies = rng.permutation(np.array([1.0, 1.37, 1.71, 2.23, 2.89, 3.41]))
-        phases = rng.uniform(0, 2 * np.pi, 6)
+        n = len(cfg.q_low)  # the robot's joints: SWEEP_FREQUENCIES' first n, in a recording's own order
+        frequencies = rng.permutation(np.array(SWEEP_FREQUENCIES[:n]))
+        phases = rng.uniform(0, 2 * np.pi, n)
         rec = cfg.recordings[index]
         step = rng.uniform(0.7, 1.3) / max(1, rec.frames)  # a recording-specific step along the sweep
         mid = self._sweep(frequencies, phases, 0.5)
