@@ -547,8 +547,13 @@ def cmd_bench(args: argparse.Namespace) -> None:
 MODEL_HELP = "a training run or model folder, or a shipped model's name (default: the shipped model 'default')"
 
 
+USAGE = """Find a robot arm in colour images: which robot it is, where its base and joints are in 3D relative to the
+camera, its joint angles, the camera-to-base pose and its pixels. Start with `robloc predict photo.jpg --intrinsics
+camera_info.yaml --out answers/` (the shipped model); `robloc COMMAND --help` says more of each command."""
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="robloc", description=__doc__)
+    parser = _Parser(prog="robloc", description=USAGE)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("render", help="render one robot pose and write rgb.png, mask.png, labels.json, overlay.png")
