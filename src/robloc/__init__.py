@@ -5,6 +5,8 @@
 >>> p = loc.predict("photo.jpg", intrinsics=robloc.Intrinsics.from_yaml("camera_info.yaml"))
 """
 
+import importlib
+from collections.abc import Callable
 from typing import Any
 
 from robloc.errors import InputError, RenderBackendError, RoblocError
@@ -13,12 +15,20 @@ __version__ = "0.1.0"
 
 __all__ = ["InputError", "Intrinsics", "Localiser", "Prediction", "RenderBackendError", "RoblocError", "__version__"]
 
-_LAZY = {"Localiser": "robloc.infer", "Prediction": "robloc.infer", "Intrinsics": "robloc.camera"}
+
+def lazy_attributes(package: str, where: dict[str, str]) -> Callable[[str], Any]:
+    """A package's module ``__getattr__`` that imports each name of ``where`` from its module (``where[name]``)
+    on first use: importing the package costs nothing of what its modules need (torch, matplotlib)."""
+
+    def __getattr__(name: str) -> Any:
+        if name in where:
+            return getattr(importlib.import_module(where[name]), name)
+        raise AttributeError(f"module {package!r} has no attribute {name!r}")
+
+    return __getattr__
 
 
-def __getattr__(name: str) -> Any:  # torch loads on first use, not on `import robloc`
-    if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'robloc' has no attribute {name!r}")
+# torch loads on first use, not on `import robloc`
+__getattr__ = lazy_attributes(
+    __name__, {"Localiser": "robloc.infer.api", "Prediction": "robloc.infer.api", "Intrinsics": "robloc.camera"}
+)

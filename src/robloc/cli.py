@@ -321,8 +321,7 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
             raise InputError("calibrating from image files needs the camera's --intrinsics")
         rows = read_joints(args.input)  # image files named relative to the CSV
         base = Path(args.input).parent
-        missing = [name for name, _ in rows if not (base / name).is_file()]
-        if len(missing) == len(rows):
+        if not any((base / name).is_file() for name, _ in rows):
             raise InputError(f"none of the {len(rows)} images {args.input} names is there (looked in {base}/)")
     from robloc.infer.calibrate import calibrate_images, write_calibration
     from robloc.robots import load_robot
@@ -415,11 +414,10 @@ def _add_bag_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_export(args: argparse.Namespace) -> None:
-    _check_model(args.model)
+    loc = _localiser(args.model, "torch")  # checks the folder before torch loads
     from robloc.infer import export_graphs, export_onnx
     from robloc.weights import model_folder, stage_folders
 
-    loc = _localiser(args.model, "torch")
     if not loc.two_stage:
         if not args.onnx:
             raise InputError("--onnx FILE is needed: where to write the network")
@@ -507,10 +505,9 @@ def _choose_settings(folder: Path, gate_data: list[str]) -> None:
 def cmd_bench(args: argparse.Namespace) -> None:
     import tempfile
 
-    _check_model(args.model)
+    loc = _localiser(args.model, "torch", fast=args.fast)  # checks the folder before torch loads
     from robloc.infer import Localiser, benchmark, export_graphs, export_onnx
 
-    loc = _localiser(args.model, "torch", fast=args.fast)
     backends = ["torch", "onnx"] if args.backend == "both" else [args.backend]
     with tempfile.TemporaryDirectory() as tmp:
         for backend in backends:

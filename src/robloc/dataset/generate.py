@@ -343,7 +343,7 @@ class FrameMaker:
                 # the scene is chosen as for a frame with the robot (same cameras, same framing), then drawn
                 # again without it while its looks are still set
                 shown = renderer.render(q, T, K, robot=False) if hidden else frame
-                best = (labels.mask_fraction, frame, labels, K, box, shown)
+                best = (labels.mask_fraction, frame, labels, K, box, shown, relax)
             if labels.mask_fraction >= cfg.min_mask_fraction:
                 break
         if best is None or best[0] == 0.0:  # not even the robot alone in its room: the preset cannot show it
@@ -351,9 +351,9 @@ class FrameMaker:
                 f"no draw of frame {planned.id} shows the robot, even without surroundings "
                 f"({MAX_ATTEMPTS * len(RELAXATIONS)} draws): the preset's cameras cannot see it; please report it"
             )
-        if relax:
-            self.relaxed[RELAXATIONS[relax]] += 1
-        _, with_robot, labels, K, box, frame = best
+        _, with_robot, labels, K, box, frame, relaxed = best
+        if relaxed:  # the draw kept needed a step of RELAXATIONS
+            self.relaxed[RELAXATIONS[relaxed]] += 1
         rgb = composite_backdrop(frame.rgb, frame.depth, rng, self.photos)
         robot_pixels = with_robot.mask & np.isfinite(with_robot.depth)  # the windows stay behind where it would be
         far = float(with_robot.depth[robot_pixels].max()) if robot_pixels.any() else None

@@ -3,14 +3,8 @@ data set (``predict``), written up with figures beside the paper's numbers (``re
 it all (``evaluate``, what the command calls). Its modules import on first use: ``metrics`` is a leaf training
 reads without the rest."""
 
-from typing import Any
+from robloc import lazy_attributes
 
 __all__ = ["evaluate"]
-
-
-def __getattr__(name: str) -> Any:  # evaluate (the localiser, matplotlib) loads when asked for, not with metrics
-    if name == "evaluate":
-        from robloc.evaluate.run import evaluate
-
-        return evaluate
-    raise AttributeError(f"module 'robloc.evaluate' has no attribute {name!r}")
+# evaluate (the localiser, matplotlib) loads when asked for, not with the metrics training reads
+__getattr__ = lazy_attributes(__name__, {"evaluate": "robloc.evaluate.run"})

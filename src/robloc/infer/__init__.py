@@ -4,7 +4,7 @@ path: find the robot, then look closely), ``images`` (reading a user's image), `
 overlays and JSON out), ``onnx`` (export and the onnxruntime back end), ``bench`` (speed).
 """
 
-from typing import Any
+from robloc import lazy_attributes
 
 # what each name is imported from, on first use: reading an image (robloc.infer.images) must not wait for torch
 _LAZY = {
@@ -13,11 +13,4 @@ _LAZY = {
     "MIN_IMAGE_SIDE": "images", "read_image": "images", "export_graphs": "onnx", "export_onnx": "onnx",
 }  # fmt: skip
 __all__ = sorted(_LAZY)
-
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(f"robloc.infer.{_LAZY[name]}"), name)
-    raise AttributeError(f"module 'robloc.infer' has no attribute {name!r}")
+__getattr__ = lazy_attributes(__name__, {name: f"{__name__}.{module}" for name, module in _LAZY.items()})

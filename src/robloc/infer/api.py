@@ -26,7 +26,7 @@ from scipy.spatial.transform import Rotation
 from robloc.camera import Intrinsics, focus_box, pixels_to_json, square_box
 from robloc.errors import InputError, RoblocError
 from robloc.fit import OUTLINE_WEIGHT, Observation, TooFewKeypoints, fit_robot
-from robloc.infer.images import read_image, reduced, reduction
+from robloc.infer.images import check_intrinsics, read_image, reduced, reduction
 from robloc.infer.onnx import _cached_onnx, _onnx_session, _part_sessions, graph_parts
 from robloc.infer.stages import (
     BOX_SCALE,
@@ -335,8 +335,8 @@ class Localiser:
         assumed = intrinsics is None
         if intrinsics is None:
             intrinsics = self.canonical.scaled(w, h)
-        elif intrinsics.size != (w, h):
-            raise InputError(f"the image is {w}x{h} but the intrinsics are for {intrinsics.width}x{intrinsics.height}")
+        else:
+            check_intrinsics(intrinsics, w, h)
         warped = warp_image(rgb, intrinsics, self.canonical)
         return warped.transpose(2, 0, 1).astype(np.float32) / 255.0, intrinsics, assumed
 
@@ -412,9 +412,8 @@ class Localiser:
         if factor == 1:
             p = self.answer(self.read(rgb, intrinsics), joint_angles, fit, robot)
         else:  # a photo too large to look at whole: reduced, the camera with it; the answer in its own pixels
-            if intrinsics is not None and intrinsics.size != (w, h):
-                raise InputError(f"the image is {w}x{h} but the intrinsics are for {intrinsics.width}x"
-                                 f"{intrinsics.height}")  # fmt: skip
+            if intrinsics is not None:
+                check_intrinsics(intrinsics, w, h)
             small = reduced(rgb, factor)
             k_small = None if intrinsics is None else intrinsics.scaled(small.shape[1], small.shape[0])
             p = self.answer(self.read(small, k_small), joint_angles, fit, robot)
@@ -576,8 +575,7 @@ class Localiser:
         h, w = rgb.shape[:2]
         if intrinsics is None:
             raise InputError("a close-look model alone needs the image's intrinsics (its crop camera)")
-        if intrinsics.size != (w, h):
-            raise InputError(f"the image is {w}x{h} but the intrinsics are for {intrinsics.width}x{intrinsics.height}")
+        check_intrinsics(intrinsics, w, h)
         whole = np.array([-0.5, -0.5, w - 0.5, h - 0.5])
 
         def network(crops: np.ndarray, cameras: np.ndarray) -> dict[str, np.ndarray]:

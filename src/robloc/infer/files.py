@@ -16,7 +16,7 @@ from tqdm import tqdm
 from robloc.camera import Intrinsics
 from robloc.errors import InputError
 from robloc.fileio import atomic_path, write_image, write_json
-from robloc.infer.images import read_image
+from robloc.infer.images import check_intrinsics, read_image
 
 if TYPE_CHECKING:  # the model is loaded when the first input has been read
     from robloc.infer.api import Localiser, Prediction
@@ -80,9 +80,8 @@ def predict_files(
                 _open_video(path).release()  # that it opens; read as it runs
             else:
                 rgb = read_image(path)
-                if intrinsics is not None and intrinsics.size != (rgb.shape[1], rgb.shape[0]):
-                    raise InputError(f"{path} is {rgb.shape[1]}x{rgb.shape[0]} but the intrinsics are for "
-                                     f"{intrinsics.width}x{intrinsics.height}")  # fmt: skip
+                if intrinsics is not None:  # before the model loads
+                    check_intrinsics(intrinsics, rgb.shape[1], rgb.shape[0], str(path))
         except InputError as e:
             refuse(e)
             continue

@@ -59,6 +59,13 @@ def read_image(image: Any) -> np.ndarray:
     return np.ascontiguousarray(image)
 
 
+def check_intrinsics(intrinsics: Any, width: int, height: int, name: str = "the image") -> None:
+    """Refuse intrinsics (a ``robloc.camera.Intrinsics``) made for another image size than ``width`` x ``height``."""
+    if intrinsics.size != (width, height):
+        raise InputError(f"{name} is {width}x{height} but the intrinsics are for {intrinsics.width}x"
+                         f"{intrinsics.height}")  # fmt: skip
+
+
 def image_size(path: str | Path) -> tuple[int, int]:
     """(width, height) of an image file that ``read_image`` would take, from its header alone (nothing decoded):
     a recording's images checked before anything is written. A file damaged past its header is found when read."""

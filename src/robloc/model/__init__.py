@@ -145,11 +145,8 @@ def save_model(model: nn.Module, folder: str | Path, extra: dict[str, Any] | Non
     state = {k: v.detach().to("cpu").contiguous() for k, v in module.state_dict().items()}
     with atomic_path(folder / WEIGHTS_FILE) as tmp:
         save_file(state, str(tmp), metadata={"format": MODEL_FORMAT, "version": str(MODEL_VERSION)})
-    write_json(
-        folder / "model.json",
-        {"format": MODEL_FORMAT, "version": MODEL_VERSION, "config": module.config.to_dict(), **(extra or {})},
-    )
-    record_weights(folder)
+    meta = {"format": MODEL_FORMAT, "version": MODEL_VERSION, "config": module.config.to_dict(), **(extra or {})}
+    record_weights(folder, meta)
     return folder
 
 
@@ -181,8 +178,6 @@ def save_two_stage(finder: str | Path, close: str | Path, out: str | Path, extra
     ``model.json`` that names them (``robloc.infer.stages``). A two-stage folder given for either (``default``,
     say) gives its own stage of that name. The type branch's weights are stored in half precision
     (``half_precision_weights``)."""
-    import shutil
-
     out = Path(out)
     for i, (name, src) in enumerate((("finder", finder), ("close", close))):
         src = model_folder(src)
@@ -195,9 +190,7 @@ def save_two_stage(finder: str | Path, close: str | Path, out: str | Path, extra
         weights = half_precision_weights(src / "model.safetensors")
         with atomic_path(dst / "model.safetensors") as tmp:
             tmp.write_bytes(weights)
-        with atomic_path(dst / "model.json") as tmp:
-            shutil.copyfile(src / "model.json", tmp)
-        record_weights(dst)  # its own weights' sha256: the half-precision ones
+        record_weights(dst, read_model_json(src))  # with its own weights' sha256: the half-precision ones
     write_json(out / "model.json", {"format": MODEL_FORMAT, "version": MODEL_VERSION,
                                     "stages": {"finder": "finder", "close": "close"}, **(extra or {})})  # fmt: skip
     return out

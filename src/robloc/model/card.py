@@ -81,8 +81,7 @@ def write_model_card(
         card["started_from"] = _started_from(Path(record["init"]))
     if real_report is not None:
         card["real_photos"] = _real_photos(Path(real_report))
-    write_json(out / "model.json", _no_absolute_paths({**{k: v for k, v in meta.items() if k != "card"}, "card": card}))
-    record_weights(out)
+    record_weights(out, _no_absolute_paths({**{k: v for k, v in meta.items() if k != "card"}, "card": card}))
     real = _for_real_photos(train_data.get("config", {}).get("randomisation", {}), cfg)
     (out / "MODEL_CARD.md").write_text(
         _card_markdown(card, cfg, meta, (report / "report.md").read_text(), real, name=out.name)
@@ -301,8 +300,7 @@ def write_two_stage_card(
         (out / name).mkdir(parents=True, exist_ok=True)
         with atomic_path(out / name / "model.safetensors") as tmp:
             tmp.write_bytes(data)
-    write_json(out / "finder" / "model.json", _no_absolute_paths(finder_meta))
-    record_weights(out / "finder")  # the half-precision weights' own sha256
+    record_weights(out / "finder", _no_absolute_paths(finder_meta))  # the half-precision weights' own sha256
     (out / "model.safetensors").unlink(missing_ok=True)  # a one-network model this folder held before
     if finder_card is not None:
         (out / "finder" / "MODEL_CARD.md").write_text(finder_card)
@@ -335,8 +333,7 @@ def write_two_stage_card(
     else:
         real_body = None
     close_card = {k: card[k] for k in card if "close" in k}
-    write_json(out / "close" / "model.json", _no_absolute_paths({**close_meta, "card": close_card}))
-    record_weights(out / "close")
+    record_weights(out / "close", _no_absolute_paths({**close_meta, "card": close_card}))
     write_json(out / "model.json", {"format": finder_meta["format"], "version": finder_meta["version"],
                                     "stages": {"finder": "finder", "close": "close"}, "card": card,
                                     **({"gate": gate} if gate else {}),

@@ -22,11 +22,11 @@ def weights_digest(path: str | Path) -> str:
         return hashlib.file_digest(f, "sha256").hexdigest()
 
 
-def record_weights(folder: str | Path) -> None:
-    """Write into ``folder/model.json`` the sha256 of the weights beside it (``load_model`` checks it): called by
-    everything that writes a model folder's weights, last."""
+def record_weights(folder: str | Path, meta: dict[str, Any] | None = None) -> None:
+    """Write ``folder/model.json``, ``meta`` (None: the one there) with the sha256 of the weights beside it
+    (``load_model`` checks it): how everything that writes a model folder's weights writes its model.json, last."""
     folder = Path(folder)
-    meta = read_model_json(folder)
+    meta = read_model_json(folder) if meta is None else meta
     write_json(folder / "model.json", {**meta, "sha256": {WEIGHTS_FILE: weights_digest(folder / WEIGHTS_FILE)}})
 
 
