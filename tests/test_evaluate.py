@@ -129,7 +129,7 @@ def test_bad_input(trained, tmp_path):
 def test_model_card_is_written_from_the_records(trained, tmp_path):
     from robloc.evaluate import evaluate
     from robloc.infer import Localiser
-    from robloc.model.card import write_model_card
+    from robloc.pipeline.card import write_model_card
 
     _, run = trained
     test = generate(preset_config("tiny", frames=6, size=(128, 106)), tmp_path / "test", seed=99, progress=False)

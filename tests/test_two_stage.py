@@ -1018,7 +1018,7 @@ def test_half_precision_weights_store_the_named_layers_as_float16_and_load_as_th
 
 def test_the_card_of_a_gated_model_carries_its_gate(two_stage, crops, frames, empty_frames, tmp_path):
     from robloc.evaluate.gate import choose_gate
-    from robloc.model.card import write_two_stage_card
+    from robloc.pipeline.card import write_two_stage_card
 
     close_run = tmp_path / "close"
     cfg = TrainConfig.from_dict(dict(model="cropnet_tiny", steps=4, batch_size=4, val_every=4, checkpoint_every=4,
@@ -1055,7 +1055,7 @@ def test_a_card_measured_again_after_its_runs_are_gone(two_stage, crops, frames,
     the record of how the model was made stays, and a report of another model is refused with nothing written."""
     import shutil
 
-    from robloc.model.card import remeasure_two_stage_card, write_two_stage_card
+    from robloc.pipeline.card import remeasure_two_stage_card, write_two_stage_card
 
     close_run = tmp_path / "close"
     cfg = TrainConfig.from_dict(dict(model="cropnet_tiny", steps=4, batch_size=4, val_every=4, checkpoint_every=4,

@@ -431,10 +431,10 @@ def cmd_export(args: argparse.Namespace) -> None:
 
 
 def cmd_model_card(args: argparse.Namespace) -> None:
-    from robloc.model.card import write_model_card
+    from robloc.pipeline.card import write_model_card
 
     if args.remeasure:
-        from robloc.model.card import remeasure_two_stage_card
+        from robloc.pipeline.card import remeasure_two_stage_card
 
         if args.run or args.close_run or args.out or args.command:
             raise InputError("--remeasure takes only --report and --real-report: the card keeps how it was made")
@@ -444,7 +444,7 @@ def cmd_model_card(args: argparse.Namespace) -> None:
     if not (args.run and args.out and args.command):
         raise InputError("robloc model-card needs --run, --out and --command (or --remeasure MODEL)")
     if args.close_run:
-        from robloc.model.card import write_two_stage_card
+        from robloc.pipeline.card import write_two_stage_card
 
         out = write_two_stage_card(args.run, args.close_run, args.report, args.out, args.command, args.real_report)
         print(f"wrote {out}/finder, {out}/close, model.json and MODEL_CARD.md")
