@@ -12,9 +12,11 @@ Without given joint angles the fit fixes that gauge: q1 = q6 = 0, the pan is in 
 the joint angles read from the controller (``q=``), every angle is known and ``T_cam_base`` is complete: that is
 marker-free hand-eye calibration from one image, and ``fit_camera`` combines several images of a fixed camera.
 
-The solver is Levenberg-Marquardt with iteratively re-weighted residuals (Cauchy), run on several starts at once
-(elbow up/down, wrist flips) with finite-difference Jacobians from one batched forward-kinematics call per step:
-a few milliseconds per image on a CPU.
+The solver is Levenberg-Marquardt with iteratively re-weighted residuals (Cauchy), run on 16 starts at once
+(shoulder forwards/backwards, elbow up/down, wrist flips), then on the best few. Its Jacobians are analytic: the
+projection's derivative times each keypoint's motion under a rotation increment, a translation and each free
+joint (the joint's axis crossed with the keypoint's offset from it), all from one batched forward-kinematics
+call per step: a few milliseconds per image on a CPU.
 """
 
 from __future__ import annotations
