@@ -11,13 +11,13 @@ import torch
 from tqdm import tqdm
 
 from robloc.camera import points_box
+from robloc.dataset.decoded import DecodedSplit
 from robloc.dataset.format import Dataset, Frame
 from robloc.errors import InputError
 from robloc.evaluate.fitted import Fitted, score_fits
 from robloc.evaluate.metrics import Predictions, Targets
 from robloc.infer.api import Localiser, Reading
 from robloc.model import check_data_fits
-from robloc.train.data import DecodedSplit
 from robloc.warp import warp_image
 
 

@@ -25,6 +25,7 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from robloc.camera import Intrinsics
+from robloc.dataset.decoded import DecodedSplit, JoinedSplits
 from robloc.dataset.format import Dataset, meta_hash
 from robloc.errors import InputError, RoblocError
 from robloc.evaluate.metrics import Predictions, Targets, paper_metrics
@@ -33,15 +34,7 @@ from robloc.model import CROP_ARCHS, ModelConfig, check_data_fits, create_model,
 from robloc.system import describe
 from robloc.train.checkpoint import load_checkpoint, save_checkpoint
 from robloc.train.config import TrainConfig
-from robloc.train.data import (
-    DecodedSplit,
-    JoinedSplits,
-    backdrop,
-    field_of_view_bands,
-    photometric,
-    robot_look,
-    sensor_and_lens,
-)
+from robloc.train.data import backdrop, field_of_view_bands, photometric, robot_look, sensor_and_lens
 from robloc.train.losses import total_loss
 
 # after the paper's four: terms of networks that find keypoints in the image (kpnet, cropnet)
