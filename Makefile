@@ -51,18 +51,18 @@ bench: $(STAMP)
 
 # The shipped default model (src/robloc/weights/default, MODEL_CARD.md), two stages. The finder: `lab` data (the
 # free camera in a cluttered lab by day) at 256x212 with the background photos where they are (MODEL_PHOTOS=),
-# trained with configs/default.toml (30 min on a 2-core CPU with bf16), then on `workcell` frames (a tool on the
-# flange, a second arm in the room) with camera effects, configs/finder.toml (about 1.2 h), then with 4,000
-# frames drawn without the robot beside them, configs/finder-empty.toml (about 40 min). The close look: ImageNet
+# trained with configs/ship/default.toml (30 min on a 2-core CPU with bf16), then on `workcell` frames (a tool on the
+# flange, a second arm in the room) with camera effects, configs/ship/finder.toml (about 1.2 h), then with 4,000
+# frames drawn without the robot beside them, configs/ship/finder-empty.toml (about 40 min). The close look: ImageNet
 # EfficientNet-Lite0 (`cropnet_efflite0`, weights from the `pretrained` extra) on 20,000 robot-centred 160x160
 # `workcell` crops rendered with the crop camera of the Kinect V2 at 512x424 and 4,000 drawn without the robot,
-# trained with configs/backbone-efflite0.toml for 2240 steps (`make backbones`' 35 min: 1.4 h of a 2-core AMD
-# CPU beside another training, fp32), then on with configs/close-efflite0.toml (1.5 h there), then on 20,000 `lab`
-# crops beside those with configs/close-efflite0-more.toml (2.4 h there, alone; session 13), then with 3,000 hard
+# trained with configs/ship/backbone-efflite0.toml for 2240 steps (`make backbones`' 35 min: 1.4 h of a 2-core AMD
+# CPU beside another training, fp32), then on with configs/ship/close-efflite0.toml (1.5 h there), then on 20,000 `lab`
+# crops beside those with configs/ship/close-efflite0-more.toml (2.4 h there, alone; session 13), then with 3,000 hard
 # negatives beside those (what the finder boxes in frames drawn without the robot, cut as the close look sees
-# them: `robloc dataset negatives`), configs/close-negatives.toml (43 min there, alone; session 18), then its type
+# them: `robloc dataset negatives`), configs/ship/close-negatives.toml (43 min there, alone; session 18), then its type
 # branch (the backbone's late blocks and type head copied and trained alone for the type, the rest frozen) on
-# 8,000 `workcell` and 8,000 `lab` crops, configs/close-type-branch.toml (38 min on this 2-core Xeon, fp32, alone;
+# 8,000 `workcell` and 8,000 `lab` crops, configs/ship/close-type-branch.toml (38 min on this 2-core Xeon, fp32, alone;
 # session 22). Its "no robot"
 # gate is chosen on two validation sets (seeds 11 and 13, a fifth of their frames without the robot). Then a
 # free-camera test set at 512x424 with a seed training never saw, the evaluation of both stages as `robloc
@@ -93,27 +93,27 @@ train_or_resume = if [ -f $(1)/model/model.json ]; then echo "$(1): trained"; \
 model: $(STAMP)
 	$(BIN)/robloc generate --preset $(MODEL_PRESET) --frames $(MODEL_FRAMES) --size 256x212 --seed 1 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/data
-	$(call train_or_resume,$(MODEL_OUT)/run,--data $(MODEL_OUT)/data --config configs/default.toml)
+	$(call train_or_resume,$(MODEL_OUT)/run,--data $(MODEL_OUT)/data --config configs/ship/default.toml)
 	$(BIN)/robloc generate --preset workcell --frames $(MODEL_FRAMES) --size 256x212 --seed 22 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/cell-frames
 	$(call train_or_resume,$(MODEL_OUT)/finder2,--data $(MODEL_OUT)/cell-frames --init $(MODEL_OUT)/run \
-		--config configs/finder.toml)
+		--config configs/ship/finder.toml)
 	$(BIN)/robloc generate --preset workcell --frames 4000 --size 256x212 --seed 24 --no-robot 1 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/empty-frames
 	$(call train_or_resume,$(MODEL_OUT)/finder3,--data $(MODEL_OUT)/cell-frames $(MODEL_OUT)/empty-frames \
-		--init $(MODEL_OUT)/finder2 --config configs/finder-empty.toml)
+		--init $(MODEL_OUT)/finder2 --config configs/ship/finder-empty.toml)
 	$(BIN)/robloc generate --preset workcell --crop 160 --frames $(CROP_FRAMES) --seed 21 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/cell-crops
 	$(BIN)/robloc generate --preset workcell --crop 160 --frames 4000 --seed 25 --no-robot 1 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/empty-crops
 	$(call train_or_resume,$(MODEL_OUT)/close-lite-a,--data $(MODEL_OUT)/cell-crops $(MODEL_OUT)/empty-crops \
-		--config configs/backbone-efflite0.toml --steps 2240)
+		--config configs/ship/backbone-efflite0.toml --steps 2240)
 	$(call train_or_resume,$(MODEL_OUT)/close-lite,--data $(MODEL_OUT)/cell-crops $(MODEL_OUT)/empty-crops \
-		--init $(MODEL_OUT)/close-lite-a --config configs/close-efflite0.toml)
+		--init $(MODEL_OUT)/close-lite-a --config configs/ship/close-efflite0.toml)
 	$(BIN)/robloc generate --preset lab --crop 160 --frames $(CROP_FRAMES) --seed 1 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/lab-crops
 	$(call train_or_resume,$(MODEL_OUT)/close-lite-b,--data $(MODEL_OUT)/cell-crops $(MODEL_OUT)/lab-crops \
-		$(MODEL_OUT)/empty-crops --init $(MODEL_OUT)/close-lite --config configs/close-efflite0-more.toml)
+		$(MODEL_OUT)/empty-crops --init $(MODEL_OUT)/close-lite --config configs/ship/close-efflite0-more.toml)
 	$(BIN)/robloc generate --preset freecam --frames $(TEST_FRAMES) --size $(TEST_SIZE) --seed 7 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/test
 	$(BIN)/robloc evaluate --model $(MODEL_OUT)/finder3 --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report-finder3
@@ -135,13 +135,13 @@ model: $(STAMP)
 	$(BIN)/robloc dataset negatives --model $(MODEL_OUT)/two-stage-b --data $(MODEL_OUT)/neg-frames-cell \
 		$(MODEL_OUT)/neg-frames-lab --out $(MODEL_OUT)/negatives
 	$(call train_or_resume,$(MODEL_OUT)/close-neg,--data $(MODEL_OUT)/cell-crops $(MODEL_OUT)/lab-crops \
-		$(MODEL_OUT)/empty-crops $(MODEL_OUT)/negatives --init $(MODEL_OUT)/close-lite-b --config configs/close-negatives.toml)
+		$(MODEL_OUT)/empty-crops $(MODEL_OUT)/negatives --init $(MODEL_OUT)/close-lite-b --config configs/ship/close-negatives.toml)
 	$(BIN)/robloc generate --preset workcell --crop 160 --frames 8000 --seed 21 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/type-cell-crops
 	$(BIN)/robloc generate --preset lab --crop 160 --frames 8000 --seed 1 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/type-lab-crops
 	$(call train_or_resume,$(MODEL_OUT)/close-branch,--data $(MODEL_OUT)/type-cell-crops $(MODEL_OUT)/type-lab-crops \
-		--init $(MODEL_OUT)/close-neg --config configs/close-type-branch.toml)
+		--init $(MODEL_OUT)/close-neg --config configs/ship/close-type-branch.toml)
 	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(MODEL_OUT)/close-branch --out $(MODEL_OUT)/two-stage \
 		--gate-data $(GATE_DATA)
 	$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report
@@ -171,29 +171,29 @@ ablation: $(STAMP)
 	$(BIN)/robloc bench --model $(MODEL_OUT)/two-stage
 
 # The plain close look shipped until session 11 (docs/sim-to-real.md's rows before the pretrained backbone): 40,000
-# robot-centred 160x160 crops of `lab` scenes, trained with configs/close.toml (about 1.3 h), then on with
-# configs/close-more.toml (about 1.7 h), the same on 40,000 `workcell` crops (about 1.4 h), then
-# configs/close-empty.toml with 8,000 crops drawn without the robot and the robot's own look changed (about 15
-# min), then its depth head alone again with one depth reading per robot type, configs/close-type-depth-head.toml
+# robot-centred 160x160 crops of `lab` scenes, trained with configs/experiments/close.toml (about 1.3 h), then on with
+# configs/experiments/close-more.toml (about 1.7 h), the same on 40,000 `workcell` crops (about 1.4 h), then
+# configs/experiments/close-empty.toml with 8,000 crops drawn without the robot and the robot's own look changed (about 15
+# min), then its depth head alone again with one depth reading per robot type, configs/experiments/close-type-depth-head.toml
 # (about 6 min; docs/geometry.md, "Depth tied to the type"); behind `make model`'s finder with its own gate, scored
 # on the same test set and real photographs. Run after `make model`; continues where it stopped.
 PLAIN_OUT ?= out/plain
 plain-close: $(STAMP)
 	$(BIN)/robloc generate --preset lab --crop 160 --frames 40000 --seed 1 --workers 2 $(PHOTOS_FLAG) \
 		--out $(PLAIN_OUT)/crops
-	$(call train_or_resume,$(PLAIN_OUT)/close,--data $(PLAIN_OUT)/crops --config configs/close.toml)
-	$(call train_or_resume,$(PLAIN_OUT)/close2,--data $(PLAIN_OUT)/crops --config configs/close-more.toml \
+	$(call train_or_resume,$(PLAIN_OUT)/close,--data $(PLAIN_OUT)/crops --config configs/experiments/close.toml)
+	$(call train_or_resume,$(PLAIN_OUT)/close2,--data $(PLAIN_OUT)/crops --config configs/experiments/close-more.toml \
 		--init $(PLAIN_OUT)/close)
 	$(BIN)/robloc generate --preset workcell --crop 160 --frames 40000 --seed 21 --workers 2 $(PHOTOS_FLAG) \
 		--out $(PLAIN_OUT)/cell-crops
 	$(call train_or_resume,$(PLAIN_OUT)/close3,--data $(PLAIN_OUT)/cell-crops --init $(PLAIN_OUT)/close2 \
-		--config configs/close-more.toml)
+		--config configs/experiments/close-more.toml)
 	$(BIN)/robloc generate --preset workcell --crop 160 --frames 8000 --seed 25 --no-robot 1 --workers 2 $(PHOTOS_FLAG) \
 		--out $(PLAIN_OUT)/empty-crops
 	$(call train_or_resume,$(PLAIN_OUT)/close4,--data $(PLAIN_OUT)/cell-crops $(PLAIN_OUT)/empty-crops \
-		--init $(PLAIN_OUT)/close3 --config configs/close-empty.toml)
+		--init $(PLAIN_OUT)/close3 --config configs/experiments/close-empty.toml)
 	$(call train_or_resume,$(PLAIN_OUT)/close-types,--data $(PLAIN_OUT)/cell-crops $(PLAIN_OUT)/empty-crops \
-		--init $(PLAIN_OUT)/close4 --config configs/close-type-depth-head.toml)
+		--init $(PLAIN_OUT)/close4 --config configs/experiments/close-type-depth-head.toml)
 	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(PLAIN_OUT)/close-types --out $(PLAIN_OUT)/two-stage \
 		--gate-data $(GATE_DATA)
 	$(BIN)/robloc evaluate --model $(PLAIN_OUT)/two-stage --data $(MODEL_OUT)/test --split all --out $(PLAIN_OUT)/report
@@ -217,14 +217,14 @@ cell: $(STAMP)
 
 # Sim-to-real, the robot-look row of docs/sim-to-real.md: the plain close look (`make plain-close`'s close2)
 # trained 3000 more steps on its own crops with the robot's own brightness and tint changed on half of them
-# (configs/close-look.toml), and the same without (configs/close-look-control.toml); each behind the shipped
+# (configs/experiments/close-look.toml), and the same without (configs/experiments/close-look-control.toml); each behind the shipped
 # finder, scored on the seed-7 free-camera test set and on the real photographs (REALDEV=; never trained on) from
 # the finder's and from true boxes, with benchmarks/twin_gap.py beside. About 2 x 20 min of training. Run after
 # `make plain-close`; continues where it stopped.
 LOOK_OUT ?= out/look
 look: $(STAMP)
 	set -e; for run in control robot; do \
-		cfg=configs/close-look.toml; [ $$run = robot ] || cfg=configs/close-look-control.toml; \
+		cfg=configs/experiments/close-look.toml; [ $$run = robot ] || cfg=configs/experiments/close-look-control.toml; \
 		$(call train_or_resume,$(LOOK_OUT)/$$run,--data $(PLAIN_OUT)/crops --init $(PLAIN_OUT)/close2 --config $$cfg); \
 		$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(LOOK_OUT)/$$run --out $(LOOK_OUT)/two-stage-$$run; \
 	done
@@ -242,7 +242,7 @@ look: $(STAMP)
 
 # The wrist pass (docs/geometry.md, "The wrist pass"; session 19, not kept): the shipped close look trained 1000 more
 # steps on robot crops and crops around the robot's distal keypoints (`--crop-focus distal`) with hard negatives
-# cut by the shipped model (configs/close-distal.toml, 47 min fp32 on a 2-core CPU), stacked behind the shipped
+# cut by the shipped model (configs/experiments/close-distal.toml, 47 min fp32 on a 2-core CPU), stacked behind the shipped
 # finder with the wrist pass (`stack --distal`) and without it, scored on make model's validation sets and the
 # real photographs (REALDEV=; never trained on). Run after `make model` (its validation sets); resumes.
 WRIST_OUT ?= out/wrist
@@ -264,7 +264,7 @@ wrist: $(STAMP)
 		--out $(WRIST_OUT)/negatives
 	$(call train_or_resume,$(WRIST_OUT)/close,--data $(WRIST_OUT)/cell-crops $(WRIST_OUT)/lab-crops \
 		$(WRIST_OUT)/cell-distal $(WRIST_OUT)/lab-distal $(WRIST_OUT)/empty-crops $(WRIST_OUT)/negatives \
-		--init src/robloc/weights/default/close --config configs/close-distal.toml)
+		--init src/robloc/weights/default/close --config configs/experiments/close-distal.toml)
 	$(BIN)/robloc stack --finder default --close $(WRIST_OUT)/close --out $(WRIST_OUT)/two-stage-wrist --distal \
 		--gate-data $(GATE_DATA)
 	$(BIN)/robloc stack --finder default --close $(WRIST_OUT)/close --out $(WRIST_OUT)/two-stage --gate-data $(GATE_DATA)
@@ -274,7 +274,7 @@ wrist: $(STAMP)
 
 # The type head at the keypoints (docs/geometry.md, "The type vote's shifted looks, and a type head at the
 # keypoints"; session 20, not kept): the shipped close look with a second type head on the features where its
-# keypoints are, trained alone (configs/close-type-head.toml, 36 min fp32 on a 2-core CPU), stacked behind the
+# keypoints are, trained alone (configs/experiments/close-type-head.toml, 36 min fp32 on a 2-core CPU), stacked behind the
 # shipped finder and scored on make model's validation sets and the real photographs (REALDEV=; never trained on).
 # Run after `make model` (its validation sets); resumes.
 TYPE_OUT ?= out/type
@@ -283,7 +283,7 @@ type-head: $(STAMP)
 		--out $(TYPE_OUT)/cell-crops
 	$(BIN)/robloc generate --preset lab --crop 160 --frames 8000 --seed 1 --workers 2 $(PHOTOS_FLAG) --out $(TYPE_OUT)/lab-crops
 	$(call train_or_resume,$(TYPE_OUT)/close-type,--data $(TYPE_OUT)/cell-crops $(TYPE_OUT)/lab-crops \
-		--init src/robloc/weights/default/close --config configs/close-type-head.toml)
+		--init src/robloc/weights/default/close --config configs/experiments/close-type-head.toml)
 	$(BIN)/robloc stack --finder default --close $(TYPE_OUT)/close-type --out $(TYPE_OUT)/two-stage --gate-data $(GATE_DATA)
 	set -e; for d in val-freecam val-lab $(if $(HAVE_REALDEV),realdev); do \
 		$(BIN)/robloc evaluate --model $(TYPE_OUT)/two-stage --data $(MODEL_OUT)/$$d --split all \
@@ -291,7 +291,7 @@ type-head: $(STAMP)
 	done
 
 # Sim-to-real, the backbone row of docs/sim-to-real.md: the close look trained from its first step with the plain
-# backbone and with the ImageNet EfficientNet-Lite0 one (configs/backbone-*.toml: the same data, augmentation and
+# backbone and with the ImageNet EfficientNet-Lite0 one (configs/*/backbone-*.toml: the same data, augmentation and
 # loss), each for the same 35 minutes of a 2-core CPU's time (the steps below: 58 and 34 training images/s,
 # fp32 on session 11's AMD EPYC without native bf16, each measured alone over 60 steps), behind the shipped finder, "no robot" gate chosen on make model's
 # validation sets, scored on the seed-7 free-camera test set and on the real photographs (REALDEV=; never trained
@@ -307,7 +307,7 @@ backbones: $(STAMP)
 	set -e; reports=""; for entry in $(BACKBONE_STEPS); do \
 		b=$${entry%%:*}; steps=$${entry##*:}; \
 		$(call train_or_resume,$(BACKBONE_OUT)/$$b,--data $(BACKBONE_OUT)/crops $(BACKBONE_OUT)/empty-crops \
-			--config configs/backbone-$$b.toml --steps $$steps); \
+			--config $$(ls configs/*/backbone-$$b.toml) --steps $$steps); \
 		$(BIN)/robloc stack --finder default --close $(BACKBONE_OUT)/$$b --out $(BACKBONE_OUT)/two-stage-$$b \
 			--gate-data $(GATE_DATA); \
 		m=$(BACKBONE_OUT)/two-stage-$$b; \
@@ -358,7 +358,7 @@ PAPER_FRAMES ?=
 # replace the shipped `paper` model.
 PAPER_LOOKS ?=
 PAPER_FRAMES_FLAG = $(if $(PAPER_FRAMES),--frames $(PAPER_FRAMES)) $(if $(PAPER_LOOKS),--looks $(PAPER_LOOKS))
-# the C-CNN column's family: the shipped two stages trained on each split (configs/ccnn-*.toml; CCNN_STEPS= to change
+# the C-CNN column's family: the shipped two stages trained on each split (configs/ship/ccnn-*.toml; CCNN_STEPS= to change
 # their length)
 SHIPPED = src/robloc/weights/default
 CCNN_STEPS ?=
@@ -370,11 +370,11 @@ paper-data: $(STAMP)
 		--out $(PAPER)/data --seed 0 --workers 2 $(if $(BACKGROUNDS),--backgrounds $(BACKGROUNDS))
 
 paper-random: paper-data
-	$(call train_or_resume,$(PAPER)/run,--data $(PAPER)/data --config configs/paper.toml)
+	$(call train_or_resume,$(PAPER)/run,--data $(PAPER)/data --config configs/ship/paper.toml)
 	$(BIN)/robloc evaluate --model $(PAPER)/run --data $(PAPER)/data --protocol random --out $(PAPER)/report-random
 
 paper-recording: paper-data
-	$(call train_or_resume,$(PAPER)/run-recording,--data $(PAPER)/data --config configs/paper.toml --split recording)
+	$(call train_or_resume,$(PAPER)/run-recording,--data $(PAPER)/data --config configs/ship/paper.toml --split recording)
 	$(BIN)/robloc evaluate --model $(PAPER)/run-recording --data $(PAPER)/data --protocol recording \
 		--out $(PAPER)/report-recording
 
@@ -383,9 +383,9 @@ paper-ccnn: paper-data
 		--out $(PAPER)/crops $(if $(BACKGROUNDS),--backgrounds $(BACKGROUNDS))
 	set -e; for split in random recording; do \
 		$(call train_or_resume,$(PAPER)/ccnn-finder-$$split,--data $(PAPER)/data --split $$split \
-			--init $(SHIPPED)/finder --config configs/ccnn-finder.toml $(CCNN_FLAGS)); \
+			--init $(SHIPPED)/finder --config configs/ship/ccnn-finder.toml $(CCNN_FLAGS)); \
 		$(call train_or_resume,$(PAPER)/ccnn-close-$$split,--data $(PAPER)/crops --split $$split \
-			--init $(SHIPPED)/close --config configs/ccnn-close.toml $(CCNN_FLAGS)); \
+			--init $(SHIPPED)/close --config configs/ship/ccnn-close.toml $(CCNN_FLAGS)); \
 		$(BIN)/robloc stack --finder $(PAPER)/ccnn-finder-$$split --close $(PAPER)/ccnn-close-$$split \
 			--out $(PAPER)/ccnn-$$split; \
 		$(BIN)/robloc evaluate --model $(PAPER)/ccnn-$$split --data $(PAPER)/data --protocol $$split \
@@ -401,11 +401,11 @@ paper: paper-random paper-recording paper-ccnn
 # The three protocols side by side, for both architectures, raw and fitted (docs/evaluation.md): the paper's random
 # 80/20 and its held-out recordings (`make paper`'s data), and the free camera (`make model`'s training data, scored
 # on its seed-7 free-camera test set and on the real photographs where REALDEV has them). Every cell is trained with
-# configs/protocols.toml; the data are made if missing and every training resumes, like `make paper`.
+# configs/experiments/protocols.toml; the data are made if missing and every training resumes, like `make paper`.
 PROTOCOLS ?= out/protocols
 ARCHS ?= mocnn kpnet
 PROTOCOL_STEPS ?=
-PROTOCOL_FLAGS = --config configs/protocols.toml $(if $(PROTOCOL_STEPS),--steps $(PROTOCOL_STEPS))
+PROTOCOL_FLAGS = --config configs/experiments/protocols.toml $(if $(PROTOCOL_STEPS),--steps $(PROTOCOL_STEPS))
 protocols: $(STAMP)
 	$(BIN)/robloc generate --preset paper $(PAPER_FRAMES_FLAG) --motion $(PAPER_MOTION) --out $(PAPER)/data --seed 0 \
 		--workers 2

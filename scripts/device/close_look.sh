@@ -8,7 +8,7 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 source scripts/device/env.sh
 PRESET=${PRESET:-workcell}; FRAMES=${FRAMES:-30000}; WORKERS=${WORKERS:-16}; TRAIN_S=${TRAIN_S:-240}
-BATCH=${BATCH:-128}; CONFIG=${CONFIG:-configs/close-gpu.toml}; INIT=${INIT:-src/robloc/weights/default/close}
+BATCH=${BATCH:-128}; CONFIG=${CONFIG:-configs/experiments/close-gpu.toml}; INIT=${INIT:-src/robloc/weights/default/close}
 t0=$(date +%s)
 rb generate --preset "$PRESET" --crop 160 --frames "$FRAMES" --seed 31 --workers "$WORKERS" \
   --backgrounds "$D/photos" --out /tmp/crops 2>&1 | tail -n 2
