@@ -102,9 +102,9 @@ def run(data_dir: str) -> tuple[dict, dict[int, bool]]:
 def score_twins(model: str, data_dir: str, twins: dict) -> dict:
     """The model's joint error (mean over the keypoints after the base, cm) on the random split's test frames
     with a twin in training and on those without, as ``robloc evaluate`` scores them (raw, not fitted)."""
-    from robloc.evaluate.metrics import joint_errors
     from robloc.evaluate.predict import run_localiser
     from robloc.infer.api import Localiser
+    from robloc.metrics import joint_errors
 
     ev, _ = run_localiser(Localiser.load(model), Dataset(data_dir), "random", "test", fit=False)
     err = joint_errors(ev.pred.joints, ev.gt.joints).mean(-1) * 100

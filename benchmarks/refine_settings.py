@@ -23,9 +23,9 @@ import numpy as np
 from tqdm import tqdm
 
 from robloc.dataset.format import Dataset
-from robloc.evaluate.metrics import mask_iou, rank_correlation, rotation_errors_deg
 from robloc.fit import TooFewKeypoints, fit_robot
 from robloc.infer.api import Localiser
+from robloc.metrics import mask_iou, rank_correlation, rotation_errors_deg
 from robloc.refine import Evidence, RefineSettings, refine
 from robloc.render.silhouette import silhouette_renderer
 from robloc.robots import load_robot

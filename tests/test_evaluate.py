@@ -12,7 +12,7 @@ from PIL import Image
 
 from robloc.dataset.generate import generate
 from robloc.dataset.presets import preset_config
-from robloc.evaluate.metrics import add_auc, auc, confusion_matrix, mask_accuracy, mask_iou, pck_auc
+from robloc.metrics import add_auc, auc, confusion_matrix, mask_accuracy, mask_iou, pck_auc
 from robloc.train.config import TrainConfig
 from robloc.train.loop import train
 

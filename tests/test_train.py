@@ -17,7 +17,7 @@ from safetensors import safe_open
 from robloc.dataset.generate import generate
 from robloc.dataset.presets import preset_config
 from robloc.errors import InputError
-from robloc.evaluate.metrics import Predictions, Targets, paper_metrics
+from robloc.metrics import Predictions, Targets, paper_metrics
 from robloc.model import ModelConfig, create_model, load_model, model_config, save_model
 from robloc.train.config import TrainConfig
 from robloc.train.loop import TrainingError, pick_precision, train

@@ -19,9 +19,9 @@ from robloc.dataset.generate import generate
 from robloc.dataset.presets import preset_config
 from robloc.errors import InputError
 from robloc.evaluate import evaluate
-from robloc.evaluate.metrics import mask_iou
 from robloc.infer import Localiser, export_graphs, export_onnx
 from robloc.infer.stages import FIT_SCALE_OF_CROP, GATE_FEATURES, MASK_LOGITS, Gate
+from robloc.metrics import mask_iou
 from robloc.model import create_model, load_model, model_config, save_model, save_two_stage
 from robloc.robots import load_robot
 from robloc.train.config import TrainConfig

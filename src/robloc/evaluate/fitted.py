@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
-from robloc.evaluate.metrics import angle_errors_deg, mask_iou, rotation_errors_deg
 from robloc.fit import GAUGE_JOINTS, gauge_fixed
+from robloc.metrics import angle_errors_deg, mask_iou, rotation_errors_deg
 from robloc.robots import load_robot
 
 

@@ -15,9 +15,9 @@ from tqdm import tqdm
 
 from robloc.dataset.format import Dataset
 from robloc.errors import InputError
-from robloc.evaluate.metrics import mask_iou
 from robloc.infer.api import Localiser
 from robloc.infer.stages import CLOSE_MIN_MASK_SHARE, GATE_FEATURES, MASK_LOGIT, MASK_LOGITS, Gate
+from robloc.metrics import mask_iou
 
 KEEP = 0.99  # of the robots the finder found, the share the gate lets through
 # With frames drawn without the robot among the validation data (at least MIN_EMPTY of them where the finder saw

@@ -11,9 +11,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from robloc.camera import Intrinsics
-from robloc.evaluate.metrics import base_errors, joint_errors
 from robloc.evaluate.predict import Evaluated
 from robloc.fileio import atomic_path, write_image
+from robloc.metrics import base_errors, joint_errors
 from robloc.visualize import draw_overlay
 
 

@@ -15,8 +15,8 @@ from robloc.dataset.decoded import DecodedSplit
 from robloc.dataset.format import Dataset, Frame
 from robloc.errors import InputError
 from robloc.evaluate.fitted import Fitted, score_fits
-from robloc.evaluate.metrics import Predictions, Targets
 from robloc.infer.api import Localiser, Reading
+from robloc.metrics import Predictions, Targets
 from robloc.model import check_data_fits
 from robloc.warp import warp_image
 

@@ -14,7 +14,9 @@ from robloc.camera import Intrinsics
 from robloc.dataset.format import Dataset
 from robloc.errors import InputError
 from robloc.evaluate.fitted import Fitted
-from robloc.evaluate.metrics import (
+from robloc.evaluate.predict import Evaluated
+from robloc.fileio import read_json, write_json
+from robloc.metrics import (
     Predictions,
     Targets,
     add_auc,
@@ -27,8 +29,6 @@ from robloc.evaluate.metrics import (
     pck_auc,
     rank_correlation,
 )
-from robloc.evaluate.predict import Evaluated
-from robloc.fileio import read_json, write_json
 
 PAPER = {  # Table II of the paper
     "MO-CNN (paper)": {"mask_accuracy": 0.98, "type_accuracy": 0.983, "joint_error_cm": 3.16, "base_error_cm": 2.74},

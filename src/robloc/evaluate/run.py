@@ -11,11 +11,11 @@ import numpy as np
 from robloc.dataset.format import Dataset, meta_hash
 from robloc.errors import InputError
 from robloc.evaluate import plots
-from robloc.evaluate.metrics import Targets, joint_errors
 from robloc.evaluate.predict import run_localiser
 from robloc.evaluate.report import baselines, compute_metrics, fitted_metrics, read_training_logs, write_report
 from robloc.fit import OUTLINE_WEIGHT
 from robloc.infer.api import Localiser
+from robloc.metrics import Targets, joint_errors
 from robloc.system import describe
 from robloc.weights import model_folder, read_model_json
 

@@ -28,8 +28,8 @@ from robloc.camera import Intrinsics
 from robloc.dataset.decoded import DecodedSplit, JoinedSplits
 from robloc.dataset.format import Dataset, meta_hash
 from robloc.errors import InputError, RoblocError
-from robloc.evaluate.metrics import Predictions, Targets, paper_metrics
 from robloc.fileio import folder_lock, read_json, write_json
+from robloc.metrics import Predictions, Targets, paper_metrics
 from robloc.model import CROP_ARCHS, ModelConfig, check_data_fits, create_model, load_model, model_config, save_model
 from robloc.system import describe
 from robloc.train.checkpoint import load_checkpoint, save_checkpoint
