@@ -889,7 +889,7 @@ def test_the_no_robot_gate_is_chosen_on_validation_data_and_kept_with_the_model(
 
 
 def test_a_gate_fitted_against_robot_free_frames_keeps_its_share_and_scores_as_its_regression():
-    from robloc.evaluate.gate import fit_gate
+    from robloc.pipeline.gate import fit_gate
 
     rng = np.random.default_rng(0)
     # two features: the first tells robots from robot-free frames only a little, the second much better
@@ -916,8 +916,8 @@ def test_the_gate_chosen_on_validation_data_is_the_gate_predict_applies(two_stag
                                                                         monkeypatch):  # fmt: skip
     """With frames drawn without the robot among the gate data, the gate weighs several features; what
     choose_gate counts as confirmed is what the loaded model's read confirms."""
-    import robloc.evaluate.gate as gate_module
-    from robloc.evaluate.gate import FITTED_FEATURES, choose_gate
+    import robloc.pipeline.gate as gate_module
+    from robloc.pipeline.gate import FITTED_FEATURES, choose_gate
 
     monkeypatch.setattr(gate_module, "MIN_EMPTY", 1)  # the tiny data have a few robot-free frames
     folder = save_two_stage(two_stage / "finder", two_stage / "close", tmp_path / "m")
@@ -1017,8 +1017,8 @@ def test_half_precision_weights_store_the_named_layers_as_float16_and_load_as_th
 
 
 def test_the_card_of_a_gated_model_carries_its_gate(two_stage, crops, frames, empty_frames, tmp_path):
-    from robloc.evaluate.gate import choose_gate
     from robloc.pipeline.card import write_two_stage_card
+    from robloc.pipeline.gate import choose_gate
 
     close_run = tmp_path / "close"
     cfg = TrainConfig.from_dict(dict(model="cropnet_tiny", steps=4, batch_size=4, val_every=4, checkpoint_every=4,
@@ -1144,7 +1144,7 @@ def _close_look_knowing_the_truth(loc: Localiser, data: Dataset, inside: float, 
 
 
 def test_the_mask_threshold_chosen_is_the_one_that_gives_the_true_masks(two_stage, frames):
-    from robloc.evaluate.gate import choose_mask_logit
+    from robloc.pipeline.gate import choose_mask_logit
 
     loc = Localiser.load(two_stage)
     data = Dataset(frames)
@@ -1181,8 +1181,8 @@ def test_the_mask_answered_is_the_crops_pixels_above_the_models_mask_logit(two_s
 
 
 def test_hard_negatives_are_the_finders_boxes_cut_as_the_close_look_sees_them(two_stage, crops, frames, tmp_path):
-    from robloc.dataset.negatives import finder_negatives
     from robloc.infer.stages import crop_camera
+    from robloc.pipeline.negatives import finder_negatives
 
     empty = generate(preset_config("tiny", frames=4, size=(256, 212), no_robot=1.0), tmp_path / "empty", seed=9,
                      progress=False)  # fmt: skip

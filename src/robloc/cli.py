@@ -137,7 +137,7 @@ def cmd_dataset_import(args: argparse.Namespace) -> None:
 
 def cmd_dataset_negatives(args: argparse.Namespace) -> None:
     from robloc.dataset.format import Dataset
-    from robloc.dataset.negatives import finder_negatives
+    from robloc.pipeline.negatives import finder_negatives
 
     out = finder_negatives(args.model, args.data, args.out, overwrite=args.overwrite)
     print(f"wrote {len(Dataset(out))} hard negatives to {out}")
@@ -478,10 +478,10 @@ def cmd_stack(args: argparse.Namespace) -> None:
 def _choose_settings(folder: Path, gate_data: list[str]) -> None:
     """A two-stage folder's "no robot" gate, then its mask threshold (the answers behind that gate), chosen on
     ``gate_data`` and written into its model.json; everything else there is kept."""
-    from robloc.evaluate.gate import choose_gate, choose_mask_logit
     from robloc.fileio import write_json
     from robloc.infer import Localiser
     from robloc.infer.stages import Gate
+    from robloc.pipeline.gate import choose_gate, choose_mask_logit
     from robloc.weights import read_model_json
 
     top = read_model_json(folder)

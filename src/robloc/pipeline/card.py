@@ -353,7 +353,7 @@ def _more_data(d: dict[str, Any]) -> dict[str, Any]:
     meta = read_json(Path(d["path"]) / "meta.json", "a robloc data set")
     config = meta.get("config") or {}
     out = {"data": Path(d["path"]).name, **_data_summary(meta, d["split"]), "no_robot": config.get("no_robot", 0.0)}
-    if "negatives" in config:  # hard negatives (robloc.dataset.negatives): which robot-free frames they came from
+    if "negatives" in config:  # hard negatives (robloc.pipeline.negatives): which robot-free frames they came from
         out["negatives_of"] = [{k: s[k] for k in ("preset", "seed", "frames")} for s in config["negatives"]["sources"]]
     if (config.get("crop") or {}).get("focus", "robot") != "robot":  # crops around part of the robot
         out["focus"] = config["crop"]["focus"]
