@@ -88,7 +88,7 @@ def module_names(src: Path) -> dict[str, Path]:
     for path in sorted((src / "robloc").rglob("*.py")):
         parts = path.relative_to(src).with_suffix("").parts
         out[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
-    return list(dict.fromkeys(out))  # one line per (module, import, line), not per name imported
+    return out
 
 
 def lazy_map(tree: ast.Module, package: str) -> dict[str, str] | None:
