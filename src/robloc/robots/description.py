@@ -16,7 +16,6 @@ from urllib.parse import unquote, urlparse
 
 import numpy as np
 import yaml
-from scipy.spatial.transform import Rotation
 
 from robloc.errors import InputError
 
@@ -207,4 +206,7 @@ def _root_link(links: list[str], joints: list[UrdfJoint]) -> str:
 
 def rpy_matrix(rpy: np.ndarray) -> np.ndarray:
     """URDF roll-pitch-yaw (fixed axes x, y, z) as a rotation matrix."""
+    # scipy.spatial takes 0.3 s to import: only reading a URDF pays it, not everything that imports robloc.robots
+    from scipy.spatial.transform import Rotation
+
     return Rotation.from_euler("xyz", rpy).as_matrix()
