@@ -22,6 +22,8 @@ A module whose layer is not in the table fails the test too: say where a new mod
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -213,3 +215,12 @@ def test_siblings_do_not_import_each_other():
     assert "infer" not in allowed("train") and "train" not in allowed("infer")
     assert "train" not in allowed("evaluate") and "evaluate" not in allowed("train")
     assert {"train", "infer", "evaluate", "ros"} <= allowed("pipeline")
+
+
+def test_training_imports_neither_inference_nor_evaluation_nor_plotting():
+    """What keeps ``import robloc.train.loop`` cheap (about 0.2 s over torch): none of these loads with it."""
+    heavy = ("robloc.infer", "robloc.evaluate", "robloc.pipeline", "matplotlib", "scipy.spatial", "scipy.optimize",
+             "mujoco", "torch.utils.tensorboard", "onnxruntime")  # fmt: skip
+    code = f"import sys, robloc.train.loop; print(sorted(m for m in sys.modules if m.startswith({heavy!r})))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]", f"import robloc.train.loop also imports {out.strip()}"
