@@ -565,3 +565,64 @@ def test_a_data_set_of_another_generator_version_is_not_continued(tmp_path):
     write_json(out / "meta.json", older)
     with pytest.raises(InputError, match="differs in generator"):
         generate(cfg, out, seed=1, progress=False)
+
+
+# The randomisation config's keys in meta.json before its shape groups (GENERATOR_VERSION 2's data sets).
+RANDOMISATION_KEYS_BEFORE_SHAPE_GROUPS = {
+    "support_kinds", "support_weights", "pedestal_height", "table_height", "cart_height", "walls", "wall_distance",
+    "furniture", "racks", "window_probability", "distractors", "occluder_probability", "occluders", "textured_share",
+    "photo_share", "lights", "light_intensity", "light_tint", "ambient", "headlight", "robot_brightness",
+    "robot_tint", "robot_specular", "robot_shininess", "exposure", "gamma", "white_balance", "glare_probability",
+    "overexposure_probability", "blur_probability", "blur_sigma", "noise_sigma", "jpeg_quality", "max_props",
+    "max_lights", "texture_slots",
+}  # fmt: skip
+
+
+def _changed(value):
+    """Another value of a config field's kind: a range, a tuple of ranges, a number."""
+    if isinstance(value, tuple):
+        return (_changed(value[0]), *value[1:])
+    return value + 1 if isinstance(value, int) else round(value + 0.25, 6)  # as meta.json keeps it (json_safe)
+
+
+def test_every_randomisation_range_enters_meta_json_and_its_hash():
+    """Every range of the randomiser's shape groups (the draws' ranges, once literals in render/randomise.py) enters
+    meta.json and so meta_hash, which decode caches and resumed runs trust: one changed range, another hash. While
+    they are as they were literals, meta.json leaves them out, so data sets made before keep their hash."""
+    from dataclasses import fields
+
+    from robloc.dataset.format import meta_hash
+    from robloc.dataset.generate import dataset_meta
+    from robloc.render.randomise import _SHAPE_GROUPS, RandomisationConfig
+
+    cfg = preset_config("tiny", frames=2, size=(64, 53))
+    meta = dataset_meta(cfg, 1, None, None)
+    assert set(meta["config"]["randomisation"]) == RANDOMISATION_KEYS_BEFORE_SHAPE_GROUPS  # as data sets before
+    assert RandomisationConfig.from_dict(meta["config"]["randomisation"]) == cfg.randomisation
+    hashes = {meta_hash(meta)}
+    r = cfg.randomisation
+    for group in _SHAPE_GROUPS:
+        for f in fields(getattr(r, group)):
+            shapes = replace(getattr(r, group), **{f.name: _changed(getattr(getattr(r, group), f.name))})
+            changed = replace(cfg, randomisation=replace(r, **{group: shapes}))
+            written = dataset_meta(changed, 1, None, None)
+            assert set(written["config"]["randomisation"]) > RANDOMISATION_KEYS_BEFORE_SHAPE_GROUPS | {group}
+            hashes.add(meta_hash(written))
+            back = GeneratorConfig.from_dict(json.loads(json.dumps(written["config"])))
+            assert back.randomisation == changed.randomisation  # nested tuples read back as tuples
+    assert len(hashes) == 1 + sum(len(fields(kind)) for kind in _SHAPE_GROUPS.values())
+    lighter = replace(r, lighting=replace(r.lighting, elevation=(30.0, 90.0)))
+    assert meta_hash(dataset_meta(replace(cfg, randomisation=lighter), 1, None, None)) != meta_hash(meta)
+
+
+def test_generator_version_enters_meta_hash(monkeypatch):
+    """GENERATOR_VERSION (a change of how the same config draws) enters meta.json and its hash."""
+    import robloc.dataset.generate as generate_module
+    from robloc.dataset.format import meta_hash
+
+    cfg = preset_config("tiny", frames=2, size=(64, 53))
+    before = generate_module.dataset_meta(cfg, 1, None, None)
+    monkeypatch.setattr(generate_module, "GENERATOR_VERSION", generate_module.GENERATOR_VERSION + 1)
+    after = generate_module.dataset_meta(cfg, 1, None, None)
+    assert after["generator"] == before["generator"] + 1 and meta_hash(after) != meta_hash(before)
+    assert meta_hash(after, leave_out=("generator",)) == meta_hash(before, leave_out=("generator",))

@@ -1,6 +1,8 @@
 """Domain randomisation: what stands under and around the robot, the light, the robot's look, and the camera.
 
-Every knob is a field of ``RandomisationConfig`` with its range; a preset sets them. All draws come from the
+Every knob is a field of ``RandomisationConfig`` with its range, the shapes and looks behind them in its frozen
+groups (``SupportShapes`` ... ``EffectShapes``), so that meta.json and its hash say what was drawn from; a preset
+sets them, and only structural constants (a full turn, a coin's half) stay in the code. All draws come from the
 frame's own random generator, in a fixed order, and every pooled part of the scene (objects, lights,
 textures) is set or hidden on every frame, so a frame depends on its seed alone, never on the frame before.
 
@@ -11,6 +13,8 @@ told apart by their surroundings, as in a real lab.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 from dataclasses import asdict, dataclass, field
 
@@ -24,6 +28,160 @@ from robloc.render.scene import FLOOR, PROP_PREFIX, ROBOT_MATERIAL, ROBOT_PREFIX
 from robloc.render.textures import PhotoLibrary, backdrop, procedural_texture, random_colour
 
 Range = tuple[float, float]
+Ranges3 = tuple[Range, Range, Range]
+
+# The shapes and looks behind RandomisationConfig's knobs, grouped by what they draw (frozen: change one with
+# dataclasses.replace). Sizes in metres, half-sizes and radii as MuJoCo takes them; angles in degrees;
+# probabilities of a plain uniform draw.
+
+
+@dataclass(frozen=True)
+class SupportShapes:
+    """What the robot stands on (``sample_room``), beyond its height: a pedestal, a table or a mobile cart."""
+
+    pedestal_radius: Range = (0.1, 0.2)  # a round column's radius, a square one's half-side
+    round_pedestal: float = 0.5  # probability of a round column (else square)
+    pedestal_plate: Range = (0.15, 0.3)  # half-side of the plate the robot is bolted to
+    table_length: Range = (0.4, 0.8)  # the top's half-sizes
+    table_width: Range = (0.3, 0.5)
+    table_thickness: Range = (0.015, 0.025)
+    table_leg: Range = (0.02, 0.03)  # half-side of a square leg
+    cart_length: Range = (0.3, 0.45)  # the body's half-sizes
+    cart_width: Range = (0.25, 0.4)
+    base_inset: float = 0.15  # the robot's base stands at least this far inside a table's or cart's edge
+    wheel_radius: Range = (0.05, 0.08)
+    wheel_clearance: Range = (0.0, 0.05)  # between the wheels' tops and the cart's body
+    handle_height: Range = (0.1, 0.35)  # the push handle above the cart's top
+
+
+@dataclass(frozen=True)
+class SurroundingShapes:
+    """Walls, furniture and open racks (``SceneRandomiser.place_surroundings``): their direction from the robot
+    (degrees either side of the camera's view past it), distance and size."""
+
+    wall_angle: Range = (-75.0, 75.0)
+    wall_half_height: Range = (1.2, 1.8)
+    wall_half_width: Range = (3.0, 6.0)
+    furniture_angle: Range = (-110.0, 110.0)
+    furniture_distance: Range = (0.5, 3.5)  # beyond the robot's reach
+    furniture_size: Ranges3 = ((0.2, 0.6), (0.2, 0.4), (0.35, 1.0))  # half-sizes
+    rack_angle: Range = (-120.0, 120.0)
+    rack_distance: Range = (0.3, 2.5)  # beyond the robot's reach
+    rack_length: Range = (0.3, 0.7)  # half-sizes
+    rack_depth: Range = (0.2, 0.35)
+    rack_height: Range = (1.2, 2.0)
+    rack_post: Range = (0.008, 0.02)  # radius of posts and bars
+    rack_plates: float = 0.5  # probability that a rack's shelves are plates (else pairs of bars)
+    rack_shelves: tuple[int, int] = (2, 4)
+    rack_shelf_height: Range = (0.1, 0.97)  # share of the rack's height
+
+
+@dataclass(frozen=True)
+class ClutterShapes:
+    """Small objects around the robot, and the occluders between it and the camera."""
+
+    distractor_size: Range = (0.03, 0.2)  # each half-size (a capsule's radius is half the first)
+    capsule_length: Range = (0.03, 0.15)  # a capsule's half-length
+    on_top: float = 0.5  # probability that a distractor stands on the table's or cart's top, where there is one
+    distractor_distance: Range = (0.3, 1.5)  # from the base: from the first to the second beyond the reach
+    occluder_position: Range = (0.35, 0.75)  # share of the way from the camera to the point it hides
+    occluder_size: Range = (0.3, 1.0)  # share of occluder_angle
+    occluder_angle: float = 0.12  # the largest half-size per metre from the camera (about 7 degrees across)
+    floating: float = 0.5  # probability of a floating occluder (else a post standing on the floor)
+    occluder_offset: Range = (-1.5, 1.5)  # off the line of sight, in the occluder's half-sizes (a post's radii)
+    occluder_aspect: Range = (0.5, 1.5)  # a floating box's depth over its width
+    post_top: Range = (-0.2, 0.4)  # a post's top above the line of sight
+
+
+@dataclass(frozen=True)
+class TwinShapes:
+    """Where the second arm stands (``twin_probability``) and how its colours differ from the robot's."""
+
+    distance: Range = (0.0, 2.5)  # from the base, beyond 1.2 reaches + 0.3 m
+    on_pedestal: float = 0.6  # probability of a pedestal of its own (else the floor)
+    pedestal_height: Range = (0.3, 0.9)
+    pedestal_radius: Range = (0.08, 0.16)
+    brightness: Range = (0.6, 1.15)  # gain on the robot's colours
+    tint: float = 0.05  # per-channel spread (standard deviation) of that gain
+
+
+@dataclass(frozen=True)
+class ToolShapes:
+    """A flange tool's finish and sizes, per kind (``sample_tool``; z out of the flange)."""
+
+    finish: tuple[float, float] = (0.4, 0.7)  # a draw below the first: black anodised, below the second: aluminium
+    black: Range = (0.04, 0.16)  # grey levels
+    aluminium: Range = (0.55, 0.85)
+    maker_saturation: Range = (0.3, 0.9)  # the rest: a maker's colour
+    dark: Range = (0.03, 0.2)  # fingers, cups, camera bodies, feet
+    metal: Range = (0.5, 0.8)  # adapter plates, bits
+    plate_thickness: Range = (0.004, 0.012)  # the gripper's and camera's adapter plate: half-thickness, radius
+    plate_radius: Range = (0.032, 0.05)
+    gripper_height: Range = (0.02, 0.06)  # the gripper's body, half-sizes
+    gripper_width: Range = (0.03, 0.06)
+    gripper_depth: Range = (0.02, 0.04)
+    finger: Ranges3 = ((0.005, 0.012), (0.008, 0.02), (0.015, 0.05))
+    vacuum_stem: tuple[Range, Range] = ((0.008, 0.025), (0.03, 0.12))  # radius, half-length
+    vacuum_cup: tuple[Range, Range] = ((0.012, 0.04), (0.004, 0.015))
+    camera_body: Ranges3 = ((0.015, 0.05), (0.01, 0.02), (0.01, 0.02))
+    camera_offset: Range = (0.045, 0.08)  # sideways from the flange's axis, either side
+    dark_camera: float = 0.6  # probability of a dark camera body (else the main colour)
+    screwdriver_motor: tuple[Range, Range] = ((0.022, 0.045), (0.04, 0.11))  # radius, half-length
+    screwdriver_offset: Range = (0.0, 0.03)
+    screwdriver_bit: tuple[Range, Range] = ((0.003, 0.008), (0.02, 0.06))
+    column: Ranges3 = ((0.015, 0.04), (0.015, 0.04), (0.08, 0.2))
+    column_foot: float = 0.5  # probability of a foot at the column's end
+    foot: Ranges3 = ((0.03, 0.07), (0.02, 0.04), (0.005, 0.015))
+
+
+@dataclass(frozen=True)
+class SurfaceShapes:
+    """Plain and textured surfaces (``textured_share``, ``photo_share`` choose the textures themselves)."""
+
+    floor_textured: float = 0.8  # probability that the floor shows a texture (else a plain colour)
+    floor_saturation: Range = (0.0, 0.3)  # a plain floor's colour
+    metal_support: float = 0.5  # probability that a support is bare metal
+    metal_grey: Range = (0.35, 0.8)  # grey level of bare metal
+    texture_repeat: Range = (0.3, 2.5)  # a texture's repeats per metre, each axis
+
+
+@dataclass(frozen=True)
+class LightingShapes:
+    """The directional lights (``lights``, ``light_intensity`` and ``light_tint`` set how many and how bright)."""
+
+    elevation: Range = (20.0, 90.0)  # above the horizon, any azimuth
+    specular: Range = (0.05, 0.4)
+
+
+@dataclass(frozen=True)
+class WindowShapes:
+    """Blown-out windows behind the robot (``window_probability``; ``window_light``, ``bright_windows``); sizes
+    and positions as shares of the image."""
+
+    behind: Range = (0.3, 3.0)  # the windows' plane beyond the robot's farthest pixel (m)
+    count: tuple[int, int] = (1, 3)
+    width: Range = (0.12, 0.5)
+    height: Range = (0.25, 0.75)
+    left_overhang: float = 0.1  # a window's left edge from this far left of the image (its right half stays in)
+    top: Range = (-0.15, 0.6)  # its top edge
+    brightness: Range = (0.85, 1.0)
+    mullion: Range = (0.01, 0.04)  # a bar's width, share of the window's
+    panes_across: tuple[int, int] = (1, 4)
+    panes_down: tuple[int, int] = (1, 3)
+    room_exposure: Range = (0.45, 0.9)  # the gain an auto-exposing camera leaves the rest of the room
+    glow_size: Range = (0.01, 0.06)  # the glow's blur, share of the image's width
+    glow: Range = (0.3, 0.9)  # its strength
+    blue: Range = (0.0, 0.08)  # daylight's blue cast
+
+
+@dataclass(frozen=True)
+class EffectShapes:
+    """The camera's rarer effects (``overexposure_probability``, ``glare_probability`` say how often)."""
+
+    overexposure: Range = (1.5, 2.2)  # extra gain of a frame blown out towards white
+    glare_centre: Range = (-0.1, 1.1)  # share of the image, each axis
+    glare_radius: Range = (0.1, 0.5)  # share of the image's width
+    glare: Range = (0.3, 1.0)  # strength, share of white
 
 
 @dataclass
@@ -84,17 +242,35 @@ class RandomisationConfig:
     max_props: int = 32
     max_lights: int = 4
     texture_slots: int = 8
+    # The shapes and looks behind the knobs above, one group per thing drawn (see _SHAPE_GROUPS).
+    support: SupportShapes = field(default_factory=SupportShapes)
+    surroundings: SurroundingShapes = field(default_factory=SurroundingShapes)
+    clutter: ClutterShapes = field(default_factory=ClutterShapes)
+    twin: TwinShapes = field(default_factory=TwinShapes)
+    tool: ToolShapes = field(default_factory=ToolShapes)
+    surfaces: SurfaceShapes = field(default_factory=SurfaceShapes)
+    lighting: LightingShapes = field(default_factory=LightingShapes)
+    windows: WindowShapes = field(default_factory=WindowShapes)
+    effects: EffectShapes = field(default_factory=EffectShapes)
 
     def to_dict(self) -> dict:
         d = asdict(self)
         for knob in _NEWER_KNOBS:  # data sets made before a knob keep their meta.json while it is off
             if d[knob] == 0.0:
                 del d[knob]
+        if shape_groups_hash(d) == INLINE_SHAPES_HASH:  # ... and before the shape groups, while they are as then
+            for group in _SHAPE_GROUPS:
+                del d[group]
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> RandomisationConfig:
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+        """The config ``to_dict`` wrote; shape groups it left out are as they were then (the defaults)."""
+        d = {k: _tuples(v) for k, v in d.items()}
+        for group, kind in _SHAPE_GROUPS.items():
+            if group in d:
+                d[group] = kind(**d[group])
+        return cls(**d)
 
     def scene_config(self) -> SceneConfig:
         """The scene model these knobs need: collision shapes and the pools."""
@@ -110,6 +286,40 @@ class RandomisationConfig:
 
 
 _NEWER_KNOBS = ("tool_probability", "twin_probability")
+_SHAPE_GROUPS = {
+    "support": SupportShapes,
+    "surroundings": SurroundingShapes,
+    "clutter": ClutterShapes,
+    "twin": TwinShapes,
+    "tool": ToolShapes,
+    "surfaces": SurfaceShapes,
+    "lighting": LightingShapes,
+    "windows": WindowShapes,
+    "effects": EffectShapes,
+}
+# The shape groups' hash while they hold the values that were literals in the code up to GENERATOR_VERSION 2.
+# While it matches, meta.json leaves the groups out, so the data sets made before them keep their meta.json and
+# meta_hash (what decode caches, resumed runs and evaluate's seen-frames check compare); any other value of any
+# of them writes them all, and so changes meta_hash. Never update it to make a changed default match: that
+# change must reach meta.json.
+INLINE_SHAPES_HASH = "e55005943b37e741"
+
+
+def shape_groups_hash(d: dict) -> str:
+    """A short hash of the shape groups of a ``RandomisationConfig`` as ``dataclasses.asdict`` gives it."""
+    groups = {group: d[group] for group in _SHAPE_GROUPS}
+    return hashlib.sha256(json.dumps(groups, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _tuples(value):
+    """JSON's lists back to the tuples the configs hold, at any depth."""
+    if isinstance(value, list):
+        return tuple(_tuples(v) for v in value)
+    if isinstance(value, dict):
+        return {k: _tuples(v) for k, v in value.items()}
+    return value
+
+
 TOOL_PARTS = 4  # the most primitives one tool is made of
 
 
@@ -137,20 +347,21 @@ _GEOM_TYPES = {"box": 6, "cylinder": 5, "sphere": 2, "capsule": 3}  # mjtGeom va
 TOOLS = ("gripper", "vacuum", "camera", "screwdriver", "column")
 
 
-def sample_tool(rng: np.random.Generator) -> list[tuple[Prop, np.ndarray]]:
+def sample_tool(rng: np.random.Generator, shapes: ToolShapes) -> list[tuple[Prop, np.ndarray]]:
     """A tool as the robot's flange carries one, from at most ``TOOL_PARTS`` primitives with their colours, in
     the flange's frame (z points out of the flange): a parallel gripper, a vacuum cup on a stem, a wrist camera
     beside an adapter plate, a screwdriver, or a long column (a lifting or dispensing tool)."""
+    t = shapes
     kind = TOOLS[int(rng.integers(len(TOOLS)))]
     shade = rng.uniform()
-    if shade < 0.4:  # black anodised
-        main = np.full(3, rng.uniform(0.04, 0.16))
-    elif shade < 0.7:  # bare aluminium
-        main = np.full(3, rng.uniform(0.55, 0.85))
+    if shade < t.finish[0]:  # black anodised
+        main = np.full(3, rng.uniform(*t.black))
+    elif shade < t.finish[1]:  # bare aluminium
+        main = np.full(3, rng.uniform(*t.aluminium))
     else:  # a maker's colour
-        main = random_colour(rng, (0.3, 0.9))
-    dark = np.full(3, rng.uniform(0.03, 0.2))
-    metal = np.full(3, rng.uniform(0.5, 0.8))
+        main = random_colour(rng, t.maker_saturation)
+    dark = np.full(3, rng.uniform(*t.dark))
+    metal = np.full(3, rng.uniform(*t.metal))
     parts: list[tuple[Prop, np.ndarray]] = []
     z = 0.0
 
@@ -158,40 +369,40 @@ def sample_tool(rng: np.random.Generator) -> list[tuple[Prop, np.ndarray]]:
         parts.append((Prop(kind_, size, pos, role="tool"), colour))
 
     if kind in ("gripper", "camera"):
-        plate = rng.uniform(0.004, 0.012)
-        r = rng.uniform(0.032, 0.05)
+        plate = rng.uniform(*t.plate_thickness)
+        r = rng.uniform(*t.plate_radius)
         add("cylinder", (r, plate, 0.0), (0.0, 0.0, plate), metal if kind == "camera" else main)
         z = 2 * plate
     if kind == "gripper":
-        h = rng.uniform(0.02, 0.06)
-        w = rng.uniform(0.03, 0.06)
-        add("box", (w, rng.uniform(0.02, 0.04), h), (0.0, 0.0, z + h), main)
+        h = rng.uniform(*t.gripper_height)
+        w = rng.uniform(*t.gripper_width)
+        add("box", (w, rng.uniform(*t.gripper_depth), h), (0.0, 0.0, z + h), main)
         z += 2 * h
-        finger = (rng.uniform(0.005, 0.012), rng.uniform(0.008, 0.02), rng.uniform(0.015, 0.05))
+        finger = _draws(rng, t.finger)
         opening = rng.uniform(0.0, w - finger[0])
         for side in (-1, 1):
             add("box", finger, (side * (opening + finger[0]), 0.0, z + finger[2]), dark)
     elif kind == "vacuum":
-        stem = (rng.uniform(0.008, 0.025), rng.uniform(0.03, 0.12), 0.0)
+        stem = (*_draws(rng, t.vacuum_stem), 0.0)
         add("cylinder", stem, (0.0, 0.0, stem[1]), main)
-        cup = (rng.uniform(0.012, 0.04), rng.uniform(0.004, 0.015), 0.0)
+        cup = (*_draws(rng, t.vacuum_cup), 0.0)
         add("cylinder", cup, (0.0, 0.0, 2 * stem[1] + cup[1]), dark)
     elif kind == "camera":
-        body = (rng.uniform(0.015, 0.05), rng.uniform(0.01, 0.02), rng.uniform(0.01, 0.02))
-        side = rng.uniform(0.045, 0.08) * (1 if rng.uniform() < 0.5 else -1)
-        add("box", body, (side, 0.0, z + body[2]), dark if rng.uniform() < 0.6 else main)
+        body = _draws(rng, t.camera_body)
+        side = rng.uniform(*t.camera_offset) * (1 if rng.uniform() < 0.5 else -1)
+        add("box", body, (side, 0.0, z + body[2]), dark if rng.uniform() < t.dark_camera else main)
         add("box", (abs(side) / 2, 0.006, 0.004), (side / 2, 0.0, z + 0.004), metal)
     elif kind == "screwdriver":
-        motor = (rng.uniform(0.022, 0.045), rng.uniform(0.04, 0.11), 0.0)
-        offset = rng.uniform(0.0, 0.03)
+        motor = (*_draws(rng, t.screwdriver_motor), 0.0)
+        offset = rng.uniform(*t.screwdriver_offset)
         add("cylinder", motor, (offset, 0.0, motor[1]), main)
-        bit = (rng.uniform(0.003, 0.008), rng.uniform(0.02, 0.06), 0.0)
+        bit = (*_draws(rng, t.screwdriver_bit), 0.0)
         add("cylinder", bit, (offset, 0.0, 2 * motor[1] + bit[1]), metal)
     else:  # a column
-        half = (rng.uniform(0.015, 0.04), rng.uniform(0.015, 0.04), rng.uniform(0.08, 0.2))
+        half = _draws(rng, t.column)
         add("box", half, (0.0, 0.0, half[2]), main)
-        if rng.uniform() < 0.5:
-            foot = (rng.uniform(0.03, 0.07), rng.uniform(0.02, 0.04), rng.uniform(0.005, 0.015))
+        if rng.uniform() < t.column_foot:
+            foot = _draws(rng, t.foot)
             add("box", foot, (0.0, 0.0, 2 * half[2] + foot[2]), dark)
     return parts[:TOOL_PARTS]
 
@@ -208,28 +419,34 @@ def _count(rng: np.random.Generator, r: tuple[int, int]) -> int:
     return int(rng.integers(r[0], r[1] + 1))
 
 
+def _draws(rng: np.random.Generator, ranges: tuple[Range, ...]) -> tuple[float, ...]:
+    """One uniform draw per range, in order."""
+    return tuple(rng.uniform(lo, hi) for lo, hi in ranges)
+
+
 def sample_room(rng: np.random.Generator, cfg: RandomisationConfig) -> Room:
     """The support under the robot (floor, pedestal, table or cart) with its parts."""
+    s, inset = cfg.support, cfg.support.base_inset
     weights = np.asarray(cfg.support_weights, dtype=np.float64)
     kind = cfg.support_kinds[int(rng.choice(len(weights), p=weights / weights.sum()))]
     if kind == "floor":
         return Room("floor", 0.0)
     if kind == "pedestal":
         h = _uniform(rng, cfg.pedestal_height)
-        r = rng.uniform(0.1, 0.2)
+        r = rng.uniform(*s.pedestal_radius)
         column = (
             Prop("cylinder", (r, h / 2, 0), (0, 0, -h / 2 - 0.02), role="support")
-            if rng.uniform() < 0.5
+            if rng.uniform() < s.round_pedestal
             else Prop("box", (r, r, h / 2), (0, 0, -h / 2 - 0.02), _yaw_quat(rng.uniform(0, np.pi)), "support")
         )
-        plate = rng.uniform(0.15, 0.3)
+        plate = rng.uniform(*s.pedestal_plate)
         return Room("pedestal", h, [column, Prop("box", (plate, plate, 0.01), (0, 0, -0.011), role="support")])
     if kind == "table":
         h = _uniform(rng, cfg.table_height)
-        hx, hy, t = rng.uniform(0.4, 0.8), rng.uniform(0.3, 0.5), rng.uniform(0.015, 0.025)
-        cx, cy = rng.uniform(-(hx - 0.15), hx - 0.15), rng.uniform(-(hy - 0.15), hy - 0.15)
+        hx, hy, t = rng.uniform(*s.table_length), rng.uniform(*s.table_width), rng.uniform(*s.table_thickness)
+        cx, cy = rng.uniform(-(hx - inset), hx - inset), rng.uniform(-(hy - inset), hy - inset)
         props = [Prop("box", (hx, hy, t), (cx, cy, -0.001 - t), role="support")]
-        leg = rng.uniform(0.02, 0.03)
+        leg = rng.uniform(*s.table_leg)
         leg_h = (h - 2 * t) / 2
         for sx in (-1, 1):
             for sy in (-1, 1):
@@ -238,10 +455,10 @@ def sample_room(rng: np.random.Generator, cfg: RandomisationConfig) -> Room:
         return Room("table", h, props, top=(cx - hx, cx + hx, cy - hy, cy + hy))
     # a mobile cart: a body on four wheels, with a push handle at one end
     h = _uniform(rng, cfg.cart_height)
-    hx, hy = rng.uniform(0.3, 0.45), rng.uniform(0.25, 0.4)
-    cx, cy = rng.uniform(-(hx - 0.15), hx - 0.15), rng.uniform(-(hy - 0.15), hy - 0.15)
-    wheel = rng.uniform(0.05, 0.08)
-    clearance = wheel * 2 + rng.uniform(0.0, 0.05)
+    hx, hy = rng.uniform(*s.cart_length), rng.uniform(*s.cart_width)
+    cx, cy = rng.uniform(-(hx - inset), hx - inset), rng.uniform(-(hy - inset), hy - inset)
+    wheel = rng.uniform(*s.wheel_radius)
+    clearance = wheel * 2 + rng.uniform(*s.wheel_clearance)
     body_h = (h - clearance) / 2
     props = [Prop("box", (hx, hy, body_h), (cx, cy, -0.001 - body_h), role="support")]
     wheel_quat = tuple(Rotation.from_euler("x", 90, degrees=True).as_quat()[[3, 0, 1, 2]])
@@ -250,7 +467,7 @@ def sample_room(rng: np.random.Generator, cfg: RandomisationConfig) -> Room:
             pos = (cx + sx * (hx - wheel), cy + sy * (hy - 0.02), -h + wheel)
             props.append(Prop("cylinder", (wheel, 0.02, 0), pos, wheel_quat, "support"))
     side = rng.choice([-1, 1])
-    handle_z = rng.uniform(0.1, 0.35)
+    handle_z = rng.uniform(*s.handle_height)
     hx_pos = cx + side * (hx + 0.03)
     for sy in (-1, 1):
         props.append(
@@ -363,7 +580,7 @@ class SceneRandomiser:
         but the occluders, which are placed on lines of sight to ``points_of_interest`` (N, 3). Props the
         robot passes through are hidden. Call after ``set_room`` and ``Renderer.set_pose``. ``bare``: none of
         them, nor a second arm (the room's support and floor alone)."""
-        cfg = self.cfg
+        cfg, shapes = self.cfg, self.cfg.surroundings
         if bare:
             if self._twin_mocap >= 0:
                 self.renderer.data.mocap_pos[self._twin_mocap] = (0.0, 0.0, -50.0)
@@ -372,15 +589,17 @@ class SceneRandomiser:
         away = math.atan2(-eye[1], -eye[0])  # horizontal direction from the camera past the robot
         floor = self.floor_z
         for _ in range(_count(rng, cfg.walls)):
-            angle = away + math.radians(rng.uniform(-75, 75))
+            angle = away + math.radians(rng.uniform(*shapes.wall_angle))
             d = max(reach + 0.3, _uniform(rng, cfg.wall_distance))
-            half_h = rng.uniform(1.2, 1.8)
+            half_h = rng.uniform(*shapes.wall_half_height)
             pos = (d * math.cos(angle), d * math.sin(angle), floor + half_h)
-            self._place(Prop("box", (0.05, rng.uniform(3, 6), half_h), pos, _yaw_quat(angle), "wall"))
+            self._place(
+                Prop("box", (0.05, rng.uniform(*shapes.wall_half_width), half_h), pos, _yaw_quat(angle), "wall")
+            )
         for _ in range(_count(rng, cfg.furniture)):
-            angle = away + math.radians(rng.uniform(-110, 110))
-            d = reach + rng.uniform(0.5, 3.5)
-            size = (rng.uniform(0.2, 0.6), rng.uniform(0.2, 0.4), rng.uniform(0.35, 1.0))
+            angle = away + math.radians(rng.uniform(*shapes.furniture_angle))
+            d = reach + rng.uniform(*shapes.furniture_distance)
+            size = _draws(rng, shapes.furniture_size)
             pos = np.array([d * math.cos(angle), d * math.sin(angle), floor + size[2]])
             if _segment_distance(pos, eye, np.zeros(3)) > np.linalg.norm(size[:2]) + 0.2:
                 self._place(Prop("box", size, tuple(pos), _yaw_quat(rng.uniform(0, np.pi)), "furniture"))
@@ -413,7 +632,7 @@ class SceneRandomiser:
             m.geom_rgba[g, 3] = 0.0
         if rng.uniform() >= self.cfg.tool_probability:
             return
-        for g, (p, colour) in zip(self._tool, sample_tool(rng), strict=False):
+        for g, (p, colour) in zip(self._tool, sample_tool(rng, self.cfg.tool), strict=False):
             m.geom_type[g] = _GEOM_TYPES[p.kind]
             m.geom_size[g] = p.size
             m.geom_pos[g] = p.pos
@@ -425,27 +644,27 @@ class SceneRandomiser:
         """With ``twin_probability``, a second arm of the robot's model in the room: beyond the robot's reach, on
         the floor or on a pedestal of its own, off the line of sight from the camera to the robot, any pose, the
         robot's colours a little changed. Hidden far below the floor otherwise."""
-        m, data = self.renderer.model, self.renderer.data
+        m, data, shapes = self.renderer.model, self.renderer.data, self.cfg.twin
         data.mocap_pos[self._twin_mocap] = (0.0, 0.0, -50.0)
         if rng.uniform() >= self.cfg.twin_probability:
             return
         for _ in range(5):
-            angle, d = rng.uniform(0, 2 * np.pi), 1.2 * reach + 0.3 + rng.uniform(0.0, 2.5)
+            angle, d = rng.uniform(0, 2 * np.pi), 1.2 * reach + 0.3 + rng.uniform(*shapes.distance)
             pos = np.array([d * math.cos(angle), d * math.sin(angle), self.floor_z])
             if _segment_distance(pos + [0.0, 0.0, reach / 2], eye, np.zeros(3)) > reach:
                 break
         else:
             return
-        if rng.uniform() < 0.6:  # on a pedestal
-            height = rng.uniform(0.3, 0.9)
-            r = rng.uniform(0.08, 0.16)
+        if rng.uniform() < shapes.on_pedestal:
+            height = rng.uniform(*shapes.pedestal_height)
+            r = rng.uniform(*shapes.pedestal_radius)
             if self._place(Prop("cylinder", (r, height / 2, 0.0), tuple(pos + [0.0, 0.0, height / 2]), role="support")):
                 pos[2] += height  # on it (no spare prop left: on the floor)
         data.mocap_pos[self._twin_mocap] = pos
         data.mocap_quat[self._twin_mocap] = _yaw_quat(rng.uniform(0, 2 * np.pi))
         low, high = self.renderer.robot.joint_limits.T
         data.qpos[self._twin_qpos] = rng.uniform(np.maximum(low, -np.pi), np.minimum(high, np.pi))
-        gain = rng.uniform(0.6, 1.15) * (1 + rng.normal(0, 0.05, 3))
+        gain = rng.uniform(*shapes.brightness) * (1 + rng.normal(0, shapes.tint, 3))
         rgba = self._twin_rgba.copy()
         rgba[:, :3] = np.clip(rgba[:, :3] * gain, 0, 1)
         m.geom_rgba[self._twin_geoms] = rgba
@@ -454,15 +673,16 @@ class SceneRandomiser:
     def _rack(self, rng: np.random.Generator, eye: np.ndarray, away: float, reach: float) -> list[Prop]:
         """Open metal shelving beside or behind the robot: four thin posts and two to four shelves, each shelf
         a thin plate or a pair of bars. Nothing if it would stand on the line of sight to the robot."""
-        angle = away + math.radians(rng.uniform(-120, 120))
-        d = reach + rng.uniform(0.3, 2.5)
-        hx, hy, height = rng.uniform(0.3, 0.7), rng.uniform(0.2, 0.35), rng.uniform(1.2, 2.0)
+        s = self.cfg.surroundings
+        angle = away + math.radians(rng.uniform(*s.rack_angle))
+        d = reach + rng.uniform(*s.rack_distance)
+        hx, hy, height = rng.uniform(*s.rack_length), rng.uniform(*s.rack_depth), rng.uniform(*s.rack_height)
         centre = np.array([d * math.cos(angle), d * math.sin(angle), self.floor_z])
         if _segment_distance(centre + [0, 0, height / 2], eye, np.zeros(3)) < math.hypot(hx, hy) + 0.2:
             return []
         yaw = rng.uniform(0, np.pi)
         turn = Rotation.from_euler("z", yaw)
-        post = rng.uniform(0.008, 0.02)
+        post = rng.uniform(*s.rack_post)
         props = []
         for sx in (-1, 1):
             for sy in (-1, 1):
@@ -477,8 +697,8 @@ class SceneRandomiser:
                     )
                 )
         bar_quat = tuple((turn * Rotation.from_euler("y", 90, degrees=True)).as_quat()[[3, 0, 1, 2]])
-        plates = rng.uniform() < 0.5
-        for z in np.sort(rng.uniform(0.1, 0.97, int(rng.integers(2, 5)))) * height:
+        plates = rng.uniform() < s.rack_plates
+        for z in np.sort(rng.uniform(*s.rack_shelf_height, _count(rng, s.rack_shelves))) * height:
             if plates:
                 pos = (centre[0], centre[1], self.floor_z + z)
                 props.append(Prop("box", (hx, hy, 0.008), pos, _yaw_quat(yaw), "furniture"))
@@ -489,42 +709,50 @@ class SceneRandomiser:
         return props
 
     def _distractor(self, rng: np.random.Generator, room: Room, reach: float) -> Prop:
+        c = self.cfg.clutter
         kind = ("box", "cylinder", "sphere", "capsule")[rng.integers(4)]
-        s = rng.uniform(0.03, 0.2)
+        s = rng.uniform(*c.distractor_size)
+        # every kind's sizes are drawn (four draws, whichever the kind), as they always were
         size = {
-            "box": (s, rng.uniform(0.03, 0.2), rng.uniform(0.03, 0.2)),
-            "cylinder": (s, rng.uniform(0.03, 0.2), 0),
+            "box": (s, rng.uniform(*c.distractor_size), rng.uniform(*c.distractor_size)),
+            "cylinder": (s, rng.uniform(*c.distractor_size), 0),
             "sphere": (s, 0, 0),
-            "capsule": (s * 0.5, rng.uniform(0.03, 0.15), 0),
+            "capsule": (s * 0.5, rng.uniform(*c.capsule_length), 0),
         }[kind]
         half_h = {"box": size[2], "cylinder": size[1], "sphere": size[0], "capsule": size[0] + size[1]}[kind]
-        if room.top is not None and rng.uniform() < 0.5:
+        if room.top is not None and rng.uniform() < c.on_top:
             x0, x1, y0, y1 = room.top
             x, y, z = rng.uniform(x0, x1), rng.uniform(y0, y1), half_h
         else:
-            angle, d = rng.uniform(0, 2 * np.pi), rng.uniform(0.3, reach + 1.5)
+            angle, d = (
+                rng.uniform(0, 2 * np.pi),
+                rng.uniform(c.distractor_distance[0], reach + c.distractor_distance[1]),
+            )
             x, y, z = d * math.cos(angle), d * math.sin(angle), self.floor_z + half_h
         return Prop(kind, size, (x, y, z), _yaw_quat(rng.uniform(0, 2 * np.pi)), "distractor")
 
     def _occluder(self, rng: np.random.Generator, eye: np.ndarray, point: np.ndarray) -> Prop | None:
         """Something on the line of sight to ``point``, small enough in the image (at most about 7 degrees
         across) to hide part of the robot, not all of it."""
-        t = rng.uniform(0.35, 0.75)
+        c = self.cfg.clutter
+        t = rng.uniform(*c.occluder_position)
         x = eye + t * (point - eye)
         distance = float(np.linalg.norm(x - eye))
         view = (point - eye) / max(1e-6, np.linalg.norm(point - eye))
         side = np.cross(view, [0.0, 0.0, 1.0])
         side /= max(1e-6, np.linalg.norm(side))
-        s = rng.uniform(0.3, 1.0) * 0.12 * distance  # half-size
-        if rng.uniform() < 0.5:  # a floating object
-            x = x + side * rng.uniform(-1.5, 1.5) * s
+        s = rng.uniform(*c.occluder_size) * c.occluder_angle * distance  # half-size
+        if rng.uniform() < c.floating:  # a floating object
+            x = x + side * rng.uniform(*c.occluder_offset) * s
             kind = ("box", "sphere", "cylinder")[rng.integers(3)]
-            size = {"box": (s, s * rng.uniform(0.5, 1.5), s), "sphere": (s, 0, 0), "cylinder": (s, s, 0)}[kind]
+            size = {"box": (s, s * rng.uniform(*c.occluder_aspect), s), "sphere": (s, 0, 0), "cylinder": (s, s, 0)}[
+                kind
+            ]
             prop = Prop(kind, size, tuple(x), _yaw_quat(rng.uniform(0, 2 * np.pi)), "occluder")
         else:  # a post standing on the floor, up to a little above the line of sight
             r = 0.5 * s
-            x = x + side * rng.uniform(-1.5, 1.5) * r
-            top = x[2] + rng.uniform(-0.2, 0.4)
+            x = x + side * rng.uniform(*c.occluder_offset) * r
+            top = x[2] + rng.uniform(*c.post_top)
             if top <= self.floor_z + 0.05:
                 return None
             half = (top - self.floor_z) / 2
@@ -547,9 +775,10 @@ class SceneRandomiser:
         """Colours and textures: first which surface shows which texture slot, then paint only the slots in use
         (a slot no surface shows this frame keeps old pixels, which nothing sees)."""
         cfg, m, r = self.cfg, self.renderer.model, self.renderer
+        s = cfg.surfaces
         used_slots: set[int] = set()
-        floor_slot = 0 if rng.uniform() < 0.8 else -1
-        m.geom_rgba[self._floor] = (*random_colour(rng, (0.0, 0.3)), 1.0)
+        floor_slot = 0 if rng.uniform() < s.floor_textured else -1
+        m.geom_rgba[self._floor] = (*random_colour(rng, s.floor_saturation), 1.0)
         m.geom_matid[self._floor] = self._materials[floor_slot] if floor_slot >= 0 else -1
         if floor_slot >= 0:
             m.geom_rgba[self._floor] = (1.0, 1.0, 1.0, 1.0)
@@ -564,8 +793,8 @@ class SceneRandomiser:
         for g, p in self._used:
             if m.geom_rgba[g, 3] == 0.0:
                 continue
-            metal = p.metal or (p.role == "support" and rng.uniform() < 0.5)
-            colour = np.full(3, rng.uniform(0.35, 0.8)) if metal else random_colour(rng)
+            metal = p.metal or (p.role == "support" and rng.uniform() < s.metal_support)
+            colour = np.full(3, rng.uniform(*s.metal_grey)) if metal else random_colour(rng)
             m.geom_rgba[g] = (*colour, 1.0)
             m.geom_matid[g] = -1
             if p.metal:
@@ -583,7 +812,7 @@ class SceneRandomiser:
             else:
                 pixels = procedural_texture(rng, size)
             r.upload_texture(slot, pixels)
-            m.mat_texrepeat[self._materials[slot]] = rng.uniform(0.3, 2.5, 2)
+            m.mat_texrepeat[self._materials[slot]] = rng.uniform(*s.texture_repeat, 2)
 
     def _lights(self, rng: np.random.Generator) -> None:
         cfg, m = self.cfg, self.renderer.model
@@ -592,13 +821,13 @@ class SceneRandomiser:
             m.light_active[i] = i < n
             if i >= n:
                 continue
-            az, el = rng.uniform(0, 2 * np.pi), math.radians(rng.uniform(20, 90))
+            az, el = rng.uniform(0, 2 * np.pi), math.radians(rng.uniform(*cfg.lighting.elevation))
             direction = -np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
             m.light_dir[i] = direction
             m.light_pos[i] = -3 * direction
             tint = 1 + rng.uniform(-cfg.light_tint, cfg.light_tint, 3)
             m.light_diffuse[i] = np.clip(_uniform(rng, cfg.light_intensity) * tint, 0, 1)
-            m.light_specular[i] = rng.uniform(0.05, 0.4)
+            m.light_specular[i] = rng.uniform(*cfg.lighting.specular)
         ambient = _uniform(rng, cfg.ambient) * (1 + rng.uniform(-cfg.light_tint, cfg.light_tint, 3))
         m.vis.headlight.ambient[:] = np.clip(ambient, 0, 1)
         m.vis.headlight.diffuse[:] = _uniform(rng, cfg.headlight)
@@ -635,30 +864,36 @@ def composite_backdrop(
 
 
 def window_light(
-    depth: np.ndarray, mask: np.ndarray, rng: np.random.Generator, robot_far: float | None = None
+    depth: np.ndarray,
+    mask: np.ndarray,
+    rng: np.random.Generator,
+    robot_far: float | None = None,
+    shapes: WindowShapes | None = None,
 ) -> np.ndarray:
     """Brightness (0-1, HxW) of one to three windows with mullions on a plane beyond the robot's farthest pixel
     (``robot_far`` if given: a frame drawn without its robot): zero on the robot and on whatever stands in front
-    of that plane."""
+    of that plane. ``shapes``: the windows' (``RandomisationConfig.windows``; its defaults where None)."""
+    s = WindowShapes() if shapes is None else shapes
     h, w = depth.shape
     if robot_far is None:
         robot = mask & np.isfinite(depth)
         robot_far = float(depth[robot].max()) if robot.any() else 0.0
-    plane = robot_far + rng.uniform(0.3, 3.0)
+    plane = robot_far + rng.uniform(*s.behind)
     light = np.zeros((h, w), np.float32)
-    for _ in range(int(rng.integers(1, 4))):
-        ww, wh = rng.uniform(0.12, 0.5) * w, rng.uniform(0.25, 0.75) * h
-        x0, y0 = rng.uniform(-0.1 * w, w - 0.5 * ww), rng.uniform(-0.15 * h, 0.6 * h)
+    for _ in range(_count(rng, s.count)):
+        ww, wh = rng.uniform(*s.width) * w, rng.uniform(*s.height) * h
+        x0, y0 = rng.uniform(-s.left_overhang * w, w - 0.5 * ww), rng.uniform(s.top[0] * h, s.top[1] * h)
         x1, y1, x2, y2 = int(max(0, x0)), int(max(0, y0)), int(min(w, x0 + ww)), int(min(h, y0 + wh))
         if x2 <= x1 or y2 <= y1:
             continue
         pane = np.zeros((h, w), np.float32)
-        pane[y1:y2, x1:x2] = rng.uniform(0.85, 1.0)
-        bar = max(1, int(rng.uniform(0.01, 0.04) * ww))
-        for x in np.linspace(x0, x0 + ww, int(rng.integers(2, 6)))[1:-1]:
+        pane[y1:y2, x1:x2] = rng.uniform(*s.brightness)
+        bar = max(1, int(rng.uniform(*s.mullion) * ww))
+        edges = int(rng.integers(s.panes_across[0] + 1, s.panes_across[1] + 2))  # one more than the panes
+        for x in np.linspace(x0, x0 + ww, edges)[1:-1]:
             left = max(0, int(x) - bar // 2)
             pane[y1:y2, left : left + bar] = 0
-        for y in np.linspace(y0, y0 + wh, int(rng.integers(1, 4)) + 1)[1:-1]:
+        for y in np.linspace(y0, y0 + wh, _count(rng, s.panes_down) + 1)[1:-1]:
             top = max(0, int(y) - bar // 2)
             pane[top : top + bar, x1:x2] = 0
         light = np.maximum(light, pane)
@@ -679,13 +914,14 @@ def bright_windows(
     their edges and the rest of the room darker, as an auto-exposing camera sees a lab by day."""
     if cfg.window_probability <= 0 or rng.uniform() >= cfg.window_probability:
         return rgb
-    light = window_light(depth, mask, rng, robot_far)
+    s = cfg.windows
+    light = window_light(depth, mask, rng, robot_far, s)
     if not light.any():
         return rgb
     w = depth.shape[1]
-    room = rng.uniform(0.45, 0.9)  # the exposure the camera chose for the bright windows
-    glow = cv2.GaussianBlur(light, (0, 0), rng.uniform(0.01, 0.06) * w) * rng.uniform(0.3, 0.9)
-    tint = 1.0 - rng.uniform(0, 0.08) * np.array([0.6, 0.2, 0.0])  # daylight is bluish
+    room = rng.uniform(*s.room_exposure)  # the exposure the camera chose for the bright windows
+    glow = cv2.GaussianBlur(light, (0, 0), rng.uniform(*s.glow_size) * w) * rng.uniform(*s.glow)
+    tint = 1.0 - rng.uniform(*s.blue) * np.array([0.6, 0.2, 0.0])  # daylight is bluish
     out = rgb.astype(np.float32) * room + 255 * glow[..., None] * tint
     out = np.where(light[..., None] > 0, 255 * (0.9 + 0.1 * light[..., None]) * tint, out)
     return np.clip(out, 0, 255).astype(np.uint8)
@@ -696,7 +932,7 @@ def camera_effects(rgb: np.ndarray, rng: np.random.Generator, cfg: Randomisation
     h, w = rgb.shape[:2]
     gain = math.exp(rng.uniform(math.log(cfg.exposure[0]), math.log(cfg.exposure[1])))
     if rng.uniform() < cfg.overexposure_probability:
-        gain *= rng.uniform(1.5, 2.2)
+        gain *= rng.uniform(*cfg.effects.overexposure)
     balance = 1 + rng.uniform(-cfg.white_balance, cfg.white_balance, 3)
     gamma = _uniform(rng, cfg.gamma)
     levels = np.arange(256, dtype=np.float64)[:, None] / 255.0
@@ -704,10 +940,10 @@ def camera_effects(rgb: np.ndarray, rng: np.random.Generator, cfg: Randomisation
     img = cv2.LUT(np.ascontiguousarray(rgb, dtype=np.uint8), lut.reshape(256, 1, 3))
     if rng.uniform() < cfg.glare_probability:  # a bloom, drawn small and enlarged (it is smooth anyway)
         sh, sw = max(2, h // 8), max(2, w // 8)
-        cy, cx = rng.uniform(-0.1, 1.1) * sh, rng.uniform(-0.1, 1.1) * sw
-        radius = rng.uniform(0.1, 0.5) * sw
+        cy, cx = rng.uniform(*cfg.effects.glare_centre) * sh, rng.uniform(*cfg.effects.glare_centre) * sw
+        radius = rng.uniform(*cfg.effects.glare_radius) * sw
         yy, xx = np.mgrid[0:sh, 0:sw].astype(np.float32)
-        bloom = np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / (2 * radius**2)) * (255 * rng.uniform(0.3, 1.0))
+        bloom = np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / (2 * radius**2)) * (255 * rng.uniform(*cfg.effects.glare))
         bloom = cv2.resize(bloom, (w, h), interpolation=cv2.INTER_LINEAR)
         tint = np.array([1.0, 0.98, 0.92], np.float32)
         img = cv2.add(img, np.clip(bloom[..., None] * tint, 0, 255).astype(np.uint8))
