@@ -64,8 +64,10 @@ MAX_ATTEMPTS = 40  # scene draws per frame at each step of RELAXATIONS (a valid 
 # surroundings (the room's support and floor, the backdrop photo). Deterministic: the same bytes with any workers.
 RELAXATIONS = ("as drawn", "own surroundings", "no surroundings")
 # What the same config and seed render changes when this does: it enters meta.json (and so meta_hash), so a data
-# set made before is not continued with frames of another look, nor read from a decode cache made of it. 2: props
-# and tool parts posed from their own turn (docs/datasets.md); data sets without it are 1.
+# set made before is not continued with frames of another look, nor read from a decode cache made of it. The ranges
+# drawn from are the config's own (RandomisationConfig and its shape groups, in meta.json when changed): bump this
+# for a change of how the code draws from them. 2: props and tool parts posed from their own turn
+# (docs/datasets.md); data sets without it are 1.
 GENERATOR_VERSION = 2
 PROGRAM_CHUNK = 256  # a stepped program's poses checked at once
 MAX_TRIPODS = 20  # tripods drawn for a stepped recording that must reach its frames' poses

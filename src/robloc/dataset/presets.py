@@ -227,6 +227,28 @@ def preset_config(
     it the close look's data: robot-centred crops of the preset's frames at their camera's ``size`` (``focus``
     "distal": crops around the robot's distal keypoints instead, ``CropConfig.focus``); ``looks`` (paper) whether a
     recording's looks change with every frame (``GeneratorConfig.looks``)."""
+    _check_options(name, frames, crop, motion, focus)
+    cfg = _PRESET_MAKERS[name](frames)
+    if size is not None:
+        cfg = replace(cfg, image_size=size)
+    if motion is not None:  # blocked moves are a stepped program's: a sine recording has none
+        cfg = replace(cfg, motion=motion, blocked_moves=cfg.blocked_moves if motion == "stepped" else "redraw")
+    if looks is not None:
+        cfg = _with_looks(cfg, looks)
+    if crop is not None:
+        distal = focus == "distal"
+        cfg = replace(
+            cfg, crop=CropConfig(size=crop, scale=DISTAL_SCALE, focus="distal") if distal else CropConfig(size=crop)
+        )
+    if no_robot is not None:
+        if not 0.0 <= no_robot <= 1.0:
+            raise InputError(f"--no-robot is a share of frames: between 0 and 1, got {no_robot}")
+        cfg = replace(cfg, no_robot=float(no_robot))
+    return cfg
+
+
+def _check_options(name: str, frames: int | None, crop: int | None, motion: str | None, focus: str | None) -> None:
+    """Refuse the options ``preset_config`` cannot make a preset with, before anything is made."""
     if focus is not None and focus not in FOCI:
         raise InputError(f"--crop-focus must be one of {', '.join(FOCI)}, got {focus!r}")
     if focus is not None and crop is None:
@@ -241,72 +263,73 @@ def preset_config(
         raise InputError("--motion is for recordings with a fixed camera: the paper preset")
     if frames is not None and frames < 1:
         raise InputError(f"--frames must be at least 1, got {frames}")
-    if name == "paper":
-        recordings = [Recording(n, r, f) for n, r, f in PAPER_RECORDINGS]
-        if frames is not None:  # keep the nine recordings and their proportions
-            total = sum(r.frames for r in recordings)
-            recordings = [replace(r, frames=max(1, round(r.frames * frames / total))) for r in recordings]
-        cfg = GeneratorConfig(
-            preset="paper",
-            camera_mode="per_recording",
-            recordings=recordings,
-            frames=sum(r.frames for r in recordings),
-            split="paper",
-            min_in_view=0.85,
-            # near enough that the robot covers about the seed's "6-17 % of the whole image" (Section III-B):
-            # 9 % mean, where GeneratorConfig's 1-3.5 m gave 2 % (docs/paper-reproduction.md, "Is it the image scale?")
-            tripod_distance={"ur3": (0.55, 0.9), "ur5": (0.75, 1.3), "ur10": (1.0, 1.6)},
-            randomisation=RandomisationConfig(occluder_probability=0.15),
-            # the joints as Section II moves them (measured against the sines: docs/paper-reproduction.md)
-            motion="stepped",
-            # a robot program steps over the moves it cannot make: every frame one of the program's poses
-            blocked_moves="skip",
-            # a real lab's looks stay while its robot moves (measured against per-frame looks: "Is it the looks?")
-            looks="per_recording",
-        )
-    elif name == "freecam":
-        cfg = GeneratorConfig(preset="freecam", frames=frames or 20_000)
-    elif name == "lab":
-        lab = RandomisationConfig(
-            racks=(0, 2),
-            window_probability=0.4,
-            support_weights=(0.15, 0.2, 0.25, 0.4),  # floor, pedestal, table, cart: mobile bases are common
-            max_props=40,
-        )
-        cfg = GeneratorConfig(preset="lab", frames=frames or 20_000, randomisation=lab)
-    elif name == "workcell":
-        # lab, and what real robots carry and stand among: a tool on the flange, another arm in the room
-        cell = RandomisationConfig(
-            racks=(0, 2),
-            window_probability=0.4,
-            support_weights=(0.15, 0.2, 0.25, 0.4),
-            max_props=40,
-            tool_probability=0.6,
-            twin_probability=0.35,
-        )
-        cfg = GeneratorConfig(preset="workcell", frames=frames or 20_000, randomisation=cell)
-    else:
-        cfg = GeneratorConfig(preset="tiny", frames=frames or 24, image_size=(128, 106), min_mask_fraction=0.001)
-    if size is not None:
-        cfg = replace(cfg, image_size=size)
-    if motion is not None:  # blocked moves are a stepped program's: a sine recording has none
-        cfg = replace(cfg, motion=motion, blocked_moves=cfg.blocked_moves if motion == "stepped" else "redraw")
-    if looks is not None:
-        if looks not in LOOKS:
-            raise InputError(f"--looks must be one of {', '.join(LOOKS)}, got {looks!r}")
-        if cfg.camera_mode != "per_recording":
-            raise InputError("--looks is for recordings with a fixed camera: the paper preset")
-        cfg = replace(cfg, looks=looks)
-    if crop is not None:
-        distal = focus == "distal"
-        cfg = replace(
-            cfg, crop=CropConfig(size=crop, scale=DISTAL_SCALE, focus="distal") if distal else CropConfig(size=crop)
-        )
-    if no_robot is not None:
-        if not 0.0 <= no_robot <= 1.0:
-            raise InputError(f"--no-robot is a share of frames: between 0 and 1, got {no_robot}")
-        cfg = replace(cfg, no_robot=float(no_robot))
-    return cfg
+
+
+def _with_looks(cfg: GeneratorConfig, looks: str) -> GeneratorConfig:
+    if looks not in LOOKS:
+        raise InputError(f"--looks must be one of {', '.join(LOOKS)}, got {looks!r}")
+    if cfg.camera_mode != "per_recording":
+        raise InputError("--looks is for recordings with a fixed camera: the paper preset")
+    return replace(cfg, looks=looks)
+
+
+# -- the presets, each from its frames (None: its own number) -------------------------------------------------
+def _paper(frames: int | None) -> GeneratorConfig:
+    """Table I's nine recordings, each from a tripod of its own; ``frames`` scales them alike."""
+    recordings = [Recording(n, r, f) for n, r, f in PAPER_RECORDINGS]
+    if frames is not None:  # keep the nine recordings and their proportions
+        total = sum(r.frames for r in recordings)
+        recordings = [replace(r, frames=max(1, round(r.frames * frames / total))) for r in recordings]
+    return GeneratorConfig(
+        preset="paper",
+        camera_mode="per_recording",
+        recordings=recordings,
+        frames=sum(r.frames for r in recordings),
+        split="paper",
+        min_in_view=0.85,
+        # near enough that the robot covers about the seed's "6-17 % of the whole image" (Section III-B):
+        # 9 % mean, where GeneratorConfig's 1-3.5 m gave 2 % (docs/paper-reproduction.md, "Is it the image scale?")
+        tripod_distance={"ur3": (0.55, 0.9), "ur5": (0.75, 1.3), "ur10": (1.0, 1.6)},
+        randomisation=RandomisationConfig(occluder_probability=0.15),
+        # the joints as Section II moves them (measured against the sines: docs/paper-reproduction.md)
+        motion="stepped",
+        # a robot program steps over the moves it cannot make: every frame one of the program's poses
+        blocked_moves="skip",
+        # a real lab's looks stay while its robot moves (measured against per-frame looks: "Is it the looks?")
+        looks="per_recording",
+    )
+
+
+def _freecam(frames: int | None) -> GeneratorConfig:
+    return GeneratorConfig(preset="freecam", frames=frames or 20_000)
+
+
+def _lab_by_day(**more: Any) -> RandomisationConfig:
+    """The free camera's randomisation in a cluttered lab by day: open racks, bright windows, mobile bases."""
+    return RandomisationConfig(
+        racks=(0, 2),
+        window_probability=0.4,
+        support_weights=(0.15, 0.2, 0.25, 0.4),  # floor, pedestal, table, cart: mobile bases are common
+        max_props=40,
+        **more,
+    )
+
+
+def _lab(frames: int | None) -> GeneratorConfig:
+    return GeneratorConfig(preset="lab", frames=frames or 20_000, randomisation=_lab_by_day())
+
+
+def _workcell(frames: int | None) -> GeneratorConfig:
+    """The lab, and what real robots carry and stand among: a tool on the flange, another arm in the room."""
+    cell = _lab_by_day(tool_probability=0.6, twin_probability=0.35)
+    return GeneratorConfig(preset="workcell", frames=frames or 20_000, randomisation=cell)
+
+
+def _tiny(frames: int | None) -> GeneratorConfig:
+    return GeneratorConfig(preset="tiny", frames=frames or 24, image_size=(128, 106), min_mask_fraction=0.001)
+
+
+_PRESET_MAKERS = {"paper": _paper, "freecam": _freecam, "lab": _lab, "workcell": _workcell, "tiny": _tiny}
 
 
 @dataclass(frozen=True)
