@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 
-.PHONY: setup demo test lint format bench model ablation plain-close cell look wrist type-head backbones compare paper paper-data paper-random paper-recording paper-ccnn protocols clean
+.PHONY: setup demo test test-fast lint format bench photos default-finder default-chain model ship-default ship-paper ablation plain-close cell look wrist type-head backbones compare paper paper-data paper-random paper-recording paper-ccnn protocols clean
 
 # torch first, pinned: `pip install torch==2.13.0` takes the CPU build from this machine's disk; any other
 # spec would download a multi-GB CUDA build. The project's own range (<=2.13.0) then keeps what is there.
@@ -30,10 +30,15 @@ demo: $(STAMP)
 	$(BIN)/robloc dataset show $(OUT)/freecam --n 16 --out $(OUT)/freecam_contact_sheet.png
 	$(BIN)/robloc predict $(OUT)/ur5_720p/rgb.png --intrinsics $(OUT)/ur5_720p/camera.yaml --out $(OUT)/predict
 	$(BIN)/robloc predict $$(ls $(OUT)/freecam/rgb/*.jpg | head -n 6) --out $(OUT)/predict
-	$(BIN)/robloc evaluate --model default --data $(OUT)/freecam --split all --out $(OUT)/report
+	$(BIN)/robloc evaluate --model default --data $(OUT)/freecam --part all --out $(OUT)/report
 	@echo "open $(OUT)/report/report.md (figures beside it) and the overlays in $(OUT)/predict/"
 
+# What CI runs: every test, the slow ones included (`pytest` alone, as pyproject sets it, skips those marked slow).
 test: $(STAMP)
+	$(BIN)/python -m pytest -q -m "slow or not slow"
+
+# The quick loop while editing: the tests not marked slow (the kill-anywhere runs, whole trainings and the like).
+test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
@@ -49,38 +54,52 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/generate_speed.py
 	$(BIN)/python benchmarks/train_speed.py
 
-# The shipped default model (src/robloc/weights/default, MODEL_CARD.md), two stages. The finder: `lab` data (the
-# free camera in a cluttered lab by day) at 256x212 with the background photos where they are (MODEL_PHOTOS=),
-# trained with configs/ship/default.toml (30 min on a 2-core CPU with bf16), then on `workcell` frames (a tool on the
-# flange, a second arm in the room) with camera effects, configs/ship/finder.toml (about 1.2 h), then with 4,000
-# frames drawn without the robot beside them, configs/ship/finder-empty.toml (about 40 min). The close look: ImageNet
-# EfficientNet-Lite0 (`cropnet_efflite0`, weights from the `pretrained` extra) on 20,000 robot-centred 160x160
-# `workcell` crops rendered with the crop camera of the Kinect V2 at 512x424 and 4,000 drawn without the robot,
-# trained with configs/ship/backbone-efflite0.toml for 2240 steps (`make backbones`' 35 min: 1.4 h of a 2-core AMD
-# CPU beside another training, fp32), then on with configs/ship/close-efflite0.toml (1.5 h there), then on 20,000 `lab`
-# crops beside those with configs/ship/close-efflite0-more.toml (2.4 h there, alone; session 13), then with 3,000 hard
-# negatives beside those (what the finder boxes in frames drawn without the robot, cut as the close look sees
-# them: `robloc dataset negatives`), configs/ship/close-negatives.toml (43 min there, alone; session 18), then its type
-# branch (the backbone's late blocks and type head copied and trained alone for the type, the rest frozen) on
-# 8,000 `workcell` and 8,000 `lab` crops, configs/ship/close-type-branch.toml (38 min on this 2-core Xeon, fp32, alone;
-# session 22). Its "no robot"
-# gate is chosen on two validation sets (seeds 11 and 13, a fifth of their frames without the robot). Then a
-# free-camera test set at 512x424 with a seed training never saw, the evaluation of both stages as `robloc
-# predict` runs them, the labelled real photographs where they are (REALDEV=; never trained on), and the model
-# folder with its card. Every step continues where it stopped: run it again. (The plain close look shipped before
-# session 12: `make plain-close`.)
+# The shipped default model (src/robloc/weights/default, MODEL_CARD.md), two stages, remade from scratch by
+# `make default-chain` (`make model` is the same) into $(MODEL_OUT): every step of the shipped model's history, its
+# inits included, each stage training into a run folder of its own there; the candidate it ends with is
+# $(MODEL_OUT)/default, and only `make ship-default` copies a candidate into src/robloc/weights/default. The finder:
+# `lab` data (the free camera in a cluttered lab by day) at 256x212, trained with configs/ship/default.toml (30 min on
+# a 2-core CPU with bf16), then on `workcell` frames (a tool on the flange, a second arm in the room) with camera
+# effects, configs/ship/finder.toml (about 1.2 h), then with 4,000 frames drawn without the robot beside them,
+# configs/ship/finder-empty.toml (about 40 min). The close look: ImageNet EfficientNet-Lite0 (`cropnet_efflite0`,
+# weights from the `pretrained` extra) on 20,000 robot-centred 160x160 `workcell` crops rendered with the crop
+# camera of the Kinect V2 at 512x424 and 4,000 drawn without the robot, trained with
+# configs/ship/backbone-efflite0.toml for 2240 steps (1.4 h of a 2-core CPU, fp32), then on with
+# configs/ship/close-efflite0.toml (1.5 h), then on 20,000 `lab` crops beside those with
+# configs/ship/close-efflite0-more.toml (2.4 h; the shipped run was cut from an 8000-step schedule to this 6000-step
+# one at its step 1500, see the config), then with 3,000 hard negatives beside those (what the finder boxes in frames
+# drawn without the robot, cut as the close look sees them: `robloc dataset negatives`),
+# configs/ship/close-negatives.toml (43 min), then its type branch (the backbone's late blocks and type head copied
+# and trained alone for the type, the rest frozen) on 8,000 `workcell` and 8,000 `lab` crops,
+# configs/ship/close-type-branch.toml (38 min, fp32). Its "no robot" gate is chosen on two validation sets (seeds 11
+# and 13, a fifth of their frames without the robot). Then a free-camera test set at 512x424 with a seed training
+# never saw, the evaluation of both stages as `robloc predict` runs them, the labelled real photographs where they
+# are (REALDEV=; never trained on), and the model folder with its card, which lists these very commands. Every step
+# continues where it stopped: run it again. Every scene is rendered with the background photos (MODEL_PHOTOS): the
+# recipe stops where they are missing, unless NO_PHOTOS=1 says to go on without them (another model: it warns).
+# The sizes are variables, so the chain can be tried small into another folder, e.g.
+#   make default-finder MODEL_OUT=/tmp/try MODEL_FRAMES=8 EMPTY_FRAMES=8 CHAIN_STEPS=2
 MODEL_OUT ?= out/model
 MODEL_PRESET ?= lab
 MODEL_FRAMES ?= 20000
 CROP_FRAMES ?= 20000
+EMPTY_FRAMES ?= 4000
 TEST_FRAMES ?= 1000
 TEST_SIZE ?= 512x424
-MODEL_PHOTOS ?= $(wildcard ../shared/backgrounds/grocery)
+VAL_FRAMES ?= 300
+NEG_FRAMES ?= 2000
+NEG_LAB_FRAMES ?= 1000
+TYPE_FRAMES ?= 8000
+# CHAIN_STEPS=N: every training of the chain N steps (a try of the recipe, not the shipped schedules)
+CHAIN_STEPS ?=
+STEPS_FLAG = $(if $(CHAIN_STEPS),--steps $(CHAIN_STEPS))
+MODEL_PHOTOS ?= ../shared/backgrounds/grocery
+NO_PHOTOS ?=
+PHOTOS_FLAG = $(if $(NO_PHOTOS),,--backgrounds $(MODEL_PHOTOS))
 # the validation sets the two-stage settings are chosen on (robloc stack --gate-data; never the test set): robots with a
 # fifth of their frames drawn without one, and two sets drawn without the robot that the "no robot" gate is weighed
 # against (docs/geometry.md)
 GATE_DATA = $(MODEL_OUT)/val-lab $(MODEL_OUT)/val-freecam $(MODEL_OUT)/val-empty-lab $(MODEL_OUT)/val-empty-freecam
-PHOTOS_FLAG = $(if $(MODEL_PHOTOS),--backgrounds $(MODEL_PHOTOS))
 REALDEV ?= ../shared/real-dev/ur10-lab
 HAVE_REALDEV = $(wildcard $(REALDEV)/labels.json)
 import_realdev = $(BIN)/robloc dataset import --labels $(REALDEV)/labels.json --images $(REALDEV)/images \
@@ -90,77 +109,128 @@ import_realdev = $(BIN)/robloc dataset import --labels $(REALDEV)/labels.json --
 train_or_resume = if [ -f $(1)/model/model.json ]; then echo "$(1): trained"; \
 	elif [ -f $(1)/checkpoint.safetensors ]; then $(BIN)/robloc train --out $(1) $(2) --resume; \
 	else rm -rf $(1); $(BIN)/robloc train --out $(1) $(2); fi
-model: $(STAMP)
-	$(BIN)/robloc generate --preset $(MODEL_PRESET) --frames $(MODEL_FRAMES) --size 256x212 --seed 1 --workers 2 $(PHOTOS_FLAG) \
-		--out $(MODEL_OUT)/data
-	$(call train_or_resume,$(MODEL_OUT)/run,--data $(MODEL_OUT)/data --config configs/ship/default.toml)
-	$(BIN)/robloc generate --preset workcell --frames $(MODEL_FRAMES) --size 256x212 --seed 22 --workers 2 $(PHOTOS_FLAG) \
-		--out $(MODEL_OUT)/cell-frames
-	$(call train_or_resume,$(MODEL_OUT)/finder2,--data $(MODEL_OUT)/cell-frames --init $(MODEL_OUT)/run \
-		--config configs/ship/finder.toml)
-	$(BIN)/robloc generate --preset workcell --frames 4000 --size 256x212 --seed 24 --no-robot 1 --workers 2 $(PHOTOS_FLAG) \
-		--out $(MODEL_OUT)/empty-frames
-	$(call train_or_resume,$(MODEL_OUT)/finder3,--data $(MODEL_OUT)/cell-frames $(MODEL_OUT)/empty-frames \
-		--init $(MODEL_OUT)/finder2 --config configs/ship/finder-empty.toml)
-	$(BIN)/robloc generate --preset workcell --crop 160 --frames $(CROP_FRAMES) --seed 21 --workers 2 $(PHOTOS_FLAG) \
-		--out $(MODEL_OUT)/cell-crops
-	$(BIN)/robloc generate --preset workcell --crop 160 --frames 4000 --seed 25 --no-robot 1 --workers 2 $(PHOTOS_FLAG) \
-		--out $(MODEL_OUT)/empty-crops
-	$(call train_or_resume,$(MODEL_OUT)/close-lite-a,--data $(MODEL_OUT)/cell-crops $(MODEL_OUT)/empty-crops \
-		--config configs/ship/backbone-efflite0.toml --steps 2240)
-	$(call train_or_resume,$(MODEL_OUT)/close-lite,--data $(MODEL_OUT)/cell-crops $(MODEL_OUT)/empty-crops \
-		--init $(MODEL_OUT)/close-lite-a --config configs/ship/close-efflite0.toml)
-	$(BIN)/robloc generate --preset lab --crop 160 --frames $(CROP_FRAMES) --seed 1 --workers 2 $(PHOTOS_FLAG) \
-		--out $(MODEL_OUT)/lab-crops
-	$(call train_or_resume,$(MODEL_OUT)/close-lite-b,--data $(MODEL_OUT)/cell-crops $(MODEL_OUT)/lab-crops \
-		$(MODEL_OUT)/empty-crops --init $(MODEL_OUT)/close-lite --config configs/ship/close-efflite0-more.toml)
-	$(BIN)/robloc generate --preset freecam --frames $(TEST_FRAMES) --size $(TEST_SIZE) --seed 7 --workers 2 $(PHOTOS_FLAG) \
-		--out $(MODEL_OUT)/test
-	$(BIN)/robloc evaluate --model $(MODEL_OUT)/finder3 --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report-finder3
-	$(BIN)/robloc model-card --run $(MODEL_OUT)/finder3 --report $(MODEL_OUT)/report-finder3 --out $(MODEL_OUT)/finder \
-		--command "make model"
-	$(BIN)/robloc generate --preset lab --frames 300 --size $(TEST_SIZE) --seed 11 --no-robot 0.2 --workers 2 $(PHOTOS_FLAG) \
-		--out $(MODEL_OUT)/val-lab
-	$(BIN)/robloc generate --preset freecam --frames 300 --size $(TEST_SIZE) --seed 13 --no-robot 0.2 --workers 2 \
-		$(PHOTOS_FLAG) --out $(MODEL_OUT)/val-freecam
-	$(BIN)/robloc generate --preset lab --frames 300 --size $(TEST_SIZE) --seed 17 --no-robot 1 --workers 2 $(PHOTOS_FLAG) \
-		--out $(MODEL_OUT)/val-empty-lab
-	$(BIN)/robloc generate --preset freecam --frames 300 --size $(TEST_SIZE) --seed 19 --no-robot 1 --workers 2 \
-		$(PHOTOS_FLAG) --out $(MODEL_OUT)/val-empty-freecam
-	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(MODEL_OUT)/close-lite-b --out $(MODEL_OUT)/two-stage-b
-	$(BIN)/robloc generate --preset workcell --frames 2000 --size $(TEST_SIZE) --seed 26 --no-robot 1 --workers 2 \
-		$(PHOTOS_FLAG) --out $(MODEL_OUT)/neg-frames-cell
-	$(BIN)/robloc generate --preset lab --frames 1000 --size $(TEST_SIZE) --seed 27 --no-robot 1 --workers 2 $(PHOTOS_FLAG) \
-		--out $(MODEL_OUT)/neg-frames-lab
-	$(BIN)/robloc dataset negatives --model $(MODEL_OUT)/two-stage-b --data $(MODEL_OUT)/neg-frames-cell \
-		$(MODEL_OUT)/neg-frames-lab --out $(MODEL_OUT)/negatives
-	$(call train_or_resume,$(MODEL_OUT)/close-neg,--data $(MODEL_OUT)/cell-crops $(MODEL_OUT)/lab-crops \
-		$(MODEL_OUT)/empty-crops $(MODEL_OUT)/negatives --init $(MODEL_OUT)/close-lite-b --config configs/ship/close-negatives.toml)
-	$(BIN)/robloc generate --preset workcell --crop 160 --frames 8000 --seed 21 --workers 2 $(PHOTOS_FLAG) \
-		--out $(MODEL_OUT)/type-cell-crops
-	$(BIN)/robloc generate --preset lab --crop 160 --frames 8000 --seed 1 --workers 2 $(PHOTOS_FLAG) \
-		--out $(MODEL_OUT)/type-lab-crops
-	$(call train_or_resume,$(MODEL_OUT)/close-branch,--data $(MODEL_OUT)/type-cell-crops $(MODEL_OUT)/type-lab-crops \
-		--init $(MODEL_OUT)/close-neg --config configs/ship/close-type-branch.toml)
-	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(MODEL_OUT)/close-branch --out $(MODEL_OUT)/two-stage \
-		--gate-data $(GATE_DATA)
-	$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test --split all --out $(MODEL_OUT)/report
-	$(if $(HAVE_REALDEV),$(call import_realdev,$(MODEL_OUT)/realdev))
-	$(if $(HAVE_REALDEV),$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/realdev --split all \
-		--out $(MODEL_OUT)/report-real)
-	$(BIN)/robloc model-card --run $(MODEL_OUT)/finder --close-run $(MODEL_OUT)/close-branch --report $(MODEL_OUT)/report \
-		--out src/robloc/weights/default --command "make model" $(if $(HAVE_REALDEV),--real-report $(MODEL_OUT)/report-real)
+# One step of a chain, $(1): robloc's arguments; a training step reads `train --out RUN ...` and resumes.
+step = $(if $(filter train,$(word 1,$(1))),$(call train_or_resume,$(word 3,$(1)),$(wordlist 4,999,$(1))),$(BIN)/robloc $(1))
+
+# The background photos every shipped recipe renders with: missing, they stop it (or NO_PHOTOS=1 goes on without).
+photos:
+ifeq ($(NO_PHOTOS),)
+	@[ -d "$(MODEL_PHOTOS)" ] || { echo "make: the background photos $(MODEL_PHOTOS) are missing: the shipped models were rendered with them. Put them there, point MODEL_PHOTOS=DIR at them, or pass NO_PHOTOS=1 to go on without (a different model)" >&2; exit 2; }
+else
+	@echo "make: warning: NO_PHOTOS=1: scenes rendered without background photos; what trains is not the shipped recipe" >&2
+endif
+
+M = $(MODEL_OUT)
+# The chain's steps, each once: run by the targets below and listed on the card (robloc model-card --chain).
+# The finder, from scratch:
+F1 = generate --preset $(MODEL_PRESET) --frames $(MODEL_FRAMES) --size 256x212 --seed 1 --workers 2 $(PHOTOS_FLAG) --out $(M)/data
+F2 = train --out $(M)/run --data $(M)/data --config configs/ship/default.toml $(STEPS_FLAG)
+F3 = generate --preset workcell --frames $(MODEL_FRAMES) --size 256x212 --seed 22 --workers 2 $(PHOTOS_FLAG) --out $(M)/cell-frames
+F4 = train --out $(M)/finder2 --data $(M)/cell-frames --init $(M)/run --config configs/ship/finder.toml $(STEPS_FLAG)
+F5 = generate --preset workcell --frames $(EMPTY_FRAMES) --size 256x212 --seed 24 --no-robot 1 --workers 2 $(PHOTOS_FLAG) --out $(M)/empty-frames
+F6 = train --out $(M)/finder3 --data $(M)/cell-frames $(M)/empty-frames --init $(M)/finder2 --config configs/ship/finder-empty.toml $(STEPS_FLAG)
+# the test set (a seed training never saw) and the finder's own model folder with its card
+T1 = generate --preset freecam --frames $(TEST_FRAMES) --size $(TEST_SIZE) --seed 7 --workers 2 $(PHOTOS_FLAG) --out $(M)/test
+F7 = evaluate --model $(M)/finder3 --data $(M)/test --part all --out $(M)/report-finder3
+F8 = model-card --run $(M)/finder3 --report $(M)/report-finder3 --out $(M)/finder
+FINDER_CHAIN = F1 F2 F3 F4 F5 F6 T1 F7 F8
+# The close look, from the ImageNet weights:
+C1 = generate --preset workcell --crop 160 --frames $(CROP_FRAMES) --seed 21 --workers 2 $(PHOTOS_FLAG) --out $(M)/cell-crops
+C2 = generate --preset workcell --crop 160 --frames $(EMPTY_FRAMES) --seed 25 --no-robot 1 --workers 2 $(PHOTOS_FLAG) --out $(M)/empty-crops
+C3 = train --out $(M)/close-lite-a --data $(M)/cell-crops $(M)/empty-crops --config configs/ship/backbone-efflite0.toml --steps 2240 $(STEPS_FLAG)
+C4 = train --out $(M)/close-lite --data $(M)/cell-crops $(M)/empty-crops --init $(M)/close-lite-a --config configs/ship/close-efflite0.toml $(STEPS_FLAG)
+C5 = generate --preset lab --crop 160 --frames $(CROP_FRAMES) --seed 1 --workers 2 $(PHOTOS_FLAG) --out $(M)/lab-crops
+C6 = train --out $(M)/close-lite-b --data $(M)/cell-crops $(M)/lab-crops $(M)/empty-crops --init $(M)/close-lite --config configs/ship/close-efflite0-more.toml $(STEPS_FLAG)
+# the validation sets of the gate and the mask threshold
+V1 = generate --preset lab --frames $(VAL_FRAMES) --size $(TEST_SIZE) --seed 11 --no-robot 0.2 --workers 2 $(PHOTOS_FLAG) --out $(M)/val-lab
+V2 = generate --preset freecam --frames $(VAL_FRAMES) --size $(TEST_SIZE) --seed 13 --no-robot 0.2 --workers 2 $(PHOTOS_FLAG) --out $(M)/val-freecam
+V3 = generate --preset lab --frames $(VAL_FRAMES) --size $(TEST_SIZE) --seed 17 --no-robot 1 --workers 2 $(PHOTOS_FLAG) --out $(M)/val-empty-lab
+V4 = generate --preset freecam --frames $(VAL_FRAMES) --size $(TEST_SIZE) --seed 19 --no-robot 1 --workers 2 $(PHOTOS_FLAG) --out $(M)/val-empty-freecam
+# hard negatives: what the two stages so far box in frames drawn without the robot
+N1 = stack --finder $(M)/finder --close $(M)/close-lite-b --out $(M)/two-stage-b
+N2 = generate --preset workcell --frames $(NEG_FRAMES) --size $(TEST_SIZE) --seed 26 --no-robot 1 --workers 2 $(PHOTOS_FLAG) --out $(M)/neg-frames-cell
+N3 = generate --preset lab --frames $(NEG_LAB_FRAMES) --size $(TEST_SIZE) --seed 27 --no-robot 1 --workers 2 $(PHOTOS_FLAG) --out $(M)/neg-frames-lab
+N4 = dataset negatives --model $(M)/two-stage-b --data $(M)/neg-frames-cell $(M)/neg-frames-lab --out $(M)/negatives
+C7 = train --out $(M)/close-neg --data $(M)/cell-crops $(M)/lab-crops $(M)/empty-crops $(M)/negatives --init $(M)/close-lite-b --config configs/ship/close-negatives.toml $(STEPS_FLAG)
+# the type branch
+C8 = generate --preset workcell --crop 160 --frames $(TYPE_FRAMES) --seed 21 --workers 2 $(PHOTOS_FLAG) --out $(M)/type-cell-crops
+C9 = generate --preset lab --crop 160 --frames $(TYPE_FRAMES) --seed 1 --workers 2 $(PHOTOS_FLAG) --out $(M)/type-lab-crops
+C10 = train --out $(M)/close-branch --data $(M)/type-cell-crops $(M)/type-lab-crops --init $(M)/close-neg --config configs/ship/close-type-branch.toml $(STEPS_FLAG)
+# the two stages, their gate, their evaluation and the candidate with its card
+S1 = stack --finder $(M)/finder --close $(M)/close-branch --out $(M)/two-stage --gate-data $(GATE_DATA)
+S2 = evaluate --model $(M)/two-stage --data $(M)/test --part all --out $(M)/report
+R1 = dataset import --labels $(REALDEV)/labels.json --images $(REALDEV)/images --intrinsics $(REALDEV)/camera_info.yaml --out $(M)/realdev --overwrite
+R2 = evaluate --model $(M)/two-stage --data $(M)/realdev --part all --out $(M)/report-real
+REAL_CHAIN = $(if $(HAVE_REALDEV),R1 R2)
+S3 = model-card --run $(M)/finder --close-run $(M)/close-branch --report $(M)/report --out $(M)/default $(if $(HAVE_REALDEV),--real-report $(M)/report-real)
+CLOSE_CHAIN = C1 C2 C3 C4 C5 C6 V1 V2 V3 V4 N1 N2 N3 N4 C7 C8 C9 C10 S1 S2 $(REAL_CHAIN) S3
+# the card's list (model-card --chain): every command above, in order
+chain_list = $(foreach s,$(1),"robloc $(strip $($(s)))")
+
+default-finder: $(STAMP) photos
+	$(call step,$(F1))
+	$(call step,$(F2))
+	$(call step,$(F3))
+	$(call step,$(F4))
+	$(call step,$(F5))
+	$(call step,$(F6))
+	$(call step,$(T1))
+	$(call step,$(F7))
+	$(BIN)/robloc $(F8) --command "make default-finder" --chain $(call chain_list,$(FINDER_CHAIN))
+
+default-chain: default-finder
+	$(call step,$(C1))
+	$(call step,$(C2))
+	$(call step,$(C3))
+	$(call step,$(C4))
+	$(call step,$(C5))
+	$(call step,$(C6))
+	$(call step,$(V1))
+	$(call step,$(V2))
+	$(call step,$(V3))
+	$(call step,$(V4))
+	$(call step,$(N1))
+	$(call step,$(N2))
+	$(call step,$(N3))
+	$(call step,$(N4))
+	$(call step,$(C7))
+	$(call step,$(C8))
+	$(call step,$(C9))
+	$(call step,$(C10))
+	$(call step,$(S1))
+	$(call step,$(S2))
+	$(if $(HAVE_REALDEV),$(call step,$(R1)))
+	$(if $(HAVE_REALDEV),$(call step,$(R2)))
+	$(BIN)/robloc $(S3) --command "make default-chain" --chain $(call chain_list,$(FINDER_CHAIN) $(CLOSE_CHAIN))
+	@echo "the candidate: $(M)/default (its card: $(M)/default/MODEL_CARD.md); ship it with make ship-default"
+
+model: default-chain
+
+# Shipping is a copy, and only this: the candidate SHIP_FROM (a two-stage model folder with its card) replaces
+# src/robloc/weights/default. Run `make test` after it: the shipped-model tests read their thresholds from its card.
+SHIP_FROM ?= $(MODEL_OUT)/default
+ship-default:
+	@[ -f "$(SHIP_FROM)/model.json" ] && [ -f "$(SHIP_FROM)/MODEL_CARD.md" ] || { echo "make: $(SHIP_FROM) holds no model folder with its card: make default-chain first, or SHIP_FROM=DIR" >&2; exit 2; }
+	rm -rf src/robloc/weights/default.new
+	cp -r $(SHIP_FROM) src/robloc/weights/default.new
+	rm -rf src/robloc/weights/default
+	mv src/robloc/weights/default.new src/robloc/weights/default
+	@echo "shipped $(SHIP_FROM) as src/robloc/weights/default"
+
+# What the experiment targets below (wrist, type-head, backbones, paper-ccnn) start from or stack behind: the shipped
+# default, by this explicit choice; SHIPPED=$(MODEL_OUT)/default takes the chain's candidate instead.
+SHIPPED ?= src/robloc/weights/default
 
 # The two-stage model's measurements beside `make model`'s report (docs/geometry.md): the close look from true
 # boxes (the finder's share), the whole-frame finder alone, the two stages on the same scenes at 256x212 (crops
 # upsampled from a small frame), the real photographs, robot-free windows ("no robot"), the fit against 2D and
 # depth noise, and the latency per stage. Run after `make model`.
-ablation: $(STAMP)
-	$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test --split all --true-boxes \
+ablation: $(STAMP) photos
+	$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test --part all --true-boxes \
 		--out $(MODEL_OUT)/report-true-boxes
 	$(BIN)/robloc generate --preset freecam --frames $(TEST_FRAMES) --size 256x212 --seed 7 --workers 2 $(PHOTOS_FLAG) \
 		--out $(MODEL_OUT)/test256
-	$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test256 --split all --out $(MODEL_OUT)/report-256
+	$(BIN)/robloc evaluate --model $(MODEL_OUT)/two-stage --data $(MODEL_OUT)/test256 --part all --out $(MODEL_OUT)/report-256
 	$(BIN)/robloc compare $(MODEL_OUT)/report $(MODEL_OUT)/report-true-boxes $(MODEL_OUT)/report-finder3 \
 		$(MODEL_OUT)/report-256 $(if $(HAVE_REALDEV),$(MODEL_OUT)/report-real) --out $(MODEL_OUT)/ablation.md
 	$(BIN)/robloc generate --preset freecam --frames 500 --size $(TEST_SIZE) --seed 8 --no-robot 1 --workers 2 \
@@ -178,7 +248,7 @@ ablation: $(STAMP)
 # (about 6 min; docs/geometry.md, "Depth tied to the type"); behind `make model`'s finder with its own gate, scored
 # on the same test set and real photographs. Run after `make model`; continues where it stopped.
 PLAIN_OUT ?= out/plain
-plain-close: $(STAMP)
+plain-close: $(STAMP) photos
 	$(BIN)/robloc generate --preset lab --crop 160 --frames 40000 --seed 1 --workers 2 $(PHOTOS_FLAG) \
 		--out $(PLAIN_OUT)/crops
 	$(call train_or_resume,$(PLAIN_OUT)/close,--data $(PLAIN_OUT)/crops --config configs/experiments/close.toml)
@@ -196,8 +266,8 @@ plain-close: $(STAMP)
 		--init $(PLAIN_OUT)/close4 --config configs/experiments/close-type-depth-head.toml)
 	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(PLAIN_OUT)/close-types --out $(PLAIN_OUT)/two-stage \
 		--gate-data $(GATE_DATA)
-	$(BIN)/robloc evaluate --model $(PLAIN_OUT)/two-stage --data $(MODEL_OUT)/test --split all --out $(PLAIN_OUT)/report
-	$(if $(HAVE_REALDEV),$(BIN)/robloc evaluate --model $(PLAIN_OUT)/two-stage --data $(MODEL_OUT)/realdev --split all \
+	$(BIN)/robloc evaluate --model $(PLAIN_OUT)/two-stage --data $(MODEL_OUT)/test --part all --out $(PLAIN_OUT)/report
+	$(if $(HAVE_REALDEV),$(BIN)/robloc evaluate --model $(PLAIN_OUT)/two-stage --data $(MODEL_OUT)/realdev --part all \
 		--out $(PLAIN_OUT)/report-real)
 
 # Sim-to-real, the scene-content row of docs/sim-to-real.md for the close look (the finder's is in `make model`):
@@ -208,9 +278,9 @@ CELL_OUT ?= out/cell
 cell: $(STAMP)
 	$(BIN)/robloc stack --finder $(MODEL_OUT)/finder --close $(PLAIN_OUT)/close3 --out $(CELL_OUT)/two-stage
 	set -e; reports="$(MODEL_OUT)/report $(if $(HAVE_REALDEV),$(MODEL_OUT)/report-real) $(CELL_OUT)/report"; \
-	$(BIN)/robloc evaluate --model $(CELL_OUT)/two-stage --data $(MODEL_OUT)/test --split all --out $(CELL_OUT)/report; \
+	$(BIN)/robloc evaluate --model $(CELL_OUT)/two-stage --data $(MODEL_OUT)/test --part all --out $(CELL_OUT)/report; \
 	if [ -n "$(HAVE_REALDEV)" ]; then \
-		$(BIN)/robloc evaluate --model $(CELL_OUT)/two-stage --data $(MODEL_OUT)/realdev --split all \
+		$(BIN)/robloc evaluate --model $(CELL_OUT)/two-stage --data $(MODEL_OUT)/realdev --part all \
 			--out $(CELL_OUT)/report-real; \
 		reports="$$reports $(CELL_OUT)/report-real"; fi; \
 	$(BIN)/robloc compare $$reports --out $(CELL_OUT)/table.md
@@ -230,11 +300,11 @@ look: $(STAMP)
 	done
 	set -e; reports=""; for run in control robot; do \
 		m=$(LOOK_OUT)/two-stage-$$run; \
-		$(BIN)/robloc evaluate --model $$m --data $(MODEL_OUT)/test --split all --out $(LOOK_OUT)/report-$$run; \
+		$(BIN)/robloc evaluate --model $$m --data $(MODEL_OUT)/test --part all --out $(LOOK_OUT)/report-$$run; \
 		reports="$$reports $(LOOK_OUT)/report-$$run"; \
 		if [ -n "$(HAVE_REALDEV)" ]; then \
-			$(BIN)/robloc evaluate --model $$m --data $(MODEL_OUT)/realdev --split all --out $(LOOK_OUT)/report-$$run-real; \
-			$(BIN)/robloc evaluate --model $$m --data $(MODEL_OUT)/realdev --split all --true-boxes \
+			$(BIN)/robloc evaluate --model $$m --data $(MODEL_OUT)/realdev --part all --out $(LOOK_OUT)/report-$$run-real; \
+			$(BIN)/robloc evaluate --model $$m --data $(MODEL_OUT)/realdev --part all --true-boxes \
 				--out $(LOOK_OUT)/report-$$run-real-true-boxes; \
 			$(BIN)/python benchmarks/twin_gap.py --data $(MODEL_OUT)/realdev --model $$m --out $(LOOK_OUT)/twin-$$run.json; \
 			reports="$$reports $(LOOK_OUT)/report-$$run-real $(LOOK_OUT)/report-$$run-real-true-boxes"; fi; \
@@ -246,7 +316,7 @@ look: $(STAMP)
 # finder with the wrist pass (`stack --distal`) and without it, scored on make model's validation sets and the
 # real photographs (REALDEV=; never trained on). Run after `make model` (its validation sets); resumes.
 WRIST_OUT ?= out/wrist
-wrist: $(STAMP)
+wrist: $(STAMP) photos
 	$(BIN)/robloc generate --preset workcell --crop 160 --crop-focus distal --frames 5000 --seed 31 --workers 2 \
 		$(PHOTOS_FLAG) --out $(WRIST_OUT)/cell-distal
 	$(BIN)/robloc generate --preset workcell --crop 160 --frames 10000 --seed 21 --workers 2 $(PHOTOS_FLAG) \
@@ -260,16 +330,16 @@ wrist: $(STAMP)
 		$(PHOTOS_FLAG) --out $(WRIST_OUT)/neg-frames-cell
 	$(BIN)/robloc generate --preset lab --frames 600 --size $(TEST_SIZE) --seed 27 --no-robot 1 --workers 2 $(PHOTOS_FLAG) \
 		--out $(WRIST_OUT)/neg-frames-lab
-	$(BIN)/robloc dataset negatives --model default --data $(WRIST_OUT)/neg-frames-cell $(WRIST_OUT)/neg-frames-lab \
+	$(BIN)/robloc dataset negatives --model $(SHIPPED) --data $(WRIST_OUT)/neg-frames-cell $(WRIST_OUT)/neg-frames-lab \
 		--out $(WRIST_OUT)/negatives
 	$(call train_or_resume,$(WRIST_OUT)/close,--data $(WRIST_OUT)/cell-crops $(WRIST_OUT)/lab-crops \
 		$(WRIST_OUT)/cell-distal $(WRIST_OUT)/lab-distal $(WRIST_OUT)/empty-crops $(WRIST_OUT)/negatives \
-		--init src/robloc/weights/default/close --config configs/experiments/close-distal.toml)
-	$(BIN)/robloc stack --finder default --close $(WRIST_OUT)/close --out $(WRIST_OUT)/two-stage-wrist --distal \
+		--init $(SHIPPED)/close --config configs/experiments/close-distal.toml)
+	$(BIN)/robloc stack --finder $(SHIPPED) --close $(WRIST_OUT)/close --out $(WRIST_OUT)/two-stage-wrist --distal \
 		--gate-data $(GATE_DATA)
-	$(BIN)/robloc stack --finder default --close $(WRIST_OUT)/close --out $(WRIST_OUT)/two-stage --gate-data $(GATE_DATA)
+	$(BIN)/robloc stack --finder $(SHIPPED) --close $(WRIST_OUT)/close --out $(WRIST_OUT)/two-stage --gate-data $(GATE_DATA)
 	set -e; for m in two-stage two-stage-wrist; do for d in val-freecam val-lab $(if $(HAVE_REALDEV),realdev); do \
-		$(BIN)/robloc evaluate --model $(WRIST_OUT)/$$m --data $(MODEL_OUT)/$$d --split all --out $(WRIST_OUT)/report-$$m-$$d; \
+		$(BIN)/robloc evaluate --model $(WRIST_OUT)/$$m --data $(MODEL_OUT)/$$d --part all --out $(WRIST_OUT)/report-$$m-$$d; \
 	done; done
 
 # The type head at the keypoints (docs/geometry.md, "The type vote's shifted looks, and a type head at the
@@ -278,15 +348,15 @@ wrist: $(STAMP)
 # shipped finder and scored on make model's validation sets and the real photographs (REALDEV=; never trained on).
 # Run after `make model` (its validation sets); resumes.
 TYPE_OUT ?= out/type
-type-head: $(STAMP)
+type-head: $(STAMP) photos
 	$(BIN)/robloc generate --preset workcell --crop 160 --frames 8000 --seed 21 --workers 2 $(PHOTOS_FLAG) \
 		--out $(TYPE_OUT)/cell-crops
 	$(BIN)/robloc generate --preset lab --crop 160 --frames 8000 --seed 1 --workers 2 $(PHOTOS_FLAG) --out $(TYPE_OUT)/lab-crops
 	$(call train_or_resume,$(TYPE_OUT)/close-type,--data $(TYPE_OUT)/cell-crops $(TYPE_OUT)/lab-crops \
-		--init src/robloc/weights/default/close --config configs/experiments/close-type-head.toml)
-	$(BIN)/robloc stack --finder default --close $(TYPE_OUT)/close-type --out $(TYPE_OUT)/two-stage --gate-data $(GATE_DATA)
+		--init $(SHIPPED)/close --config configs/experiments/close-type-head.toml)
+	$(BIN)/robloc stack --finder $(SHIPPED) --close $(TYPE_OUT)/close-type --out $(TYPE_OUT)/two-stage --gate-data $(GATE_DATA)
 	set -e; for d in val-freecam val-lab $(if $(HAVE_REALDEV),realdev); do \
-		$(BIN)/robloc evaluate --model $(TYPE_OUT)/two-stage --data $(MODEL_OUT)/$$d --split all \
+		$(BIN)/robloc evaluate --model $(TYPE_OUT)/two-stage --data $(MODEL_OUT)/$$d --part all \
 			--out $(TYPE_OUT)/report-$$d; \
 	done
 
@@ -298,7 +368,7 @@ type-head: $(STAMP)
 # on) from the finder's and from true boxes. Run after `make model` (its test and validation sets); resumes.
 BACKBONE_OUT ?= out/backbones
 BACKBONE_STEPS ?= plain:3800 efflite0:2240
-backbones: $(STAMP)
+backbones: $(STAMP) photos
 	$(BIN)/robloc generate --preset workcell --crop 160 --frames 20000 --seed 21 --workers 2 $(PHOTOS_FLAG) \
 		--out $(BACKBONE_OUT)/crops
 	$(BIN)/robloc generate --preset workcell --crop 160 --frames 4000 --seed 25 --no-robot 1 --workers 2 $(PHOTOS_FLAG) \
@@ -308,15 +378,15 @@ backbones: $(STAMP)
 		b=$${entry%%:*}; steps=$${entry##*:}; \
 		$(call train_or_resume,$(BACKBONE_OUT)/$$b,--data $(BACKBONE_OUT)/crops $(BACKBONE_OUT)/empty-crops \
 			--config $$(ls configs/*/backbone-$$b.toml) --steps $$steps); \
-		$(BIN)/robloc stack --finder default --close $(BACKBONE_OUT)/$$b --out $(BACKBONE_OUT)/two-stage-$$b \
+		$(BIN)/robloc stack --finder $(SHIPPED) --close $(BACKBONE_OUT)/$$b --out $(BACKBONE_OUT)/two-stage-$$b \
 			--gate-data $(GATE_DATA); \
 		m=$(BACKBONE_OUT)/two-stage-$$b; \
-		$(BIN)/robloc evaluate --model $$m --data $(MODEL_OUT)/test --split all --out $(BACKBONE_OUT)/report-$$b; \
+		$(BIN)/robloc evaluate --model $$m --data $(MODEL_OUT)/test --part all --out $(BACKBONE_OUT)/report-$$b; \
 		reports="$$reports $(BACKBONE_OUT)/report-$$b"; \
 		if [ -d $(BACKBONE_OUT)/realdev ]; then \
-			$(BIN)/robloc evaluate --model $$m --data $(BACKBONE_OUT)/realdev --split all \
+			$(BIN)/robloc evaluate --model $$m --data $(BACKBONE_OUT)/realdev --part all \
 				--out $(BACKBONE_OUT)/report-$$b-real; \
-			$(BIN)/robloc evaluate --model $$m --data $(BACKBONE_OUT)/realdev --split all --true-boxes \
+			$(BIN)/robloc evaluate --model $$m --data $(BACKBONE_OUT)/realdev --part all --true-boxes \
 				--out $(BACKBONE_OUT)/report-$$b-real-true-boxes; \
 			reports="$$reports $(BACKBONE_OUT)/report-$$b-real $(BACKBONE_OUT)/report-$$b-real-true-boxes"; fi; \
 	done; $(BIN)/robloc compare $$reports --out $(BACKBONE_OUT)/table.md
@@ -330,10 +400,10 @@ compare: $(STAMP)
 	$(if $(HAVE_REALDEV),$(call import_realdev,$(COMPARE_OUT)/realdev))
 	set -e; reports=""; for m in $(COMPARE_MODELS); do \
 		name=$$(echo $$m | tr '/' '_'); \
-		$(BIN)/robloc evaluate --model $$m --data $(MODEL_OUT)/test --split all --out $(COMPARE_OUT)/$$name-freecam; \
+		$(BIN)/robloc evaluate --model $$m --data $(MODEL_OUT)/test --part all --out $(COMPARE_OUT)/$$name-freecam; \
 		reports="$$reports $(COMPARE_OUT)/$$name-freecam"; \
 		if [ -d $(COMPARE_OUT)/realdev ]; then \
-			$(BIN)/robloc evaluate --model $$m --data $(COMPARE_OUT)/realdev --split all --out $(COMPARE_OUT)/$$name-real; \
+			$(BIN)/robloc evaluate --model $$m --data $(COMPARE_OUT)/realdev --part all --out $(COMPARE_OUT)/$$name-real; \
 			reports="$$reports $(COMPARE_OUT)/$$name-real"; fi; \
 	done; $(BIN)/robloc compare $$reports --out $(COMPARE_OUT)/table.md
 
@@ -348,9 +418,9 @@ PAPER ?= out/paper
 # after each move, as the paper describes them; sines (with its own PAPER folder, e.g. PAPER=out/paper-sines):
 # every joint along an incommensurate sine, the reproduction's first reading
 PAPER_MOTION ?= stepped
-# the stepped reproduction's MO-CNN is the shipped `paper` model (Localiser.from_pretrained("paper")): its card
-# and weights are written there
-PAPER_SHIP ?= $(if $(filter stepped,$(PAPER_MOTION)),$(if $(filter-out per_recording,$(PAPER_LOOKS)),,src/robloc/weights/paper))
+# the stepped reproduction's MO-CNN is the shipped `paper` model (Localiser.from_pretrained("paper")): `make paper`
+# writes it with its card into $(PAPER)/model, a candidate; `make ship-paper` copies it into src/robloc/weights/paper
+PAPER_SHIPPABLE = $(if $(filter stepped,$(PAPER_MOTION)),$(if $(filter-out per_recording,$(PAPER_LOOKS)),,yes))
 PAPER_FRAMES ?=
 # PAPER_LOOKS: empty, the preset's default (per_recording): each recording's surfaces, lights and camera effects drawn
 # once, as a real lab's stay while its robot moves (docs/paper-reproduction.md, "Is it the looks?"); per_frame (with
@@ -358,9 +428,8 @@ PAPER_FRAMES ?=
 # replace the shipped `paper` model.
 PAPER_LOOKS ?=
 PAPER_FRAMES_FLAG = $(if $(PAPER_FRAMES),--frames $(PAPER_FRAMES)) $(if $(PAPER_LOOKS),--looks $(PAPER_LOOKS))
-# the C-CNN column's family: the shipped two stages trained on each split (configs/ship/ccnn-*.toml; CCNN_STEPS= to change
+# the C-CNN column's family: SHIPPED's two stages trained on each split (configs/ship/ccnn-*.toml; CCNN_STEPS= to change
 # their length)
-SHIPPED = src/robloc/weights/default
 CCNN_STEPS ?=
 CCNN_FLAGS = $(if $(CCNN_STEPS),--steps $(CCNN_STEPS))
 # Its steps are targets of their own too (paper-data, paper-random, paper-recording, paper-ccnn), so a session can
@@ -371,11 +440,11 @@ paper-data: $(STAMP)
 
 paper-random: paper-data
 	$(call train_or_resume,$(PAPER)/run,--data $(PAPER)/data --config configs/ship/paper.toml)
-	$(BIN)/robloc evaluate --model $(PAPER)/run --data $(PAPER)/data --protocol random --out $(PAPER)/report-random
+	$(BIN)/robloc evaluate --model $(PAPER)/run --data $(PAPER)/data --split random --out $(PAPER)/report-random
 
 paper-recording: paper-data
 	$(call train_or_resume,$(PAPER)/run-recording,--data $(PAPER)/data --config configs/ship/paper.toml --split recording)
-	$(BIN)/robloc evaluate --model $(PAPER)/run-recording --data $(PAPER)/data --protocol recording \
+	$(BIN)/robloc evaluate --model $(PAPER)/run-recording --data $(PAPER)/data --split recording \
 		--out $(PAPER)/report-recording
 
 paper-ccnn: paper-data
@@ -388,15 +457,25 @@ paper-ccnn: paper-data
 			--init $(SHIPPED)/close --config configs/ship/ccnn-close.toml $(CCNN_FLAGS)); \
 		$(BIN)/robloc stack --finder $(PAPER)/ccnn-finder-$$split --close $(PAPER)/ccnn-close-$$split \
 			--out $(PAPER)/ccnn-$$split; \
-		$(BIN)/robloc evaluate --model $(PAPER)/ccnn-$$split --data $(PAPER)/data --protocol $$split \
+		$(BIN)/robloc evaluate --model $(PAPER)/ccnn-$$split --data $(PAPER)/data --split $$split \
 			--out $(PAPER)/report-ccnn-$$split; \
 	done
 
 paper: paper-random paper-recording paper-ccnn
 	$(BIN)/robloc compare $(PAPER)/report-random $(PAPER)/report-recording $(PAPER)/report-ccnn-random \
 		$(PAPER)/report-ccnn-recording --out $(PAPER)/comparison.md
-	$(if $(PAPER_SHIP),$(BIN)/robloc model-card --run $(PAPER)/run --report $(PAPER)/report-random --out $(PAPER_SHIP) \
-		--command "make paper PAPER=$(PAPER) PAPER_MOTION=$(PAPER_MOTION)")
+	$(if $(PAPER_SHIPPABLE),$(BIN)/robloc model-card --run $(PAPER)/run --report $(PAPER)/report-random \
+		--out $(PAPER)/model --command "make paper PAPER=$(PAPER) PAPER_MOTION=$(PAPER_MOTION)" \
+		--chain "make paper PAPER=$(PAPER) PAPER_MOTION=$(PAPER_MOTION)" "make ship-paper PAPER=$(PAPER)")
+
+# Shipping the paper model is a copy, and only this: $(PAPER)/model replaces src/robloc/weights/paper.
+ship-paper:
+	@[ -f "$(PAPER)/model/model.json" ] && [ -f "$(PAPER)/model/MODEL_CARD.md" ] || { echo "make: $(PAPER)/model holds no model folder with its card: make paper first (stepped motion, per-recording looks)" >&2; exit 2; }
+	rm -rf src/robloc/weights/paper.new
+	cp -r $(PAPER)/model src/robloc/weights/paper.new
+	rm -rf src/robloc/weights/paper
+	mv src/robloc/weights/paper.new src/robloc/weights/paper
+	@echo "shipped $(PAPER)/model as src/robloc/weights/paper"
 
 # The three protocols side by side, for both architectures, raw and fitted (docs/evaluation.md): the paper's random
 # 80/20 and its held-out recordings (`make paper`'s data), and the free camera (`make model`'s training data, scored
@@ -406,7 +485,7 @@ PROTOCOLS ?= out/protocols
 ARCHS ?= mocnn kpnet
 PROTOCOL_STEPS ?=
 PROTOCOL_FLAGS = --config configs/experiments/protocols.toml $(if $(PROTOCOL_STEPS),--steps $(PROTOCOL_STEPS))
-protocols: $(STAMP)
+protocols: $(STAMP) photos
 	$(BIN)/robloc generate --preset paper $(PAPER_FRAMES_FLAG) --motion $(PAPER_MOTION) --out $(PAPER)/data --seed 0 \
 		--workers 2
 	$(BIN)/robloc generate --preset $(MODEL_PRESET) --frames $(MODEL_FRAMES) --size 256x212 --seed 1 --workers 2 \
@@ -418,17 +497,17 @@ protocols: $(STAMP)
 		for protocol in random recording; do \
 			$(call train_or_resume,$(PROTOCOLS)/$$arch-$$protocol,--data $(PAPER)/data --model $$arch \
 				$(PROTOCOL_FLAGS) --split $$protocol); \
-			$(BIN)/robloc evaluate --model $(PROTOCOLS)/$$arch-$$protocol --data $(PAPER)/data --protocol $$protocol \
+			$(BIN)/robloc evaluate --model $(PROTOCOLS)/$$arch-$$protocol --data $(PAPER)/data --split $$protocol \
 				--out $(PROTOCOLS)/report-$$arch-$$protocol; \
 			reports="$$reports $(PROTOCOLS)/report-$$arch-$$protocol"; \
 		done; \
 		$(call train_or_resume,$(PROTOCOLS)/$$arch-freecam,--data $(MODEL_OUT)/data --model $$arch \
 			$(PROTOCOL_FLAGS) --split frame); \
-		$(BIN)/robloc evaluate --model $(PROTOCOLS)/$$arch-freecam --data $(MODEL_OUT)/test --split all \
+		$(BIN)/robloc evaluate --model $(PROTOCOLS)/$$arch-freecam --data $(MODEL_OUT)/test --part all \
 			--out $(PROTOCOLS)/report-$$arch-freecam; \
 		reports="$$reports $(PROTOCOLS)/report-$$arch-freecam"; \
 		if [ -d $(PROTOCOLS)/realdev ]; then \
-			$(BIN)/robloc evaluate --model $(PROTOCOLS)/$$arch-freecam --data $(PROTOCOLS)/realdev --split all \
+			$(BIN)/robloc evaluate --model $(PROTOCOLS)/$$arch-freecam --data $(PROTOCOLS)/realdev --part all \
 				--out $(PROTOCOLS)/report-$$arch-real; \
 			reports="$$reports $(PROTOCOLS)/report-$$arch-real"; fi; \
 	done; $(BIN)/robloc compare $$reports --out $(PROTOCOLS)/comparison.md

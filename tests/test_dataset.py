@@ -106,6 +106,7 @@ def test_same_seed_same_bytes_for_one_and_two_workers(tiny, tmp_path):
     assert a == b
 
 
+@pytest.mark.slow
 def test_killed_run_resumes_to_the_same_data_set(tiny, tmp_path):
     out = tmp_path / "killed"
     cmd = [sys.executable, "-m", "robloc.cli", "generate", *TINY_ARGS, "--workers", "1", "--out", str(out)]
@@ -226,6 +227,7 @@ def test_contact_sheet(tiny, tmp_path):
     assert sheet.shape[1] == 2 * 256 and sheet.std() > 10
 
 
+@pytest.mark.slow
 def test_import_real_recording(tmp_path):
     """A recording made the real way (images + joint states + calibration) imports with consistent labels."""
     robot = load_robot("ur5")
@@ -454,6 +456,7 @@ def test_a_stepped_program_steps_over_blocked_moves_on_the_smallest_grid_that_ha
         replace(cfg, blocked_moves="Skip")
 
 
+@pytest.mark.slow
 def test_a_recordings_looks_stay_when_asked_and_data_sets_made_before_keep_their_meta(tmp_path):
     """GeneratorConfig.looks: "per_recording" (the paper preset's) draws surfaces, lights and camera effects once
     per recording (a real lab's frames differ by the robot's pose), "per_frame" (left out of meta.json) anew each
@@ -482,6 +485,7 @@ def test_a_recordings_looks_stay_when_asked_and_data_sets_made_before_keep_their
     assert difference(steady) < 0.5 * difference(changing)  # what is left: the moving arm's shadows and edges
 
 
+@pytest.mark.slow
 def test_a_frame_no_draw_shows_is_drawn_on_without_surroundings_never_given_up(monkeypatch):
     """Where every draw of a frame hides the robot (here the surroundings always put a ball in front of the
     camera), it is drawn on through RELAXATIONS, deterministically, and made with the bare room."""
@@ -533,6 +537,7 @@ def test_the_batched_reachability_checks_say_what_the_single_ones_say():
     maker.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("preset", ["paper", "freecam", "lab", "workcell", "tiny"])
 def test_every_preset_makes_its_hard_places_for_several_seeds(preset):
     """A few seeds of each preset's hard places (the paper's recordings' first frames: a tripod, a lab and a

@@ -61,6 +61,7 @@ def test_mask_metrics_and_confusion():
     assert m.tolist() == [[1, 1, 0], [0, 1, 0], [0, 0, 0]]
 
 
+@pytest.mark.slow
 def test_report_with_every_file(trained, tmp_path):
     data, run = trained
     out = tmp_path / "report"
@@ -90,21 +91,24 @@ def test_report_with_every_file(trained, tmp_path):
         assert name in report
     second = tmp_path / "report2"
     assert run_cli("evaluate", "--model", str(run / "best"), "--data", str(data), "--out", str(second),
-                   "--split", "val").returncode == 0  # fmt: skip
+                   "--part", "val").returncode == 0  # fmt: skip
     table = run_cli("compare", str(out), str(second), "--out", str(tmp_path / "table.md"))
     assert table.returncode == 0 and str(second) in table.stdout and "C-CNN (paper)" in table.stdout
     assert "| fitted |" in table.stdout and "| raw |" in table.stdout
     assert (tmp_path / "table.md").read_text().count("\n") >= 5
 
 
+@pytest.mark.slow
 def test_bad_input(trained, tmp_path):
     data, run = trained
-    r = run_cli(
-        "evaluate", "--model", str(run), "--data", str(data), "--out", str(tmp_path / "a"), "--protocol", "nope"
-    )
+    r = run_cli("evaluate", "--model", str(run), "--data", str(data), "--out", str(tmp_path / "a"), "--split", "nope")
     assert r.returncode == 2 and "no split 'nope'" in r.stderr and len(r.stderr.strip().splitlines()) == 1
-    r = run_cli("evaluate", "--model", str(run), "--data", str(data), "--out", str(tmp_path / "b"), "--split", "nope")
+    r = run_cli("evaluate", "--model", str(run), "--data", str(data), "--out", str(tmp_path / "b"), "--part", "nope")
     assert r.returncode == 2 and "no part 'nope'" in r.stderr
+    # the spellings from before --part (evaluate --split PART, --protocol SPLIT) are read, with a note
+    r = run_cli("evaluate", "--model", str(run), "--data", str(data), "--out", str(tmp_path / "a"), "--protocol", "no")
+    note, error = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and "--protocol no is now --split no" in note and "no split 'no'" in error
     empty = tmp_path / "empty"
     shutil.copytree(data, empty)
     splits = json.loads((empty / "splits.json").read_text())
@@ -120,12 +124,16 @@ def test_bad_input(trained, tmp_path):
     (other / "model.json").write_text(json.dumps(meta))
     r = run_cli("evaluate", "--model", str(other), "--data", str(data), "--out", str(tmp_path / "d"))
     assert r.returncode == 2 and "keypoints" in r.stderr and len(r.stderr.strip().splitlines()) == 1
-    r = run_cli("evaluate", "--model", str(run), "--data", str(data), "--out", str(tmp_path / "e"), "--split", "train")
-    assert r.returncode == 2 and "frames of frame/train" in r.stderr  # never score a model on what it trained on
+    for old in (False, True):  # never score a model on what it trained on (asked for as --part, or as before)
+        r = run_cli("evaluate", "--model", str(run), "--data", str(data), "--out", str(tmp_path / "e"),
+                    "--split" if old else "--part", "train")  # fmt: skip
+        assert r.returncode == 2 and "frames of frame/train" in r.stderr
+        assert ("--split train is now --part train" in r.stderr) == old
     r = run_cli("compare", str(tmp_path / "nothing"))
     assert r.returncode == 2 and "metrics.json" in r.stderr
 
 
+@pytest.mark.slow
 def test_model_card_is_written_from_the_records(trained, tmp_path):
     from robloc.evaluate import evaluate
     from robloc.infer import Localiser
@@ -136,15 +144,17 @@ def test_model_card_is_written_from_the_records(trained, tmp_path):
     metrics = evaluate(run, test, tmp_path / "report", part="all", progress=False)
     photos = generate(preset_config("tiny", frames=4, size=(128, 106)), tmp_path / "photos", seed=98, progress=False)
     real = evaluate(run, photos, tmp_path / "real", part="all", progress=False)  # stands in for real photographs
+    chain = ["robloc generate --preset tiny --out d", "robloc train --out r --data d"]
     out = write_model_card(
-        run, tmp_path / "report", tmp_path / "shipped", command="make model", real_report=tmp_path / "real"
+        run, tmp_path / "report", tmp_path / "shipped", "make model", real_report=tmp_path / "real", chain=chain
     )
     card = (out / "MODEL_CARD.md").read_text()
+    assert "which runs these 2 commands in order" in card and f"  2. `{chain[1]}`" in card  # the chain, listed
     assert "## On real photographs" in card and f"| {real['joint_error_cm']:.2f} |" in card
     assert "`make model`" in card and "seed 8" in card and "seed 99" in card and "12 frames" in card
     assert f"{100 * metrics['type_accuracy']:.1f} %" in card and "Wall time:" in card and "not recorded" not in card
     meta = json.loads((out / "model.json").read_text())
-    assert meta["card"]["evaluation"]["joint_error_cm"] == metrics["joint_error_cm"]
+    assert meta["card"]["evaluation"]["joint_error_cm"] == metrics["joint_error_cm"] and meta["card"]["chain"] == chain
     assert meta["card"]["test_data"]["seed"] == 99 and meta["card"]["trained"]["wall_s"] > 0
     assert Localiser.load(out).predict(np.zeros((106, 128, 3), np.uint8)).keypoints_cam.shape == (8, 3)
     again = generate(preset_config("tiny", frames=6, size=(128, 106)), tmp_path / "again", seed=8, progress=False)

@@ -141,6 +141,7 @@ def test_keypoints_too_few_to_fit_leave_the_raw_output_marked_unfitted(model_dir
     np.testing.assert_allclose(p.keypoints_cam, p.raw_keypoints_cam)
 
 
+@pytest.mark.slow
 def test_predict_command_and_bad_input(model_dir, tmp_path):
     good = tmp_path / "good.png"
     Image.fromarray(np.random.default_rng(3).integers(0, 255, (120, 160, 3), dtype=np.uint8)).save(good)
@@ -222,6 +223,7 @@ def test_api_refuses_what_the_network_never_saw_and_a_batch_goes_on(model_dir):
     assert isinstance(results[1], RoblocError) and "grayscale" in str(results[1])
 
 
+@pytest.mark.slow
 def test_bench_command(model_dir):
     r = run_cli("bench", "--model", str(model_dir), "--repeats", "5")
     assert r.returncode == 0, r.stderr

@@ -110,6 +110,7 @@ def shots(tmp_path_factory) -> Path:
     return root
 
 
+@pytest.mark.slow
 def test_generate_killed_anywhere_resumes_to_the_same_data_set(tmp_path):
     args = ["generate", "--preset", "tiny", "--frames", "40", "--size", "128x106", "--seed", "4", "--workers", "1"]
     clean = tmp_path / "clean"
@@ -125,6 +126,7 @@ def test_generate_killed_anywhere_resumes_to_the_same_data_set(tmp_path):
     assert any(killed)
 
 
+@pytest.mark.slow
 def test_train_killed_anywhere_resumes(tmp_path, shots):
     config = tmp_path / "train.toml"
     config.write_text("checkpoint_every = 5\nval_every = 20\n")
@@ -146,6 +148,7 @@ def _first(shots: Path) -> str:
     return sorted(p.stem for p in (shots / "images").glob("*.png"))[0]
 
 
+@pytest.mark.slow
 def test_predict_into_an_answers_bag_killed_anywhere_is_redone(tmp_path, shots):
     pytest.importorskip("rosbags")
     from test_ros import read_topic, write_bag
@@ -171,6 +174,7 @@ def test_predict_into_an_answers_bag_killed_anywhere_is_redone(tmp_path, shots):
     assert any(killed)
 
 
+@pytest.mark.slow
 def test_calibrate_killed_anywhere_leaves_no_half_calibration(tmp_path, shots):
     args = ["calibrate", str(shots / "images" / "joints.csv"), "--intrinsics", str(shots / "camera.yaml"), "--robot",
             "ur10"]  # fmt: skip
@@ -190,6 +194,7 @@ def test_calibrate_killed_anywhere_leaves_no_half_calibration(tmp_path, shots):
     assert any(killed)
 
 
+@pytest.mark.slow
 def test_dataset_import_killed_anywhere_resumes_to_the_same_data_set(tmp_path, shots):
     args = ["dataset", "import", "--images", str(shots / "images"), "--labels", str(shots / "images" / "labels.json"),
             "--intrinsics", str(shots / "camera.yaml")]  # fmt: skip
@@ -212,6 +217,7 @@ def _file_size_limit(limit: int):
     return set_limit
 
 
+@pytest.mark.slow
 def test_a_full_disk_is_one_line_and_keeps_what_was_written(tmp_path, shots):
     image = shots / "images" / f"{_first(shots)}.png"
     out = tmp_path / "out"

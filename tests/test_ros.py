@@ -296,6 +296,7 @@ def test_calibrate_recovers_a_known_camera_pose_from_noisy_keypoints_and_leaves_
         calibrate(robot, [observations[0], observations[1], None], qs[:3], K, ["a", "b", "c"])
 
 
+@pytest.mark.slow
 def test_the_calibrate_command_on_a_bag_finds_a_fixed_camera(frames, tmp_path):
     import yaml
 

@@ -12,6 +12,15 @@ from robloc.render import Renderer
 from robloc.robots import load_robot
 from robloc.weights import shipped_model_dir
 
+# The thresholds on what the shipped models answer come from their cards' figures (model.json "card" ->
+# "evaluation"), each with its tolerance stated where it is used, so a re-ship with its new card moves them along.
+
+
+def card_figures(name: str = "default") -> dict[str, float]:
+    """The shipped model ``name``'s headline figures on its card's unseen test set."""
+    return json.loads((shipped_model_dir(name) / "model.json").read_text())["card"]["evaluation"]
+
+
 # the camera of the real photographs robloc is judged on: 1280x720, fx about 922
 HD = Intrinsics(fx=922.0, fy=922.0, cx=639.5, cy=359.5, width=1280, height=720)
 KINECT = Intrinsics.kinect_v2()
@@ -44,8 +53,7 @@ def test_another_lens_gives_the_same_3d_answers_within_the_models_error(loc):
     """The same scene seen by the Kinect V2 and by a 1280x720 lens with fx = 922: the 3D answers agree to within
     the model's own error. The robot type is given: the lens's geometry is what is tested (the first scene's 1280x720
     view is a close call between UR10 and UR5, whose metres differ by their size ratio)."""
-    error_m = json.loads((shipped_model_dir() / "model.json").read_text())["card"]["evaluation"]["joint_error_cm"]
-    error_m /= 100
+    error_m = card_figures()["joint_error_cm"] / 100  # tolerance: the model's own mean joint error
     robot = load_robot("ur10")
     differences = []
     for q, eye in (
@@ -74,6 +82,7 @@ def test_no_robot_in_view_is_said(loc):
     assert not p.robot_found and p.robot_type is None and not p.mask.any()
 
 
+@pytest.mark.slow
 def test_the_onnx_back_end_of_the_shipped_model_is_exported_once_into_the_cache(loc, tmp_path, monkeypatch):
     monkeypatch.setenv("ROBLOC_CACHE", str(tmp_path))
     onnx = Localiser.from_pretrained(backend="onnx")
@@ -98,6 +107,7 @@ def test_the_onnx_back_end_of_the_shipped_model_is_exported_once_into_the_cache(
     assert again.backend == "onnx" and sorted((tmp_path / "onnx").glob("*.onnx")) == exported
 
 
+@pytest.mark.slow
 def test_the_paper_model_ships_small_with_its_card_and_reads_the_papers_recordings(tmp_path):
     """The MO-CNN of the paper's reproduction (`make paper PAPER_MOTION=stepped`): under 10 MB, its card says how
     it was made and scored, and on a few frames of the paper's recordings (the same tripods, seed 0, coarser
@@ -121,8 +131,12 @@ def test_the_paper_model_ships_small_with_its_card_and_reads_the_papers_recordin
     # rendered with every prop unturned (docs/datasets.md, "Props and tool parts are posed from their own turn"),
     # these with the walls and furniture turned as meant: type 100 %, base 5.85 cm, IoU 0.82 (on the unturned
     # labs it memorised: base 1.96 cm, IoU 0.86; its joints, 25.7 cm on poses it never saw, are the random
-    # split's near-copies at work: docs/paper-reproduction.md)
-    assert m["type_accuracy"] >= 0.95 and m["base_error_cm"] < 8.0 and m["mask_iou"] > 0.6, m
+    # split's near-copies at work: docs/paper-reproduction.md). Against its card's figures on its random split's
+    # test part (type 100 %, base 0.30 cm, IoU 0.92) the turned labs cost type 0, base +5.5 cm, IoU -0.10: the
+    # tolerances below are those with room
+    card = card_figures("paper")
+    assert m["type_accuracy"] >= card["type_accuracy"] - 0.05, (m, card)
+    assert m["base_error_cm"] < card["base_error_cm"] + 7.5 and m["mask_iou"] > card["mask_iou"] - 0.3, (m, card)
 
 
 def test_a_crop_that_cut_an_upright_arm_is_grown_to_hold_it_and_render_and_compare_checks_the_answer(loc):
@@ -147,4 +161,6 @@ def test_a_crop_that_cut_an_upright_arm_is_grown_to_hold_it_and_render_and_compa
     refined = Localiser.from_pretrained(refine=True)
     p = refined.predict(frame.rgb, KINECT, robot="ur3")
     iou = (p.silhouette & frame.mask).sum() / (p.silhouette | frame.mask).sum()
-    assert iou > 0.5 and 0 < p.quality <= 1 and p.trusted_keypoints.sum() >= 4, (iou, p.quality)
+    # tolerance: within 0.25 of the card's mean mask IoU on its test set (0.76 as shipped; this arm: 0.79)
+    assert iou > card_figures()["mask_iou"] - 0.25, iou
+    assert 0 < p.quality <= 1 and p.trusted_keypoints.sum() >= 4, p.quality

@@ -168,6 +168,7 @@ def test_the_learning_rate_falls_from_lr_to_lr_end_as_the_decay_says():
         tiny_cfg(lr_decay="linear")
 
 
+@pytest.mark.slow
 def test_tiny_model_overfits_a_handful_of_frames(data, tmp_path):
     cfg = tiny_cfg(steps=150, lr=3e-3, lr_end=3e-3, batch_size=4, log_every=5, val_every=150, checkpoint_every=150)
     run = train(cfg, data, tmp_path / "run", progress=False)
@@ -198,6 +199,7 @@ def test_training_only_some_parameters_keeps_the_rest_and_its_batch_statistics(d
         train(tiny_cfg(steps=2, train_only=["no_such_layer"]), data, tmp_path / "c", init=first, progress=False)
 
 
+@pytest.mark.slow
 def test_killed_and_resumed_equals_uninterrupted(data, tmp_path):
     args = ["--model", "mocnn_tiny", "--steps", "60", "--batch-size", "8", "--seed", "3"]
     config = tmp_path / "train.toml"
@@ -228,6 +230,7 @@ def test_killed_and_resumed_equals_uninterrupted(data, tmp_path):
     assert trained["wall_s"] > wall_kept and trained["resumed_at"] == step and "wall_s_from_step" not in trained
 
 
+@pytest.mark.slow
 def test_two_process_torchrun(data, tmp_path):
     torchrun = Path(sys.executable).parent / "torchrun"
     if not torchrun.exists():
@@ -253,6 +256,7 @@ def test_nan_stops_the_run_and_keeps_the_checkpoint(data, tmp_path):
         assert all(torch.isfinite(f.get_tensor(k)).all() for k in f.keys() if k.startswith("model/"))  # noqa: SIM118
 
 
+@pytest.mark.slow
 def test_bad_input(data, tmp_path):
     r = run_cli("train", "--data", str(tmp_path / "missing"), "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and "not a folder" in r.stderr and len(r.stderr.strip().splitlines()) == 1

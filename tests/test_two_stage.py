@@ -335,6 +335,7 @@ def test_a_tiny_two_stage_model_trains_and_predicts(two_stage, frames):
     json.dumps(p.to_json())
 
 
+@pytest.mark.slow
 def test_the_speed_setting_looks_only_through_the_passes_and_says_so_in_its_report(two_stage, frames, tmp_path):
     data = Dataset(frames)
     f = data.frames[0]
@@ -694,6 +695,7 @@ def test_the_efficientnet_lite0_backbone_is_the_pretrained_network_and_trains_wi
     assert not torch.equal(trained.backbone.blocks[3].project.weight, b.blocks[3].project.weight)
 
 
+@pytest.mark.slow
 def test_a_type_branch_starts_as_the_trunk_and_trained_alone_moves_the_type_and_nothing_else(crops, tmp_path):
     """CropHeadWidths.type_branch: the efflite0 backbone's late blocks and the type head copied; trained alone
     (train_only), only the type logits change: keypoints, depths, mask and confidences stay bit for bit."""
@@ -856,6 +858,7 @@ def test_training_on_two_data_sets_and_evaluate_says_how_often_no_robot_was_said
     assert "drawn without the robot" in (tmp_path / "report" / "report.md").read_text()
 
 
+@pytest.mark.slow
 def test_the_no_robot_gate_is_chosen_on_validation_data_and_kept_with_the_model(two_stage, frames, empty_frames,
                                                                                tmp_path):  # fmt: skip
     args = ["stack", "--finder", str(two_stage / "finder"), "--close", str(two_stage / "close"), "--out",
@@ -1254,6 +1257,7 @@ def test_the_close_look_looks_again_at_a_grown_crop_only_where_it_cut_the_robot_
     assert batches == [1, 1] and np.array_equal(grown.box, kept.box)
 
 
+@pytest.mark.slow
 def test_render_and_compare_answers_with_a_quality_a_silhouette_and_the_trusted_keypoints(two_stage, frames, tmp_path):
     loc = Localiser.load(two_stage, refine=True)
     data = Dataset(frames)

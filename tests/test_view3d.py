@@ -25,6 +25,7 @@ def entities(path) -> dict[str, int]:
     return out
 
 
+@pytest.mark.slow
 def test_predict_writes_a_3d_view_with_the_fitted_robot_in_it(tmp_path):
     root = generate(preset_config("tiny", frames=2, size=(256, 212)), tmp_path / "d", seed=3, progress=False)
     data = Dataset(root)

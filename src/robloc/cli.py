@@ -179,7 +179,7 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     _check_model(args.model)
     from robloc.evaluate import evaluate
 
-    m = evaluate(args.model, args.data, args.out, part=args.split, protocol=args.protocol, fit=not args.no_fit,
+    m = evaluate(args.model, args.data, args.out, part=args.part, protocol=args.split, fit=not args.no_fit,
                  true_boxes=args.true_boxes, outline_weight=_outline(args), fast=args.fast,
                  refine=args.refine)  # fmt: skip
     fitted = ""
@@ -436,7 +436,7 @@ def cmd_model_card(args: argparse.Namespace) -> None:
     if args.remeasure:
         from robloc.pipeline.card import remeasure_two_stage_card
 
-        if args.run or args.close_run or args.out or args.command:
+        if args.run or args.close_run or args.out or args.command or args.chain:
             raise InputError("--remeasure takes only --report and --real-report: the card keeps how it was made")
         out = remeasure_two_stage_card(args.remeasure, args.report, args.real_report)
         print(f"wrote {out}/model.json and MODEL_CARD.md with the new evaluation")
@@ -446,10 +446,12 @@ def cmd_model_card(args: argparse.Namespace) -> None:
     if args.close_run:
         from robloc.pipeline.card import write_two_stage_card
 
-        out = write_two_stage_card(args.run, args.close_run, args.report, args.out, args.command, args.real_report)
+        out = write_two_stage_card(
+            args.run, args.close_run, args.report, args.out, args.command, args.real_report, chain=args.chain
+        )
         print(f"wrote {out}/finder, {out}/close, model.json and MODEL_CARD.md")
         return
-    out = write_model_card(args.run, args.report, args.out, args.command, args.real_report)
+    out = write_model_card(args.run, args.report, args.out, args.command, args.real_report, chain=args.chain)
     print(f"wrote {out}/model.safetensors, model.json and MODEL_CARD.md")
 
 
@@ -549,10 +551,40 @@ camera, its joint angles, the camera-to-base pose and its pixels. Start with `ro
 camera_info.yaml --out answers/` (the shipped model); `robloc COMMAND --help` says more of each command."""
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="robloc", description=USAGE)
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+OUTLINE_HELP = (
+    "weigh the robot's outline against the model's mask in the kinematic fit, WEIGHT times the keypoints (e.g. 3; "
+    "default 0: keypoints alone): sharper where the masks are good (docs/geometry.md)"
+)
+# --part and --split mean one thing each: a data set's split is how its frames are divided into parts (frame,
+# random, recording; `train --split`, `evaluate --split`), a part is one of them (train, val, test, or all frames;
+# `evaluate --part`). Spellings from before are still read, with a note.
+PARTS = ("train", "val", "test", "all")
 
+
+def _note(text: str) -> None:
+    print(f"robloc: note: {text}", file=sys.stderr)
+
+
+class _SplitOrOldPart(argparse.Action):
+    """``evaluate --split``: a split's name; a part's name there is the spelling from before ``--part``."""
+
+    def __call__(self, parser, namespace, value, option_string=None) -> None:
+        if value in PARTS:
+            _note(f"evaluate --split {value} is now --part {value} (--split names a split: random, recording, frame)")
+            namespace.part = value
+        else:
+            namespace.split = value
+
+
+class _OldProtocol(argparse.Action):
+    """``evaluate --protocol``: the spelling from before of ``--split``."""
+
+    def __call__(self, parser, namespace, value, option_string=None) -> None:
+        _note(f"evaluate --protocol {value} is now --split {value}")
+        namespace.split = value
+
+
+def _render_parser(sub) -> None:
     p = sub.add_parser("render", help="render one robot pose and write rgb.png, mask.png, labels.json, overlay.png")
     p.add_argument("--robot", required=True, help="ur3, ur5 or ur10")
     p.add_argument("--q", help="6 joint angles in radians, comma-separated (default: a typical working pose)")
@@ -564,6 +596,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=cmd_render)
 
+
+def _generate_parser(sub) -> None:
     p = sub.add_parser("generate", help="generate a synthetic data set (presets: paper, freecam, lab, workcell, tiny)")
     p.add_argument(
         "--preset",
@@ -605,6 +639,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace a data set made with another config")
     p.set_defaults(func=cmd_generate)
 
+
+def _train_parser(sub) -> None:
     p = sub.add_parser("train", help="train a model (the paper's schedule by default)")
     p.add_argument(
         "--data", required=True, nargs="+",
@@ -622,29 +658,39 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, help="overrides the config file")
     p.add_argument("--batch-size", type=int, help="overrides the config file")
     p.add_argument("--seed", type=int, help="overrides the config file")
-    p.add_argument("--split", help="the data set's split to train on (paper data: random or recording)")
+    p.add_argument(
+        "--split", help="how the data set's frames are divided into parts (frame; paper data: random or recording); "
+        "training uses its train part",
+    )  # fmt: skip
     p.set_defaults(func=cmd_train)
 
+
+def _evaluate_parser(sub) -> None:
     p = sub.add_parser("evaluate", help="evaluate a model on a data set: metrics.json, report.md, figures")
     p.add_argument("--model", required=True, help="a training run or model folder, or a shipped model (default)")
     p.add_argument("--data", required=True, help="data set folder")
-    p.add_argument("--split", default="test", help="which part of the split to evaluate on (default: test)")
-    p.add_argument("--protocol", help="which named split (paper data: random or recording; default: the first)")
+    p.add_argument("--part", default="test", help="which part of the split to evaluate on: train, "
+                   "val, test (the default) or all frames")  # fmt: skip
+    p.add_argument("--split", action=_SplitOrOldPart, help="how the data set's frames are divided into parts (paper "
+                   "data: random or recording; default: the data set's first)")  # fmt: skip
+    p.add_argument("--protocol", action=_OldProtocol, help=argparse.SUPPRESS)  # the spelling from before of --split
     p.add_argument("--out", required=True, help="report folder")
     p.add_argument("--no-fit", action="store_true", help="score the raw network output only (faster)")
     p.add_argument("--true-boxes", action="store_true", help="two stages: start the close look from the true robot box")
-    p.add_argument("--outline", type=float, default=0.0, metavar="WEIGHT", help="weigh the robot's outline "
-                   "against the model's mask in the kinematic fit, WEIGHT times the keypoints (e.g. 3; default 0: "
-                   "keypoints alone): sharper where the masks are good (docs/geometry.md)")  # fmt: skip
+    p.add_argument("--outline", type=float, default=0.0, metavar="WEIGHT", help=OUTLINE_HELP)
     p.add_argument("--fast", action="store_true", help=FAST_HELP)
     p.add_argument("--refine", action="store_true", help=REFINE_HELP)
     p.set_defaults(func=cmd_evaluate)
 
+
+def _compare_parser(sub) -> None:
     p = sub.add_parser("compare", help="put several evaluation reports side by side")
     p.add_argument("reports", nargs="+", help="report folders (or their metrics.json)")
     p.add_argument("--out", help="also write the table to this markdown file")
     p.set_defaults(func=cmd_compare)
 
+
+def _predict_parser(sub) -> None:
     p = sub.add_parser("predict", help="find the robot in images or videos: an overlay and JSON per image")
     p.add_argument("inputs", nargs="+", help="image files, videos or ROS bags")
     p.add_argument("--out", required=True)
@@ -662,9 +708,7 @@ def build_parser() -> argparse.ArgumentParser:
         "guesses, which fixes the scale and so the distance",
     )
     p.add_argument("--no-fit", action="store_true", help="report the network's raw output, without the kinematic fit")
-    p.add_argument("--outline", type=float, default=0.0, metavar="WEIGHT", help="weigh the robot's outline "
-                   "against the model's mask in the kinematic fit, WEIGHT times the keypoints (e.g. 3; default 0: "
-                   "keypoints alone): sharper where the masks are good (docs/geometry.md)")  # fmt: skip
+    p.add_argument("--outline", type=float, default=0.0, metavar="WEIGHT", help=OUTLINE_HELP)
     p.add_argument("--fast", action="store_true", help=FAST_HELP)
     p.add_argument("--refine", action="store_true", help=REFINE_HELP)
     _add_bag_arguments(p)
@@ -674,6 +718,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rerun-spawn", action="store_true", help="the 3D view live in a Rerun viewer it starts")
     p.set_defaults(func=cmd_predict)
 
+
+def _calibrate_parser(sub) -> None:
     p = sub.add_parser(
         "calibrate",
         help="a fixed camera's pose relative to the robot base from many images with known joint angles (YAML)",
@@ -686,23 +732,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", help=MODEL_HELP)
     p.add_argument("--backend", choices=["torch", "onnx"], default="torch")
     p.add_argument("--robot", help="which robot it is (one of the model's types), if you know")
-    p.add_argument("--outline", type=float, default=0.0, metavar="WEIGHT", help="weigh the robot's outline "
-                   "against the model's mask in the kinematic fit, WEIGHT times the keypoints (e.g. 3; default 0: "
-                   "keypoints alone): sharper where the masks are good (docs/geometry.md)")  # fmt: skip
+    p.add_argument("--outline", type=float, default=0.0, metavar="WEIGHT", help=OUTLINE_HELP)
     p.add_argument("--refine", action="store_true", help=REFINE_HELP)
     _add_bag_arguments(p)
     p.set_defaults(func=cmd_calibrate)
 
+
+def _export_parser(sub) -> None:
     p = sub.add_parser("export", help="write a model as ONNX")
     p.add_argument("--model", help=MODEL_HELP)
     p.add_argument("--onnx", help="output file (a two-stage model: a model.onnx beside each stage's weights)")
     p.set_defaults(func=cmd_export)
 
+
+def _model_card_parser(sub) -> None:
     p = sub.add_parser("model-card", help="a model folder with its model card, from a training run and its report")
     p.add_argument("--run", help="the training run folder")
     p.add_argument("--report", required=True, help="a `robloc evaluate` report on a test set the run never saw")
     p.add_argument("--out", help="the model folder to write")
-    p.add_argument("--command", help="the command that makes it all, for the card")
+    p.add_argument("--command", help="the command that makes it all, for the card (e.g. make default-chain)")
+    p.add_argument(
+        "--chain", nargs="+", metavar="CMD",
+        help="the commands --command runs, in order, inits included (the card lists them; the Makefile's recipes "
+        "pass their own)",
+    )  # fmt: skip
     p.add_argument("--real-report", help="a `robloc evaluate` report on labelled real photographs (optional)")
     p.add_argument(
         "--close-run", help="a close look's training run: --run is then the finder (a run or a model folder)"
@@ -715,6 +768,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=cmd_model_card)
 
+
+def _stack_parser(sub) -> None:
     p = sub.add_parser("stack", help="a two-stage model folder from a finder and a close look")
     p.add_argument("--finder", help="the whole-frame model (run or model folder, or `default`)")
     p.add_argument("--close", help="the close-look model (a cropnet run or model folder)")
@@ -739,6 +794,8 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     p.set_defaults(func=cmd_stack)
 
+
+def _bench_parser(sub) -> None:
     p = sub.add_parser("bench", help="latency and throughput of a model, both back ends")
     p.add_argument("--model", help=MODEL_HELP)
     p.add_argument("--backend", choices=["torch", "onnx", "both"], default="both")
@@ -747,6 +804,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--refine", action="store_true", help="time the fit with render and compare (--refine) after it")
     p.set_defaults(func=cmd_bench)
 
+
+def _dataset_parsers(sub) -> None:
     ds = sub.add_parser("dataset", help="check, show, import or merge data sets").add_subparsers(
         dest="dataset_command", required=True, parser_class=_Parser
     )
@@ -759,6 +818,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="which frames are picked")
     p.add_argument("--out", help="PNG file (default: DIR/contact_sheet.png)")
     p.set_defaults(func=cmd_dataset_show)
+    _dataset_import_parser(ds)
+    p = ds.add_parser("merge", help="join the shards of one data set")
+    p.add_argument("shards", nargs="+")
+    p.add_argument("--out", required=True)
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=cmd_dataset_merge)
+    p = ds.add_parser("negatives", help="hard negatives for a close look: crops of what a two-stage model's finder "
+                      "boxes in frames drawn without the robot")  # fmt: skip
+    p.add_argument("--model", required=True, help="a two-stage model folder or a shipped model's name")
+    p.add_argument("--data", nargs="+", required=True, help="data sets made with --no-robot 1 (whole frames)")
+    p.add_argument("--out", required=True)
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=cmd_dataset_negatives)
+
+
+def _dataset_import_parser(ds) -> None:
     p = ds.add_parser("import", help="make a data set from a real recording (images + joint states + calibration)")
     p.add_argument("--robot", help="ur3, ur5 or ur10 (a labels file says it itself)")
     p.add_argument("--images", help="folder of the recording's images")
@@ -777,18 +852,19 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     _add_bag_arguments(p)
     p.set_defaults(func=cmd_dataset_import)
-    p = ds.add_parser("merge", help="join the shards of one data set")
-    p.add_argument("shards", nargs="+")
-    p.add_argument("--out", required=True)
-    p.add_argument("--overwrite", action="store_true")
-    p.set_defaults(func=cmd_dataset_merge)
-    p = ds.add_parser("negatives", help="hard negatives for a close look: crops of what a two-stage model's finder "
-                      "boxes in frames drawn without the robot")  # fmt: skip
-    p.add_argument("--model", required=True, help="a two-stage model folder or a shipped model's name")
-    p.add_argument("--data", nargs="+", required=True, help="data sets made with --no-robot 1 (whole frames)")
-    p.add_argument("--out", required=True)
-    p.add_argument("--overwrite", action="store_true")
-    p.set_defaults(func=cmd_dataset_negatives)
+
+
+# one function per command, in the order `robloc --help` lists them
+COMMAND_PARSERS = (_render_parser, _generate_parser, _train_parser, _evaluate_parser, _compare_parser,
+                   _predict_parser, _calibrate_parser, _export_parser, _model_card_parser, _stack_parser,
+                   _bench_parser, _dataset_parsers)  # fmt: skip
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="robloc", description=USAGE)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for add in COMMAND_PARSERS:
+        add(sub)
     return parser
 
 

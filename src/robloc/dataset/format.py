@@ -93,6 +93,18 @@ def meta_hash(meta: dict[str, Any], leave_out: tuple[str, ...] = ()) -> str:
     return hashlib.sha256(json.dumps(core, sort_keys=True).encode()).hexdigest()[:16]
 
 
+# Every robloc version that has written data sets. meta.json records the package's version, and so its hash does;
+# what draws the frames is the generator's version, so the same settings under another release are the same frames.
+RELEASES = ("0.1.0", "0.2.0")
+
+
+def same_frames_hashes(meta: dict[str, Any]) -> set[str]:
+    """Every hash a record of these very frames may carry (a run's ``meta_hash``): taken under any robloc release,
+    and before the generator's version entered meta.json."""
+    metas = [meta, *({**meta, "robloc_version": v} for v in RELEASES)]
+    return {meta_hash(m, leave_out) for m in metas for leave_out in ((), ("generator",))}
+
+
 def meta_differences(old: dict[str, Any], new: dict[str, Any], prefix: str = "") -> list[str]:
     """Dotted names of the settings two metas disagree on (a key only one has counts), so a refusal can say which."""
     out = []
@@ -137,7 +149,7 @@ class DatasetWriter:
             except InputError as e:
                 raise InputError(f"{e}; pass --overwrite to replace it") from None
             self.already_complete = bool(old.get("complete"))
-            if meta_hash(old) != meta_hash(self.meta):
+            if meta_hash(old, ("robloc_version",)) != meta_hash(self.meta, ("robloc_version",)):  # a release: the same
                 differ = meta_differences(old, self.meta)
                 shown = ", ".join(differ[:4]) + (f" and {len(differ) - 4} more" if len(differ) > 4 else "")
                 raise InputError(

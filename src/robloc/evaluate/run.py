@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from robloc.dataset.format import Dataset, meta_hash
+from robloc.dataset.format import Dataset, same_frames_hashes
 from robloc.errors import InputError
 from robloc.evaluate import plots
 from robloc.evaluate.predict import run_localiser
@@ -28,8 +28,9 @@ def _refuse_seen_frames(model_path: Path, data: Dataset, protocol: str | None, p
     except InputError:
         return
     for trained_on in [meta.get("data") or {}, *meta.get("more_data", [])]:
-        # the same frames rendered by another generator version are the same poses and cameras: seen too
-        same = {meta_hash(data.meta), meta_hash(data.meta, leave_out=("generator",))}
+        # the same frames rendered by another generator version or recorded under another release are the same
+        # poses and cameras: seen too
+        same = same_frames_hashes(data.meta)
         if trained_on.get("meta_hash") not in same or trained_on.get("split") not in data.splits:
             continue
         seen = {f.id for f in data.split(trained_on["split"], "train")}

@@ -49,11 +49,16 @@ def _wall(trained: dict[str, Any]) -> str:
 
 
 def write_model_card(
-    run: str | Path, report: str | Path, out: str | Path, command: str, real_report: str | Path | None = None
+    run: str | Path,
+    report: str | Path,
+    out: str | Path,
+    command: str,
+    real_report: str | Path | None = None,
+    chain: list[str] | None = None,
 ) -> Path:
     """Copy the final model of training run ``run`` into ``out`` with ``MODEL_CARD.md``; ``report`` is the
     ``robloc evaluate`` report on a test set the run never saw, ``real_report`` (optional) one on labelled real
-    photographs, and ``command`` the one that reproduces it all."""
+    photographs, ``command`` the one that reproduces it all and ``chain`` the commands it runs, in order."""
     run, report, out = Path(run), Path(report), Path(out)
     record, folder, meta, metrics, train_data, test_data = _records(run, report)
     trained = meta.get("trained") or {}
@@ -63,6 +68,7 @@ def write_model_card(
         shutil.copyfile(folder / "model.safetensors", tmp)
     card = {
         "command": command,
+        **_chain(chain),
         "train_data": _data_summary(train_data, record["data"]["split"]),
         "test_data": {
             **_data_summary(test_data, metrics["context"]["part"]),
@@ -238,7 +244,7 @@ def _card_markdown(
         "",
         "## How it was made",
         "",
-        f"- Command: `{card['command']}`",
+        *_command_lines(card),
         f"- Training data: `{tr['preset']}` preset, seed {tr['seed']}, {tr['frames']} frames at "
         f"{tr['image_size'][0]}x{tr['image_size'][1]}, its split `{tr['part']}`: trained on its train part, "
         "validation only logged (the final weights are shipped, not the best on validation)",
@@ -282,6 +288,7 @@ def write_two_stage_card(
     out: str | Path,
     command: str,
     real_report: str | Path | None = None,
+    chain: list[str] | None = None,
 ) -> Path:
     """A two-stage model folder in ``out``: ``finder/`` (a whole-frame model folder or run, with its own card),
     ``close/`` (the close look's training run, its final model), ``model.json`` naming them and ``MODEL_CARD.md``
@@ -307,6 +314,7 @@ def write_two_stage_card(
     cfg = record["train"]
     card = {
         "command": command,
+        **_chain(chain),
         "close_train_data": _data_summary(train_data, record["data"]["split"]),
         "test_data": _data_summary(test_data, metrics["context"]["part"]),
         "close_steps": cfg["steps"],
@@ -385,6 +393,23 @@ WRIST_WORDS = (
 GATE_LINE = '- "No robot" gate:'  # how the card's lines on the gate, the mask and the wall time begin
 MASK_LINE = "- Mask: the close look's crop pixels"
 WALL_LINE = "- Wall time:"
+
+
+def _chain(chain: list[str] | None) -> dict[str, list[str]]:
+    """The record of the commands the card's command runs (``robloc model-card --chain``), where given."""
+    return {"chain": [str(c) for c in chain]} if chain else {}
+
+
+def _command_lines(card: dict[str, Any]) -> list[str]:
+    """The command that makes the model, then the chain of commands it runs, in order (inits included)."""
+    chain = card.get("chain") or []
+    if not chain:
+        return [f"- Command: `{card['command']}`"]
+    return [
+        f"- Command: `{card['command']}`, which runs these {len(chain)} commands in order (run again, each "
+        "continues where it stopped):",
+        *(f"  {i}. `{c}`" for i, c in enumerate(chain, 1)),
+    ]
 
 
 def _gate_lines(gate: dict[str, Any] | None) -> list[str]:
@@ -612,7 +637,7 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         "",
         "## How it was made",
         "",
-        f"- Command: `{card['command']}`",
+        *_command_lines(card),
         f"- Close look: `{tr['preset']}` preset as {crop.get('size', '?')}x{crop.get('size', '?')} crops rendered "
         f"with the crop camera (box side x {crop.get('scale')}, centre shifted up to {crop.get('shift')} of the "
         f"side, native resolution {crop.get('native_resolution')}), seed {tr['seed']}, {tr['frames']} crops of "
