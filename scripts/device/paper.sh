@@ -6,7 +6,7 @@
 # to $OUT/<split>/ with device.json (device, render time, train time). Here, the data are made again with the same
 # seed (the same frames: generation is deterministic) and `robloc evaluate` scores the runs:
 #   .venv/bin/robloc generate --preset paper --motion stepped --seed 0 --out out/paper-stepped/data
-#   .venv/bin/robloc evaluate --model <files_at>/random --data out/paper-stepped/data --protocol random ...
+#   .venv/bin/robloc evaluate --model <files_at>/random --data out/paper-stepped/data --split random ...
 # LOOKS=per_frame renders each frame's looks anew (the preset's default, per_recording, renders each recording's
 # once, as a real lab's: docs/paper-reproduction.md, "Is it the looks?").
 # The same commands run on a CPU (tested here with small numbers: STEPS=20 FRAMES=90 SKIP_WHEELS=1).
