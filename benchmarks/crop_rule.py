@@ -42,7 +42,7 @@ def measure(loc: Localiser, data: Dataset, frames: int, share: float, tries: int
         side = int(rng.integers(4))
         for boxes, box in (("cut", cut_box(true_box, side, share)), ("true", true_box)):
             for grow in (0, tries):
-                loc.grow_tries = grow
+                loc.configure(grow_tries=grow)
                 r = loc.read(rgb, K, box=box)
                 p = loc.answer(r, robot=f.robot)
                 row = out.setdefault(f"{boxes} boxes, grow_tries {grow}", {"px": [], "held": [], "j": []})

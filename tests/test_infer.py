@@ -295,6 +295,6 @@ def test_crops_of_one_zoom_share_one_area_filter_and_are_the_same_pixels():
     box = np.array([300.0, 100.0, 800.0, 650.0])  # 550 px: a 160 px crop shrinks it more than twice
     shrunk: dict = {}
     for b in [box, *shifted_boxes(box, (0.06,))]:
-        crop, _ = crop_camera(b, K, 160, 1.4)
+        crop, _ = crop_camera(b, K, 160, 1.4, 24.0)
         np.testing.assert_array_equal(warp_image(image, K, crop, shrunk=shrunk), warp_image(image, K, crop))
     assert len(shrunk) == 1

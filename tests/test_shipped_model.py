@@ -152,11 +152,11 @@ def test_a_crop_that_cut_an_upright_arm_is_grown_to_hold_it_and_render_and_compa
     half = np.array([u.min(), (v.min() + v.max()) / 2, u.max(), v.max()], dtype=np.float64)  # the lower half
     held = {}
     for tries in (0, 2):
-        loc.grow_tries = tries
+        loc.configure(grow_tries=tries)
         reading = loc.read(frame.rgb, KINECT, box=half)
         u0, v0, u1, v1 = reading.box
         held[tries] = frame.mask[max(0, int(v0)) : int(v1), max(0, int(u0)) : int(u1)].sum() / frame.mask.sum()
-    loc.grow_tries = 0  # as loaded: the crop grows with render and compare
+    loc.use("default")  # as loaded: the crop grows with render and compare
     assert held[0] < 0.9 and held[2] > 0.97, held
     refined = Localiser.from_pretrained(refine=True)
     p = refined.predict(frame.rgb, KINECT, robot="ur3")
@@ -164,3 +164,34 @@ def test_a_crop_that_cut_an_upright_arm_is_grown_to_hold_it_and_render_and_compa
     # tolerance: within 0.25 of the card's mean mask IoU on its test set (0.76 as shipped; this arm: 0.79)
     assert iou > card_figures()["mask_iou"] - 0.25, iou
     assert 0 < p.quality <= 1 and p.trusted_keypoints.sum() >= 4, p.quality
+
+
+def test_the_shipped_models_answer_from_their_own_saved_settings_whatever_the_codes_defaults(request):
+    """Every shipped model.json holds its inference settings whole, each preset (``robloc.infer.settings``), and
+    its card describes them; a default retuned in code then changes no shipped answer."""
+    from dataclasses import fields
+
+    from robloc.infer.settings import PRESETS, InferenceSettings
+
+    every = {f.name for f in fields(InferenceSettings)}
+    for name in ("default", "paper"):
+        top = json.loads((shipped_model_dir(name) / "model.json").read_text())
+        assert set(top["inference"]) == set(PRESETS)
+        assert all(set(top["inference"][p]) == every for p in PRESETS), name
+        assert top["card"]["inference"] == top["inference"]["default"]
+    robot = load_robot("ur5")
+    with Renderer(robot, KINECT) as r:
+        rgb = r.render(np.array([0.4, -1.3, 1.5, -1.4, -1.57, 0.0]), look_at([1.6, 1.0, 1.0], [0.0, 0.0, 0.4])).rgb
+
+    def answers() -> dict:
+        out = {}
+        for name, preset in (("default", "default"), ("default", "fast"), ("default", "refined"), ("paper", "default")):
+            loc = Localiser.from_pretrained(name).use(preset)
+            out[name, preset] = {k: v for k, v in loc.predict(rgb, KINECT).to_json().items() if k != "time_ms"}
+        return out
+
+    before = answers()
+    changed = request.getfixturevalue("other_inference_defaults")
+    assert changed.close_passes == 3 and changed.close_view_scales == (1.4,)
+    after = answers()
+    assert after == before

@@ -20,15 +20,19 @@ from robloc.dataset.presets import preset_config
 from robloc.errors import InputError
 from robloc.evaluate import evaluate
 from robloc.infer import Localiser, export_graphs, export_onnx
-from robloc.infer.stages import FIT_SCALE_OF_CROP, GATE_FEATURES, MASK_LOGITS, Gate
+from robloc.infer.settings import InferenceSettings
+from robloc.infer.stages import GATE_FEATURES, Gate
 from robloc.metrics import mask_iou
 from robloc.model import create_model, load_model, model_config, save_model, save_two_stage
+from robloc.pipeline.gate import MASK_LOGITS
 from robloc.robots import load_robot
 from robloc.train.config import TrainConfig
 from robloc.train.data import sensor_and_lens
 from robloc.train.loop import train
 from robloc.train.losses import LossWeights, total_loss
 from robloc.warp import canonical_warp, map_pixels, warp_image
+
+S = InferenceSettings()  # today's defaults, for the stage functions called alone
 
 CAMERAS = [
     Intrinsics.kinect_v2(),
@@ -126,7 +130,7 @@ def test_the_next_box_keeps_the_mask_parts_along_the_keypoint_skeleton_and_drops
     assert kept.sum() == mask.sum() - 9
     assert along_skeleton(look, user, bones, band=0.0) is mask  # off: the whole mask
     np.testing.assert_allclose(box_of(look, user, bones, 0.2), [120.0, 109.5, 140.0, 154.0])
-    np.testing.assert_allclose(box_of(look, user), [120.0, 109.5, 158.0, 158.0])  # no bones: to the speck
+    np.testing.assert_allclose(box_of(look, user, None, 0.2), [120.0, 109.5, 158.0, 158.0])  # no bones: to the speck
     far = replace(look, keypoints_px=np.full((4, 2), 1e12))  # keypoints nowhere near any part: the whole mask
     np.testing.assert_array_equal(along_skeleton(far, user, bones, band=0.2), mask)
     lost = look.keypoints_px.copy()
@@ -342,14 +346,16 @@ def test_the_speed_setting_looks_only_through_the_passes_and_says_so_in_its_repo
     loc = Localiser.load(two_stage)
     assert not loc.fast
     fast = Localiser.load(two_stage, fast=True)
-    assert fast.fast and fast.close_view_scales == fast.close_view_shifts == () and fast.search_below == 0.0
+    s = fast.settings
+    assert fast.fast and s.close_view_scales == s.close_view_shifts == () and s.search_below == 0.0
+    assert fast.preset == "fast" and loc.preset == "default"
     crops_seen = []
     run = fast.forward_close
     fast.forward_close = lambda crops, cameras, type_needed=True: crops_seen.append(len(crops)) or run(crops, cameras)
     fast.close_types = lambda crops, cameras: crops_seen.append(len(crops)) or run(crops, cameras)["type_logits"]
     p = fast.predict(data.rgb(f), data.intrinsics)
     # the passes' looks, one crop each: no search's batch, no type vote's views
-    assert p.robot_found and 1 <= len(crops_seen) <= fast.close_passes and set(crops_seen) == {1}
+    assert p.robot_found and 1 <= len(crops_seen) <= s.close_passes and set(crops_seen) == {1}
     assert p.keypoints_px.shape == (8, 2) and p.T_cam_base is not None
     m = evaluate(two_stage, frames, tmp_path / "fast", part="all", progress=False, fit=False, fast=True)
     assert m["fast"] is True and "speed setting" in (tmp_path / "fast" / "report.md").read_text()
@@ -368,8 +374,10 @@ def test_the_last_box_is_looked_at_again_at_other_sizes_and_the_looks_vote_on_th
     rgb, K = data.rgb(f), data.intrinsics
     box = points_box(np.argwhere(data.mask(f))[:, ::-1])
     size = loc.close.config.input_size[0]
-    views = look_at_views(loc.forward_close, rgb, K, box, size, (1.1, 1.4, 1.8))
-    one = look_closely(loc.forward_close, rgb, K, box, size, scale=1.4)  # a batch answers as its crops alone
+    views = look_at_views(loc.forward_close, rgb, K, box, size, (1.1, 1.4, 1.8), S.min_crop_side_px)
+    one = look_closely(
+        loc.forward_close, rgb, K, box, size, 1.4, S.min_crop_side_px
+    )  # a batch answers as its crops alone
     np.testing.assert_allclose(views[1].keypoints_px, one.keypoints_px, atol=1e-3)
     np.testing.assert_allclose(views[1].box, one.box)
     assert views[2].box[2] - views[2].box[0] > views[1].box[2] - views[1].box[0] > views[0].box[2] - views[0].box[0]
@@ -387,7 +395,7 @@ def test_the_last_box_is_looked_at_again_at_other_sizes_and_the_looks_vote_on_th
     assert {tuple(np.round(d, 6)) for d in shift} == {(0.05, 0), (-0.05, 0), (0.1, 0), (-0.1, 0), (0, 0.05),
                                                       (0, -0.05), (0, 0.1), (0, -0.1)}  # fmt: skip
     voted = loc.read(rgb, K)  # predict's path: the vote changes the type, nothing else
-    loc.close_view_scales = loc.close_view_shifts = ()
+    loc.configure(close_view_scales=(), close_view_shifts=())
     alone = loc.read(rgb, K)
     np.testing.assert_array_equal(voted.keypoints_px, alone.keypoints_px)
     np.testing.assert_array_equal(voted.mask, alone.mask)
@@ -395,7 +403,7 @@ def test_the_last_box_is_looked_at_again_at_other_sizes_and_the_looks_vote_on_th
 
 def test_the_wrist_pass_looks_at_the_distal_keypoints_and_takes_only_those_it_is_surer_of(two_stage, frames, tmp_path):
     from robloc.camera import focus_box
-    from robloc.infer.stages import DISTAL_VIEW_SCALE, look_closely, with_distal
+    from robloc.infer.stages import look_closely, with_distal
 
     distal = load_robot("ur5").distal_keypoints
     assert distal == (4, 5, 6, 7)  # a six-joint arm's: what its elbow turns (the wrist's and the flange's)
@@ -410,8 +418,10 @@ def test_the_wrist_pass_looks_at_the_distal_keypoints_and_takes_only_those_it_is
     f = data.frames[0]
     rgb, K = data.rgb(f), data.intrinsics
     size = loc.close.config.input_size[0]
-    look = look_closely(loc.forward_close, rgb, K, points_box(np.argwhere(data.mask(f))[:, ::-1]), size)
-    wrist = look_closely(loc.forward_close, rgb, K, focus_box(look.keypoints_px, distal), size, scale=DISTAL_VIEW_SCALE)
+    true_box = points_box(np.argwhere(data.mask(f))[:, ::-1])
+    look = look_closely(loc.forward_close, rgb, K, true_box, size, S.box_scale, S.min_crop_side_px)
+    wrist_box = focus_box(look.keypoints_px, distal)
+    wrist = look_closely(loc.forward_close, rgb, K, wrist_box, size, S.distal_view_scale, S.min_crop_side_px)
     wrist = replace(wrist, confidence=np.where(np.arange(8) % 2 == 0, 1.0, 0.0))  # surer of 0, 2, 4, 6
     both = with_distal(look, wrist, distal)
     taken = np.array([4, 6])
@@ -482,22 +492,23 @@ def test_the_surest_look_is_taken_unless_its_mask_runs_into_its_crops_edge(two_s
     data = Dataset(frames)
     f = data.frames[0]
     box = points_box(np.argwhere(data.mask(f))[:, ::-1])
-    looks = look_at_boxes(
-        loc.forward_close, data.rgb(f), data.intrinsics, [box, box, box], loc.close.config.input_size[0]
-    )
+    size = loc.close.config.input_size[0]
+    looks = look_at_boxes(loc.forward_close, data.rgb(f), data.intrinsics, [box] * 3, size, (1.1,) * 3, 24.0)
     inside = np.zeros_like(looks[0].crop_mask)
     inside[10:-10, 10:-10] = True  # a robot well inside its crop
     looks = [replace(look, crop_mask=inside) for look in looks]
     assert edge_share(looks[0]) == 0.0
     sure = [looks[0], replace(looks[1], confidence=looks[1].confidence + 1.0), looks[2]]
-    assert surest(sure) == 1
+    assert surest(sure, S.search_max_edge) == 1
     mask = np.zeros_like(looks[1].crop_mask)
     mask[:, :3] = True  # runs along the whole left edge: its column and three pixels of the top and bottom rows
     n = mask.shape[0]
     assert edge_share(replace(looks[1], crop_mask=mask)) == pytest.approx((n - 2 + 6) / (4 * n - 4))
     cut = [looks[0], replace(sure[1], crop_mask=mask), looks[2]]
-    assert surest(cut) in (0, 2)  # a look that cut the robot is not taken ...
-    assert surest([replace(sure[1], crop_mask=mask), looks[0]]) == 0  # ... though the first always may be
+    assert surest(cut, S.search_max_edge) in (0, 2)  # a look that cut the robot is not taken ...
+    assert (
+        surest([replace(sure[1], crop_mask=mask), looks[0]], S.search_max_edge) == 0
+    )  # ... though the first always may be
 
 
 def test_an_unsure_first_look_searches_inside_the_finders_box_and_never_elsewhere(two_stage, frames):
@@ -505,15 +516,13 @@ def test_an_unsure_first_look_searches_inside_the_finders_box_and_never_elsewher
     data = Dataset(frames)
     f = data.frames[0]
     rgb, K = data.rgb(f), data.intrinsics
-    loc.search_below = 0.0  # never searches
-    plain = loc.read(rgb, K)
-    loc.search_below = 2.0  # always searches: every confidence is below 1
-    searched = loc.read(rgb, K)
+    plain = loc.configure(search_below=0.0).read(rgb, K)  # never searches
+    searched = loc.configure(search_below=2.0).read(rgb, K)  # always searches: every confidence is below 1
     assert plain.robot_found == searched.robot_found
     true_box = points_box(np.argwhere(data.mask(f))[:, ::-1])
-    given = [loc.read(rgb, K, box=true_box) for loc.search_below in (0.0, 2.0)]  # a given box: no search
+    given = [loc.configure(search_below=b).read(rgb, K, box=true_box) for b in (0.0, 2.0)]  # a given box: no search
     np.testing.assert_array_equal(given[0].keypoints_px, given[1].keypoints_px)
-    loc.search_tiles = ()  # nothing to search: as if it never did
+    loc.configure(search_tiles=())  # nothing to search: as if it never did
     if plain.robot_found:
         np.testing.assert_array_equal(loc.read(rgb, K).keypoints_px, plain.keypoints_px)
 
@@ -526,11 +535,11 @@ def test_the_close_looks_per_image_are_a_setting(two_stage, frames):
     batches = []
     forward_close = loc.forward_close
     loc.forward_close = lambda crops, cameras: batches.append(len(crops)) or forward_close(crops, cameras)
-    loc.grow_tries = 0  # this close look's mask covers every crop: a grown crop's look is tested apart
+    loc.configure(grow_tries=0)  # this close look's mask covers every crop: a grown crop's look is tested apart
     calls = []
     for passes, views, shifts in ((1, (), ()), (2, (), ()), (2, (1.4,), ()), (2, (1.4,), (0.06,))):
         batches.clear()
-        loc.close_passes, loc.close_view_scales, loc.close_view_shifts = passes, views, shifts
+        loc.configure(close_passes=passes, close_view_scales=views, close_view_shifts=shifts)
         loc.read(data.rgb(f), data.intrinsics, box=true_box)
         calls.append(list(batches))
     assert calls[0] == [1]  # one look, one crop
@@ -545,7 +554,7 @@ def test_bench_times_each_stage_and_a_first_look_that_searches(two_stage):
     loc = Localiser.load(two_stage)
     r = benchmark(loc, repeats=2, batch=2)
     assert r["finder_ms"] > 0 and r["close_look_ms"] > 0 and r["searching_fit_median_ms"] > 0
-    assert isinstance(r["searches"], bool) and loc.search_below < 1.0  # the setting is given back
+    assert isinstance(r["searches"], bool) and loc.settings == loc.presets["default"]  # the setting is given back
 
 
 def test_a_close_look_alone_reads_each_crop_whole_with_its_own_camera(two_stage, crops, tmp_path):
@@ -635,7 +644,7 @@ def test_a_close_look_in_robot_sizes_takes_the_metres_of_the_type_predict_settle
     own = loc.answer(reading, fit=False)
     np.testing.assert_allclose(own.raw_keypoints_cam, reading.keypoints_as(loc.robots.index(own.robot_type)))
     side = reading.box[2] - reading.box[0]  # the fit discounts outliers from a share of the crop it saw
-    assert loc.observation(reading, 0).scale_px == pytest.approx(FIT_SCALE_OF_CROP * side)
+    assert loc.observation(reading, 0).scale_px == pytest.approx(loc.settings.fit_scale_of_crop * side)
     fitted = loc.answer(reading, robot="ur10")
     if fitted.T_cam_base is not None:  # started from the UR10's metres: the base as far as the reading says
         assert np.linalg.norm(fitted.base_cam) > 0.5 * np.linalg.norm(big.raw_keypoints_cam[0])
@@ -869,7 +878,7 @@ def test_the_no_robot_gate_is_chosen_on_validation_data_and_kept_with_the_model(
     assert [g["data"] for g in gate["chosen_on"]] == ["frames", "frames"]  # names, never paths
     loc = Localiser.load(tmp_path / "m")
     assert gate["features"] == ["confidence"]  # too few frames without a robot to weigh more features against
-    assert loc.gate == Gate.from_json(gate)
+    assert loc.settings.gate == Gate.from_json(gate)
     scores = []
     for d in (frames, empty_frames):
         data = Dataset(d)
@@ -884,7 +893,7 @@ def test_the_no_robot_gate_is_chosen_on_validation_data_and_kept_with_the_model(
     # and the built-in one is kept; test_the_mask_threshold_chosen_... below has one to find)
     mask = json.loads((tmp_path / "m" / "model.json").read_text())["mask"]
     assert [g["data"] for g in mask["chosen_on"]] == ["frames", "frames"]
-    assert mask["logit"] == loc.mask_logit == 0.0 and set(mask["mean_iou"]) == {f"{t:g}" for t in MASK_LOGITS}
+    assert mask["logit"] == loc.settings.mask_logit == 0.0 and set(mask["mean_iou"]) == {f"{t:g}" for t in MASK_LOGITS}
     assert mask["robot_frames"] == sum(f.robot_visible for d in (frames, empty_frames) for f in Dataset(d).frames)
     bad = subprocess.run([sys.executable, "-m", "robloc.cli", *args[:-2], str(tmp_path / "nowhere")],
                          capture_output=True, text=True, timeout=300)  # fmt: skip
@@ -928,7 +937,7 @@ def test_the_gate_chosen_on_validation_data_is_the_gate_predict_applies(two_stag
     assert tuple(gate["features"]) == FITTED_FEATURES and "confidence_alone" in gate
     save_two_stage(two_stage / "finder", two_stage / "close", folder, extra={"gate": gate})
     loc = Localiser.load(folder)
-    assert loc.gate == Gate.from_json(gate) and loc.gate.features == FITTED_FEATURES
+    assert loc.settings.gate == Gate.from_json(gate) and loc.settings.gate.features == FITTED_FEATURES
     confirmed = said_no = empty = 0
     for d in (frames, empty_frames):
         data = Dataset(d)
@@ -942,7 +951,7 @@ def test_the_gate_chosen_on_validation_data_is_the_gate_predict_applies(two_stag
                 empty += 1
                 said_no += not found
     assert (confirmed, said_no, empty) == (gate["confirmed"], gate["said_no_robot"], gate["frames_without_robot"])
-    loc.gate = None  # no gate: every first look whose mask covers 1 % of its crop confirms
+    loc.configure(gate=Gate(threshold=-np.inf))  # no score: every first look whose mask covers 1 % of its crop
     data = Dataset(empty_frames)
     for f in data.frames:
         first = loc.first_look(data.rgb(f), data.frame_intrinsics(f))
@@ -958,7 +967,6 @@ def test_a_gate_that_reads_the_last_pass_decides_once_the_passes_are_done(two_st
     data = Dataset(frames)
     f = next(f for f in data.frames if f.robot_visible)
     rgb, K = data.rgb(f), data.frame_intrinsics(f)
-    loc.gate = None
     evidence = loc.gate_evidence(rgb, K)
     assert evidence is not None
     found, first, last = evidence
@@ -969,12 +977,13 @@ def test_a_gate_that_reads_the_last_pass_decides_once_the_passes_are_done(two_st
     value = GATE_FEATURES["last_confidence_log_odds"](found, first, last)
     assert value == GATE_FEATURES["confidence_log_odds"](found, last, first)  # the first look's feature, of the last
     for threshold, said in ((value - 1e-6, True), (value + 1e-6, False)):
-        loc.gate = Gate(threshold=threshold, features=("last_confidence_log_odds",))
-        assert loc.gate.reads_last and loc.gate.sees_robot(found, first) == seen  # the first look's part alone
-        assert loc.gate.sees_robot(found, first, last) == (seen and said)
+        gate = Gate(threshold=threshold, features=("last_confidence_log_odds",))
+        loc.configure(gate=gate)
+        assert gate.reads_last and gate.sees_robot(found, first) == seen  # the first look's part alone
+        assert gate.sees_robot(found, first, last) == (seen and said)
         assert loc.read(rgb, K).robot_found == (seen and said)
     with pytest.raises(ValueError, match="last pass"):
-        loc.gate.features_of(found, first)
+        gate.features_of(found, first)
     assert not Gate().reads_last and Gate().sees_robot(found, first) == Gate().sees_robot(found, first, last)
 
 
@@ -1035,14 +1044,15 @@ def test_the_card_of_a_gated_model_carries_its_gate(two_stage, crops, frames, em
     out = write_two_stage_card(two_stage / "finder", close_run, tmp_path / "report", tmp_path / "shipped", "make x")
     assert json.loads((out / "model.json").read_text())["gate"] == gate
     assert "mask" not in json.loads((out / "model.json").read_text())  # none chosen: none written
-    assert Localiser.load(out).gate == Gate.from_json(gate)
+    assert Localiser.load(out).settings.gate == Gate.from_json(gate)
     assert '"No robot" gate' in (out / "MODEL_CARD.md").read_text()
     # ... and its mask's threshold
     mask = {"logit": 1.5, "chosen_on": gate["chosen_on"], "robot_frames": 3, "mean_iou": {"0": 0.5, "1.5": 0.6}}
     save_two_stage(two_stage / "finder", two_stage / "close", gated, extra={"gate": gate, "mask": mask})
     evaluate(gated, frames, tmp_path / "report", part="all", progress=False, fit=False)
     out = write_two_stage_card(two_stage / "finder", close_run, tmp_path / "report", tmp_path / "shipped1", "make x")
-    assert json.loads((out / "model.json").read_text())["mask"] == mask and Localiser.load(out).mask_logit == 1.5
+    assert json.loads((out / "model.json").read_text())["mask"] == mask
+    assert Localiser.load(out).settings.mask_logit == 1.5
     assert "mask logit above 1.5" in (out / "MODEL_CARD.md").read_text()
     # a close look trained on from a run that started from pretrained weights: its card names them and their licence
     record = json.loads((close_run / "config.json").read_text())
@@ -1053,7 +1063,7 @@ def test_the_card_of_a_gated_model_carries_its_gate(two_stage, crops, frames, em
     assert json.loads((out / "model.json").read_text())["card"]["close_pretrained"].endswith("MIT)")
 
 
-def test_a_card_measured_again_after_its_runs_are_gone(two_stage, crops, frames, tmp_path, monkeypatch):
+def test_a_card_measured_again_after_its_runs_are_gone(two_stage, crops, frames, tmp_path, monkeypatch, request):
     """`robloc model-card --remeasure`: the evaluation sections and model.json's numbers are the new report's,
     the record of how the model was made stays, and a report of another model is refused with nothing written."""
     import shutil
@@ -1091,14 +1101,20 @@ def test_a_card_measured_again_after_its_runs_are_gone(two_stage, crops, frames,
     third = (shipped / "MODEL_CARD.md").read_text()
     assert third.count('"No robot" gate') == 1 and "mean keypoint confidence of 0.05 or more" in third
     assert third.index('"No robot" gate') < third.index("- Wall time:") < third.index("## Evaluation on unseen data")
-    # inference changed since (more views vote on the type): the card's description says how it runs now
-    import robloc.infer.stages as stages
-
-    now = f"with {len(stages.CLOSE_VIEW_SCALES)} more crop size(s)"
-    monkeypatch.setattr(stages, "CLOSE_VIEW_SCALES", (1.4, 1.6, 1.8, 2.0, 2.2, 2.4, 2.6))
+    # the card describes the model's own settings: a default changed in code changes nothing ...
+    top = json.loads((shipped / "model.json").read_text())
+    now = f"with {len(top['inference']['default']['close_view_scales'])} more crop size(s)"
+    assert request.getfixturevalue("other_inference_defaults") != S
+    remeasure_two_stage_card(shipped, tmp_path / "third")
+    assert now in third and (shipped / "MODEL_CARD.md").read_text() == third
+    monkeypatch.undo()
+    # ... the model's settings changed (more views vote on the type): its description says how it runs now
+    top["inference"]["default"]["close_view_scales"] = [1.4, 1.6, 1.8, 2.0, 2.2, 2.4, 2.6]
+    (shipped / "model.json").write_text(json.dumps(top))
     remeasure_two_stage_card(shipped, tmp_path / "third")
     fourth = (shipped / "MODEL_CARD.md").read_text()
-    assert now in third and fourth == third.replace(now, "with 7 more crop size(s)")
+    assert fourth == third.replace(now, "with 7 more crop size(s)")
+    assert json.loads((shipped / "model.json").read_text())["card"]["inference"] == top["inference"]["default"]
 
 
 def test_a_robot_sized_false_blob_costs_an_image_without_the_robot_what_its_hardest_pixels_say():
@@ -1166,12 +1182,11 @@ def test_the_mask_answered_is_the_crops_pixels_above_the_models_mask_logit(two_s
     data = Dataset(frames)
     f = next(f for f in data.frames if f.robot_visible)
     rgb, K = data.rgb(f), data.frame_intrinsics(f)
-    assert loc.mask_logit == 0.0  # where the model.json holds none
+    assert loc.settings.mask_logit == 0.0  # where the model.json holds none
     _close_look_knowing_the_truth(loc, data, inside=1.2, outside=0.8)
     at = {}
     for logit in (0.0, 1.0, 2.0):
-        loc.mask_logit = logit
-        at[logit] = loc.read(rgb, K)
+        at[logit] = loc.configure(mask_logit=logit).read(rgb, K)
     whole, robot, none = (at[t].mask for t in (0.0, 1.0, 2.0))
     np.testing.assert_array_equal(whole, at[0.0].look.mask(at[0.0].user, 0.0))  # the whole crop is above 0
     assert whole.sum() > robot.sum() > 0 == none.sum() and not (robot & ~whole).any()
@@ -1195,7 +1210,7 @@ def test_hard_negatives_are_the_finders_boxes_cut_as_the_close_look_sees_them(tw
     assert neg.is_crops and len(neg) == len(source)  # this finder sees a robot everywhere: a box per frame
     for f, g in zip(neg.frames, source.frames, strict=True):
         found, user = loc.find(source.rgb(g), source.intrinsics)
-        crop, square = crop_camera(found.box, user, size)
+        crop, square = crop_camera(found.box, user, size, S.box_scale, S.min_crop_side_px)
         assert not f.robot_visible and not neg.mask(f).any() and neg.frame_intrinsics(f) == crop
         np.testing.assert_allclose(f.box, square, atol=1e-3)
         np.testing.assert_allclose(f.keypoints_cam, g.keypoints_cam, atol=1e-6)  # the crop's camera frame is the same
@@ -1215,27 +1230,30 @@ def test_hard_negatives_are_the_finders_boxes_cut_as_the_close_look_sees_them(tw
 
 # -- render and compare, and a crop that holds the robot ---------------------------------------------------------
 def test_a_crop_is_grown_on_the_sides_its_mask_runs_into_and_not_at_the_images_border(two_stage, frames):
-    from robloc.infer.stages import GROW_SHARE, cut_share, cut_sides, grown_box, look_at_boxes
+    from robloc.infer.stages import cut_share, cut_sides, grown_box, look_at_boxes
+
+    share, edge, kp_edge = S.grow_share, S.grow_edge, S.grow_keypoint_edge
 
     loc = Localiser.load(two_stage)
     data = Dataset(frames)
     f = data.frames[0]
     K = data.intrinsics
     box = np.array([40.0, 30.0, 100.0, 90.0])  # well inside the image
-    look = look_at_boxes(loc.forward_close, data.rgb(f), K, [box], loc.close.config.input_size[0])[0]
+    look = look_at_boxes(loc.forward_close, data.rgb(f), K, [box], loc.close.config.input_size[0], (1.1,), 24.0)[0]
     n = look.crop_mask.shape[0]
     inside = np.zeros((n, n), bool)
     inside[10:-10, 10:-10] = True
-    assert grown_box(replace(look, crop_mask=inside), K) is None and cut_share(replace(look, crop_mask=inside), K) == 0
+    held = replace(look, crop_mask=inside)
+    assert grown_box(held, K, share, edge, kp_edge) is None and cut_share(held, K, kp_edge) == 0
     upright = inside.copy()
     upright[: n // 2, n // 2 - 4 : n // 2 + 4] = True  # an arm straight up, out of the crop's top
     cut = replace(look, crop_mask=upright)
-    assert cut_sides(cut, K).tolist() == [False, True, False, False]
+    assert cut_sides(cut, K, edge, kp_edge).tolist() == [False, True, False, False]
     side = look.box[2] - look.box[0]
-    np.testing.assert_allclose(grown_box(cut, K), look.box + [0, -GROW_SHARE * side, 0, 0])
+    np.testing.assert_allclose(grown_box(cut, K, share, edge, kp_edge), look.box + [0, -share * side, 0, 0])
     # the same mask in a crop at the image's top edge: the image cut the robot, not the crop
     top = replace(cut, box=np.array([40.0, -0.5, 40.0 + side, -0.5 + side]))
-    assert not cut_sides(top, K).any() and grown_box(top, K) is None
+    assert not cut_sides(top, K, edge, kp_edge).any() and grown_box(top, K, share, edge, kp_edge) is None
 
 
 def test_the_close_look_looks_again_at_a_grown_crop_only_where_it_cut_the_robot_less(two_stage, frames):
@@ -1246,12 +1264,11 @@ def test_the_close_look_looks_again_at_a_grown_crop_only_where_it_cut_the_robot_
     batches = []
     forward_close = loc.forward_close
     loc.forward_close = lambda crops, cameras: batches.append(len(crops)) or forward_close(crops, cameras)
-    loc.close_passes, loc.close_view_scales, loc.close_view_shifts = 1, (), ()
-    loc.grow_tries = 0
+    loc.configure(close_passes=1, close_view_scales=(), close_view_shifts=(), grow_tries=0)
     kept = loc.read(data.rgb(f), data.intrinsics, box=true_box)
     assert batches == [1]
     batches.clear()
-    loc.grow_tries = 2
+    loc.configure(grow_tries=2)
     grown = loc.read(data.rgb(f), data.intrinsics, box=true_box)
     # one look at the grown crop; it cuts as much (its mask is everywhere), so the first look stays
     assert batches == [1, 1] and np.array_equal(grown.box, kept.box)

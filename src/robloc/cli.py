@@ -230,8 +230,7 @@ def _localiser(model: str | None, backend: str, outline: float = 0.0, fast: bool
     from robloc.infer import Localiser
 
     loc = Localiser.load(model or "default", backend=backend, fast=fast, refine=refine)
-    loc.outline_weight = outline
-    return loc
+    return loc.configure(outline_weight=outline)
 
 
 REFINE_HELP = ("render and compare after the fit: hypotheses scored against the close look's mask, the best refined "
@@ -471,7 +470,10 @@ def cmd_stack(args: argparse.Namespace) -> None:
         return
     if not (args.finder and args.close and args.out):
         raise InputError("stack needs --finder, --close and --out (or --model and --gate-data)")
-    out = save_two_stage(args.finder, args.close, args.out, {"distal_pass": True} if args.distal else None)
+    from robloc.infer.settings import InferenceSettings, saved_presets
+
+    inference = saved_presets(InferenceSettings(distal_pass=args.distal))  # today's defaults, the wrist pass as said
+    out = save_two_stage(args.finder, args.close, args.out, {"inference": inference})
     if args.gate_data:
         _choose_settings(out, args.gate_data)
     print(f"wrote the two-stage model {out} (finder {args.finder}, close look {args.close})")
@@ -479,9 +481,11 @@ def cmd_stack(args: argparse.Namespace) -> None:
 
 def _choose_settings(folder: Path, gate_data: list[str]) -> None:
     """A two-stage folder's "no robot" gate, then its mask threshold (the answers behind that gate), chosen on
-    ``gate_data`` and written into its model.json; everything else there is kept."""
+    ``gate_data`` and written into its model.json: the records of the choice (``gate``, ``mask``) and every
+    preset of its inference settings (``robloc.infer.settings``); everything else there is kept."""
     from robloc.fileio import write_json
     from robloc.infer import Localiser
+    from robloc.infer.settings import with_settings
     from robloc.infer.stages import Gate
     from robloc.pipeline.gate import choose_gate, choose_mask_logit
     from robloc.weights import read_model_json
@@ -489,16 +493,16 @@ def _choose_settings(folder: Path, gate_data: list[str]) -> None:
     top = read_model_json(folder)
     if "stages" not in top:
         raise InputError(f"{folder} is not a two-stage model folder: a gate is a two-stage model's")
-    loc = Localiser.load(folder)
-    gate = choose_gate(loc, gate_data)
-    write_json(folder / "model.json", {**top, "gate": gate})
-    loc.gate = Gate.from_json(gate)  # the mask is chosen behind the new gate, on the answers predict will give
+    gate = choose_gate(Localiser.load(folder), gate_data)
+    top = {**with_settings(top, gate=Gate.from_json(gate)), "gate": gate}
+    write_json(folder / "model.json", top)
     said = (f"; 'no robot' on {gate['said_no_robot']} of the {gate['frames_without_robot']} frames without one"
             if gate.get("frames_without_robot") else "")  # fmt: skip
     print(f"'no robot' gate ({', '.join(gate['features'])}) keeps {gate['confirmed']} of the "
           f"{gate['found_by_finder']} robots the finder found{said}")  # fmt: skip
-    mask = choose_mask_logit(loc, gate_data)
-    write_json(folder / "model.json", {**top, "gate": gate, "mask": mask})
+    # the mask is chosen behind the new gate, on the answers predict will give
+    mask = choose_mask_logit(Localiser.load(folder), gate_data)
+    write_json(folder / "model.json", {**with_settings(top, mask_logit=float(mask["logit"])), "mask": mask})
     iou = mask["mean_iou"][format(mask["logit"], "g")]
     print(f"mask threshold: logit {mask['logit']:g} (mean IoU {iou} on the {mask['robot_frames']} robot frames; "
           f"logit 0: {mask['mean_iou'].get('0')})")  # fmt: skip
@@ -517,7 +521,7 @@ def cmd_bench(args: argparse.Namespace) -> None:
                 path = export_onnx(loc.model, Path(tmp) / "model.onnx")
                 close = export_graphs(loc.close, Path(tmp) / "close.onnx")[0] if loc.two_stage else None
                 runner = Localiser(loc.model, backend="onnx", onnx_path=path, close=loc.close, close_onnx_path=close,
-                                   gate=loc.gate, mask_logit=loc.mask_logit)  # fmt: skip
+                                   settings=loc.settings, presets=loc.presets)  # fmt: skip
                 if args.fast:
                     runner.make_fast()
             else:

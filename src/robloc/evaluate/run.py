@@ -73,7 +73,7 @@ def evaluate(
     render and compare after the fit (``Localiser.make_refined``)."""
     model_path = Path(model_path)
     loc = Localiser.load(model_path, fast=fast, refine=refine)
-    loc.outline_weight = outline_weight
+    loc.configure(outline_weight=outline_weight)
     data = Dataset(data_dir)
     if protocol is not None and protocol not in data.splits:
         raise InputError(f"{data_dir} has no split {protocol!r}: it has {', '.join(data.splits) or 'none'}")
@@ -84,7 +84,8 @@ def evaluate(
     robots, names = list(cfg.robots), list(cfg.keypoint_names)
     metrics = compute_metrics(ev, data, robots, names, loc.canonical)
     metrics["fast"] = loc.fast
-    metrics["refine"] = None if loc.refine is None else asdict(loc.refine)
+    metrics["refine"] = None if loc.settings.refine is None else asdict(loc.settings.refine)
+    metrics["inference"] = {"preset": loc.preset, "settings": loc.settings.to_json()}
     if fitted is not None:
         metrics["fitted"] = fitted_metrics(fitted, ev, names)
         metrics["fitted"]["outline_weight"] = float(outline_weight)

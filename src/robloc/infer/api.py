@@ -25,25 +25,13 @@ from scipy.spatial.transform import Rotation
 
 from robloc.camera import Intrinsics, focus_box, pixels_to_json, square_box
 from robloc.errors import InputError, RoblocError
-from robloc.fit import OUTLINE_WEIGHT, Observation, TooFewKeypoints, fit_robot
+from robloc.fit import Observation, TooFewKeypoints, fit_robot
 from robloc.infer.images import check_intrinsics, read_image, reduced, reduction
 from robloc.infer.onnx import _cached_onnx, _onnx_session, _part_sessions, graph_parts
+from robloc.infer.settings import PRESETS, InferenceSettings, read_settings
 from robloc.infer.stages import (
-    BOX_SCALE,
-    CLOSE_MIN_MASK_SHARE,
-    CLOSE_PASSES,
-    CLOSE_VIEW_SCALES,
-    CLOSE_VIEW_SHIFTS,
-    DISTAL_VIEW_SCALE,
-    FIT_SCALE_OF_CROP,
-    GROW_TRIES,
-    MASK_LOGIT,
-    SEARCH_BELOW,
-    SEARCH_TILES,
-    SKELETON_BAND,
     CloseLook,
     Found,
-    Gate,
     box_of,
     cut_share,
     find_robot,
@@ -180,15 +168,6 @@ class Prediction:
         return d
 
 
-# The speed setting (``Localiser.load(..., fast=True)``, ``robloc predict --fast``): the close look's passes, but no
-# search inside the finder's box and no type vote. Chosen on the validation renders (freecam seed 13 / lab seed 11,
-# onnxruntime; docs/inference.md, "The speed setting"): type 91.9 / 92.6 -> 90.2 / 87.0 %, fitted joints 29.2 /
-# 30.4 -> 30.9 / 34.4 cm; one pass instead of two is a little faster (80 against 103 ms per image, paired) but loses
-# the type 7 points there (84.5 / 85.6 %) and, on the real photographs, the recentred box (real-dev fitted joints
-# 9.2 -> 32.0 cm).
-FAST_SETTINGS: dict[str, Any] = {"close_view_scales": (), "close_view_shifts": (), "search_below": 0.0}
-
-
 def _bones(robots: list[str], keypoint_names: list[str]) -> list[tuple[int, int]]:
     """The keypoint skeleton of a model's robots (``Robot.bones``) as indices of the model's keypoints: the bones
     all its robots have, between keypoints the model has."""
@@ -212,41 +191,16 @@ class Localiser:
         onnx_path: str | Path | None = None,
         close: torch.nn.Module | None = None,
         close_onnx_path: str | Path | None = None,
-        gate: Gate | None = None,
-        mask_logit: float = MASK_LOGIT,
+        settings: InferenceSettings | None = None,
+        presets: dict[str, InferenceSettings] | None = None,
     ):
         # the networks run as eval-mode copies with their batch norms folded into their convolutions (the same
         # function, about a tenth less CPU time: ``robloc.model.fold``); the modules given are left as they are
         self.model = fold_batch_norms(model)
-        # when the close look confirms the finder's robot (its model's own, chosen by stack; the built-in one: a
-        # mean keypoint confidence of CLOSE_MIN_CONFIDENCE); None: whenever its mask covers a little of its crop
-        self.gate = gate if gate is not None else Gate()
-        # ... and answers with the mask of its crop's pixels whose logit is above this (its model's own: stack)
-        self.mask_logit = float(mask_logit)
-        # the close look's extra looks at its last box, which vote on the type (``CLOSE_VIEW_SCALES``); () skips
-        # them: about 7 ms less per image on this 2-core CPU, the type a point or three less often right
-        self.close_view_scales: tuple[float, ...] = CLOSE_VIEW_SCALES
-        # ... and the looks at it shifted by these shares of its side, four each (``CLOSE_VIEW_SHIFTS``); () skips them
-        self.close_view_shifts: tuple[float, ...] = CLOSE_VIEW_SHIFTS
-        # a first close look less sure than this searches inside the finder's box (``SEARCH_BELOW``); 0 never does
-        self.search_below = SEARCH_BELOW
-        # close looks per image before the extra views (``CLOSE_PASSES``), and the squares searched inside the
-        # finder's box (``SEARCH_TILES``: (share of the box's side, tiles per axis)): fewer is faster
-        self.close_passes = CLOSE_PASSES
-        self.search_tiles: tuple[tuple[float, int], ...] = SEARCH_TILES
-        # looks at a crop grown where the last pass's mask runs into its sides (``GROW_TRIES``, which render and
-        # compare turns on: ``make_refined``); 0 never grows it
-        self.grow_tries = 0
-        # the next pass's box from the mask's parts along the keypoint skeleton (``SKELETON_BAND``); 0: all of it
-        self.skeleton_band = SKELETON_BAND
-        # the wrist pass's keypoints (``robloc.infer.stages.DISTAL_VIEW_SCALE``): () unless the two-stage model.json
-        # says its close look was trained on distal crops (``robloc stack --distal``)
-        self.distal: tuple[int, ...] = ()
-        # how much the fit weighs the robot's outline against the answer's mask (``robloc.fit.OUTLINE_WEIGHT``;
-        # 0: the keypoints alone, the default)
-        self.outline_weight = OUTLINE_WEIGHT
-        # render and compare after the fit (``robloc.refine``; two stages): None leaves it out (``make_refined``)
-        self.refine: RefineSettings | None = None
+        # how the model answers (``robloc.infer.settings``): its model.json's presets, and the one in use
+        base = settings if settings is not None else InferenceSettings()
+        self.presets = dict(presets) if presets else {name: base.preset(name) for name in PRESETS}
+        self.settings = base
         self.config = model.config
         self.close = fold_batch_norms(close) if close is not None else None
         # a close look loaded alone (a cropnet run): each image is taken as its crop, e.g. crop data sets
@@ -275,25 +229,48 @@ class Localiser:
         return self.close is not None
 
     @property
-    def fast(self) -> bool:
-        """Whether the localiser runs the speed setting (``FAST_SETTINGS``: no search, no type vote)."""
-        return self.two_stage and all(getattr(self, k) == v for k, v in FAST_SETTINGS.items())
+    def preset(self) -> str | None:
+        """The name of the model's preset the settings in use are (``PRESETS``), None where they were changed."""
+        return next((name for name, s in self.presets.items() if s == self.settings), None)
 
-    def make_fast(self) -> Localiser:
-        """The speed setting (``FAST_SETTINGS``): the close look's passes alone (no search, no type vote), the type
-        and the 3D a little worse; returns the localiser. A one-network model has nothing to leave out."""
-        for k, v in FAST_SETTINGS.items():
-            setattr(self, k, v)
+    @property
+    def fast(self) -> bool:
+        """Whether the localiser runs the model's speed setting (no search, no type vote)."""
+        return self.two_stage and self.preset == "fast"
+
+    @property
+    def distal(self) -> tuple[int, ...]:
+        """The keypoints the wrist pass looks at again (the robot's distal ones), () where it is off."""
+        return load_robot(self.robots[0]).distal_keypoints if self.settings.distal_pass else ()
+
+    def use(self, preset: str) -> Localiser:
+        """Run as the model's saved preset ``preset`` (``robloc.infer.settings.PRESETS``); returns the localiser."""
+        if preset not in self.presets:
+            raise InputError(f"no inference preset {preset!r} (known: {', '.join(self.presets)})")
+        self.settings = self.presets[preset]
         return self
 
+    def configure(self, **changes: Any) -> Localiser:
+        """The settings in use with ``changes`` (``InferenceSettings`` field names); returns the localiser."""
+        self.settings = self.settings.configured(**changes)
+        return self
+
+    def make_fast(self) -> Localiser:
+        """The speed setting (the model's ``fast`` preset): the close look's passes alone (no search, no type
+        vote), the type and the 3D a little worse; returns the localiser. A one-network model has nothing to
+        leave out."""
+        return self.use("fast")
+
     def make_refined(self, settings: RefineSettings | None = None) -> Localiser:
-        """Render and compare after the fit (``robloc.refine``, its ``settings`` or the chosen ones): every fitted
-        answer checked against the image, with a quality score and its silhouette, and the close look's crop grown
-        where it cut the robot (``grow_tries``); returns the localiser."""
+        """Render and compare after the fit (``robloc.refine``; the model's ``refined`` preset, with ``settings``
+        for its comparison where given): every fitted answer checked against the image, with a quality score and
+        its silhouette, and the close look's crop grown where it cut the robot (``grow_tries``); returns the
+        localiser."""
         if not self.two_stage:
             raise InputError("render and compare needs a two-stage model (its close look's mask and crop)")
-        self.refine = settings or RefineSettings()
-        self.grow_tries = GROW_TRIES  # and a crop that holds the robot
+        self.use("refined")
+        if settings is not None:
+            self.configure(refine=settings)
         return self
 
     @classmethod
@@ -301,22 +278,24 @@ class Localiser:
         """A training run folder, a model folder (one network, or two stages: ``model.json`` naming a ``finder``
         and a ``close`` folder) or a shipped model's name; with ``backend="onnx"``, each network's ``model.onnx``
         (written by ``robloc export``) runs under onnxruntime. A shipped model has none: it is exported once into
-        the cache (``~/.cache/robloc/onnx``). ``fast``: the speed setting (``make_fast``)."""
+        the cache (``~/.cache/robloc/onnx``). The settings are the model's own (its model.json's ``"inference"``
+        presets: ``robloc.infer.settings``): ``fast``, the speed setting (``make_fast``); ``refine``, render and
+        compare (``make_refined``)."""
         folder = model_folder(path)
         stages = stage_folders(folder)
+        saved = read_model_json(folder)
+        presets = {name: read_settings(saved, name) for name in PRESETS}
         if stages is None:
             model = load_model(folder)
-            return cls(model, backend=backend, onnx_path=_onnx_file(model, folder, path, backend))
-        finder, close = (load_model(f) for f in stages)
-        chosen = read_model_json(folder)
-        gate, mask = chosen.get("gate") or {}, chosen.get("mask") or {}
-        loc = cls(
-            finder, backend=backend, onnx_path=_onnx_file(finder, stages[0], path, backend), close=close,
-            close_onnx_path=_onnx_file(close, stages[1], path, backend),
-            gate=Gate.from_json(gate), mask_logit=mask.get("logit", MASK_LOGIT),
-        )  # fmt: skip
-        if chosen.get("distal_pass"):
-            loc.distal = load_robot(loc.robots[0]).distal_keypoints
+            loc = cls(model, backend=backend, onnx_path=_onnx_file(model, folder, path, backend),
+                      settings=presets["default"], presets=presets)  # fmt: skip
+        else:
+            finder, close = (load_model(f) for f in stages)
+            loc = cls(
+                finder, backend=backend, onnx_path=_onnx_file(finder, stages[0], path, backend), close=close,
+                close_onnx_path=_onnx_file(close, stages[1], path, backend), settings=presets["default"],
+                presets=presets,
+            )  # fmt: skip
         if fast:
             loc.make_fast()
         return loc.make_refined() if refine else loc
@@ -434,7 +413,7 @@ class Localiser:
     ) -> tuple[Found, CloseLook, CloseLook] | None:
         """Two stages: what the "no robot" gate reads of one image, the gate itself left out: what the finder
         found, the first close look on its box and the last pass's look (None: the finder saw none). What the gate
-        is chosen from (``robloc.evaluate.gate``)."""
+        is chosen from (``robloc.pipeline.gate``)."""
         if self.close is None:
             raise InputError("the gate's evidence needs a two-stage model")
         return self._read(rgb, intrinsics, None, evidence_only=True)[1]
@@ -456,7 +435,8 @@ class Localiser:
         if self.close is None:
             mask = unwarp_mask((out["mask_logits"][0, 0] > 0).astype(np.uint8), user, self.canonical)
             return Reading(user, assumed, True, logits, raw, raw_px, confidence, mask), None
-        found = find_robot(out["mask_logits"][0, 0], raw_px, user, self.canonical)
+        s = self.settings
+        found = find_robot(out["mask_logits"][0, 0], raw_px, user, self.canonical, s.found_min_pixels)
         given_box = box
         if box is not None:
             found = replace(found, robot_found=True, box=np.asarray(box, dtype=np.float64))
@@ -464,21 +444,21 @@ class Localiser:
         if not found.robot_found:
             return nothing, None
         box, look, first, size = found.box, None, None, self.close.config.input_size[0]
-        passes = max(1, self.close_passes)
+        passes = s.close_passes
         for n in range(passes):  # then again on the box the close look found
             # only the last pass's type is read (the type vote): the others may skip a type branch
             network = self._untyped_close if n < passes - 1 and self._skips_type else self.forward_close
-            look = look_closely(network, rgb, user, box, size)
+            look = self._look(network, rgb, user, box, size)
             if n == 0 and given_box is None:  # the finder's robot confirmed, then looked for inside its box
                 first = look
                 if not evidence_only and not self._confirms(found, look):
                     return nothing, None
                 look, box = self._search(rgb, user, box, look, network)
-            looked_at, box = box, box_of(look, user, self.bones, self.skeleton_band)
+            looked_at, box = box, box_of(look, user, self.bones, s.skeleton_band)
             if box is None:
                 break
         if n < passes - 1 and self._skips_type and not evidence_only:  # ended early: the last look typed
-            look = replace(look, type_logits=look_closely(self.forward_close, rgb, user, looked_at, size).type_logits)
+            look = replace(look, type_logits=self._look(self.forward_close, rgb, user, looked_at, size).type_logits)
         evidence = None if first is None else (found, first, look)
         if evidence_only:
             return None, evidence
@@ -486,35 +466,38 @@ class Localiser:
             return nothing, evidence  # a gate that reads the last pass's look
         look, looked_at = self._hold_robot(rgb, user, look, looked_at, size)
         # the last box again at other crop sizes and shifted (the looks vote on the type), and the wrist pass
-        boxes, scales = [looked_at] * len(self.close_view_scales), list(self.close_view_scales)
-        shifted = shifted_boxes(looked_at, self.close_view_shifts)
-        boxes, scales = [*boxes, *shifted], [*scales, *[BOX_SCALE] * len(shifted)]
+        boxes, scales = [looked_at] * len(s.close_view_scales), list(s.close_view_scales)
+        shifted = shifted_boxes(looked_at, s.close_view_shifts)
+        boxes, scales = [*boxes, *shifted], [*scales, *[s.box_scale] * len(shifted)]
         # the wrist pass's box is cut as its training crops were (``focus_box``)
         wrist = focus_box(look.keypoints_px, self.distal) if self.distal else None
         if wrist is not None:
-            wrist_look = look_at_boxes(self.forward_close, rgb, user, [wrist], size, (DISTAL_VIEW_SCALE,))[0]
+            wrist_look = self._look(self.forward_close, rgb, user, wrist, size, s.distal_view_scale)
             look = with_distal(look, wrist_look, self.distal)
         if boxes:  # the type's views: their type alone (under torch the trunk's finer maps are skipped)
-            look = voted(look, list(types_at_boxes(self.close_types, rgb, user, boxes, size, tuple(scales))))
+            types = types_at_boxes(self.close_types, rgb, user, boxes, size, tuple(scales), s.min_crop_side_px)
+            look = voted(look, list(types))
         # the close view's type: it sees what tells a UR5 from a UR10
         reading = Reading(user, assumed, True, look.type_logits, look.keypoints_cam, look.keypoints_px,
-                          look.confidence, look.mask(user, self.mask_logit), look.box, found.mask_pixels,
+                          look.confidence, look.mask(user, s.mask_logit), look.box, found.mask_pixels,
                           look.keypoints_cam_by_type, look)  # fmt: skip
-        if self.refine is not None and look.crop_logits is not None:  # what render and compare checks against
-            reading.evidence = Evidence.from_crop(look.crop, look.crop_logits, rgb, user, self.refine.evidence_size,
-                                                  self.refine.evidence_logit)  # fmt: skip
+        if s.refine is not None and look.crop_logits is not None:  # what render and compare checks against
+            reading.evidence = Evidence.from_crop(look.crop, look.crop_logits, rgb, user, s.refine.evidence_size,
+                                                  s.refine.evidence_logit)  # fmt: skip
         return reading, evidence
 
     def find(self, rgb: np.ndarray, intrinsics: Intrinsics | None = None) -> tuple[Found, Intrinsics]:
         """Two stages: what the finder alone says of one image (a robot or not, its box in the user's image), and
         the user's intrinsics (assumed where not given). What hard negatives are cut from
-        (``robloc.dataset.negatives``)."""
+        (``robloc.pipeline.negatives``)."""
         if self.close is None:
             raise InputError("the finder alone needs a two-stage model")
         x, user, _ = self.preprocess(rgb, intrinsics)
         out = self.forward(x[None])
         raw = np.concatenate([out["base"][0][None], out["joints"][0]]).astype(np.float64)
-        return find_robot(out["mask_logits"][0, 0], user.project(raw), user, self.canonical), user
+        found = find_robot(out["mask_logits"][0, 0], user.project(raw), user, self.canonical,
+                           self.settings.found_min_pixels)  # fmt: skip
+        return found, user
 
     def first_look(self, rgb: np.ndarray, intrinsics: Intrinsics | None = None) -> tuple[Found, CloseLook] | None:
         """Two stages: what the finder found and the close look on its box, before the gate confirms the robot
@@ -524,19 +507,26 @@ class Localiser:
         found, user = self.find(rgb, intrinsics)
         if not found.robot_found:
             return None
-        return found, look_closely(self.forward_close, rgb, user, found.box, self.close.config.input_size[0])
+        return found, self._look(self.forward_close, rgb, user, found.box, self.close.config.input_size[0])
+
+    def _look(
+        self, network: Any, rgb: np.ndarray, user: Intrinsics, box: np.ndarray, size: int, scale: float | None = None
+    ) -> CloseLook:
+        """The close look (``network``) on the crop around ``box``, its square grown ``scale`` times (the
+        settings' ``box_scale`` where not given), as the settings cut crops."""
+        scale = self.settings.box_scale if scale is None else scale
+        return look_closely(network, rgb, user, box, size, scale, self.settings.min_crop_side_px)
 
     def _confirms(self, found: Found, look: CloseLook) -> bool:
-        """Whether the first close ``look`` on the finder's box confirms its robot (``gate``; without one, a
-        mask on at least CLOSE_MIN_MASK_SHARE of the crop; a gate that reads the last pass's look answers for
-        the first look's part here, and the rest once the passes are done)."""
-        if self.gate is None:
-            return float(look.crop_mask.mean()) >= CLOSE_MIN_MASK_SHARE
-        return self.gate.sees_robot(found, look)
+        """Whether the first close ``look`` on the finder's box confirms its robot (the settings' ``gate``; a gate
+        that reads the last pass's look answers for the first look's part here, and the rest once the passes are
+        done)."""
+        return self.settings.gate.sees_robot(found, look)
 
     def _confirms_last(self, found: Found, first: CloseLook, last: CloseLook) -> bool:
         """Whether a gate that reads the last pass's look confirms the robot with it (True for any other)."""
-        return self.gate is None or not self.gate.reads_last or self.gate.sees_robot(found, first, last)
+        gate = self.settings.gate
+        return not gate.reads_last or gate.sees_robot(found, first, last)
 
     def _search(
         self, rgb: np.ndarray, user: Intrinsics, box: np.ndarray, look: CloseLook, network: Any = None
@@ -544,12 +534,15 @@ class Localiser:
         """The first close ``look``, on the finder's ``box``, and that box; if it is unsure (``search_below``), the
         surest of it and the looks inside the box (``search_boxes``, one batch of ``network``, the close look by
         default) and the box that one looked at."""
-        if float(look.confidence.mean()) >= self.search_below or not self.search_tiles:
+        s = self.settings
+        if float(look.confidence.mean()) >= s.search_below or not s.search_tiles:
             return look, box
-        boxes = search_boxes(box, self.search_tiles)
+        boxes = search_boxes(box, s.search_tiles)
         network = network or self.forward_close
-        looks = [look, *look_at_boxes(network, rgb, user, boxes, self.close.config.input_size[0])]
-        best = surest(looks)
+        scales = (s.box_scale,) * len(boxes)
+        size = self.close.config.input_size[0]
+        looks = [look, *look_at_boxes(network, rgb, user, boxes, size, scales, s.min_crop_side_px)]
+        best = surest(looks, s.search_max_edge)
         return looks[best], [box, *boxes][best]
 
     def _hold_robot(
@@ -559,15 +552,19 @@ class Localiser:
         ``grow_tries`` looks at the crop grown there, each kept where it cuts the robot less and the close look is at
         least as sure of its keypoints; the look and the box
         it looked at (the square crop, as the next looks cut it)."""
-        for _ in range(self.grow_tries):
-            grown = grown_box(look, user)
+        s = self.settings
+        for _ in range(s.grow_tries):
+            grown = grown_box(look, user, s.grow_share, s.grow_edge, s.grow_keypoint_edge)
             if grown is None:
                 break
-            wider = look_closely(self.forward_close, rgb, user, grown, size, scale=1.0)
-            if cut_share(wider, user) >= cut_share(look, user) or wider.confidence.mean() < look.confidence.mean():
+            wider = self._look(self.forward_close, rgb, user, grown, size, 1.0)
+            edge = s.grow_keypoint_edge
+            if cut_share(wider, user, edge) >= cut_share(look, user, edge) or (
+                wider.confidence.mean() < look.confidence.mean()
+            ):
                 break
             # the looks after this one (the type vote's) grow their crops from a box as the passes' were cut
-            look, box = wider, square_box(grown, 1.0 / BOX_SCALE)
+            look, box = wider, square_box(grown, 1.0 / s.box_scale)
         return look, box
 
     def _read_as_crop(self, rgb: np.ndarray, intrinsics: Intrinsics | None) -> Reading:
@@ -581,9 +578,9 @@ class Localiser:
         def network(crops: np.ndarray, cameras: np.ndarray) -> dict[str, np.ndarray]:
             return _run(self.model, self._session, {"image": crops, "camera": cameras})
 
-        look = look_closely(network, rgb, intrinsics, whole, self.config.input_size[0], scale=1.0)
+        look = self._look(network, rgb, intrinsics, whole, self.config.input_size[0], 1.0)
         return Reading(intrinsics, False, True, look.type_logits, look.keypoints_cam, look.keypoints_px,
-                       look.confidence, look.mask(intrinsics, self.mask_logit), look.box,
+                       look.confidence, look.mask(intrinsics, self.settings.mask_logit), look.box,
                        keypoints_cam_by_type=look.keypoints_cam_by_type)  # fmt: skip
 
     def answer(
@@ -605,15 +602,16 @@ class Localiser:
         if fit:
             try:
                 refined = None
-                if self.refine is not None and r.evidence is not None:
+                s = self.settings
+                if s.refine is not None and r.evidence is not None:
                     obs = self.observation(r, self.robots.index(robot_type), with_mask=True)
                     refined = refine(load_robot(robot_type), obs, r.user, r.evidence, q=joint_angles,
-                                     settings=self.refine)  # fmt: skip
+                                     settings=s.refine)  # fmt: skip
                     result = refined.fit
                 else:
                     obs = self.observation(r, self.robots.index(robot_type))
                     result = fit_robot(load_robot(robot_type), obs, r.user, q=joint_angles,
-                                       outline_weight=self.outline_weight)  # fmt: skip
+                                       outline_weight=s.outline_weight)  # fmt: skip
                 kp_cam, kp_px, q, T, residual = (
                     result.keypoints_cam, result.keypoints_px, result.q, result.T_cam_base, result.residual_px,
                 )  # fmt: skip
@@ -650,9 +648,10 @@ class Localiser:
     def observation(self, r: Reading, type_index: int, with_mask: bool = False) -> Observation:
         """What the fit takes from a reading where a robot was found, its depths read as robot type
         ``type_index``'s; the mask with it when the fit weighs the outline (``outline_weight``) or ``with_mask``;
-        a close look's keypoints discounted as outliers from a share of its crop's side (``FIT_SCALE_OF_CROP``)."""
-        mask = r.mask if self.outline_weight > 0 or with_mask else None
-        scale = None if r.box is None else FIT_SCALE_OF_CROP * float(r.box[2] - r.box[0])
+        a close look's keypoints discounted as outliers from a share of its crop's side (``fit_scale_of_crop``)."""
+        s = self.settings
+        mask = r.mask if s.outline_weight > 0 or with_mask else None
+        scale = None if r.box is None else s.fit_scale_of_crop * float(r.box[2] - r.box[0])
         return Observation.from_network(r.keypoints_as(type_index), r.user, r.confidence, mask=mask, scale_px=scale)
 
     def _nothing(self, r: Reading, joint_angles: np.ndarray | None, robot: str | None) -> Prediction:

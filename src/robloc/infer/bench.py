@@ -56,17 +56,18 @@ def benchmark(loc: Localiser, size: tuple[int, int] | None = None, repeats: int 
         crop = np.random.default_rng(0).random((1, 3, s[1], s[0]), dtype=np.float32)
         camera = np.array([[4.0 * s[0], 4.0 * s[0], s[0] / 2, s[1] / 2]], np.float32)
         stages["close_look_ms"] = _timed(lambda: loc.forward_close(crop, camera), repeats)[0]
-        stages["close_passes"] = loc.close_passes
+        settings = loc.settings
+        stages["close_passes"] = settings.close_passes
         # more looks at the last box, in one batch: other crop sizes, and shifted (four per shift)
-        stages["close_views"] = len(loc.close_view_scales) + 4 * len(loc.close_view_shifts)
+        stages["close_views"] = len(settings.close_view_scales) + 4 * len(settings.close_view_shifts)
         stages["wrist_pass"] = bool(loc.distal)  # ... with the look at the wrist in that batch
         first = loc.first_look(image, intrinsics)  # does this image's first look search inside the finder's box?
-        stages["searches"] = first is not None and float(first[1].confidence.mean()) < loc.search_below
-        below, loc.search_below = loc.search_below, 2.0  # every first look searches (confidences are below 1)
+        stages["searches"] = first is not None and float(first[1].confidence.mean()) < settings.search_below
+        loc.configure(search_below=2.0)  # every first look searches (confidences are below 1)
         try:
             stages["searching_fit_median_ms"] = _timed(lambda: loc.predict(image, intrinsics), repeats)[0]
         finally:
-            loc.search_below = below
+            loc.settings = settings
         reading = loc.read(image, intrinsics)
         stages["fit_ms"] = (
             _timed(lambda: loc.answer(reading), repeats)[0] - _timed(lambda: loc.answer(reading, fit=False), repeats)[0]

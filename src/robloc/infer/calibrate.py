@@ -174,11 +174,12 @@ def calibrate_images(
                 votes += softmax(r.type_logits)
         robot = loc.robots[int(votes.argmax())]
     kind = loc.robots.index(robot)  # the depths in that robot's metres
-    refined = loc.refine is not None
+    refined = loc.settings.refine is not None
     observations = [None if r is None else loc.observation(r, kind, with_mask=refined) for r in found]
     evidences = [None if r is None else r.evidence for r in found] if refined else None
     return calibrate(load_robot(robot), observations, qs, intrinsics, sources, reasons,
-                     outline_weight=loc.outline_weight, evidences=evidences, settings=loc.refine)  # fmt: skip
+                     outline_weight=loc.settings.outline_weight, evidences=evidences,
+                     settings=loc.settings.refine)  # fmt: skip
 
 
 def write_calibration(cal: Calibration, out: str | Path, camera_frame: str, base_frame: str) -> Path:

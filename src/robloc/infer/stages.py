@@ -22,97 +22,16 @@ from robloc.camera import Intrinsics, points_box, square_box
 from robloc.errors import InputError
 from robloc.warp import canonical_warp, map_pixels, unwarp_logits, unwarp_mask, warp_image
 
-# A robot is found when the finder's mask has at least this many pixels in its canonical camera (256x212):
-# a robot 15 px tall there covers more than this. Measured on robot-free renders and photos: docs/geometry.md.
-FOUND_MIN_PIXELS = 12
-# ... and the close look agrees: its first look's mask, on the finder's box, covers at least this share of its
-# crop, and the model's "no robot" gate (``Gate``: on the first look, or once the passes are done where it reads
-# the last pass's look too) passes. A two-stage folder without a gate of its own uses the
-# first workcell close look's: mean keypoint confidence CLOSE_MIN_CONFIDENCE or more (0.177 on lab seed 11, 300
-# frames at 512x424, and 0.175 on freecam seed 13, 500, keeping 99 % of their robots).
-CLOSE_MIN_MASK_SHARE = 0.01
-CLOSE_MIN_CONFIDENCE = 0.17
-# The gate's mask pixels "surely robot": a crop mask logit above this (probability 0.95).
+# Every knob of this path (how many looks, which views vote, when to search, how a box is cut and grown) is a
+# field of ``robloc.infer.settings.InferenceSettings``, saved with each model; the functions here take them as
+# arguments. What stays here defines things rather than tunes them:
+# the gate's "sure robot" mask pixels: a crop mask logit above this (probability 0.95; ``GATE_FEATURES``)
 SURE_LOGIT = 3.0
-BOX_SCALE = 1.1  # the crop's side / the box's longer side: inside the range the close look trained on
-MIN_CROP_SIDE_PX = 24.0  # in the user's image: a smaller box is grown to this
-# Close looks per image: the first on the finder's box, then each on the box the last one found. Chosen on the
-# validation sets for the pretrained close look (session 12; fitted joints on freecam seed 13 / lab seed 11): 3
-# passes 40.1 / 43.9 cm, 2 passes 38.0 / 40.9 (one close look fewer: 8 ms on a 2-core CPU); the plain close look
-# before it had 3.
-CLOSE_PASSES = 2
-# ... then the last box looked at again with a crop this many times its side (more sizes: a batch), and the looks
-# vote on the robot type (their mean type logits); the keypoints, confidences and mask stay the last pass's.
-# Chosen on the validation sets (lab seed 11, freecam seed 13; type): no second look 85.6 / 85.2 %, at 1.25 85.6 /
-# 88.2, at 1.4 88.6 / 87.8, at 1.0, 1.25 and 1.4 86.9 / 88.2 (and 8 ms more than one). Taking the keypoints'
-# median over the looks too gained on renders but lost on real photos (real-dev 2D median 5.6 -> 39 px):
-# docs/geometry.md. Chosen again in session 23 for the type branch (type, freecam / lab validation, the views'
-# logits cached; with the shifts below): 1.4 alone 91.9 / 90.9 %, 1.25 + 1.4 91.9 / 91.8, 1.4 + 1.6 91.5 / 92.6,
-# 1.4 + 1.6 + 1.8 91.9 / 92.6, 1.25 to 2.0 (five sizes) 91.5 / 91.8, none 91.5 / 88.7 (docs/geometry.md).
-CLOSE_VIEW_SCALES = (1.4, 1.6, 1.8)
-# ... and with the crop of the passes (BOX_SCALE) shifted by each of these shares of the box's longer side left,
-# right, up and down: four more looks per share, in the same batch, voting on the type too (a mean over views
-# the close look reads a little differently). Chosen on the validation sets (session 20; type, freecam seed 13 /
-# lab seed 11, the shipped weights): without 86.4 / 82.6 %, shifts of 0.04 88.1 / 85.7, 0.06 88.1 / 86.5, 0.08
-# 87.3 / 83.5, 0.12 86.9 / 84.8, 0.04 + 0.08 + 0.12 + diagonals 88.1 / 86.1; real-dev 100 % with each. Their
-# depths averaged into the keypoints' gained nothing on renders and lost on the real photos (docs/geometry.md).
-CLOSE_VIEW_SHIFTS = (0.06,)
-# Where the first close look on the finder's box is unsure (its keypoints' mean confidence below SEARCH_BELOW), it
-# looks again inside that box, in one batch, on squares of these shares of the box's longer side tiled across
-# it (side share, tiles per axis), and goes on from the look it is surest of. A finder's box that took in a
-# robot-coloured window sill, a shelf or a second arm besides the robot then costs a batch of looks, not the
-# answer: the close look is much surer on a crop that holds the robot alone (docs/geometry.md, "Searching the
-# finder's box").
-SEARCH_TILES = ((0.7, 2), (0.85, 2))
-# Chosen again for session 18's close look (session 21; the validation sets under onnxruntime, freecam seed 13 /
-# lab seed 11: type, fitted joints with the predicted / the true type, median time per image): below 0.6 (83 % of
-# first looks search) 88.5 / 86.6 %, 30.9 / 33.9 and 28.5 / 30.1 cm, 288 / 281 ms; below 0.4 88.1 / 87.0 %, 31.3 /
-# 33.3 and 28.9 / 29.7 cm, 203 / 188 ms; never 87.6 / 85.3 %, 31.7 / 33.6 and 31.0 / 29.0 cm, 204 / 200 ms
-# (docs/geometry.md, "Searching the finder's box").
-SEARCH_BELOW = 0.4
-# ... a look inside the box whose mask runs into its crop's edge on more than this share of the edge's pixels has
-# cut the robot (it is surest of the part it sees and reads it as a smaller, farther robot): it is not taken.
-SEARCH_MAX_EDGE = 0.02
-# The kinematic fit's robust loss starts to discount a close look's keypoint at this share of its crop's side, in
-# the user's pixels (``Observation.scale_px``): the close look's error is a share of the crop it saw, so a fixed
-# 3 px meant a different loss for every camera resolution (3 px is 2.5 % of a 512x424 render's crops, 0.6 % of
-# a 1280x720 photo's). Chosen on the validation sets (freecam seed 13 / lab seed 11; fitted joints with the true
-# type, mean cm; camera from given angles, median deg): 3 px 28.9 / 29.7 cm, 11.8 / 14.1 deg; 1 % 28.6 / 29.0,
-# 13.4 / 15.5; 1.5 % 28.4 / 29.2, 12.3 / 14.4; 2 % 28.5 / 29.3, 11.5 / 14.0; 3 % 28.9 / 29.7, 12.1 / 14.4; 4 %
-# 29.5 / 30.5, 13.1 / 15.1 (docs/geometry.md, "The fit's robust scale").
-FIT_SCALE_OF_CROP = 0.02
-# The mask the close look answers with is its crop's pixels with a logit above this: 0 (probability one half)
-# unless its two-stage model.json holds the threshold chosen for that close look on validation data (``robloc
-# stack --gate-data``: the one of MASK_LOGITS with the best mean mask IoU there; ``robloc.evaluate.gate``). The
-# boxes, the edge rule and the "no robot" gate keep logit 0 (docs/geometry.md, "The mask's threshold").
-MASK_LOGIT = 0.0
-# ... chosen among these: a grid around 0 wide enough that the best lies inside it (the shipped close look's: 1.5)
-MASK_LOGITS = (-1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0, 3.0)
-# The next pass's box keeps only the parts of the close look's mask that touch a band this share of the crop's
-# side wide around its keypoint skeleton (the robot description's bones): on real photos the mask also fires on
-# sunlit windows and red furniture a fraction of the robot's size away, and a box grown to take them in makes the
-# robot look small and near. 0 keeps the whole mask. Turned on for what it did on real-dev's photos (fitted
-# joints 22.6 -> 9.6 cm; so those photos no longer measure it unseen), the band chosen on the validation renders,
-# where the rule is a wash (fitted joints, freecam seed 13 / lab seed 11, cm): the whole mask 32.8 / 35.3, a band
-# of 0.3 34.5 / 36.2, 0.4 32.4 / 37.0, 0.5 31.9 / 36.6; the frames it changes go both ways (docs/geometry.md,
-# "The box along the skeleton").
-SKELETON_BAND = 0.5
-# The wrist pass: a close look trained on crops around the robot's distal keypoints too (``robloc generate
-# --crop-focus distal``) looks once more at the box around the last look's distal keypoints, its crop
-# DISTAL_VIEW_SCALE times that box's side (the middle of the training crops' DISTAL_SCALE), and those keypoints
-# are taken from that look where it is at least as sure of them (docs/geometry.md, "The wrist pass"). Only where
-# the two-stage model.json says its close look was trained for it (``robloc stack --distal``).
-DISTAL_VIEW_SCALE = 1.75
-# A crop that holds the robot: where the last pass's mask runs into a side of its crop (more than GROW_EDGE of that
-# side's pixels), or a keypoint lies at it, and that side lies inside the image, the robot goes on beyond it: the
-# crop is grown by GROW_SHARE of its side on each such side and looked at again, at most GROW_TRIES times, each new
-# look kept where it cuts the robot less and the close look is at least as sure of its keypoints (``grown_box``;
-# chosen on renders made to break the crop: docs/geometry.md, "A crop that holds the robot"). On with render and
-# compare (``Localiser.make_refined``).
-GROW_EDGE = 0.05
-GROW_KEYPOINT_EDGE = 0.02  # (the passes' crops hold their keypoints' box with 5 % to spare on each side)
-GROW_SHARE = 0.5
-GROW_TRIES = 2
+# the built-in "no robot" gate: mean keypoint confidence at least this (0.177 on lab seed 11, 300 frames at
+# 512x424, and 0.175 on freecam seed 13, 500, keep 99 % of their robots), the first look's mask on at least this
+# share of its crop
+CLOSE_MIN_CONFIDENCE = 0.17
+CLOSE_MIN_MASK_SHARE = 0.01
 
 
 @dataclass
@@ -140,22 +59,25 @@ class CloseLook:
     keypoints_cam_by_type: np.ndarray | None = None
     crop_logits: np.ndarray | None = None  # (S, S) the mask's logits (None: only ``crop_mask`` is known)
 
-    def mask(self, user: Intrinsics, logit: float = MASK_LOGIT) -> np.ndarray:
+    def mask(self, user: Intrinsics, logit: float) -> np.ndarray:
         """The mask pasted back into the user's image (H, W) bool (False outside the crop): the crop's pixels
-        whose mask logit is above ``logit`` (a model's own is ``Localiser.mask_logit``), the logits interpolated
+        whose mask logit is above ``logit`` (a model's own is its settings' ``mask_logit``), the logits interpolated
         to the user's pixels (``robloc.warp.unwarp_logits``) where they are known."""
         if self.crop_logits is None:
             return unwarp_mask(self.crop_mask.astype(np.uint8), user, self.crop)
         return unwarp_logits(self.crop_logits, user, self.crop, logit)
 
 
-def find_robot(mask_logits: np.ndarray, keypoints_px: np.ndarray, user: Intrinsics, canonical: Intrinsics) -> Found:
+def find_robot(
+    mask_logits: np.ndarray, keypoints_px: np.ndarray, user: Intrinsics, canonical: Intrinsics, min_pixels: int
+) -> Found:
     """The robot's box from the finder's canonical mask logits (h, w) and keypoints (K, 2, in the user's pixels):
     the box around the keypoints in the image and the connected parts of the mask (logit above 0) that touch it
-    (the mask alone is spotty on a distant robot, the keypoints alone miss the links' extent)."""
+    (the mask alone is spotty on a distant robot, the keypoints alone miss the links' extent); no robot where the
+    mask has fewer than ``min_pixels``."""
     mask_canonical = (mask_logits > 0).astype(np.uint8)
     pixels, peak = int(mask_canonical.sum()), float(mask_logits.max())
-    if pixels < FOUND_MIN_PIXELS:
+    if pixels < min_pixels:
         return Found(False, None, pixels, peak)
     kp = np.asarray(keypoints_px, dtype=np.float64)
     kp = kp[user.in_image(kp)]
@@ -186,11 +108,11 @@ def find_robot(mask_logits: np.ndarray, keypoints_px: np.ndarray, user: Intrinsi
 
 
 def crop_camera(
-    box: np.ndarray, user: Intrinsics, size: int, scale: float = BOX_SCALE
+    box: np.ndarray, user: Intrinsics, size: int, scale: float, min_side: float
 ) -> tuple[Intrinsics, np.ndarray]:
     """The crop camera of ``size`` pixels a side around ``box`` (its square grown ``scale`` times), and that
-    square box in the user's image."""
-    square = square_box(box, scale, min_side=MIN_CROP_SIDE_PX)
+    square box in the user's image; a square smaller than ``min_side`` pixels is grown to it."""
+    square = square_box(box, scale, min_side=min_side)
     return user.crop(square, size), square
 
 
@@ -200,11 +122,12 @@ def look_closely(
     user: Intrinsics,
     box: np.ndarray,
     size: int,
-    scale: float = BOX_SCALE,
+    scale: float,
+    min_side: float,
 ) -> CloseLook:
     """Run the close-look ``network`` (crops (B, 3, S, S) float32, cameras (B, 4) -> outputs) on the crop around
-    ``box`` of the user's image ``rgb`` (its square grown ``scale`` times)."""
-    return look_at_views(network, rgb, user, box, size, (scale,))[0]
+    ``box`` of the user's image ``rgb`` (its square grown ``scale`` times, at least ``min_side`` pixels)."""
+    return look_at_views(network, rgb, user, box, size, (scale,), min_side)[0]
 
 
 def look_at_views(
@@ -214,9 +137,10 @@ def look_at_views(
     box: np.ndarray,
     size: int,
     scales: tuple[float, ...],
+    min_side: float,
 ) -> list[CloseLook]:
     """The close look on crops around ``box`` grown each of ``scales`` times, in one batch of the network."""
-    return look_at_boxes(network, rgb, user, [box] * len(scales), size, scales)
+    return look_at_boxes(network, rgb, user, [box] * len(scales), size, scales, min_side)
 
 
 def shifted_boxes(box: np.ndarray, shifts: tuple[float, ...]) -> list[np.ndarray]:
@@ -233,11 +157,12 @@ def look_at_boxes(
     user: Intrinsics,
     boxes: list[np.ndarray],
     size: int,
-    scales: tuple[float, ...] | None = None,
+    scales: tuple[float, ...],
+    min_side: float,
 ) -> list[CloseLook]:
-    """The close look on the crop around each of ``boxes`` (grown ``scales`` times, one per box; BOX_SCALE where
-    not given), in one batch of the network."""
-    cameras, images, params = _crops(rgb, user, boxes, size, scales)
+    """The close look on the crop around each of ``boxes`` (grown ``scales`` times, one per box; squares at least
+    ``min_side`` pixels), in one batch of the network."""
+    cameras, images, params = _crops(rgb, user, boxes, size, scales, min_side)
     out = network(images, params)
     points = np.concatenate([out["base"][:, None], out["joints"]], 1).astype(np.float64)  # (B, K, 3)
     by_type = None
@@ -266,21 +191,21 @@ def types_at_boxes(
     user: Intrinsics,
     boxes: list[np.ndarray],
     size: int,
-    scales: tuple[float, ...] | None = None,
+    scales: tuple[float, ...],
+    min_side: float,
 ) -> np.ndarray:
     """The type logits (B, T) of the close look on the crops ``look_at_boxes`` would cut, from ``network``
     (crops, cameras) -> type logits: the type vote's views, whose keypoints and masks nobody reads."""
-    _, images, params = _crops(rgb, user, boxes, size, scales)
+    _, images, params = _crops(rgb, user, boxes, size, scales, min_side)
     return np.asarray(network(images, params), dtype=np.float64)
 
 
 def _crops(
-    rgb: np.ndarray, user: Intrinsics, boxes: list[np.ndarray], size: int, scales: tuple[float, ...] | None
+    rgb: np.ndarray, user: Intrinsics, boxes: list[np.ndarray], size: int, scales: tuple[float, ...], min_side: float
 ) -> tuple[list[tuple[Intrinsics, np.ndarray]], np.ndarray, np.ndarray]:
-    """The crop cameras (and squares) around ``boxes`` grown ``scales`` times (BOX_SCALE where not given), their
-    images as the network takes them (B, 3, S, S) in [0, 1] and their cameras' fx, fy, cx, cy (B, 4)."""
-    scales = scales or (BOX_SCALE,) * len(boxes)
-    cameras = [crop_camera(box, user, size, s) for box, s in zip(boxes, scales, strict=True)]
+    """The crop cameras (and squares) around ``boxes`` grown ``scales`` times, their images as the network takes
+    them (B, 3, S, S) in [0, 1] and their cameras' fx, fy, cx, cy (B, 4)."""
+    cameras = [crop_camera(box, user, size, s, min_side) for box, s in zip(boxes, scales, strict=True)]
     shrunk: dict[tuple[int, int], np.ndarray] = {}  # crops of one zoom (the shifted views) shrink the image alike
     images = np.stack([warp_image(rgb, user, crop, shrunk=shrunk) for crop, _ in cameras])
     params = np.array([[c.fx, c.fy, c.cx, c.cy] for c, _ in cameras], dtype=np.float32)
@@ -325,7 +250,7 @@ def with_distal(look: CloseLook, wrist: CloseLook, distal: tuple[int, ...]) -> C
     )
 
 
-def search_boxes(box: np.ndarray, tiles: tuple[tuple[float, int], ...] = SEARCH_TILES) -> list[np.ndarray]:
+def search_boxes(box: np.ndarray, tiles: tuple[tuple[float, int], ...]) -> list[np.ndarray]:
     """Squares inside ``box`` (u0, v0, u1, v1): for each (share, n) of ``tiles``, squares of ``share`` times its
     longer side, n per axis spread from one edge to the other (one, centred, along an axis shorter than that)."""
     u0, v0, u1, v1 = np.asarray(box, dtype=np.float64)
@@ -338,7 +263,7 @@ def search_boxes(box: np.ndarray, tiles: tuple[tuple[float, int], ...] = SEARCH_
     return squares
 
 
-def surest(looks: list[CloseLook], max_edge: float = SEARCH_MAX_EDGE) -> int:
+def surest(looks: list[CloseLook], max_edge: float) -> int:
     """The index of the look whose keypoints the close look is the most confident of (their mean confidence), the
     first look or one whose mask keeps off its crop's edge (``edge_share``)."""
     scores = [float(look.confidence.mean()) if i == 0 or edge_share(look) <= max_edge else -np.inf
@@ -353,17 +278,17 @@ def edge_share(look: CloseLook) -> float:
     return float(frame.mean())
 
 
-def cut_sides(look: CloseLook, user: Intrinsics, min_share: float = GROW_EDGE) -> np.ndarray:
+def cut_sides(look: CloseLook, user: Intrinsics, min_share: float, keypoint_edge: float) -> np.ndarray:
     """Which sides of the crop (left, top, right, bottom) the close look's mask runs into, on more than
-    ``min_share`` of that side's pixels, or one of its keypoints lies at or beyond it (within GROW_KEYPOINT_EDGE
-    of the crop's side), where that side lies inside the user's image (a robot cut by the image's own border is not cut
-    by the crop)."""
+    ``min_share`` of that side's pixels, or one of its keypoints lies at or beyond it (within ``keypoint_edge``
+    of the crop's side, a share of it), where that side lies inside the user's image (a robot cut by the image's
+    own border is not cut by the crop)."""
     m = look.crop_mask
     share = np.array([m[:, 0].mean(), m[0].mean(), m[:, -1].mean(), m[-1].mean()])
     n = m.shape[0]
     kp = map_pixels(look.keypoints_px, canonical_warp(look.crop, user))
     kp = kp[np.isfinite(kp).all(1)]
-    near = GROW_KEYPOINT_EDGE * n
+    near = keypoint_edge * n
     if len(kp):
         at = np.array([kp[:, 0].min() < near, kp[:, 1].min() < near, kp[:, 0].max() > n - 1 - near,
                        kp[:, 1].max() > n - 1 - near])  # fmt: skip
@@ -373,10 +298,12 @@ def cut_sides(look: CloseLook, user: Intrinsics, min_share: float = GROW_EDGE) -
     return (share > min_share) & inside
 
 
-def grown_box(look: CloseLook, user: Intrinsics, share: float = GROW_SHARE) -> np.ndarray | None:
-    """The close look's crop box grown by ``share`` of its side on each side its mask runs into (``cut_sides``),
-    or None where it cuts none."""
-    cut = cut_sides(look, user)
+def grown_box(
+    look: CloseLook, user: Intrinsics, share: float, min_share: float, keypoint_edge: float
+) -> np.ndarray | None:
+    """The close look's crop box grown by ``share`` of its side on each side its mask runs into (``cut_sides``
+    with ``min_share`` and ``keypoint_edge``), or None where it cuts none."""
+    cut = cut_sides(look, user, min_share, keypoint_edge)
     if not cut.any():
         return None
     box = np.asarray(look.box, dtype=np.float64)
@@ -384,11 +311,12 @@ def grown_box(look: CloseLook, user: Intrinsics, share: float = GROW_SHARE) -> n
     return box + side * share * np.array([-1.0, -1.0, 1.0, 1.0]) * cut
 
 
-def cut_share(look: CloseLook, user: Intrinsics) -> float:
-    """How much of the crop's cut sides the mask covers (their pixels' mean; 0 where it cuts none)."""
+def cut_share(look: CloseLook, user: Intrinsics, keypoint_edge: float) -> float:
+    """How much of the crop's cut sides the mask covers (their pixels' mean; 0 where it cuts none: ``cut_sides``
+    with any of its pixels and ``keypoint_edge``)."""
     m = look.crop_mask
     sides = [m[:, 0], m[0], m[:, -1], m[-1]]
-    cut = cut_sides(look, user, 0.0)
+    cut = cut_sides(look, user, 0.0, keypoint_edge)
     return float(np.mean([s.mean() for s, c in zip(sides, cut, strict=True) if c])) if cut.any() else 0.0
 
 
@@ -406,7 +334,7 @@ def _mask_probability(look: CloseLook) -> float:
 
 # What a "no robot" gate can read of the finder, the first close look (on the finder's box) and the last pass's
 # look, each larger where a robot is likelier. ``confidence`` is the gate of a model chosen on robots alone; the
-# others are what a gate fitted on robots and robot-free frames weighs (``robloc.evaluate.gate``): most robot-free
+# others are what a gate fitted on robots and robot-free frames weighs (``robloc.pipeline.gate``): most robot-free
 # boxes hold a pedestal, a cylinder or a photo's object that the close look calls robot with a low confidence, a
 # thin or unsure mask, or all three, and the passes' looks at it (searched, then on the box the first found) stay
 # unsure where a robot's grow sure.
@@ -440,11 +368,11 @@ GATE_FEATURES: dict[str, GateFeature] = {
 @dataclass(frozen=True)
 class Gate:
     """The "no robot" gate: the close look confirms the finder's robot when its first look's mask covers at least
-    CLOSE_MIN_MASK_SHARE of its crop and the score, a weighted sum of standardised ``GATE_FEATURES``, is at least
+    ``min_mask_share`` of its crop and the score, a weighted sum of standardised ``GATE_FEATURES``, is at least
     ``threshold``. A gate that reads the last pass's look (a ``last_`` feature) scores once the passes are done;
     any other on the first look, before the rest is looked at. One feature with weight 1, mean 0, scale 1 is a
     plain threshold on it (the built-in gate: mean keypoint confidence ``CLOSE_MIN_CONFIDENCE``). Chosen per model
-    on validation data (``robloc.evaluate.gate.choose_gate``) and kept in its two-stage ``model.json``."""
+    on validation data (``robloc.pipeline.gate.choose_gate``) and kept in its two-stage ``model.json``."""
 
     threshold: float = CLOSE_MIN_CONFIDENCE
     features: tuple[str, ...] = ("confidence",)
@@ -452,6 +380,7 @@ class Gate:
     mean: tuple[float, ...] = (0.0,)
     scale: tuple[float, ...] = (1.0,)
     bias: float = 0.0
+    min_mask_share: float = CLOSE_MIN_MASK_SHARE
 
     def __post_init__(self) -> None:
         unknown = [f for f in self.features if f not in GATE_FEATURES]
@@ -483,7 +412,7 @@ class Gate:
         """Whether the close looks confirm the finder's robot (``found``): its ``first`` look on the finder's box
         and, for a gate that reads it, the ``last`` pass's look. Without ``last``, a gate that reads it answers
         for the first look's part alone (its mask's share), as ``predict`` asks before it goes on."""
-        if float(first.crop_mask.mean()) < CLOSE_MIN_MASK_SHARE:
+        if float(first.crop_mask.mean()) < self.min_mask_share:
             return False
         if last is None and self.reads_last:
             return True
@@ -500,19 +429,19 @@ class Gate:
         try:
             return cls(threshold=float(d["threshold"]), features=tuple(d["features"]),
                        weights=tuple(map(float, d["weights"])), mean=tuple(map(float, d["mean"])),
-                       scale=tuple(map(float, d["scale"])), bias=float(d.get("bias", 0.0)))  # fmt: skip
+                       scale=tuple(map(float, d["scale"])), bias=float(d.get("bias", 0.0)),
+                       min_mask_share=float(d.get("min_mask_share", CLOSE_MIN_MASK_SHARE)))  # fmt: skip
         except (KeyError, TypeError, ValueError) as e:
             raise InputError(f"a model.json gate is malformed ({e})") from None
 
     def to_json(self) -> dict[str, Any]:
         return {"features": list(self.features), "weights": [round(w, 6) for w in self.weights],
                 "mean": [round(m, 6) for m in self.mean], "scale": [round(s, 6) for s in self.scale],
-                "bias": round(self.bias, 6), "threshold": round(self.threshold, 6)}  # fmt: skip
+                "bias": round(self.bias, 6), "threshold": round(self.threshold, 6),
+                "min_mask_share": self.min_mask_share}  # fmt: skip
 
 
-def along_skeleton(
-    look: CloseLook, user: Intrinsics, bones: list[tuple[int, int]], band: float = SKELETON_BAND
-) -> np.ndarray:
+def along_skeleton(look: CloseLook, user: Intrinsics, bones: list[tuple[int, int]], band: float) -> np.ndarray:
     """The close look's crop mask (S, S) bool, only its connected parts that touch the band ``band`` times the
     crop's side wide around the segments joining its keypoints (``Robot.bones``). The whole mask if it is one
     part, ``band`` is 0, or no part touches the band."""
@@ -538,9 +467,7 @@ def along_skeleton(
     return np.isin(parts, keep) if len(keep) else look.crop_mask
 
 
-def box_of(
-    look: CloseLook, user: Intrinsics, bones: list[tuple[int, int]] | None = None, band: float = SKELETON_BAND
-) -> np.ndarray | None:
+def box_of(look: CloseLook, user: Intrinsics, bones: list[tuple[int, int]] | None, band: float) -> np.ndarray | None:
     """The robot's box as a close look sees it: its mask (given the robot's ``bones``, only the parts along its
     skeleton: ``along_skeleton``) and its confident keypoints in the image."""
     boxes = []

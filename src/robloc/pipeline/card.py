@@ -11,6 +11,7 @@ from typing import Any
 
 from robloc.errors import InputError
 from robloc.fileio import atomic_path, read_json, write_json
+from robloc.infer.settings import InferenceSettings, with_settings
 from robloc.model import half_precision_weights
 from robloc.weights import model_folder, read_model_json, record_weights, stage_folders
 
@@ -335,6 +336,7 @@ def write_two_stage_card(
     except InputError:
         scored = {}
     gate, mask = scored.get("gate"), scored.get("mask")
+    inference = with_settings(scored)["inference"]  # the settings it was scored with, every preset saved whole
     if real_report is not None:
         card["real_photos"] = _real_photos(Path(real_report))
         real_body = _report_body((Path(real_report) / "report.md").read_text())
@@ -345,10 +347,9 @@ def write_two_stage_card(
     write_json(out / "model.json", {"format": finder_meta["format"], "version": finder_meta["version"],
                                     "stages": {"finder": "finder", "close": "close"}, "card": card,
                                     **({"gate": gate} if gate else {}),
-                                    **({"mask": mask} if mask else {}),
-                                    **({"distal_pass": True} if scored.get("distal_pass") else {})})  # fmt: skip
+                                    **({"mask": mask} if mask else {}), "inference": inference})  # fmt: skip
     card["gate"], card["mask"] = gate, mask
-    card["distal_pass"] = bool(scored.get("distal_pass"))
+    card["inference"] = inference["default"]
     real = _for_real_photos(train_data.get("config", {}).get("randomisation", {}), cfg)
     md = _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, (report / "report.md").read_text(),
                              real, real_body)  # fmt: skip
@@ -596,8 +597,9 @@ def remeasure_two_stage_card(model: str | Path, report: str | Path, real_report:
     tr = card["close_train_data"]
     if test_data.get("seed") == tr.get("seed") and test_data.get("preset") == tr.get("preset"):
         raise InputError(f"the test set {metrics['context']['data']} has the training data's seed: not unseen data")
+    top = with_settings(top)  # its settings saved whole, as it was scored with them
     card = {**card, "test_data": _data_summary(test_data, metrics["context"]["part"]),
-            "evaluation": {k: metrics[k] for k in HEADLINE}}  # fmt: skip
+            "evaluation": {k: metrics[k] for k in HEADLINE}, "inference": top["inference"]["default"]}  # fmt: skip
     real_body = None
     if real_report is not None:
         card["real_photos"] = _real_photos(Path(real_report))
@@ -611,7 +613,7 @@ def remeasure_two_stage_card(model: str | Path, report: str | Path, real_report:
     # chosen them again): in their place, before the wall time
     lines = [line for line in md[:start].split("\n") if not line.startswith((GATE_LINE, MASK_LINE))]
     stages = stage_folders(folder)
-    if stages is not None:  # the description of inference as it is now (its passes and views may have changed)
+    if stages is not None:  # the description of inference as its settings say (they may have been changed)
         f_cfg, c_cfg = (read_model_json(f)["config"] for f in stages)
         lines = [_two_stage_description(card, f_cfg, c_cfg) if line.startswith("For ") else line for line in lines]
     at = next((i for i, line in enumerate(lines) if line.startswith(WALL_LINE)), len(lines))
@@ -672,9 +674,9 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
 
 
 def _two_stage_description(card: dict, f_cfg: dict, c_cfg: dict) -> str:
-    """The card's first paragraph: the two networks and how inference uses them (its passes and views as
-    ``robloc.infer.stages`` sets them now)."""
-    from robloc.infer.stages import CLOSE_PASSES, CLOSE_VIEW_SCALES, CLOSE_VIEW_SHIFTS
+    """The card's first paragraph: the two networks and how inference uses them (its passes and views as its
+    own default settings say: ``card["inference"]``, ``robloc.infer.settings``)."""
+    s = InferenceSettings.from_json(card["inference"])
 
     return (
         f"For {', '.join(c_cfg['robots'])}. Stage 1, the finder (`finder/`, its own card beside it): "
@@ -687,11 +689,11 @@ def _two_stage_description(card: dict, f_cfg: dict, c_cfg: dict) -> str:
         f"{KEYPOINT_TYPE_WORDS if c_cfg['widths'].get('keypoint_type') else ''}"
         f"{TYPE_BRANCH_WORDS if c_cfg['widths'].get('type_branch') else ''}), "
         "cut from the user's image at its own resolution, "
-        f"{CLOSE_PASSES} times (each time on the box the last look found), then on that box with "
-        f"{len(CLOSE_VIEW_SCALES)} more crop size(s)"
-        f"{f' and {4 * len(CLOSE_VIEW_SHIFTS)} crops shifted' if CLOSE_VIEW_SHIFTS else ''}, the looks voting on the "
-        "type"
-        f"{WRIST_WORDS if card.get('distal_pass') else ''}. `robloc.fit` fits the chain "
+        f"{s.close_passes} times (each time on the box the last look found), then on that box with "
+        f"{len(s.close_view_scales)} more crop size(s)"
+        f"{f' and {4 * len(s.close_view_shifts)} crops shifted' if s.close_view_shifts else ''}, the looks voting "
+        "on the type"
+        f"{WRIST_WORDS if s.distal_pass else ''}. `robloc.fit` fits the chain "
         "of the close look's robot type (or the one the user gives) to its "
         "keypoints and depths. See docs/geometry.md."
     )

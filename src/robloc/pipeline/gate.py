@@ -16,8 +16,12 @@ from tqdm import tqdm
 from robloc.dataset.format import Dataset
 from robloc.errors import InputError
 from robloc.infer.api import Localiser
-from robloc.infer.stages import CLOSE_MIN_MASK_SHARE, GATE_FEATURES, MASK_LOGIT, MASK_LOGITS, Gate
+from robloc.infer.stages import CLOSE_MIN_MASK_SHARE, GATE_FEATURES, Gate
 from robloc.metrics import mask_iou
+
+# The close look's mask thresholds chosen among: logits on a grid around 0 (probability one half) wide enough that
+# the best lies inside it (the shipped close look's: 1.5; docs/geometry.md, "The mask's threshold")
+MASK_LOGITS = (-1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0, 3.0)
 
 KEEP = 0.99  # of the robots the finder found, the share the gate lets through
 # With frames drawn without the robot among the validation data (at least MIN_EMPTY of them where the finder saw
@@ -25,10 +29,8 @@ KEEP = 0.99  # of the robots the finder found, the share the gate lets through
 # the close look's mean keypoint confidence alone. Chosen on lab seed 11 + 17 and freecam seed 13 + 19 (the
 # default's close look), each trained on one preset and scored on the other at the 99 % gate (robots kept /
 # robot-free frames said "no robot"): the confidence alone 0.987 / 0.806 and 0.991 / 0.807, the first look's five
-# 0.975 / 0.986 and 0.996 / 0.967 (session 17's close look; session 18's: 0.979 / 0.981 and 0.996 / 0.970), and
-# with the last pass's four beside them 0.975 / 0.994 and 0.996 / 0.984 (session 18's close look; on the seed-7
-# test robots found 978 -> 989 of 1000, "no robot" on its robot-free windows 965 -> 966 of 990 and on freecam seed
-# 8 484 -> 485 of 500; docs/geometry.md, "The gate reads the last pass too").
+# and the last pass's four beside them 0.975 / 0.994 and 0.996 / 0.984 (docs/geometry.md, "The gate reads the
+# last pass too", which has the first look's five alone and the seed-7 test's counts).
 FITTED_FEATURES = ("confidence_log_odds", "mask_probability_log_odds", "mask_share_log_odds", "sure_share_log_odds",
                    "finder_peak_logit", "last_confidence_log_odds", "last_mask_probability_log_odds",
                    "last_mask_share_log_odds", "last_sure_share_log_odds")  # fmt: skip
@@ -134,7 +136,7 @@ def choose_mask_logit(
     if not ious:
         raise InputError("the data given show no robot: no mask threshold can be chosen from them")
     mean = np.mean(ious, axis=0)
-    # the best mean IoU; among equal ones the threshold nearest the built-in one (equal masks at every threshold)
-    best = min(range(len(logits)), key=lambda i: (-round(float(mean[i]), 12), abs(logits[i] - MASK_LOGIT)))
+    # the best mean IoU; among equal ones the threshold nearest 0, probability one half (equal masks at every one)
+    best = min(range(len(logits)), key=lambda i: (-round(float(mean[i]), 12), abs(logits[i])))
     return {"logit": float(logits[best]), "chosen_on": sets, "robot_frames": len(ious),
             "mean_iou": {f"{t:g}": round(float(m), 4) for t, m in zip(logits, mean, strict=True)}}  # fmt: skip

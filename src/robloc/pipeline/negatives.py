@@ -52,7 +52,8 @@ def finder_negatives(
             user = d.frame_intrinsics(f)
             found, _ = loc.find(d.rgb(f), user)
             if found.robot_found:
-                crop, square = crop_camera(found.box, user, size)
+                crop, square = crop_camera(found.box, user, size, loc.settings.box_scale,
+                                           loc.settings.min_crop_side_px)  # fmt: skip
                 boxes.append((d, f, crop, square))
     if not boxes:
         raise InputError("the finder found nothing in these frames: there are no hard negatives to write")

@@ -1,0 +1,235 @@
+"""How a model is run on an image, saved with the model: every inference knob in one frozen dataclass.
+
+The two-stage path (``robloc.infer.stages``) has many small rules: how many close looks, which extra views vote
+on the type, when to search inside the finder's box, how the next box is cut, how the fit discounts a keypoint.
+Each was chosen for the model it was chosen with (on validation renders; a few on real-dev's photos:
+docs/sim-to-real.md, "What real-dev chose"), so it belongs to that model: a model's
+``model.json`` holds its ``"inference"`` settings, one complete set per named preset (``PRESETS``), and
+``Localiser.load`` reads them back. The defaults below are what a model made today is given; retuning one changes
+models made after, never an answer of a model that has its settings saved. Where each value was chosen, with its
+deciding figure: docs/geometry.md (the section named beside each field) and docs/inference.md, "The speed
+setting".
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+
+from robloc.errors import InputError
+from robloc.infer.stages import Gate
+from robloc.refine import RefineSettings
+
+# The named presets a model.json holds: the default path; the speed setting (no search inside the finder's box,
+# no type vote; docs/inference.md, "The speed setting"); render and compare after the fit, with a crop grown
+# where it cut the robot (docs/geometry.md, "Render and compare" and "A crop that holds the robot").
+PRESETS = ("default", "fast", "refined")
+SETTINGS_VERSION = 1
+
+
+@dataclass(frozen=True)
+class InferenceSettings:
+    """Every knob of the way a model answers an image. Two-stage models use all of them; a one-network model only
+    the fit's (``fit_scale_of_crop`` needs a crop, so it too is a two-stage knob)."""
+
+    # -- the finder: a robot is found when its mask has at least this many pixels in its canonical camera
+    # (docs/geometry.md, "No robot in view")
+    found_min_pixels: int = 12
+    # -- the close look's crops: a crop's side is box_scale times the box's longer side (inside the range the
+    # close look trained on), and at least min_crop_side_px in the user's image
+    box_scale: float = 1.1
+    min_crop_side_px: float = 24.0
+    # close looks per image: the first on the finder's box, then each on the box the last one found
+    # (docs/geometry.md, "The two-stage localiser")
+    close_passes: int = 2
+    # a first look less sure than this (mean keypoint confidence) searches inside the finder's box: squares of
+    # (share of the box's longer side, tiles per axis), one batch, the surest look kept, unless its mask runs into
+    # its crop's edge on more than search_max_edge of the edge's pixels (docs/geometry.md, "Searching the finder's
+    # box"); 0 never searches
+    search_below: float = 0.4
+    search_tiles: tuple[tuple[float, int], ...] = ((0.7, 2), (0.85, 2))
+    search_max_edge: float = 0.02
+    # the next pass's box keeps the mask's parts touching a band this share of the crop's side around the keypoint
+    # skeleton; 0 keeps the whole mask (docs/geometry.md, "The box along the skeleton")
+    skeleton_band: float = 0.5
+    # a crop grown where the last pass's mask runs into a side (more than grow_edge of its pixels) or a keypoint
+    # lies within grow_keypoint_edge of it: by grow_share of its side, at most grow_tries times; 0 never grows
+    # (docs/geometry.md, "A crop that holds the robot")
+    grow_tries: int = 0
+    grow_edge: float = 0.05
+    grow_keypoint_edge: float = 0.02
+    grow_share: float = 0.5
+    # the type vote: the last box looked at again with crops these many times its side, and shifted by these
+    # shares of its side (four looks each); the looks' mean type logits are the answer's (docs/geometry.md, "The
+    # type vote")
+    close_view_scales: tuple[float, ...] = (1.4, 1.6, 1.8)
+    close_view_shifts: tuple[float, ...] = (0.06,)
+    # the wrist pass, for a close look trained on distal crops (``robloc stack --distal``): one more look at the
+    # box around the distal keypoints, its crop distal_view_scale times that box (docs/geometry.md, "The wrist pass")
+    distal_pass: bool = False
+    distal_view_scale: float = 1.75
+    # the "no robot" gate on the close looks (``Gate``: chosen per model by ``robloc stack --gate-data``) and the
+    # answer's mask: the crop's pixels whose logit is above mask_logit (docs/geometry.md, "The mask's threshold")
+    gate: Gate = field(default_factory=Gate)
+    mask_logit: float = 0.0
+    # -- the fit: a close look's keypoint is discounted from this share of its crop's side in the user's pixels
+    # (docs/geometry.md, "The fit's robust scale"), and the robot's outline against the mask weighs this much
+    # (``robloc.fit``; 0: the keypoints alone)
+    fit_scale_of_crop: float = 0.02
+    outline_weight: float = 0.0
+    # -- render and compare after the fit (``robloc.refine``); None leaves it out
+    refine: RefineSettings | None = None
+
+    def __post_init__(self) -> None:
+        positive = ("box_scale", "min_crop_side_px", "distal_view_scale", "fit_scale_of_crop")
+        for name in positive:
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise InputError(f"inference setting {name} must be a number > 0, got {getattr(self, name)}")
+        at_least_zero = ("found_min_pixels", "search_below", "search_max_edge", "skeleton_band", "grow_tries",
+                         "grow_edge", "grow_keypoint_edge", "grow_share", "outline_weight")  # fmt: skip
+        for name in at_least_zero:
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise InputError(f"inference setting {name} must be a number >= 0, got {getattr(self, name)}")
+        if self.close_passes < 1:
+            raise InputError(f"inference setting close_passes must be >= 1, got {self.close_passes}")
+        if any(not (np.isfinite(s) and s > 0) for s in self.close_view_scales):
+            raise InputError(f"close_view_scales must be positive numbers, got {self.close_view_scales}")
+        if any(not (0 < share <= 1 and n >= 1) for share, n in self.search_tiles):
+            raise InputError(f"search_tiles must be (share in (0, 1], tiles >= 1) pairs, got {self.search_tiles}")
+
+    def configured(self, **changes: Any) -> InferenceSettings:
+        """These settings with ``changes`` (field names; unknown ones refused in one line)."""
+        unknown = sorted(set(changes) - {f.name for f in fields(self)})
+        if unknown:
+            names = ", ".join(f.name for f in fields(self))
+            raise InputError(f"no inference setting {unknown[0]!r} (known: {names})")
+        return replace(self, **changes)
+
+    def preset(self, name: str) -> InferenceSettings:
+        """The preset ``name`` (``PRESETS``) made from these default settings: what a model made today saves."""
+        if name == "default":
+            return self
+        if name == "fast":
+            return replace(self, close_view_scales=(), close_view_shifts=(), search_below=0.0)
+        if name == "refined":
+            return replace(self, refine=self.refine or RefineSettings(), grow_tries=self.grow_tries or 2)
+        raise InputError(f"no inference preset {name!r} (known: {', '.join(PRESETS)})")
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain JSON: every field, tuples as lists, the gate and render-and-compare as their own objects."""
+        d = {f.name: _plain(getattr(self, f.name)) for f in fields(self)}
+        d["gate"] = self.gate.to_json()
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> InferenceSettings:
+        """Settings from ``to_json``'s form; a field it lacks takes today's default (a model saved before the
+        field existed), a field this robloc does not know is refused."""
+        if not isinstance(d, dict):
+            raise InputError("a model.json's inference settings must be a JSON object")
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(d) - set(known))
+        if unknown:
+            raise InputError(f"a model.json holds the inference setting {unknown[0]!r}, unknown to this robloc")
+        hints = typing.get_type_hints(cls)
+        values: dict[str, Any] = {}
+        for name, value in d.items():
+            if name == "gate":
+                values[name] = Gate.from_json(value)
+            elif name == "refine":
+                values[name] = None if value is None else _dataclass_from_json(RefineSettings, value)
+            else:
+                values[name] = _typed(hints[name], value, name)
+        return cls(**values)
+
+
+def saved_presets(base: InferenceSettings) -> dict[str, dict[str, Any]]:
+    """What a model.json's ``"inference"`` holds: every preset made from ``base``, each complete."""
+    return {name: base.preset(name).to_json() for name in PRESETS}
+
+
+def read_settings(model_json: dict[str, Any], preset: str = "default") -> InferenceSettings:
+    """A model's settings for ``preset`` from its model.json: its saved ones; a model saved before settings were
+    (its gate, mask threshold and wrist flag alone) gets today's defaults with those."""
+    if preset not in PRESETS:
+        raise InputError(f"no inference preset {preset!r} (known: {', '.join(PRESETS)})")
+    saved = model_json.get("inference")
+    if saved is not None:
+        if not isinstance(saved, dict) or preset not in saved:
+            raise InputError(f"the model.json's inference settings hold no preset {preset!r}")
+        return InferenceSettings.from_json(saved[preset])
+    base = InferenceSettings(
+        gate=Gate.from_json(model_json.get("gate") or {}),
+        mask_logit=float((model_json.get("mask") or {}).get("logit", InferenceSettings.mask_logit)),
+        distal_pass=bool(model_json.get("distal_pass", False)),
+    )
+    return base.preset(preset)
+
+
+def with_settings(model_json: dict[str, Any], **changes: Any) -> dict[str, Any]:
+    """``model_json`` with every preset of its settings saved whole (``read_settings``), ``changes`` made in each:
+    what a model.json holds once settings are chosen for it (``robloc stack``, ``robloc settings``)."""
+    presets = {name: read_settings(model_json, name).configured(**changes).to_json() for name in PRESETS}
+    return {**model_json, "inference": presets}
+
+
+def _plain(value: Any) -> Any:
+    if dataclasses.is_dataclass(value):
+        return {f.name: _plain(getattr(value, f.name)) for f in fields(value)}
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+def _dataclass_from_json(cls: type, d: dict[str, Any]) -> Any:
+    if not isinstance(d, dict):
+        raise InputError(f"a model.json's {cls.__name__} must be a JSON object")
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(d) - known)
+    if unknown:
+        raise InputError(f"a model.json holds the {cls.__name__} field {unknown[0]!r}, unknown to this robloc")
+    hints = typing.get_type_hints(cls)
+    return cls(**{name: _typed(hints[name], value, name) for name, value in d.items()})
+
+
+def _typed(hint: Any, value: Any, name: str) -> Any:
+    """A JSON value as the field's type: lists as (nested) tuples, numbers as int or float, None where allowed."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if value is None:
+        if type(None) in args:
+            return None
+        raise InputError(f"inference setting {name} may not be null")
+    if origin in (typing.Union, types.UnionType):
+        inner = [a for a in args if a is not type(None)]
+        return _typed(inner[0], value, name)
+    try:
+        if origin is tuple:
+            if not isinstance(value, (list, tuple)):
+                raise TypeError
+            if len(args) == 2 and args[1] is Ellipsis:
+                return tuple(_typed(args[0], v, name) for v in value)
+            return tuple(_typed(a, v, name) for a, v in zip(args, value, strict=True))
+        if hint is bool:
+            if not isinstance(value, bool):
+                raise TypeError
+            return value
+        if hint is int:
+            if isinstance(value, bool) or float(value) != int(value):
+                raise TypeError
+            return int(value)
+        if hint is float:
+            if isinstance(value, bool):
+                raise TypeError
+            return float(value)
+        if hint is str:
+            if not isinstance(value, str):
+                raise TypeError
+            return value
+    except (TypeError, ValueError):
+        raise InputError(f"inference setting {name} has the wrong kind of value: {value!r}") from None
+    return value
