@@ -7,7 +7,7 @@ to their average direction: its links come out short and its error at the chain'
 length, pointing back along it. The mean over the six joints alone (the flange left out) is printed too, for
 the paper's "positions of each of the robot joints" (a UR has six).
 
-    .venv/bin/python benchmarks/paper_links.py --model paper --data out/paper/data --protocol random
+    .venv/bin/python benchmarks/paper_links.py --model paper --data out/paper/data --split random
 """
 
 from __future__ import annotations
@@ -55,10 +55,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", required=True, help="a model folder, run folder or shipped name")
     parser.add_argument("--data", required=True, help="a `paper` preset data set")
-    parser.add_argument("--protocol", default="random")
+    parser.add_argument("--split", "--protocol", dest="split", default="random", help="the split (--protocol: before)")
     parser.add_argument("--out", help="write the figures here (JSON)")
     args = parser.parse_args()
-    r = run(args.model, args.data, args.protocol)
+    r = run(args.model, args.data, args.split)
     print(f"{r['frames']} test frames; cm: error, depth, image plane, back along the link; link true / predicted")
     for name, v in r["keypoints"].items():
         print(f"{name:14s} {v['error_cm']:6.2f} {v['depth_cm']:6.2f} {v['image_plane_cm']:6.2f} "
