@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 
-.PHONY: setup demo test test-fast lint format bench photos default-finder default-chain model ship-default ship-paper ablation plain-close cell look wrist type-head backbones compare paper paper-data paper-random paper-recording paper-ccnn protocols clean
+.PHONY: setup demo test test-fast lint format bench photos default-finder default-chain default-chain-commands model ship-default ship-paper ablation plain-close cell look wrist type-head backbones compare paper paper-data paper-random paper-recording paper-ccnn protocols clean
 
 # torch first, pinned: `pip install torch==2.13.0` takes the CPU build from this machine's disk; any other
 # spec would download a multi-GB CUDA build. The project's own range (<=2.13.0) then keeps what is there.
@@ -205,6 +205,10 @@ default-chain: default-finder
 	@echo "the candidate: $(M)/default (its card: $(M)/default/MODEL_CARD.md); ship it with make ship-default"
 
 model: default-chain
+
+# The chain's commands, one a line, as the candidate's card lists them (model.json "card" -> "chain")
+default-chain-commands:
+	@printf '%s\n' $(call chain_list,$(FINDER_CHAIN) $(CLOSE_CHAIN))
 
 # Shipping is a copy, and only this: the candidate SHIP_FROM (a two-stage model folder with its card) replaces
 # src/robloc/weights/default. Run `make test` after it: the shipped-model tests read their thresholds from its card.
