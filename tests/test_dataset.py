@@ -572,6 +572,23 @@ def test_a_data_set_of_another_generator_version_is_not_continued(tmp_path):
         generate(cfg, out, seed=1, progress=False)
 
 
+def test_a_data_set_is_the_same_under_another_release_of_robloc(tmp_path):
+    """meta.json records the package's version; a release with the same settings makes the same frames: an
+    unfinished data set of 0.1.0 is continued, and a run's record of it (its meta_hash) still names these frames."""
+    from robloc import __version__
+    from robloc.dataset.format import DatasetWriter, meta_hash, read_meta, same_frames_hashes
+    from robloc.fileio import write_json
+
+    out = generate(preset_config("tiny", frames=2, size=(64, 53)), tmp_path / "d", seed=1, progress=False)
+    meta = read_meta(out)
+    assert meta["robloc_version"] == __version__
+    older = meta | {"robloc_version": "0.1.0", "complete": False}
+    assert meta_hash(older) != meta_hash(meta) and meta_hash(older) in same_frames_hashes(meta)
+    assert meta_hash(meta | {"seed": 2}) not in same_frames_hashes(meta)
+    write_json(out / "meta.json", older)
+    DatasetWriter(out, meta)  # continued, not refused
+
+
 # The randomisation config's keys in meta.json before its shape groups (GENERATOR_VERSION 2's data sets).
 RANDOMISATION_KEYS_BEFORE_SHAPE_GROUPS = {
     "support_kinds", "support_weights", "pedestal_height", "table_height", "cart_height", "walls", "wall_distance",
