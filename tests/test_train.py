@@ -230,6 +230,25 @@ def test_killed_and_resumed_equals_uninterrupted(data, tmp_path):
     assert trained["wall_s"] > wall_kept and trained["resumed_at"] == step and "wall_s_from_step" not in trained
 
 
+def test_a_run_folder_records_relative_paths_and_resumes_from_an_old_absolute_record(data, tmp_path):
+    first = train(tiny_cfg(steps=2, val_every=2, checkpoint_every=2), data, tmp_path / "a", progress=False)
+    cfg = tiny_cfg(steps=2, val_every=2, checkpoint_every=2)
+    run = train(cfg, data, tmp_path / "b", init=first / "model", progress=False)
+    for name in ("config.json", "model/model.json", "best/model.json"):
+        path = json.loads((run / name).read_text())["data"]["path"]
+        assert not Path(path).is_absolute() and Path(path).resolve() == data.resolve(), (name, path)
+    record = json.loads((run / "config.json").read_text())
+    assert not Path(record["init"]).is_absolute() and Path(record["init"]).resolve() == (first / "model").resolve()
+    # a run recorded before its paths were relative (absolute ones) resumes as it did
+    record["data"]["path"], record["init"] = str(data.resolve()), str((first / "model").resolve())
+    (run / "config.json").write_text(json.dumps(record))
+    train(cfg, data, run, resume=True, init=first / "model", progress=False)
+    record["data"]["path"] = str(tmp_path)
+    (run / "config.json").write_text(json.dumps(record))
+    with pytest.raises(InputError, match="another config or other data"):
+        train(cfg, data, run, resume=True, init=first / "model", progress=False)
+
+
 @pytest.mark.slow
 def test_two_process_torchrun(data, tmp_path):
     torchrun = Path(sys.executable).parent / "torchrun"

@@ -195,11 +195,23 @@ def _split_parts(cfg: TrainConfig, data: Dataset) -> tuple[str | None, list[int]
     return split, [i for i in train_ids if i not in held], cfg.train_part, sorted(held)
 
 
+def _paths_resolved(record: dict[str, Any]) -> dict[str, Any]:
+    """``record`` as stored (JSON has lists, not tuples) with its paths absolute: a record written with absolute
+    paths (before they were relative) compares equal to today's relative one."""
+    out = json.loads(json.dumps(record))
+    for d in [out.get("data"), *out.get("more_data", [])]:
+        if isinstance(d, dict) and isinstance(d.get("path"), str):
+            d["path"] = str(Path(d["path"]).resolve())
+    if isinstance(out.get("init"), str):
+        out["init"] = str(Path(out["init"]).resolve())
+    return out
+
+
 def _prepare_run(out: Path, record: dict[str, Any], resume: bool) -> None:
     cfg_path = out / "config.json"
     if resume:
         old = read_json(cfg_path, f"{out} holds no training run to resume (no config.json)")
-        if old != json.loads(json.dumps(record)):  # compare as stored: JSON has lists, not tuples
+        if _paths_resolved(old) != _paths_resolved(record):
             raise InputError(f"{out} was made with another config or other data: resume it with the same ones")
         return
     if (out / "checkpoint.safetensors").exists() or cfg_path.exists():
@@ -255,142 +267,45 @@ def _train(
         raise InputError("give at least one data set to train on")
     # a run killed before its first checkpoint resumes from its start (its config still checked against it)
     restart = resume and not (out / "checkpoint.safetensors").is_file() and (out / "config.json").is_file()
-    data, *more = (Dataset(d) for d in dirs)
+    datasets = [Dataset(d) for d in dirs]
     env = _setup(cfg)
     torch.manual_seed(cfg.seed)
-    new_layers: list[str] = []  # layers an --init run's overrides added, started fresh
-    if init is not None:
-        model = load_model(init)
-        model_cfg = model.config
-        if cfg.model_overrides:  # the same weights in a network configured otherwise (say, its depth units)
-            model_cfg = ModelConfig.from_dict({**model_cfg.to_dict(), **cfg.model_overrides})
-            weights, model = model.state_dict(), create_model(model_cfg)
-            try:  # layers the overrides add start fresh; every other one must fit
-                missing, unexpected = model.load_state_dict(
-                    _widened(weights, model.state_dict(), len(model_cfg.robots)), strict=False
-                )
-            except RuntimeError as e:
-                raise InputError(f"{init}: its weights do not fit the model with {cfg.model_overrides} "
-                                 f"({str(e).splitlines()[0]})") from None  # fmt: skip
-            if unexpected:
-                raise InputError(f"{init}: the model with {cfg.model_overrides} has no place for {unexpected[:3]}")
-            new_layers = sorted({k.rsplit(".", 2)[0] for k in missing})
-            if hasattr(model, "start_new_layers"):  # new layers that start as copies of trained ones
-                model.start_new_layers(sorted(missing))
-    else:
-        model_cfg = ModelConfig.from_dict({**model_config(cfg.model).to_dict(), **cfg.model_overrides})
-        # the network learns this data's camera: that is the canonical camera inference warps images into
-        # (a close-look network: the camera its crops were cut from, for the record)
-        K = data.intrinsics if data.is_crops else data.intrinsics.scaled(*model_cfg.input_size)
-        model_cfg.intrinsics = K.to_dict()
-        model = create_model(model_cfg)
+    model, model_cfg, new_layers = _build_model(cfg, init, datasets[0])
     # a pretrained backbone starts from its weights (a resumed run from its checkpoint, an --init from its model)
     backbone = getattr(model, "backbone", None)
     pretrained = None
     if init is None and (not resume or restart) and getattr(getattr(backbone, "widths", None), "pretrained", False):
         pretrained = backbone.load_pretrained()
-    parts = []  # (data set, split, train ids) of each
-    for d in [data, *more]:
-        _check_fit(model_cfg, d)
-        split, train_ids, val_part, val_ids = _split_parts(cfg, d)
-        if not train_ids:
-            raise InputError(f"{d.root}: split {split!r} part {cfg.train_part!r} has no frames to train on")
-        parts.append((d, split, train_ids))
-    if any(d.keypoint_names != data.keypoint_names for d in more):
-        raise InputError("the data sets have other keypoints: train on one robot description's data")
-    split, train_ids, val_part, val_ids = _split_parts(cfg, data)
-    held = set(val_ids)  # validation scores the robot: frames drawn without it are left out
-    val_ids = [f.id for f in data.split(split, val_part) if f.id in held and f.robot_visible]
-
-    def described(d: Dataset, split: str | None) -> dict[str, Any]:
-        return {"path": str(d.root.resolve()), "meta_hash": meta_hash(d.meta), "split": split}
-
-    record = {
-        "train": cfg.to_dict(),
-        "model": model_cfg.to_dict(),
-        "init": str(init) if init else None,
-        **({"fresh_layers": new_layers} if new_layers else {}),
-        **({"pretrained": pretrained} if pretrained else {}),
-        "data": described(data, split),
-        **({"more_data": [described(d, s) for d, s, _ in parts[1:]]} if more else {}),
-    }
+    frames = _choose_frames(cfg, model_cfg, datasets)
+    record = _run_record(cfg, model_cfg, init, new_layers, pretrained, frames)
     trained_on = {k: record[k] for k in ("data", "more_data") if k in record}  # for model.json
     if env.main:
         _prepare_run(out, record, resume)
     if env.world > 1:
         dist.barrier()
-    robots = list(model_cfg.robots)
-    size = tuple(model_cfg.input_size)
-
-    def decoded() -> tuple[DecodedSplit | JoinedSplits, DecodedSplit | None]:
-        show = progress and env.main
-        sets = [DecodedSplit(d, s, cfg.train_part, size, robots, ids, progress=show) for d, s, ids in parts]
-        val_set = DecodedSplit(data, split, val_part, size, robots, val_ids, progress=show) if val_ids else None
-        return sets[0] if len(sets) == 1 else JoinedSplits(sets), val_set
-
-    if env.world > 1 and not env.main:
-        dist.barrier()  # rank 0 decodes into the shared cache first; the others then just open it
-    train_set, val_set = decoded()
-    if env.world > 1 and env.main:
-        dist.barrier()
+    train_set, val_set = _decode(cfg, model_cfg, frames, env, progress)
 
     model = model.to(env.device).to(memory_format=torch.channels_last)
     if cfg.train_only:
         _train_only(model, cfg.train_only)
     optimizer = torch.optim.Adam(_param_groups(model, cfg), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    start, best, scaler_state, wall_before = 0, math.inf, None, 0.0
-    timed_from = 0  # the first step whose time the record counts (a checkpoint before wall times: its step)
-    if resume and not restart:
-        meta = load_checkpoint(out / "checkpoint.safetensors", model, optimizer)
-        start, best = int(meta["step"]), float(meta["extra"].get("best", math.inf))
-        scaler_state = meta["extra"].get("scaler")
-        if "wall_s" in meta["extra"]:  # the time of the steps the checkpoint kept, over every earlier session
-            wall_before = float(meta["extra"]["wall_s"])
-            timed_from = int(meta["extra"].get("wall_s_from_step", 0))
-        else:
-            timed_from = start
+    resumed = resume and not restart
+    state = _resume(out / "checkpoint.safetensors", model, optimizer) if resumed else _Progress()
     if cfg.batch_size % env.world:
         raise InputError(f"batch_size {cfg.batch_size} does not split evenly over {env.world} processes")
     net = torch.nn.parallel.DistributedDataParallel(model) if env.world > 1 else model
     scaler = torch.amp.GradScaler(enabled=env.precision == "fp16")
-    if resume and scaler_state:
-        scaler.load_state_dict(scaler_state)
-    logs = _Logs(out, env.main, start)
-    per_rank = max(1, cfg.batch_size // env.world)
-    bar = tqdm(total=cfg.steps, initial=start, unit="step", desc="train", disable=not (progress and env.main))
+    if resume and state.scaler:
+        scaler.load_state_dict(state.scaler)
+    logs = _Logs(out, env.main, state.start)
+    bar = tqdm(total=cfg.steps, initial=state.start, unit="step", desc="train", disable=not (progress and env.main))
     t_last, images_seen = time.perf_counter(), 0
     t_start = t_last
     try:
-        for step in range(start, cfg.steps):
-            rng = np.random.default_rng([cfg.seed, step])
-            picks = rng.choice(len(train_set), size=cfg.batch_size, replace=len(train_set) < cfg.batch_size)
-            mine = np.sort(picks[env.rank * per_rank : (env.rank + 1) * per_rank])
-            batch = train_set.batch(mine)
-            generator = torch.Generator().manual_seed(int(rng.integers(2**62)))
-            batch["image"] = backdrop(batch["image"], batch["mask"], generator, cfg.backdrop)  # nothing drawn at 0
-            batch["image"] = robot_look(batch["image"], batch["mask"], generator, cfg.robot_look)
-            batch["image"] = photometric(batch["image"], generator, cfg.augment)
-            batch["image"] = sensor_and_lens(batch["image"], generator, cfg.camera_effects)
-            batch["image"] = field_of_view_bands(batch["image"], generator, cfg.fov_bands)
-            batch = {k: v.to(env.device, non_blocking=True) for k, v in batch.items()}
-            for group in optimizer.param_groups:
-                group["lr"] = _lr(cfg, step) * group.get("lr_scale", 1.0)
-            with _autocast(env):
-                outputs = run_network(net, batch, env.device)
-            losses = total_loss(outputs, batch, cfg.loss_weights, batch["camera"], cfg.no_robot_pixels)
-            finite = torch.isfinite(losses["total"]).float()
-            if env.world > 1:
-                dist.all_reduce(finite, op=dist.ReduceOp.MIN)
-            if finite.item() < 1:
-                raise TrainingError(
-                    f"the loss became {losses['total'].item()} at step {step}: stopped; the last good checkpoint "
-                    f"is {out / 'checkpoint.safetensors'} (lower lr, or check the data)"
-                )
-            optimizer.zero_grad(set_to_none=True)
-            scaler.scale(losses["total"]).backward()
-            scaler.step(optimizer)
-            scaler.update()
-            images_seen += len(mine) * env.world
+        for step in range(state.start, cfg.steps):
+            batch = _batch(train_set, cfg, step, env)
+            losses = _step(net, optimizer, scaler, batch, cfg, step, env, out)
+            images_seen += len(batch["id"]) * env.world
             done = step + 1
             if env.main and (done % cfg.log_every == 0 or done == cfg.steps):
                 now = time.perf_counter()
@@ -400,36 +315,242 @@ def _train(
                 logs.train(done, _lr(cfg, step), values, rate)
                 bar.set_postfix(loss=f"{values['total']:.3f}", joints=f"{values['joints']:.3f}", img_s=f"{rate:.0f}")
             if val_set is not None and (done % cfg.val_every == 0 or done == cfg.steps):
-                if env.main:
-                    metrics = _validate(model, val_set, env, per_rank, cfg.val_max_frames)
-                    logs.val(done, metrics)
-                    score = metrics["joint_error_cm"] + metrics["base_error_cm"]
-                    if score < best:
-                        best = score
-                        save_model(model, out / "best", extra={"step": done, "val": metrics, **trained_on})
-                if env.world > 1:
-                    dist.barrier()
+                state.best = _validate_and_keep_best(model, val_set, env, cfg, done, state.best, logs, trained_on, out)
             if env.main and (done % cfg.checkpoint_every == 0 or done == cfg.steps):
-                extra = {"best": best, "scaler": scaler.state_dict() if scaler.is_enabled() else None,
-                         "wall_s": wall_before + time.perf_counter() - t_start,
-                         "wall_s_from_step": timed_from}  # fmt: skip
-                save_checkpoint(out / "checkpoint.safetensors", model, optimizer, done, extra)
+                _checkpoint(out / "checkpoint.safetensors", model, optimizer, scaler, done, state, t_start)
             bar.update()
     finally:
         bar.close()
         logs.close()
     if env.main:
-        hardware = describe() if env.device.type == "cpu" else torch.cuda.get_device_name(env.device)
-        trained = {"wall_s": round(wall_before + time.perf_counter() - t_start, 1), "hardware": hardware,
-                   "processes": env.world, "precision": env.precision,
-                   "resumed_at": start if resume and not restart else None}  # fmt: skip
-        if timed_from:
-            trained["wall_s_from_step"] = timed_from
-        save_model(model, out / "model", extra={"step": cfg.steps, **trained_on, "trained": trained})
+        _save_final(out / "model", model, cfg, env, state, trained_on, resumed, t_start)
     if env.world > 1:
         dist.barrier()
         dist.destroy_process_group()
     return out
+
+
+def _build_model(
+    cfg: TrainConfig, init: str | Path | None, data: Dataset
+) -> tuple[torch.nn.Module, ModelConfig, list[str]]:
+    """The network to train, its config, and the layers an ``init`` run's overrides added (started fresh): an
+    ``init`` model's weights (in a network configured otherwise where ``cfg.model_overrides`` say), or a new
+    network of ``cfg.model`` that learns ``data``'s camera."""
+    if init is None:
+        model_cfg = ModelConfig.from_dict({**model_config(cfg.model).to_dict(), **cfg.model_overrides})
+        # the network learns this data's camera: that is the canonical camera inference warps images into
+        # (a close-look network: the camera its crops were cut from, for the record)
+        K = data.intrinsics if data.is_crops else data.intrinsics.scaled(*model_cfg.input_size)
+        model_cfg.intrinsics = K.to_dict()
+        return create_model(model_cfg), model_cfg, []
+    model = load_model(init)
+    if not cfg.model_overrides:
+        return model, model.config, []
+    # the same weights in a network configured otherwise (say, its depth units)
+    model_cfg = ModelConfig.from_dict({**model.config.to_dict(), **cfg.model_overrides})
+    weights, model = model.state_dict(), create_model(model_cfg)
+    try:  # layers the overrides add start fresh; every other one must fit
+        missing, unexpected = model.load_state_dict(
+            _widened(weights, model.state_dict(), len(model_cfg.robots)), strict=False
+        )
+    except RuntimeError as e:
+        raise InputError(f"{init}: its weights do not fit the model with {cfg.model_overrides} "
+                         f"({str(e).splitlines()[0]})") from None  # fmt: skip
+    if unexpected:
+        raise InputError(f"{init}: the model with {cfg.model_overrides} has no place for {unexpected[:3]}")
+    if hasattr(model, "start_new_layers"):  # new layers that start as copies of trained ones
+        model.start_new_layers(sorted(missing))
+    return model, model_cfg, sorted({k.rsplit(".", 2)[0] for k in missing})
+
+
+@dataclass
+class _Frames:
+    """The frames a run trains on, per data set, and the first data set's frames it validates on."""
+
+    parts: list[tuple[Dataset, str | None, list[int]]]  # (data set, split, train frame ids) of each
+    val_part: str | None
+    val_ids: list[int]  # frames that show the robot (validation scores the robot)
+
+    @property
+    def data(self) -> Dataset:
+        return self.parts[0][0]
+
+    @property
+    def split(self) -> str | None:
+        return self.parts[0][1]
+
+
+def _choose_frames(cfg: TrainConfig, model_cfg: ModelConfig, datasets: list[Dataset]) -> _Frames:
+    """Each data set's training frames and the first one's validation frames, refusing data the model cannot
+    learn from."""
+    parts = []
+    for d in datasets:
+        _check_fit(model_cfg, d)
+        split, train_ids, _, _ = _split_parts(cfg, d)
+        if not train_ids:
+            raise InputError(f"{d.root}: split {split!r} part {cfg.train_part!r} has no frames to train on")
+        parts.append((d, split, train_ids))
+    data = datasets[0]
+    if any(d.keypoint_names != data.keypoint_names for d in datasets[1:]):
+        raise InputError("the data sets have other keypoints: train on one robot description's data")
+    split, _, val_part, val_ids = _split_parts(cfg, data)
+    held = set(val_ids)  # validation scores the robot: frames drawn without it are left out
+    return _Frames(parts, val_part, [f.id for f in data.split(split, val_part) if f.id in held and f.robot_visible])
+
+
+def _relative(path: str | Path) -> str:
+    """``path`` relative to the working directory (the project root under ``make``), as a run folder's files
+    record it: the model card reads it from there, and no machine's absolute paths travel with a run."""
+    try:
+        return os.path.relpath(Path(path).resolve(), Path.cwd())
+    except ValueError:  # another drive (Windows): no relative path leads there
+        return str(Path(path).resolve())
+
+
+def _run_record(
+    cfg: TrainConfig, model_cfg: ModelConfig, init: str | Path | None, new_layers: list[str], pretrained: str | None,
+    frames: _Frames,
+) -> dict[str, Any]:  # fmt: skip
+    """What ``config.json`` says of the run: its config, its model's, where it started and the data it trains on."""
+    data = [{"path": _relative(d.root), "meta_hash": meta_hash(d.meta), "split": s} for d, s, _ in frames.parts]
+    return {
+        "train": cfg.to_dict(),
+        "model": model_cfg.to_dict(),
+        "init": (_relative(init) if Path(init).exists() else str(init)) if init else None,
+        **({"fresh_layers": new_layers} if new_layers else {}),
+        **({"pretrained": pretrained} if pretrained else {}),
+        "data": data[0],
+        **({"more_data": data[1:]} if len(data) > 1 else {}),
+    }
+
+
+def _decode(
+    cfg: TrainConfig, model_cfg: ModelConfig, frames: _Frames, env: Environment, progress: bool
+) -> tuple[DecodedSplit | JoinedSplits, DecodedSplit | None]:
+    """The training frames decoded at the network's size (several data sets joined as one), and the validation
+    frames (None where there are none). Rank 0 decodes into the shared cache first; the others then open it."""
+    robots, size, show = list(model_cfg.robots), tuple(model_cfg.input_size), progress and env.main
+    if env.world > 1 and not env.main:
+        dist.barrier()
+    sets = [DecodedSplit(d, s, cfg.train_part, size, robots, ids, progress=show) for d, s, ids in frames.parts]
+    val_set = None
+    if frames.val_ids:
+        val_set = DecodedSplit(frames.data, frames.split, frames.val_part, size, robots, frames.val_ids, progress=show)
+    if env.world > 1 and env.main:
+        dist.barrier()
+    return sets[0] if len(sets) == 1 else JoinedSplits(sets), val_set
+
+
+@dataclass
+class _Progress:
+    """Where a run stands, beside its weights and optimiser: what a checkpoint keeps."""
+
+    start: int = 0  # the next step to take
+    best: float = math.inf  # the best validation score so far (joint + base error, cm)
+    scaler: dict[str, Any] | None = None  # the fp16 loss scaler's state
+    wall_before: float = 0.0  # seconds the steps before ``start`` took, over every earlier session
+    timed_from: int = 0  # the first step whose time the record counts (a checkpoint before wall times: its step)
+
+
+def _resume(path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer) -> _Progress:
+    """Load the checkpoint at ``path`` into ``model`` and ``optimizer``; where the run stood."""
+    meta = load_checkpoint(path, model, optimizer)
+    extra = meta["extra"]
+    state = _Progress(int(meta["step"]), float(extra.get("best", math.inf)), extra.get("scaler"))
+    if "wall_s" in extra:  # the time of the steps the checkpoint kept, over every earlier session
+        state.wall_before = float(extra["wall_s"])
+        state.timed_from = int(extra.get("wall_s_from_step", 0))
+    else:
+        state.timed_from = state.start
+    return state
+
+
+def _batch(
+    train_set: DecodedSplit | JoinedSplits, cfg: TrainConfig, step: int, env: Environment
+) -> dict[str, torch.Tensor]:
+    """This process's share of step ``step``'s batch, augmented, on its device: the frames and the augmentation
+    follow from ``(seed, step)`` alone, so a resumed run takes the very batches of one that never stopped."""
+    per_rank = max(1, cfg.batch_size // env.world)
+    rng = np.random.default_rng([cfg.seed, step])
+    picks = rng.choice(len(train_set), size=cfg.batch_size, replace=len(train_set) < cfg.batch_size)
+    mine = np.sort(picks[env.rank * per_rank : (env.rank + 1) * per_rank])
+    batch = train_set.batch(mine)
+    generator = torch.Generator().manual_seed(int(rng.integers(2**62)))
+    batch["image"] = backdrop(batch["image"], batch["mask"], generator, cfg.backdrop)  # nothing drawn at 0
+    batch["image"] = robot_look(batch["image"], batch["mask"], generator, cfg.robot_look)
+    batch["image"] = photometric(batch["image"], generator, cfg.augment)
+    batch["image"] = sensor_and_lens(batch["image"], generator, cfg.camera_effects)
+    batch["image"] = field_of_view_bands(batch["image"], generator, cfg.fov_bands)
+    return {k: v.to(env.device, non_blocking=True) for k, v in batch.items()}
+
+
+def _step(
+    net: torch.nn.Module, optimizer: torch.optim.Optimizer, scaler: torch.amp.GradScaler,
+    batch: dict[str, torch.Tensor], cfg: TrainConfig, step: int, env: Environment, out: Path,
+) -> dict[str, torch.Tensor]:  # fmt: skip
+    """One optimisation step on ``batch`` at step ``step``'s learning rate; its losses. A loss that is not finite
+    on any process stops every process before the weights take it."""
+    for group in optimizer.param_groups:
+        group["lr"] = _lr(cfg, step) * group.get("lr_scale", 1.0)
+    with _autocast(env):
+        outputs = run_network(net, batch, env.device)
+    losses = total_loss(outputs, batch, cfg.loss_weights, batch["camera"], cfg.no_robot_pixels)
+    finite = torch.isfinite(losses["total"]).float()
+    if env.world > 1:
+        dist.all_reduce(finite, op=dist.ReduceOp.MIN)
+    if finite.item() < 1:
+        raise TrainingError(
+            f"the loss became {losses['total'].item()} at step {step}: stopped; the last good checkpoint "
+            f"is {out / 'checkpoint.safetensors'} (lower lr, or check the data)"
+        )
+    optimizer.zero_grad(set_to_none=True)
+    scaler.scale(losses["total"]).backward()
+    scaler.step(optimizer)
+    scaler.update()
+    return losses
+
+
+def _validate_and_keep_best(
+    model: torch.nn.Module, val_set: DecodedSplit, env: Environment, cfg: TrainConfig, done: int, best: float,
+    logs: _Logs, trained_on: dict[str, Any], out: Path,
+) -> float:  # fmt: skip
+    """Score the validation frames after ``done`` steps (rank 0; the others wait) and keep the model in
+    ``out/best`` where it beats ``best``; the best score now."""
+    if env.main:
+        metrics = _validate(model, val_set, env, max(1, cfg.batch_size // env.world), cfg.val_max_frames)
+        logs.val(done, metrics)
+        score = metrics["joint_error_cm"] + metrics["base_error_cm"]
+        if score < best:
+            best = score
+            save_model(model, out / "best", extra={"step": done, "val": metrics, **trained_on})
+    if env.world > 1:
+        dist.barrier()
+    return best
+
+
+def _checkpoint(
+    path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer, scaler: torch.amp.GradScaler, done: int,
+    state: _Progress, t_start: float,
+) -> None:  # fmt: skip
+    """The checkpoint after ``done`` steps: weights, optimiser, and where the run stands (``_Progress``)."""
+    extra = {"best": state.best, "scaler": scaler.state_dict() if scaler.is_enabled() else None,
+             "wall_s": state.wall_before + time.perf_counter() - t_start,
+             "wall_s_from_step": state.timed_from}  # fmt: skip
+    save_checkpoint(path, model, optimizer, done, extra)
+
+
+def _save_final(
+    folder: Path, model: torch.nn.Module, cfg: TrainConfig, env: Environment, state: _Progress,
+    trained_on: dict[str, Any], resumed: bool, t_start: float,
+) -> None:  # fmt: skip
+    """The final model, with the data it trained on and how long it took on what."""
+    hardware = describe() if env.device.type == "cpu" else torch.cuda.get_device_name(env.device)
+    trained = {"wall_s": round(state.wall_before + time.perf_counter() - t_start, 1), "hardware": hardware,
+               "processes": env.world, "precision": env.precision,
+               "resumed_at": state.start if resumed else None}  # fmt: skip
+    if state.timed_from:
+        trained["wall_s_from_step"] = state.timed_from
+    save_model(model, folder, extra={"step": cfg.steps, **trained_on, "trained": trained})
 
 
 class _Logs:
