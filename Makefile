@@ -438,13 +438,17 @@ CCNN_STEPS ?=
 CCNN_FLAGS = $(if $(CCNN_STEPS),--steps $(CCNN_STEPS))
 # Its steps are targets of their own too (paper-data, paper-random, paper-recording, paper-ccnn), so a session can
 # run the later ones without the first: `make paper-recording paper-ccnn PAPER=...`.
+# the shipped paper model's chain, each step once: run by the targets below and listed on its card
+P1 = generate --preset paper $(PAPER_FRAMES_FLAG) $(if $(PAPER_MOTION),--motion $(PAPER_MOTION)) --out $(PAPER)/data --seed 0 --workers 2 $(if $(BACKGROUNDS),--backgrounds $(BACKGROUNDS))
+P2 = train --out $(PAPER)/run --data $(PAPER)/data --config configs/ship/paper.toml
+P3 = evaluate --model $(PAPER)/run --data $(PAPER)/data --split random --out $(PAPER)/report-random
+P4 = model-card --run $(PAPER)/run --report $(PAPER)/report-random --out $(PAPER)/model
 paper-data: $(STAMP)
-	$(BIN)/robloc generate --preset paper $(PAPER_FRAMES_FLAG) $(if $(PAPER_MOTION),--motion $(PAPER_MOTION)) \
-		--out $(PAPER)/data --seed 0 --workers 2 $(if $(BACKGROUNDS),--backgrounds $(BACKGROUNDS))
+	$(call step,$(P1))
 
 paper-random: paper-data
-	$(call train_or_resume,$(PAPER)/run,--data $(PAPER)/data --config configs/ship/paper.toml)
-	$(BIN)/robloc evaluate --model $(PAPER)/run --data $(PAPER)/data --split random --out $(PAPER)/report-random
+	$(call step,$(P2))
+	$(call step,$(P3))
 
 paper-recording: paper-data
 	$(call train_or_resume,$(PAPER)/run-recording,--data $(PAPER)/data --config configs/ship/paper.toml --split recording)
@@ -468,9 +472,8 @@ paper-ccnn: paper-data
 paper: paper-random paper-recording paper-ccnn
 	$(BIN)/robloc compare $(PAPER)/report-random $(PAPER)/report-recording $(PAPER)/report-ccnn-random \
 		$(PAPER)/report-ccnn-recording --out $(PAPER)/comparison.md
-	$(if $(PAPER_SHIPPABLE),$(BIN)/robloc model-card --run $(PAPER)/run --report $(PAPER)/report-random \
-		--out $(PAPER)/model --command "make paper PAPER=$(PAPER) PAPER_MOTION=$(PAPER_MOTION)" \
-		--chain "make paper PAPER=$(PAPER) PAPER_MOTION=$(PAPER_MOTION)" "make ship-paper PAPER=$(PAPER)")
+	$(if $(PAPER_SHIPPABLE),$(BIN)/robloc $(P4) --command "make paper PAPER=$(PAPER) PAPER_MOTION=$(PAPER_MOTION)" \
+		--chain $(call chain_list,P1 P2 P3 P4))
 
 # Shipping the paper model is a copy, and only this: $(PAPER)/model replaces src/robloc/weights/paper.
 ship-paper:
