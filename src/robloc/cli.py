@@ -69,7 +69,7 @@ def cmd_generate(args: argparse.Namespace) -> None:
 
     cfg = preset_config(args.preset, frames=args.frames, size=_size(args.size) if args.size else None, crop=args.crop,
                         motion=args.motion, no_robot=args.no_robot, focus=args.crop_focus,
-                        looks=args.looks)  # fmt: skip
+                        looks=args.looks, robots=tuple(args.robot or ()))  # fmt: skip
     shard = parse_shard(args.shard)
     root = generate(
         cfg,
@@ -118,7 +118,7 @@ def cmd_dataset_import(args: argparse.Namespace) -> None:
         if args.robot is None:
             from robloc.robots import ROBOT_NAMES
 
-            raise InputError(f"a bag import needs --robot ({', '.join(ROBOT_NAMES)})")
+            raise InputError(f"a bag import needs --robot ({', '.join(ROBOT_NAMES)}, or a description file's path)")
         intrinsics = Intrinsics.from_yaml(args.intrinsics) if args.intrinsics else None
         root = import_bag(
             args.bag, args.robot, args.out, _bag_options(args), intrinsics, args.extrinsics,
@@ -588,10 +588,15 @@ class _OldProtocol(argparse.Action):
         namespace.split = value
 
 
+ROBOT_HELP = "a robot name (ur3, ur5, ur10) or the path of a robot description file (name.yaml)"
+
+
 def _render_parser(sub) -> None:
     p = sub.add_parser("render", help="render one robot pose and write rgb.png, mask.png, labels.json, overlay.png")
-    p.add_argument("--robot", required=True, help="ur3, ur5 or ur10")
-    p.add_argument("--q", help="6 joint angles in radians, comma-separated (default: a typical working pose)")
+    p.add_argument("--robot", required=True, help=ROBOT_HELP)
+    p.add_argument(
+        "--q", help="the robot's joint angles in radians, comma-separated (default: its description's view pose)"
+    )
     p.add_argument("--camera", help="azimuth,elevation,distance in degrees and metres around the target")
     p.add_argument("--eye", help="camera position x,y,z in the robot base frame (metres); overrides --camera")
     p.add_argument("--target", help="point the camera looks at, x,y,z in the base frame (default: mid-workspace)")
@@ -610,6 +615,11 @@ def _generate_parser(sub) -> None:
         "workcell (lab with tools on the flange and other arms in the room), tiny",
     )
     p.add_argument("--out", required=True, help="data set folder (an unfinished one is continued)")
+    p.add_argument(
+        "--robot", action="append", metavar="ROBOT",
+        help="the robot to show (a name, or the path of a description file: docs/rendering.md, \"Your own "
+        "robot\"); again for several (default: the preset's, ur3, ur5 and ur10)",
+    )  # fmt: skip
     p.add_argument(
         "--motion", choices=["sines", "stepped"],
         help="paper: how each recording's joints move (stepped, the default: nested sweeps in steps, a frame after "
@@ -703,13 +713,14 @@ def _predict_parser(sub) -> None:
     p.add_argument("--backend", choices=["torch", "onnx"], default="torch")
     p.add_argument(
         "--joint-angles",
-        help="the robot's 6 joint angles in radians, comma-separated, from its controller: the fit then solves "
-        "only for the camera-to-base pose (every image of this call is taken to show these angles)",
+        help="the robot's joint angles in radians (as many as it has joints), comma-separated, from its "
+        "controller: the fit then solves only for the camera-to-base pose (every image of this call is taken to "
+        "show these angles)",
     )
     p.add_argument(
         "--robot",
-        help="which robot it is (ur3, ur5, ur10), if you know: the fit uses its kinematics whatever the network "
-        "guesses, which fixes the scale and so the distance",
+        help="which robot it is (one of the model's types), if you know: the fit uses its kinematics whatever "
+        "the network guesses, which fixes the scale and so the distance",
     )
     p.add_argument("--no-fit", action="store_true", help="report the network's raw output, without the kinematic fit")
     p.add_argument("--outline", type=float, default=0.0, metavar="WEIGHT", help=OUTLINE_HELP)
@@ -839,7 +850,7 @@ def _dataset_parsers(sub) -> None:
 
 def _dataset_import_parser(ds) -> None:
     p = ds.add_parser("import", help="make a data set from a real recording (images + joint states + calibration)")
-    p.add_argument("--robot", help="ur3, ur5 or ur10 (a labels file says it itself)")
+    p.add_argument("--robot", help=f"{ROBOT_HELP} (a labels file says it itself)")
     p.add_argument("--images", help="folder of the recording's images")
     p.add_argument("--joints", help="CSV: image,<joint angles in radians>, with a header line")
     p.add_argument("--extrinsics", help="YAML with T_cam_base (the robot base in the camera frame), fixed camera")

@@ -5,15 +5,18 @@ kinematics to them (2D reprojection in the user's pixels, plus depth, weighted b
 loss) gives answers that are consistent by construction: joint angles, the base's full pose in the camera frame
 and keypoints the robot can actually reach, plus a reprojection residual that says how much to trust them.
 
-What keypoints can and cannot tell: every UR keypoint from the base to the shoulder lies on the base's vertical
-axis or turns with the shoulder pan, and the flange lies on the last joint's axis. So from keypoints alone the
-base's yaw and the shoulder pan angle q1 are one number (only their sum shows), and q6 does not show at all.
-Without given joint angles the fit fixes that gauge: q1 = q6 = 0, the pan is in ``T_cam_base``'s yaw. With
-the joint angles read from the controller (``q=``), every angle is known and ``T_cam_base`` is complete: that is
-marker-free hand-eye calibration from one image, and ``fit_camera`` combines several images of a fixed camera.
+What keypoints can and cannot tell: some joints do not show in them, the robot's gauge joints
+(``Robot.gauge_joints``, from its description). On a UR every keypoint from the base to the shoulder lies on the
+base's vertical axis or turns with the shoulder pan, and the flange lies on the last joint's axis. So from
+keypoints alone the base's yaw and the pan angle q1 are one number (only their sum shows), and q6 does not show
+at all. Without given joint angles the fit fixes that gauge: the gauge joints are 0, and the base gauge joint's
+turn (``Robot.base_gauge_joint``, the UR's pan) is in ``T_cam_base``. With the joint angles read from the
+controller (``q=``), every angle is known and ``T_cam_base`` is complete: that is marker-free hand-eye
+calibration from one image, and ``fit_camera`` combines several images of a fixed camera.
 
-The solver is Levenberg-Marquardt with iteratively re-weighted residuals (Cauchy), run on 16 starts at once
-(shoulder forwards/backwards, elbow up/down, wrist flips), then on the best few. Its Jacobians are analytic: the
+The solver is Levenberg-Marquardt with iteratively re-weighted residuals (Cauchy), run on the robot's starts at
+once (``Robot.fit_starts``; a UR's 16: shoulder forwards/backwards, elbow up/down, wrist flips), then on the best
+few. Its Jacobians are analytic: the
 projection's derivative times each keypoint's motion under a rotation increment, a translation and each free
 joint (the joint's axis crossed with the keypoint's offset from it), all from one batched forward-kinematics
 call per step: a few milliseconds per image on a CPU.
@@ -34,7 +37,6 @@ from robloc.errors import InputError
 from robloc.robots import Robot, load_robot
 from robloc.robots.meshes import surface_points
 
-GAUGE_JOINTS = (0, 5)  # q1 and q6: not observable from the keypoints (see the module's docstring)
 PRUNE_AFTER, KEEP_STARTS = 4, 3  # LM iterations on every start, then only on the best few
 # Stop once the best cost improves by less than this share for STALL_STEPS iterations running: sub-pixel steps
 # by then, far below the keypoints' own error.
@@ -45,7 +47,7 @@ STALL_TOLERANCE, STALL_STEPS = 1e-4, 2
 class FitResult:
     """The fitted robot: angles (radians), base pose in the camera frame, its keypoints, and how well it fits."""
 
-    q: np.ndarray  # (6,)
+    q: np.ndarray  # (n_joints,)
     T_cam_base: np.ndarray  # (4, 4)
     keypoints_cam: np.ndarray  # (K, 3)
     keypoints_px: np.ndarray  # (K, 2)
@@ -76,6 +78,11 @@ NETWORK_CONFIDENCE_FLOOR = 0.2  # the least weight the fit gives a keypoint a ne
 OUTLINE_WEIGHT = 0.0
 OUTLINE_SURFACE_POINTS = 100  # per link: about 600 points on a UR
 OUTLINE_PIXELS = 200  # points taken along the mask's outline
+
+
+def free_joints(robot: Robot) -> list[int]:
+    """The joints a fit without given angles solves for: all but the robot's gauge joints."""
+    return [j for j in range(robot.n_joints) if j not in robot.gauge_joints]
 
 
 class TooFewKeypoints(InputError):
@@ -188,7 +195,8 @@ def fit_candidates(
         q0 = q_given if q_given is not None else np.asarray(start.q, dtype=np.float64)[None]
         pose = (start.T_cam_base[None, :3, :3], start.T_cam_base[None, :3, 3])
         return problem.solve_all(q0, iterations, pose)
-    return problem.solve_all(q_given if q_given is not None else _gauge_zero(_starts(robot)), iterations, keep=keep)
+    starts = q_given if q_given is not None else _gauge_zero(robot, robot.fit_starts)
+    return problem.solve_all(starts, iterations, keep=keep)
 
 
 def fit_camera(
@@ -213,32 +221,27 @@ def fit_camera(
 
 
 def gauge_fixed(robot: Robot, q: np.ndarray, T_cam_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The same robot in the fit's gauge (q1 = q6 = 0, the pan in the base's yaw), for comparing a fit without
-    given joint angles against ground truth."""
+    """The same robot in the fit's gauge (its gauge joints at 0, the base gauge joint's turn in the base's: a
+    UR's q1 = q6 = 0, the pan in the base's yaw), for comparing a fit without given joint angles against ground
+    truth."""
     q = np.array(q, dtype=np.float64)
     T = np.array(T_cam_base, dtype=np.float64)
-    turn = np.eye(4)  # the URs' pan axis is the base frame's z axis
-    turn[:3, :3] = Rotation.from_rotvec([0.0, 0.0, q[0]]).as_matrix()
-    q[list(GAUGE_JOINTS)] = 0.0
-    return q, T @ turn
+    b = robot.base_gauge_joint
+    if b is not None:  # turn the base about that joint's axis (a UR's pan: the base frame's z axis)
+        axis, point = robot.joint_axis(b)
+        turn = np.eye(4)
+        turn[:3, :3] = Rotation.from_rotvec(axis * q[b]).as_matrix()
+        if np.any(np.cross(axis, point)):  # an axis off the base's origin: the turn moves the origin too
+            turn[:3, 3] = point - turn[:3, :3] @ point
+        T = T @ turn
+    q[list(robot.gauge_joints)] = 0.0
+    return q, T
 
 
 # -- the solver ------------------------------------------------------------------------------------------------
-def _starts(robot: Robot) -> np.ndarray:
-    """Joint-angle starts covering the arm's discrete ambiguities: elbow up or down, wrist 2 flipped, and the
-    shoulder lifting forwards or backwards, wrist 1 turned either way."""
-    starts = []
-    for q2 in (-np.pi / 2 + 0.6, -np.pi / 2 - 0.6):
-        for q3 in (1.2, -1.2):
-            for q4 in (-np.pi / 2, np.pi / 2):
-                for q5 in (np.pi / 2, -np.pi / 2):
-                    starts.append([0.0, q2, q3, q4, q5, 0.0])
-    return np.array(starts)
-
-
-def _gauge_zero(q: np.ndarray) -> np.ndarray:
+def _gauge_zero(robot: Robot, q: np.ndarray) -> np.ndarray:
     q = q.copy()
-    q[:, list(GAUGE_JOINTS)] = 0.0
+    q[:, list(robot.gauge_joints)] = 0.0
     return q
 
 
@@ -275,7 +278,7 @@ class _Problem:
     def __init__(self, robot, observations, intrinsics, q_given, depth_weight, scale_px, outline_weight=0.0):
         self.robot = robot
         self.K = intrinsics
-        self.q_given = q_given  # (N, 6) or None
+        self.q_given = q_given  # (N, n_joints) or None
         self.px = np.stack([np.asarray(o.keypoints_px, dtype=np.float64) for o in observations])  # (N, K, 2)
         self.z = np.stack([np.asarray(o.depth, dtype=np.float64) for o in observations])  # (N, K)
         c = np.stack([np.clip(np.asarray(o.confidence, dtype=np.float64), 0.0, 1.0) for o in observations])
@@ -291,7 +294,7 @@ class _Problem:
         # each image's own robust scale (Observation.scale_px), one per keypoint residual: (N * K * 3,)
         self.obs_scale = np.array([scale_px if o.scale_px is None else float(o.scale_px) for o in observations])
         self.kp_scales = np.repeat(self.obs_scale, robot.n_keypoints * 3)
-        self.free = [] if q_given is not None else [j for j in range(6) if j not in GAUGE_JOINTS]
+        self.free = [] if q_given is not None else free_joints(robot)
         self._given_poses = None
         # the outline term (OUTLINE_WEIGHT): every image needs a mask with an outline, else keypoints alone
         masks = [o.mask for o in observations]
@@ -373,7 +376,7 @@ class _Problem:
     def _dcam(self, R, rp, base, Rf, pf, frames, moved):
         """d camera point / d (rotation increment, translation, free angles): (S, N, P, 3, n) for points ``base``
         (S|1, N|1, P, 3) in the base frame (``rp``: turned by R) on chain frames ``frames`` (P,), each moved by
-        joint j where ``moved[j]`` (6, P)."""
+        joint j where ``moved[j]`` (n_joints, P)."""
         shape = np.broadcast_shapes(rp.shape, base.shape)
         # d cam / d (rotation increment) = -[R p]x ; d cam / d t = I
         skew = np.zeros((*rp.shape, 3))
@@ -391,7 +394,7 @@ class _Problem:
         return np.concatenate(blocks, -1)
 
     def initial_pose(self, q_start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Rigid fits (Kabsch, confidence-weighted) of each start's keypoints (S, 6) to the first image's lifted
+        """Rigid fits (Kabsch, confidence-weighted) of each start's keypoints (S, n_joints) to the first image's lifted
         observations: (S, 3, 3), (S, 3)."""
         lifted = self.K.unproject(self.px[0], self.z[0])
         model = self.robot.keypoints(q_start)  # (S, K, 3)

@@ -31,7 +31,7 @@ import numpy as np
 
 from robloc.camera import Intrinsics
 from robloc.errors import InputError
-from robloc.fit import GAUGE_JOINTS, FitResult, Observation, TooFewKeypoints, fit_candidates
+from robloc.fit import FitResult, Observation, TooFewKeypoints, fit_candidates, free_joints
 from robloc.render.silhouette import silhouette_renderer
 from robloc.robots import Robot
 from robloc.warp import warp_image
@@ -245,7 +245,7 @@ def _sweep(
     """Coarse-to-fine coordinate search from ``start``: each free joint turned by each of ``sweep_steps`` either
     way, then the robot moved along its viewing ray by each of ``depth_steps``, each change kept where it compares
     better (``compare``); the best, its comparison and how many hypotheses were scored."""
-    free = [j for j in range(robot.n_joints) if j not in GAUGE_JOINTS] if angles_free else []
+    free = free_joints(robot) if angles_free else []
     best, best_cmp, n = start, start_cmp, 0
     moves = [("q", j, d) for d in settings.sweep_steps for j in free] + [("z", 0, d) for d in settings.depth_steps]
     for kind, j, d in moves:
@@ -308,7 +308,7 @@ def _local(
     to_target = cv2.distanceTransform(
         np.ascontiguousarray(1 - _mask_of(target, cam), dtype=np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
     ).astype(np.float64)
-    free = [j for j in range(robot.n_joints) if j not in GAUGE_JOINTS] if angles_free else []
+    free = free_joints(robot) if angles_free else []
     px_obs = np.nan_to_num(np.asarray(obs.keypoints_px, dtype=np.float64))
     conf = np.where(np.isfinite(obs.keypoints_px).all(1), np.asarray(obs.confidence, dtype=np.float64), 0.0)
     w_kp = np.sqrt(conf * settings.keypoint_weight / max(conf.sum(), 1e-9)) * cam.fx / user.fx  # evidence px

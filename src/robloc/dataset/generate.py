@@ -159,7 +159,7 @@ class FrameMaker:
         return self.intrinsics.crop(square, c.size), box
 
     def _free_pose(self, rng: np.random.Generator, renderer: Renderer) -> np.ndarray | None:
-        lo, hi = np.asarray(self.cfg.q_low), np.asarray(self.cfg.q_high)
+        lo, hi = self.cfg.joint_range(renderer.robot)
         for _ in range(30):
             q = rng.uniform(lo, hi)
             renderer.set_pose(q)
@@ -199,21 +199,24 @@ class FrameMaker:
         rng = np.random.default_rng([self.seed, 1_000_003, index, *([tripod] if tripod else [])])
         cfg = self.cfg
         room = sample_room(rng, cfg.randomisation)
-        dist = rng.uniform(*cfg.tripod_distance.get(robot.name, (1.0, 3.5)))
+        dist = rng.uniform(*cfg.tripod_distance.get(robot.name, robot.tripod_distance(cfg.preset)))
         target = np.array([0.0, 0.0, 0.3 * robot.reach]) + rng.uniform(-0.15, 0.15, 3)
         eye = orbit_eye(target, rng.uniform(0, 360), rng.uniform(*cfg.tripod_elevation), dist)
         eye[2] = max(eye[2], -room.height + 0.5)
         T = look_at(eye, target, roll=math.radians(rng.uniform(-3, 3)))
-        n = len(cfg.q_low)  # the robot's joints: SWEEP_FREQUENCIES' first n, in a recording's own order
+        n = robot.n_joints  # SWEEP_FREQUENCIES' first n, in a recording's own order
+        if n > len(SWEEP_FREQUENCIES):
+            raise GenerationError(f"{robot.name} has {n} joints; a recording's sines sweep at most "
+                                  f"{len(SWEEP_FREQUENCIES)} (SWEEP_FREQUENCIES)")  # fmt: skip
         frequencies = rng.permutation(np.array(SWEEP_FREQUENCIES[:n]))
         phases = rng.uniform(0, 2 * np.pi, n)
         rec = cfg.recordings[index]
         step = rng.uniform(0.7, 1.3) / max(1, rec.frames)  # a recording-specific step along the sweep
-        mid = self._sweep(frequencies, phases, 0.5)
+        mid = self._sweep(robot, frequencies, phases, 0.5)
         setup = _RecordingSetup(room, T, frequencies, phases, step, robot.keypoints(mid))
         if cfg.motion == "stepped":  # drawn after the rest: sine recordings keep their draws
-            setup.counts = stepped_counts(rec.frames, len(cfg.q_low))
-            setup.offsets = rng.uniform(0.0, 1.0, len(cfg.q_low))
+            setup.counts = stepped_counts(rec.frames, n)
+            setup.offsets = rng.uniform(0.0, 1.0, n)
             if cfg.blocked_moves == "skip":
                 setup.counts, setup.program = self._stepped_program(setup, rec.frames, robot)
         return setup
@@ -251,7 +254,7 @@ class FrameMaker:
         is."""
         _, randomiser, _ = self._scene(robot)
         randomiser.set_room(rec.room)
-        lo, hi = np.asarray(self.cfg.q_low), np.asarray(self.cfg.q_high)
+        lo, hi = self.cfg.joint_range(robot)
         counts = list(stepped_counts(frames, len(lo)))
         limit = MAX_PROGRAM_GROWTH * math.prod(counts)
         while math.prod(counts) <= limit:
@@ -268,26 +271,26 @@ class FrameMaker:
             f"{MAX_PROGRAM_GROWTH} times its first: loosen the preset's limits"
         )
 
-    def _sweep(self, frequencies: np.ndarray, phases: np.ndarray, t: float) -> np.ndarray:
+    def _sweep(self, robot: Robot, frequencies: np.ndarray, phases: np.ndarray, t: float) -> np.ndarray:
         """Every joint through its range, in combination: incommensurate sines over the sampling range."""
-        lo, hi = np.asarray(self.cfg.q_low), np.asarray(self.cfg.q_high)
+        lo, hi = self.cfg.joint_range(robot)
         return lo + (hi - lo) * (0.5 + 0.5 * np.sin(2 * np.pi * frequencies * t + phases))
 
     def _sweep_pose(self, rec: _RecordingSetup, k: int, rng: np.random.Generator, robot: Robot) -> np.ndarray | None:
         """Frame k's pose on the recording's sweep (t = k * step). Where that pose collides or leaves the view,
-        the programmed motion would have gone round: keep the sweep's base and shoulder and redraw the rest, and
-        failing that, redraw every joint."""
+        the programmed motion would have gone round: keep the sweep's joints before ``Robot.redraw_from`` (a UR's
+        base and shoulder) and redraw the rest, and failing that, redraw every joint."""
         if rec.program is not None:  # reachable by construction
             return rec.program[k].copy()
-        lo, hi = np.asarray(self.cfg.q_low), np.asarray(self.cfg.q_high)
+        lo, hi = self.cfg.joint_range(robot)
         if rec.counts is not None:
             q_sweep = stepped_pose(k, rec.counts, rec.offsets, lo, hi)
         else:
-            q_sweep = self._sweep(rec.frequencies, rec.phases, k * rec.step)
+            q_sweep = self._sweep(robot, rec.frequencies, rec.phases, k * rec.step)
         for attempt in range(60):
             q = q_sweep.copy()
             if attempt:
-                first = 2 if attempt < 30 else 0
+                first = robot.redraw_from if attempt < 30 else 0
                 q[first:] = rng.uniform(lo[first:], hi[first:])
             if self._reachable(robot, q, rec.T_cam_base, camera=False):
                 return q
@@ -416,7 +419,7 @@ def dataset_meta(
     return make_meta(
         preset=cfg.preset,
         seed=seed,
-        robots=list(dict.fromkeys(f.robot for f in frame_plan(cfg))),
+        robots=list(dict.fromkeys(load_robot(f.robot).name for f in frame_plan(cfg))),  # names, not paths
         keypoint_names=robot0.keypoint_names,
         intrinsics=cfg.intrinsics,
         image_size=(cfg.crop.size, cfg.crop.size) if cfg.crop else None,

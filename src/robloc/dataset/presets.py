@@ -16,6 +16,7 @@ import numpy as np
 from robloc.camera import Intrinsics
 from robloc.errors import InputError
 from robloc.render.randomise import RandomisationConfig
+from robloc.robots import ROBOT_NAMES, load_robot
 
 # Table I of the paper: (recording, robot, frames).
 PAPER_RECORDINGS = (
@@ -84,20 +85,21 @@ class GeneratorConfig:
     """Everything that decides a data set's content, but the seed. Stored whole in meta.json."""
 
     preset: str
-    robots: tuple[str, ...] = ("ur3", "ur5", "ur10")
+    robots: tuple[str, ...] = ROBOT_NAMES  # names, or description files' paths (``load_robot``)
     frames: int = 0
     image_size: tuple[int, int] = (512, 424)
     camera_mode: str = "per_frame"  # or "per_recording" (a fixed tripod per recording, as in the paper)
     recordings: list[Recording] = field(default_factory=list)
     camera: CameraRanges = field(default_factory=CameraRanges)
-    # Tripod distance to the robot per robot type (paper): 1-3.5 m depending on its size.
-    tripod_distance: dict[str, tuple[float, float]] = field(
-        default_factory=lambda: {"ur3": (1.0, 1.8), "ur5": (1.5, 2.6), "ur10": (2.2, 3.5)}
-    )
+    # Tripod distance to the robot per robot type (fixed cameras), metres. None: each robot's description's for
+    # this preset (``Robot.tripod_distance``; the URs' 1-3.5 m depending on their size), filled in on creation.
+    tripod_distance: dict[str, tuple[float, float]] | None = None
     tripod_elevation: tuple[float, float] = (10.0, 40.0)
-    # Joint angles drawn within the limits, shoulder lift kept above the base (radians).
-    q_low: tuple[float, ...] = (-np.pi, -np.pi, -np.pi, -np.pi, -np.pi, -np.pi)
-    q_high: tuple[float, ...] = (np.pi, 0.0, np.pi, np.pi, np.pi, np.pi)
+    # Joint angles drawn within these (radians). None: the robots' descriptions' sampling limits
+    # (``Robot.sampling_limits``; a UR's shoulder lift kept above the base), filled in on creation where every robot
+    # of the config has the same; robots with limits of their own keep None and are drawn within theirs.
+    q_low: tuple[float, ...] | None = None
+    q_high: tuple[float, ...] | None = None
     min_in_view: float = 0.7  # share of the robot's surface that must project into the image
     min_mask_fraction: float = 0.002  # and of the image the visible robot must cover
     split: str = "frame"  # "paper": random 80/20 + held-out recordings; "frame": train/val/test by frame
@@ -128,6 +130,27 @@ class GeneratorConfig:
     def __post_init__(self) -> None:
         if self.blocked_moves not in BLOCKED_MOVES:
             raise InputError(f"blocked_moves must be one of {', '.join(BLOCKED_MOVES)}, got {self.blocked_moves!r}")
+        # what the robots' descriptions say, written into the config (and so into meta.json) where it is one
+        # thing for all of them: a data set records the ranges it was drawn from
+        robots = [load_robot(r) for r in dict.fromkeys([*self.robots, *(r.robot for r in self.recordings)])]
+        if self.tripod_distance is None:
+            self.tripod_distance = {r.name: r.tripod_distance(self.preset) for r in robots}
+        if self.q_low is None and self.q_high is None:
+            limits = {r.sampling_limits.tobytes(): r.sampling_limits for r in robots}
+            if len(limits) == 1:
+                low, high = next(iter(limits.values())).T
+                self.q_low, self.q_high = tuple(low.tolist()), tuple(high.tolist())
+
+    def joint_range(self, robot) -> tuple[np.ndarray, np.ndarray]:
+        """The range ``robot``'s joint angles are drawn from: the config's, else its description's (both
+        ``(n_joints,)``)."""
+        if self.q_low is not None and len(self.q_low) == robot.n_joints:
+            return np.asarray(self.q_low), np.asarray(self.q_high)
+        if self.q_low is not None:
+            raise InputError(f"the config's joint ranges have {len(self.q_low)} values; {robot.name} has "
+                             f"{robot.n_joints} joints ({', '.join(robot.joint_names)})")  # fmt: skip
+        low, high = robot.sampling_limits.T
+        return low, high
 
     @property
     def intrinsics(self) -> Intrinsics:
@@ -164,7 +187,7 @@ class GeneratorConfig:
         d["camera"] = CameraRanges(**{k: tuple(v) if isinstance(v, list) else v for k, v in d["camera"].items()})
         d["tripod_distance"] = {k: tuple(v) for k, v in d["tripod_distance"].items()}
         for k in ("tripod_elevation", "q_low", "q_high", "split_fractions"):
-            d[k] = tuple(d[k])
+            d[k] = None if d.get(k) is None else tuple(d[k])
         d["randomisation"] = RandomisationConfig.from_dict(d["randomisation"])
         if d.get("crop") is not None:
             d["crop"] = CropConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d["crop"].items()})
@@ -222,13 +245,26 @@ def preset_config(
     no_robot: float | None = None,
     focus: str | None = None,
     looks: str | None = None,
+    robots: tuple[str, ...] | None = None,
 ) -> GeneratorConfig:
     """The named preset, with ``frames`` and ``size`` overriding its defaults; ``crop`` (a side in pixels) makes
     it the close look's data: robot-centred crops of the preset's frames at their camera's ``size`` (``focus``
     "distal": crops around the robot's distal keypoints instead, ``CropConfig.focus``); ``looks`` (paper) whether a
-    recording's looks change with every frame (``GeneratorConfig.looks``)."""
+    recording's looks change with every frame (``GeneratorConfig.looks``); ``robots`` (names or description
+    files, ``load_robot``) instead of the preset's UR3, UR5 and UR10, each robot's ranges from its description."""
     _check_options(name, frames, crop, motion, focus)
     cfg = _PRESET_MAKERS[name](frames)
+    if robots:
+        if cfg.camera_mode == "per_recording":
+            raise InputError(f"--robot: the {name} preset is its own recordings' robots; choose freecam, lab, "
+                             "workcell or tiny for another robot")  # fmt: skip
+        keypoints = {tuple(load_robot(r).keypoint_names) for r in robots}
+        if len(keypoints) > 1:
+            raise InputError(
+                f"--robot: the robots of one data set share one keypoint list, these have {len(keypoints)}"
+            )
+        # the ranges come from the new robots' descriptions (None: filled in anew)
+        cfg = replace(cfg, robots=tuple(robots), q_low=None, q_high=None, tripod_distance=None)
     if size is not None:
         cfg = replace(cfg, image_size=size)
     if motion is not None:  # blocked moves are a stepped program's: a sine recording has none
@@ -287,9 +323,9 @@ def _paper(frames: int | None) -> GeneratorConfig:
         frames=sum(r.frames for r in recordings),
         split="paper",
         min_in_view=0.85,
-        # near enough that the robot covers about the seed's "6-17 % of the whole image" (Section III-B):
-        # 9 % mean, where GeneratorConfig's 1-3.5 m gave 2 % (docs/paper-reproduction.md, "Is it the image scale?")
-        tripod_distance={"ur3": (0.55, 0.9), "ur5": (0.75, 1.3), "ur10": (1.0, 1.6)},
+        # the tripods: each robot's description's distances for "paper", near enough that the robot covers about
+        # the seed's "6-17 % of the whole image" (Section III-B): 9 % mean, where the descriptions' default
+        # 1-3.5 m gave 2 % (docs/paper-reproduction.md, "Is it the image scale?")
         randomisation=RandomisationConfig(occluder_probability=0.15),
         # the joints as Section II moves them (measured against the sines: docs/paper-reproduction.md)
         motion="stepped",
@@ -358,9 +394,9 @@ def frame_plan(cfg: GeneratorConfig) -> list[PlannedFrame]:
 def recordings_summary(cfg: GeneratorConfig) -> list[dict[str, Any]]:
     if cfg.camera_mode == "per_recording":
         return [{"name": r.name, "robot": r.robot, "frames": r.frames} for r in cfg.recordings]
-    counts = {robot: 0 for robot in cfg.robots}
+    counts = {load_robot(robot).name: 0 for robot in cfg.robots}  # by name, where a robot was given by path
     for f in frame_plan(cfg):
-        counts[f.robot] += 1
+        counts[load_robot(f.robot).name] += 1
     return [{"name": cfg.preset, "robot": robot, "frames": c} for robot, c in counts.items()]
 
 

@@ -1,7 +1,8 @@
 """The kinematic fit run over an evaluated split: what it makes of the network's keypoints, against the truth.
 
 Three settings, as a user meets them: joint angles unknown (the fit finds them and the base pose, in its gauge:
-q1 = q6 = 0, so the truth is put in the same gauge before comparing, and q1, q6 are not scored); the same with
+the robot's gauge joints at 0, a UR's q1 and q6, so the truth is put in the same gauge before comparing, and the
+gauge joints are not scored); the same with
 the robot type given by the user (`robloc predict --robot`), whose link lengths fix the scale a wrong type
 guess gets wrong; and joint angles given by the controller (the fit finds only the camera-to-base pose:
 hand-eye calibration).
@@ -14,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
-from robloc.fit import GAUGE_JOINTS, gauge_fixed
+from robloc.fit import free_joints, gauge_fixed
 from robloc.metrics import angle_errors_deg, mask_iou, rotation_errors_deg
 from robloc.robots import load_robot
 
@@ -24,7 +25,7 @@ class Fitted:
     keypoints: np.ndarray  # (N, K, 3) fitted keypoints, joint angles unknown
     type_given_keypoints: np.ndarray  # (N, K, 3) the same, fitted with the true robot type
     rotation_error_deg: np.ndarray  # (N,) base orientation, in the fit's gauge
-    joint_angle_error_deg: np.ndarray  # (N, 6), NaN for the gauge joints
+    joint_angle_error_deg: np.ndarray  # (N, n_joints), NaN for the gauge joints
     residual_px: np.ndarray  # (N,)
     calibration_rotation_error_deg: np.ndarray  # (N,) joint angles given
     calibration_translation_error_m: np.ndarray  # (N,)
@@ -60,7 +61,7 @@ def score_fits(loc, readings: list, progress: bool = True, true_mask=None) -> Fi
         types[i] = loc.robots.index(fit.robot_type)
         if angles is None:
             angles = np.full((n, predicted.n_joints), np.nan)
-        scored = [j for j in range(predicted.n_joints) if j not in GAUGE_JOINTS]
+        scored = free_joints(predicted)
         kp[i], res[i] = fit.keypoints_cam, fit.fit_residual_px
         if fit.quality is not None:
             quality[i] = fit.quality

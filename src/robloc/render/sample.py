@@ -14,8 +14,6 @@ from robloc.render.renderer import Renderer, RenderResult
 from robloc.robots import Robot
 from robloc.visualize import draw_overlay
 
-DEFAULT_Q = np.array([0.4, -1.1, 1.3, -1.6, -1.57, 0.3])  # an ordinary working pose, every link in view
-
 
 def orbit_eye(target: np.ndarray, azimuth_deg: float, elevation_deg: float, distance: float) -> np.ndarray:
     """Camera position at ``distance`` from ``target``, azimuth about +z from +x, elevation above the xy plane."""
@@ -32,9 +30,10 @@ def render_view(
     eye: np.ndarray | None = None,
     target: np.ndarray | None = None,
 ) -> tuple[RenderResult, FrameLabels]:
-    """``robot`` at ``q`` (default: an ordinary working pose) seen from ``eye`` or from ``camera`` (azimuth,
-    elevation, distance around ``target``; default: a view of the whole arm), with its labels."""
-    q = DEFAULT_Q if q is None else q
+    """``robot`` at ``q`` (default: its description's view pose, ``Robot.view_pose``) seen from ``eye`` or from
+    ``camera`` (azimuth, elevation, distance around ``target``; default: a view of the whole arm), with its
+    labels."""
+    q = robot.view_pose if q is None else q
     intrinsics = intrinsics or Intrinsics.kinect_v2()
     target = np.array([0.0, 0.0, 0.35 * robot.reach]) if target is None else target
     if eye is None:

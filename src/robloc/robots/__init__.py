@@ -1,15 +1,20 @@
-"""What a robot is: its joints, limits, keypoints and visual meshes, and its forward kinematics.
+"""What a robot is: its joints, limits, keypoints and visual meshes, its forward kinematics, and everything
+else that is particular to it (which joints the keypoints cannot see, where the fit starts, the ranges data
+sets draw from): read from its description, with a generic default for what a description leaves out.
 
 >>> robot = load_robot("ur5")
 >>> robot.keypoints(np.zeros(6)).shape
 (8, 3)
+>>> load_robot("/path/to/my_arm.yaml")  # a robot of one's own: its description file by path  # doctest: +SKIP
 """
 
 from __future__ import annotations
 
+import os
 import warnings
 from collections import deque
-from functools import cache
+from functools import cache, cached_property
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -20,6 +25,10 @@ from robloc.robots.kinematics import Frame, KinematicChain
 
 ROBOT_NAMES: tuple[str, ...] = ("ur3", "ur5", "ur10")
 """The robots of the paper (Universal Robots CB3). ``available_descriptions()`` lists every description file."""
+ROBOT_PATH_ENV = "ROBLOC_ROBOT_PATH"
+"""Folders (or description files) of one's own robots, separated by ``os.pathsep``: ``load_robot(name)`` finds
+``<name>.yaml`` there, so that a model or data set made for such a robot names it as it names a UR."""
+_GENERIC_STARTS = 15  # spread starts of the fit beside zero, for a description that gives none
 
 __all__ = ["ROBOT_NAMES", "Robot", "available_descriptions", "load_robot", "warn_if_degrees"]
 
@@ -67,10 +76,112 @@ class Robot:
         return len(self.keypoint_names)
 
     @property
+    def elbow(self) -> int:
+        """The joint whose turn separates the arm's near and far ends: the description's ``elbow_joint`` (default:
+        the middle joint, n // 2 - 1, a six-joint arm's third)."""
+        if self.description.elbow_joint is not None:
+            return self.joint_names.index(self.description.elbow_joint)
+        return max(0, self.n_joints // 2 - 1)
+
+    @property
     def distal_keypoints(self) -> tuple[int, ...]:
-        """The keypoints the arm's middle joint turns (a six-joint arm's elbow: the wrist's and the flange's): close
-        together at the chain's far end, where a close look zooms in to tell them apart."""
-        return tuple(int(k) for k in np.flatnonzero(self.moved_by_joint[self.n_joints // 2 - 1]))
+        """The keypoints the elbow turns (a UR's wrists and flange): close together at the chain's far end, where
+        a close look zooms in to tell them apart."""
+        return tuple(int(k) for k in np.flatnonzero(self.moved_by_joint[self.elbow]))
+
+    @property
+    def tool_frame(self) -> int:
+        """The chain frame tools are mounted on (the flange): the description's ``tool_frame``, by default the
+        last keypoint's frame."""
+        name = self.description.tool_frame
+        return self.chain.index(name) if name is not None else self.keypoint_frames[-1]
+
+    @cached_property
+    def gauge_joints(self) -> tuple[int, ...]:
+        """The joints the keypoints cannot see (``robloc.fit`` holds them at 0 without given angles): the
+        description's ``gauge_joints``, else those found from the kinematics (``_unseen_joints``)."""
+        names = self.description.gauge_joints
+        return tuple(self.joint_names.index(n) for n in names) if names is not None else self._unseen_joints()
+
+    @property
+    def base_gauge_joint(self) -> int | None:
+        """The gauge joint whose turn is one with the base's own turn about its axis (a UR's pan: only their sum
+        shows), if any: the first gauge joint that no other joint moves. The fit puts its angle in ``T_cam_base``."""
+        for j in self.gauge_joints:
+            if not any(self.joint_frames[j] in self._descendants(self.joint_frames[i]) for i in range(self.n_joints)):
+                return j
+        return None
+
+    def joint_axis(self, joint: int) -> tuple[np.ndarray, np.ndarray]:
+        """A joint's axis in the base frame at q = 0: its unit direction (3,) and a point on it (3,); the
+        forward kinematics' round-off (1e-16 where a frame is turned by pi) is taken off, so that an axis along
+        the base's z is exactly z."""
+        R, p = self.chain.poses(np.zeros(self.n_joints))
+        f = self.joint_frames[joint]
+        axis, point = R[f] @ self.chain.frames[f].axis, p[f]
+        return np.where(np.abs(axis) < 1e-12, 0.0, axis), np.where(np.abs(point) < 1e-12, 0.0, point)
+
+    @cached_property
+    def sampling_limits(self) -> np.ndarray:
+        """``(n_joints, 2)`` radians: the range data sets draw joint angles from; the description's
+        ``sampling``, else the URDF's limits (a continuous joint's: one turn, -pi to pi)."""
+        d = self.description
+        low = d.sampling_low if d.sampling_low is not None else np.maximum(self.joint_limits[:, 0], -np.pi)
+        high = d.sampling_high if d.sampling_high is not None else np.minimum(self.joint_limits[:, 1], np.pi)
+        return np.stack([np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)], -1)
+
+    @property
+    def redraw_from(self) -> int:
+        """Where a recording's sweep is blocked, the joints before this one are kept and the rest redrawn: the
+        description's ``sampling.redraw_from``, by default the third joint (a serial arm's base and shoulder stay)."""
+        name = self.description.redraw_from
+        return self.joint_names.index(name) if name is not None else min(2, self.n_joints - 1)
+
+    @cached_property
+    def fit_starts(self) -> np.ndarray:
+        """``(S, n_joints)``: the joint configurations the fit starts from (its gauge joints then set to 0): the
+        description's ``fit``, else zero and a few configurations spread over the sampling limits."""
+        if self.description.fit_starts is not None:
+            return np.array(self.description.fit_starts, dtype=np.float64)
+        low, high = self.sampling_limits.T
+        mid, half = (low + high) / 2, 0.8 * (high - low) / 2  # inside the limits, not on them
+        spread = mid + half * np.random.default_rng(0).uniform(-1.0, 1.0, (_GENERIC_STARTS, self.n_joints))
+        return np.concatenate([np.clip(np.zeros((1, self.n_joints)), low, high), spread])
+
+    @property
+    def view_pose(self) -> np.ndarray:
+        """A pose that shows every link (``robloc render`` without --q): the description's ``view_pose``, else
+        the middle of the sampling limits."""
+        if self.description.view_pose is not None:
+            return np.array(self.description.view_pose, dtype=np.float64)
+        return self.sampling_limits.mean(-1)
+
+    def tripod_distance(self, preset: str) -> tuple[float, float]:
+        """Metres from a fixed camera to the robot in a preset's recordings: the description's
+        ``tripod_distance`` for the preset (or its ``default``), else a range in proportion to the robot's reach
+        (a UR5's: 1.5 to 2.6 m for its 0.84 m)."""
+        d = self.description.tripod_distance or {}
+        if preset in d or "default" in d:
+            return d.get(preset, d.get("default"))
+        return (round(1.8 * self.reach, 3), round(3.1 * self.reach, 3))
+
+    def _unseen_joints(self) -> tuple[int, ...]:
+        """Joints the keypoints cannot see, found from the kinematics at a few poses: a joint that moves no
+        keypoint off its own axis, and a joint no other joint moves whose unmoved keypoints all lie on its axis
+        (its turn and the base's turn about that axis are one)."""
+        qs = np.random.default_rng(1).uniform(*self.sampling_limits.T, (4, self.n_joints))
+        R, p = self.chain.poses(qs)
+        kp = p[:, self.keypoint_frames]  # (4, K, 3)
+        unseen = []
+        for j in range(self.n_joints):
+            f = self.joint_frames[j]
+            axis = np.einsum("sij,j->si", R[:, f], self.chain.frames[f].axis)[:, None]  # (4, 1, 3)
+            off = np.linalg.norm(np.cross(axis, kp - p[:, f, None]), axis=-1) > 1e-9  # (4, K) off the axis
+            moved = self.moved_by_joint[j]
+            first = not any(f in self._descendants(self.joint_frames[i]) for i in range(self.n_joints))
+            if not (off[:, moved]).any() or (first and not (off[:, ~moved]).any()):
+                unseen.append(j)
+        return tuple(unseen)
 
     @property
     def bones(self) -> list[tuple[int, int]]:
@@ -139,12 +250,50 @@ class Robot:
         return out
 
 
-@cache
-def load_robot(name: str) -> Robot:
-    """The robot called ``name`` (``"ur3"``, ``"ur5"``, ``"ur10"``, or any file in ``descriptions/``)."""
-    if not isinstance(name, str):
+def load_robot(name: str | Path) -> Robot:
+    """The robot called ``name``: one robloc ships (``"ur3"``, ``"ur5"``, ``"ur10"``: ``available_descriptions()``),
+    one of one's own by its description file's path (``"/path/to/my_arm.yaml"``), or by the name of a robot
+    already loaded by path in this process or found in ``$ROBLOC_ROBOT_PATH`` (``ROBOT_PATH_ENV``)."""
+    if not isinstance(name, (str, Path)):
         raise InputError(f"robot name must be a string, got {name!r}")
-    return Robot(read_description(name.lower()))
+    text = str(name)
+    if text.endswith((".yaml", ".yml")):
+        return _load_path(str(Path(text).expanduser().resolve()))
+    key = text.lower()
+    if key in _BY_PATH:
+        return _BY_PATH[key]
+    if key not in available_descriptions():
+        for path in _robot_path_files():
+            if path.stem.lower() == key:
+                return _load_path(str(path.resolve()))
+    return _load_shipped(key)
+
+
+_BY_PATH: dict[str, Robot] = {}  # robots loaded from a description file's path, by their names
+
+
+@cache
+def _load_shipped(name: str) -> Robot:
+    return Robot(read_description(name))
+
+
+@cache
+def _load_path(path: str) -> Robot:
+    robot = Robot(read_description(path))
+    shipped = robot.name.lower() in available_descriptions()
+    if shipped or _BY_PATH.get(robot.name.lower(), robot) is not robot:
+        what = "a robot robloc ships" if shipped else "another description's"
+        raise InputError(f"robot description {path} is named {robot.name!r}, {what}: give it a name of its own")
+    _BY_PATH[robot.name.lower()] = robot
+    return robot
+
+
+def _robot_path_files() -> list[Path]:
+    files = []
+    for entry in filter(None, os.environ.get(ROBOT_PATH_ENV, "").split(os.pathsep)):
+        p = Path(entry).expanduser()
+        files += sorted(p.glob("*.y*ml")) if p.is_dir() else [p]
+    return files
 
 
 def _build_chain(desc: Description) -> KinematicChain:
@@ -165,8 +314,11 @@ def _build_chain(desc: Description) -> KinematicChain:
                     ji, axis = joint_index[j.name], j.axis
                 elif j.type == "fixed":
                     ji, axis = -1, None
-                else:
-                    raise InputError(f"{desc.name}: joint type {j.type!r} of {j.name!r} is not supported")
+                else:  # prismatic, floating, planar: not in the kinematics, the renderer or the fit
+                    raise InputError(
+                        f"{desc.name}: joint {j.name!r} is {j.type}; robloc takes revolute, continuous and fixed "
+                        "joints: make it fixed in the URDF (held where it is) to use this robot"
+                    )
                 frames.append(Frame(j.child, idx, rpy_matrix(j.rpy), j.xyz.astype(np.float64), ji, axis))
                 queue.append((j.child, len(frames) - 1))
         return frames

@@ -1,13 +1,19 @@
-"""Reading a robot description: a small YAML file that points at a URDF (or xacro) and names the keypoints.
+"""Reading a robot description: a small YAML file that points at a URDF (or xacro), names the keypoints and
+says everything else that is particular to the robot (docs/rendering.md, "Your own robot", lists the fields).
 
 Parsing stays apart from kinematics: this module turns URDF XML into plain data (joints, frames, visuals);
-``kinematics`` knows nothing about XML. Adding a robot means adding one YAML file in ``descriptions/``.
+``kinematics`` knows nothing about XML. Adding a robot means adding one YAML file in ``descriptions/`` (or
+giving its path: ``load_robot("/path/to/arm.yaml")``). A field a description leaves out gets a generic default
+(``robloc.robots.Robot``); nothing outside ``robots/`` knows a robot by its name.
 """
 
 from __future__ import annotations
 
+import ast
 import importlib.util
+import itertools
 import math
+import operator
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,10 +44,14 @@ class UrdfJoint:
 @dataclass(frozen=True)
 class UrdfVisual:
     link: str
-    mesh_file: Path
+    mesh_file: Path | None  # None for a primitive (``shape``)
     xyz: np.ndarray
     rpy: np.ndarray
     scale: np.ndarray
+    # a URDF primitive instead of a mesh: ("box", (x, y, z) full sizes), ("cylinder", (radius, length)) along z,
+    # ("sphere", (radius,)); with its material's colour where the URDF gives one
+    shape: tuple[str, tuple[float, ...]] | None = None
+    rgba: tuple[float, float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -60,6 +70,17 @@ class Description:
     visuals: list[UrdfVisual]
     collisions: list[UrdfVisual]  # collision meshes (the same fields; colours unused)
     source_files: list[Path]  # everything the description depends on, for cache keys
+    # What is particular to this robot beyond its URDF; None where the file says nothing (``Robot`` then gives a
+    # generic default). Joint values are radians, in ``joint_names``' order.
+    gauge_joints: list[str] | None = None  # joints the keypoints cannot see (the fit holds them at 0)
+    fit_starts: list[list[float]] | None = None  # joint configurations the fit starts from
+    sampling_low: list[float] | None = None  # the range data sets draw joint angles from
+    sampling_high: list[float] | None = None
+    redraw_from: str | None = None  # a blocked sweep keeps the joints before this one and redraws the rest
+    elbow_joint: str | None = None  # the keypoints it turns are the distal ones (the close look's wrist pass)
+    tool_frame: str | None = None  # where tools are mounted (the flange)
+    view_pose: list[float] | None = None  # ``robloc render``'s pose without --q
+    tripod_distance: dict[str, tuple[float, float]] | None = None  # metres, per preset name ("default": the rest)
 
 
 def available_descriptions() -> list[str]:
@@ -73,7 +94,8 @@ def read_description(name_or_path: str | Path) -> Description:
         path = DESCRIPTIONS_DIR / f"{name_or_path}.yaml"
         if not path.is_file():
             raise InputError(
-                f"unknown robot {str(name_or_path)!r}: choose one of {', '.join(available_descriptions())}"
+                f"unknown robot {str(name_or_path)!r}: choose one of {', '.join(available_descriptions())}, or give "
+                "the path of a description file (name.yaml)"
             )
     try:
         spec = yaml.safe_load(path.read_text())
@@ -81,12 +103,17 @@ def read_description(name_or_path: str | Path) -> Description:
         raise InputError(f"cannot read robot description {path}: {e}") from None
     urdf_text, package_root, source_files = _urdf_text(spec, path)
     links, joints, visuals, collisions = parse_urdf(urdf_text, package_root)
+    ignored = set(spec.get("ignore_collision_links") or [])  # placeholders a simulator wants, not the robot's shape
+    collisions = [c for c in collisions if c.link not in ignored]
     keypoints = spec["keypoints"]
+    joint_names = list(spec["joints"])
+    n = len(joint_names)
+    sampling, fit = spec.get("sampling") or {}, spec.get("fit") or {}
     desc = Description(
         name=spec["name"],
         display_name=spec.get("display_name", spec["name"]),
         base_frame=spec["base_frame"],
-        joint_names=list(spec["joints"]),
+        joint_names=joint_names,
         keypoint_names=[k["name"] for k in keypoints],
         keypoint_frames=[k["frame"] for k in keypoints],
         root_link=_root_link(links, joints),
@@ -94,10 +121,19 @@ def read_description(name_or_path: str | Path) -> Description:
         joints=joints,
         visuals=visuals,
         collisions=collisions,
-        source_files=[path, *source_files, *(v.mesh_file for v in visuals)],
+        source_files=[path, *source_files, *(v.mesh_file for v in visuals if v.mesh_file is not None)],
+        gauge_joints=_names(spec, "gauge_joints", joint_names, path),
+        fit_starts=_starts(fit, n, path),
+        sampling_low=_values(sampling, "low", n, path),
+        sampling_high=_values(sampling, "high", n, path),
+        redraw_from=_name(sampling, "redraw_from", joint_names, path),
+        elbow_joint=_name(spec, "elbow_joint", joint_names, path),
+        tool_frame=spec.get("tool_frame"),
+        view_pose=_values(spec, "view_pose", n, path),
+        tripod_distance=_distances(spec, path),
     )
     known = set(links)
-    for frame in [desc.base_frame, *desc.keypoint_frames]:
+    for frame in [desc.base_frame, *desc.keypoint_frames, *([desc.tool_frame] if desc.tool_frame else [])]:
         if frame not in known:
             raise InputError(f"robot description {path}: frame {frame!r} is not a link of its URDF")
     by_name = {j.name: j for j in joints}
@@ -105,6 +141,85 @@ def read_description(name_or_path: str | Path) -> Description:
         if jn not in by_name or by_name[jn].type not in ("revolute", "continuous"):
             raise InputError(f"robot description {path}: {jn!r} is not a revolute joint of its URDF")
     return desc
+
+
+# -- the description's own fields ------------------------------------------------------------------------------
+_OPERATORS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.Div: operator.truediv}
+
+
+def angle(value: Any, where: str = "") -> float:
+    """A joint value as a description writes it: a number, or arithmetic on numbers and ``pi`` (``-pi/2 + 0.6``),
+    evaluated exactly as Python would (so ``-pi`` is ``-math.pi`` to the last bit)."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
+
+    def ev(node: ast.AST) -> float:
+        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)):
+            return node.value
+        if isinstance(node, ast.Name) and node.id == "pi":
+            return math.pi
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
+            return -ev(node.operand) if isinstance(node.op, ast.USub) else ev(node.operand)
+        if isinstance(node, ast.BinOp) and type(node.op) in _OPERATORS:
+            return _OPERATORS[type(node.op)](ev(node.left), ev(node.right))
+        raise ValueError
+
+    try:
+        return float(ev(ast.parse(str(value), mode="eval").body))
+    except (SyntaxError, ValueError, ZeroDivisionError):
+        raise InputError(f"{where}: {value!r} is not a number (numbers, pi, + - * / only)") from None
+
+
+def _values(spec: dict, key: str, n: int, path: Path) -> list[float] | None:
+    if spec.get(key) is None:
+        return None
+    values = [angle(v, f"robot description {path}, {key}") for v in spec[key]]
+    if len(values) != n:
+        raise InputError(f"robot description {path}: {key} has {len(values)} values for its {n} joints")
+    return values
+
+
+def _name(spec: dict, key: str, joint_names: list[str], path: Path) -> str | None:
+    name = spec.get(key)
+    if name is not None and name not in joint_names:
+        raise InputError(
+            f"robot description {path}: {key} {name!r} is not one of its joints ({', '.join(joint_names)})"
+        )
+    return name
+
+
+def _names(spec: dict, key: str, joint_names: list[str], path: Path) -> list[str] | None:
+    if spec.get(key) is None:
+        return None
+    return [_name({key: n}, key, joint_names, path) for n in spec[key]]
+
+
+def _starts(fit: dict, n: int, path: Path) -> list[list[float]] | None:
+    """``fit: {starts: [[q...], ...]}``, or ``fit: {start_grid: [[values of joint 1], ...]}``: every
+    combination, the first joint's values the outer loop."""
+    where = f"robot description {path}, fit"
+    if fit.get("starts") is not None:
+        starts = [[angle(v, where) for v in q] for q in fit["starts"]]
+    elif fit.get("start_grid") is not None:
+        grid = [[angle(v, where) for v in values] for values in fit["start_grid"]]
+        if len(grid) != n:
+            raise InputError(f"{where}: start_grid has {len(grid)} lists of values for its {n} joints")
+        starts = [list(q) for q in itertools.product(*grid)]
+    else:
+        return None
+    if not starts or any(len(q) != n for q in starts):
+        raise InputError(f"{where}: every start needs {n} joint values")
+    return starts
+
+
+def _distances(spec: dict, path: Path) -> dict[str, tuple[float, float]] | None:
+    d = spec.get("tripod_distance")
+    if d is None:
+        return None
+    try:
+        return {str(k): (float(v[0]), float(v[1])) for k, v in d.items()}
+    except (AttributeError, TypeError, ValueError, IndexError):
+        raise InputError(f"robot description {path}: tripod_distance maps preset names to [near, far] metres") from None
 
 
 def _urdf_text(spec: dict[str, Any], desc_path: Path) -> tuple[str, Path, list[Path]]:
@@ -176,24 +291,48 @@ def parse_urdf(text: str, package_root: Path) -> tuple[list[str], list[UrdfJoint
                 upper=upper,
             )
         )
+    colours = {m.get("name"): m.find("color") for m in root.findall("material")}  # named materials
     shapes: dict[str, list[UrdfVisual]] = {"visual": [], "collision": []}
     for link in root.findall("link"):
         for kind, found in shapes.items():
             for element in link.findall(kind):
-                mesh = element.find("geometry/mesh")
-                if mesh is None:
-                    continue  # only meshes are used; primitives are rare in vendor URDFs
                 origin = element.find("origin")
-                found.append(
-                    UrdfVisual(
-                        link=link.get("name"),
-                        mesh_file=_resolve_mesh_path(mesh.get("filename"), package_root),
-                        xyz=_floats(origin.get("xyz") if origin is not None else None, 3),
-                        rpy=_floats(origin.get("rpy") if origin is not None else None, 3),
-                        scale=_floats(mesh.get("scale"), 3, default=1.0),
-                    )
-                )
+                xyz = _floats(origin.get("xyz") if origin is not None else None, 3)
+                rpy = _floats(origin.get("rpy") if origin is not None else None, 3)
+                mesh = element.find("geometry/mesh")
+                if mesh is not None:
+                    found.append(UrdfVisual(
+                        link=link.get("name"), mesh_file=_resolve_mesh_path(mesh.get("filename"), package_root),
+                        xyz=xyz, rpy=rpy, scale=_floats(mesh.get("scale"), 3, default=1.0),
+                    ))  # fmt: skip
+                    continue
+                shape = _primitive(element.find("geometry"))
+                if shape is not None:
+                    found.append(UrdfVisual(link.get("name"), None, xyz, rpy, np.ones(3), shape,
+                                            _colour(element.find("material"), colours)))  # fmt: skip
     return links, joints, shapes["visual"], shapes["collision"]
+
+
+def _primitive(geometry) -> tuple[str, tuple[float, ...]] | None:
+    """A URDF box, cylinder or sphere as (kind, sizes); None for anything else."""
+    if geometry is None:
+        return None
+    if (box := geometry.find("box")) is not None:
+        return "box", tuple(_floats(box.get("size"), 3).tolist())
+    if (c := geometry.find("cylinder")) is not None:
+        return "cylinder", (float(c.get("radius")), float(c.get("length")))
+    if (sphere := geometry.find("sphere")) is not None:
+        return "sphere", (float(sphere.get("radius")),)
+    return None
+
+
+def _colour(material, named: dict) -> tuple[float, float, float, float] | None:
+    if material is None:
+        return None
+    color = material.find("color")
+    if color is None:
+        color = named.get(material.get("name"))
+    return None if color is None else tuple(_floats(color.get("rgba"), 4).tolist())
 
 
 def _root_link(links: list[str], joints: list[UrdfJoint]) -> str:

@@ -18,3 +18,17 @@ keypoints:                       # name: URDF frame whose origin is the keypoint
   - {name: wrist_2, frame: wrist_2_link}
   - {name: wrist_3, frame: wrist_3_link}
   - {name: flange, frame: tool0}
+tool_frame: tool0                # the flange: where tools are mounted
+elbow_joint: elbow_joint         # the keypoints it turns (wrist 1 .. flange) are the distal ones
+# The pan and the base's yaw are one number to the keypoints (base and shoulder lie on the pan's axis), and the
+# flange lies on wrist 3's axis: the fit holds these at 0 without given angles (robloc.fit).
+gauge_joints: [shoulder_pan_joint, wrist_3_joint]
+fit:                             # every combination: shoulder forwards/backwards, elbow up/down, wrist flips
+  start_grid: [[0], [-pi/2 + 0.6, -pi/2 - 0.6], [1.2, -1.2], [-pi/2, pi/2], [pi/2, -pi/2], [0]]
+sampling:                        # the range data sets draw joint angles from
+  low: [-pi, -pi, -pi, -pi, -pi, -pi]
+  high: [pi, 0, pi, pi, pi, pi]  # the shoulder lift kept above the base (the mounting plane)
+  redraw_from: elbow_joint       # a blocked sweep keeps the pan and the shoulder and redraws the rest
+view_pose: [0.4, -1.1, 1.3, -1.6, -1.57, 0.3]  # an ordinary working pose, every link in view
+tripod_distance: {default: [2.2, 3.5], paper: [1.0, 1.6]}  # metres from a fixed camera, per preset
+ignore_collision_links: [ee_link]  # ur_description's 1 cm box for Gazebo, not the robot's shape
