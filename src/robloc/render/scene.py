@@ -67,7 +67,7 @@ class SceneConfig:
     spare_lights: int = 0  # extra lights randomisation can switch on
     textures: int = 0  # texture slots (each with its own material) randomisation can repaint
     texture_size: int = 128
-    # Hidden primitive geoms on the last keypoint's frame (the tool flange: tool0 for the URs) that randomisation
+    # Hidden primitive geoms on the robot's tool frame (``Robot.tool_frame``: tool0 for the URs) that randomisation
     # shapes into tools (grippers, vacuum cups, cameras, screwdrivers); drawn, never part of the robot's mask.
     tool_parts: int = 0
     # A second copy of the robot's meshes with its own joints, on a mocap body randomisation places (hidden far
@@ -103,7 +103,7 @@ def build_spec(robot: Robot, config: SceneConfig, width: int, height: int):
 
     spec.add_material(name=ROBOT_MATERIAL, specular=0.3, shininess=0.4, rgba=[1, 1, 1, 1])
     bodies = _add_robot(spec, robot, config, mujoco)
-    flange = bodies[robot.keypoint_frames[-1]]  # the last keypoint's frame: the tool flange (tool0 for the URs)
+    flange = bodies[robot.tool_frame]  # the description's tool frame (tool0 for the URs)
     for i in range(config.tool_parts):
         flange.add_geom(
             name=f"{TOOL_PREFIX}{i}",
@@ -205,6 +205,9 @@ def _add_robot(spec, robot: Robot, config: SceneConfig, mujoco) -> list:
     if config.collision:
         for i, c in enumerate(robot.description.collisions):
             name = f"{ROBOT_PREFIX}collision{i}"
+            if c.shape is not None:  # a URDF primitive: MuJoCo's own shape, no mesh
+                collisions_by_link.setdefault(c.link, []).append((name, c))
+                continue
             spec.add_mesh(
                 name=name,
                 file=str(c.mesh_file),
@@ -215,10 +218,10 @@ def _add_robot(spec, robot: Robot, config: SceneConfig, mujoco) -> list:
 
     def collisions(body, frame) -> None:
         for name, c in collisions_by_link.get(frame.name, []):
+            shape = {} if c.shape is None else _primitive_geom(*c.shape, mujoco)
             body.add_geom(
                 name=name,
-                type=mujoco.mjtGeom.mjGEOM_MESH,
-                meshname=name,
+                **(shape or {"type": mujoco.mjtGeom.mjGEOM_MESH, "meshname": name}),
                 pos=list(c.xyz),
                 quat=_quat(rpy_matrix(c.rpy)),
                 group=COLLISION_GROUP,
@@ -228,6 +231,15 @@ def _add_robot(spec, robot: Robot, config: SceneConfig, mujoco) -> list:
             )
 
     return _add_chain(spec.worldbody, robot, config, mujoco, ROBOT_PREFIX, meshes_by_link, collisions)
+
+
+def _primitive_geom(kind: str, sizes: tuple[float, ...], mujoco) -> dict:
+    """A URDF primitive as MuJoCo geom fields (MuJoCo's sizes are half sizes; a cylinder's along z, as URDF's)."""
+    if kind == "box":
+        return {"type": mujoco.mjtGeom.mjGEOM_BOX, "size": [s / 2 for s in sizes]}
+    if kind == "cylinder":
+        return {"type": mujoco.mjtGeom.mjGEOM_CYLINDER, "size": [sizes[0], sizes[1] / 2, 0.0]}
+    return {"type": mujoco.mjtGeom.mjGEOM_SPHERE, "size": [sizes[0], 0.0, 0.0]}
 
 
 def _add_twin(spec, robot: Robot, config: SceneConfig, mujoco) -> None:

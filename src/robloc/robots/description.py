@@ -239,7 +239,8 @@ def _urdf_text(spec: dict[str, Any], desc_path: Path) -> tuple[str, Path, list[P
         raise InputError(f"robot {spec['name']!r}: {file} does not exist")
     from xacrodoc import XacroDoc, packages  # imported here: only needed when a robot is first loaded
 
-    packages.update_package_cache({src["ros_package"]: package_root})
+    if "ros_package" in src:  # resolves $(find ...) and package:// URIs; a plain URDF with relative paths needs none
+        packages.update_package_cache({src["ros_package"]: package_root})
     doc = XacroDoc.from_file(file, walk_up=False, subargs=src.get("xacro_args") or None)
     includes = sorted(package_root.glob("urdf/*.xacro"))
     return doc.to_urdf_string(), package_root, [file, *includes]
@@ -260,11 +261,11 @@ def _resolve_mesh_path(uri: str, package_root: Path) -> Path:
         return package_root / rest.split("/", 1)[1]
     if uri.startswith("file://"):
         return Path(unquote(urlparse(uri).path))
-    return Path(uri)
+    return Path(uri) if Path(uri).is_absolute() else package_root / uri  # relative: beside the URDF's package
 
 
 def parse_urdf(text: str, package_root: Path) -> tuple[list[str], list[UrdfJoint], list[UrdfVisual], list[UrdfVisual]]:
-    """Links, joints, mesh visuals and mesh collision shapes of a URDF document."""
+    """Links, joints, visual and collision shapes (meshes, and boxes, cylinders, spheres) of a URDF document."""
     root = ET.fromstring(text)
     links = [link.get("name") for link in root.findall("link")]
     joints = []

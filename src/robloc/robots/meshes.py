@@ -1,4 +1,5 @@
-"""Visual meshes of a robot, converted once from the vendor's DAE files into a cache the renderer loads fast.
+"""Visual meshes of a robot, converted once from the vendor's DAE files (or the URDF's boxes, cylinders and
+spheres) into a cache the renderer loads fast.
 
 The DAE files carry the real colours per sub-mesh (housing, caps, rings, tubes), so each sub-mesh is kept
 apart with its own colour. Sub-meshes are decimated to a triangle budget: Mesa's software rasteriser spends
@@ -41,8 +42,11 @@ class VisualMesh:
 def _cache_key(robot, face_budget: int) -> str:
     h = hashlib.sha256(f"format={CACHE_FORMAT};budget={face_budget};robot={robot.name}".encode())
     for v in robot.description.visuals:
-        h.update(v.mesh_file.name.encode())
-        h.update(v.mesh_file.read_bytes())
+        if v.shape is not None:  # a URDF primitive: its kind, sizes and colour
+            h.update(repr((v.shape, v.rgba)).encode())
+        else:
+            h.update(v.mesh_file.name.encode())
+            h.update(v.mesh_file.read_bytes())
         h.update(np.concatenate([v.xyz, v.rpy, v.scale]).tobytes())
     return h.hexdigest()[:16]
 
@@ -82,10 +86,15 @@ def _convert(robot, face_budget: int, folder: Path) -> None:
 
     parts = []  # (link, trimesh.Trimesh, rgba)
     for vis in robot.description.visuals:
-        scene = trimesh.load(vis.mesh_file, force="scene")
         T_link_visual = np.eye(4)
         T_link_visual[:3, :3] = rpy_matrix(vis.rpy)
         T_link_visual[:3, 3] = vis.xyz
+        if vis.shape is not None:
+            mesh = primitive_mesh(*vis.shape)
+            mesh.apply_transform(T_link_visual)
+            parts.append((vis.link, mesh, vis.rgba or (0.7, 0.7, 0.7, 1.0)))
+            continue
+        scene = trimesh.load(vis.mesh_file, force="scene")
         for node in scene.graph.nodes_geometry:
             T_visual_node, geom_name = scene.graph[node]
             mesh = scene.geometry[geom_name]
@@ -115,6 +124,17 @@ def _convert(robot, face_budget: int, folder: Path) -> None:
                 raise
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def primitive_mesh(kind: str, sizes: tuple[float, ...]):
+    """A URDF primitive as a triangle mesh in its own frame (a cylinder along z, centred, as URDF places it)."""
+    import trimesh
+
+    if kind == "box":
+        return trimesh.creation.box(extents=sizes)
+    if kind == "cylinder":
+        return trimesh.creation.cylinder(radius=sizes[0], height=sizes[1], sections=32)
+    return trimesh.creation.icosphere(subdivisions=2, radius=sizes[0])
 
 
 def _diffuse_rgba(mesh) -> tuple[float, float, float, float]:
