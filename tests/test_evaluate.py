@@ -79,7 +79,9 @@ def test_report_with_every_file(trained, tmp_path):
     assert {"joint_error_cm", "base_error_cm", "add_auc", "base_rotation_error_deg", "joint_angle_error_deg"} <= set(
         fitted
     )
-    assert fitted["joint_angle_error_deg"]["q1 (pan)"] is None and fitted["joint_angle_error_deg"]["q3 (elbow)"]
+    angles = fitted["joint_angle_error_deg"]  # the gauge joints q1 and q6 are not scored
+    assert angles["q1 (shoulder pan)"] is None and angles["q3 (elbow)"] and angles["q6 (wrist 3)"] is None
+    assert fitted["gauge_joints"] == ["q1 (shoulder pan)", "q6 (wrist 3)"] and "q1 and q6 do not show" in report
     assert fitted["given_joint_angles"]["rotation_error_deg"]["median"] >= 0
     assert fitted["given_robot_type"]["joint_error_cm"] > 0 and "robot type given" in report
     assert "Raw network output and the kinematic fit" in report

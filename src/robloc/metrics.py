@@ -4,8 +4,8 @@ The paper's four (Section V, Table II):
 - mask accuracy: share of pixels whose predicted class (robot probability > 0.5) matches the ground truth, at
   the network's 256x212;
 - robot type accuracy: share of images whose most likely type is the true one;
-- joint position error: Euclidean distance in cm, averaged over the 7 keypoints after the base (shoulder_pan
-  .. flange) and over the images;
+- joint position error: Euclidean distance in cm, averaged over the keypoints after the base (a UR's 7,
+  shoulder_pan .. flange) and over the images;
 - base position error: Euclidean distance of the base in cm, averaged over the images.
 Plus mask IoU (intersection over union of robot pixels, per image, averaged; 1 where both are empty), and for
 the kinematic fit: the angle of the rotation between the fitted and the true base orientation (degrees), and the

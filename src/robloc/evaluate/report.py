@@ -29,6 +29,7 @@ from robloc.metrics import (
     pck_auc,
     rank_correlation,
 )
+from robloc.robots import Robot
 
 PAPER = {  # Table II of the paper
     "MO-CNN (paper)": {"mask_accuracy": 0.98, "type_accuracy": 0.983, "joint_error_cm": 3.16, "base_error_cm": 2.74},
@@ -97,11 +98,18 @@ def compute_metrics(
     return m
 
 
-def fitted_metrics(fitted: Fitted, ev: Evaluated, keypoint_names: list[str]) -> dict[str, Any]:
-    """The kinematic fit's numbers: the same position errors as the raw output, and what only a fit gives."""
+def joint_labels(robot: Robot) -> list[str]:
+    """How reports name a robot's joints: ``q1 (shoulder pan)`` for a UR's ``shoulder_pan_joint``."""
+    names = [n.removesuffix("_joint").replace("_", " ") for n in robot.joint_names]
+    return [f"q{j + 1} ({name})" for j, name in enumerate(names)]
+
+
+def fitted_metrics(fitted: Fitted, ev: Evaluated, keypoint_names: list[str], robot: Robot) -> dict[str, Any]:
+    """The kinematic fit's numbers: the same position errors as the raw output, and what only a fit gives
+    (``robot``: whose joints the angle errors are of, the model's first type)."""
     gt_kp = _keypoints(ev.gt)
     kp = fitted.keypoints
-    joint_names = ["q1 (pan)", "q2 (shoulder)", "q3 (elbow)", "q4 (wrist 1)", "q5 (wrist 2)", "q6 (wrist 3)"]
+    joint_names = joint_labels(robot)
     angles = fitted.joint_angle_error_deg
     ok = np.isfinite(kp).all((1, 2))  # frames the fit could not take keep the raw output's score
     kp = np.where(ok[:, None, None], kp, _keypoints(ev.pred))
@@ -119,6 +127,7 @@ def fitted_metrics(fitted: Fitted, ev: Evaluated, keypoint_names: list[str]) -> 
         "add_auc": add_auc(kp, gt_kp),
         "base_rotation_error_deg": _stats(fitted.rotation_error_deg),
         "joint_angle_error_deg": {name: _stats(angles[:, j]) for j, name in enumerate(joint_names)},
+        "gauge_joints": [joint_names[j] for j in robot.gauge_joints],  # not scored: the keypoints do not show them
         "fit_residual_px": _stats(fitted.residual_px),
         "given_robot_type": {
             "joint_error_cm": float(joint_errors(kp_type_given[:, 1:], gt_kp[:, 1:]).mean() * 100),
@@ -299,6 +308,14 @@ def write_report(
     (out / "report.md").write_text("\n".join(lines) + "\n")
 
 
+def _gauge_words(f: dict[str, Any]) -> str:
+    """Which joints the keypoints do not show (the fit's gauge), in words."""
+    gauge = [name.split(" ")[0] for name in f.get("gauge_joints", ["q1", "q6"])]  # older reports: a UR's
+    if not gauge:
+        return "every joint shows in keypoints"
+    return f"{' and '.join(gauge)} {'does' if len(gauge) == 1 else 'do'} not show in keypoints, see `robloc.fit`"
+
+
 def _fitted_lines(metrics: dict[str, Any]) -> list[str]:
     f = metrics["fitted"]
     g = f["given_joint_angles"]
@@ -324,11 +341,12 @@ def _fitted_lines(metrics: dict[str, Any]) -> list[str]:
         f"| Base position error | {_fmt(metrics['base_error_cm'], 'cm')} | {_fmt(f['base_error_cm'], 'cm')} | {tb} |",
         f"| ADD AUC (0-10 cm) | {metrics['add_auc']:.3f} | {f['add_auc']:.3f} | {ta} |",
         f"| Robot type accuracy | {_fmt(metrics['type_accuracy'], '%')} | {_fmt(f.get('type_accuracy'), '%')} | - |",
-        f"| Base rotation error, mean / median (q1 gauge) | - | {_pair(f['base_rotation_error_deg'], 'deg')} | - |",
+        f"| Base rotation error, mean / median (the fit's gauge) | - | {_pair(f['base_rotation_error_deg'], 'deg')} "
+        "| - |",
         f"| Fit residual, mean / median | - | {_pair(f['fit_residual_px'], 'px')} | - |",
         f"| Frames the fit could not take | - | {f['frames_not_fitted']} | - |",
         "",
-        "Joint angle error, mean / median (degrees; q1 and q6 do not show in keypoints, see `robloc.fit`):",
+        f"Joint angle error, mean / median (degrees; {_gauge_words(f)}):",
         "",
         "| joint | mean | median | 95th percentile |",
         "|---|---|---|---|",
@@ -394,7 +412,7 @@ def compare_reports(paths: list[str | Path]) -> str:
     for name, paper in PAPER.items():
         cells = [name, "-", "-", "the paper's", "paper", "-", "-"] + [_fmt(paper.get(k), "f") for k in keys] + ["-"] * 6
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "Rotation and calibration columns: medians in degrees and cm (base rotation in the fit's q1 gauge)."]
+    lines += ["", "Rotation and calibration columns: medians in degrees and cm (base rotation in the fit's gauge)."]
     return "\n".join(lines)
 
 

@@ -16,6 +16,7 @@ from robloc.evaluate.report import baselines, compute_metrics, fitted_metrics, r
 from robloc.fit import OUTLINE_WEIGHT
 from robloc.infer.api import Localiser
 from robloc.metrics import Targets, joint_errors
+from robloc.robots import load_robot
 from robloc.system import describe
 from robloc.weights import model_folder, read_model_json
 
@@ -87,7 +88,7 @@ def evaluate(
     metrics["refine"] = None if loc.settings.refine is None else asdict(loc.settings.refine)
     metrics["inference"] = {"preset": loc.preset, "settings": loc.settings.to_json()}
     if fitted is not None:
-        metrics["fitted"] = fitted_metrics(fitted, ev, names)
+        metrics["fitted"] = fitted_metrics(fitted, ev, names, load_robot(robots[0]))
         metrics["fitted"]["outline_weight"] = float(outline_weight)
     train_targets = None
     if protocol and "train" in data.splits.get(protocol, {}) and part != "train":

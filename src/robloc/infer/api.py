@@ -60,8 +60,9 @@ class Prediction:
 
     ``keypoints_cam``, ``base_cam`` and ``keypoints_px`` are the kinematic fit's (``robloc.fit``): a robot the
     chain can actually make, with ``joint_angles`` and ``T_cam_base``; the network's own guesses are kept in
-    ``raw_keypoints_cam`` and ``raw_keypoints_px``. Without given joint angles, q1 and q6 are 0 and the shoulder
-    pan is in ``T_cam_base``'s yaw (keypoints cannot tell them apart; see ``robloc.fit``). With ``fit=False`` the
+    ``raw_keypoints_cam`` and ``raw_keypoints_px``. Without given joint angles, the robot's gauge joints are 0 (a
+    UR's q1 and q6) and the base gauge joint's turn (a UR's shoulder pan) is in ``T_cam_base`` (keypoints cannot
+    tell them apart; see ``robloc.fit``). With ``fit=False`` the
     fitted fields are the raw ones and ``joint_angles`` / ``T_cam_base`` / ``fit_residual_px`` are None; so they are
     when the network gives too few keypoints in front of the camera to fit.
 
@@ -82,7 +83,7 @@ class Prediction:
     keypoint_confidence: np.ndarray  # (K,) in [0, 1] (1 for networks that do not say)
     raw_keypoints_cam: np.ndarray  # (K, 3) the network's output
     raw_keypoints_px: np.ndarray  # (K, 2)
-    joint_angles: np.ndarray | None = None  # (6,) radians
+    joint_angles: np.ndarray | None = None  # (n_joints,) radians
     T_cam_base: np.ndarray | None = None  # (4, 4): base frame -> camera frame
     fit_residual_px: float | None = None  # RMS reprojection error of the fit: large means do not trust it
     joint_angles_given: bool = False

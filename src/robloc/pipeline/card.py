@@ -239,7 +239,8 @@ def _card_markdown(
         "",
         f"{ARCH_WORDS.get(model['arch'], model['arch'])} (`{model['arch']}`, input {model['input_size'][0]}x"
         f"{model['input_size'][1]}, the Kinect V2 camera model scaled to it), for {', '.join(model['robots'])}. It "
-        "predicts the robot mask, the robot type, and the 3D positions of the base and of the 7 keypoints after it, "
+        "predicts the robot mask, the robot type, and the 3D positions of the base and of the "
+        f"{len(model['keypoint_names']) - 1} keypoints after it, "
         "in the camera frame; `robloc.fit` turns them into joint angles and the camera-to-base pose. Any other "
         "calibrated camera is served by warping its image into this one (`robloc.warp`).",
         "",
@@ -272,9 +273,9 @@ def _card_markdown(
         "## Limits",
         "",
         "- Trained on renders only; real photographs differ (see the sim-to-real measurements in the docs).",
-        "- Depth from one image comes from apparent size, and a UR3 near looks like a UR10 far: the type and the "
-        "distance are confused together where the scene gives no scale.",
-        "- UR3, UR5 and UR10 only, on the keypoints named in `model.json`.",
+        "- Depth from one image comes from apparent size, and a small robot near looks like a large one far: the "
+        "type and the distance are confused together where the scene gives no scale.",
+        f"- {_only(model['robots'])}, on the keypoints named in `model.json`.",
         *(f"- {limit}" for limit in card.get("limits", [])),
         "",
     ]
@@ -520,6 +521,12 @@ def _started_lines(started: dict[str, Any] | None, what: str) -> list[str]:
     ]
 
 
+def _only(robots: list[str]) -> str:
+    """The robots a model knows, as its card's limits say it: "UR3, UR5 and UR10 only"."""
+    names = [name.upper() if name.lower().startswith("ur") else name for name in robots]
+    return f"{', '.join(names[:-1])} and {names[-1]} only" if len(names) > 1 else f"{names[0]} only"
+
+
 def _tools(data_meta: dict[str, Any]) -> str:
     share = ((data_meta.get("config") or {}).get("randomisation") or {}).get("tool_probability", 0.0)
     if not share:
@@ -666,7 +673,7 @@ def _two_stage_markdown(card, cfg, finder_meta, close_meta, train_data, report_m
         "## Limits",
         "",
         "- Trained on renders only; real photographs differ (see docs/sim-to-real measurements).",
-        f"- UR3, UR5 and UR10 only, on the keypoints named in `model.json`; {_tools(train_data)}.",
+        f"- {_only(c_cfg['robots'])}, on the keypoints named in `model.json`; {_tools(train_data)}.",
         *(f"- {limit}" for limit in card.get("limits", [])),
         "",
     ]
