@@ -19,7 +19,7 @@ def _bench_image(loc: Localiser, size: tuple[int, int]) -> tuple[np.ndarray, str
     from robloc.render.sample import render_view
     from robloc.robots import load_robot
 
-    name = "ur5" if "ur5" in loc.config.robots else loc.config.robots[0]
+    name = loc.config.robots[len(loc.config.robots) // 2]  # the middle type (the UR5 of the three URs)
     try:
         frame, _ = render_view(load_robot(name), intrinsics=loc.canonical.scaled(*size))
     except RenderBackendError:

@@ -23,6 +23,7 @@ from robloc.model.cropnet import TYPE_BRANCH_LAYERS, CropHeadWidths, CropNet
 from robloc.model.kpnet import KeypointNet, KpnetWidths
 from robloc.model.mocnn import MocnnWidths, MultiObjectiveCNN
 from robloc.robots import ROBOT_NAMES, load_robot
+from robloc.robots.description import shipped_keypoint_names
 from robloc.weights import (
     MODEL_FORMAT,
     MODEL_VERSION,
@@ -47,9 +48,8 @@ class ModelConfig:
     input_size: tuple[int, int] = NETWORK_SIZE  # width, height
     intrinsics: dict[str, Any] = field(default_factory=lambda: Intrinsics.kinect_v2().scaled(*NETWORK_SIZE).to_dict())
     robots: tuple[str, ...] = ROBOT_NAMES
-    keypoint_names: tuple[str, ...] = (
-        "base", "shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3", "flange",
-    )  # fmt: skip
+    # the default robots' keypoints, as their descriptions name them (a UR's: base, shoulder_pan .. flange)
+    keypoint_names: tuple[str, ...] = shipped_keypoint_names(ROBOT_NAMES[0])
     # the close look's depth: "metres"; "robot" (in units of each robot type's reach) or "type" (one reading per
     # robot type), turned into metres by the type predict settles on (robloc.model.cropnet)
     depth_units: str = "metres"

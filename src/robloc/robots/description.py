@@ -16,6 +16,7 @@ import math
 import operator
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
 from typing import Any
 from urllib.parse import unquote, urlparse
@@ -85,6 +86,14 @@ class Description:
 
 def available_descriptions() -> list[str]:
     return sorted(p.stem for p in DESCRIPTIONS_DIR.glob("*.yaml"))
+
+
+@cache
+def shipped_keypoint_names(name: str) -> tuple[str, ...]:
+    """The keypoint names of a robot robloc ships, from its description file alone (no URDF read): what a model
+    config for that robot predicts by default."""
+    spec = yaml.safe_load((DESCRIPTIONS_DIR / f"{name}.yaml").read_text())
+    return tuple(k["name"] for k in spec["keypoints"])
 
 
 def read_description(name_or_path: str | Path) -> Description:
