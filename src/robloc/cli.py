@@ -617,8 +617,8 @@ def _generate_parser(sub) -> None:
     p.add_argument("--out", required=True, help="data set folder (an unfinished one is continued)")
     p.add_argument(
         "--robot", action="append", metavar="ROBOT",
-        help="the robot to show (a name, or the path of a description file: docs/rendering.md, \"Your own "
-        "robot\"); again for several (default: the preset's, ur3, ur5 and ur10)",
+        help="the robot to show (a name, or the path of a description file: docs/robots.md); again for several "
+        "(default: the preset's, ur3, ur5 and ur10)",
     )  # fmt: skip
     p.add_argument(
         "--motion", choices=["sines", "stepped"],

@@ -1,5 +1,5 @@
 """Reading a robot description: a small YAML file that points at a URDF (or xacro), names the keypoints and
-says everything else that is particular to the robot (docs/rendering.md, "Your own robot", lists the fields).
+says everything else that is particular to the robot (docs/robots.md lists the fields).
 
 Parsing stays apart from kinematics: this module turns URDF XML into plain data (joints, frames, visuals);
 ``kinematics`` knows nothing about XML. Adding a robot means adding one YAML file in ``descriptions/`` (or
