@@ -301,10 +301,11 @@ def _check_joint_angles(q: np.ndarray, robots: Sequence[str], what: str) -> None
     """Joint angles a user gave (``(n,)`` or rows ``(N, n)``) for one of ``robots``: their count."""
     from robloc.robots import load_robot
 
-    counts = {load_robot(r).n_joints for r in robots}
-    if q.shape[-1] not in counts:
+    joints = {tuple(load_robot(r).joint_names): load_robot(r).name for r in robots}  # each joint list once
+    if q.shape[-1] not in {len(j) for j in joints}:
         raise InputError(f"{what}: {q.shape[-1]} joint angles given, the robot has "
-                         f"{' or '.join(map(str, sorted(counts)))}")  # fmt: skip
+                         f"{' or '.join(map(str, sorted({len(j) for j in joints})))} ("
+                         + "; ".join(f"{name}: {', '.join(j)}" for j, name in joints.items()) + ")")  # fmt: skip
 
 
 def cmd_calibrate(args: argparse.Namespace) -> None:

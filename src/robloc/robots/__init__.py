@@ -221,7 +221,8 @@ class Robot:
         except (TypeError, ValueError):
             raise InputError(f"joint angles must be numbers, got {q!r}") from None
         if q.ndim == 0 or q.shape[-1] != self.n_joints:
-            raise InputError(f"{self.name} has {self.n_joints} joints; got joint angles of shape {q.shape}")
+            raise InputError(f"{self.name} has {self.n_joints} joints ({', '.join(self.joint_names)}); got joint "
+                             f"angles of shape {q.shape}")  # fmt: skip
         if not np.all(np.isfinite(q)):
             raise InputError(f"joint angles must be finite, got {q.tolist()}")
         return q
