@@ -125,7 +125,7 @@ def test_the_arm_loads_by_path_and_then_by_name_with_generic_defaults(arm, arm_f
         arm.check_q(np.zeros(6))
 
 
-def test_a_prismatic_joint_is_refused_in_one_line_naming_it(tmp_path):
+def test_a_prismatic_joint_is_refused_in_one_line_naming_it_unless_held(tmp_path):
     urdf = URDF.replace('<joint name="tip_joint" type="fixed">', '<joint name="tip_slide" type="prismatic">')
     urdf = urdf.replace(
         '<child link="tip"/><origin xyz="0 0 0.12"/>',
@@ -136,6 +136,11 @@ def test_a_prismatic_joint_is_refused_in_one_line_naming_it(tmp_path):
     with pytest.raises(InputError, match="'tip_slide' is prismatic") as e:
         load_robot(path)
     assert "\n" not in str(e.value)
+    held = write_arm(tmp_path / "held", urdf, DESCRIPTION.replace("name: tinyarm", "name: heldarm")
+                     + "held_joints: {tip_slide: 0.03}\n")  # fmt: skip
+    arm = load_robot(held)  # the slide kept 3 cm out, as a fixed joint: the tip 3 cm further along the hand
+    assert arm.n_joints == 4
+    np.testing.assert_allclose(arm.keypoints(np.zeros(4))[-1], [0, 0.09, 0.83 + 0.03], atol=1e-12)
 
 
 def test_render_shows_the_arm_with_its_keypoints_in_the_image(arm):

@@ -297,6 +297,13 @@ def _robot_path_files() -> list[Path]:
     return files
 
 
+def _turn(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation by ``angle`` about unit ``axis`` (Rodrigues, as ``KinematicChain.poses`` turns a joint)."""
+    x, y, z = axis
+    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
 def _build_chain(desc: Description) -> KinematicChain:
     children: dict[str, list] = {}
     for j in desc.joints:
@@ -309,18 +316,27 @@ def _build_chain(desc: Description) -> KinematicChain:
         while queue:
             link, idx = queue.popleft()
             for j in children.get(link, []):
-                if j.type in ("revolute", "continuous"):
+                R_o, p_o = rpy_matrix(j.rpy), j.xyz.astype(np.float64)
+                if j.name in desc.held_joints:  # a fixed joint at the value described (a gripper's fingers)
+                    ji, axis, v = -1, None, desc.held_joints[j.name]
+                    if j.type == "prismatic":
+                        p_o = p_o + R_o @ (j.axis * v)
+                    elif j.type in ("revolute", "continuous"):
+                        R_o = R_o @ _turn(j.axis, v)
+                elif j.type in ("revolute", "continuous"):
                     if j.name not in joint_index:
-                        raise InputError(f"{desc.name}: revolute joint {j.name!r} is not listed in the description")
+                        raise InputError(
+                            f"{desc.name}: revolute joint {j.name!r} is neither in the description's joints nor held"
+                        )
                     ji, axis = joint_index[j.name], j.axis
                 elif j.type == "fixed":
                     ji, axis = -1, None
                 else:  # prismatic, floating, planar: not in the kinematics, the renderer or the fit
                     raise InputError(
-                        f"{desc.name}: joint {j.name!r} is {j.type}; robloc takes revolute, continuous and fixed "
-                        "joints: make it fixed in the URDF (held where it is) to use this robot"
+                        f"{desc.name}: joint {j.name!r} is {j.type}; robloc moves revolute and continuous joints "
+                        f"only: hold it at a value in the description (held_joints: {{{j.name}: 0.0}})"
                     )
-                frames.append(Frame(j.child, idx, rpy_matrix(j.rpy), j.xyz.astype(np.float64), ji, axis))
+                frames.append(Frame(j.child, idx, R_o, p_o, ji, axis))
                 queue.append((j.child, len(frames) - 1))
         return frames
 

@@ -15,7 +15,7 @@ import itertools
 import math
 import operator
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -82,6 +82,7 @@ class Description:
     tool_frame: str | None = None  # where tools are mounted (the flange)
     view_pose: list[float] | None = None  # ``robloc render``'s pose without --q
     tripod_distance: dict[str, tuple[float, float]] | None = None  # metres, per preset name ("default": the rest)
+    held_joints: dict[str, float] = field(default_factory=dict)  # joints kept at a value (metres or radians)
 
 
 def available_descriptions() -> list[str]:
@@ -140,6 +141,7 @@ def read_description(name_or_path: str | Path) -> Description:
         tool_frame=spec.get("tool_frame"),
         view_pose=_values(spec, "view_pose", n, path),
         tripod_distance=_distances(spec, path),
+        held_joints=_held(spec, joints, joint_names, path),
     )
     known = set(links)
     for frame in [desc.base_frame, *desc.keypoint_frames, *([desc.tool_frame] if desc.tool_frame else [])]:
@@ -219,6 +221,17 @@ def _starts(fit: dict, n: int, path: Path) -> list[list[float]] | None:
     if not starts or any(len(q) != n for q in starts):
         raise InputError(f"{where}: every start needs {n} joint values")
     return starts
+
+
+def _held(spec: dict, joints: list[UrdfJoint], joint_names: list[str], path: Path) -> dict[str, float]:
+    """``held_joints: {name: value}``: URDF joints robloc keeps at a value, as if fixed (metres for a prismatic
+    joint, radians for a revolute one)."""
+    held = spec.get("held_joints") or {}
+    known = {j.name for j in joints}
+    for name in held:
+        if name not in known or name in joint_names:
+            raise InputError(f"robot description {path}: held joint {name!r} must be a URDF joint not in its joints")
+    return {str(k): angle(v, f"robot description {path}, held_joints") for k, v in held.items()}
 
 
 def _distances(spec: dict, path: Path) -> dict[str, tuple[float, float]] | None:
