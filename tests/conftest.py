@@ -41,3 +41,63 @@ def other_inference_defaults(monkeypatch):
     changed = tuple(_changed(v) for v in InferenceSettings.__init__.__defaults__)
     monkeypatch.setattr(InferenceSettings.__init__, "__defaults__", changed)
     return InferenceSettings()
+
+
+# -- tiny data and a tiny two-stage model, made once per test run (several test files read them, none changes them)
+@pytest.fixture(scope="session")
+def crops(tmp_path_factory):
+    """16 close-look crops (64 px) of the tiny preset, rendered with the crop camera."""
+    from robloc.dataset.generate import generate
+    from robloc.dataset.presets import preset_config
+
+    root = tmp_path_factory.mktemp("crops") / "crops"
+    generate(preset_config("tiny", frames=16, size=(256, 212), crop=64), root, seed=5, progress=False)
+    return root
+
+
+@pytest.fixture(scope="session")
+def frames(tmp_path_factory):
+    """12 whole frames (256x212) of the tiny preset."""
+    from robloc.dataset.generate import generate
+    from robloc.dataset.presets import preset_config
+
+    root = tmp_path_factory.mktemp("frames") / "frames"
+    generate(preset_config("tiny", frames=12, size=(256, 212)), root, seed=6, progress=False)
+    return root
+
+
+@pytest.fixture(scope="session")
+def two_stage(tmp_path_factory, crops, frames):
+    """A tiny two-stage model folder: a kpnet finder and a cropnet close look, 30 steps each, their mask biases
+    raised so that the finder sees a robot everywhere and the close look confirms it (the path runs to the end)."""
+    import torch
+
+    from robloc.model import load_model, save_model, save_two_stage
+    from robloc.train.config import TrainConfig
+    from robloc.train.loop import train
+
+    root = tmp_path_factory.mktemp("two_stage")
+    base = dict(steps=30, batch_size=4, val_every=30, checkpoint_every=30, log_every=5, augment=0.0)
+    train(TrainConfig.from_dict({**base, "model": "kpnet_tiny"}), frames, root / "finder", progress=False)
+    close_cfg = {**base, "model": "cropnet_tiny", "camera_effects": 0.2,
+                 "loss_weights": {"heatmap": 0.1, "depth": 1.0, "confidence": 0.1}}  # fmt: skip
+    train(TrainConfig.from_dict(close_cfg), crops, root / "close", progress=False)
+    finder = load_model(root / "finder")
+    with torch.no_grad():  # 30 steps find no robot: make this finder see one everywhere, so the close look runs
+        finder.mask_out.bias.fill_(50.0)
+    save_model(finder, root / "finder_sure")
+    close = load_model(root / "close")
+    with torch.no_grad():  # and a close look that confirms it
+        close.mask_out.bias.fill_(50.0)
+    save_model(close, root / "close_sure")
+    return save_two_stage(root / "finder_sure", root / "close_sure", root / "model")
+
+
+@pytest.fixture(scope="session")
+def empty_frames(tmp_path_factory):
+    """8 small frames of the tiny preset, half of them drawn without the robot."""
+    from robloc.dataset.generate import generate
+    from robloc.dataset.presets import preset_config
+
+    root = tmp_path_factory.mktemp("empty") / "frames"
+    return generate(preset_config("tiny", frames=8, size=(128, 106), no_robot=0.5), root, seed=3, progress=False)
