@@ -183,6 +183,7 @@ def frames(tmp_path_factory, arm_file) -> Path:
     return out
 
 
+@pytest.mark.slow  # renders a data set (and trains): make test runs it
 def test_generate_makes_a_data_set_of_the_arm(frames):
     data = Dataset(frames)
     meta = json.loads((frames / "meta.json").read_text())
@@ -195,6 +196,7 @@ def test_generate_makes_a_data_set_of_the_arm(frames):
     assert sum(data.mask(f).any() for f in data.frames) >= 5  # the arm is in the pictures
 
 
+@pytest.mark.slow  # renders a data set (and trains): make test runs it
 def test_a_tiny_two_stage_model_of_the_arm_trains_and_predicts(frames, arm_file, arm, tmp_path):
     cfg = preset_config("freecam", frames=6, size=(128, 106), crop=48, robots=(str(arm_file),))  # the close look's
     crops = generate(cfg, tmp_path / "crops", seed=4, progress=False)
