@@ -219,3 +219,47 @@ def test_a_tiny_two_stage_model_of_the_arm_trains_and_predicts(frames, arm_file,
     given = loc.predict(data.rgb(f), data.intrinsics, joint_angles=f.q)  # the controller's angles: the camera
     np.testing.assert_allclose(given.joint_angles, f.q)
     json.dumps(p.to_json())
+
+
+def ur_words_outside_robots(src: Path) -> list[str]:
+    """Where code under ``src`` (robloc's package) but outside ``robots/`` names a UR's joints, keypoints or links
+    or counts to six: string constants and ``range(6)`` in the syntax tree, docstrings (which may take a UR as
+    their example) and the paper preset's Table I (``PAPER_RECORDINGS``: which UR each recording shows) aside."""
+    import ast
+
+    import yaml
+
+    spec = yaml.safe_load((src / "robots" / "descriptions" / "ur5.yaml").read_text())
+    words = set(spec["joints"]) | {k["frame"] for k in spec["keypoints"]} | {"shoulder_pan", "wrist_1", "wrist_3"}
+    words -= {"base"}
+
+    def named(node) -> bool:
+        text = node.value
+        return any(w in text for w in words) or text.lower() in ("ur3", "ur5", "ur10")
+
+    def six(node) -> bool:
+        args = node.args
+        return getattr(node.func, "id", "") == "range" and len(args) == 1 and getattr(args[0], "value", None) == 6
+
+    found = []
+    for path in sorted(src.rglob("*.py")):
+        if path.is_relative_to(src / "robots"):
+            continue
+        tree = ast.parse(path.read_text())
+        skip = {id(node.body[0].value) for node in ast.walk(tree)
+                if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef)) and node.body
+                and isinstance(node.body[0], ast.Expr)}  # fmt: skip
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Assign) and any(getattr(t, "id", "") == "PAPER_RECORDINGS" for t in node.targets):
+                skip |= {id(c) for c in ast.walk(node)}
+        for node in ast.walk(tree):
+            where = f"{path.relative_to(src)}:{getattr(node, 'lineno', 0)}"
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in skip and named(node):
+                found.append(f"{where} {node.value[:40]!r}")
+            elif isinstance(node, ast.Call) and six(node):
+                found.append(f"{where} range(6)")
+    return found
+
+
+def test_nothing_outside_robots_names_a_ur_joint_or_counts_six():
+    assert not ur_words_outside_robots(Path(__file__).parents[1] / "src" / "robloc")
