@@ -67,7 +67,7 @@ bench: $(STAMP)
 # configs/ship/backbone-efflite0.toml for 2240 steps (1.4 h of a 2-core CPU, fp32), then on with
 # configs/ship/close-efflite0.toml (1.5 h), then on 20,000 `lab` crops beside those with
 # configs/ship/close-efflite0-more.toml (2.4 h; the shipped run was cut from an 8000-step schedule to this 6000-step
-# one at its step 1500, see the config), then with 3,000 hard negatives beside those (what the finder boxes in frames
+# one at its step 1500: the config's early_schedule remakes that), then with 3,000 hard negatives beside those (what the finder boxes in frames
 # drawn without the robot, cut as the close look sees them: `robloc dataset negatives`),
 # configs/ship/close-negatives.toml (43 min), then its type branch (the backbone's late blocks and type head copied
 # and trained alone for the type, the rest frozen) on 8,000 `workcell` and 8,000 `lab` crops,

@@ -168,6 +168,21 @@ def test_the_learning_rate_falls_from_lr_to_lr_end_as_the_decay_says():
         tiny_cfg(lr_decay="linear")
 
 
+def test_a_run_cut_short_and_continued_on_another_schedule_is_one_config():
+    """``early_schedule``: before its step the learning rate follows the longer schedule the run was started on,
+    from there the run's own (the shipped close look's third run: 1500 steps of an 8000-step schedule, then 6000)."""
+    from robloc.train.loop import _lr
+
+    cut = tiny_cfg(steps=6000, lr=3e-4, lr_end=1e-5, early_schedule=[1500, 8000])
+    started, continued = tiny_cfg(steps=8000, lr=3e-4, lr_end=1e-5), tiny_cfg(steps=6000, lr=3e-4, lr_end=1e-5)
+    assert all(_lr(cut, s) == _lr(started, s) for s in (0, 700, 1499))
+    assert all(_lr(cut, s) == _lr(continued, s) for s in (1500, 4000, 5999))
+    assert _lr(cut, 1499) > _lr(cut, 1500) * 1.1  # the cut: the rate drops onto the shorter schedule
+    assert "early_schedule" not in continued.to_dict() and cut.to_dict()["early_schedule"] == [1500, 8000]
+    with pytest.raises(InputError, match="early_schedule"):
+        tiny_cfg(early_schedule=[1500])
+
+
 @pytest.mark.slow
 def test_tiny_model_overfits_a_handful_of_frames(data, tmp_path):
     cfg = tiny_cfg(steps=150, lr=3e-3, lr_end=3e-3, batch_size=4, log_every=5, val_every=150, checkpoint_every=150)

@@ -63,11 +63,15 @@ class TrainConfig:
     # names (or name prefixes) of the only parameters to train, say ["depths"] for a close look's depth head; the
     # rest kept as they are, batch statistics included (empty: train everything)
     train_only: list[str] = field(default_factory=list)
+    # [until_step, steps]: the steps before until_step took their learning rate from a schedule of that many steps
+    # (a run cut short and continued on this one, as the shipped close look's third run was), the rest from this
+    # one's; empty: one schedule throughout
+    early_schedule: list[int] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         for key, off in (("backbone_lr", 1.0), ("robot_look", 0.0), ("backdrop", 0.0), ("no_robot_pixels", 0.0),
-                         ("train_only", []), ("lr_decay", "exponential")):  # fmt: skip
+                         ("train_only", []), ("lr_decay", "exponential"), ("early_schedule", [])):  # fmt: skip
             # runs recorded before these knobs resume as they were
             if d[key] == off:
                 del d[key]
@@ -99,6 +103,9 @@ class TrainConfig:
         for name in ("camera_effects", "fov_bands", "robot_look", "backdrop", "no_robot_pixels"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise InputError(f"{name} is a share of images: between 0 and 1, got {getattr(self, name)}")
+        early = self.early_schedule
+        if early and not (len(early) == 2 and all(isinstance(v, int) and v >= 1 for v in early)):
+            raise InputError(f"early_schedule is [until_step, steps], two whole numbers of at least 1, got {early}")
         if self.precision not in ("auto", "fp32", "bf16", "fp16"):
             raise InputError(f"precision must be auto, fp32, bf16 or fp16, got {self.precision!r}")
 

@@ -142,8 +142,11 @@ def _param_groups(model: torch.nn.Module, cfg: TrainConfig) -> list[dict[str, An
 
 
 def _lr(cfg: TrainConfig, step: int) -> float:
-    """From ``lr`` at step 0 to ``lr_end`` at the last step, as ``cfg.lr_decay`` says."""
-    t = step / max(1, cfg.steps - 1)
+    """From ``lr`` at step 0 to ``lr_end`` at the last step, as ``cfg.lr_decay`` says (before an
+    ``early_schedule``'s step, along that schedule's length instead)."""
+    early = cfg.early_schedule
+    steps = early[1] if early and step < early[0] else cfg.steps
+    t = step / max(1, steps - 1)
     if cfg.lr_decay == "cosine":
         return cfg.lr_end + (cfg.lr - cfg.lr_end) * 0.5 * (1.0 + math.cos(math.pi * t))
     return cfg.lr * (cfg.lr_end / cfg.lr) ** t
