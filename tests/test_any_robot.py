@@ -194,6 +194,10 @@ def test_generate_makes_a_data_set_of_the_arm(frames):
         assert f.robot == "tinyarm" and np.shape(f.q) == (4,) and np.shape(f.keypoints_px) == (5, 2)
         assert np.all(np.abs(f.q) <= load_robot("tinyarm").sampling_limits[:, 1])
     assert sum(data.mask(f).any() for f in data.frames) >= 5  # the arm is in the pictures
+    # another process finds the arm by its name through the data set's config, which holds the description's path
+    check = subprocess.run([sys.executable, "-m", "robloc.cli", "dataset", "check", str(frames)],
+                           capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert check.returncode == 0 and "check: OK" in check.stdout, check.stderr[-2000:]
 
 
 @pytest.mark.slow  # renders a data set (and trains): make test runs it

@@ -28,6 +28,7 @@ from robloc import __version__
 from robloc.camera import Intrinsics
 from robloc.errors import InputError
 from robloc.fileio import atomic_path, read_json, write_json
+from robloc.robots import remember_descriptions
 
 FORMAT_NAME = "robloc-dataset"
 FORMAT_VERSION = 1
@@ -127,6 +128,8 @@ def read_meta(root: Path) -> dict[str, Any]:
         raise InputError(f"{path} is not a robloc data set's meta.json")
     if meta.get("version") != FORMAT_VERSION:
         raise InputError(f"{path} has format version {meta.get('version')}; this robloc reads {FORMAT_VERSION}")
+    # a robot of one's own, given to generate by its description file: known by its name wherever the data set is read
+    remember_descriptions((meta.get("config") or {}).get("robots", []))
     return meta
 
 

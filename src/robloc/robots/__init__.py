@@ -30,7 +30,7 @@ ROBOT_PATH_ENV = "ROBLOC_ROBOT_PATH"
 ``<name>.yaml`` there, so that a model or data set made for such a robot names it as it names a UR."""
 _GENERIC_STARTS = 15  # spread starts of the fit beside zero, for a description that gives none
 
-__all__ = ["ROBOT_NAMES", "Robot", "available_descriptions", "load_robot", "warn_if_degrees"]
+__all__ = ["ROBOT_NAMES", "Robot", "available_descriptions", "load_robot", "remember_descriptions", "warn_if_degrees"]
 
 
 def warn_if_degrees(q: Any, what: str) -> bool:
@@ -263,6 +263,8 @@ def load_robot(name: str | Path) -> Robot:
     key = text.lower()
     if key in _BY_PATH:
         return _BY_PATH[key]
+    if key in _DESCRIBED_AT:
+        return _load_path(_DESCRIBED_AT[key])
     if key not in available_descriptions():
         for path in _robot_path_files():
             if path.stem.lower() == key:
@@ -271,6 +273,23 @@ def load_robot(name: str | Path) -> Robot:
 
 
 _BY_PATH: dict[str, Robot] = {}  # robots loaded from a description file's path, by their names
+_DESCRIBED_AT: dict[str, str] = {}  # names of robots whose description files were named (``remember_descriptions``)
+
+
+def remember_descriptions(entries: list[str]) -> None:
+    """Let ``load_robot`` find by name the robots whose description files ``entries`` name (a data set's config
+    lists the robots it was made with, names or paths): read only when one is asked for. Names of robots robloc
+    ships and files that are gone are passed over."""
+    import yaml  # only where a data set was made with a robot of one's own
+
+    for entry in entries:
+        path = Path(str(entry)).expanduser()
+        if path.suffix in (".yaml", ".yml") and path.is_file():
+            try:
+                name = str(yaml.safe_load(path.read_text())["name"]).lower()
+            except (OSError, yaml.YAMLError, KeyError, TypeError):
+                continue  # load_robot(path) says what is wrong with it, should it be asked for
+            _DESCRIBED_AT.setdefault(name, str(path.resolve()))
 
 
 @cache
