@@ -267,7 +267,7 @@ def test_batch_norms_folded_for_inference_compute_the_same_function(name):
 def test_a_photo_too_large_to_look_at_whole_is_answered_reduced_in_its_own_pixels(monkeypatch):
     """Over MAX_IMAGE_PIXELS a photo is looked at reduced by an integer factor, the intrinsics with it, and the
     answer given in the photo's own pixels: the same as looking at the reduced photo, mapped back."""
-    import robloc.infer.images as images
+    import robloc.images as images
 
     monkeypatch.setattr(images, "MAX_IMAGE_PIXELS", 100_000)  # a 640x480 photo stands for a 9000x6000 one
     assert images.reduction(640, 480) == 2 and images.reduction(300, 300) == 1

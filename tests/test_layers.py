@@ -3,7 +3,7 @@ in a package's lazy map, ``robloc.lazy_attributes``) goes to the module's own la
 
 The layers, lowest first (``LAYERS``; each may import the layers it sits on and everything beneath those):
 
-    base      errors, fileio, system, camera, warp, weights, metrics, visualize, infer.images: leaves
+    base      errors, fileio, system, camera, warp, weights, metrics, visualize, images: leaves
     robots    what a robot is                                        on base
     fit       the kinematic fit                                      on robots
     render    render/, groundtruth, refine (render-and-compare)      on fit
@@ -38,7 +38,7 @@ LAYERS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
         ("robloc", "robloc.errors", "robloc.fileio", "robloc.system", "robloc.camera", "robloc.warp",
          "robloc.weights", "robloc.metrics", "robloc.visualize",
          # reading a user's image (cv2, PIL, errors only): the data set importer reads photos as predict does
-         "robloc.infer.images"),
+         "robloc.images"),
         (),
     ),
     "robots": (("robloc.robots",), ("base",)),
@@ -63,8 +63,8 @@ class Import:
 
 
 def layer_of(module: str, layers=LAYERS) -> str | None:
-    """The layer of ``module``: that of the longest prefix naming it (``robloc.infer.images`` before
-    ``robloc.infer``; ``robloc`` names the top package alone), None where the table does not say."""
+    """The layer of ``module``: that of the longest prefix naming it (``robloc.infer.settings`` is
+    ``robloc.infer``'s; ``robloc`` names the top package alone), None where the table does not say."""
     best, best_len = None, -1
     for name, (prefixes, _) in layers.items():
         for p in prefixes:
@@ -95,7 +95,8 @@ def module_names(src: Path) -> dict[str, Path]:
 
 def lazy_map(tree: ast.Module, package: str) -> dict[str, str] | None:
     """The names a package's ``__getattr__ = lazy_attributes(__name__, {...})`` imports on first use, and from
-    where: a dict literal, or a comprehension over a module-level dict literal (``f"{__name__}.{module}"``)."""
+    where: a dict literal, a module-level dict literal by name, or a comprehension over one
+    (``f"{__name__}.{module}"``)."""
     for node in tree.body:
         call = node.value if isinstance(node, ast.Assign) else None
         if not (isinstance(call, ast.Call) and getattr(call.func, "id", None) == "lazy_attributes"):
@@ -103,6 +104,10 @@ def lazy_map(tree: ast.Module, package: str) -> dict[str, str] | None:
         where = call.args[1]
         if isinstance(where, ast.Dict):
             return {ast.literal_eval(k): ast.literal_eval(v) for k, v in zip(where.keys, where.values, strict=True)}
+        if isinstance(where, ast.Name):  # a module-level dict literal of full module names
+            (literal,) = [n.value for n in tree.body if isinstance(n, ast.Assign)
+                          and any(getattr(t, "id", None) == where.id for t in n.targets)]  # fmt: skip
+            return ast.literal_eval(literal)
         if isinstance(where, ast.DictComp) and isinstance(where.generators[0].iter, ast.Call):
             source = where.generators[0].iter.func.value.id  # _LAZY in ``_LAZY.items()``
             (literal,) = [n.value for n in tree.body if isinstance(n, ast.Assign)

@@ -19,7 +19,7 @@ from robloc.dataset.presets import json_safe
 from robloc.errors import InputError
 from robloc.fileio import folder_lock, read_json
 from robloc.groundtruth import frame_labels
-from robloc.infer.images import image_size, read_image
+from robloc.images import image_size, read_image
 from robloc.render.renderer import Renderer
 from robloc.render.scene import SceneConfig
 from robloc.robots import Robot, load_robot, warn_if_degrees

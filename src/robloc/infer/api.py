@@ -26,7 +26,7 @@ from scipy.spatial.transform import Rotation
 from robloc.camera import Intrinsics, focus_box, pixels_to_json, square_box
 from robloc.errors import InputError, RoblocError
 from robloc.fit import Observation, TooFewKeypoints, fit_robot
-from robloc.infer.images import check_intrinsics, read_image, reduced, reduction
+from robloc.images import check_intrinsics, read_image, reduced, reduction
 from robloc.infer.onnx import _cached_onnx, _onnx_session, _part_sessions, graph_parts
 from robloc.infer.settings import PRESETS, InferenceSettings, read_settings
 from robloc.infer.stages import (

@@ -16,7 +16,7 @@ from tqdm import tqdm
 from robloc.camera import Intrinsics
 from robloc.errors import InputError
 from robloc.fileio import atomic_path, write_image, write_json
-from robloc.infer.images import check_intrinsics, read_image
+from robloc.images import check_intrinsics, read_image
 
 if TYPE_CHECKING:  # the model is loaded when the first input has been read
     from robloc.infer.api import Localiser, Prediction

@@ -3,7 +3,7 @@ robot's joint angles at each image's time from ``joint_states``, matched to the 
 (prefixed names such as ``ur_robot_driver``'s ``ur10_shoulder_pan_joint`` included).
 
 Times are the messages' header stamps (the sensor's clock), the bag's receive time where a publisher left the
-stamp unset. Images are taken as files are (``robloc.infer.images``): 8-bit colour only; grey, 16-bit, float and
+stamp unset. Images are taken as files are (``robloc.images``): 8-bit colour only; grey, 16-bit, float and
 Bayer images are refused with a line that says what they are.
 """
 
@@ -19,7 +19,7 @@ import numpy as np
 
 from robloc.camera import Intrinsics
 from robloc.errors import InputError
-from robloc.infer.images import read_image
+from robloc.images import read_image
 from robloc.ros import JOINT_TOLERANCE_S, require_rosbags
 from robloc.ros.messages import stamp_ns, typestore
 
