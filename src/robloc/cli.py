@@ -358,7 +358,7 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
             )
             cal = calibrate_images(loc, images, K, args.robot, total=len(timed))
     else:
-        from robloc.infer.images import read_image
+        from robloc.images import read_image
 
         _check_joint_angles(np.stack([q for _, q in rows]), [args.robot] if args.robot else loc.robots,
                             f"joints file {args.input}")  # fmt: skip
