@@ -54,6 +54,9 @@ class FitResult:
     residual_px: float  # confidence-weighted RMS reprojection error of the keypoints, in the user's pixels
     q_given: bool  # the joint angles were given (all of T_cam_base is then observable)
     iterations: int
+    # ``fit_camera`` (the angles given): the pose's covariance (6, 6), rotation vector (radians, a left
+    # perturbation in the camera frame: R = exp([w]) R_fit) then translation (metres): ``_Problem.covariance``
+    covariance: np.ndarray | None = None
 
 
 # A depth error counts this much against a sideways error of the same size (both in pixels): the pixels carry the
@@ -217,7 +220,9 @@ def fit_camera(
         o.check(robot.n_keypoints, intrinsics)
     q_all = np.stack([robot.check_q(q) for q in qs])
     problem = _Problem(robot, observations, intrinsics, q_all, depth_weight, scale_px, outline_weight)
-    return problem.solve(q_all[:1], iterations)
+    result = problem.solve(q_all[:1], iterations)
+    result.covariance = problem.covariance(result.T_cam_base[:3, :3], result.T_cam_base[:3, 3])
+    return result
 
 
 def gauge_fixed(robot: Robot, q: np.ndarray, T_cam_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -491,8 +496,26 @@ class _Problem:
                 break
         return [self._result(q[i], R[i], t[i], it) for i in np.argsort(cost)]
 
+    def covariance(self, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """The covariance (6, 6) of the pose (R, t) the angles-given problem settled on: the robust Gauss-Newton
+        sandwich A^-1 B A^-1, A = J^T W J over every residual, B the sum over images of each image's score outer
+        product (its keypoints' J_i^T W_i r_i): an image's keypoints err together (one close look read them), so
+        images, not keypoints, are the independent draws."""
+        Rf, pf = self.poses(None)
+        R, t = R[None], t[None]
+        r = self.residuals(R, t, Rf, pf)[0]
+        J = self.jacobian(R, t, Rf, pf)[0][:, :6]
+        w = self._irls_weights(r[None])[0]
+        A = (J * w[:, None]).T @ J
+        n_kp = self.robot.n_keypoints * 3
+        scores = [(J[i * n_kp : (i + 1) * n_kp] * (w * r)[i * n_kp : (i + 1) * n_kp, None]).sum(0)
+                  for i in range(len(self.px))]  # fmt: skip
+        B = sum(np.outer(g, g) for g in scores) * len(scores) / max(1, len(scores) - 1)
+        A_inv = np.linalg.pinv(A)
+        return A_inv @ B @ A_inv
+
     def _result(self, q, R, t, iterations) -> FitResult:
-        q_best = self.q_given[0] if self.q_given is not None else _wrap(q)
+        q_best = self.q_given[0] if self.q_given is not None else _wrap(q, self.robot.joint_limits)
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, t
         kp_cam = self.robot.keypoints(q_best) @ R.T + t
@@ -547,5 +570,10 @@ def _projection_jacobian(K: Intrinsics, cam: np.ndarray, z: np.ndarray) -> np.nd
     return np.stack([du, dv], -2)
 
 
-def _wrap(q: np.ndarray) -> np.ndarray:
-    return (q + np.pi) % (2 * np.pi) - np.pi
+def _wrap(q: np.ndarray, limits: np.ndarray) -> np.ndarray:
+    """Angles ``(n_joints,)`` into [-pi, pi), then turned once more where that alone brings one inside its
+    joint's limits ``(n_joints, 2)`` (a Panda's joint 6 turns from 0 to 3.75: 3.3, not -3.0)."""
+    q = (q + np.pi) % (2 * np.pi) - np.pi
+    low, high = limits.T
+    q = np.where((q < low) & (q + 2 * np.pi <= high), q + 2 * np.pi, q)
+    return np.where((q > high) & (q - 2 * np.pi >= low), q - 2 * np.pi, q)
