@@ -82,6 +82,35 @@ def test_given_joint_angles_give_the_camera_from_one_image_or_several(rng):
     assert _angle_deg(many.T_cam_base[:3, :3], T[:3, :3]) < single_r
 
 
+def test_the_stacked_camera_fits_covariance_is_the_scatter_of_its_answer_under_noise(rng):
+    """``fit_camera``'s covariance (images as the independent draws) against the scatter of its answers over
+    many noise draws of the same scene: the same size (the sandwich is an estimate from one draw, and a little too
+    sure with few images: within 2x), and fewer images less sure. Whether the scaled 1-sigma holds the truth on real
+    readings is benchmarks/calibration_coverage.py's to say."""
+    from scipy.spatial.transform import Rotation
+
+    robot = load_robot("ur5")
+    _, T, _ = _scene(robot, rng)
+    qs = [random_q(robot, rng) for _ in range(20)]
+    for q in qs:
+        q[1] = rng.uniform(-np.pi, 0.0)
+    noise = np.random.default_rng(4)
+    errors, sigmas = [], []
+    for _ in range(40):
+        noisy = [Observation.from_points(transform_points(T, robot.keypoints(q)) + noise.normal(0, 0.01, (8, 3)), K)
+                 for q in qs]  # fmt: skip
+        fit = fit_camera(robot, noisy, K, qs)
+        w = Rotation.from_matrix(fit.T_cam_base[:3, :3] @ T[:3, :3].T).as_rotvec()
+        errors.append(np.concatenate([w, fit.T_cam_base[:3, 3] - T[:3, 3]]))
+        sigmas.append(np.sqrt([np.trace(fit.covariance[:3, :3]), np.trace(fit.covariance[3:, 3:])]))
+    errors, sigmas = np.array(errors), np.array(sigmas)
+    scatter = np.sqrt([np.mean((errors[:, :3] ** 2).sum(1)), np.mean((errors[:, 3:] ** 2).sum(1))])
+    ratio = np.median(sigmas, axis=0) / scatter
+    assert np.all((ratio > 0.5) & (ratio < 2.0)), ratio
+    fewer = fit_camera(robot, noisy[:5], K, qs[:5])  # five images know the pose less well than twenty
+    assert np.trace(fewer.covariance[3:, 3:]) > np.trace(fit.covariance[3:, 3:])
+
+
 def test_low_confidence_outliers_are_ignored_and_bad_input_refused(rng):
     robot = load_robot("ur5")
     _, _, kp = _scene(robot, rng)

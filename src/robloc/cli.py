@@ -377,7 +377,8 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
     t = cal.T_cam_base[:3, 3]
     print(
         f"{cal.robot}: base at ({t[0]:+.3f}, {t[1]:+.3f}, {t[2]:.3f}) m from {cal.used} of {len(cal.frames)} images, "
-        f"spread {100 * cal.translation_spread_m:.1f} cm / {cal.rotation_spread_deg:.1f} deg; wrote {out}"
+        f"1-sigma {100 * cal.translation_sigma_m:.1f} cm / {cal.rotation_sigma_deg:.1f} deg (single images spread "
+        f"{100 * cal.translation_spread_m:.1f} cm / {cal.rotation_spread_deg:.1f} deg); wrote {out}"
     )
 
 

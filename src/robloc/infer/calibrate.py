@@ -32,6 +32,10 @@ from robloc.robots import Robot, load_robot
 MIN_FRAMES = 3  # fewer usable images than this: no calibration
 OUTLIER_MADS = 4.0  # single-image poses this many (scaled) median deviations from the median are left out
 OUTLIER_FLOOR_M = 0.02  # ... but never closer than this: a tight cluster keeps its members
+# The stacked fit's (or the refined poses') 1-sigma is scaled by this: the images' errors are not independent
+# (one close look, one camera), so the plain estimate is too sure; chosen on rendered recordings
+# (benchmarks/calibration_coverage.py) so that the true error lies within 1-sigma in 60-75 % of them
+UNCERTAINTY_SCALE = 3.0
 
 
 @dataclass
@@ -51,6 +55,21 @@ class Calibration:
     translation_spread_m: float  # RMS distance of the single-image translations from the joint one
     rotation_spread_deg: float  # RMS angle between the single-image rotations and the joint one
     frames: list[CalibrationFrame] = field(default_factory=list)
+    # (6, 6): the joint pose's covariance, rotation vector (radians) then translation (metres), both in the camera
+    # frame (the rotation a left perturbation: R = exp([w]) R_joint): the stacked fit's (``robloc.fit``, images as
+    # the independent draws), or with render and compare the refined poses' scatter over their count; each times
+    # UNCERTAINTY_SCALE squared
+    covariance: np.ndarray | None = None
+
+    @property
+    def rotation_sigma_deg(self) -> float | None:
+        """The rotation's 1-sigma: the RMS length of its error vector (sqrt of the rotation block's trace)."""
+        return None if self.covariance is None else float(np.degrees(np.sqrt(np.trace(self.covariance[:3, :3]))))
+
+    @property
+    def translation_sigma_m(self) -> float | None:
+        """The translation's 1-sigma: the RMS length of its error vector (sqrt of its block's trace)."""
+        return None if self.covariance is None else float(np.sqrt(np.trace(self.covariance[3:, 3:])))
 
     @property
     def used(self) -> int:
@@ -84,6 +103,15 @@ class Calibration:
                 f"--qx {qx} --qy {qy} --qz {qz} --qw {qw} --frame-id {camera_frame} --child-frame-id {base_frame}",
                 "ros1": f"rosrun tf2_ros static_transform_publisher {t[0]} {t[1]} {t[2]} {qx} {qy} {qz} {qw} "
                 f"{camera_frame} {base_frame}",
+            },
+            "uncertainty": None
+            if self.covariance is None
+            else {
+                "rotation_1sigma_deg": round(self.rotation_sigma_deg, 4),
+                "translation_1sigma_m": round(self.translation_sigma_m, 5),
+                "covariance": [[float(f"{v:.6g}") for v in row] for row in self.covariance],
+                "covariance_is": "rotation vector (rad) then translation (m), camera frame; 1-sigma = sqrt(trace) "
+                "of each block, the RMS length of the error vector",
             },
             "left_out": [{"source": f.source, "why": f.reason} for f in self.frames if not f.used],
         }
@@ -128,22 +156,37 @@ def calibrate(
             f"only {len(used)} of {len(frames)} images could be used (at least {MIN_FRAMES} are needed): "
             "more images where the robot is seen, in several poses"
         )
-    if all(evidences[i] is not None for i in used):  # refined poses: their mean
+    if all(evidences[i] is not None for i in used):  # refined poses: their mean, as uncertain as their scatter says
         T = np.eye(4)
         T[:3, :3] = Rotation.from_matrix(np.stack([frames[i].T_cam_base[:3, :3] for i in used])).mean().as_matrix()
         T[:3, 3] = np.mean([frames[i].T_cam_base[:3, 3] for i in used], axis=0)
         residual = float(np.sqrt(np.mean([frames[i].residual_px ** 2 for i in used])))
-    else:
+        covariance = pose_covariance([frames[i].T_cam_base for i in used], T)
+    else:  # one pose for every image's keypoints, as uncertain as the stacked problem says
         joint = fit_camera(robot, [observations[i] for i in used], intrinsics, [qs[i] for i in used],
                            outline_weight=outline_weight)  # fmt: skip
         T, residual = joint.T_cam_base, joint.residual_px
+        covariance = UNCERTAINTY_SCALE**2 * joint.covariance
     t_err = [np.linalg.norm(frames[i].T_cam_base[:3, 3] - T[:3, 3]) for i in used]
     r_err = [np.degrees(Rotation.from_matrix(frames[i].T_cam_base[:3, :3] @ T[:3, :3].T).magnitude()) for i in used]
     return Calibration(
         robot=robot.name, T_cam_base=T, residual_px=float(residual),
         translation_spread_m=float(np.sqrt(np.mean(np.square(t_err)))),
         rotation_spread_deg=float(np.sqrt(np.mean(np.square(r_err)))), frames=frames,
+        covariance=covariance,
     )  # fmt: skip
+
+
+def pose_covariance(poses: list[np.ndarray], T: np.ndarray, scale: float | None = None) -> np.ndarray:
+    """The covariance (6, 6) of the joint pose ``T`` from single-image ``poses`` (4, 4) of it: their deviations
+    from it (rotation vectors of R_i R^T, translation differences, camera frame) have this scatter, and the joint
+    pose, as their mean, that over their count; times ``scale`` squared (``UNCERTAINTY_SCALE``: the images' errors
+    are not independent, so the plain standard error is too sure)."""
+    scale = UNCERTAINTY_SCALE if scale is None else scale
+    x = np.stack([np.concatenate([Rotation.from_matrix(P[:3, :3] @ T[:3, :3].T).as_rotvec(), P[:3, 3] - T[:3, 3]])
+                  for P in poses])  # fmt: skip
+    n = len(x)
+    return (scale**2) * (x.T @ x) / (n * max(1, n - 1))
 
 
 def calibrate_images(

@@ -1,0 +1,83 @@
+"""Does `robloc calibrate`'s uncertainty hold? On rendered fixed-camera recordings (the paper preset's nine per
+seed, each its own camera), calibrate from each recording's frames with their true joint angles and count how often
+the true error lies within the reported 1-sigma (rotation and translation apart). A 1-sigma that holds covers the
+truth in 60-75 % of recordings (a 3D error within the RMS radius of its own Gaussian: about 61 %).
+
+    MUJOCO_GL=egl .venv/bin/python benchmarks/calibration_coverage.py --seeds 101 102 --frames 12 --out out/calcov
+
+The data sets are generated into --out (kept; generated again only where missing). Prints a row per recording and
+the coverage, and with --scales the coverage each uncertainty scale would give (``calibrate.UNCERTAINTY_SCALE``).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from robloc.dataset.format import Dataset
+from robloc.dataset.generate import generate
+from robloc.dataset.presets import preset_config
+from robloc.infer import Localiser
+from robloc.infer.calibrate import UNCERTAINTY_SCALE, calibrate_images
+
+
+def recordings(data: Dataset) -> dict[str, list]:
+    out: dict[str, list] = {}
+    for f in data.frames:
+        if f.robot_visible:
+            out.setdefault(f.recording, []).append(f)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[101])
+    ap.add_argument("--frames", type=int, default=12, help="frames per recording")
+    ap.add_argument("--model", default="default")
+    ap.add_argument("--out", default="out/calcov")
+    ap.add_argument("--scales", type=float, nargs="*", default=[0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0])
+    args = ap.parse_args()
+    loc = Localiser.load(args.model, backend="torch")
+    rows = []
+    for seed in args.seeds:
+        root = Path(args.out) / f"paper-{seed}"
+        if not (root / "labels.jsonl").is_file():
+            cfg = preset_config("paper", frames=9 * args.frames, motion="sines")
+            generate(cfg, root, seed=seed, progress=True)
+        data = Dataset(root)
+        K = data.intrinsics
+        for name, frames in recordings(data).items():
+            truth = frames[0].T_cam_base
+            images = [(data.rgb(f), f.q, f"{name}/{f.id}") for f in frames]
+            try:
+                cal = calibrate_images(loc, images, K, robot=frames[0].robot, total=len(images))
+            except Exception as e:  # a recording the localiser cannot calibrate from: counted apart
+                print(f"seed {seed} {name}: no calibration ({e})")
+                continue
+            rot = np.degrees(Rotation.from_matrix(cal.T_cam_base[:3, :3] @ truth[:3, :3].T).magnitude())
+            trans = float(np.linalg.norm(cal.T_cam_base[:3, 3] - truth[:3, 3]))
+            raw = cal.covariance / UNCERTAINTY_SCALE**2  # the estimate before the scale chosen with this script
+            rows.append((seed, name, cal.used, rot, trans, raw))
+            print(f"seed {seed} {name} ({frames[0].robot}): {cal.used} of {len(frames)} frames used; error "
+                  f"{rot:.2f} deg / {100 * trans:.1f} cm; 1-sigma {cal.rotation_sigma_deg:.2f} deg / "
+                  f"{100 * cal.translation_sigma_m:.1f} cm")  # fmt: skip
+    if not rows:
+        return
+    print(f"\n{len(rows)} recordings; median error {np.median([r[3] for r in rows]):.2f} deg / "
+          f"{100 * np.median([r[4] for r in rows]):.1f} cm")  # fmt: skip
+    for scale in args.scales:
+        inside_r = inside_t = 0
+        for _, _, _, rot, trans, raw in rows:
+            cov = scale**2 * raw
+            inside_r += rot <= np.degrees(np.sqrt(np.trace(cov[:3, :3])))
+            inside_t += trans <= np.sqrt(np.trace(cov[3:, 3:]))
+        n = len(rows)
+        print(f"scale {scale:g}: the true error within 1-sigma in {100 * inside_r / n:.0f} % (rotation), "
+              f"{100 * inside_t / n:.0f} % (translation) of {n} recordings")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
