@@ -25,6 +25,12 @@ elbow_joint: panda_joint4             # the keypoints it turns (link6, link7, ha
 # Joint 1 and the base's yaw are one number to the keypoints (link0 and link2 lie on its axis), and link7 and the
 # hand lie on joint 7's axis: the fit holds these at 0 without given angles. The kinematics find the same two.
 gauge_joints: [panda_joint1, panda_joint7]
+# Joint 2 forwards only: (q2, q3) and (-q2, q3 +- pi) with the base turned by pi have the same keypoints (link0 and
+# link2 on joint 1's axis), so the fit finds either from these. Joint 3 either way or not, the elbow bent a little
+# or much, the wrist either way, the flange folded a little or much: 48 starts. Exact keypoints of random poses: the
+# generic 16 starts miss 16 of 1000, these none of 3000 (seeds 15-17), 11 ms a fit.
+fit:
+  start_grid: [[0], [0.4, 1.2], [-1.8, 0, 1.8], [-0.8, -2.2], [-1.5, 1.5], [0.8, 2.5], [0]]
 sampling:                             # the URDF's limits (joint 6's beyond pi included)
   low: [-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973]
   high: [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973]
