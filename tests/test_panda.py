@@ -113,6 +113,15 @@ def test_the_fit_recovers_the_pose_from_its_keypoints_up_to_the_shoulder_alias(p
     assert 0 < aliased < 8  # both happen: the keypoints cannot tell them apart
 
 
+def test_a_workcell_mounts_no_tool_on_the_hand(panda):
+    from robloc.render.renderer import Renderer
+    from robloc.render.scene import TOOL_PREFIX, SceneConfig
+
+    assert not panda.flange_tools and load_robot("ur5").flange_tools
+    with Renderer(panda, K, SceneConfig(tool_parts=4)) as renderer:
+        assert not [g for g in range(renderer.model.ngeom) if renderer.model.geom(g).name.startswith(TOOL_PREFIX)]
+
+
 @pytest.fixture(scope="module")
 def frames(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("panda_frames") / "frames"

@@ -590,7 +590,7 @@ class _OldProtocol(argparse.Action):
         namespace.split = value
 
 
-ROBOT_HELP = "a robot name (ur3, ur5, ur10) or the path of a robot description file (name.yaml)"
+ROBOT_HELP = "a robot name (ur3, ur5, ur10, panda) or the path of a robot description file (name.yaml)"
 
 
 def _render_parser(sub) -> None:

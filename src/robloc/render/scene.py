@@ -104,7 +104,7 @@ def build_spec(robot: Robot, config: SceneConfig, width: int, height: int):
     spec.add_material(name=ROBOT_MATERIAL, specular=0.3, shininess=0.4, rgba=[1, 1, 1, 1])
     bodies = _add_robot(spec, robot, config, mujoco)
     flange = bodies[robot.tool_frame]  # the description's tool frame (tool0 for the URs)
-    for i in range(config.tool_parts):
+    for i in range(config.tool_parts if robot.flange_tools else 0):  # none on an arm that carries its own
         flange.add_geom(
             name=f"{TOOL_PREFIX}{i}",
             type=mujoco.mjtGeom.mjGEOM_BOX,

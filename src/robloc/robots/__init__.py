@@ -96,6 +96,12 @@ class Robot:
         name = self.description.tool_frame
         return self.chain.index(name) if name is not None else self.keypoint_frames[-1]
 
+    @property
+    def flange_tools(self) -> bool:
+        """Whether scenes may mount a tool on the tool frame (the ``workcell`` preset's grippers, cups, cameras): the
+        description's ``flange_tools``, false for an arm that carries its own (the Panda's hand); by default true."""
+        return self.description.flange_tools
+
     @cached_property
     def gauge_joints(self) -> tuple[int, ...]:
         """The joints the keypoints cannot see (``robloc.fit`` holds them at 0 without given angles): the

@@ -83,6 +83,7 @@ class Description:
     view_pose: list[float] | None = None  # ``robloc render``'s pose without --q
     tripod_distance: dict[str, tuple[float, float]] | None = None  # metres, per preset name ("default": the rest)
     held_joints: dict[str, float] = field(default_factory=dict)  # joints kept at a value (metres or radians)
+    flange_tools: bool = True  # whether presets may mount tools on the tool frame (not where it carries its own)
 
 
 def available_descriptions() -> list[str]:
@@ -142,6 +143,7 @@ def read_description(name_or_path: str | Path) -> Description:
         view_pose=_values(spec, "view_pose", n, path),
         tripod_distance=_distances(spec, path),
         held_joints=_held(spec, joints, joint_names, path),
+        flange_tools=bool(spec.get("flange_tools", True)),
     )
     known = set(links)
     for frame in [desc.base_frame, *desc.keypoint_frames, *([desc.tool_frame] if desc.tool_frame else [])]:

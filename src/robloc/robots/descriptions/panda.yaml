@@ -21,6 +21,7 @@ keypoints:                            # name: URDF frame whose origin is the key
   - {name: panda_hand, frame: panda_hand}
 held_joints: {panda_finger_joint1: 0.04, panda_finger_joint2: 0.04}  # the fingers open (4 cm each), never moved
 tool_frame: panda_link8               # the flange (the hand is mounted on it, turned by -pi/4 about its z)
+flange_tools: false                   # it carries the hand: the workcell preset mounts no other tool on it
 elbow_joint: panda_joint4             # the keypoints it turns (link6, link7, hand) are the distal ones
 # Joint 1 and the base's yaw are one number to the keypoints (link0 and link2 lie on its axis), and link7 and the
 # hand lie on joint 7's axis: the fit holds these at 0 without given angles. The kinematics find the same two.
