@@ -70,9 +70,6 @@ def frames(tmp_path_factory):
 def two_stage(tmp_path_factory, crops, frames):
     """A tiny two-stage model folder: a kpnet finder and a cropnet close look, 30 steps each, their mask biases
     raised so that the finder sees a robot everywhere and the close look confirms it (the path runs to the end)."""
-    import torch
-
-    from robloc.model import load_model, save_model, save_two_stage
     from robloc.train.config import TrainConfig
     from robloc.train.loop import train
 
@@ -82,15 +79,23 @@ def two_stage(tmp_path_factory, crops, frames):
     close_cfg = {**base, "model": "cropnet_tiny", "camera_effects": 0.2,
                  "loss_weights": {"heatmap": 0.1, "depth": 1.0, "confidence": 0.1}}  # fmt: skip
     train(TrainConfig.from_dict(close_cfg), crops, root / "close", progress=False)
-    finder = load_model(root / "finder")
-    with torch.no_grad():  # 30 steps find no robot: make this finder see one everywhere, so the close look runs
-        finder.mask_out.bias.fill_(50.0)
-    save_model(finder, root / "finder_sure")
-    close = load_model(root / "close")
-    with torch.no_grad():  # and a close look that confirms it
-        close.mask_out.bias.fill_(50.0)
-    save_model(close, root / "close_sure")
-    return save_two_stage(root / "finder_sure", root / "close_sure", root / "model")
+    return sure_two_stage(root / "finder", root / "close", root / "model")
+
+
+def sure_two_stage(finder_run, close_run, out):
+    """A two-stage folder ``out`` of a finder and a close-look run, their mask biases raised so that the finder sees
+    a robot everywhere and the close look confirms it: tiny runs find none, and with these the whole path runs."""
+    import torch
+
+    from robloc.model import load_model, save_model, save_two_stage
+
+    sure = []
+    for run in (finder_run, close_run):
+        model = load_model(run)
+        with torch.no_grad():
+            model.mask_out.bias.fill_(50.0)
+        sure.append(save_model(model, out.parent / f"{out.name}-{run.name}-sure"))
+    return save_two_stage(*sure, out)
 
 
 @pytest.fixture(scope="session")

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
+from conftest import sure_two_stage
 
 from robloc.camera import Intrinsics, look_at, transform_points
 from robloc.dataset.format import Dataset
@@ -20,7 +20,6 @@ from robloc.dataset.presets import preset_config
 from robloc.errors import InputError
 from robloc.fit import Observation, fit_robot, gauge_fixed
 from robloc.infer import Localiser
-from robloc.model import load_model, save_model, save_two_stage
 from robloc.render.sample import render_view
 from robloc.robots import load_robot
 from robloc.train.config import TrainConfig
@@ -158,12 +157,7 @@ def test_a_tiny_two_stage_model_of_the_panda_trains_and_predicts_seven_angles(fr
                 model_overrides={"robots": ["panda"], "keypoint_names": DREAM_KEYPOINTS})  # fmt: skip
     train(TrainConfig.from_dict({**base, "model": "kpnet_tiny"}), frames, tmp_path / "finder", progress=False)
     train(TrainConfig.from_dict({**base, "model": "cropnet_tiny"}), crops, tmp_path / "close", progress=False)
-    for stage in ("finder", "close"):  # 2 steps find no robot: make both stages see one, so every stage runs
-        model = load_model(tmp_path / stage)
-        with torch.no_grad():
-            model.mask_out.bias.fill_(50.0)
-        save_model(model, tmp_path / f"{stage}_sure")
-    loc = Localiser.load(save_two_stage(tmp_path / "finder_sure", tmp_path / "close_sure", tmp_path / "model"))
+    loc = Localiser.load(sure_two_stage(tmp_path / "finder", tmp_path / "close", tmp_path / "model"))
     data = Dataset(frames)
     f = data.frames[0]
     p = loc.predict(data.rgb(f), data.intrinsics)
