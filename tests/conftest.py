@@ -94,7 +94,7 @@ def sure_two_stage(finder_run, close_run, out):
         model = load_model(run)
         with torch.no_grad():
             model.mask_out.bias.fill_(50.0)
-        sure.append(save_model(model, out.parent / f"{out.name}-{run.name}-sure"))
+        sure.append(save_model(model, out.parent / f"{run.name}_sure"))
     return save_two_stage(*sure, out)
 
 
