@@ -99,7 +99,7 @@ def test_the_stacked_camera_fits_covariance_is_the_scatter_of_its_answer_under_n
     for _ in range(40):
         noisy = [Observation.from_points(transform_points(T, robot.keypoints(q)) + noise.normal(0, 0.01, (8, 3)), K)
                  for q in qs]  # fmt: skip
-        fit = fit_camera(robot, noisy, K, qs)
+        fit = fit_camera(robot, noisy, K, qs, with_covariance=True)
         w = Rotation.from_matrix(fit.T_cam_base[:3, :3] @ T[:3, :3].T).as_rotvec()
         errors.append(np.concatenate([w, fit.T_cam_base[:3, 3] - T[:3, 3]]))
         sigmas.append(np.sqrt([np.trace(fit.covariance[:3, :3]), np.trace(fit.covariance[3:, 3:])]))
@@ -107,7 +107,7 @@ def test_the_stacked_camera_fits_covariance_is_the_scatter_of_its_answer_under_n
     scatter = np.sqrt([np.mean((errors[:, :3] ** 2).sum(1)), np.mean((errors[:, 3:] ** 2).sum(1))])
     ratio = np.median(sigmas, axis=0) / scatter
     assert np.all((ratio > 0.5) & (ratio < 2.0)), ratio
-    fewer = fit_camera(robot, noisy[:5], K, qs[:5])  # five images know the pose less well than twenty
+    fewer = fit_camera(robot, noisy[:5], K, qs[:5], with_covariance=True)  # five images: less sure than twenty
     assert np.trace(fewer.covariance[3:, 3:]) > np.trace(fit.covariance[3:, 3:])
 
 

@@ -524,8 +524,6 @@ def cmd_bench(args: argparse.Namespace) -> None:
                 close = export_graphs(loc.close, Path(tmp) / "close.onnx")[0] if loc.two_stage else None
                 runner = Localiser(loc.model, backend="onnx", onnx_path=path, close=loc.close, close_onnx_path=close,
                                    settings=loc.settings, presets=loc.presets)  # fmt: skip
-                if args.fast:
-                    runner.make_fast()
             else:
                 runner = loc
             if args.refine:  # "with the kinematic fit" is then with render and compare too

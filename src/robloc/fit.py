@@ -211,9 +211,11 @@ def fit_camera(
     scale_px: float = 3.0,
     iterations: int = 30,
     outline_weight: float = OUTLINE_WEIGHT,
+    with_covariance: bool = False,
 ) -> FitResult:
     """One ``T_cam_base`` for a fixed camera from several images with known joint angles (marker-free hand-eye
-    calibration); the result's keypoints and residual are those of the first image."""
+    calibration); the result's keypoints and residual are those of the first image, and ``with_covariance`` its
+    pose's covariance (``FitResult.covariance``)."""
     if not observations or len(observations) != len(qs):
         raise InputError(f"fit_camera needs one joint-angle vector per image: {len(observations)} images, {len(qs)}")
     for o in observations:
@@ -221,7 +223,8 @@ def fit_camera(
     q_all = np.stack([robot.check_q(q) for q in qs])
     problem = _Problem(robot, observations, intrinsics, q_all, depth_weight, scale_px, outline_weight)
     result = problem.solve(q_all[:1], iterations)
-    result.covariance = problem.covariance(result.T_cam_base[:3, :3], result.T_cam_base[:3, 3])
+    if with_covariance:
+        result.covariance = problem.covariance(result.T_cam_base[:3, :3], result.T_cam_base[:3, 3])
     return result
 
 

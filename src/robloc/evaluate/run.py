@@ -84,7 +84,7 @@ def evaluate(
     cfg = loc.config
     robots, names = list(cfg.robots), list(cfg.keypoint_names)
     metrics = compute_metrics(ev, data, robots, names, loc.canonical)
-    metrics["fast"] = loc.fast
+    metrics["fast"] = fast
     metrics["refine"] = None if loc.settings.refine is None else asdict(loc.settings.refine)
     metrics["inference"] = {"preset": loc.preset, "settings": loc.settings.to_json()}
     if fitted is not None:

@@ -161,10 +161,10 @@ def calibrate(
         T[:3, :3] = Rotation.from_matrix(np.stack([frames[i].T_cam_base[:3, :3] for i in used])).mean().as_matrix()
         T[:3, 3] = np.mean([frames[i].T_cam_base[:3, 3] for i in used], axis=0)
         residual = float(np.sqrt(np.mean([frames[i].residual_px ** 2 for i in used])))
-        covariance = pose_covariance([frames[i].T_cam_base for i in used], T)
+        covariance = UNCERTAINTY_SCALE**2 * pose_covariance([frames[i].T_cam_base for i in used], T)
     else:  # one pose for every image's keypoints, as uncertain as the stacked problem says
         joint = fit_camera(robot, [observations[i] for i in used], intrinsics, [qs[i] for i in used],
-                           outline_weight=outline_weight)  # fmt: skip
+                           outline_weight=outline_weight, with_covariance=True)  # fmt: skip
         T, residual = joint.T_cam_base, joint.residual_px
         covariance = UNCERTAINTY_SCALE**2 * joint.covariance
     t_err = [np.linalg.norm(frames[i].T_cam_base[:3, 3] - T[:3, 3]) for i in used]
@@ -177,16 +177,14 @@ def calibrate(
     )  # fmt: skip
 
 
-def pose_covariance(poses: list[np.ndarray], T: np.ndarray, scale: float | None = None) -> np.ndarray:
+def pose_covariance(poses: list[np.ndarray], T: np.ndarray) -> np.ndarray:
     """The covariance (6, 6) of the joint pose ``T`` from single-image ``poses`` (4, 4) of it: their deviations
     from it (rotation vectors of R_i R^T, translation differences, camera frame) have this scatter, and the joint
-    pose, as their mean, that over their count; times ``scale`` squared (``UNCERTAINTY_SCALE``: the images' errors
-    are not independent, so the plain standard error is too sure)."""
-    scale = UNCERTAINTY_SCALE if scale is None else scale
+    pose, as their mean, that over their count."""
     x = np.stack([np.concatenate([Rotation.from_matrix(P[:3, :3] @ T[:3, :3].T).as_rotvec(), P[:3, 3] - T[:3, 3]])
                   for P in poses])  # fmt: skip
     n = len(x)
-    return (scale**2) * (x.T @ x) / (n * max(1, n - 1))
+    return (x.T @ x) / (n * max(1, n - 1))
 
 
 def calibrate_images(

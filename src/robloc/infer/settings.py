@@ -130,22 +130,9 @@ class InferenceSettings:
     def from_json(cls, d: dict[str, Any]) -> InferenceSettings:
         """Settings from ``to_json``'s form; a field it lacks takes today's default (a model saved before the
         field existed), a field this robloc does not know is refused."""
-        if not isinstance(d, dict):
-            raise InputError("a model.json's inference settings must be a JSON object")
-        known = {f.name: f for f in fields(cls)}
-        unknown = sorted(set(d) - set(known))
-        if unknown:
-            raise InputError(f"a model.json holds the inference setting {unknown[0]!r}, unknown to this robloc")
-        hints = typing.get_type_hints(cls)
-        values: dict[str, Any] = {}
-        for name, value in d.items():
-            if name == "gate":
-                values[name] = Gate.from_json(value)
-            elif name == "refine":
-                values[name] = None if value is None else _dataclass_from_json(RefineSettings, value)
-            else:
-                values[name] = _typed(hints[name], value, name)
-        return cls(**values)
+        nested = {"gate": Gate.from_json,
+                  "refine": lambda v: None if v is None else _dataclass_from_json(RefineSettings, v)}  # fmt: skip
+        return _dataclass_from_json(cls, d, nested)
 
 
 def saved_presets(base: InferenceSettings) -> dict[str, dict[str, Any]]:
@@ -173,7 +160,7 @@ def read_settings(model_json: dict[str, Any], preset: str = "default") -> Infere
 
 def with_settings(model_json: dict[str, Any], **changes: Any) -> dict[str, Any]:
     """``model_json`` with every preset of its settings saved whole (``read_settings``), ``changes`` made in each:
-    what a model.json holds once settings are chosen for it (``robloc stack``, ``robloc settings``)."""
+    what a model.json holds once settings are chosen for it (``robloc stack``, a card written from its records)."""
     presets = {name: read_settings(model_json, name).configured(**changes).to_json() for name in PRESETS}
     return {**model_json, "inference": presets}
 
@@ -186,15 +173,16 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def _dataclass_from_json(cls: type, d: dict[str, Any]) -> Any:
+def _dataclass_from_json(cls: type, d: dict[str, Any], nested: dict[str, Any] | None = None) -> Any:
+    """A settings dataclass from JSON: unknown fields refused, each value as its field's type (``_typed``), the
+    ``nested`` fields by their own readers."""
     if not isinstance(d, dict):
         raise InputError(f"a model.json's {cls.__name__} must be a JSON object")
-    known = {f.name for f in fields(cls)}
-    unknown = sorted(set(d) - known)
+    unknown = sorted(set(d) - {f.name for f in fields(cls)})
     if unknown:
         raise InputError(f"a model.json holds the {cls.__name__} field {unknown[0]!r}, unknown to this robloc")
-    hints = typing.get_type_hints(cls)
-    return cls(**{name: _typed(hints[name], value, name) for name, value in d.items()})
+    hints, nested = typing.get_type_hints(cls), nested or {}
+    return cls(**{k: nested[k](v) if k in nested else _typed(hints[k], v, k) for k, v in d.items()})
 
 
 def _typed(hint: Any, value: Any, name: str) -> Any:
