@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 
-.PHONY: setup demo test test-fast lint format bench photos default-finder default-chain default-chain-commands model ship-default ship-paper ablation plain-close cell look wrist type-head backbones compare paper paper-data paper-random paper-recording paper-ccnn protocols clean
+.PHONY: setup demo test test-fast lint format bench photos default-finder default-chain default-chain-commands model ship-default ship-paper ablation plain-close cell look wrist type-head backbones compare paper paper-data paper-random paper-recording paper-ccnn protocols families clean
 
 # torch first, pinned: `pip install torch==2.13.0` takes the CPU build from this machine's disk; any other
 # spec would download a multi-GB CUDA build. The project's own range (<=2.13.0) then keeps what is there.
@@ -243,6 +243,39 @@ ablation: $(STAMP) photos
 		$(if $(HAVE_REALDEV),$(MODEL_OUT)/realdev) --out $(MODEL_OUT)/no_robot.json
 	$(BIN)/python benchmarks/fit_noise.py --data $(MODEL_OUT)/test --frames 300 --out $(MODEL_OUT)/fit_noise.json
 	$(BIN)/robloc bench --model $(MODEL_OUT)/two-stage
+
+# Held-out scene families (docs/sim-to-real.md, "Held-out scene families"): close looks trained from the ImageNet
+# weights for the same steps, on `workcell` crops of the in-family side (`--families in`), with and without
+# Fourier-style mixing toward the photos (configs/experiments/close-fourier.toml), and one on crops of every family
+# (the control: what the held-out side reads when it is not unseen); each behind the shipped finder, scored from the
+# true boxes on 1280x720 validation frames of either side (seeds no run trains on) and on real-dev, report only.
+# About 25 minutes a run on two cores. Continues where it stopped. Needs the photos (the photos are a family).
+FAM_OUT ?= out/fam
+FAM_STEPS ?= 1200
+FAM_CROPS ?= 10000
+FAM_RUNS = in:configs/ship/backbone-efflite0.toml:crops-in fourier:configs/experiments/close-fourier.toml:crops-in \
+	all:configs/ship/backbone-efflite0.toml:crops-all
+families: $(STAMP) photos
+	$(BIN)/robloc generate --preset workcell --crop 160 --frames $(FAM_CROPS) --seed 301 --families in --workers 2 \
+		$(PHOTOS_FLAG) --out $(FAM_OUT)/crops-in
+	$(BIN)/robloc generate --preset workcell --crop 160 --frames $(FAM_CROPS) --seed 301 --workers 2 $(PHOTOS_FLAG) \
+		--out $(FAM_OUT)/crops-all
+	$(BIN)/robloc generate --preset workcell --size 1280x720 --frames 150 --seed 311 --families in --workers 2 \
+		$(PHOTOS_FLAG) --out $(FAM_OUT)/val-in
+	$(BIN)/robloc generate --preset workcell --size 1280x720 --frames 150 --seed 313 --families held-out --workers 2 \
+		$(PHOTOS_FLAG) --out $(FAM_OUT)/val-held
+	$(if $(HAVE_REALDEV),$(call import_realdev,$(FAM_OUT)/realdev))
+	set -e; models=""; for entry in $(FAM_RUNS); do \
+		name=$${entry%%:*}; rest=$${entry#*:}; config=$${rest%%:*}; crops=$${rest#*:}; \
+		$(call train_or_resume,$(FAM_OUT)/close-$$name,--data $(FAM_OUT)/$$crops --config $$config \
+			--steps $(FAM_STEPS) $$([ $$name = fourier ] && echo --style-photos $(MODEL_PHOTOS))); \
+		[ -f $(FAM_OUT)/two-stage-$$name/model.json ] || $(BIN)/robloc stack --finder $(SHIPPED) \
+			--close $(FAM_OUT)/close-$$name --out $(FAM_OUT)/two-stage-$$name; \
+		models="$$models $$name=$(FAM_OUT)/two-stage-$$name"; \
+		if [ -d $(FAM_OUT)/realdev ]; then $(BIN)/robloc evaluate --model $(FAM_OUT)/two-stage-$$name \
+			--data $(FAM_OUT)/realdev --part all --true-boxes --out $(FAM_OUT)/report-$$name-real; fi; \
+	done; $(BIN)/python benchmarks/families_gap.py --in $(FAM_OUT)/val-in --held-out $(FAM_OUT)/val-held \
+		--model $$models --out $(FAM_OUT)/gap
 
 # The plain close look shipped until session 11 (docs/sim-to-real.md's rows before the pretrained backbone): 40,000
 # robot-centred 160x160 crops of `lab` scenes, trained with configs/experiments/close.toml (about 1.3 h), then on with

@@ -62,6 +62,28 @@ def test_mask_metrics_and_confusion():
 
 
 @pytest.mark.slow
+def test_failed_keypoints_are_told_apart_by_kind():
+    """Five keypoints of a robot 100 px across (a failure: more than 10 px off): right, outside the crop, on
+    another keypoint, on the arm elsewhere, off the robot."""
+    from robloc.evaluate.failures import KINDS, classify, sheet_indices, summarise
+
+    gt = np.array([[10.0, 10], [110, 10], [60, 10], [60, 60], [10, 80]])
+    mask = np.zeros((120, 160), bool)
+    mask[5:15, 5:115] = True  # the arm along the top
+    mask[55:90, 55:65] = True  # and a link down the middle
+    pred = np.array([[12.0, 11], [300, 300], [10, 10], [60, 85], [140, 110]])
+    box = np.array([0.0, 0, 100, 100])  # the crop leaves out the second keypoint's true place
+    kinds = classify(pred, gt, np.ones(5, bool), mask, box)
+    assert kinds == [None, "outside the crop", "on another keypoint", "on the arm elsewhere", "off the robot"]
+    assert classify(pred, gt, np.array([True, False, True, True, True]), mask, None)[1] is None  # out of view
+    summary = summarise([kinds, [None] * 5], ["a", "b", "c", "d", "e"], 10)
+    assert summary["failed"] == 4 and summary["kinds"] == dict.fromkeys(KINDS, 1)
+    assert summary["by_keypoint"]["a"] == 0 and summary["frames_with_a_failure"] == 1
+    many = [[None] * 5] * 40 + [kinds]
+    shown = sheet_indices(many, limit=6)
+    assert len(shown) == 6 and 40 in shown  # the worst frame is always shown
+
+
 def test_report_with_every_file(trained, tmp_path):
     data, run = trained
     out = tmp_path / "report"
@@ -85,8 +107,12 @@ def test_report_with_every_file(trained, tmp_path):
     assert fitted["given_joint_angles"]["rotation_error_deg"]["median"] >= 0
     assert fitted["given_robot_type"]["joint_error_cm"] > 0 and "robot type given" in report
     assert "Raw network output and the kinematic fit" in report
+    fails = metrics["failures"]  # the failed keypoints by kind, counted over every keypoint in view
+    assert sum(fails["kinds"].values()) == fails["failed"] <= fails["keypoints_in_view"]
+    assert sum(fails["by_keypoint"].values()) == fails["failed"] and "failed keypoints" in report
+    assert metrics["keypoint_error_px_image_median"] >= 0
     for name in ("fig6a_objectives.png", "fig6b_keypoints.png", "fig6c_training.png", "fig7_overlays.png",
-                 "worst_frames.png"):  # fmt: skip
+                 "worst_frames.png", "failures.png"):  # fmt: skip
         with Image.open(out / name) as im:
             pixels = np.asarray(im.convert("RGB"))
         assert pixels.shape[0] > 100 and pixels.std() > 5, name

@@ -64,12 +64,16 @@ def cmd_render(args: argparse.Namespace) -> None:
 
 
 def cmd_generate(args: argparse.Namespace) -> None:
+    from robloc.dataset.families import Families, parse_held_out
     from robloc.dataset.generate import generate, parse_shard
     from robloc.dataset.presets import preset_config
 
+    if args.held_out is not None and args.families is None:
+        raise InputError("--held-out says which families --families in or held-out divides: give --families too")
+    families = Families(args.families, parse_held_out(args.held_out)) if args.families else None
     cfg = preset_config(args.preset, frames=args.frames, size=_size(args.size) if args.size else None, crop=args.crop,
                         motion=args.motion, no_robot=args.no_robot, focus=args.crop_focus,
-                        looks=args.looks, robots=tuple(args.robot or ()))  # fmt: skip
+                        looks=args.looks, robots=tuple(args.robot or ()), families=families)  # fmt: skip
     shard = parse_shard(args.shard)
     root = generate(
         cfg,
@@ -165,6 +169,7 @@ def cmd_train(args: argparse.Namespace) -> None:
             "model": args.model,
             "seed": args.seed,
             "split": args.split,
+            "style_photos": args.style_photos,
         }.items()
         if v is not None
     }
@@ -648,6 +653,16 @@ def _generate_parser(sub) -> None:
         help="this share of the frames drawn without the robot (same scenes and cameras; an empty mask): what "
         "a network learns to answer 'no robot' from",
     )  # fmt: skip
+    p.add_argument(
+        "--families", choices=("in", "held-out"),
+        help="draw scenes from one side of the held-out scene families (docs/datasets.md): 'in', never a held-out "
+        "family (what a validation model trains on), or 'held-out', only held-out ones (what stands for an unseen lab)",
+    )  # fmt: skip
+    p.add_argument(
+        "--held-out", metavar="FAMILIES",
+        help="with --families: the held-out families, axis:value comma-separated (default: photos:5, support:cart, "
+        "tool:screwdriver, tool:column, lighting:windows, clutter:racks, camera:high)",
+    )  # fmt: skip
     p.add_argument("--backgrounds", help="folder of photos for backdrops and surface textures")
     p.add_argument("--shard", help="K/N: make only shard K of N (join them with `robloc dataset merge`)")
     p.add_argument("--overwrite", action="store_true", help="replace a data set made with another config")
@@ -672,6 +687,9 @@ def _train_parser(sub) -> None:
     p.add_argument("--steps", type=int, help="overrides the config file")
     p.add_argument("--batch-size", type=int, help="overrides the config file")
     p.add_argument("--seed", type=int, help="overrides the config file")
+    p.add_argument(
+        "--style-photos", metavar="DIR", help="the photos fourier_style mixes toward; overrides the config file"
+    )
     p.add_argument(
         "--split", help="how the data set's frames are divided into parts (frame; paper data: random or recording); "
         "training uses its train part",

@@ -103,7 +103,8 @@ class FrameMaker:
     def __init__(self, cfg: GeneratorConfig, seed: int, photos: PhotoLibrary | None = None):
         self.cfg = cfg
         self.seed = seed
-        self.photos = photos
+        # the held-out scene families' share of the photos (robloc.dataset.families)
+        self.photos = cfg.families.photos(photos) if photos is not None and cfg.families is not None else photos
         self.intrinsics = cfg.intrinsics  # the camera of the frames (crops are cut from its view)
         c = cfg.crop
         # crops: one renderer of the crop size, its camera changed per frame

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from robloc.camera import Intrinsics
+from robloc.dataset.families import Families
 from robloc.errors import InputError
 from robloc.render.randomise import RandomisationConfig
 from robloc.robots import ROBOT_NAMES, load_robot
@@ -126,6 +127,9 @@ class GeneratorConfig:
     # drawn once per recording (the camera's settings and noise too), as a real lab's stay while the robot moves.
     # Data sets made before this knob keep their meta.json.
     looks: str = "per_frame"
+    # Which side of the held-out scene families the frames are drawn from (robloc.dataset.families): None, every
+    # family. Its restrictions are written into the knobs above; data sets made before it keep their meta.json.
+    families: Families | None = None
 
     def __post_init__(self) -> None:
         if self.blocked_moves not in BLOCKED_MOVES:
@@ -174,6 +178,10 @@ class GeneratorConfig:
             del d["no_robot"]
         if d["looks"] == "per_frame":  # and those made before a recording's looks could stay
             del d["looks"]
+        if self.families is None:  # and those made before scene families
+            del d["families"]
+        else:
+            d["families"] = self.families.to_dict()
         d["intrinsics"] = self.intrinsics.to_dict()
         return json_safe(d)
 
@@ -189,6 +197,8 @@ class GeneratorConfig:
         for k in ("tripod_elevation", "q_low", "q_high", "split_fractions"):
             d[k] = None if d.get(k) is None else tuple(d[k])
         d["randomisation"] = RandomisationConfig.from_dict(d["randomisation"])
+        if d.get("families") is not None:
+            d["families"] = Families.from_dict(d["families"])
         if d.get("crop") is not None:
             d["crop"] = CropConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d["crop"].items()})
         return cls(**d)
@@ -246,12 +256,14 @@ def preset_config(
     focus: str | None = None,
     looks: str | None = None,
     robots: tuple[str, ...] | None = None,
+    families: Families | None = None,
 ) -> GeneratorConfig:
     """The named preset, with ``frames`` and ``size`` overriding its defaults; ``crop`` (a side in pixels) makes
     it the close look's data: robot-centred crops of the preset's frames at their camera's ``size`` (``focus``
     "distal": crops around the robot's distal keypoints instead, ``CropConfig.focus``); ``looks`` (paper) whether a
     recording's looks change with every frame (``GeneratorConfig.looks``); ``robots`` (names or description
-    files, ``load_robot``) instead of the preset's UR3, UR5 and UR10, each robot's ranges from its description."""
+    files, ``load_robot``) instead of the preset's UR3, UR5 and UR10, each robot's ranges from its description;
+    ``families`` one side of the held-out scene families (``Families.apply``)."""
     _check_options(name, frames, crop, motion, focus)
     cfg = _PRESET_MAKERS[name](frames)
     if robots:
@@ -280,6 +292,8 @@ def preset_config(
         if not 0.0 <= no_robot <= 1.0:
             raise InputError(f"--no-robot is a share of frames: between 0 and 1, got {no_robot}")
         cfg = replace(cfg, no_robot=float(no_robot))
+    if families is not None:
+        cfg = families.apply(cfg)
     return cfg
 
 

@@ -38,6 +38,7 @@ class Evaluated:
     not_found_ids: np.ndarray  # frames with a robot where none was found (two stages)
     without_robot: int = 0  # frames drawn without the robot (``Frame.robot_visible`` false)
     said_no_robot: int = 0  # ... of which the model said "no robot"
+    boxes: np.ndarray | None = None  # (N, 4) the close look's last crop in each frame's own image (two stages)
 
 
 def run_localiser(
@@ -97,6 +98,7 @@ def run_localiser(
         np.stack([p.keypoint_confidence for p in answers]), np.stack([p.raw_keypoints_px for p in answers]),
         np.array([f.id for f, r in readings if not r.robot_found], np.int64),
         len(empty), sum(not r.robot_found for r in empty),
+        np.stack([r.box for _, r in found]).astype(np.float64) if loc.two_stage else None,
     )  # fmt: skip
     fitted = score_fits(loc, found, progress, true_mask=data.mask) if fit else None
     return ev, fitted

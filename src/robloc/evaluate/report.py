@@ -62,6 +62,13 @@ def compute_metrics(
     px_err = np.linalg.norm(pred_px - gt_px, axis=-1)[in_image]
     finite = px_err[np.isfinite(px_err)]
     m["keypoint_error_px"] = float(np.mean(finite)) if len(finite) else None
+    # per image the median over its keypoints in view, then the median over images: what one photo's answer is
+    # typically off by, in the data set's own pixels (robust to a few lost keypoints per image)
+    per_image = np.where(in_image, np.linalg.norm(pred_px - gt_px, axis=-1), np.nan)
+    seen = np.isfinite(per_image).any(axis=1)
+    m["keypoint_error_px_image_median"] = (
+        float(np.median(np.nanmedian(per_image[seen], axis=1))) if seen.any() else None
+    )
     # the same in the finder's camera (256x212 for the shipped models), so figures compare across image sizes
     scale = np.array([canonical.fx / data.frame_intrinsics(f).fx for f in frames])[:, None]
     err_canonical = (np.linalg.norm(pred_px - gt_px, axis=-1) * scale)[in_image]
@@ -241,7 +248,14 @@ def write_report(
         f"- ADD AUC (all 8 keypoints, base included; mean 3D distance per image, 0-10 cm): {metrics['add_auc']:.3f}",
         f"- PCK AUC (2D, keypoints inside the image, 0-20 px at {context['image_size']}): {metrics['pck_auc']:.3f}",
         f"- mean 2D keypoint error: {_fmt(metrics['keypoint_error_px'], 'f')} px at {context['image_size']}",
+        f"- 2D keypoint error, median over images of each image's median: "
+        f"{_fmt(metrics.get('keypoint_error_px_image_median'), 'f')} px at {context['image_size']}",
     ]
+    fails = metrics.get("failures")
+    if fails:
+        kinds = ", ".join(f"{kind} {n}" for kind, n in fails["kinds"].items())
+        lines.append(f"- failed keypoints ({fails['rule']}): {fails['failed']} of {fails['keypoints_in_view']} in "
+                     f"view, in {fails['frames_with_a_failure']} frames: {kinds} (`failures.png`)")  # fmt: skip
     c = metrics.get("keypoint_error_px_canonical")
     if c:
         lines.append(f"- 2D keypoint error in the finder's camera ({c['camera']}): mean {c['mean']:.2f} px, median "

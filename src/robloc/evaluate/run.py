@@ -8,9 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
+from robloc.camera import points_box
 from robloc.dataset.format import Dataset, same_frames_hashes
 from robloc.errors import InputError
-from robloc.evaluate import plots
+from robloc.evaluate import failures, plots
 from robloc.evaluate.predict import run_localiser
 from robloc.evaluate.report import baselines, compute_metrics, fitted_metrics, read_training_logs, write_report
 from robloc.fit import OUTLINE_WEIGHT
@@ -41,6 +42,28 @@ def _refuse_seen_frames(model_path: Path, data: Dataset, protocol: str | None, p
                 f"the model trained on split {trained_on['split']!r} of this data set, whose train part holds "
                 f"{len(overlap)} frames of {protocol}/{part}: train on split {protocol!r} to evaluate on it"
             )
+
+
+def _failures(loc: Localiser, data: Dataset, ev, names: list[str], true_boxes: bool, sheet: Path) -> dict:
+    """The failed keypoints by kind (``robloc.evaluate.failures``) and their sheet: each frame shown read again
+    as evaluated (its own image, the box it was given), for the mask at the image's resolution."""
+    frames = [data.frame(int(i)) for i in ev.ids]
+    per_frame = []
+    for n, f in enumerate(frames):
+        box = None if ev.boxes is None else ev.boxes[n]
+        per_frame.append(failures.classify(ev.keypoints_px[n], f.keypoints_px, f.in_image, data.mask(f), box))
+    panels = []
+    for n in failures.sheet_indices(per_frame):
+        f, true_mask = frames[n], data.mask(frames[n])
+        rgb = data.rgb(f)
+        given = points_box(np.argwhere(true_mask)[:, ::-1]) if true_boxes else None
+        answer = loc.answer(loc.read(rgb, data.frame_intrinsics(f), box=given), fit=False)
+        failed = sum(k is not None for k in per_frame[n])
+        caption = f"frame {f.id} {f.robot}: {failed} of {int(f.in_image.sum())} failed"
+        panels.append(failures.panel(rgb, true_mask, answer.mask, f.keypoints_px, ev.keypoints_px[n], f.in_image,
+                                     per_frame[n], caption))  # fmt: skip
+    failures.write_sheet(panels, sheet)
+    return failures.summarise(per_frame, names, int(sum(f.in_image.sum() for f in frames)))
 
 
 def _training_summary(model_path: Path) -> str:
@@ -99,6 +122,7 @@ def evaluate(
     base = baselines(ev, train_targets, len(robots))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    metrics["failures"] = _failures(loc, data, ev, names, true_boxes, out / "failures.png")
     figures = [("fig6a_objectives.png", "errors per objective"), ("fig6b_keypoints.png", "error per keypoint")]
     plots.objectives_boxplot(ev, out / figures[0][0])
     plots.joints_boxplot(ev, names, out / figures[1][0])
@@ -113,7 +137,8 @@ def evaluate(
     worst = np.argsort(-joint_errors(ev.pred.joints, ev.gt.joints).mean(1))[:8].tolist()
     plots.overlay_grid(ev, worst, intrinsics, out / "worst_frames.png")
     figures += [("fig7_overlays.png", "overlays (green: truth, red: joints, magenta: base)"),
-                ("worst_frames.png", "the 8 frames with the largest joint error")]  # fmt: skip
+                ("worst_frames.png", "the 8 frames with the largest joint error"),
+                ("failures.png", "where keypoints fail, by kind, and the mask's missed and false pixels")]  # fmt: skip
     context = {
         "model": str(model_path),
         "architecture": f"{cfg.arch} + {loc.close.config.arch} (two stages)" if loc.two_stage else cfg.arch,

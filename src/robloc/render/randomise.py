@@ -28,6 +28,7 @@ from robloc.render.scene import FLOOR, PROP_PREFIX, ROBOT_MATERIAL, ROBOT_PREFIX
 from robloc.render.textures import PhotoLibrary, backdrop, procedural_texture, random_colour
 
 Range = tuple[float, float]
+TOOLS = ("gripper", "vacuum", "camera", "screwdriver", "column")  # the kinds of flange tool (``sample_tool``)
 Ranges3 = tuple[Range, Range, Range]
 
 # The shapes and looks behind RandomisationConfig's knobs, grouped by what they draw (frozen: change one with
@@ -238,6 +239,9 @@ class RandomisationConfig:
     # bytes.
     tool_probability: float = 0.0
     twin_probability: float = 0.0
+    # Which tools a tool is drawn from (``TOOLS``; the held-out scene families, robloc.dataset.families, keep some
+    # out). Left out of meta.json while all of them, so older data sets keep their bytes.
+    tool_kinds: tuple[str, ...] = TOOLS
     # Spare capacity of the scene model (the most any frame may use).
     max_props: int = 32
     max_lights: int = 4
@@ -258,6 +262,8 @@ class RandomisationConfig:
         for knob in _NEWER_KNOBS:  # data sets made before a knob keep their meta.json while it is off
             if d[knob] == 0.0:
                 del d[knob]
+        if tuple(d["tool_kinds"]) == TOOLS:
+            del d["tool_kinds"]
         if shape_groups_hash(d) == INLINE_SHAPES_HASH:  # ... and before the shape groups, while they are as then
             for group in _SHAPE_GROUPS:
                 del d[group]
@@ -344,15 +350,16 @@ class Room:
 
 
 _GEOM_TYPES = {"box": 6, "cylinder": 5, "sphere": 2, "capsule": 3}  # mjtGeom values
-TOOLS = ("gripper", "vacuum", "camera", "screwdriver", "column")
 
 
-def sample_tool(rng: np.random.Generator, shapes: ToolShapes) -> list[tuple[Prop, np.ndarray]]:
+def sample_tool(
+    rng: np.random.Generator, shapes: ToolShapes, kinds: tuple[str, ...] = TOOLS
+) -> list[tuple[Prop, np.ndarray]]:
     """A tool as the robot's flange carries one, from at most ``TOOL_PARTS`` primitives with their colours, in
     the flange's frame (z points out of the flange): a parallel gripper, a vacuum cup on a stem, a wrist camera
-    beside an adapter plate, a screwdriver, or a long column (a lifting or dispensing tool)."""
+    beside an adapter plate, a screwdriver, or a long column (a lifting or dispensing tool): one of ``kinds``."""
     t = shapes
-    kind = TOOLS[int(rng.integers(len(TOOLS)))]
+    kind = kinds[int(rng.integers(len(kinds)))]
     shade = rng.uniform()
     if shade < t.finish[0]:  # black anodised
         main = np.full(3, rng.uniform(*t.black))
@@ -632,7 +639,7 @@ class SceneRandomiser:
             m.geom_rgba[g, 3] = 0.0
         if rng.uniform() >= self.cfg.tool_probability:
             return
-        for g, (p, colour) in zip(self._tool, sample_tool(rng, self.cfg.tool), strict=False):
+        for g, (p, colour) in zip(self._tool, sample_tool(rng, self.cfg.tool, self.cfg.tool_kinds), strict=False):
             m.geom_type[g] = _GEOM_TYPES[p.kind]
             m.geom_size[g] = p.size
             m.geom_pos[g] = p.pos

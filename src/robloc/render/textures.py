@@ -96,6 +96,13 @@ class PhotoLibrary:
     def __len__(self) -> int:
         return len(self.files)
 
+    def subset(self, indices: list[int]) -> PhotoLibrary:
+        """The same folder's photos ``indices`` only (in their order), as a library of their own."""
+        part = PhotoLibrary.__new__(PhotoLibrary)
+        part.folder, part.files = self.folder, [self.files[i] for i in indices]
+        part._cache, part._cache_size, part._max_side = OrderedDict(), self._cache_size, self._max_side
+        return part
+
     def content_hash(self) -> str:
         """SHA-256 over the photos' relative names and bytes: which photos a data set was made with."""
         h = hashlib.sha256()

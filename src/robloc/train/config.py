@@ -54,6 +54,11 @@ class TrainConfig:
     fov_bands: float = 0.0  # share of images given grey bands, as other cameras' images get (robloc.infer)
     robot_look: float = 0.0  # share of images whose robot pixels get train.data.robot_look's own brightness and tint
     backdrop: float = 0.0  # share of images given train.data.backdrop's window or coloured block behind the robot
+    # share of images given train.data.fourier_style's low-frequency amplitudes of a real photo from
+    # style_photos (a folder; a data set drawn from one side of the held-out scene families takes that side's
+    # photos only)
+    fourier_style: float = 0.0
+    style_photos: str = ""
     # images without the robot: their mask loss over this share of their most robot-like pixels (0: all pixels)
     no_robot_pixels: float = 0.0
     precision: str = "auto"  # auto, fp32, bf16, fp16 (auto: bf16 on CPUs with native bf16 and on CUDA)
@@ -71,7 +76,8 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         for key, off in (("backbone_lr", 1.0), ("robot_look", 0.0), ("backdrop", 0.0), ("no_robot_pixels", 0.0),
-                         ("train_only", []), ("lr_decay", "exponential"), ("early_schedule", [])):  # fmt: skip
+                         ("train_only", []), ("lr_decay", "exponential"), ("early_schedule", []),
+                         ("fourier_style", 0.0), ("style_photos", "")):  # fmt: skip
             # runs recorded before these knobs resume as they were
             if d[key] == off:
                 del d[key]
@@ -100,9 +106,11 @@ class TrainConfig:
             raise InputError("lr and lr_end must be positive")
         if self.lr_decay not in LR_DECAYS:
             raise InputError(f"lr_decay must be one of {', '.join(LR_DECAYS)}, got {self.lr_decay!r}")
-        for name in ("camera_effects", "fov_bands", "robot_look", "backdrop", "no_robot_pixels"):
+        for name in ("camera_effects", "fov_bands", "robot_look", "backdrop", "no_robot_pixels", "fourier_style"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise InputError(f"{name} is a share of images: between 0 and 1, got {getattr(self, name)}")
+        if self.fourier_style > 0 and not self.style_photos:
+            raise InputError("fourier_style takes its statistics from real photos: give style_photos, a folder")
         early = self.early_schedule
         if early and not (len(early) == 2 and all(isinstance(v, int) and v >= 1 for v in early)):
             raise InputError(f"early_schedule is [until_step, steps], two whole numbers of at least 1, got {early}")

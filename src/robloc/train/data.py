@@ -161,3 +161,46 @@ def field_of_view_bands(images: torch.Tensor, generator: torch.Generator, probab
     band &= on[:, None, None]
     grey = torch.tensor(PAD_GREY / 255.0, dtype=images.dtype)
     return torch.where(band[:, None], grey, images).contiguous(memory_format=torch.channels_last)
+
+
+def photo_spectra(photos, count: int, size: tuple[int, int], seed: int) -> torch.Tensor:
+    """The Fourier amplitudes (``count``, 3, H, W) of ``count`` random crops of real photos (a
+    ``robloc.render.textures.PhotoLibrary``) at the training images' ``size`` (W, H): what ``fourier_style`` takes
+    its photographic statistics from."""
+    rng = np.random.default_rng([seed, 4_000_037])
+    w, h = size
+    crops = np.stack([photos.crop(rng, w, h) for _ in range(count)]).astype(np.float32) / 255.0
+    return torch.fft.fft2(torch.from_numpy(crops).permute(0, 3, 1, 2)).abs()
+
+
+def fourier_style(
+    images: torch.Tensor, spectra: torch.Tensor | None, generator: torch.Generator, probability: float
+) -> torch.Tensor:
+    """Fourier-domain amplitude mixing (FDA, Yang and Soatto 2020) toward real photos, each image with
+    ``probability``, vectorised: the lowest frequencies of the image's amplitude spectrum (a window of 0.6-3 % of
+    each side around zero, where illumination, colour cast and tonal range live) are mixed 30-100 % toward those
+    of a random photo's (``spectra``, ``photo_spectra``); the phase, and with it every edge and shape, stays. So
+    a render takes on a photo's lighting and colour statistics without its content, and labels stay."""
+    if probability <= 0 or spectra is None:
+        return images
+    b, _, h, w = images.shape
+    on = torch.rand(b, generator=generator) < probability
+    pick = torch.randint(len(spectra), (b,), generator=generator)
+    beta = 0.006 + 0.024 * torch.rand(b, generator=generator)
+    mix = 0.3 + 0.7 * torch.rand(b, generator=generator)
+    chosen = torch.nonzero(on).flatten()
+    if not len(chosen):
+        return images
+    x = images[chosen].float()
+    f = torch.fft.fft2(x)
+    amplitude, phase = f.abs(), f.angle()
+    # the low-frequency window: frequencies within beta of each side from zero (fft2's corners)
+    fy = torch.fft.fftfreq(h).abs()[None, :, None]
+    fx = torch.fft.fftfreq(w).abs()[None, None, :]
+    low = ((fy <= beta[chosen, None, None]) & (fx <= beta[chosen, None, None]))[:, None].float()
+    target = spectra[pick[chosen]].to(amplitude.device)
+    amplitude = amplitude + low * mix[chosen, None, None, None] * (target - amplitude)
+    styled = torch.fft.ifft2(torch.polar(amplitude, phase)).real.clamp(0, 1)
+    images = images.clone()
+    images[chosen] = styled.to(images.dtype)
+    return images.contiguous(memory_format=torch.channels_last)

@@ -34,7 +34,15 @@ from robloc.model import CROP_ARCHS, ModelConfig, check_data_fits, create_model,
 from robloc.system import describe
 from robloc.train.checkpoint import load_checkpoint, save_checkpoint
 from robloc.train.config import TrainConfig
-from robloc.train.data import backdrop, field_of_view_bands, photometric, robot_look, sensor_and_lens
+from robloc.train.data import (
+    backdrop,
+    field_of_view_bands,
+    fourier_style,
+    photo_spectra,
+    photometric,
+    robot_look,
+    sensor_and_lens,
+)
 from robloc.train.losses import total_loss
 
 # after the paper's four: terms of networks that find keypoints in the image (kpnet, cropnet)
@@ -280,6 +288,7 @@ def _train(
     if init is None and (not resume or restart) and getattr(getattr(backbone, "widths", None), "pretrained", False):
         pretrained = backbone.load_pretrained()
     frames = _choose_frames(cfg, model_cfg, datasets)
+    spectra = _style_spectra(cfg, model_cfg, datasets[0])  # before the run folder: a missing folder stops it at once
     record = _run_record(cfg, model_cfg, init, new_layers, pretrained, frames)
     trained_on = {k: record[k] for k in ("data", "more_data") if k in record}  # for model.json
     if env.main:
@@ -306,7 +315,7 @@ def _train(
     t_start = t_last
     try:
         for step in range(state.start, cfg.steps):
-            batch = _batch(train_set, cfg, step, env)
+            batch = _batch(train_set, cfg, step, env, spectra)
             losses = _step(net, optimizer, scaler, batch, cfg, step, env, out)
             images_seen += len(batch["id"]) * env.world
             done = step + 1
@@ -468,9 +477,30 @@ def _resume(path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer
     return state
 
 
+STYLE_PHOTOS = 256  # how many photo crops fourier_style draws its amplitudes from
+
+
+def _style_spectra(cfg: TrainConfig, model_cfg: ModelConfig, data: Dataset) -> torch.Tensor | None:
+    """The photos' amplitude spectra ``fourier_style`` mixes toward (None where it is off). A data set drawn from
+    one side of the held-out scene families gives that side's photos only, so held-out photos stay unseen."""
+    if cfg.fourier_style <= 0:
+        return None
+    from robloc.dataset.families import Families
+    from robloc.render.textures import PhotoLibrary
+
+    if not Path(cfg.style_photos).is_dir():
+        raise InputError(f"style_photos {cfg.style_photos} is not a folder (the photos fourier_style mixes toward)")
+    photos = PhotoLibrary(cfg.style_photos)
+    families = data.meta.get("config", {}).get("families")
+    if families is not None:
+        photos = Families.from_dict(families).photos(photos)
+    return photo_spectra(photos, STYLE_PHOTOS, tuple(model_cfg.input_size), cfg.seed)
+
+
 def _batch(
-    train_set: DecodedSplit | JoinedSplits, cfg: TrainConfig, step: int, env: Environment
-) -> dict[str, torch.Tensor]:
+    train_set: DecodedSplit | JoinedSplits, cfg: TrainConfig, step: int, env: Environment,
+    spectra: torch.Tensor | None = None,
+) -> dict[str, torch.Tensor]:  # fmt: skip
     """This process's share of step ``step``'s batch, augmented, on its device: the frames and the augmentation
     follow from ``(seed, step)`` alone, so a resumed run takes the very batches of one that never stopped."""
     per_rank = max(1, cfg.batch_size // env.world)
@@ -481,6 +511,7 @@ def _batch(
     generator = torch.Generator().manual_seed(int(rng.integers(2**62)))
     batch["image"] = backdrop(batch["image"], batch["mask"], generator, cfg.backdrop)  # nothing drawn at 0
     batch["image"] = robot_look(batch["image"], batch["mask"], generator, cfg.robot_look)
+    batch["image"] = fourier_style(batch["image"], spectra, generator, cfg.fourier_style)
     batch["image"] = photometric(batch["image"], generator, cfg.augment)
     batch["image"] = sensor_and_lens(batch["image"], generator, cfg.camera_effects)
     batch["image"] = field_of_view_bands(batch["image"], generator, cfg.fov_bands)
