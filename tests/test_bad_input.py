@@ -180,6 +180,7 @@ CASES = [
         "calibrate {five.csv} --intrinsics {camera.yaml} --model {model}",
         "5 joint angles given, the robot has 6",
     ),
+    ("calibrate video not mp4", "calibrate {five.csv} --intrinsics {camera.yaml} --video {dir}/v.avi", "is an MP4"),
     ("calibrate missing bag", "calibrate {dir}/nowhere.bag --joint-states-topic /j", "does not exist"),
     # dataset import / check / show
     (

@@ -316,9 +316,20 @@ def test_the_calibrate_command_on_a_bag_finds_a_fixed_camera(frames, tmp_path):
     bag_path = tmp_path / "in.bag"
     write_bag(bag_path, (K, shots), ros1=True)
     args = ["calibrate", str(bag_path), "--joint-states-topic", "/joint_states", "--robot", "ur10",
-            "--out", str(tmp_path / "calib.yaml")]  # fmt: skip
+            "--out", str(tmp_path / "calib.yaml"), "--video", str(tmp_path / "calib.mp4")]  # fmt: skip
     out = subprocess.run([sys.executable, "-m", "robloc.cli", *args], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
+    # the check a person looks at: the robot drawn at the calibrated pose over each image, and the bag's video
+    import cv2
+
+    sheet = cv2.imread(str(tmp_path / "calib.png"))
+    assert sheet is not None and sheet.shape[1] == 4 * 320 and "calib.png" in out.stdout
+    green = (sheet[..., 1] > 180) & (sheet[..., 0] < 120) & (sheet[..., 2] < 120)  # the outlines of used images
+    assert green.sum() > 200
+    video = cv2.VideoCapture(str(tmp_path / "calib.mp4"))
+    assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == 6 and int(video.get(cv2.CAP_PROP_FRAME_WIDTH)) == 256
+    video.release()
+    assert not list(tmp_path.glob(".*.tmp*"))  # nothing half-written left beside them
     cal = yaml.safe_load((tmp_path / "calib.yaml").read_text())
     assert cal["parent_frame"] == "camera_color_optical_frame" and cal["child_frame"] == "base"
     assert cal["frames_seen"] == 6 and cal["frames_used"] >= 4

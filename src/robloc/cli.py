@@ -317,6 +317,8 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
     from robloc.camera import Intrinsics
     from robloc.ros import is_bag
 
+    if args.video is not None and Path(args.video).suffix.lower() != ".mp4":
+        raise InputError(f"--video {args.video}: the overlay video is an MP4 (name it .mp4)")
     intrinsics = Intrinsics.from_yaml(args.intrinsics) if args.intrinsics else None
     bag = is_bag(args.input)
     if not bag:  # the CSV and its images are checked before the model is loaded
@@ -328,13 +330,14 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
         base = Path(args.input).parent
         if not any((base / name).is_file() for name, _ in rows):
             raise InputError(f"none of the {len(rows)} images {args.input} names is there (looked in {base}/)")
-    from robloc.infer.calibrate import calibrate_images, write_calibration
+    from robloc.infer.calibrate import calibrate_images, write_calibration, write_contact_sheet
     from robloc.robots import load_robot
 
     loc = _localiser(args.model, args.backend, _outline(args), refine=args.refine)
     if args.robot is not None and args.robot not in loc.robots:
         raise InputError(f"--robot {args.robot!r} is not one this model knows ({', '.join(loc.robots)})")
     camera_frame = args.camera_frame
+    sheet_path = Path(args.sheet) if args.sheet else Path(args.out).with_suffix(".png")
     if bag:
         from robloc.ros.bags import Bag, message_time
         from robloc.ros.predict import open_inputs, robot_joint_names
@@ -356,12 +359,16 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
                       f"{opts.joint_tolerance_s:g} s: left out", file=sys.stderr)  # fmt: skip
             camera_frame = camera_frame or timed[0][1]
             keep = {i for i, _ in timed}
-            images = (
-                (im.rgb, states.at(im.stamp_ns, opts.joint_tolerance_s), f"{topic}:{im.index}")
-                for im in bag.images(topic, opts.every, opts.start_s, opts.end_s)
-                if im.index in keep
-            )
-            cal = calibrate_images(loc, images, K, args.robot, total=len(timed))
+
+            def bag_images():
+                return (
+                    (im.rgb, states.at(im.stamp_ns, opts.joint_tolerance_s), f"{topic}:{im.index}")
+                    for im in bag.images(topic, opts.every, opts.start_s, opts.end_s)
+                    if im.index in keep
+                )
+
+            cal = calibrate_images(loc, bag_images(), K, args.robot, total=len(timed))
+            sheet = write_contact_sheet(cal, bag_images(), K, sheet_path, video=args.video)
     else:
         from robloc.images import read_image
 
@@ -376,6 +383,7 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
                     yield e, q, name
 
         cal = calibrate_images(loc, images(), intrinsics, args.robot, total=len(rows))
+        sheet = write_contact_sheet(cal, images(), intrinsics, sheet_path, video=args.video)
     camera_frame = camera_frame or "camera"
     base_frame = args.base_frame or load_robot(cal.robot).description.base_frame  # the robot's own base
     out = write_calibration(cal, args.out, camera_frame, base_frame)
@@ -383,7 +391,8 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
     print(
         f"{cal.robot}: base at ({t[0]:+.3f}, {t[1]:+.3f}, {t[2]:.3f}) m from {cal.used} of {len(cal.frames)} images, "
         f"1-sigma {100 * cal.translation_sigma_m:.1f} cm / {cal.rotation_sigma_deg:.1f} deg (single images spread "
-        f"{100 * cal.translation_spread_m:.1f} cm / {cal.rotation_spread_deg:.1f} deg); wrote {out}"
+        f"{100 * cal.translation_spread_m:.1f} cm / {cal.rotation_spread_deg:.1f} deg); wrote {out}, the robot drawn "
+        f"at it over the images in {sheet}" + (f" and {args.video}" if args.video else "")
     )
 
 
@@ -767,6 +776,11 @@ def _calibrate_parser(sub) -> None:
     p.add_argument("--robot", help="which robot it is (one of the model's types), if you know")
     p.add_argument("--outline", type=float, default=0.0, metavar="WEIGHT", help=OUTLINE_HELP)
     p.add_argument("--refine", action="store_true", help=REFINE_HELP)
+    p.add_argument(
+        "--sheet", metavar="PNG",
+        help="the contact sheet: the robot drawn at the calibrated pose over each image (default: --out as .png)",
+    )  # fmt: skip
+    p.add_argument("--video", metavar="MP4", help="also every image so drawn, as a video (a bag's overlay video)")
     _add_bag_arguments(p)
     p.set_defaults(func=cmd_calibrate)
 

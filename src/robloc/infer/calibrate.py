@@ -10,6 +10,7 @@ poses around it says how far to trust it. Written as YAML with the 4x4 matrix, t
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -230,3 +231,93 @@ def write_calibration(cal: Calibration, out: str | Path, camera_frame: str, base
     with atomic_path(out) as tmp:
         tmp.write_text(text)
     return out
+
+
+SHEET_FRAMES = 48  # a contact sheet shows at most this many images (spread evenly over a longer recording)
+SHEET_WIDTH = 320  # each image's width there
+
+
+def draw_calibration(
+    rgb: np.ndarray, q: np.ndarray, cal: Calibration, frame: CalibrationFrame, intrinsics: Intrinsics, width: int
+) -> np.ndarray:
+    """One image (RGB, ``width`` wide) with the robot's outline drawn at the calibrated pose and its joint angles:
+    green where the image was used, orange where it was left out (its reason written on it), and the image's own
+    single-image pose's outline thin and white where it differs."""
+    import cv2
+
+    from robloc.render.silhouette import silhouette_renderer
+
+    h, w = rgb.shape[:2]
+    height = max(1, round(h * width / w))
+    camera = intrinsics.scaled(w, h).scaled(width, height)
+    view = np.ascontiguousarray(cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA))
+    renderer = silhouette_renderer(cal.robot)
+
+    def outline(T: np.ndarray, colour: tuple[int, int, int], thickness: int) -> None:
+        mask = renderer.render(q, T, camera).astype(np.uint8)
+        contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        cv2.drawContours(view, contours, -1, colour, thickness, cv2.LINE_AA)
+
+    if frame.T_cam_base is not None:
+        outline(frame.T_cam_base, (255, 255, 255), 1)
+    outline(cal.T_cam_base, (60, 220, 60) if frame.used else (255, 150, 30), 2)
+    lines = [Path(frame.source).name] + ([] if frame.used else [f"left out: {frame.reason}"])
+    cv2.rectangle(view, (0, 0), (width - 1, 13 * len(lines) + 1), (0, 0, 0), -1)
+    for k, line in enumerate(lines):
+        cv2.putText(view, line[: width // 6], (3, 10 + 13 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.33, (255, 255, 255), 1,
+                    cv2.LINE_AA)  # fmt: skip
+    return view
+
+
+def write_contact_sheet(
+    cal: Calibration, images: Iterable[tuple[np.ndarray, np.ndarray, str]], intrinsics: Intrinsics, out: str | Path,
+    video: str | Path | None = None, fps: float = 10.0,
+) -> Path:  # fmt: skip
+    """The check a person looks at: every image (at most ``SHEET_FRAMES``, spread evenly) with the robot drawn at
+    the calibrated pose (``draw_calibration``), in one PNG; ``images`` are the ones calibrated, in their order.
+    With ``video``, every image so drawn at its own size, as an MP4 (a bag's overlay video)."""
+    import cv2
+
+    from robloc.fileio import write_image
+
+    n = len(cal.frames)
+    shown = set(np.linspace(0, n - 1, min(n, SHEET_FRAMES)).round().astype(int).tolist()) if n else set()
+    tiles = []
+    with contextlib.ExitStack() as stack:
+        tmp = stack.enter_context(atomic_path(video)) if video is not None else None
+        writer = None
+        try:
+            for i, ((rgb, q, source), frame) in enumerate(zip(images, cal.frames, strict=False)):
+                if isinstance(rgb, RoblocError) or source != frame.source:
+                    continue
+                q = np.asarray(q, np.float64)
+                if i in shown:
+                    tiles.append(draw_calibration(rgb, q, cal, frame, intrinsics, SHEET_WIDTH))
+                if tmp is not None:
+                    full = draw_calibration(rgb, q, cal, frame, intrinsics, rgb.shape[1])
+                    if writer is None:
+                        writer = _video_writer(tmp, video, full.shape[1], full.shape[0], fps)
+                    writer.write(cv2.cvtColor(full, cv2.COLOR_RGB2BGR))
+        finally:
+            if writer is not None:
+                writer.release()
+    if not tiles:
+        raise InputError("no image to draw the calibration on")
+    cols = min(4, len(tiles))
+    th = max(t.shape[0] for t in tiles)
+    sheet = np.zeros((th * ((len(tiles) + cols - 1) // cols), cols * SHEET_WIDTH, 3), np.uint8)
+    for k, tile in enumerate(tiles):
+        r, c = divmod(k, cols)
+        sheet[r * th : r * th + tile.shape[0], c * SHEET_WIDTH : (c + 1) * SHEET_WIDTH] = tile
+    out = Path(out)
+    write_image(out, sheet)
+    return out
+
+
+def _video_writer(tmp: Path, path: str | Path, width: int, height: int, fps: float):
+    import cv2
+
+    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
+    if not writer.isOpened():
+        raise InputError(f"--video {path}: OpenCV cannot write an MP4 video there")
+    return writer
