@@ -181,6 +181,7 @@ CASES = [
         "5 joint angles given, the robot has 6",
     ),
     ("calibrate video not mp4", "calibrate {five.csv} --intrinsics {camera.yaml} --video {dir}/v.avi", "is an MP4"),
+    ("calibrate suggest none", "calibrate {five.csv} --intrinsics {camera.yaml} --suggest 0", "at least 1, got 0"),
     ("calibrate missing bag", "calibrate {dir}/nowhere.bag --joint-states-topic /j", "does not exist"),
     # dataset import / check / show
     (

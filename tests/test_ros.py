@@ -316,7 +316,8 @@ def test_the_calibrate_command_on_a_bag_finds_a_fixed_camera(frames, tmp_path):
     bag_path = tmp_path / "in.bag"
     write_bag(bag_path, (K, shots), ros1=True)
     args = ["calibrate", str(bag_path), "--joint-states-topic", "/joint_states", "--robot", "ur10",
-            "--out", str(tmp_path / "calib.yaml"), "--video", str(tmp_path / "calib.mp4")]  # fmt: skip
+            "--out", str(tmp_path / "calib.yaml"), "--video", str(tmp_path / "calib.mp4"),
+            "--suggest", "3"]  # fmt: skip
     out = subprocess.run([sys.executable, "-m", "robloc.cli", *args], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     # the check a person looks at: the robot drawn at the calibrated pose over each image, and the bag's video
@@ -330,6 +331,14 @@ def test_the_calibrate_command_on_a_bag_finds_a_fixed_camera(frames, tmp_path):
     assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == 6 and int(video.get(cv2.CAP_PROP_FRAME_WIDTH)) == 256
     video.release()
     assert not list(tmp_path.glob(".*.tmp*"))  # nothing half-written left beside them
+    # the next configurations to record: three, within the limits, and as URScript moves
+    nxt = yaml.safe_load((tmp_path / "calib-next.yaml").read_text())
+    q_next = np.array(nxt["joint_angles_rad"])
+    assert q_next.shape == (3, 6) and nxt["joint_names"] == list(robot.joint_names)
+    assert (q_next >= robot.sampling_limits[:, 0] - 1e-6).all() and (q_next <= robot.sampling_limits[:, 1] + 1e-6).all()
+    after, now = nxt["uncertainty_1sigma"]["predicted_after"], nxt["uncertainty_1sigma"]["now"]
+    assert after["rotation_deg"] < now["rotation_deg"]
+    assert (tmp_path / "calib-next.script").read_text().count("movej([") == 3
     cal = yaml.safe_load((tmp_path / "calib.yaml").read_text())
     assert cal["parent_frame"] == "camera_color_optical_frame" and cal["child_frame"] == "base"
     assert cal["frames_seen"] == 6 and cal["frames_used"] >= 4

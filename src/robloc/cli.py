@@ -317,6 +317,8 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
     from robloc.camera import Intrinsics
     from robloc.ros import is_bag
 
+    if args.suggest is not None and args.suggest < 1:
+        raise InputError(f"--suggest takes how many configurations to suggest: at least 1, got {args.suggest}")
     if args.video is not None and Path(args.video).suffix.lower() != ".mp4":
         raise InputError(f"--video {args.video}: the overlay video is an MP4 (name it .mp4)")
     intrinsics = Intrinsics.from_yaml(args.intrinsics) if args.intrinsics else None
@@ -367,7 +369,7 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
                     if im.index in keep
                 )
 
-            cal = calibrate_images(loc, bag_images(), K, args.robot, total=len(timed))
+            cal, camera = calibrate_images(loc, bag_images(), K, args.robot, total=len(timed)), K
             sheet = write_contact_sheet(cal, bag_images(), K, sheet_path, video=args.video)
     else:
         from robloc.images import read_image
@@ -382,11 +384,13 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
                 except InputError as e:
                     yield e, q, name
 
-        cal = calibrate_images(loc, images(), intrinsics, args.robot, total=len(rows))
+        cal, camera = calibrate_images(loc, images(), intrinsics, args.robot, total=len(rows)), intrinsics
         sheet = write_contact_sheet(cal, images(), intrinsics, sheet_path, video=args.video)
     camera_frame = camera_frame or "camera"
     base_frame = args.base_frame or load_robot(cal.robot).description.base_frame  # the robot's own base
     out = write_calibration(cal, args.out, camera_frame, base_frame)
+    if args.suggest is not None:
+        _suggest_next(cal, camera, args.suggest, Path(args.out))
     t = cal.T_cam_base[:3, 3]
     print(
         f"{cal.robot}: base at ({t[0]:+.3f}, {t[1]:+.3f}, {t[2]:.3f}) m from {cal.used} of {len(cal.frames)} images, "
@@ -394,6 +398,38 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
         f"{100 * cal.translation_spread_m:.1f} cm / {cal.rotation_spread_deg:.1f} deg); wrote {out}, the robot drawn "
         f"at it over the images in {sheet}" + (f" and {args.video}" if args.video else "")
     )
+
+
+def _suggest_next(cal, intrinsics, n: int, out: Path) -> None:
+    """``calibrate --suggest N``: the next N joint configurations to record, written beside the calibration."""
+    import yaml
+
+    from robloc.fileio import atomic_path
+    from robloc.infer.suggest import suggest, urscript
+    from robloc.robots import load_robot
+
+    robot = load_robot(cal.robot)
+    recorded = np.stack([f.q for f in cal.frames if f.used])
+    s = suggest(robot, cal.T_cam_base, cal.covariance, recorded, intrinsics, n)
+    (r0, t0), (r1, t1) = s.sigmas(s.covariance_now), s.sigmas(s.covariance_after)
+    path = out.with_name(out.stem + "-next.yaml")
+    text = "# robloc calibrate --suggest: record these joint configurations too, then calibrate again\n"
+    text += yaml.safe_dump({
+        "robot": robot.name,
+        "joint_names": list(robot.joint_names),
+        "joint_angles_rad": [[round(float(v), 5) for v in q] for q in s.q],
+        "uncertainty_1sigma": {"now": {"rotation_deg": round(r0, 4), "translation_m": round(t0, 5)},
+                               "predicted_after": {"rotation_deg": round(r1, 4), "translation_m": round(t1, 5)}},
+        "recordable_of_drawn": [s.candidates, s.drawn],
+    }, sort_keys=False, width=200, default_flow_style=None)  # fmt: skip
+    script = path.with_suffix(".script")
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+    with atomic_path(script) as tmp:
+        tmp.write_text(urscript(s.q))
+    print(f"{len(s.q)} configurations to record next in {path} (and as URScript movej moves in {script}): "
+          f"1-sigma {100 * t0:.1f} cm / {r0:.2f} deg now, about {100 * t1:.1f} cm / {r1:.2f} deg predicted with "
+          "them")  # fmt: skip
 
 
 def _bag_options(args: argparse.Namespace):
@@ -781,6 +817,11 @@ def _calibrate_parser(sub) -> None:
         help="the contact sheet: the robot drawn at the calibrated pose over each image (default: --out as .png)",
     )  # fmt: skip
     p.add_argument("--video", metavar="MP4", help="also every image so drawn, as a video (a bag's overlay video)")
+    p.add_argument(
+        "--suggest", type=int, metavar="N",
+        help="also suggest the next N joint configurations to record (in view, clear of the robot itself and its "
+        "mounting plane) that shrink the pose's uncertainty most: written as --out's name with -next.yaml",
+    )  # fmt: skip
     _add_bag_arguments(p)
     p.set_defaults(func=cmd_calibrate)
 

@@ -228,6 +228,27 @@ def fit_camera(
     return result
 
 
+def pose_information(
+    robot: Robot, qs: np.ndarray, T_cam_base: np.ndarray, intrinsics: Intrinsics, depth_weight: float = DEPTH_WEIGHT
+) -> np.ndarray:
+    """What each image of a fixed camera at ``T_cam_base`` would tell ``fit_camera`` about its pose, for joint
+    angles ``qs`` (N, n_joints) not yet recorded: (N, 6, 6), J^T J of that image's keypoint residuals (confidence
+    one, read where they project) with respect to the pose (rotation increment, then translation), the fit's own
+    residuals and Jacobian. Summed over images and inverted, times the residuals' variance, it is the pose's
+    covariance; how much an image adds to the sum is how much recording it would pin the pose down."""
+    qs = np.atleast_2d(np.asarray(qs, dtype=np.float64))
+    kp = robot.keypoints(qs) @ T_cam_base[:3, :3].T + T_cam_base[:3, 3]  # (N, K, 3)
+    z = np.maximum(kp[..., 2], 1e-3)
+    px = np.stack([intrinsics.fx * kp[..., 0] / z + intrinsics.cx, intrinsics.fy * kp[..., 1] / z + intrinsics.cy], -1)
+    observations = [Observation(px[i], z[i], np.ones(robot.n_keypoints)) for i in range(len(qs))]
+    problem = _Problem(robot, observations, intrinsics, qs, depth_weight, 3.0)
+    problem.depth_weight = problem.final_depth_weight
+    Rf, pf = problem.poses(None)
+    J = problem.jacobian(T_cam_base[None, :3, :3], T_cam_base[None, :3, 3], Rf, pf)[0][:, :6]
+    J = J.reshape(len(qs), -1, 6)
+    return np.einsum("nmi,nmj->nij", J, J)
+
+
 def gauge_fixed(robot: Robot, q: np.ndarray, T_cam_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The same robot in the fit's gauge (its gauge joints at 0, the base gauge joint's turn in the base's: a
     UR's q1 = q6 = 0, the pan in the base's yaw), for comparing a fit without given joint angles against ground

@@ -46,6 +46,7 @@ class CalibrationFrame:
     reason: str  # why it was left out ("" when used)
     T_cam_base: np.ndarray | None = None  # the single-image fit
     residual_px: float | None = None
+    q: np.ndarray | None = None  # the image's joint angles
 
 
 @dataclass
@@ -132,7 +133,7 @@ def calibrate(
     frames = []
     for obs, q, source, why, ev in zip(observations, qs, sources, reasons, evidences, strict=True):
         if obs is None:
-            frames.append(CalibrationFrame(source, False, why or "no robot found"))
+            frames.append(CalibrationFrame(source, False, why or "no robot found", q=q))
             continue
         try:
             if ev is not None:
@@ -140,9 +141,9 @@ def calibrate(
             else:
                 r = fit_camera(robot, [obs], intrinsics, [q], outline_weight=outline_weight)
         except TooFewKeypoints:
-            frames.append(CalibrationFrame(source, False, "too few keypoints to fit"))
+            frames.append(CalibrationFrame(source, False, "too few keypoints to fit", q=q))
             continue
-        frames.append(CalibrationFrame(source, True, "", r.T_cam_base, r.residual_px))
+        frames.append(CalibrationFrame(source, True, "", r.T_cam_base, r.residual_px, q))
     good = [f for f in frames if f.used]
     if len(good) >= MIN_FRAMES:  # single-image poses far from the rest are wrong readings: leave them out
         t = np.stack([f.T_cam_base[:3, 3] for f in good])
