@@ -25,7 +25,7 @@ from scipy.spatial.transform import Rotation
 
 from robloc.camera import Intrinsics, focus_box, pixels_to_json, square_box
 from robloc.errors import InputError, RoblocError
-from robloc.fit import Observation, TooFewKeypoints, fit_robot
+from robloc.fit import FitResult, Observation, TooFewKeypoints, fit_candidates, fit_robot
 from robloc.images import check_intrinsics, read_image, reduced, reduction
 from robloc.infer.onnx import _cached_onnx, _onnx_session, _part_sessions, graph_parts
 from robloc.infer.settings import PRESETS, InferenceSettings, read_settings
@@ -309,14 +309,18 @@ class Localiser:
         return cls.load(shipped_model_dir(name), backend=backend, fast=fast, refine=refine)
 
     # -- the networks -----------------------------------------------------------------------------------------
+    def user_intrinsics(self, rgb: np.ndarray, intrinsics: Intrinsics | None) -> tuple[Intrinsics, bool]:
+        """The image's intrinsics (checked against its size; the canonical field of view where not given), and
+        whether they were assumed."""
+        h, w = rgb.shape[:2]
+        if intrinsics is None:
+            return self.canonical.scaled(w, h), True
+        check_intrinsics(intrinsics, w, h)
+        return intrinsics, False
+
     def preprocess(self, rgb: np.ndarray, intrinsics: Intrinsics | None) -> tuple[np.ndarray, Intrinsics, bool]:
         """(the finder's input (3, h, w) float32, the user's intrinsics, whether they were assumed)."""
-        h, w = rgb.shape[:2]
-        assumed = intrinsics is None
-        if intrinsics is None:
-            intrinsics = self.canonical.scaled(w, h)
-        else:
-            check_intrinsics(intrinsics, w, h)
+        intrinsics, assumed = self.user_intrinsics(rgb, intrinsics)
         warped = warp_image(rgb, intrinsics, self.canonical)
         return warped.transpose(2, 0, 1).astype(np.float32) / 255.0, intrinsics, assumed
 
@@ -427,20 +431,23 @@ class Localiser:
         only what the gate reads is answered (no reading: the type vote's views are not looked at)."""
         if self.close_alone:
             return self._read_as_crop(rgb, intrinsics), None
-        x, user, assumed = self.preprocess(rgb, intrinsics)
-        out = self.forward(x[None])
-        logits = out["type_logits"][0]
-        raw = np.concatenate([out["base"][0][None], out["joints"][0]]).astype(np.float64)
-        confidence = out.get("keypoint_confidence", np.ones((1, len(raw))))[0].astype(np.float64)
-        raw_px = user.project(raw)
-        if self.close is None:
-            mask = unwarp_mask((out["mask_logits"][0, 0] > 0).astype(np.uint8), user, self.canonical)
-            return Reading(user, assumed, True, logits, raw, raw_px, confidence, mask), None
         s = self.settings
-        found = find_robot(out["mask_logits"][0, 0], raw_px, user, self.canonical, s.found_min_pixels)
         given_box = box
-        if box is not None:
-            found = replace(found, robot_found=True, box=np.asarray(box, dtype=np.float64))
+        if box is not None and self.close is not None:  # the box given: the finder has nothing to say
+            user, assumed = self.user_intrinsics(rgb, intrinsics)
+            found = Found(True, np.asarray(box, dtype=np.float64), 0)
+            logits = np.zeros(len(self.robots), np.float32)
+        else:
+            x, user, assumed = self.preprocess(rgb, intrinsics)
+            out = self.forward(x[None])
+            logits = out["type_logits"][0]
+            raw = np.concatenate([out["base"][0][None], out["joints"][0]]).astype(np.float64)
+            confidence = out.get("keypoint_confidence", np.ones((1, len(raw))))[0].astype(np.float64)
+            raw_px = user.project(raw)
+            if self.close is None:
+                mask = unwarp_mask((out["mask_logits"][0, 0] > 0).astype(np.uint8), user, self.canonical)
+                return Reading(user, assumed, True, logits, raw, raw_px, confidence, mask), None
+            found = find_robot(out["mask_logits"][0, 0], raw_px, user, self.canonical, s.found_min_pixels)
         nothing = Reading(user, assumed, False, logits, None, None, None, None, None, found.mask_pixels)
         if not found.robot_found:
             return nothing, None
@@ -590,8 +597,11 @@ class Localiser:
         joint_angles: np.ndarray | None = None,
         fit: bool = True,
         robot: str | None = None,
+        start: FitResult | None = None,
     ) -> Prediction:
-        """The ``Prediction`` from a ``read``: the robot type, and the kinematic fit unless ``fit=False``."""
+        """The ``Prediction`` from a ``read``: the robot type, and the kinematic fit unless ``fit=False``. With
+        ``start`` (a fit of the same robot type: the previous frame's, in a video), the fit follows one solution
+        from it instead of its starts (``robloc.fit.fit_candidates``)."""
         r = reading
         if not r.robot_found:
             return self._nothing(r, joint_angles, robot)
@@ -609,6 +619,10 @@ class Localiser:
                     refined = refine(load_robot(robot_type), obs, r.user, r.evidence, q=joint_angles,
                                      settings=s.refine)  # fmt: skip
                     result = refined.fit
+                elif start is not None:
+                    obs = self.observation(r, self.robots.index(robot_type))
+                    result = fit_candidates(load_robot(robot_type), obs, r.user, q=joint_angles,
+                                            outline_weight=s.outline_weight, start=start)[0]  # fmt: skip
                 else:
                     obs = self.observation(r, self.robots.index(robot_type))
                     result = fit_robot(load_robot(robot_type), obs, r.user, q=joint_angles,
