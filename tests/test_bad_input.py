@@ -182,6 +182,8 @@ CASES = [
     ),
     ("calibrate video not mp4", "calibrate {five.csv} --intrinsics {camera.yaml} --video {dir}/v.avi", "is an MP4"),
     ("calibrate suggest none", "calibrate {five.csv} --intrinsics {camera.yaml} --suggest 0", "at least 1, got 0"),
+    ("track without fit", "predict {good.png} --track --no-fit", "leave out --no-fit"),
+    ("still camera without track", "predict {good.png} --still-camera", "give --track too"),
     ("calibrate missing bag", "calibrate {dir}/nowhere.bag --joint-states-topic /j", "does not exist"),
     # dataset import / check / show
     (

@@ -55,3 +55,29 @@ def test_a_tracked_still_robot_is_found_in_every_frame_and_does_not_jitter(still
         TrackSettings(smooth_joints=1.0)
     with pytest.raises(InputError, match="not one this model knows"):
         Tracker(loc, robot="panda")
+
+
+@pytest.mark.slow
+def test_predict_tracks_a_video_from_the_command_line(still_frames, tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    import cv2
+
+    frames, K, _ = still_frames
+    video = tmp_path / "still.mp4"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 10.0, (K.width, K.height))
+    for rgb in frames[:5]:
+        writer.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    writer.release()
+    K.to_yaml(tmp_path / "camera.yaml")
+    args = ["predict", str(video), "--intrinsics", str(tmp_path / "camera.yaml"), "--track", "--still-camera",
+            "--out", str(tmp_path / "out")]  # fmt: skip
+    r = subprocess.run([sys.executable, "-m", "robloc.cli", *args], capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "MUJOCO_GL": "egl"})  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    rows = [json.loads(line) for line in (tmp_path / "out" / "still.jsonl").read_text().splitlines()]
+    assert len(rows) == 5 and all(row["robot_found"] for row in rows)
+    assert (tmp_path / "out" / "still.annotated.mp4").stat().st_size > 0

@@ -262,6 +262,10 @@ def cmd_predict(args: argparse.Namespace) -> int:
     files = [i for i in args.inputs if not is_bag(i)]
     if bags and q is not None:
         raise InputError("--joint-angles are for images and videos; a bag's come from --joint-states-topic")
+    if args.track and args.no_fit:
+        raise InputError("--track follows the fitted answer from frame to frame: leave out --no-fit")
+    if args.still_camera and not args.track:
+        raise InputError("--still-camera says how to track: give --track too")
 
     @functools.cache
     def model():  # loaded once the first input has been read: a bad file is refused without waiting for it
@@ -280,9 +284,14 @@ def cmd_predict(args: argparse.Namespace) -> int:
         view = RerunView(args.rerun, spawn=args.rerun_spawn)
     try:
         errors = []
+        track = None
+        if args.track:
+            from robloc.infer.track import TrackSettings
+
+            track = TrackSettings(still_camera=args.still_camera)
         if files:
             errors = predict_files(model, files, args.out, intrinsics, joint_angles=q, fit=fit, robot=args.robot,
-                                   view=view)  # fmt: skip
+                                   view=view, track=track)  # fmt: skip
         for bag in bags:
             from robloc.ros.predict import predict_bag
 
@@ -290,7 +299,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
                 if not Path(bag).exists():
                     raise InputError(f"{bag} does not exist")
                 predict_bag(model(), bag, args.out, _bag_options(args), intrinsics, fit=fit, robot=args.robot,
-                            view=view)  # fmt: skip
+                            view=view, track=track)  # fmt: skip
             except InputError as e:
                 errors.append(str(e))
                 print(f"robloc: error: {e}", file=sys.stderr)
@@ -789,6 +798,14 @@ def _predict_parser(sub) -> None:
     p.add_argument("--outline", type=float, default=0.0, metavar="WEIGHT", help=OUTLINE_HELP)
     p.add_argument("--fast", action="store_true", help=FAST_HELP)
     p.add_argument("--refine", action="store_true", help=REFINE_HELP)
+    p.add_argument(
+        "--track", action="store_true",
+        help="videos and bags: follow the robot from frame to frame (the previous answer's box, one close-look "
+        "pass, the type held, joint angles smoothed) instead of reading every frame anew; the finder looks again "
+        "every 30 frames and when the track is lost",
+    )  # fmt: skip
+    p.add_argument("--still-camera", action="store_true", help="with --track: the camera does not move (the base's "
+                   "position averaged over the last 30 frames)")  # fmt: skip
     _add_bag_arguments(p)
     p.add_argument("--bag-out", help="the answers bag (default: OUT/NAME.robloc.bag, or a ROS 2 folder for ROS 2)")
     p.add_argument("--rerun", metavar="FILE.rrd", help="a 3D view of every answer, for the Rerun viewer "

@@ -20,6 +20,7 @@ from robloc.images import check_intrinsics, read_image
 
 if TYPE_CHECKING:  # the model is loaded when the first input has been read
     from robloc.infer.api import Localiser, Prediction
+    from robloc.infer.track import TrackSettings
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm")
 
@@ -58,12 +59,14 @@ def predict_files(
     fit: bool = True,
     robot: str | None = None,
     view: Any = None,
+    track: TrackSettings | None = None,
 ) -> list[str]:
     """Run on image and video files, writing an overlay and a JSON file per image (an annotated video and a
     JSON-lines file per video); returns the one-line errors of the inputs that failed (the rest are done).
     ``view`` (a ``robloc.infer.view3d.RerunView``) gets every answer in 3D as well. ``loc`` may be a function
     that loads the model: it is called once, when the first input has been read and found good (bad files are
-    refused before the model's seconds of loading; an error it raises stops the call)."""
+    refused before the model's seconds of loading; an error it raises stops the call). ``track``: a video's
+    frames followed from one to the next (``robloc.infer.track``) instead of each read anew."""
     out = Path(out)
     errors: list[str] = []
 
@@ -88,7 +91,7 @@ def predict_files(
         localiser = model()  # read first, then loaded (once): a model that cannot be is the whole call's error
         try:
             if video:
-                _predict_video(localiser, path, out, intrinsics, joint_angles, fit, robot, view)
+                _predict_video(localiser, path, out, intrinsics, joint_angles, fit, robot, view, track)
                 print(f"{path.name}: wrote {out / path.stem}.annotated.mp4 and {path.stem}.jsonl")
                 continue
             p = localiser.predict(rgb, intrinsics, joint_angles, fit, robot)
@@ -128,7 +131,11 @@ def _predict_video(
     fit: bool,
     robot: str | None,
     view: Any = None,
+    track: TrackSettings | None = None,
 ) -> None:
+    from robloc.infer.track import Tracker
+
+    tracker = Tracker(loc, track, robot) if track is not None else None
     capture = _open_video(path)
     fps = capture.get(cv2.CAP_PROP_FPS) or 25.0
     count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))  # an estimate: only for the progress bar
@@ -143,7 +150,10 @@ def _predict_video(
                 if not ok:
                     break
                 rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-                p = loc.predict(rgb, intrinsics, joint_angles, fit, robot)
+                if tracker is not None:
+                    p = tracker(rgb, intrinsics, joint_angles)
+                else:
+                    p = loc.predict(rgb, intrinsics, joint_angles, fit, robot)
                 lines.write(json.dumps({"frame": index, **p.to_json()}) + "\n")
                 if view is not None:
                     view.log(view.next_step(), rgb, p)

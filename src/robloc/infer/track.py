@@ -13,6 +13,7 @@ in the camera, so that an answer does not jitter where the robot does not move.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -91,6 +92,13 @@ class Tracker:
     def __call__(
         self, rgb: np.ndarray, intrinsics: Intrinsics | None = None, joint_angles: np.ndarray | None = None
     ) -> Prediction:
+        """The answer for the next frame of the video, ``time_ms`` the whole of it (reading, fit, filter)."""
+        t0 = time.perf_counter()
+        p = self._answer(rgb, intrinsics, joint_angles)
+        p.time_ms = 1000 * (time.perf_counter() - t0)
+        return p
+
+    def _answer(self, rgb: np.ndarray, intrinsics: Intrinsics | None, joint_angles: np.ndarray | None) -> Prediction:
         reading, tracked = self._read(rgb, intrinsics)
         self.frame += 1
         if not reading.robot_found:

@@ -20,6 +20,7 @@ from robloc.camera import Intrinsics
 from robloc.errors import InputError
 from robloc.infer.api import Localiser
 from robloc.infer.files import overlay_prediction, summary_line
+from robloc.infer.track import Tracker, TrackSettings
 from robloc.robots import load_robot
 from robloc.ros import JOINT_TOLERANCE_S
 from robloc.ros.answers import AnswerBag, default_answer_path
@@ -97,8 +98,11 @@ def predict_bag(
     fit: bool = True,
     robot: str | None = None,
     view: Any = None,
+    track: TrackSettings | None = None,
 ) -> tuple[Path, Path]:
-    """Run on a bag; returns (the JSON-lines file, the answers bag). ``view`` (a ``RerunView``): in 3D too."""
+    """Run on a bag; returns (the JSON-lines file, the answers bag). ``view`` (a ``RerunView``): in 3D too.
+    ``track``: the images followed from one to the next (``robloc.infer.track``) instead of each read anew."""
+    tracker = Tracker(loc, track, robot) if track is not None else None
     path, out = Path(path), Path(out)
     out.mkdir(parents=True, exist_ok=True)
     lines_path = out / f"{path.stem if path.is_file() else path.name}.jsonl"
@@ -121,7 +125,10 @@ def predict_bag(
                                 f"image {image.index} of {topic} (t = {image.stamp_ns / 1e9:.3f} s) has no joint "
                                 f"state within {opts.joint_tolerance_s:g} s: raise --joint-tolerance"
                             )
-                    p = loc.predict(image.rgb, K, joint_angles=q, fit=fit, robot=robot)
+                    if tracker is not None:
+                        p = tracker(image.rgb, K, joint_angles=q)
+                    else:
+                        p = loc.predict(image.rgb, K, joint_angles=q, fit=fit, robot=robot)
                     p.source = f"{path.name}:{topic}:{image.index}"
                     record = {"frame": image.index, "stamp_ns": image.stamp_ns, **p.to_json()}
                     lines.write(json.dumps(record) + "\n")
