@@ -246,15 +246,16 @@ ablation: $(STAMP) photos
 
 # Held-out scene families (docs/sim-to-real.md, "Held-out scene families"): close looks trained from the ImageNet
 # weights for the same steps, on `workcell` crops of the in-family side (`--families in`), with and without
-# Fourier-style mixing toward the photos (configs/experiments/close-fourier.toml), and one on crops of every family
-# (the control: what the held-out side reads when it is not unseen); each behind the shipped finder, scored from the
-# true boxes on 1280x720 validation frames of either side (seeds no run trains on) and on real-dev, report only.
-# About 25 minutes a run on two cores. Continues where it stopped. Needs the photos (the photos are a family).
+# Fourier-style mixing toward the photos (configs/experiments/close-fourier.toml); each behind the shipped finder,
+# scored from the true boxes on 1280x720 validation frames of either side (seeds no run trains on) and on real-dev,
+# report only, beside the shipped default. FAM_RUNS="$(FAM_RUNS) $(FAM_CONTROL)" adds a close look trained on crops
+# of every family (the control: what the held-out side reads when it is not unseen). About 25 minutes a run on two
+# cores. Continues where it stopped. Needs the photos (the photos are a family).
 FAM_OUT ?= out/fam
 FAM_STEPS ?= 1200
 FAM_CROPS ?= 10000
-FAM_RUNS = in:configs/ship/backbone-efflite0.toml:crops-in fourier:configs/experiments/close-fourier.toml:crops-in \
-	all:configs/ship/backbone-efflite0.toml:crops-all
+FAM_RUNS ?= in:configs/ship/backbone-efflite0.toml:crops-in fourier:configs/experiments/close-fourier.toml:crops-in
+FAM_CONTROL = all:configs/ship/backbone-efflite0.toml:crops-all
 families: $(STAMP) photos
 	$(BIN)/robloc generate --preset workcell --crop 160 --frames $(FAM_CROPS) --seed 301 --families in --workers 2 \
 		$(PHOTOS_FLAG) --out $(FAM_OUT)/crops-in
@@ -275,7 +276,7 @@ families: $(STAMP) photos
 		if [ -d $(FAM_OUT)/realdev ]; then $(BIN)/robloc evaluate --model $(FAM_OUT)/two-stage-$$name \
 			--data $(FAM_OUT)/realdev --part all --true-boxes --out $(FAM_OUT)/report-$$name-real; fi; \
 	done; $(BIN)/python benchmarks/families_gap.py --in $(FAM_OUT)/val-in --held-out $(FAM_OUT)/val-held \
-		--model $$models --out $(FAM_OUT)/gap
+		--model $$models shipped=default --out $(FAM_OUT)/gap
 
 # The plain close look shipped until session 11 (docs/sim-to-real.md's rows before the pretrained backbone): 40,000
 # robot-centred 160x160 crops of `lab` scenes, trained with configs/experiments/close.toml (about 1.3 h), then on with
