@@ -65,6 +65,9 @@ class FitResult:
 # 0.05 gave 32.7 / 22.3 and 37.3 / 24.6 cm against 0.5's 34.5 / 24.3 and 39.7 / 27.8, and the camera with the
 # angles given 26.1 / 10.2 and 32.4 / 14.8 against 30.4 / 17.5 and 35.6 / 19.6; 0.02 was worse. docs/geometry.md.
 DEPTH_WEIGHT = 0.05
+# The pose covariance's images-as-draws estimate is shrunk toward the independent-residuals one as if by this many
+# images of it (``_Problem.covariance``): 6, the pose's dimensions, so that a few images still give a full rank
+COVARIANCE_PRIOR_IMAGES = 6
 # ... after the first PRUNE_AFTER iterations: until then, while the starts compete, the depths weigh at least this
 # much, for the start the fit follows is the one whose links point the right way in depth (with the final weight
 # from the first step, exact keypoints could end in a mirrored arm)
@@ -534,7 +537,14 @@ class _Problem:
         n_kp = self.robot.n_keypoints * 3
         scores = [(J[i * n_kp : (i + 1) * n_kp] * (w * r)[i * n_kp : (i + 1) * n_kp, None]).sum(0)
                   for i in range(len(self.px))]  # fmt: skip
-        B = sum(np.outer(g, g) for g in scores) * len(scores) / max(1, len(scores) - 1)
+        n = len(scores)
+        B = sum(np.outer(g, g) for g in scores) * n / max(1, n - 1)
+        # B's rank is at most the number of images: from fewer than six it says nothing of some directions (a
+        # singular covariance, sure of them). Shrunk toward what independent residuals would give (their
+        # variance times A), the more the fewer the images.
+        sigma2 = float((w * r**2).sum() / max(1, len(r) - 6))
+        share = n / (n + COVARIANCE_PRIOR_IMAGES)
+        B = share * B + (1 - share) * sigma2 * A
         A_inv = np.linalg.pinv(A)
         return A_inv @ B @ A_inv
 

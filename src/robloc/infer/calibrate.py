@@ -36,7 +36,7 @@ OUTLIER_FLOOR_M = 0.02  # ... but never closer than this: a tight cluster keeps 
 # The stacked fit's (or the refined poses') 1-sigma is scaled by this: the images' errors are not independent
 # (one close look, one camera), so the plain estimate is too sure; chosen on rendered recordings
 # (benchmarks/calibration_coverage.py) so that the true error lies within 1-sigma in 60-75 % of them
-UNCERTAINTY_SCALE = 3.0
+UNCERTAINTY_SCALE = 2.75
 
 
 @dataclass
