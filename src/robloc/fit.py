@@ -241,9 +241,8 @@ def pose_information(
     covariance; how much an image adds to the sum is how much recording it would pin the pose down."""
     qs = np.atleast_2d(np.asarray(qs, dtype=np.float64))
     kp = robot.keypoints(qs) @ T_cam_base[:3, :3].T + T_cam_base[:3, 3]  # (N, K, 3)
-    z = np.maximum(kp[..., 2], 1e-3)
-    px = np.stack([intrinsics.fx * kp[..., 0] / z + intrinsics.cx, intrinsics.fy * kp[..., 1] / z + intrinsics.cy], -1)
-    observations = [Observation(px[i], z[i], np.ones(robot.n_keypoints)) for i in range(len(qs))]
+    px = intrinsics.project(kp)  # a keypoint behind the camera tells nothing (NaN: left out)
+    observations = [Observation(px[i], kp[i, :, 2], np.ones(robot.n_keypoints)) for i in range(len(qs))]
     problem = _Problem(robot, observations, intrinsics, qs, depth_weight, 3.0)
     problem.depth_weight = problem.final_depth_weight
     Rf, pf = problem.poses(None)

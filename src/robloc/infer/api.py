@@ -25,7 +25,7 @@ from scipy.spatial.transform import Rotation
 
 from robloc.camera import Intrinsics, focus_box, pixels_to_json, square_box
 from robloc.errors import InputError, RoblocError
-from robloc.fit import FitResult, Observation, TooFewKeypoints, fit_candidates, fit_robot
+from robloc.fit import FitResult, Observation, TooFewKeypoints, fit_candidates
 from robloc.images import check_intrinsics, read_image, reduced, reduction
 from robloc.infer.onnx import _cached_onnx, _onnx_session, _part_sessions, graph_parts
 from robloc.infer.settings import PRESETS, InferenceSettings, read_settings
@@ -619,14 +619,10 @@ class Localiser:
                     refined = refine(load_robot(robot_type), obs, r.user, r.evidence, q=joint_angles,
                                      settings=s.refine)  # fmt: skip
                     result = refined.fit
-                elif start is not None:
+                else:  # from the robot's starts, or from ``start`` alone
                     obs = self.observation(r, self.robots.index(robot_type))
                     result = fit_candidates(load_robot(robot_type), obs, r.user, q=joint_angles,
                                             outline_weight=s.outline_weight, start=start)[0]  # fmt: skip
-                else:
-                    obs = self.observation(r, self.robots.index(robot_type))
-                    result = fit_robot(load_robot(robot_type), obs, r.user, q=joint_angles,
-                                       outline_weight=s.outline_weight)  # fmt: skip
                 kp_cam, kp_px, q, T, residual = (
                     result.keypoints_cam, result.keypoints_px, result.q, result.T_cam_base, result.residual_px,
                 )  # fmt: skip

@@ -48,11 +48,9 @@ def recordable(robot: Robot, qs: np.ndarray, T_cam_base: np.ndarray, intrinsics:
     collision check is ``clear_of_itself``)."""
     kp = robot.keypoints(qs)  # (N, K, 3) in the base frame
     cam = kp @ T_cam_base[:3, :3].T + T_cam_base[:3, 3]
-    z = cam[..., 2]
-    u = intrinsics.fx * cam[..., 0] / np.maximum(z, 1e-6) + intrinsics.cx
-    v = intrinsics.fy * cam[..., 1] / np.maximum(z, 1e-6) + intrinsics.cy
+    u, v = np.moveaxis(intrinsics.project(cam), -1, 0)  # NaN behind the camera: never inside
     mu, mv = EDGE_SHARE * intrinsics.width, EDGE_SHARE * intrinsics.height
-    inside = (u > mu) & (u < intrinsics.width - mu) & (v > mv) & (v < intrinsics.height - mv) & (z > NEAR_M)
+    inside = (u > mu) & (u < intrinsics.width - mu) & (v > mv) & (v < intrinsics.height - mv) & (cam[..., 2] > NEAR_M)
     above = (kp[:, 1:, 2] > PLANE_CLEARANCE_M).all(1)
     return inside.all(1) & above
 

@@ -132,14 +132,15 @@ class Tracker:
             return p
         q, T = np.asarray(p.joint_angles, np.float64), np.array(p.T_cam_base, np.float64)
         a = self.settings.smooth_joints
-        if not given and self._q is not None and a > 0:  # angles the fit read, smoothed (the wrap taken short)
+        smoothed = not given and self._q is not None and a > 0
+        if smoothed:  # angles the fit read, smoothed (the wrap taken short)
             step = (q - self._q + np.pi) % (2 * np.pi) - np.pi
             q = self._q + (1 - a) * step
         self._q = q
         if self.settings.still_camera:
             self._bases = [*self._bases, T[:3, 3]][-self.settings.still_window :]
             T[:3, 3] = np.mean(self._bases, axis=0)
-        if q is p.joint_angles and not self.settings.still_camera:
+        elif not smoothed:
             return p
         robot = load_robot(p.robot_type)
         kp = robot.keypoints(q) @ T[:3, :3].T + T[:3, 3]
