@@ -1,6 +1,8 @@
 """The kinematic fit: exact keypoints give back the robot, noise degrades it smoothly, given angles give the camera."""
 
 import itertools
+import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -213,3 +215,53 @@ def test_the_outline_needs_a_mask_the_images_size():
     empty = Observation.from_points(kp, K, mask=np.zeros((K.height, K.width), bool))
     fit = fit_robot(robot, empty, K, q=q, outline_weight=1.0)
     np.testing.assert_allclose(fit.keypoints_cam, kp, atol=1e-5)
+
+
+# -- the same answers as before the fit was made faster ----------------------------------------------------------
+ANSWERS = Path(__file__).parent / "data" / "fit_answers.json"
+
+
+def fixed_problems():
+    """Noisy keypoints with outliers and uneven confidences of a UR5 and a Panda (fixed seeds): one fit each with
+    the angles free, one with them given, and one fixed camera over four images. tests/data/fit_answers.json holds
+    what the fit answered to them before it was rewritten for speed (``python tests/test_fit.py``)."""
+    out = {}
+    for name in ("ur5", "panda"):
+        robot = load_robot(name)
+        rng = np.random.default_rng(1234)
+        for i in range(6):
+            q, T, kp = _scene(robot, rng)
+            noisy = kp + rng.normal(0, 0.015, kp.shape)
+            noisy[rng.integers(len(kp))] += rng.normal(0, 0.3, 3)  # an outlier
+            c = rng.uniform(0.1, 1.0, len(kp))
+            obs = Observation.from_network(noisy, K, c, scale_px=rng.uniform(2.0, 6.0))
+            out[f"{name}/{i}/free"] = fit_robot(robot, obs, K)
+            out[f"{name}/{i}/given"] = fit_robot(robot, obs, K, q=q)
+        q, T, _ = _scene(robot, rng)
+        qs = [q + rng.normal(0, 0.4, q.shape) for _ in range(4)]
+        noise = [rng.normal(0, 0.01, (robot.n_keypoints, 3)) for _ in qs]
+        points = [transform_points(T, robot.keypoints(qi)) + n for qi, n in zip(qs, noise, strict=True)]
+        obs = [Observation.from_points(p, K) for p in points]
+        out[f"{name}/camera"] = fit_camera(robot, obs, K, qs, with_covariance=True)
+    return out
+
+
+def _as_json(fit) -> dict:
+    d = {"q": fit.q.tolist(), "T": fit.T_cam_base.tolist(), "residual_px": fit.residual_px,
+         "keypoints_px": fit.keypoints_px.tolist()}  # fmt: skip
+    if fit.covariance is not None:
+        d["covariance"] = fit.covariance.tolist()
+    return d
+
+
+def test_the_fit_answers_as_it_did_before_it_was_made_faster():
+    expected = json.loads(ANSWERS.read_text())
+    got = {k: _as_json(v) for k, v in fixed_problems().items()}
+    assert sorted(got) == sorted(expected)
+    for key, want in expected.items():
+        for field, value in want.items():
+            np.testing.assert_allclose(got[key][field], value, rtol=1e-7, atol=1e-8, err_msg=f"{key} {field}")
+
+
+if __name__ == "__main__":  # writes the answers the test compares with (run with the fit they should come from)
+    ANSWERS.write_text(json.dumps({k: _as_json(v) for k, v in fixed_problems().items()}, indent=0))

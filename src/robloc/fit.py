@@ -326,6 +326,9 @@ class _Problem:
         self.obs_scale = np.array([scale_px if o.scale_px is None else float(o.scale_px) for o in observations])
         self.kp_scales = np.repeat(self.obs_scale, robot.n_keypoints * 3)
         self.free = [] if q_given is not None else free_joints(robot)
+        self._free_frames = [robot.joint_frames[j] for j in self.free]
+        self._free_axes = np.array([robot.chain.frames[f].axis for f in self._free_frames]).reshape(-1, 3)
+        self._free_moved = robot.moved_by_joint[self.free][..., None].astype(np.float64)  # (J, K, 1)
         self._given_poses = None
         # the outline term (OUTLINE_WEIGHT): every image needs a mask with an outline, else keypoints alone
         masks = [o.mask for o in observations]
@@ -441,7 +444,7 @@ class _Problem:
 
     def _apply(self, R, t, q, delta):
         """The candidates moved by ``delta`` (S, 6 + free): a rotation increment, a translation, free angles."""
-        dR = Rotation.from_rotvec(delta[:, :3]).as_matrix()
+        dR = _rotation_matrices(delta[:, :3])
         q = q.copy()
         if self.free:
             q[:, self.free] += delta[:, 6:]
@@ -449,20 +452,37 @@ class _Problem:
 
     def jacobian(self, R, t, Rf, pf):
         """Analytic Jacobian (S, M, 6 + free) of ``residuals``: rotation increment, translation, free angles."""
+        J = self._keypoint_jacobian(R, t, Rf, pf)
+        if not self.outline_on:
+            return J
+        return np.concatenate([J, *(part for _, part in self._outline_terms(R, t, Rf, pf, jacobian=True))], 1)
+
+    def _keypoint_jacobian(self, R, t, Rf, pf):
+        """The keypoints' rows of ``jacobian`` (S, N*K*3, n), written out per block (a residual row d against the
+        camera point: d . (omega x R p) = omega . (R p x d) for the rotation increment, d for the translation,
+        (R^T d) . (a_j x (p - o_j)) for a free joint j that moves the point), for few calls per step."""
         kp = pf[..., self.robot.keypoint_frames, :]  # (S|1, N|1, K, 3)
         rp = np.einsum("sij,snkj->snki", R, kp)
         cam = rp + t[:, None, None, :]
         z = np.maximum(cam[..., 2], 1e-3)
-        w = np.sqrt(self.c)[None]
-        zeros = np.zeros_like(z)
-        dz = np.stack([zeros, zeros, np.broadcast_to(self.K.fx / self.z * self.depth_weight, z.shape)], -1)
-        D = np.concatenate([_projection_jacobian(self.K, cam, z), dz[..., None, :]], -2) * w[..., None, None]
-        dcam = self._dcam(R, rp, kp, Rf, pf, self.robot.keypoint_frames, self.robot.moved_by_joint)
-        J = np.einsum("snkrc,snkcm->snkrm", D, dcam)  # (S, N, K, 3 residuals, n)
-        J = J.reshape(len(R), -1, J.shape[-1])
-        if not self.outline_on:
-            return J
-        return np.concatenate([J, *(part for _, part in self._outline_terms(R, t, Rf, pf, jacobian=True))], 1)
+        w = np.sqrt(self.c)[None]  # (1, N, K)
+        S, N, K = len(R), max(cam.shape[1], self.c.shape[0]), self.robot.n_keypoints
+        D = np.zeros((S, N, K, 3, 3))  # d residual (u, v, depth) / d camera point, weighted
+        fz, gz = self.K.fx / z * w, self.K.fy / z * w
+        D[..., 0, 0] = fz
+        D[..., 0, 2] = -fz * cam[..., 0] / z
+        D[..., 1, 1] = gz
+        D[..., 1, 2] = -gz * cam[..., 1] / z
+        D[..., 2, 2] = self.K.fx / self.z * self.depth_weight * w
+        blocks = [_cross(rp[..., None, :], D), D]  # (S, N, K, 3, 3) each
+        if self.free:
+            joint_frames = self._free_frames
+            a = np.einsum("snjab,jb->snja", Rf[..., joint_frames, :, :], self._free_axes)  # (S|1, N|1, J, 3)
+            d = kp[..., None, :, :] - pf[..., joint_frames, None, :]  # (S|1, N|1, J, K, 3)
+            v = _cross(a[..., None, :], d) * self._free_moved  # (S|1, N|1, J, K, 3), 0 where j does not move k
+            RtD = np.einsum("sab,snkra->snkrb", R, D)  # (S, N, K, 3, 3): R^T d per row
+            blocks.append(np.einsum("snkrb,snjkb->snkrj", RtD, np.broadcast_to(v, (S, N, *v.shape[2:]))))
+        return np.concatenate(blocks, -1).reshape(S, -1, 6 + len(self.free))
 
     def solve(self, q_starts, iterations, pose=None) -> FitResult:
         """Levenberg-Marquardt from each start (its pose first fitted rigidly to its own arm shape, or ``pose``:
@@ -477,6 +497,7 @@ class _Problem:
             self.depth_weight = self.final_depth_weight
             self.outline_on = self.outlines is not None
         n = 6 + len(self.free)
+        eye = np.eye(n)[None]
         lam = np.full(len(q), 1e-3)
         Rf, pf = self.poses(q)
         r = self.residuals(R, t, Rf, pf)
@@ -489,7 +510,7 @@ class _Problem:
             A = JtW @ J
             g = (JtW @ r[..., None])[..., 0]
             diag = np.einsum("sii->si", A)
-            A_damped = A + (lam[:, None] * np.maximum(diag, 1e-9))[..., None] * np.eye(n)[None]
+            A_damped = A + (lam[:, None] * np.maximum(diag, 1e-9))[..., None] * eye
             delta = -np.linalg.solve(A_damped, g[..., None])[..., 0]
             Rn, tn, qn = self._apply(R, t, q, delta)
             Rfn, pfn = self.poses(qn)
@@ -520,7 +541,8 @@ class _Problem:
             best_cost = now
             if it > PRUNE_AFTER and stalled >= STALL_STEPS:  # the best start has stopped improving
                 break
-        return [self._result(q[i], R[i], t[i], it) for i in np.argsort(cost)]
+        order = np.argsort(cost)
+        return self._results(q[order], R[order], t[order], it)
 
     def covariance(self, R: np.ndarray, t: np.ndarray) -> np.ndarray:
         """The covariance (6, 6) of the pose (R, t) the angles-given problem settled on: the robust Gauss-Newton
@@ -547,16 +569,24 @@ class _Problem:
         A_inv = np.linalg.pinv(A)
         return A_inv @ B @ A_inv
 
-    def _result(self, q, R, t, iterations) -> FitResult:
-        q_best = self.q_given[0] if self.q_given is not None else _wrap(q, self.robot.joint_limits)
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = R, t
-        kp_cam = self.robot.keypoints(q_best) @ R.T + t
+    def _results(self, q, R, t, iterations) -> list[FitResult]:
+        """The ``FitResult`` of each candidate (S, ...), in the order given (one forward-kinematics call for all)."""
+        if self.q_given is not None:
+            q_best = np.repeat(self.q_given[:1], len(R), 0)
+        else:
+            q_best = np.stack([_wrap(qi, self.robot.joint_limits) for qi in q])
+        kp_cam = np.einsum("skj,sij->ski", self.robot.keypoints(q_best), R) + t[:, None, :]
         px = self.K.project(kp_cam)
-        res = np.linalg.norm(px - self.px[0], axis=-1)
+        res = np.linalg.norm(px - self.px[0], axis=-1)  # (S, K)
         c = np.where(np.isfinite(res), self.c[0], 0.0)  # a fitted point behind the camera has no pixel
-        rms = float(np.sqrt((c * np.nan_to_num(res) ** 2).sum() / c.sum())) if c.sum() > 0 else float("inf")
-        return FitResult(q_best, T, kp_cam, px, rms, self.q_given is not None, iterations)
+        out = []
+        for i in range(len(R)):
+            total = c[i].sum()
+            rms = float(np.sqrt((c[i] * np.nan_to_num(res[i]) ** 2).sum() / total)) if total > 0 else float("inf")
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = R[i], t[i]
+            out.append(FitResult(q_best[i], T, kp_cam[i], px[i], rms, self.q_given is not None, iterations))
+        return out
 
     def _scales(self) -> np.ndarray | float:
         """Where the robust loss starts to discount each residual: each image's scale (``Observation.scale_px``,
@@ -601,6 +631,28 @@ def _projection_jacobian(K: Intrinsics, cam: np.ndarray, z: np.ndarray) -> np.nd
     du = np.stack([K.fx / z, zeros, -K.fx * x / z**2], -1)
     dv = np.stack([zeros, K.fy / z, -K.fy * y / z**2], -1)
     return np.stack([du, dv], -2)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis, broadcast (numpy's cross, with fewer calls: the fit runs it every step)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
+
+
+def _rotation_matrices(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation matrices (S, 3, 3) of rotation vectors (S, 3) (Rodrigues; the series below 1e-4 rad)."""
+    theta2 = (rotvec**2).sum(-1)
+    theta = np.sqrt(theta2)
+    small = theta < 1e-4
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)  # sin t / t
+    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / safe**2)  # (1 - cos t) / t^2
+    x, y, z = rotvec[:, 0], rotvec[:, 1], rotvec[:, 2]
+    K = np.zeros((len(rotvec), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -z, y, -x
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = z, -y, x
+    return np.eye(3) + a[:, None, None] * K + b[:, None, None] * (K @ K)
 
 
 def _wrap(q: np.ndarray, limits: np.ndarray) -> np.ndarray:

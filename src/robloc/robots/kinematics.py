@@ -42,18 +42,23 @@ class KinematicChain:
 
     def _constants(self, like: Any) -> tuple:
         """The chain's constant matrices as arrays of ``like``'s library, dtype and device (cached)."""
-        torch = _torch_if_tensor(like)
-        key = (type(like), str(like.dtype), str(getattr(like, "device", "cpu")))
+        key = (type(like), like.dtype, getattr(like, "device", None))
         if key not in self._consts:
+            torch = _torch_if_tensor(like)
             consts = []
             for f in self.frames:
+                # the origin's rotation and offset, and with a joint the origin times its axis's cross-product
+                # matrix K and K^2 (Rodrigues: R_o exp(q K) = R_o + sin q R_o K + (1 - cos q) R_o K^2)
                 K = _skew(f.axis) if f.axis is not None else None
-                arrays = [f.R_parent_frame, f.p_parent_frame] + ([K, K @ K] if K is not None else [])
+                R_o = f.R_parent_frame
+                arrays = [R_o, f.p_parent_frame] + ([R_o @ K, R_o @ K @ K] if K is not None else [])
                 if torch is not None:
                     arrays = [torch.as_tensor(a, dtype=like.dtype, device=like.device) for a in arrays]
                 else:
                     arrays = [np.asarray(a, dtype=like.dtype) for a in arrays]
-                consts.append(arrays)
+                # what a step may skip: an origin without a turn, or without an offset
+                consts.append((*arrays, bool(np.array_equal(R_o, np.eye(3))),
+                               not np.any(f.p_parent_frame)))  # fmt: skip
             self._consts[key] = tuple(consts)
         return self._consts[key]
 
@@ -69,21 +74,21 @@ class KinematicChain:
         if q.shape[-1] != self.n_joints:
             raise ValueError(f"q must have shape (..., {self.n_joints}), got {tuple(q.shape)}")
         consts = self._constants(q)
+        sin, one_minus_cos = xp.sin(q)[..., None, None], 1 - xp.cos(q)[..., None, None]
         Rs: list[Any] = []
         ps: list[Any] = []
         for f, c in zip(self.frames, consts, strict=True):
-            R_o, p_o = c[0], c[1]
+            R_o, p_o, plain_turn, no_offset = c[0], c[1], c[-2], c[-1]
+            if f.joint >= 0:  # the origin's turn, then the joint's about its axis
+                R_o = R_o + sin[..., f.joint, :, :] * c[2] + one_minus_cos[..., f.joint, :, :] * c[3]
+                plain_turn = False
             if f.parent < 0:
                 R = R_o + 0 * q[..., :1, None]  # broadcast the constant root pose to q's batch shape
                 p = p_o + 0 * q[..., :1]
             else:
                 R_par, p_par = Rs[f.parent], ps[f.parent]
-                R = R_par @ R_o
-                p = p_par + (R_par @ p_o[..., None])[..., 0]
-            if f.joint >= 0:  # Rodrigues: rotation by q about the joint axis
-                K, K2 = c[2], c[3]
-                angle = q[..., f.joint, None, None]
-                R = R @ (xp.sin(angle) * K + (1 - xp.cos(angle)) * K2 + _eye_like(K, xp))
+                R = R_par if plain_turn else R_par @ R_o
+                p = p_par if no_offset else p_par + (R_par @ p_o[..., None])[..., 0]
             Rs.append(R)
             ps.append(p)
         return xp.stack(Rs, -3), xp.stack(ps, -2)
@@ -92,12 +97,6 @@ class KinematicChain:
 def _skew(a: np.ndarray) -> np.ndarray:
     x, y, z = a
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-
-
-def _eye_like(K: Any, xp: Any) -> Any:
-    if xp is np:
-        return np.eye(3, dtype=K.dtype)
-    return xp.eye(3, dtype=K.dtype, device=K.device)
 
 
 def _torch_if_tensor(x: Any) -> Any:
