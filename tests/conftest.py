@@ -25,8 +25,8 @@ def _changed(value):
         return not value
     if isinstance(value, int):
         return value + 1
-    if isinstance(value, float):
-        return value * 1.5 if value else 0.25
+    if isinstance(value, float):  # a share (0, 1) stays one
+        return value * 1.5 if value >= 1 else value / 2 if value else 0.25
     if isinstance(value, tuple):
         return value[:1] if len(value) > 1 else ()
     return value  # None, and a default factory's marker (the gate: the model's own is always saved)

@@ -6,7 +6,7 @@ from dataclasses import fields
 import pytest
 
 from robloc.errors import InputError
-from robloc.infer.settings import PRESETS, InferenceSettings, read_settings, saved_presets, with_settings
+from robloc.infer.settings import ABSENT_MEANS, PRESETS, InferenceSettings, read_settings, saved_presets, with_settings
 from robloc.infer.stages import Gate
 from robloc.refine import RefineSettings
 
@@ -19,7 +19,10 @@ def test_settings_go_through_plain_json_and_come_back_equal():
     back = InferenceSettings.from_json(json.loads(text))
     assert back == s and isinstance(back.search_tiles[0], tuple) and isinstance(back.refine, RefineSettings)
     assert set(json.loads(text)) == {f.name for f in fields(InferenceSettings)}
-    assert InferenceSettings.from_json({}) == InferenceSettings()  # a field missing: today's default
+    # a field missing: today's default, or what its absence meant before it existed (ABSENT_MEANS)
+    assert InferenceSettings.from_json({}) == InferenceSettings(**ABSENT_MEANS)
+    assert InferenceSettings.from_json({}).type_vote_below is None  # saved before the vote could be skipped
+    assert InferenceSettings().type_vote_below == 0.9  # a model made today skips it where the type is sure
 
 
 def test_the_presets_are_made_from_the_default_and_saved_whole():
@@ -30,6 +33,7 @@ def test_the_presets_are_made_from_the_default_and_saved_whole():
     assert fast.close_view_scales == fast.close_view_shifts == () and fast.search_below == 0.0
     assert fast.mask_logit == refined.mask_logit == 1.5  # the model's own choices go with every preset
     assert refined.refine == RefineSettings() and refined.grow_tries == 2
+    assert refined.type_vote_below is None  # the surer path votes on every image
     assert InferenceSettings.from_json(saved["default"]) == base
 
 
@@ -38,6 +42,7 @@ def test_a_model_json_from_before_settings_reads_its_gate_mask_and_wrist_flag():
     old = {"format": "robloc-model", "stages": {}, "gate": gate, "mask": {"logit": 1.0}, "distal_pass": True}
     s = read_settings(old)
     assert s.gate == Gate(threshold=0.2) and s.mask_logit == 1.0 and s.distal_pass
+    assert s.type_vote_below is None  # it answers as it did when it was saved
     assert read_settings(old, "fast").search_below == 0.0
     new = with_settings(old, close_passes=3)
     assert all(read_settings(new, p).close_passes == 3 for p in PRESETS)
@@ -57,6 +62,7 @@ def test_a_model_json_from_before_settings_reads_its_gate_mask_and_wrist_flag():
         ({"refine": {"depth_scales": []}}, "depth_scales must be positive"),
         ({"refine": {"speed": 1}}, "unknown to this robloc"),
         ({"mask_logit": None}, "may not be null"),
+        ({"type_vote_below": 1.5}, "type_vote_below must be in"),
     ],
 )
 def test_bad_saved_settings_are_refused_in_one_line(saved, message):

@@ -101,6 +101,32 @@ def test_the_last_box_is_looked_at_again_at_other_sizes_and_the_looks_vote_on_th
     np.testing.assert_array_equal(voted.mask, alone.mask)
 
 
+def test_the_type_vote_looks_again_only_where_the_last_pass_is_unsure_of_the_type(two_stage, frames):
+    """``type_vote_below``: the vote's views are looked at only where the last pass's surest type is less probable
+    than that (None: always); skipped, the type is the last pass's, and nothing else changes."""
+    from robloc.infer.api import softmax
+
+    loc = Localiser.load(two_stage)
+    data = Dataset(frames)
+    rgb, K = data.rgb(data.frames[0]), data.intrinsics
+    votes = []
+    run = loc.close_types
+    loc.close_types = lambda crops, cameras: votes.append(len(crops)) or run(crops, cameras)
+    always = loc.configure(type_vote_below=None).read(rgb, K)
+    assert len(votes) == 1 and always.type_views == len(S.close_view_scales) + 4 * len(S.close_view_shifts)
+    unvoted = loc.configure(close_view_scales=(), close_view_shifts=()).read(rgb, K)
+    sure = float(softmax(unvoted.type_logits).max())
+    loc.configure(close_view_scales=S.close_view_scales, close_view_shifts=S.close_view_shifts)
+    skipped = loc.configure(type_vote_below=sure * 0.999).read(rgb, K)  # surer than asked: no vote
+    assert len(votes) == 1 and skipped.type_views == 0
+    np.testing.assert_array_equal(skipped.type_logits, unvoted.type_logits)
+    np.testing.assert_array_equal(skipped.keypoints_px, always.keypoints_px)
+    np.testing.assert_array_equal(skipped.mask, always.mask)
+    voted = loc.configure(type_vote_below=min(1.0, sure * 1.001 + 1e-6)).read(rgb, K)  # less sure: the vote
+    assert len(votes) == 2
+    np.testing.assert_array_equal(voted.type_logits, always.type_logits)
+
+
 def test_the_wrist_pass_looks_at_the_distal_keypoints_and_takes_only_those_it_is_surer_of(two_stage, frames, tmp_path):
     from robloc.camera import focus_box
     from robloc.infer.stages import look_closely, with_distal
@@ -254,7 +280,8 @@ def test_bench_times_each_stage_and_a_first_look_that_searches(two_stage):
     loc = Localiser.load(two_stage)
     r = benchmark(loc, repeats=2, batch=2)
     assert r["finder_ms"] > 0 and r["close_look_ms"] > 0 and r["searching_fit_median_ms"] > 0
-    assert isinstance(r["searches"], bool) and loc.settings == loc.presets["default"]  # the setting is given back
+    assert isinstance(r["searches"], bool) and isinstance(r["votes"], bool)
+    assert loc.settings == loc.presets["default"]  # the setting is given back
 
 
 def test_a_close_look_alone_reads_each_crop_whole_with_its_own_camera(two_stage, crops, tmp_path):

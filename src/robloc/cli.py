@@ -599,7 +599,8 @@ def cmd_bench(args: argparse.Namespace) -> None:
                 print(
                     f"  stages, median: finder {r['finder_ms']:.2f} ms, close look {r['close_look_ms']:.2f} ms per "
                     f"pass ({r['close_passes']} passes per image, then {r['close_views']} more of the last box for the "
-                    f"type{' and one of the wrist' if r.get('wrist_pass') else ''}, in one batch), fit "
+                    f"type{' and one of the wrist' if r.get('wrist_pass') else ''}, in one batch, where the type is "
+                    f"in doubt: this image's {'is' if r['votes'] else 'is not'}), fit "
                     f"{r['fit_ms']:.2f} ms; a first look that searches inside the finder's box (this "
                     f"image's {'does' if r['searches'] else 'does not'}): {r['searching_fit_median_ms']:.2f} ms "
                     f"with the fit"

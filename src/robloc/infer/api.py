@@ -486,7 +486,7 @@ class Localiser:
         # the last box again at other crop sizes and shifted (the looks vote on the type), and the wrist pass
         # (not where the type is known: ``typed``)
         boxes, scales = [], []
-        if self.votes_on_type and typed:
+        if self.votes_on_type and typed and self._unsure_of_type(look):
             shifted = shifted_boxes(looked_at, s.close_view_shifts)
             boxes = [looked_at] * len(s.close_view_scales) + shifted
             scales = [*s.close_view_scales, *[s.box_scale] * len(shifted)]
@@ -501,7 +501,7 @@ class Localiser:
         # the close view's type: it sees what tells a UR5 from a UR10
         reading = Reading(user, assumed, True, look.type_logits, look.keypoints_cam, look.keypoints_px,
                           look.confidence, look.mask(user, s.mask_logit), look.box, found.mask_pixels,
-                          look.keypoints_cam_by_type, look)  # fmt: skip
+                          look.keypoints_cam_by_type, look, type_views=len(boxes))  # fmt: skip
         if s.refine is not None and look.crop_logits is not None:  # what render and compare checks against
             reading.evidence = Evidence.from_crop(look.crop, look.crop_logits, rgb, user, s.refine.evidence_size,
                                                   s.refine.evidence_logit)  # fmt: skip
@@ -565,6 +565,12 @@ class Localiser:
         looks = [look, *look_at_boxes(network, rgb, user, boxes, size, scales, s.min_crop_side_px)]
         best = surest(looks, s.search_max_edge)
         return looks[best], [box, *boxes][best]
+
+    def _unsure_of_type(self, look: CloseLook) -> bool:
+        """Whether the type vote looks again (the settings' ``type_vote_below``: the last pass's surest type less
+        probable than that; always where it is None)."""
+        below = self.settings.type_vote_below
+        return below is None or float(softmax(look.type_logits).max()) < below
 
     def _hold_robot(
         self, rgb: np.ndarray, user: Intrinsics, look: CloseLook, box: np.ndarray, size: int
@@ -721,6 +727,7 @@ class Reading:
     keypoints_cam_by_type: np.ndarray | None = None
     look: CloseLook | None = None  # two stages: the last close look (its mask's logits, to choose a threshold on)
     evidence: Evidence | None = None  # what render and compare checks the answer against (``Localiser.refine``)
+    type_views: int = 0  # two stages: how many more views voted on the type (0: the last pass's type stood)
 
     def keypoints_as(self, type_index: int) -> np.ndarray | None:
         """The keypoints (K, 3) in the camera frame with the depths of robot type ``type_index``: the network's

@@ -62,6 +62,8 @@ def benchmark(loc: Localiser, size: tuple[int, int] | None = None, repeats: int 
         # model has one robot type (nothing to vote on)
         views = len(settings.close_view_scales) + 4 * len(settings.close_view_shifts)
         stages["close_views"] = views if loc.votes_on_type else 0
+        # ... only where the last pass is unsure of the type (``type_vote_below``): does this image's?
+        stages["votes"] = loc.read(image, intrinsics).type_views > 0
         stages["wrist_pass"] = bool(loc.distal)  # ... with the look at the wrist in that batch
         first = loc.first_look(image, intrinsics)  # does this image's first look search inside the finder's box?
         stages["searches"] = first is not None and float(first[1].confidence.mean()) < settings.search_below

@@ -30,6 +30,9 @@ from robloc.refine import RefineSettings
 # where it cut the robot (docs/geometry.md, "Render and compare" and "A crop that holds the robot").
 PRESETS = ("default", "fast", "refined")
 SETTINGS_VERSION = 1
+# What a setting a model.json lacks means, where that is not today's default: the behaviour the model was saved
+# with, from before the setting existed (its answers do not change when robloc does)
+ABSENT_MEANS: dict[str, Any] = {"type_vote_below": None}
 
 
 @dataclass(frozen=True)
@@ -69,6 +72,10 @@ class InferenceSettings:
     # type vote")
     close_view_scales: tuple[float, ...] = (1.4, 1.6, 1.8)
     close_view_shifts: tuple[float, ...] = (0.06,)
+    # ... only where the last pass is less sure of the type than this (its surest type's probability); None votes
+    # always, as models saved before this setting do (``ABSENT_MEANS``; docs/inference.md, "The type vote only
+    # where the type is in doubt")
+    type_vote_below: float | None = 0.9
     # the wrist pass, for a close look trained on distal crops (``robloc stack --distal``): one more look at the
     # box around the distal keypoints, its crop distal_view_scale times that box (docs/geometry.md, "The wrist pass")
     distal_pass: bool = False
@@ -97,6 +104,8 @@ class InferenceSettings:
                 raise InputError(f"inference setting {name} must be a number >= 0, got {getattr(self, name)}")
         if self.close_passes < 1:
             raise InputError(f"inference setting close_passes must be >= 1, got {self.close_passes}")
+        if self.type_vote_below is not None and not (0 < self.type_vote_below <= 1):
+            raise InputError(f"inference setting type_vote_below must be in (0, 1] or null, got {self.type_vote_below}")
         if any(not (np.isfinite(s) and s > 0) for s in self.close_view_scales):
             raise InputError(f"close_view_scales must be positive numbers, got {self.close_view_scales}")
         if any(not (0 < share <= 1 and n >= 1) for share, n in self.search_tiles):
@@ -116,8 +125,9 @@ class InferenceSettings:
             return self
         if name == "fast":
             return replace(self, close_view_scales=(), close_view_shifts=(), search_below=0.0)
-        if name == "refined":
-            return replace(self, refine=self.refine or RefineSettings(), grow_tries=self.grow_tries or 2)
+        if name == "refined":  # the slower, surer path: the type vote on every image
+            return replace(self, refine=self.refine or RefineSettings(), grow_tries=self.grow_tries or 2,
+                           type_vote_below=None)  # fmt: skip
         raise InputError(f"no inference preset {name!r} (known: {', '.join(PRESETS)})")
 
     def to_json(self) -> dict[str, Any]:
@@ -128,10 +138,12 @@ class InferenceSettings:
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> InferenceSettings:
-        """Settings from ``to_json``'s form; a field it lacks takes today's default (a model saved before the
-        field existed), a field this robloc does not know is refused."""
+        """Settings from ``to_json``'s form; a field it lacks (a model saved before the field existed) takes what
+        ``ABSENT_MEANS`` says, else today's default; a field this robloc does not know is refused."""
         nested = {"gate": Gate.from_json,
                   "refine": lambda v: None if v is None else _dataclass_from_json(RefineSettings, v)}  # fmt: skip
+        if isinstance(d, dict):
+            d = {**{k: v for k, v in ABSENT_MEANS.items() if k not in d}, **d}
         return _dataclass_from_json(cls, d, nested)
 
 
@@ -154,6 +166,7 @@ def read_settings(model_json: dict[str, Any], preset: str = "default") -> Infere
         gate=Gate.from_json(model_json.get("gate") or {}),
         mask_logit=float((model_json.get("mask") or {}).get("logit", InferenceSettings.mask_logit)),
         distal_pass=bool(model_json.get("distal_pass", False)),
+        **ABSENT_MEANS,
     )
     return base.preset(preset)
 

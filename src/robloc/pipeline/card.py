@@ -744,6 +744,11 @@ def _two_stage_description(card: dict, f_cfg: dict, c_cfg: dict) -> str:
             f"then on that box with {len(s.close_view_scales)} more crop size(s)"
             f"{f' and {4 * len(s.close_view_shifts)} crops shifted' if s.close_view_shifts else ''}, the looks "
             "voting on the type"
+            + (
+                f" where the last pass is less sure of it than {s.type_vote_below:g}"
+                if s.type_vote_below is not None
+                else ""
+            )
             if len(c_cfg["robots"]) > 1
             else "with no type vote (one robot type)"
         )
