@@ -35,13 +35,25 @@ def test_a_tracked_still_robot_is_found_in_every_frame_and_does_not_jitter(still
     loc = Localiser.load("default")
     calls = []
     read = loc.read
-    loc.read = lambda rgb, k=None, box=None: calls.append(box is not None) or read(rgb, k, box)
+    branches = []  # whether a read's looks read the type
+
+    def counted(rgb, k=None, box=None, type_branch=True):
+        calls.append(box is not None)
+        branches.append(type_branch)
+        return read(rgb, k, box, type_branch=type_branch)
+
+    loc.read = counted
     tracker = Tracker(loc, TrackSettings(still_camera=True, refind_every=5))
     answers = [tracker(rgb, K) for rgb in frames]
     assert all(p.robot_found for p in answers) and tracker.lost == 0
     # the finder on frames 1 and 6 (refind_every), the previous box on the others; the type held from the start
     assert calls == [False, True, True, True, True, False, True, True]
     assert {p.robot_type for p in answers} == {"ur5"}
+    # a tracked frame's looks skip the type branch; its type probabilities are the frames read whole's
+    assert branches == [not c for c in calls]
+    probs = np.array([list(p.type_probs.values()) for p in answers])
+    assert np.isfinite(probs).all() and np.allclose(probs.sum(1), 1)
+    np.testing.assert_allclose(probs[1], probs[0], atol=1e-6)
     bases = np.array([p.base_cam for p in answers])
     assert np.linalg.norm(bases - truth[0], axis=1).max() < 0.15
     jitter = np.linalg.norm(np.diff(bases, axis=0), axis=1)
@@ -53,6 +65,8 @@ def test_a_tracked_still_robot_is_found_in_every_frame_and_does_not_jitter(still
         Tracker(Localiser.load("paper"))
     with pytest.raises(InputError, match="smooth_joints"):
         TrackSettings(smooth_joints=1.0)
+    with pytest.raises(InputError, match="fit_iterations"):
+        TrackSettings(fit_iterations=0)
     with pytest.raises(InputError, match="not one this model knows"):
         Tracker(loc, robot="panda")
 

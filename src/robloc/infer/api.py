@@ -413,14 +413,21 @@ class Localiser:
         return p
 
     def read(
-        self, rgb: np.ndarray, intrinsics: Intrinsics | None = None, box: np.ndarray | None = None, typed: bool = True
+        self,
+        rgb: np.ndarray,
+        intrinsics: Intrinsics | None = None,
+        box: np.ndarray | None = None,
+        typed: bool = True,
+        type_branch: bool = True,
     ) -> Reading:
         """What the networks say about one (H, W, 3) uint8 image, before any fit (``predict`` = ``read`` then
         ``answer``; evaluation calls them apart, to fit one reading several ways). ``box`` (u0, v0, u1, v1 in the
         user's image; two stages only) replaces the finder's box: evaluation's true boxes show the finder's share.
         ``typed=False``: the type is known (``predict(robot=...)``), so the type vote's views are not looked at
-        (they change the type's logits alone)."""
-        return self._read(rgb, intrinsics, box, typed=typed)[0]
+        (they change the type's logits alone). ``type_branch=False``: no look reads the type at all (a tracked
+        video frame, whose type is held from frames read whole): every pass skips the close look's type branch, no
+        vote, and the reading's type logits are NaN."""
+        return self._read(rgb, intrinsics, box, typed=typed and type_branch, type_branch=type_branch)[0]
 
     def gate_evidence(
         self, rgb: np.ndarray, intrinsics: Intrinsics | None = None
@@ -434,7 +441,7 @@ class Localiser:
 
     def _read(
         self, rgb: np.ndarray, intrinsics: Intrinsics | None, box: np.ndarray | None, evidence_only: bool = False,
-        typed: bool = True,
+        typed: bool = True, type_branch: bool = True,
     ) -> tuple[Reading | None, tuple[Found, CloseLook, CloseLook] | None]:  # fmt: skip
         """``read``, and what the gate reads of it (None for one stage, a given box, or no robot found); with
         ``evidence_only`` the gate is left out, every robot the finder found is looked at through the passes, and
@@ -465,7 +472,8 @@ class Localiser:
         passes = s.close_passes
         for n in range(passes):  # then again on the box the close look found
             # only the last pass's type is read (the type vote): the others may skip a type branch
-            network = self._untyped_close if n < passes - 1 and self._skips_type else self.forward_close
+            untyped = (n < passes - 1 or not type_branch) and self._skips_type
+            network = self._untyped_close if untyped else self.forward_close
             look = self._look(network, rgb, user, box, size)
             if n == 0 and given_box is None:  # the finder's robot confirmed, then looked for inside its box
                 first = look
@@ -475,7 +483,7 @@ class Localiser:
             looked_at, box = box, box_of(look, user, self.bones, s.skeleton_band)
             if box is None:
                 break
-        if n < passes - 1 and self._skips_type and not evidence_only:  # ended early: the last look typed
+        if n < passes - 1 and self._skips_type and type_branch and not evidence_only:  # ended early: type it
             look = replace(look, type_logits=self._look(self.forward_close, rgb, user, looked_at, size).type_logits)
         evidence = None if first is None else (found, first, look)
         if evidence_only:
@@ -498,8 +506,9 @@ class Localiser:
         if boxes:  # the type's views: their type alone (under torch the trunk's finer maps are skipped)
             types = types_at_boxes(self.close_types, rgb, user, boxes, size, tuple(scales), s.min_crop_side_px)
             look = voted(look, list(types))
-        # the close view's type: it sees what tells a UR5 from a UR10
-        reading = Reading(user, assumed, True, look.type_logits, look.keypoints_cam, look.keypoints_px,
+        # the close view's type: it sees what tells a UR5 from a UR10 (none where no look read it)
+        type_logits = look.type_logits if type_branch else np.full(len(self.robots), np.nan, np.float32)
+        reading = Reading(user, assumed, True, type_logits, look.keypoints_cam, look.keypoints_px,
                           look.confidence, look.mask(user, s.mask_logit), look.box, found.mask_pixels,
                           look.keypoints_cam_by_type, look, type_views=len(boxes))  # fmt: skip
         if s.refine is not None and look.crop_logits is not None:  # what render and compare checks against
@@ -617,10 +626,11 @@ class Localiser:
         fit: bool = True,
         robot: str | None = None,
         start: FitResult | None = None,
+        iterations: int = 30,
     ) -> Prediction:
         """The ``Prediction`` from a ``read``: the robot type, and the kinematic fit unless ``fit=False``. With
         ``start`` (a fit of the same robot type: the previous frame's, in a video), the fit follows one solution
-        from it instead of its starts (``robloc.fit.fit_candidates``)."""
+        from it instead of its starts (``robloc.fit.fit_candidates``), for at most ``iterations`` steps."""
         r = reading
         if not r.robot_found:
             return self._nothing(r, joint_angles, robot)
@@ -640,7 +650,7 @@ class Localiser:
                     result = refined.fit
                 else:  # from the robot's starts, or from ``start`` alone
                     obs = self.observation(r, self.robots.index(robot_type))
-                    result = fit_candidates(load_robot(robot_type), obs, r.user, q=joint_angles,
+                    result = fit_candidates(load_robot(robot_type), obs, r.user, q=joint_angles, iterations=iterations,
                                             outline_weight=s.outline_weight, start=start)[0]  # fmt: skip
                 kp_cam, kp_px, q, T, residual = (
                     result.keypoints_cam, result.keypoints_px, result.q, result.T_cam_base, result.residual_px,

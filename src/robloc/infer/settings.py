@@ -73,7 +73,7 @@ class InferenceSettings:
     close_view_scales: tuple[float, ...] = (1.4, 1.6, 1.8)
     close_view_shifts: tuple[float, ...] = (0.06,)
     # ... only where the last pass is less sure of the type than this (its surest type's probability); None votes
-    # always, as models saved before this setting do (``ABSENT_MEANS``; docs/inference.md, "The type vote only
+    # always, as models saved before this setting do (``ABSENT_MEANS``; docs/geometry.md, "The type vote only
     # where the type is in doubt")
     type_vote_below: float | None = 0.9
     # the wrist pass, for a close look trained on distal crops (``robloc stack --distal``): one more look at the

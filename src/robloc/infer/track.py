@@ -35,11 +35,15 @@ class TrackSettings:
     smooth_joints: float = 0.5  # share of the previous smoothed joint angles kept each frame (0: no smoothing)
     still_camera: bool = False  # the camera does not move: the base's position averaged over the frames tracked
     still_window: int = 30  # ... over the last this many frames
+    # at most this many steps of a tracked frame's fit from the previous frame's (chosen on benchmarks/track.py
+    # --motion 1 and 2: 3 to 30 alike or better; docs/inference.md)
+    fit_iterations: int = 3
 
     def __post_init__(self) -> None:
-        if self.passes < 1 or self.refind_every < 0 or self.type_frames < 1 or self.still_window < 1:
+        if min(self.passes, self.type_frames, self.still_window, self.fit_iterations) < 1 or self.refind_every < 0:
             raise InputError(
-                "tracking: passes, type_frames and still_window must be at least 1, refind_every 0 or more"
+                "tracking: passes, type_frames, still_window and fit_iterations must be at least 1, refind_every 0 "
+                "or more"
             )
         if not 0.0 <= self.smooth_joints < 1.0:
             raise InputError(f"tracking: smooth_joints is a share kept, from 0 up to 1, got {self.smooth_joints}")
@@ -81,7 +85,8 @@ class Tracker:
         if not due:
             self.loc.settings = self._tracked
             try:
-                reading = self.loc.read(rgb, intrinsics, box=self.box)
+                # the type is held from frames read whole: no look reads it (the type branch skipped)
+                reading = self.loc.read(rgb, intrinsics, box=self.box, type_branch=False)
             finally:
                 self.loc.settings = self._whole
             if reading.robot_found and float(np.mean(reading.confidence)) >= s.min_confidence:
@@ -115,7 +120,10 @@ class Tracker:
         if robot is None and self.type_votes is not None:
             robot = self.loc.robots[int(np.argmax(self.type_votes))]
         start = self._fit if tracked and self._fit is not None and self._fit_type == robot else None
-        answer = self.loc.answer(reading, joint_angles, robot=robot, start=start)
+        steps = {"iterations": self.settings.fit_iterations} if start is not None else {}
+        answer = self.loc.answer(reading, joint_angles, robot=robot, start=start, **steps)
+        if tracked:  # its type is the whole reads': their probabilities, not a look's of its own
+            answer.type_probs = {n: float(p) for n, p in zip(self.loc.robots, self._type_probs(), strict=True)}
         self._fit, self._fit_type = None, robot
         if answer.joint_angles is not None and answer.T_cam_base is not None:
             self._fit = FitResult(answer.joint_angles, answer.T_cam_base, answer.keypoints_cam, answer.keypoints_px,
@@ -123,6 +131,12 @@ class Tracker:
         s = self.loc.settings
         self.box = box_of(reading.look, reading.user, self.loc.bones, s.skeleton_band) if reading.look else None
         return self._smoothed(answer, joint_angles is not None)
+
+    def _type_probs(self) -> np.ndarray:
+        """The type's probabilities as voted over the frames read whole so far (their mean)."""
+        if self.type_votes is None:
+            return np.full(len(self.loc.robots), 1.0 / len(self.loc.robots))
+        return self.type_votes / self.type_votes.sum()
 
     def _smoothed(self, p: Prediction, given: bool) -> Prediction:
         """The answer with its joint angles smoothed over the frames (and, for a still camera, the base's
