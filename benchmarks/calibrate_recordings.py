@@ -4,7 +4,7 @@ the command line as a user runs it, and the camera-to-base pose it writes compar
 Printed and written: per recording the rotation and translation error and the reported 1-sigma, and their medians.
 
     .venv/bin/python benchmarks/calibrate_recordings.py --model out/panda/panda --data out/panda/recordings \
-        --robot panda --images 24 --out out/panda/calibrate.json
+        --robot panda --images 24 --out out/panda/calibrate.json [--calibrate-args "--outline 3"]
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ def main() -> None:
     ap.add_argument("--robot", help="passed to robloc calibrate --robot")
     ap.add_argument("--images", type=int, default=24, help="images a recording gives (spread evenly over it)")
     ap.add_argument("--out", required=True)
+    ap.add_argument("--calibrate-args", default="", help='more flags for robloc calibrate, e.g. "--outline 3"')
     args = ap.parse_args()
     data = Dataset(args.data)
     recordings: dict[str, list] = {}
@@ -52,7 +53,7 @@ def main() -> None:
             out = Path(tmp) / f"{name}.yaml"
             robot = ["--robot", args.robot] if args.robot else []
             cmd = [sys.executable, "-m", "robloc.cli", "calibrate", str(table), "--intrinsics", str(camera),
-                   "--model", args.model, "--out", str(out), *robot]  # fmt: skip
+                   "--model", args.model, "--out", str(out), *robot, *args.calibrate_args.split()]  # fmt: skip
             run = subprocess.run(cmd, capture_output=True, text=True)
             if run.returncode != 0:
                 rows.append({"recording": name, "error": run.stderr.strip().splitlines()[-1]})
@@ -72,6 +73,7 @@ def main() -> None:
     ok = [r for r in rows if "error" not in r]
     summary = {
         "model": args.model, "data": args.data, "images_per_recording": args.images, "recordings": rows,
+        "calibrate_args": args.calibrate_args,
         "median_rotation_error_deg": float(np.median([r["rotation_error_deg"] for r in ok])) if ok else None,
         "median_translation_error_cm": float(np.median([r["translation_error_cm"] for r in ok])) if ok else None,
     }  # fmt: skip

@@ -288,7 +288,9 @@ def test_calibrate_recovers_a_known_camera_pose_from_noisy_keypoints_and_leaves_
     assert np.linalg.norm(cal.T_cam_base[:3, 3] - T[:3, 3]) < 0.01
     angle = np.degrees(np.arccos(np.clip((np.trace(cal.T_cam_base[:3, :3] @ T[:3, :3].T) - 1) / 2, -1, 1)))
     assert angle < 0.5
-    assert 0 < cal.translation_spread_m < 0.05
+    # the single images, fitted from their pixels alone (CALIBRATION_DEPTH_WEIGHT 0: 8 keypoints with a pixel's
+    # noise each), spread a few centimetres about the joint pose, which all ten pin to under one
+    assert 0 < cal.translation_spread_m < 0.08
     d = cal.to_yaml_dict("camera_color_optical_frame", "base")
     assert d["frames_used"] == 8 and len(d["left_out"]) == 2
     assert "--frame-id camera_color_optical_frame --child-frame-id base" in d["static_transform_publisher"]["ros2"]

@@ -65,6 +65,13 @@ class FitResult:
 # 0.05 gave 32.7 / 22.3 and 37.3 / 24.6 cm against 0.5's 34.5 / 24.3 and 39.7 / 27.8, and the camera with the
 # angles given 26.1 / 10.2 and 32.4 / 14.8 against 30.4 / 17.5 and 35.6 / 19.6; 0.02 was worse. docs/geometry.md.
 DEPTH_WEIGHT = 0.05
+# The depth weight of a calibration from many images (``robloc.infer.calibrate``; ``DEPTH_WEIGHT`` for one image):
+# with the joint angles known, the keypoints are known points of the robot, so their pixels over many images pin
+# the camera's distance, and the close look's depths only pull it by their bias (the distance it reads, off by some
+# per cent, is the same in every image of one camera). Chosen on rendered recordings (the recording preset, seed
+# 43, nine of 30 images at 1280x720): 0.05 gave a median of 2.38 deg / 8.0 cm (worst 10.0 deg / 50.7 cm), 0.02
+# 1.44 / 4.0, 0.01 1.40 / 2.1, 0 1.31 deg / 1.9 cm (worst 3.8 deg / 7.6 cm): docs/ros.md
+CALIBRATION_DEPTH_WEIGHT = 0.0
 # The pose covariance's images-as-draws estimate is shrunk toward the independent-residuals one as if by this many
 # images of it (``_Problem.covariance``): 6, the pose's dimensions, so that a few images still give a full rank
 COVARIANCE_PRIOR_IMAGES = 6

@@ -25,7 +25,7 @@ from tqdm import tqdm
 from robloc.camera import Intrinsics
 from robloc.errors import InputError, RoblocError
 from robloc.fileio import atomic_path
-from robloc.fit import OUTLINE_WEIGHT, Observation, TooFewKeypoints, fit_camera
+from robloc.fit import CALIBRATION_DEPTH_WEIGHT, OUTLINE_WEIGHT, Observation, TooFewKeypoints, fit_camera
 from robloc.infer.api import Localiser, softmax
 from robloc.refine import Evidence, RefineSettings, refine
 from robloc.robots import Robot, load_robot
@@ -123,6 +123,7 @@ def calibrate(
     robot: Robot, observations: list[Observation | None], qs: list[np.ndarray], intrinsics: Intrinsics,
     sources: list[str], reasons: list[str] | None = None, outline_weight: float = OUTLINE_WEIGHT,
     evidences: list[Evidence | None] | None = None, settings: RefineSettings | None = None,
+    depth_weight: float = CALIBRATION_DEPTH_WEIGHT,
 ) -> Calibration:  # fmt: skip
     """One ``T_cam_base`` from per-image observations (None: nothing seen, with ``reasons``) and joint angles
     (``outline_weight``: the fit's, ``robloc.fit.fit_camera``). With each image's ``evidences`` (render and
@@ -139,7 +140,7 @@ def calibrate(
             if ev is not None:
                 r = refine(robot, obs, intrinsics, ev, q=q, settings=settings).fit
             else:
-                r = fit_camera(robot, [obs], intrinsics, [q], outline_weight=outline_weight)
+                r = fit_camera(robot, [obs], intrinsics, [q], outline_weight=outline_weight, depth_weight=depth_weight)
         except TooFewKeypoints:
             frames.append(CalibrationFrame(source, False, "too few keypoints to fit", q=q))
             continue
@@ -166,7 +167,7 @@ def calibrate(
         covariance = UNCERTAINTY_SCALE**2 * pose_covariance([frames[i].T_cam_base for i in used], T)
     else:  # one pose for every image's keypoints, as uncertain as the stacked problem says
         joint = fit_camera(robot, [observations[i] for i in used], intrinsics, [qs[i] for i in used],
-                           outline_weight=outline_weight, with_covariance=True)  # fmt: skip
+                           outline_weight=outline_weight, with_covariance=True, depth_weight=depth_weight)  # fmt: skip
         T, residual = joint.T_cam_base, joint.residual_px
         covariance = UNCERTAINTY_SCALE**2 * joint.covariance
     t_err = [np.linalg.norm(frames[i].T_cam_base[:3, 3] - T[:3, 3]) for i in used]

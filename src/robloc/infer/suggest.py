@@ -20,7 +20,7 @@ import numpy as np
 
 from robloc.camera import Intrinsics
 from robloc.errors import InputError
-from robloc.fit import pose_information
+from robloc.fit import CALIBRATION_DEPTH_WEIGHT, pose_information
 from robloc.robots import Robot
 
 CANDIDATES = 1500  # joint configurations drawn per suggestion
@@ -94,8 +94,10 @@ def suggest(
     if len(pool) < n:
         raise InputError(f"only {len(pool)} of {candidates} configurations drawn within {robot.name}'s limits keep "
                          f"it in view of this camera and clear of itself: {n} asked for")  # fmt: skip
-    now = pose_information(robot, np.asarray(recorded, np.float64), T_cam_base, intrinsics).sum(0)
-    gains = pose_information(robot, pool, T_cam_base, intrinsics)  # (P, 6, 6)
+    # what each image tells the calibration's own problem (its depth weight)
+    now = pose_information(robot, np.asarray(recorded, np.float64), T_cam_base, intrinsics,
+                           CALIBRATION_DEPTH_WEIGHT).sum(0)  # fmt: skip
+    gains = pose_information(robot, pool, T_cam_base, intrinsics, CALIBRATION_DEPTH_WEIGHT)  # (P, 6, 6)
     total, taken = now.copy(), []
     for _ in range(n):
         logdets = np.linalg.slogdet(total[None] + gains)[1]
