@@ -1,5 +1,6 @@
 """Data sets: presets and splits, reproducible and resumable generation, shards, checks, import, torch Dataset."""
 
+import itertools
 import json
 import shutil
 import signal
@@ -483,6 +484,21 @@ def test_a_recordings_looks_stay_when_asked_and_data_sets_made_before_keep_their
         return float(np.abs(data.rgb(a).astype(int) - data.rgb(b).astype(int))[off].mean())
 
     assert difference(steady) < 0.5 * difference(changing)  # what is left: the moving arm's shadows and edges
+    # a lab recording's room shows a backdrop photo through its open sides and daylight through its windows: those
+    # stay too (photos of very different brightness: one drawn per frame would show)
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for i, grey in enumerate((20, 90, 160, 230)):
+        Image.fromarray(np.full((60, 80, 3), grey, np.uint8)).save(photos / f"p{i}.png")
+    cfg = preset_config("recording", frames=12, size=(128, 96), robots=("ur5",))
+    lab = Dataset(generate(cfg, tmp_path / "lab", seed=3, photos_dir=photos, progress=False))
+    largest = 0.0
+    for r in {f.recording for f in lab.frames}:
+        frames = [f for f in lab.frames if f.recording == r]
+        for a, b in itertools.pairwise(frames):
+            off = ~(lab.mask(a) | lab.mask(b))
+            largest = max(largest, float(np.abs(lab.rgb(a).astype(int) - lab.rgb(b).astype(int))[off].mean()))
+    assert largest < 5.0  # the backdrop and the daylight drawn per frame made 34-47 grey levels here
 
 
 @pytest.mark.slow

@@ -69,8 +69,8 @@ DEPTH_WEIGHT = 0.05
 # with the joint angles known, the keypoints are known points of the robot, so their pixels over many images pin
 # the camera's distance, and the close look's depths only pull it by their bias (the distance it reads, off by some
 # per cent, is the same in every image of one camera). Chosen on rendered recordings (the recording preset, seed
-# 43, nine of 30 images at 1280x720): 0.05 gave a median of 2.38 deg / 8.0 cm (worst 10.0 deg / 50.7 cm), 0.02
-# 1.44 / 4.0, 0.01 1.40 / 2.1, 0 1.31 deg / 1.9 cm (worst 3.8 deg / 7.6 cm): docs/ros.md
+# 43, nine of 30 images at 1280x720): 0.05 gave a median of 1.74 deg / 8.8 cm (worst 9.5 deg / 50.5 cm), 0.02
+# 1.28 / 2.9, 0.01 1.12 / 2.2, 0 1.08 deg / 2.8 cm (worst 2.0 deg / 3.5 cm): docs/ros.md
 CALIBRATION_DEPTH_WEIGHT = 0.0
 # The pose covariance's images-as-draws estimate is shrunk toward the independent-residuals one as if by this many
 # images of it (``_Problem.covariance``): 6, the pose's dimensions, so that a few images still give a full rank

@@ -67,8 +67,9 @@ RELAXATIONS = ("as drawn", "own surroundings", "no surroundings")
 # set made before is not continued with frames of another look, nor read from a decode cache made of it. The ranges
 # drawn from are the config's own (RandomisationConfig and its shape groups, in meta.json when changed): bump this
 # for a change of how the code draws from them. 2: props and tool parts posed from their own turn
-# (docs/datasets.md); data sets without it are 1.
-GENERATOR_VERSION = 2
+# (docs/datasets.md); data sets without it are 1. 3: a fixed camera's recording whose looks stay keeps its backdrop
+# photo and its windows' daylight (and the exposure chosen for it) in every frame, as its room's other looks.
+GENERATOR_VERSION = 3
 PROGRAM_CHUNK = 256  # a stepped program's poses checked at once
 MAX_TRIPODS = 20  # tripods drawn for a stepped recording that must reach its frames' poses
 # a sine recording's joints sweep at these frequencies (incommensurate, so the joints combine), a robot with n joints
@@ -313,6 +314,10 @@ class FrameMaker:
         steady = rec is not None and cfg.looks == "per_recording"
         looks_rng = np.random.default_rng([self.seed, 2_000_029, planned.recording_index]) if steady else rng
         effects_rng = np.random.default_rng([self.seed, 2_000_039, planned.recording_index]) if steady else rng
+        # ... and what shows through the room (the backdrop's photo, the windows' daylight and the exposure the
+        # camera chose for it): a fixed camera's background does not change while its robot moves
+        backdrop_rng = np.random.default_rng([self.seed, 2_000_041, planned.recording_index]) if steady else rng
+        windows_rng = np.random.default_rng([self.seed, 2_000_043, planned.recording_index]) if steady else rng
         for attempt in range(MAX_ATTEMPTS * len(RELAXATIONS)):
             relax = attempt // MAX_ATTEMPTS
             if attempt % MAX_ATTEMPTS == 0 and best is not None and best[0] > 0.0:
@@ -360,10 +365,10 @@ class FrameMaker:
         _, with_robot, labels, K, box, frame, relaxed = best
         if relaxed:  # the draw kept needed a step of RELAXATIONS
             self.relaxed[RELAXATIONS[relaxed]] += 1
-        rgb = composite_backdrop(frame.rgb, frame.depth, rng, self.photos)
+        rgb = composite_backdrop(frame.rgb, frame.depth, backdrop_rng, self.photos)
         robot_pixels = with_robot.mask & np.isfinite(with_robot.depth)  # the windows stay behind where it would be
         far = float(with_robot.depth[robot_pixels].max()) if robot_pixels.any() else None
-        rgb = bright_windows(rgb, frame.depth, frame.mask, rng, rcfg, far)
+        rgb = bright_windows(rgb, frame.depth, frame.mask, windows_rng, rcfg, far)
         zoom = K.fx / self.intrinsics.fx
         if cfg.crop and cfg.crop.native_resolution and zoom > 1.0:
             # the sensor's own pixels: noise and blur happen there, then the crop is sampled up from them
