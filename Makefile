@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 
-.PHONY: setup demo test test-fast lint format bench photos default-finder default-chain default-chain-commands model ship-default ship-paper ablation plain-close cell look wrist type-head backbones compare paper paper-data paper-random paper-recording paper-ccnn protocols families panda-data panda ship-panda calibrate-recordings clean
+.PHONY: setup demo test test-fast lint format bench bench-speed photos default-finder default-chain default-chain-commands model ship-default ship-paper ablation plain-close cell look wrist type-head backbones compare paper paper-data paper-random paper-recording paper-ccnn protocols families panda-data panda ship-panda calibrate-recordings clean
 
 # torch first, pinned: `pip install torch==2.13.0` takes the CPU build from this machine's disk; any other
 # spec would download a multi-GB CUDA build. The project's own range (<=2.13.0) then keeps what is there.
@@ -53,6 +53,22 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/render_speed.py
 	$(BIN)/python benchmarks/generate_speed.py
 	$(BIN)/python benchmarks/train_speed.py
+
+# The answer's speed, every figure of docs/inference.md's "The settings and their time" and tracking table: the
+# shipped default under both back ends and its speed setting, tracked video, and the median per image over three
+# validation render sets (generated into $(SPEED_OUT), seeds nobody trains on, with the model's background photos;
+# NO_PHOTOS=1 goes on without them). About ten minutes on two cores; run it with nothing else running.
+SPEED_OUT ?= out/speed
+bench-speed: $(STAMP) photos
+	$(BIN)/robloc bench --model default --backend both --repeats 30
+	$(BIN)/robloc bench --model default --backend onnx --repeats 30 --fast
+	$(BIN)/python benchmarks/track.py --frames 300 --out $(SPEED_OUT)/track.json
+	$(BIN)/robloc generate --preset freecam --frames 120 --seed 11 --workers 2 $(PHOTOS_FLAG) --out $(SPEED_OUT)/val-freecam
+	$(BIN)/robloc generate --preset lab --frames 120 --seed 12 --workers 2 $(PHOTOS_FLAG) --out $(SPEED_OUT)/val-lab
+	$(BIN)/robloc generate --preset workcell --frames 120 --seed 13 --workers 2 $(PHOTOS_FLAG) --out $(SPEED_OUT)/val-workcell
+	$(BIN)/python benchmarks/speed_settings.py --data $(SPEED_OUT)/val-freecam $(SPEED_OUT)/val-lab \
+		$(SPEED_OUT)/val-workcell --frames 120 --json $(SPEED_OUT)/settings.json \
+		--variants '{"default": {}, "vote on every image": {"type_vote_below": null}, "fast": {"close_view_scales": [], "close_view_shifts": [], "search_below": 0.0}}'
 
 # The shipped default model (src/robloc/weights/default, MODEL_CARD.md), two stages, remade from scratch by
 # `make default-chain` (`make model` is the same) into $(MODEL_OUT): every step of the shipped model's history, its
