@@ -94,6 +94,7 @@ def main() -> None:
             print(f"{kind:14s} {way:17s} {r['ms']:6.1f} ms  joints {r['joints_cm']:5.2f} cm  lost {r['lost']:3d}  "
                   f"base jitter {r['jitter_cm']:.2f} cm")  # fmt: skip
     if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(rows, indent=1) + "\n")
 
 

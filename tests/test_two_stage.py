@@ -125,6 +125,13 @@ def test_the_type_vote_looks_again_only_where_the_last_pass_is_unsure_of_the_typ
     voted = loc.configure(type_vote_below=min(1.0, sure * 1.001 + 1e-6)).read(rgb, K)  # less sure: the vote
     assert len(votes) == 2
     np.testing.assert_array_equal(voted.type_logits, always.type_logits)
+    # no look reading the type at all (a tracked frame): no vote, no type, and an answer only for a robot named
+    blind = loc.read(rgb, K, type_branch=False)
+    assert len(votes) == 2 and blind.type_views == 0 and np.isnan(blind.type_logits).all()
+    np.testing.assert_allclose(blind.keypoints_px, always.keypoints_px, atol=1e-3)
+    with pytest.raises(InputError, match="read no type"):
+        loc.answer(blind)
+    assert loc.answer(blind, robot=loc.robots[0]).robot_type == loc.robots[0]
 
 
 def test_the_wrist_pass_looks_at_the_distal_keypoints_and_takes_only_those_it_is_surer_of(two_stage, frames, tmp_path):

@@ -634,6 +634,8 @@ class Localiser:
         r = reading
         if not r.robot_found:
             return self._nothing(r, joint_angles, robot)
+        if robot is None and not np.all(np.isfinite(r.type_logits)):
+            raise InputError("this reading read no type (read(type_branch=False)): say which robot it is (robot=)")
         probs = softmax(r.type_logits)
         robot_type = robot or self.robots[int(probs.argmax())]
         raw_cam = r.keypoints_as(self.robots.index(robot_type))  # depths in the type's metres
