@@ -346,6 +346,7 @@ class _Problem:
             if all(len(o.pixels) >= 3 for o in outlines):
                 self.outlines = outlines
                 self.surface_frames, self.surface_local, self.surface_moved = _surface(robot)
+                self._surface_free_moved = self.surface_moved[self.free][..., None].astype(np.float64)  # (J, P, 1)
                 n_kp = robot.n_keypoints * 3  # the keypoints' residuals per image
                 p, b = len(self.surface_local), [len(o.pixels) for o in outlines]
                 # weights: the surface points' and the outline's residuals each half the keypoints' share
@@ -391,7 +392,10 @@ class _Problem:
         each surface point's distance outside the mask, then each outline pixel's offset from the nearest
         projected surface point (its correspondence found anew at every pose, as in ICP)."""
         base, rp, cam = self._surface(R, t, Rf, pf)
-        dcam = self._dcam(R, rp, base, Rf, pf, self.surface_frames, self.surface_moved) if jacobian else None
+        Jp_all = None
+        if jacobian:  # d (u, v) / d unknowns of every surface point in every image: (S, N, P, 2, n)
+            P_all = _projection_jacobian(self.K, cam, np.maximum(cam[..., 2], 1e-3))
+            Jp_all = self._rows_jacobian(P_all, R, rp, base, Rf, pf, self._surface_free_moved)
         out = []
         for n, outline in enumerate(self.outlines):
             c = cam[:, min(n, cam.shape[1] - 1)]  # (S, P, 3)
@@ -406,33 +410,12 @@ class _Problem:
             r = np.concatenate([d * self.w_surface, np.stack([ou, ov], -1).reshape(len(u), -1)], -1)
             J = None
             if jacobian:
-                P = _projection_jacobian(self.K, c, z)  # (S, P, 2, 3)
-                Jp = np.einsum("spac,spcm->spam", P, dcam[:, min(n, dcam.shape[1] - 1)])  # (S, P, 2, n)
+                Jp = Jp_all[:, min(n, Jp_all.shape[1] - 1)]  # (S, P, 2, n)
                 J_in = (du[..., None] * Jp[:, :, 0] + dv[..., None] * Jp[:, :, 1]) * self.w_surface
                 J_out = Jp[take, nearest] * self.w_outline[n]  # (S, B, 2, n)
                 J = np.concatenate([J_in, J_out.reshape(len(u), -1, J_out.shape[-1])], 1)
             out.append((r, J))
         return out
-
-    def _dcam(self, R, rp, base, Rf, pf, frames, moved):
-        """d camera point / d (rotation increment, translation, free angles): (S, N, P, 3, n) for points ``base``
-        (S|1, N|1, P, 3) in the base frame (``rp``: turned by R) on chain frames ``frames`` (P,), each moved by
-        joint j where ``moved[j]`` (n_joints, P)."""
-        shape = np.broadcast_shapes(rp.shape, base.shape)
-        # d cam / d (rotation increment) = -[R p]x ; d cam / d t = I
-        skew = np.zeros((*rp.shape, 3))
-        skew[..., 0, 1], skew[..., 0, 2] = rp[..., 2], -rp[..., 1]
-        skew[..., 1, 0], skew[..., 1, 2] = -rp[..., 2], rp[..., 0]
-        skew[..., 2, 0], skew[..., 2, 1] = rp[..., 1], -rp[..., 0]
-        blocks = [np.broadcast_to(skew, (*shape, 3)), np.broadcast_to(np.eye(3), (*shape, 3))]
-        if self.free:  # d p / d q_j = a_j x (p - o_j) below joint j, turned into the camera frame
-            joint_frames = [self.robot.joint_frames[j] for j in self.free]
-            axes = np.stack([self.robot.chain.frames[f].axis for f in joint_frames])  # (J, 3) in each joint's frame
-            a = np.einsum("snjab,jb->snja", Rf[..., joint_frames, :, :], axes)[..., None, :]  # (S, N, J, 1, 3)
-            d = base[..., None, :, :] - pf[..., joint_frames, None, :]  # (S, N, J, P, 3)
-            dp = np.cross(np.broadcast_to(a, d.shape), d) * moved[self.free][..., None]
-            blocks.append(np.einsum("sab,snjpb->snpaj", R, dp))
-        return np.concatenate(blocks, -1)
 
     def initial_pose(self, q_start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rigid fits (Kabsch, confidence-weighted) of each start's keypoints (S, n_joints) to the first image's lifted
@@ -465,9 +448,8 @@ class _Problem:
         return np.concatenate([J, *(part for _, part in self._outline_terms(R, t, Rf, pf, jacobian=True))], 1)
 
     def _keypoint_jacobian(self, R, t, Rf, pf):
-        """The keypoints' rows of ``jacobian`` (S, N*K*3, n), written out per block (a residual row d against the
-        camera point: d . (omega x R p) = omega . (R p x d) for the rotation increment, d for the translation,
-        (R^T d) . (a_j x (p - o_j)) for a free joint j that moves the point), for few calls per step."""
+        """The keypoints' rows of ``jacobian`` (S, N*K*3, n): each residual's (u, v, depth) derivative with respect
+        to its camera point, weighted, through ``_rows_jacobian``."""
         kp = pf[..., self.robot.keypoint_frames, :]  # (S|1, N|1, K, 3)
         rp = np.einsum("sij,snkj->snki", R, kp)
         cam = rp + t[:, None, None, :]
@@ -481,15 +463,25 @@ class _Problem:
         D[..., 1, 1] = gz
         D[..., 1, 2] = -gz * cam[..., 1] / z
         D[..., 2, 2] = self.K.fx / self.z * self.depth_weight * w
-        blocks = [_cross(rp[..., None, :], D), D]  # (S, N, K, 3, 3) each
+        return self._rows_jacobian(D, R, rp, kp, Rf, pf, self._free_moved).reshape(S, -1, 6 + len(self.free))
+
+    def _rows_jacobian(self, D, R, rp, points, Rf, pf, free_moved):
+        """Residual rows' derivatives (S, N, P, r, 6 + free) with respect to the rotation increment, the translation
+        and the free angles, from their derivatives D (S, N, P, r, 3) with respect to camera points at ``points``
+        (S|1, N|1, P, 3) in the base frame (``rp``: turned by R), each moved by free joint j where ``free_moved[j]``
+        (J, P, 1) is 1. Written out per block, for few calls per step: a row d gives d . (omega x R p) =
+        omega . (R p x d) for the rotation increment, d for the translation, (R^T d) . (a_j x (p - o_j)) for joint
+        j (its axis a_j through its origin o_j)."""
+        S, N = D.shape[:2]
+        blocks = [_cross(rp[..., None, :], D), D]
         if self.free:
-            joint_frames = self._free_frames
-            a = np.einsum("snjab,jb->snja", Rf[..., joint_frames, :, :], self._free_axes)  # (S|1, N|1, J, 3)
-            d = kp[..., None, :, :] - pf[..., joint_frames, None, :]  # (S|1, N|1, J, K, 3)
-            v = _cross(a[..., None, :], d) * self._free_moved  # (S|1, N|1, J, K, 3), 0 where j does not move k
-            RtD = np.einsum("sab,snkra->snkrb", R, D)  # (S, N, K, 3, 3): R^T d per row
+            frames = self._free_frames
+            a = np.einsum("snjab,jb->snja", Rf[..., frames, :, :], self._free_axes)  # (S|1, N|1, J, 3)
+            d = points[..., None, :, :] - pf[..., frames, None, :]  # (S|1, N|1, J, P, 3)
+            v = _cross(a[..., None, :], d) * free_moved  # (S|1, N|1, J, P, 3), 0 where j does not move the point
+            RtD = np.einsum("sab,snkra->snkrb", R, D)  # (S, N, P, r, 3): R^T d per row
             blocks.append(np.einsum("snkrb,snjkb->snkrj", RtD, np.broadcast_to(v, (S, N, *v.shape[2:]))))
-        return np.concatenate(blocks, -1).reshape(S, -1, 6 + len(self.free))
+        return np.concatenate(blocks, -1)
 
     def solve(self, q_starts, iterations, pose=None) -> FitResult:
         """Levenberg-Marquardt from each start (its pose first fitted rigidly to its own arm shape, or ``pose``:
