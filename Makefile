@@ -321,16 +321,17 @@ panda: panda-data
 ship-panda:
 	@$(call ship_model,$(PM)/panda,panda,$(SHIP_PANDA_HINT))
 
-# `robloc calibrate` on rendered fixed-camera recordings (issue: calibration from a recording): the `recording`
-# preset's three recordings of each UR at 1280x720, 30 frames each, with a seed nobody trains on, each calibrated from
-# the command line with the shipped default (benchmarks/calibrate_recordings.py). A few minutes on two cores.
+# `robloc calibrate` on rendered fixed-camera recordings: the `recording` preset's ten recordings (four of the UR3,
+# three of the UR5 and of the UR10) at 1280x720, 30 frames each, their light drifting and people walking through,
+# with a seed nobody trains on, each calibrated from the command line with the shipped default
+# (benchmarks/calibrate_recordings.py). A few minutes on two cores.
 CAL_OUT ?= out/calibrate-recordings
 CAL_MODEL ?= default
 calibrate-recordings: $(STAMP) photos
-	$(BIN)/robloc generate --preset recording --frames 270 --size 1280x720 --seed 41 --workers 2 $(PHOTOS_FLAG) \
-		--out $(CAL_OUT)/recordings
-	$(BIN)/python benchmarks/calibrate_recordings.py --model $(CAL_MODEL) --data $(CAL_OUT)/recordings --images 30 \
-		--out $(CAL_OUT)/calibrate.json
+	$(BIN)/robloc generate --preset recording --recordings 10 --frames 300 --size 1280x720 --seed 41 --workers 2 \
+		$(PHOTOS_FLAG) --out $(CAL_OUT)/recordings-10
+	$(BIN)/python benchmarks/calibrate_recordings.py --model $(CAL_MODEL) --data $(CAL_OUT)/recordings-10 \
+		--images 30 --out $(CAL_OUT)/calibrate-10.json
 
 # Held-out scene families (docs/sim-to-real.md, "Held-out scene families"): close looks trained from the ImageNet
 # weights for the same steps, on `workcell` crops of the in-family side (`--families in`), with and without

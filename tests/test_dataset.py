@@ -491,7 +491,9 @@ def test_a_recordings_looks_stay_when_asked_and_data_sets_made_before_keep_their
     for i, grey in enumerate((20, 90, 160, 230)):
         Image.fromarray(np.full((60, 80, 3), grey, np.uint8)).save(photos / f"p{i}.png")
     cfg = preset_config("recording", frames=12, size=(128, 96), robots=("ur5",))
-    lab = Dataset(generate(cfg, tmp_path / "lab", seed=3, photos_dir=photos, progress=False))
+    quiet = replace(cfg.randomisation, light_drift=0.0, people_passing=0.0)  # what changes: the next test's
+    lab = Dataset(generate(replace(cfg, randomisation=quiet), tmp_path / "lab", seed=3, photos_dir=photos,
+                           progress=False))  # fmt: skip
     largest = 0.0
     for r in {f.recording for f in lab.frames}:
         frames = [f for f in lab.frames if f.recording == r]
@@ -499,6 +501,75 @@ def test_a_recordings_looks_stay_when_asked_and_data_sets_made_before_keep_their
             off = ~(lab.mask(a) | lab.mask(b))
             largest = max(largest, float(np.abs(lab.rgb(a).astype(int) - lab.rgb(b).astype(int))[off].mean()))
     assert largest < 5.0  # the backdrop and the daylight drawn per frame made 34-47 grey levels here
+
+
+def test_walks_and_light_drift_are_drawn_per_recording():
+    """``sample_walks``: about the asked share of a recording's frames shows a person, each walk inside the
+    recording; ``light_drift``: a slow swing within the asked share, none at 0."""
+    from robloc.render.randomise import PeopleShapes, light_drift, sample_walks
+
+    rng = np.random.default_rng(0)
+    shares = []
+    for _ in range(50):
+        walks = sample_walks(rng, PeopleShapes(), 0.2, 60)
+        assert walks and all(w.start >= 0 and w.start + w.frames <= 60 and w.direction in (-1, 1) for w in walks)
+        shares.append(sum(w.frames for w in walks) / 60)
+    assert 0.1 < np.mean(shares) < 0.3
+    assert sample_walks(rng, PeopleShapes(), 0.0, 60) == []
+    light = light_drift(rng, 0.3, 30)
+    assert light.shape == (30,) and np.all(np.abs(light - 1) <= 0.3) and np.ptp(light) > 0
+    assert np.all(np.abs(np.diff(light)) < 0.3 * 2 * np.pi * 1.5 / 30 + 1e-9)  # slow: at most 1.5 cycles
+    assert np.array_equal(light_drift(rng, 0.0, 5), np.ones(5))
+
+
+@pytest.mark.slow
+def test_people_walk_through_a_recording_in_front_of_the_robot_and_its_light_drifts(tmp_path):
+    """The recording preset's people (``people_passing``) and drifting light (``light_drift``): a frame with a
+    person differs from the same frame without one where the person stands, and hides the robot where it walks in
+    front; the drift changes frames' brightness while their robot and room stay. Both left out of meta.json while
+    off, so data sets made before keep theirs."""
+    from robloc.render.randomise import RandomisationConfig
+
+    assert {"light_drift", "people_passing", "people"}.isdisjoint(RandomisationConfig().to_dict())
+    cfg = preset_config("recording", frames=10, size=(128, 96), robots=("ur5",), recordings=1)
+    assert cfg.randomisation.people_passing > 0 and cfg.randomisation.light_drift > 0
+    d = cfg.randomisation.to_dict()
+    assert {"light_drift", "people_passing", "people"} <= set(d)
+    assert RandomisationConfig.from_dict(d) == cfg.randomisation
+    walking = replace(cfg.randomisation, people_passing=1.0, light_drift=0.0, people=replace(
+        cfg.randomisation.people, in_front=1.0, clearance=(0.3, 0.3), walk_frames=(10, 10)))  # fmt: skip
+    alone = replace(walking, people_passing=0.0)
+    try:
+        with_people = Dataset(generate(replace(cfg, randomisation=walking), tmp_path / "p", seed=5, progress=False))
+        without = Dataset(generate(replace(cfg, randomisation=alone), tmp_path / "n", seed=5, progress=False))
+    except RenderBackendError as e:
+        pytest.skip(f"no OpenGL back end: {e}")
+    changed = [float(np.abs(with_people.rgb(a).astype(int) - without.rgb(b).astype(int)).max(-1).__gt__(40).mean())
+               for a, b in zip(with_people.frames, without.frames, strict=True)]  # fmt: skip
+    assert max(changed) > 0.02  # a person covers part of the view in some frames
+    hidden = [without.mask(b).sum() - with_people.mask(a).sum() for a, b in
+              zip(with_people.frames, without.frames, strict=True)]  # fmt: skip
+    assert min(hidden) >= 0 and max(hidden) > 0  # in front of the robot: it hides some of the robot, never adds
+    drifting = replace(alone, light_drift=0.5)
+    try:
+        drift = Dataset(generate(replace(cfg, randomisation=drifting), tmp_path / "d", seed=5, progress=False))
+    except RenderBackendError as e:
+        pytest.skip(f"no OpenGL back end: {e}")
+    means = [drift.rgb(f).mean() / without.rgb(g).mean() for f, g in zip(drift.frames, without.frames, strict=True)]
+    assert np.ptp(means) > 0.05  # brighter and darker than the recording's own light
+    assert all(np.array_equal(drift.mask(f), without.mask(g)) for f, g in zip(drift.frames, without.frames,
+                                                                              strict=True))  # fmt: skip
+
+
+def test_the_recording_preset_makes_as_many_recordings_as_asked_the_robots_taking_turns():
+    cfg = preset_config("recording", frames=300, recordings=10)
+    assert [r.name for r in cfg.recordings] == ["ur3-1", "ur3-2", "ur3-3", "ur3-4", "ur5-1", "ur5-2", "ur5-3",
+                                                "ur10-1", "ur10-2", "ur10-3"]  # fmt: skip
+    assert all(r.frames == 30 for r in cfg.recordings)
+    assert [r.name for r in preset_config("recording", frames=9).recordings][:3] == ["ur3-1", "ur3-2", "ur3-3"]
+    for bad, message in (({"recordings": 0}, "at least 1"), ({"recordings": 3, "name": "lab"}, "recording preset")):
+        with pytest.raises(InputError, match=message):
+            preset_config(bad.pop("name", "recording"), frames=30, **bad)
 
 
 @pytest.mark.slow

@@ -73,7 +73,8 @@ def cmd_generate(args: argparse.Namespace) -> None:
     families = Families(args.families, parse_held_out(args.held_out)) if args.families else None
     cfg = preset_config(args.preset, frames=args.frames, size=_size(args.size) if args.size else None, crop=args.crop,
                         motion=args.motion, no_robot=args.no_robot, focus=args.crop_focus,
-                        looks=args.looks, robots=tuple(args.robot or ()), families=families)  # fmt: skip
+                        looks=args.looks, robots=tuple(args.robot or ()), families=families,
+                        recordings=args.recordings)  # fmt: skip
     shard = parse_shard(args.shard)
     root = generate(
         cfg,
@@ -692,6 +693,10 @@ def _generate_parser(sub) -> None:
         "--looks", choices=["per_frame", "per_recording"],
         help="paper, recording: whether surfaces, lights and camera effects change with every frame (per_frame) or "
         "stay for a whole recording as in a real lab (per_recording, the default)",
+    )  # fmt: skip
+    p.add_argument(
+        "--recordings", type=int,
+        help="recording: how many recordings, the robots taking turns (default: 3 of each robot)",
     )  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="worker processes")

@@ -45,10 +45,13 @@ from robloc.groundtruth import frame_labels
 from robloc.render.randomise import (
     Room,
     SceneRandomiser,
+    Walk,
     bright_windows,
     camera_effects,
     composite_backdrop,
+    light_drift,
     sample_room,
+    sample_walks,
 )
 from robloc.render.renderer import Renderer
 from robloc.render.sample import orbit_eye
@@ -68,8 +71,10 @@ RELAXATIONS = ("as drawn", "own surroundings", "no surroundings")
 # drawn from are the config's own (RandomisationConfig and its shape groups, in meta.json when changed): bump this
 # for a change of how the code draws from them. 2: props and tool parts posed from their own turn
 # (docs/datasets.md); data sets without it are 1. 3: a fixed camera's recording whose looks stay keeps its backdrop
-# photo and its windows' daylight (and the exposure chosen for it) in every frame, as its room's other looks.
-GENERATOR_VERSION = 3
+# photo and its windows' daylight (and the exposure chosen for it) in every frame, as its room's other looks. 4: ...
+# and its props' looks where the robot passes through one of them (hidden for that frame, it drew nothing, and
+# every prop and texture after it drew another look: a room that changed while the camera recorded).
+GENERATOR_VERSION = 4
 PROGRAM_CHUNK = 256  # a stepped program's poses checked at once
 MAX_TRIPODS = 20  # tripods drawn for a stepped recording that must reach its frames' poses
 # a sine recording's joints sweep at these frequencies (incommensurate, so the joints combine), a robot with n joints
@@ -96,6 +101,8 @@ class _RecordingSetup:
     counts: tuple[int, ...] | None = None  # stepped motion: steps per joint
     offsets: np.ndarray | None = None  # stepped motion: where in its first step each joint's grid starts
     program: np.ndarray | None = None  # stepped motion, blocked moves skipped: the recording's poses, in order
+    walks: tuple[Walk, ...] = ()  # people walking through the view (``people_passing``)
+    light: np.ndarray | None = None  # each frame's light, a share of the recording's (``light_drift``)
 
 
 class FrameMaker:
@@ -110,6 +117,7 @@ class FrameMaker:
         c = cfg.crop
         # crops: one renderer of the crop size, its camera changed per frame
         self.render_intrinsics = self.intrinsics.crop((-0.5, -0.5, 0.5, 0.5), c.size) if c else self.intrinsics
+        self._half_fov = math.atan(self.intrinsics.width / 2 / self.intrinsics.fx)  # where people walk through
         self._scenes: dict[str, tuple[Renderer, SceneRandomiser, dict[int, np.ndarray]]] = {}
         self._recordings: dict[int, _RecordingSetup] = {}
         self.relaxed: Counter[str] = Counter()  # frames (and recordings' tripods) that needed RELAXATIONS' steps
@@ -221,6 +229,11 @@ class FrameMaker:
             setup.offsets = rng.uniform(0.0, 1.0, n)
             if cfg.blocked_moves == "skip":
                 setup.counts, setup.program = self._stepped_program(setup, rec.frames, robot)
+        # what changes while the camera records, from a stream of its own (the draws above stay as they were)
+        changes = np.random.default_rng([self.seed, 2_000_047, index])
+        rcfg = cfg.randomisation
+        setup.walks = tuple(sample_walks(changes, rcfg.people, rcfg.people_passing, rec.frames))
+        setup.light = light_drift(changes, rcfg.light_drift, rec.frames)
         return setup
 
     def _reachable(self, robot: Robot, q: np.ndarray, T_cam_base: np.ndarray, camera: bool = True) -> bool:
@@ -343,7 +356,13 @@ class FrameMaker:
                 geometry_rng, interest = rng, robot.keypoints(q)
             renderer.set_pose(q)
             randomiser.place_surroundings(geometry_rng, room, T, interest, robot.reach, bare=relax >= 2)
-            randomiser.set_looks(looks_rng)
+            randomiser.set_looks(looks_rng, steady=steady)
+            if rec is not None:  # a fixed camera's recording: its light drifting, people walking through
+                if steady and rcfg.light_drift > 0:
+                    randomiser.dim_lights(float(rec.light[planned.index]))
+                for walk in rec.walks:
+                    if walk.shows(planned.index):
+                        randomiser.place_person(walk, planned.index, T, self._half_fov, robot.reach)
             K, box = self.crop_camera(rng, robot, points, q, T) if cfg.crop else (self.intrinsics, None)
             try:
                 frame = renderer.render(q, T, K)

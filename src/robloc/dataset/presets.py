@@ -35,6 +35,10 @@ PRESETS = ("paper", "recording", "freecam", "lab", "workcell", "tiny")
 FIXED_CAMERA_PRESETS = ("paper", "recording")  # a tripod per recording: --motion and --looks apply
 RECORDINGS_PER_ROBOT = 3  # the recording preset's (one of each robot held out by its "recording" split)
 RECORDING_FRAMES = 400  # frames a recording, where --frames does not say
+# the recording preset's changes while a camera records: its lights swing by up to 30 %, a person walks through
+# about 15 % of its frames (``RandomisationConfig.light_drift``, ``people_passing``)
+RECORDING_LIGHT_DRIFT = 0.3
+RECORDING_PEOPLE = 0.15
 
 
 @dataclass
@@ -260,15 +264,20 @@ def preset_config(
     looks: str | None = None,
     robots: tuple[str, ...] | None = None,
     families: Families | None = None,
+    recordings: int | None = None,
 ) -> GeneratorConfig:
     """The named preset, with ``frames`` and ``size`` overriding its defaults; ``crop`` (a side in pixels) makes
     it the close look's data: robot-centred crops of the preset's frames at their camera's ``size`` (``focus``
     "distal": crops around the robot's distal keypoints instead, ``CropConfig.focus``); ``looks`` (paper) whether a
     recording's looks change with every frame (``GeneratorConfig.looks``); ``robots`` (names or description
     files, ``load_robot``) instead of the preset's UR3, UR5 and UR10, each robot's ranges from its description;
-    ``families`` one side of the held-out scene families (``Families.apply``)."""
+    ``families`` one side of the held-out scene families (``Families.apply``); ``recordings`` (recording) how many
+    recordings, the robots taking turns."""
     _check_options(name, frames, crop, motion, focus)
-    cfg = _recording(frames, robots) if name == "recording" else _PRESET_MAKERS[name](frames)
+    if recordings is not None and (name != "recording" or recordings < 1):
+        raise InputError("--recordings is the recording preset's number of recordings: at least 1"
+                         if name == "recording" else "--recordings is for the recording preset")  # fmt: skip
+    cfg = _recording(frames, robots, recordings) if name == "recording" else _PRESET_MAKERS[name](frames)
     if robots:
         if name == "paper":
             raise InputError("--robot: the paper preset is its own recordings' robots; choose recording, freecam, "
@@ -339,12 +348,16 @@ def _paper(frames: int | None) -> GeneratorConfig:
     return _tripods("paper", recordings, RandomisationConfig(occluder_probability=0.15))
 
 
-def _recording(frames: int | None, robots: tuple[str, ...] | None = None) -> GeneratorConfig:
+def _recording(
+    frames: int | None, robots: tuple[str, ...] | None = None, recordings: int | None = None
+) -> GeneratorConfig:
     """Fixed cameras for any robot (``robots``, else the URs): the paper's kind of recording (a tripod per
     recording, a robot program stepping the joints, the looks kept while the robot moves) in the `lab` preset's
-    rooms, three recordings per robot, each robot's tripod distances its description's."""
+    rooms, its light drifting and people walking through, three recordings per robot (or ``recordings``, the
+    robots taking turns), each robot's tripod distances its description's."""
     robots = tuple(robots or ROBOT_NAMES)
-    return _tripods("recording", _recordings_of(robots, frames), _lab_by_day(occluder_probability=0.15), robots)
+    lab = _lab_by_day(occluder_probability=0.15, light_drift=RECORDING_LIGHT_DRIFT, people_passing=RECORDING_PEOPLE)
+    return _tripods("recording", _recordings_of(robots, frames, recordings), lab, robots)
 
 
 def _tripods(
@@ -370,16 +383,24 @@ def _tripods(
     )
 
 
-def _recordings_of(robots: tuple[str, ...] | list[str], frames: int | None) -> list[Recording]:
-    """``RECORDINGS_PER_ROBOT`` recordings of each robot (names or description files), ``frames`` (default
-    ``RECORDING_FRAMES`` a recording) shared out as evenly as they go."""
-    n = RECORDINGS_PER_ROBOT * len(robots)
+def _recordings_of(
+    robots: tuple[str, ...] | list[str], frames: int | None, recordings: int | None = None
+) -> list[Recording]:
+    """``RECORDINGS_PER_ROBOT`` recordings of each robot (names or description files) in the robots' order, or
+    ``recordings`` of them with the robots taking turns; ``frames`` (default ``RECORDING_FRAMES`` a recording)
+    shared out as evenly as they go."""
+    if recordings is None:
+        robots_of = [r for r in robots for _ in range(RECORDINGS_PER_ROBOT)]
+    else:
+        robots_of = sorted((robots[i % len(robots)] for i in range(recordings)), key=list(robots).index)
+    n = len(robots_of)
     total = frames if frames is not None else RECORDING_FRAMES * n
     if total < n:
         raise InputError(f"--frames: the recording preset makes {n} recordings; give at least {n} frames")
     counts = [total // n + (i < total % n) for i in range(n)]
-    return [Recording(f"{load_robot(r).name}-{k + 1}", r, counts[i * RECORDINGS_PER_ROBOT + k])
-            for i, r in enumerate(robots) for k in range(RECORDINGS_PER_ROBOT)]  # fmt: skip
+    names = [load_robot(r).name for r in robots_of]
+    return [Recording(f"{name}-{names[:i].count(name) + 1}", r, counts[i])
+            for i, (r, name) in enumerate(zip(robots_of, names, strict=True))]  # fmt: skip
 
 
 def _freecam(frames: int | None) -> GeneratorConfig:

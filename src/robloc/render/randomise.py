@@ -185,6 +185,21 @@ class EffectShapes:
     glare: Range = (0.3, 1.0)  # strength, share of white
 
 
+@dataclass(frozen=True)
+class PeopleShapes:
+    """People walking through a fixed camera's view (``people_passing``; ``sample_walks``): a figure of two
+    legs, two arms (capsules), a body (a box) and a head (a sphere), crossing the view on a straight line in
+    front of the robot or behind it, its legs and arms swinging."""
+
+    height: Range = (1.55, 1.95)
+    walk_frames: tuple[int, int] = (3, 8)  # the frames one walk through the view spans
+    in_front: float = 0.5  # share of walks between the camera and the robot (where there is room)
+    nearest: float = 0.8  # no nearer the camera than this (m)
+    clearance: Range = (0.3, 1.5)  # how far beyond the robot's reach a walk passes (m), in front or behind
+    swing: Range = (12.0, 30.0)  # the legs' and arms' swing either way (degrees)
+    skin: Ranges3 = ((0.3, 0.95), (0.2, 0.8), (0.15, 0.7))  # the head's colour
+
+
 @dataclass
 class RandomisationConfig:
     """The knobs of domain randomisation, each a range or a probability."""
@@ -239,6 +254,12 @@ class RandomisationConfig:
     # bytes.
     tool_probability: float = 0.0
     twin_probability: float = 0.0
+    # What changes while a fixed camera records (recordings whose looks stay): the lights' slow drift (each
+    # recording's lights, ambient and headlight swing by up to this share of their intensity: a cloud, a lamp
+    # switched on) and people walking through the view (about this share of a recording's frames shows one,
+    # ``PeopleShapes``). Off unless a preset turns them on; off, left out of meta.json.
+    light_drift: float = 0.0
+    people_passing: float = 0.0
     # Which tools a tool is drawn from (``TOOLS``; the held-out scene families, robloc.dataset.families, keep some
     # out). Left out of meta.json while all of them, so older data sets keep their bytes.
     tool_kinds: tuple[str, ...] = TOOLS
@@ -256,9 +277,12 @@ class RandomisationConfig:
     lighting: LightingShapes = field(default_factory=LightingShapes)
     windows: WindowShapes = field(default_factory=WindowShapes)
     effects: EffectShapes = field(default_factory=EffectShapes)
+    people: PeopleShapes = field(default_factory=PeopleShapes)
 
     def to_dict(self) -> dict:
         d = asdict(self)
+        if d["people_passing"] == 0.0:  # nobody walks: the shapes of people draw nothing
+            del d["people"]
         for knob in _NEWER_KNOBS:  # data sets made before a knob keep their meta.json while it is off
             if d[knob] == 0.0:
                 del d[knob]
@@ -273,7 +297,7 @@ class RandomisationConfig:
     def from_dict(cls, d: dict) -> RandomisationConfig:
         """The config ``to_dict`` wrote; shape groups it left out are as they were then (the defaults)."""
         d = {k: _tuples(v) for k, v in d.items()}
-        for group, kind in _SHAPE_GROUPS.items():
+        for group, kind in {**_SHAPE_GROUPS, "people": PeopleShapes}.items():
             if group in d:
                 d[group] = kind(**d[group])
         return cls(**d)
@@ -283,7 +307,7 @@ class RandomisationConfig:
         return SceneConfig(
             lights=[],
             collision=True,
-            spare_props=self.max_props,
+            spare_props=self.max_props + (PERSON_PARTS if self.people_passing > 0 else 0),
             spare_lights=self.max_lights,
             textures=self.texture_slots,
             tool_parts=TOOL_PARTS if self.tool_probability > 0 else 0,
@@ -291,7 +315,7 @@ class RandomisationConfig:
         )
 
 
-_NEWER_KNOBS = ("tool_probability", "twin_probability")
+_NEWER_KNOBS = ("tool_probability", "twin_probability", "light_drift", "people_passing")
 _SHAPE_GROUPS = {
     "support": SupportShapes,
     "surroundings": SurroundingShapes,
@@ -327,6 +351,57 @@ def _tuples(value):
 
 
 TOOL_PARTS = 4  # the most primitives one tool is made of
+PERSON_PARTS = 6  # a walking person's primitives (``SceneRandomiser.place_person``), beyond the props' pool
+
+
+@dataclass(frozen=True)
+class Walk:
+    """One person's walk through a fixed camera's view (``sample_walks``): from frame ``start`` for ``frames``
+    frames, across the view on a line ``clearance`` beyond the robot's reach (in front of the robot where
+    ``in_front`` and there is room, else behind it), left to right or back (``direction``)."""
+
+    start: int
+    frames: int
+    in_front: bool
+    depth: float  # where in the room in front of the robot the line runs (0: nearest the camera, 1: the robot)
+    clearance: float
+    direction: int  # +1 or -1
+    height: float
+    swing: float  # degrees
+    clothes: tuple[tuple[float, float, float], tuple[float, float, float]]  # top, trousers
+    skin: tuple[float, float, float]
+
+    def shows(self, k: int) -> bool:
+        """Whether frame ``k`` of the recording is one of this walk's."""
+        return self.start <= k < self.start + self.frames
+
+
+def sample_walks(rng: np.random.Generator, shapes: PeopleShapes, share: float, frames: int) -> list[Walk]:
+    """The walks through one recording of ``frames`` frames, so that about ``share`` of its frames show a person
+    (none at 0), each at its own time, in its own clothes."""
+    if share <= 0 or frames < 1:
+        return []
+    walks = []
+    for _ in range(max(1, round(share * frames / np.mean(shapes.walk_frames)))):
+        length = min(frames, int(rng.integers(shapes.walk_frames[0], shapes.walk_frames[1] + 1)))
+        walks.append(Walk(
+            start=int(rng.integers(0, frames - length + 1)), frames=length,
+            in_front=bool(rng.uniform() < shapes.in_front), depth=float(rng.uniform()),
+            clearance=_uniform(rng, shapes.clearance), direction=int(rng.choice([-1, 1])),
+            height=_uniform(rng, shapes.height), swing=_uniform(rng, shapes.swing),
+            clothes=(tuple(random_colour(rng)), tuple(random_colour(rng) * rng.uniform(0.3, 0.8))),
+            skin=tuple(float(rng.uniform(*r)) for r in shapes.skin),
+        ))  # fmt: skip
+    return walks
+
+
+def light_drift(rng: np.random.Generator, amount: float, frames: int) -> np.ndarray:
+    """Each frame's light as a share of the recording's own (``frames`` values): a slow swing of up to ``amount``
+    either way, a part of a cycle to a cycle and a half over the recording (ones where ``amount`` is 0)."""
+    if amount <= 0:
+        return np.ones(frames)
+    a, cycles, phase = rng.uniform(0.3, 1.0) * amount, rng.uniform(0.3, 1.5), rng.uniform(0, 2 * np.pi)
+    return 1 + a * np.sin(2 * np.pi * cycles * np.arange(frames) / max(1, frames) + phase)
 
 
 @dataclass
@@ -495,7 +570,8 @@ class SceneRandomiser:
         self.photos = photos
         m = renderer.model
         self._mj = mj
-        self._props = [mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, f"{PROP_PREFIX}{i}") for i in range(cfg.max_props)]
+        spare = cfg.scene_config().spare_props  # the props' pool, and a person's parts beyond it
+        self._props = [mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, f"{PROP_PREFIX}{i}") for i in range(spare)]
         self._floor = mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, FLOOR)
         self._robot_geoms = np.array(
             [
@@ -542,8 +618,10 @@ class SceneRandomiser:
         for p in room.props:
             self._place(p)
 
-    def _place(self, p: Prop) -> int | None:
-        if len(self._used) >= len(self._props):
+    def _place(self, p: Prop, spare: bool = False) -> int | None:
+        """Show prop ``p`` with the next geom of the pool (``max_props`` of them; ``spare``: the person's parts
+        beyond it too); None where the pool is used up."""
+        if len(self._used) >= (len(self._props) if spare else self.cfg.max_props):
             return None
         g = self._props[len(self._used)]
         m = self.renderer.model
@@ -624,13 +702,63 @@ class SceneRandomiser:
             self._place_twin(rng, eye, reach)
         self._drop_props_touching_robot()
 
-    def set_looks(self, rng: np.random.Generator) -> None:
-        """Surfaces (textures, colours), light, and the robot's own colours and shine."""
-        self._surfaces(rng)
+    def set_looks(self, rng: np.random.Generator, steady: bool = False) -> None:
+        """Surfaces (textures, colours), light, and the robot's own colours and shine. ``steady``: ``rng`` is a
+        recording's, the same for all its frames, so a prop hidden in this frame (the robot passes through it)
+        draws its looks all the same: the props after it keep theirs."""
+        self._surfaces(rng, every_prop=steady)
         self._lights(rng)
         self._robot_look(rng)
         if self._tool:
             self._mount_tool(rng)
+
+    def dim_lights(self, factor: float) -> None:
+        """The lights as ``set_looks`` set them, times ``factor`` (a recording's drift, ``light_drift``)."""
+        m = self.renderer.model
+        m.light_diffuse[:] = np.clip(m.light_diffuse * factor, 0, 1)
+        m.vis.headlight.ambient[:] = np.clip(np.asarray(m.vis.headlight.ambient) * factor, 0, 1)
+        m.vis.headlight.diffuse[:] = np.clip(np.asarray(m.vis.headlight.diffuse) * factor, 0, 1)
+        self._mj.mj_camlight(m, self.renderer.data)
+
+    def place_person(self, walk: Walk, k: int, T_cam_base: np.ndarray, half_fov: float, reach: float) -> None:
+        """Frame ``k`` of ``walk``: the person where the walk has got to, crossing the view of a camera at
+        ``T_cam_base`` whose view is ``half_fov`` (radians) either side, beyond ``reach`` of the robot's base.
+        Call after ``set_looks`` (the person's colours are its walk's, never the frame's draws)."""
+        eye = invert_transform(T_cam_base)[:3, 3]
+        ahead = -eye[:2] / max(1e-6, float(np.linalg.norm(eye[:2])))  # across the floor, camera to base
+        distance = float(np.linalg.norm(eye[:2]))
+        room = distance - reach - walk.clearance - self.cfg.people.nearest  # in front of the robot
+        d = self.cfg.people.nearest + walk.depth * room if walk.in_front and room > 0 else distance + reach
+        d += 0.0 if walk.in_front and room > 0 else walk.clearance
+        across = np.array([-ahead[1], ahead[0]])
+        half = d * math.tan(half_fov) + 0.6  # from just outside the view to just outside its other side
+        t = (k - walk.start + 0.5) / walk.frames
+        feet = eye[:2] + ahead * d + across * walk.direction * half * (2 * t - 1)
+        forward = across * walk.direction
+        yaw = math.atan2(forward[1], forward[0])
+        h, swing = walk.height, math.radians(walk.swing) * (1 if k % 2 else -1)
+        hip, shoulder, head = 0.52 * h, 0.8 * h, 0.065 * h
+        leg, arm = hip / 2, 0.17 * h  # half a leg's length (hip to floor), an arm's
+        top, trousers = walk.clothes
+        parts = [  # (kind, size, centre in the person's frame: x forward, y left, z up from the feet; tilt, colour)
+            ("capsule", (0.065, leg - 0.065, 0), (0.0, 0.09, hip), swing, trousers),
+            ("capsule", (0.065, leg - 0.065, 0), (0.0, -0.09, hip), -swing, trousers),
+            ("box", (0.11, 0.19, (shoulder - hip) / 2 + 0.03), (0.0, 0.0, (hip + shoulder) / 2 + 0.03), 0.0, top),
+            ("sphere", (head, 0, 0), (0.0, 0.0, h - head), 0.0, walk.skin),
+            ("capsule", (0.045, arm - 0.045, 0), (0.0, 0.245, shoulder), -swing, top),
+            ("capsule", (0.045, arm - 0.045, 0), (0.0, -0.245, shoulder), swing, top),
+        ]
+        turn = Rotation.from_euler("z", yaw)
+        m = self.renderer.model
+        for kind, size, (x, y, z), tilt, colour in parts:
+            # legs and arms hang from the hip and the shoulder, turned about the person's left axis
+            turned = turn * Rotation.from_euler("y", tilt)
+            hang = np.array([0.0, 0.0, -(size[1] + size[0])]) if kind == "capsule" else np.zeros(3)
+            centre = turn.apply([x, y, 0.0]) + np.array([0, 0, z]) + turned.apply(hang)
+            pos = (feet[0] + centre[0], feet[1] + centre[1], self.floor_z + centre[2])
+            g = self._place(Prop(kind, size, pos, tuple(np.roll(turned.as_quat(), 1)), "person"), spare=True)
+            if g is not None:
+                m.geom_rgba[g] = (*np.clip(colour, 0, 1), 1.0)
 
     def _mount_tool(self, rng: np.random.Generator) -> None:
         """Hide the flange's tool parts, then, with ``tool_probability``, shape and paint a tool from them."""
@@ -778,9 +906,10 @@ class SceneRandomiser:
                 self.renderer.model.geom_pos[g] = (0.0, 0.0, -50.0)
 
     # -- looks --------------------------------------------------------------------------------------------------
-    def _surfaces(self, rng: np.random.Generator) -> None:
+    def _surfaces(self, rng: np.random.Generator, every_prop: bool = False) -> None:
         """Colours and textures: first which surface shows which texture slot, then paint only the slots in use
-        (a slot no surface shows this frame keeps old pixels, which nothing sees)."""
+        (a slot no surface shows this frame keeps old pixels, which nothing sees). ``every_prop``: hidden props
+        draw as shown ones do (their slots painted too), so that what the others draw does not depend on them."""
         cfg, m, r = self.cfg, self.renderer.model, self.renderer
         s = cfg.surfaces
         used_slots: set[int] = set()
@@ -798,19 +927,22 @@ class SceneRandomiser:
             "occluder": (6, 7),
         }
         for g, p in self._used:
-            if m.geom_rgba[g, 3] == 0.0:
+            hidden = bool(m.geom_rgba[g, 3] == 0.0)
+            if hidden and not every_prop:
                 continue
             metal = p.metal or (p.role == "support" and rng.uniform() < s.metal_support)
             colour = np.full(3, rng.uniform(*s.metal_grey)) if metal else random_colour(rng)
-            m.geom_rgba[g] = (*colour, 1.0)
-            m.geom_matid[g] = -1
+            if not hidden:
+                m.geom_rgba[g] = (*colour, 1.0)
+                m.geom_matid[g] = -1
             if p.metal:
                 continue
             choices = [c for c in slots_by_role[p.role] if c < cfg.texture_slots]
             if choices and rng.uniform() < cfg.textured_share:
                 slot = choices[int(rng.integers(len(choices)))]
-                m.geom_matid[g] = self._materials[slot]
-                m.geom_rgba[g] = (1.0, 1.0, 1.0, 1.0)
+                if not hidden:
+                    m.geom_matid[g] = self._materials[slot]
+                    m.geom_rgba[g] = (1.0, 1.0, 1.0, 1.0)
                 used_slots.add(slot)
         size = r.scene_config.texture_size
         for slot in sorted(used_slots):
