@@ -23,6 +23,8 @@ def test_settings_go_through_plain_json_and_come_back_equal():
     assert InferenceSettings.from_json({}) == InferenceSettings(**ABSENT_MEANS)
     assert InferenceSettings.from_json({}).type_vote_below is None  # saved before the vote could be skipped
     assert InferenceSettings().type_vote_below == 0.9  # a model made today skips it where the type is sure
+    assert InferenceSettings.from_json({}).fit_iterations == 30  # saved before: the fit's every step
+    assert InferenceSettings().fit_iterations == 10
 
 
 def test_the_presets_are_made_from_the_default_and_saved_whole():
@@ -34,6 +36,7 @@ def test_the_presets_are_made_from_the_default_and_saved_whole():
     assert fast.mask_logit == refined.mask_logit == 1.5  # the model's own choices go with every preset
     assert refined.refine == RefineSettings() and refined.grow_tries == 2
     assert refined.type_vote_below is None  # the surer path votes on every image
+    assert refined.fit_iterations == 30  # ... and its fit takes every step
     assert InferenceSettings.from_json(saved["default"]) == base
 
 

@@ -498,3 +498,28 @@ def test_render_and_compare_answers_with_a_quality_a_silhouette_and_the_trusted_
         r = metrics["fitted"]["refined"]
         assert 0 < r["silhouette_iou"]["median"] <= 1 and 0 < r["quality"]["median"] <= 1
         assert "Render and compare" in (tmp_path / "report" / "report.md").read_text()
+
+
+def test_the_fit_takes_the_settings_steps_where_the_angles_are_unknown_and_its_own_where_they_are_given(
+    two_stage, frames, monkeypatch
+):
+    """``fit_iterations``: the fit from its starts takes at most the settings' steps with the joint angles unknown;
+    with them given (the camera pose wants every step) the fit's own; a caller's ``iterations`` wins."""
+    import robloc.infer.api as api
+    from robloc.fit import FIT_ITERATIONS
+
+    steps = []
+    fit = api.fit_candidates
+    monkeypatch.setattr(api, "fit_candidates", lambda *a, **k: steps.append(k["iterations"]) or fit(*a, **k))
+    loc = Localiser.load(two_stage).configure(fit_iterations=4)
+    data = Dataset(frames)
+    f = data.frames[0]
+    reading = loc.read(data.rgb(f), data.intrinsics)
+    assert reading.robot_found
+    free = loc.answer(reading)
+    assert steps == [4] and free.joint_angles is not None
+    loc.answer(reading, joint_angles=f.q)
+    loc.answer(reading, iterations=7)
+    assert steps == [4, FIT_ITERATIONS, 7]
+    with pytest.raises(InputError, match="fit_iterations must be >= 1"):
+        loc.configure(fit_iterations=0)

@@ -38,6 +38,7 @@ from robloc.robots import Robot, load_robot
 from robloc.robots.meshes import surface_points
 
 PRUNE_AFTER, KEEP_STARTS = 4, 3  # LM iterations on every start, then only on the best few
+FIT_ITERATIONS = 30  # LM iterations at most, where a caller does not say
 # Stop once the best cost improves by less than this share for STALL_STEPS iterations running: sub-pixel steps
 # by then, far below the keypoints' own error.
 STALL_TOLERANCE, STALL_STEPS = 1e-4, 2
@@ -174,7 +175,7 @@ def fit_robot(
     q: np.ndarray | None = None,
     depth_weight: float = DEPTH_WEIGHT,
     scale_px: float = 3.0,
-    iterations: int = 30,
+    iterations: int = FIT_ITERATIONS,
     outline_weight: float = OUTLINE_WEIGHT,
 ) -> FitResult:
     """Fit ``robot`` to one image's keypoints: joint angles and ``T_cam_base``, or only ``T_cam_base`` when the
@@ -193,7 +194,7 @@ def fit_candidates(
     q: np.ndarray | None = None,
     depth_weight: float = DEPTH_WEIGHT,
     scale_px: float = 3.0,
-    iterations: int = 30,
+    iterations: int = FIT_ITERATIONS,
     outline_weight: float = OUTLINE_WEIGHT,
     start: FitResult | None = None,
     keep: int = KEEP_STARTS,
@@ -219,7 +220,7 @@ def fit_camera(
     qs: list[np.ndarray],
     depth_weight: float = DEPTH_WEIGHT,
     scale_px: float = 3.0,
-    iterations: int = 30,
+    iterations: int = FIT_ITERATIONS,
     outline_weight: float = OUTLINE_WEIGHT,
     with_covariance: bool = False,
 ) -> FitResult:

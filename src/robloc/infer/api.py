@@ -25,7 +25,7 @@ from scipy.spatial.transform import Rotation
 
 from robloc.camera import Intrinsics, focus_box, pixels_to_json, square_box
 from robloc.errors import InputError, RoblocError
-from robloc.fit import FitResult, Observation, TooFewKeypoints, fit_candidates
+from robloc.fit import FIT_ITERATIONS, FitResult, Observation, TooFewKeypoints, fit_candidates
 from robloc.images import check_intrinsics, read_image, reduced, reduction
 from robloc.infer.onnx import _cached_onnx, _onnx_session, _part_sessions, graph_parts
 from robloc.infer.settings import PRESETS, InferenceSettings, read_settings
@@ -626,11 +626,12 @@ class Localiser:
         fit: bool = True,
         robot: str | None = None,
         start: FitResult | None = None,
-        iterations: int = 30,
+        iterations: int | None = None,
     ) -> Prediction:
         """The ``Prediction`` from a ``read``: the robot type, and the kinematic fit unless ``fit=False``. With
         ``start`` (a fit of the same robot type: the previous frame's, in a video), the fit follows one solution
-        from it instead of its starts (``robloc.fit.fit_candidates``), for at most ``iterations`` steps."""
+        from it instead of its starts (``robloc.fit.fit_candidates``), for at most ``iterations`` steps (None: the
+        settings' ``fit_iterations`` from the starts with the angles unknown, else the fit's own)."""
         r = reading
         if not r.robot_found:
             return self._nothing(r, joint_angles, robot)
@@ -652,6 +653,9 @@ class Localiser:
                     result = refined.fit
                 else:  # from the robot's starts, or from ``start`` alone
                     obs = self.observation(r, self.robots.index(robot_type))
+                    if iterations is None:
+                        free = joint_angles is None and start is None
+                        iterations = s.fit_iterations if free else FIT_ITERATIONS
                     result = fit_candidates(load_robot(robot_type), obs, r.user, q=joint_angles, iterations=iterations,
                                             outline_weight=s.outline_weight, start=start)[0]  # fmt: skip
                 kp_cam, kp_px, q, T, residual = (

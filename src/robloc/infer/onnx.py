@@ -87,9 +87,12 @@ def _onnx_session(path: str | Path | None):
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     # Each session keeps its own thread pool, whose threads spin after a run waiting for more work: with a
     # localiser's several sessions run one after another, the last one's spinning threads take the cores from
-    # the next. Off, the shipped model's whole path ran 315 -> 253 ms per image (30 seed-7 frames, this 2-core
-    # CPU; with the close look's parts 197 ms), though one graph alone runs 10-30 % slower without the spinning.
-    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    # the next (the shipped model's whole path ran 315 ms per image spinning, 253 without: 30 seed-7 frames, this
+    # 2-core CPU), though one graph alone runs 10-30 % slower without the spinning. So they spin within a run,
+    # between its operators, and stop as it returns: the bench image read 34.3 -> 32.5 ms with the fit (two runs
+    # of 30 each, each setting in its own process; spinning without the stop 56 ms), docs/inference.md.
+    options.add_session_config_entry("session.intra_op.allow_spinning", "1")
+    options.add_session_config_entry("session.force_spinning_stop", "1")
     try:
         return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
     except Exception as e:  # onnxruntime raises its own exception types for unreadable models

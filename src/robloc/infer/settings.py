@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from robloc.errors import InputError
+from robloc.fit import FIT_ITERATIONS
 from robloc.infer.stages import Gate
 from robloc.refine import RefineSettings
 
@@ -32,7 +33,7 @@ PRESETS = ("default", "fast", "refined")
 SETTINGS_VERSION = 1
 # What a setting a model.json lacks means, where that is not today's default: the behaviour the model was saved
 # with, from before the setting existed (its answers do not change when robloc does)
-ABSENT_MEANS: dict[str, Any] = {"type_vote_below": None}
+ABSENT_MEANS: dict[str, Any] = {"type_vote_below": None, "fit_iterations": FIT_ITERATIONS}
 
 
 @dataclass(frozen=True)
@@ -88,6 +89,10 @@ class InferenceSettings:
     # (docs/geometry.md, "The fit's robust scale"), and the robot's outline against the mask weighs this much
     # (``robloc.fit``; 0: the keypoints alone)
     fit_scale_of_crop: float = 0.02
+    # the fit's steps from its starts where the joint angles are not given (given: the fit's own 30, which the
+    # camera pose needs): 10 fitted the validation renders' joints as well as 30, a millisecond sooner
+    # (docs/geometry.md, "The fit's steps")
+    fit_iterations: int = 10
     outline_weight: float = 0.0
     # -- render and compare after the fit (``robloc.refine``); None leaves it out
     refine: RefineSettings | None = None
@@ -102,6 +107,8 @@ class InferenceSettings:
         for name in at_least_zero:
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise InputError(f"inference setting {name} must be a number >= 0, got {getattr(self, name)}")
+        if self.fit_iterations < 1:
+            raise InputError(f"inference setting fit_iterations must be >= 1, got {self.fit_iterations}")
         if self.close_passes < 1:
             raise InputError(f"inference setting close_passes must be >= 1, got {self.close_passes}")
         if self.type_vote_below is not None and not (0 < self.type_vote_below <= 1):
@@ -127,7 +134,7 @@ class InferenceSettings:
             return replace(self, close_view_scales=(), close_view_shifts=(), search_below=0.0)
         if name == "refined":  # the slower, surer path: the type vote on every image
             return replace(self, refine=self.refine or RefineSettings(), grow_tries=self.grow_tries or 2,
-                           type_vote_below=None)  # fmt: skip
+                           type_vote_below=None, fit_iterations=FIT_ITERATIONS)  # fmt: skip
         raise InputError(f"no inference preset {name!r} (known: {', '.join(PRESETS)})")
 
     def to_json(self) -> dict[str, Any]:

@@ -754,5 +754,6 @@ def _two_stage_description(card: dict, f_cfg: dict, c_cfg: dict) -> str:
         )
         + f"{WRIST_WORDS if s.distal_pass else ''}. `robloc.fit` fits the chain "
         "of the close look's robot type (or the one the user gives) to its "
-        "keypoints and depths. See docs/geometry.md."
+        f"keypoints and depths, in at most {s.fit_iterations} steps where the joint angles are not given. See "
+        "docs/geometry.md."
     )
