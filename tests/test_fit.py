@@ -84,6 +84,25 @@ def test_given_joint_angles_give_the_camera_from_one_image_or_several(rng):
     assert _angle_deg(many.T_cam_base[:3, :3], T[:3, :3]) < single_r
 
 
+def test_the_stacked_camera_fit_starts_from_each_images_pose_not_the_first_images_alone(rng):
+    """``fit_camera(starts=)``: the stacked fit follows each given pose (calibrate passes the images' own) and keeps
+    the one that explains every image best, so a first image whose depths are wild (its rigid start far off) does
+    not decide the basin; without starts it starts from the first image alone."""
+    robot = load_robot("ur5")
+    _, T, _ = _scene(robot, rng)
+    qs = [random_q(robot, rng) for _ in range(8)]
+    obs = [Observation.from_points(transform_points(T, robot.keypoints(q)), K) for q in qs]
+    obs[0] = Observation(obs[0].keypoints_px, obs[0].depth[::-1] * 4.0, obs[0].confidence)  # depths scrambled
+    turned = T.copy()
+    turned[:3, :3] = T[:3, :3] @ np.array([[-1.0, 0, 0], [0, -1, 0], [0, 0, 1]])  # a start on the far side
+    near = T.copy()
+    near[:3, 3] += [0.05, -0.03, 0.1]
+    fit = fit_camera(robot, obs, K, qs, depth_weight=0.0, starts=[turned, near])
+    np.testing.assert_allclose(fit.T_cam_base, T, atol=1e-5)
+    alone = fit_camera(robot, obs, K, qs, depth_weight=0.0, starts=[turned])  # one bad start: the fit follows it
+    assert not np.allclose(alone.T_cam_base, T, atol=1e-3)
+
+
 def test_the_stacked_camera_fits_covariance_is_the_scatter_of_its_answer_under_noise(rng):
     """``fit_camera``'s covariance (images as the independent draws) against the scatter of its answers over
     many noise draws of the same scene: the same size (the sandwich is an estimate from one draw, and a little too

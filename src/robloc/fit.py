@@ -223,17 +223,23 @@ def fit_camera(
     iterations: int = FIT_ITERATIONS,
     outline_weight: float = OUTLINE_WEIGHT,
     with_covariance: bool = False,
+    starts: list[np.ndarray] | None = None,
 ) -> FitResult:
     """One ``T_cam_base`` for a fixed camera from several images with known joint angles (marker-free hand-eye
     calibration); the result's keypoints and residual are those of the first image, and ``with_covariance`` its
-    pose's covariance (``FitResult.covariance``)."""
+    pose's covariance (``FitResult.covariance``). The fit starts from the first image's keypoints fitted rigidly,
+    or from each of ``starts`` (4x4 poses: the images' own, say), keeping the one that explains every image best."""
     if not observations or len(observations) != len(qs):
         raise InputError(f"fit_camera needs one joint-angle vector per image: {len(observations)} images, {len(qs)}")
     for o in observations:
         o.check(robot.n_keypoints, intrinsics)
     q_all = np.stack([robot.check_q(q) for q in qs])
     problem = _Problem(robot, observations, intrinsics, q_all, depth_weight, scale_px, outline_weight)
-    result = problem.solve(q_all[:1], iterations)
+    if starts:
+        T = np.stack([np.asarray(s, dtype=np.float64) for s in starts])
+        result = problem.solve(np.repeat(q_all[:1], len(T), axis=0), iterations, (T[:, :3, :3], T[:, :3, 3]))
+    else:
+        result = problem.solve(q_all[:1], iterations)
     if with_covariance:
         result.covariance = problem.covariance(result.T_cam_base[:3, :3], result.T_cam_base[:3, 3])
     return result

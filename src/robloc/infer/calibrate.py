@@ -3,7 +3,8 @@
 
 Each image is read by the localiser and fitted alone with its joint angles (``robloc.fit.fit_camera``); images
 where no robot was found, the fit failed, or whose single-image pose is far from the others' (a robust cut around
-their median) are left out; the rest are fitted together into one ``T_cam_base``. The spread of the single-image
+their median) are left out; the rest are fitted together into one ``T_cam_base``, from each kept image's own pose
+(the one that explains every image best: not the first image's alone). The spread of the single-image
 poses around it says how far to trust it. Written as YAML with the 4x4 matrix, the translation and quaternion
 ``static_transform_publisher`` and tf2 take, and the command line that publishes it.
 """
@@ -123,7 +124,7 @@ def calibrate(
     robot: Robot, observations: list[Observation | None], qs: list[np.ndarray], intrinsics: Intrinsics,
     sources: list[str], reasons: list[str] | None = None, outline_weight: float = OUTLINE_WEIGHT,
     evidences: list[Evidence | None] | None = None, settings: RefineSettings | None = None,
-    depth_weight: float = CALIBRATION_DEPTH_WEIGHT,
+    depth_weight: float = CALIBRATION_DEPTH_WEIGHT, from_each_image: bool = True,
 ) -> Calibration:  # fmt: skip
     """One ``T_cam_base`` from per-image observations (None: nothing seen, with ``reasons``) and joint angles
     (``outline_weight``: the fit's, ``robloc.fit.fit_camera``). With each image's ``evidences`` (render and
@@ -166,8 +167,10 @@ def calibrate(
         residual = float(np.sqrt(np.mean([frames[i].residual_px ** 2 for i in used])))
         covariance = UNCERTAINTY_SCALE**2 * pose_covariance([frames[i].T_cam_base for i in used], T)
     else:  # one pose for every image's keypoints, as uncertain as the stacked problem says
+        starts = [frames[i].T_cam_base for i in used] if from_each_image else None
         joint = fit_camera(robot, [observations[i] for i in used], intrinsics, [qs[i] for i in used],
-                           outline_weight=outline_weight, with_covariance=True, depth_weight=depth_weight)  # fmt: skip
+                           outline_weight=outline_weight, with_covariance=True, depth_weight=depth_weight,
+                           starts=starts)  # fmt: skip
         T, residual = joint.T_cam_base, joint.residual_px
         covariance = UNCERTAINTY_SCALE**2 * joint.covariance
     t_err = [np.linalg.norm(frames[i].T_cam_base[:3, 3] - T[:3, 3]) for i in used]
