@@ -520,6 +520,14 @@ def test_walks_and_light_drift_are_drawn_per_recording():
     assert light.shape == (30,) and np.all(np.abs(light - 1) <= 0.3) and np.ptp(light) > 0
     assert np.all(np.abs(np.diff(light)) < 0.3 * 2 * np.pi * 1.5 / 30 + 1e-9)  # slow: at most 1.5 cycles
     assert np.array_equal(light_drift(rng, 0.0, 5), np.ones(5))
+    # the people's shapes enter meta.json and its hash where people walk (and are left out where none do)
+    from robloc.dataset.format import meta_hash
+    from robloc.dataset.generate import dataset_meta
+
+    cfg = preset_config("recording", frames=6, size=(64, 53), robots=("ur5",), recordings=1)
+    taller = replace(cfg, randomisation=replace(cfg.randomisation, people=PeopleShapes(height=(1.6, 2.0))))
+    assert meta_hash(dataset_meta(cfg, 1, None, None)) != meta_hash(dataset_meta(taller, 1, None, None))
+    assert "people" in dataset_meta(cfg, 1, None, None)["config"]["randomisation"]
 
 
 @pytest.mark.slow
