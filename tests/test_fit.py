@@ -103,6 +103,25 @@ def test_the_stacked_camera_fit_starts_from_each_images_pose_not_the_first_image
     assert not np.allclose(alone.T_cam_base, T, atol=1e-3)
 
 
+def test_calibrate_starts_the_stacked_fit_from_a_few_images_poses_spread_over_the_recording(rng, monkeypatch):
+    """``calibrate``: at most ``JOINT_STARTS`` of the kept images' own poses start the stacked fit (each start is
+    the whole problem again), spread from the first image to the last; the answer is the true pose."""
+    import robloc.infer.calibrate as cal
+
+    robot = load_robot("ur5")
+    _, T, _ = _scene(robot, rng)
+    qs = [random_q(robot, rng) for _ in range(20)]
+    obs = [Observation.from_points(transform_points(T, robot.keypoints(q)), K) for q in qs]
+    seen = []
+    fit = cal.fit_camera
+    monkeypatch.setattr(cal, "fit_camera", lambda *a, **k: seen.append(k.get("starts")) or fit(*a, **k))
+    result = cal.calibrate(robot, obs, qs, K, [f"image {i}" for i in range(20)])
+    joint = seen[-1]
+    assert joint is not None and len(joint) == cal.JOINT_STARTS
+    assert joint[0] is result.frames[0].T_cam_base and joint[-1] is result.frames[-1].T_cam_base
+    np.testing.assert_allclose(result.T_cam_base, T, atol=1e-5)
+
+
 def test_the_stacked_camera_fits_covariance_is_the_scatter_of_its_answer_under_noise(rng):
     """``fit_camera``'s covariance (images as the independent draws) against the scatter of its answers over
     many noise draws of the same scene: the same size (the sandwich is an estimate from one draw, and a little too

@@ -3,10 +3,10 @@
 
 Each image is read by the localiser and fitted alone with its joint angles (``robloc.fit.fit_camera``); images
 where no robot was found, the fit failed, or whose single-image pose is far from the others' (a robust cut around
-their median) are left out; the rest are fitted together into one ``T_cam_base``, from each kept image's own pose
-(the one that explains every image best: not the first image's alone). The spread of the single-image
-poses around it says how far to trust it. Written as YAML with the 4x4 matrix, the translation and quaternion
-``static_transform_publisher`` and tf2 take, and the command line that publishes it.
+their median) are left out; the rest are fitted together into one ``T_cam_base``, from kept images' own poses
+(``JOINT_STARTS`` of them; the one that explains every image best: not the first image's alone). The spread of the
+single-image poses around it says how far to trust it. Written as YAML with the 4x4 matrix, the translation and
+quaternion ``static_transform_publisher`` and tf2 take, and the command line that publishes it.
 """
 
 from __future__ import annotations
@@ -34,6 +34,9 @@ from robloc.robots import Robot, load_robot
 MIN_FRAMES = 3  # fewer usable images than this: no calibration
 OUTLIER_MADS = 4.0  # single-image poses this many (scaled) median deviations from the median are left out
 OUTLIER_FLOOR_M = 0.02  # ... but never closer than this: a tight cluster keeps its members
+# the stacked fit starts from at most this many of the kept images' own poses, spread evenly over the recording
+# (each start is the whole problem again for the first steps: a bag of hundreds of images would multiply it)
+JOINT_STARTS = 8
 # The stacked fit's (or the refined poses') 1-sigma is scaled by this: the images' errors are not independent
 # (one close look, one camera), so the plain estimate is too sure; chosen on rendered recordings
 # (benchmarks/calibration_coverage.py) so that the true error lies within 1-sigma in 60-75 % of them
@@ -167,7 +170,8 @@ def calibrate(
         residual = float(np.sqrt(np.mean([frames[i].residual_px ** 2 for i in used])))
         covariance = UNCERTAINTY_SCALE**2 * pose_covariance([frames[i].T_cam_base for i in used], T)
     else:  # one pose for every image's keypoints, as uncertain as the stacked problem says
-        starts = [frames[i].T_cam_base for i in used] if from_each_image else None
+        spread = np.unique(np.linspace(0, len(used) - 1, min(JOINT_STARTS, len(used))).round().astype(int))
+        starts = [frames[used[k]].T_cam_base for k in spread] if from_each_image else None
         joint = fit_camera(robot, [observations[i] for i in used], intrinsics, [qs[i] for i in used],
                            outline_weight=outline_weight, with_covariance=True, depth_weight=depth_weight,
                            starts=starts)  # fmt: skip

@@ -89,8 +89,9 @@ def _onnx_session(path: str | Path | None):
     # localiser's several sessions run one after another, the last one's spinning threads take the cores from
     # the next (the shipped model's whole path ran 315 ms per image spinning, 253 without: 30 seed-7 frames, this
     # 2-core CPU), though one graph alone runs 10-30 % slower without the spinning. So they spin within a run,
-    # between its operators, and stop as it returns: the bench image read 34.3 -> 32.5 ms with the fit (two runs
-    # of 30 each, each setting in its own process; spinning without the stop 56 ms), docs/inference.md.
+    # between its operators, and stop as it returns: the bench image read 31.4-37.4 ms with the fit against
+    # 33.7-58.1 blocking (five interleaved pairs of runs, each setting in its own process; spinning without the
+    # stop 51-62 ms), docs/inference.md.
     options.add_session_config_entry("session.intra_op.allow_spinning", "1")
     options.add_session_config_entry("session.force_spinning_stop", "1")
     try:

@@ -728,8 +728,10 @@ class SceneRandomiser:
         ahead = -eye[:2] / max(1e-6, float(np.linalg.norm(eye[:2])))  # across the floor, camera to base
         distance = float(np.linalg.norm(eye[:2]))
         room = distance - reach - walk.clearance - self.cfg.people.nearest  # in front of the robot
-        d = self.cfg.people.nearest + walk.depth * room if walk.in_front and room > 0 else distance + reach
-        d += 0.0 if walk.in_front and room > 0 else walk.clearance
+        if walk.in_front and room > 0:
+            d = self.cfg.people.nearest + walk.depth * room
+        else:  # behind it
+            d = distance + reach + walk.clearance
         across = np.array([-ahead[1], ahead[0]])
         half = d * math.tan(half_fov) + 0.6  # from just outside the view to just outside its other side
         t = (k - walk.start + 0.5) / walk.frames
