@@ -6,7 +6,9 @@ truth in 60-75 % of recordings (a 3D error within the RMS radius of its own Gaus
     MUJOCO_GL=egl .venv/bin/python benchmarks/calibration_coverage.py --seeds 101 102 --frames 12 --out out/calcov
 
 The data sets are generated into --out (kept; generated again only where missing). Prints a row per recording and
-the coverage, and with --scales the coverage each uncertainty scale would give (``calibrate.UNCERTAINTY_SCALE``).
+the coverage, and with --scales the coverage each uncertainty scale would give (``calibrate.UNCERTAINTY_SCALE``
+for the keypoints' pose, ``--keypoints-only``; ``SILHOUETTE_UNCERTAINTY_SCALE`` for the silhouettes', its depth
+part, ``SILHOUETTE_DEPTH_SIGMA``, kept as it is).
 """
 
 from __future__ import annotations
@@ -21,7 +23,12 @@ from robloc.dataset.format import Dataset
 from robloc.dataset.generate import generate
 from robloc.dataset.presets import preset_config
 from robloc.infer import Localiser
-from robloc.infer.calibrate import UNCERTAINTY_SCALE, calibrate_images
+from robloc.infer.calibrate import (
+    SILHOUETTE_UNCERTAINTY_SCALE,
+    UNCERTAINTY_SCALE,
+    calibrate_images,
+    silhouette_depth_covariance,
+)
 
 
 def recordings(data: Dataset) -> dict[str, list]:
@@ -38,7 +45,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=12, help="frames per recording")
     ap.add_argument("--model", default="default")
     ap.add_argument("--out", default="out/calcov")
-    ap.add_argument("--scales", type=float, nargs="*", default=[0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0])
+    ap.add_argument("--scales", type=float, nargs="*", default=[1.0, 2.0, 2.75, 4.0, 8.0, 10.0, 11.0, 12.0, 16.0])
+    ap.add_argument("--keypoints-only", action="store_true", help="calibrate without the silhouettes' step")
     args = ap.parse_args()
     loc = Localiser.load(args.model, backend="torch")
     rows = []
@@ -53,14 +61,19 @@ def main() -> None:
             truth = frames[0].T_cam_base
             images = [(data.rgb(f), f.q, f"{name}/{f.id}") for f in frames]
             try:
-                cal = calibrate_images(loc, images, K, robot=frames[0].robot, total=len(images))
+                cal = calibrate_images(loc, images, K, robot=frames[0].robot, total=len(images),
+                                       silhouettes=not args.keypoints_only)  # fmt: skip
             except Exception as e:  # a recording the localiser cannot calibrate from: counted apart
                 print(f"seed {seed} {name}: no calibration ({e})")
                 continue
             rot = np.degrees(Rotation.from_matrix(cal.T_cam_base[:3, :3] @ truth[:3, :3].T).magnitude())
             trans = float(np.linalg.norm(cal.T_cam_base[:3, 3] - truth[:3, 3]))
-            raw = cal.covariance / UNCERTAINTY_SCALE**2  # the estimate before the scale chosen with this script
-            rows.append((seed, name, cal.used, rot, trans, raw))
+            # the estimate before the scale chosen with this script (the silhouettes', their depth part apart, where
+            # they refined the pose)
+            depth = silhouette_depth_covariance(cal.T_cam_base) if cal.silhouette_images else np.zeros((6, 6))
+            scale = SILHOUETTE_UNCERTAINTY_SCALE if cal.silhouette_images else UNCERTAINTY_SCALE
+            raw = (cal.covariance - depth) / scale**2
+            rows.append((seed, name, cal.used, rot, trans, raw, depth))
             print(f"seed {seed} {name} ({frames[0].robot}): {cal.used} of {len(frames)} frames used; error "
                   f"{rot:.2f} deg / {100 * trans:.1f} cm; 1-sigma {cal.rotation_sigma_deg:.2f} deg / "
                   f"{100 * cal.translation_sigma_m:.1f} cm")  # fmt: skip
@@ -70,8 +83,8 @@ def main() -> None:
           f"{100 * np.median([r[4] for r in rows]):.1f} cm")  # fmt: skip
     for scale in args.scales:
         inside_r = inside_t = 0
-        for _, _, _, rot, trans, raw in rows:
-            cov = scale**2 * raw
+        for _, _, _, rot, trans, raw, depth in rows:
+            cov = scale**2 * raw + depth
             inside_r += rot <= np.degrees(np.sqrt(np.trace(cov[:3, :3])))
             inside_t += trans <= np.sqrt(np.trace(cov[3:, 3:]))
         n = len(rows)

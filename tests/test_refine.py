@@ -199,3 +199,61 @@ def test_the_contour_steps_jacobian_is_its_residuals_derivative(rng, angles_free
     numeric = np.stack([(step.residuals(e) - step.residuals(-e)) / 2e-6 for e in np.eye(n) * 1e-6], -1)
     # the distance's bilinear patches have kinks at pixel edges: compare where a step stays in one patch
     np.testing.assert_allclose(J, numeric, rtol=1e-3, atol=1e-3 * np.abs(numeric).max())
+
+
+def _perturbed(T, rng, degrees, metres):
+    from scipy.spatial.transform import Rotation
+
+    out = T.copy()
+    axis = rng.normal(size=3)
+    out[:3, :3] = Rotation.from_rotvec(np.radians(degrees) * axis / np.linalg.norm(axis)).as_matrix() @ T[:3, :3]
+    out[:3, 3] = T[:3, 3] + rng.normal(size=3) / np.sqrt(3) * metres
+    return out
+
+
+def test_one_camera_pose_is_refined_against_every_images_silhouette_at_once(rng):
+    from robloc.refine import CameraRefineSettings, refine_camera
+
+    robot = load_robot("ur5")
+    _, T = _scene(robot, rng)
+    qs = []
+    for _ in range(5):
+        q = random_q(robot, rng)
+        q[1] = rng.uniform(-np.pi + 0.3, -0.3)
+        qs.append(q)
+    masks = [silhouette_renderer("ur5").render(q, T, K) > 0.5 for q in qs]
+    start = _perturbed(T, rng, 2.0, 0.04)
+    settings = CameraRefineSettings(width=512, iterations=15)
+    out = refine_camera(robot, start, qs, masks, K, settings)
+    assert out is not None and out.images == 5 and out.steps >= 1
+    # from 2 deg / 4 cm off to within a degree and a centimetre of the camera the masks were drawn from
+    assert _angle_deg(out.T_cam_base, T) < 1.0 and np.linalg.norm(out.T_cam_base[:3, 3] - T[:3, 3]) < 0.01
+    assert out.covariance.shape == (6, 6) and np.all(np.linalg.eigvalsh(out.covariance) > -1e-12)
+    # images without a mask take no part; fewer than three with one: nothing to refine
+    assert refine_camera(robot, start, qs, [masks[0], None, masks[2], None, None], K, settings) is None
+    with pytest.raises(InputError):
+        CameraRefineSettings(width=4)
+
+
+def test_calibrate_refines_the_keypoints_pose_against_the_silhouettes(rng):
+    from robloc.infer.calibrate import calibrate
+    from robloc.refine import CameraRefineSettings
+
+    robot = load_robot("ur5")
+    _, T = _scene(robot, rng)
+    observations, masks, qs = [], [], []
+    for _ in range(6):
+        q = random_q(robot, rng)
+        q[1] = rng.uniform(-np.pi + 0.3, -0.3)
+        kp = transform_points(T, robot.keypoints(q))
+        px = K.project(kp) + 6.0  # every keypoint read 6 px right and down: a bias that every image shares
+        observations.append(Observation(px, kp[:, 2], np.ones(len(kp)), scale_px=3.0))
+        masks.append(silhouette_renderer("ur5").render(q, T, K) > 0.5)
+        qs.append(q)
+    sources = [f"image{i}" for i in range(6)]
+    keypoints = calibrate(robot, observations, qs, K, sources)
+    both = calibrate(robot, observations, qs, K, sources, masks=masks, silhouettes=CameraRefineSettings(width=512))
+    assert keypoints.silhouette_images == 0 and both.silhouette_images == 6
+    off = [np.linalg.norm(c.T_cam_base[:3, 3] - T[:3, 3]) for c in (keypoints, both)]
+    assert off[1] < 0.5 * off[0] and _angle_deg(both.T_cam_base, T) < _angle_deg(keypoints.T_cam_base, T)
+    assert both.to_yaml_dict("camera", "base")["silhouettes"]["images"] == 6

@@ -379,7 +379,10 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
                     if im.index in keep
                 )
 
-            cal, camera = calibrate_images(loc, bag_images(), K, args.robot, total=len(timed)), K
+            cal = calibrate_images(
+                loc, bag_images(), K, args.robot, total=len(timed), silhouettes=not args.keypoints_only
+            )
+            camera = K
             sheet = write_contact_sheet(cal, bag_images(), K, sheet_path, video=args.video)
     else:
         from robloc.images import read_image
@@ -394,7 +397,10 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
                 except InputError as e:
                     yield e, q, name
 
-        cal, camera = calibrate_images(loc, images(), intrinsics, args.robot, total=len(rows)), intrinsics
+        cal = calibrate_images(
+            loc, images(), intrinsics, args.robot, total=len(rows), silhouettes=not args.keypoints_only
+        )
+        camera = intrinsics
         sheet = write_contact_sheet(cal, images(), intrinsics, sheet_path, video=args.video)
     camera_frame = camera_frame or "camera"
     base_frame = args.base_frame or load_robot(cal.robot).description.base_frame  # the robot's own base
@@ -842,6 +848,11 @@ def _calibrate_parser(sub) -> None:
     p.add_argument("--robot", help="which robot it is (one of the model's types), if you know")
     p.add_argument("--outline", type=float, default=0.0, metavar="WEIGHT", help=OUTLINE_HELP)
     p.add_argument("--refine", action="store_true", help=REFINE_HELP)
+    p.add_argument(
+        "--keypoints-only", action="store_true",
+        help="the pose from the keypoints alone, without refining it against every image's silhouette at once "
+        "(faster, less accurate: docs/ros.md)",
+    )  # fmt: skip
     p.add_argument(
         "--sheet", metavar="PNG",
         help="the contact sheet: the robot drawn at the calibrated pose over each image (default: --out as .png)",

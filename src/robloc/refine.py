@@ -20,6 +20,9 @@ outline (analytic derivatives too; the better one with a true mask), each kept
 only where the image says it is better. Settings chosen on validation renders: docs/geometry.md, "Render and
 compare". Keypoints the answer does not explain (farther from its keypoint than ``trust_scales`` robust
 scales) are reported untrusted, and the answer's cost becomes one quality score in (0, 1].
+
+For a fixed camera seen in many images with known joint angles (``robloc calibrate``), ``refine_camera`` solves
+one pose against every image's silhouette at once with the same contour step.
 """
 
 from __future__ import annotations
@@ -300,14 +303,10 @@ def _local(
     of them beside it (its nearest, found anew each time as in ICP), with the keypoints at ``keypoint_weight``.
     Analytic derivatives through the kinematics (``_ContourStep.jacobian``); a step is kept only where the
     comparison (``compare``) says the image explains it better."""
-    renderer = silhouette_renderer(robot.name)
     cam = evidence.camera
-    target = _contour(evidence.probability >= 0.5)
-    if len(target) < 8:
+    target = _target(evidence.probability >= 0.5, cam)
+    if target is None:
         return start, start_cmp
-    to_target = cv2.distanceTransform(
-        np.ascontiguousarray(1 - _mask_of(target, cam), dtype=np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
-    ).astype(np.float64)
     free = free_joints(robot) if angles_free else []
     px_obs = np.nan_to_num(np.asarray(obs.keypoints_px, dtype=np.float64))
     conf = np.where(np.isfinite(obs.keypoints_px).all(1), np.asarray(obs.confidence, dtype=np.float64), 0.0)
@@ -316,26 +315,10 @@ def _local(
     for _ in range(settings.local_iterations):
         if refused >= 2:  # two steps in a row the image did not take: the damping says it has converged
             break
-        verts = renderer.vertices_cam(current.q, current.T_cam_base)
-        cover = current_cmp.coverage if current_cmp.coverage is not None else renderer.coverage(verts, cam)
-        outline = _contour(cover >= 0.5)  # the silhouette the comparison drew for it
-        if len(outline) < 8:
+        step_problem = _contour_problem(robot, cam, user, current.q, current.T_cam_base, free, target,
+                                        px_obs, w_kp, current_cmp.coverage)  # fmt: skip
+        if step_problem is None:
             break
-        # the vertices on the silhouette's outline: within a pixel of it (at most 400 of them)
-        near_outline = cv2.distanceTransform(
-            np.ascontiguousarray(1 - _mask_of(outline, cam), dtype=np.uint8), cv2.DIST_L2, 3
-        )
-        uv = cam.project(verts)
-        on = np.flatnonzero(cam.in_image(uv) & (verts[:, 2] > 0))
-        on = on[near_outline[np.round(uv[on, 1]).astype(int), np.round(uv[on, 0]).astype(int)] <= 1.0]
-        if len(on) < 8:
-            break
-        on = on[np.linspace(0, len(on) - 1, min(400, len(on))).astype(int)]
-        step_problem = _ContourStep(
-            robot, cam, user, current.T_cam_base[:3, :3], current.T_cam_base[:3, 3],
-            np.asarray(current.q, dtype=np.float64), free, renderer.frames[on], renderer.local[on], to_target,
-            _nearest(uv[on], target), target, px_obs, w_kp,
-        )  # fmt: skip
         r, J = step_problem.residuals(np.zeros(6 + len(free))), step_problem.jacobian()
         w = 1.0 / (1.0 + (r / settings.contour_scale_px) ** 2)  # Cauchy
         A = (J * w[:, None]).T @ J
@@ -348,6 +331,168 @@ def _local(
         else:
             lam, refused = lam * 10.0, refused + 1
     return current, current_cmp
+
+
+def _target(mask: np.ndarray, cam: Intrinsics) -> tuple[np.ndarray, np.ndarray] | None:
+    """A mask's outline pixels (B, 2) in ``cam`` (its size) and each pixel's distance to that outline, or None
+    where it has fewer than 8 outline pixels: what a contour step pulls a silhouette's outline toward."""
+    target = _contour(mask)
+    if len(target) < 8:
+        return None
+    to_target = cv2.distanceTransform(
+        np.ascontiguousarray(1 - _mask_of(target, cam), dtype=np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
+    ).astype(np.float64)
+    return target, to_target
+
+
+def _contour_problem(
+    robot: Robot, cam: Intrinsics, user: Intrinsics, q: np.ndarray, T: np.ndarray, free: list[int],
+    target: tuple[np.ndarray, np.ndarray], px_obs: np.ndarray, w_kp: np.ndarray, cover: np.ndarray | None = None,
+) -> _ContourStep | None:  # fmt: skip
+    """One contour step's problem at (q, T) in camera ``cam``: the robot's silhouette drawn there (or ``cover``,
+    the coverage already drawn for it), the mesh vertices on its outline (within a pixel of it, at most 400),
+    paired with ``target`` (``_target``) both ways, and the keypoints ``px_obs`` (user pixels) at weights ``w_kp``;
+    None where the silhouette shows too little outline."""
+    renderer = silhouette_renderer(robot.name)
+    verts = renderer.vertices_cam(q, T)
+    cover = cover if cover is not None else renderer.coverage(verts, cam)
+    outline = _contour(cover >= 0.5)
+    if len(outline) < 8:
+        return None
+    near_outline = cv2.distanceTransform(np.ascontiguousarray(1 - _mask_of(outline, cam), dtype=np.uint8),
+                                         cv2.DIST_L2, 3)  # fmt: skip
+    uv = cam.project(verts)
+    on = np.flatnonzero(cam.in_image(uv) & (verts[:, 2] > 0))
+    on = on[near_outline[np.round(uv[on, 1]).astype(int), np.round(uv[on, 0]).astype(int)] <= 1.0]
+    if len(on) < 8:
+        return None
+    on = on[np.linspace(0, len(on) - 1, min(400, len(on))).astype(int)]
+    pixels, distance = target
+    return _ContourStep(robot, cam, user, T[:3, :3], T[:3, 3], np.asarray(q, dtype=np.float64), free,
+                        renderer.frames[on], renderer.local[on], distance, _nearest(uv[on], pixels), pixels, px_obs,
+                        w_kp)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class CameraRefineSettings:
+    """The stacked silhouette fit of one camera's pose over many images (``refine_camera``; chosen on rendered
+    fixed-camera recordings: docs/ros.md, "Calibrating a camera")."""
+
+    width: int = 640  # the working camera: the user's drawn down to at most this many pixels wide
+    scale_px: float = 1.0  # where the robust loss starts to discount a contour residual (working pixels)
+    iterations: int = 15  # Levenberg-Marquardt iterations, each drawing every image's silhouette anew
+    max_images: int = 60  # at most this many images (spread evenly over the recording) take part
+    # each image's keypoints beside its outline, this much of its outline's weight (0: the outlines alone)
+    keypoint_weight: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.width < 16 or self.iterations < 1 or self.max_images < 1:
+            raise InputError("width must be >= 16, iterations and max_images >= 1")
+        if not (np.isfinite(self.scale_px) and self.scale_px > 0):
+            raise InputError(f"scale_px must be a number > 0, got {self.scale_px}")
+        if not (np.isfinite(self.keypoint_weight) and self.keypoint_weight >= 0):
+            raise InputError(f"keypoint_weight must be a number >= 0, got {self.keypoint_weight}")
+
+
+@dataclass
+class CameraRefined:
+    """``refine_camera``'s answer."""
+
+    T_cam_base: np.ndarray  # (4, 4)
+    covariance: np.ndarray  # (6, 6): rotation vector (left, camera frame) then translation; images as the draws
+    images: int  # the images whose silhouettes took part
+    residual_px: float  # the contour residuals' RMS at the answer (working pixels)
+    steps: int  # the steps kept
+
+
+def refine_camera(
+    robot: Robot, T_cam_base: np.ndarray, qs: list[np.ndarray], masks: list[np.ndarray | None],
+    intrinsics: Intrinsics, settings: CameraRefineSettings | None = None, min_images: int = 3,
+    observations: list[Observation | None] | None = None,
+) -> CameraRefined | None:  # fmt: skip
+    """One camera's pose ``T_cam_base`` refined against many images at once: in every image (joint angles ``qs``,
+    the robot's mask ``masks`` in the user's pixels, None where there is none) the robot's silhouette at that pose
+    is drawn, and one Levenberg-Marquardt step moves the pose so that every silhouette's outline lies on its
+    mask's outline (both ways, Cauchy at ``scale_px``: ``_ContourStep``, the contour step of a single image with
+    the joint angles given), stacked over the images; each step kept where the stacked cost is lower. The pose's
+    covariance is the robust sandwich over images (each image's score as one draw), unscaled. With each image's
+    ``observations``, its keypoints count beside its outline at the settings' ``keypoint_weight``. None where fewer
+    than ``min_images`` images show an outline."""
+    s = settings or CameraRefineSettings()
+    chosen = [i for i, m in enumerate(masks) if m is not None and np.any(m)]
+    chosen = [chosen[k] for k in np.unique(np.linspace(0, len(chosen) - 1, min(s.max_images, len(chosen))).round()
+                                           .astype(int))] if chosen else []  # fmt: skip
+    share = min(1.0, s.width / intrinsics.width)
+    cam = intrinsics.scaled(max(8, round(intrinsics.width * share)), max(8, round(intrinsics.height * share)))
+    targets = []
+    for i in chosen:
+        small = cv2.resize(masks[i].astype(np.float32), (cam.width, cam.height), interpolation=cv2.INTER_AREA)
+        target = _target(small >= 0.5, cam)
+        if target is not None:
+            targets.append((np.asarray(qs[i], dtype=np.float64), target, _keypoint_terms(
+                None if observations is None else observations[i], robot, s.keypoint_weight, share)))  # fmt: skip
+    if len(targets) < min_images:
+        return None
+
+    def problems(T: np.ndarray) -> list[_ContourStep]:
+        built = (_contour_problem(robot, cam, cam, q, T, [], target, *kp) for q, target, kp in targets)
+        return [p for p in built if p is not None]
+
+    def cost(probs: list[_ContourStep], x: np.ndarray) -> float:
+        return sum(float((s.scale_px**2 * np.log1p((p.residuals(x) / s.scale_px) ** 2)).sum()) for p in probs)
+
+    def normal(probs: list[_ContourStep]) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
+        A, scores, residuals = np.zeros((6, 6)), [], []
+        for p in probs:
+            r, J = p.residuals(np.zeros(6)), p.jacobian()
+            w = 1.0 / (1.0 + (r / s.scale_px) ** 2)  # Cauchy
+            A += (J * w[:, None]).T @ J
+            scores.append((J * w[:, None]).T @ r)
+            residuals.append(r)
+        return A, scores, residuals
+
+    from scipy.spatial.transform import Rotation
+
+    T, lam, steps = np.array(T_cam_base, dtype=np.float64), 1e-2, 0
+    for _ in range(s.iterations):
+        probs = problems(T)
+        if len(probs) < min_images:
+            break
+        A, scores, _ = normal(probs)
+        g, before = np.sum(scores, axis=0), cost(probs, np.zeros(6))
+        for _ in range(6):  # the damping raised until the step lowers the stacked cost
+            x = -np.linalg.solve(A + lam * np.diag(np.maximum(np.diag(A), 1e-9)), g)
+            if cost(probs, x) < before:
+                lam = max(lam * 0.3, 1e-6)
+                break
+            lam *= 10.0
+        else:
+            break  # no step lowers it: converged
+        T = T.copy()
+        T[:3, :3] = Rotation.from_rotvec(x[:3]).as_matrix() @ T[:3, :3]
+        T[:3, 3] = T[:3, 3] + x[3:]
+        steps += 1
+    probs = problems(T)
+    if len(probs) < min_images:
+        return None
+    A, scores, residuals = normal(probs)
+    n = len(scores)
+    B = sum(np.outer(g, g) for g in scores) * n / max(1, n - 1)
+    A_inv = np.linalg.pinv(A)
+    rms = float(np.sqrt(np.mean(np.concatenate(residuals) ** 2)))
+    return CameraRefined(T, A_inv @ B @ A_inv, n, rms, steps)
+
+
+def _keypoint_terms(
+    obs: Observation | None, robot: Robot, weight: float, share: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """An image's keypoints as a contour step takes them in a working camera ``share`` of the user's: their pixels
+    there and their weights (confidence-weighted, summing to ``weight``); zero weights without ``obs``."""
+    if obs is None or weight <= 0:
+        return np.zeros((robot.n_keypoints, 2)), np.zeros(robot.n_keypoints)
+    px = np.asarray(obs.keypoints_px, dtype=np.float64)
+    conf = np.where(np.isfinite(px).all(1), np.asarray(obs.confidence, dtype=np.float64), 0.0)
+    return np.nan_to_num(px) * share, np.sqrt(conf * weight / max(conf.sum(), 1e-9))
 
 
 @dataclass

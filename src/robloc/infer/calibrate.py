@@ -4,8 +4,12 @@
 Each image is read by the localiser and fitted alone with its joint angles (``robloc.fit.fit_camera``); images
 where no robot was found, the fit failed, or whose single-image pose is far from the others' (a robust cut around
 their median) are left out; the rest are fitted together into one ``T_cam_base``, from kept images' own poses
-(``JOINT_STARTS`` of them; the one that explains every image best: not the first image's alone). The spread of the
-single-image poses around it says how far to trust it. Written as YAML with the 4x4 matrix, the translation and
+(``JOINT_STARTS`` of them; the one that explains every image best: not the first image's alone). That pose is
+then refined against every kept image's silhouette at once (``robloc.refine.refine_camera``: the robot drawn at
+the pose with each image's joint angles, its outline pulled onto the close look's mask's): a keypoint's bias is
+shared by every image of one camera and does not average out, a silhouette's outline has none of its own. The
+spread of the single-image poses around it says how far to trust it, the covariance how far to trust the joint
+pose. Written as YAML with the 4x4 matrix, the translation and
 quaternion ``static_transform_publisher`` and tf2 take, and the command line that publishes it.
 """
 
@@ -28,7 +32,7 @@ from robloc.errors import InputError, RoblocError
 from robloc.fileio import atomic_path
 from robloc.fit import CALIBRATION_DEPTH_WEIGHT, OUTLINE_WEIGHT, Observation, TooFewKeypoints, fit_camera
 from robloc.infer.api import Localiser, softmax
-from robloc.refine import Evidence, RefineSettings, refine
+from robloc.refine import CameraRefineSettings, Evidence, RefineSettings, refine, refine_camera
 from robloc.robots import Robot, load_robot
 
 MIN_FRAMES = 3  # fewer usable images than this: no calibration
@@ -41,6 +45,11 @@ JOINT_STARTS = 8
 # (one close look, one camera), so the plain estimate is too sure; chosen on rendered recordings
 # (benchmarks/calibration_coverage.py) so that the true error lies within 1-sigma in 60-75 % of them
 UNCERTAINTY_SCALE = 2.75
+# ... and the silhouettes' (``robloc.refine.refine_camera``), chosen the same way, with a share of the base's
+# distance along its viewing ray added to the translation's 1-sigma: the close look's masks read the robot a
+# little thinner or fatter in every image alike, which moves the camera along that ray and which no scatter shows
+SILHOUETTE_UNCERTAINTY_SCALE = 11.0
+SILHOUETTE_DEPTH_SIGMA = 0.004
 
 
 @dataclass
@@ -66,6 +75,10 @@ class Calibration:
     # the independent draws), or with render and compare the refined poses' scatter over their count; each times
     # UNCERTAINTY_SCALE squared
     covariance: np.ndarray | None = None
+    # how many images' silhouettes refined the pose after the keypoints (``robloc.refine.refine_camera``; 0: the
+    # keypoints' pose), and their contour residual's RMS there (pixels of the silhouettes' working camera)
+    silhouette_images: int = 0
+    silhouette_residual_px: float | None = None
 
     @property
     def rotation_sigma_deg(self) -> float | None:
@@ -96,6 +109,12 @@ class Calibration:
             "frames_used": n,
             "frames_seen": len(self.frames),
             "fit_residual_px": round(float(self.residual_px), 3),
+            "silhouettes": {
+                "images": self.silhouette_images,
+                "contour_residual_px": round(float(self.silhouette_residual_px), 3),
+            }
+            if self.silhouette_images
+            else None,
             "spread": {
                 "translation_rms_m": round(float(self.translation_spread_m), 5),
                 "rotation_rms_deg": round(float(self.rotation_spread_deg), 4),
@@ -128,11 +147,14 @@ def calibrate(
     sources: list[str], reasons: list[str] | None = None, outline_weight: float = OUTLINE_WEIGHT,
     evidences: list[Evidence | None] | None = None, settings: RefineSettings | None = None,
     depth_weight: float = CALIBRATION_DEPTH_WEIGHT, from_each_image: bool = True,
+    masks: list[np.ndarray | None] | None = None, silhouettes: CameraRefineSettings | None = None,
 ) -> Calibration:  # fmt: skip
     """One ``T_cam_base`` from per-image observations (None: nothing seen, with ``reasons``) and joint angles
     (``outline_weight``: the fit's, ``robloc.fit.fit_camera``). With each image's ``evidences`` (render and
     compare, ``robloc.refine``, with ``settings``), each image's pose is refined against its image, and the joint
-    pose is the mean of the refined poses kept (their rotations' chordal mean, their translations' mean)."""
+    pose is the mean of the refined poses kept (their rotations' chordal mean, their translations' mean). With
+    each image's robot ``masks`` (user pixels), that pose is then refined against every kept image's silhouette
+    at once (``robloc.refine.refine_camera``, with ``silhouettes``), and its covariance is that problem's."""
     reasons = reasons or [""] * len(observations)
     evidences = evidences or [None] * len(observations)
     frames = []
@@ -177,14 +199,32 @@ def calibrate(
                            starts=starts)  # fmt: skip
         T, residual = joint.T_cam_base, joint.residual_px
         covariance = UNCERTAINTY_SCALE**2 * joint.covariance
+    outlined = None
+    if masks is not None:  # every kept image's silhouette against its mask, one pose for all
+        outlined = refine_camera(robot, T, [qs[i] for i in used], [masks[i] for i in used], intrinsics, silhouettes,
+                                 observations=[observations[i] for i in used])  # fmt: skip
+        if outlined is not None:
+            T = outlined.T_cam_base
+            covariance = SILHOUETTE_UNCERTAINTY_SCALE**2 * outlined.covariance + silhouette_depth_covariance(T)
     t_err = [np.linalg.norm(frames[i].T_cam_base[:3, 3] - T[:3, 3]) for i in used]
     r_err = [np.degrees(Rotation.from_matrix(frames[i].T_cam_base[:3, :3] @ T[:3, :3].T).magnitude()) for i in used]
     return Calibration(
         robot=robot.name, T_cam_base=T, residual_px=float(residual),
         translation_spread_m=float(np.sqrt(np.mean(np.square(t_err)))),
         rotation_spread_deg=float(np.sqrt(np.mean(np.square(r_err)))), frames=frames,
-        covariance=covariance,
+        covariance=covariance, silhouette_images=0 if outlined is None else outlined.images,
+        silhouette_residual_px=None if outlined is None else outlined.residual_px,
     )  # fmt: skip
+
+
+def silhouette_depth_covariance(T: np.ndarray) -> np.ndarray:
+    """The part (6, 6) of a silhouette-refined pose's covariance that the masks' shared thickness gives: along the
+    camera's ray through the base, ``SILHOUETTE_DEPTH_SIGMA`` of its distance (translation only)."""
+    t = np.asarray(T, dtype=np.float64)[:3, 3]
+    ray = t / max(float(np.linalg.norm(t)), 1e-9)
+    out = np.zeros((6, 6))
+    out[3:, 3:] = (SILHOUETTE_DEPTH_SIGMA * float(np.linalg.norm(t))) ** 2 * np.outer(ray, ray)
+    return out
 
 
 def pose_covariance(poses: list[np.ndarray], T: np.ndarray) -> np.ndarray:
@@ -199,9 +239,10 @@ def pose_covariance(poses: list[np.ndarray], T: np.ndarray) -> np.ndarray:
 
 def calibrate_images(
     loc: Localiser, images: Iterable[tuple[np.ndarray, np.ndarray, str]], intrinsics: Intrinsics,
-    robot: str | None = None, total: int | None = None,
+    robot: str | None = None, total: int | None = None, silhouettes: bool = True,
 ) -> Calibration:  # fmt: skip
-    """Read each (rgb, joint angles, source) with the localiser, then ``calibrate``. The robot type: ``robot``,
+    """Read each (rgb, joint angles, source) with the localiser, then ``calibrate``: with ``silhouettes``, the
+    pose refined against every image's silhouette at once (the close look's masks). The robot type: ``robot``,
     or the one the images' type probabilities favour together. An image given as the ``RoblocError`` that
     reading it raised is left out with that reason, said on one line."""
     readings, qs, sources, reasons = [], [], [], []
@@ -230,7 +271,18 @@ def calibrate_images(
     evidences = [None if r is None else r.evidence for r in found] if refined else None
     return calibrate(load_robot(robot), observations, qs, intrinsics, sources, reasons,
                      outline_weight=loc.settings.outline_weight, evidences=evidences,
-                     settings=loc.settings.refine)  # fmt: skip
+                     settings=loc.settings.refine,
+                     masks=[None if r is None else _silhouette_mask(loc, r, intrinsics) for r in found]
+                     if silhouettes else None)  # fmt: skip
+
+
+def _silhouette_mask(loc: Localiser, reading: Any, intrinsics: Intrinsics) -> np.ndarray | None:
+    """The mask a reading's silhouette is refined against: its close look's pixels above the settings'
+    ``calibration_mask_logit`` (the answer's own mask where that is None, or the model has one network)."""
+    logit = loc.settings.calibration_mask_logit
+    if logit is None or reading.look is None:
+        return reading.mask
+    return reading.look.mask(intrinsics, logit)
 
 
 def write_calibration(cal: Calibration, out: str | Path, camera_frame: str, base_frame: str) -> Path:

@@ -85,6 +85,10 @@ class InferenceSettings:
     # answer's mask: the crop's pixels whose logit is above mask_logit (docs/geometry.md, "The mask's threshold")
     gate: Gate = field(default_factory=Gate)
     mask_logit: float = 0.0
+    # ... and the mask that ``robloc calibrate`` refines the camera's pose against (every image's silhouette at
+    # once: ``robloc.refine.refine_camera``): the pixels above this logit, None the answer's mask_logit (docs/ros.md,
+    # "Calibrate a fixed camera")
+    calibration_mask_logit: float | None = None
     # -- the fit: a close look's keypoint is discounted from this share of its crop's side in the user's pixels
     # (docs/geometry.md, "The fit's robust scale"), and the robot's outline against the mask weighs this much
     # (``robloc.fit``; 0: the keypoints alone)
