@@ -382,16 +382,12 @@ class CameraRefineSettings:
     scale_px: float = 1.0  # where the robust loss starts to discount a contour residual (working pixels)
     iterations: int = 15  # Levenberg-Marquardt iterations, each drawing every image's silhouette anew
     max_images: int = 60  # at most this many images (spread evenly over the recording) take part
-    # each image's keypoints beside its outline, this much of its outline's weight (0: the outlines alone)
-    keypoint_weight: float = 0.0
 
     def __post_init__(self) -> None:
         if self.width < 16 or self.iterations < 1 or self.max_images < 1:
             raise InputError("width must be >= 16, iterations and max_images >= 1")
         if not (np.isfinite(self.scale_px) and self.scale_px > 0):
             raise InputError(f"scale_px must be a number > 0, got {self.scale_px}")
-        if not (np.isfinite(self.keypoint_weight) and self.keypoint_weight >= 0):
-            raise InputError(f"keypoint_weight must be a number >= 0, got {self.keypoint_weight}")
 
 
 @dataclass
@@ -408,15 +404,13 @@ class CameraRefined:
 def refine_camera(
     robot: Robot, T_cam_base: np.ndarray, qs: list[np.ndarray], masks: list[np.ndarray | None],
     intrinsics: Intrinsics, settings: CameraRefineSettings | None = None, min_images: int = 3,
-    observations: list[Observation | None] | None = None,
 ) -> CameraRefined | None:  # fmt: skip
     """One camera's pose ``T_cam_base`` refined against many images at once: in every image (joint angles ``qs``,
     the robot's mask ``masks`` in the user's pixels, None where there is none) the robot's silhouette at that pose
     is drawn, and one Levenberg-Marquardt step moves the pose so that every silhouette's outline lies on its
     mask's outline (both ways, Cauchy at ``scale_px``: ``_ContourStep``, the contour step of a single image with
     the joint angles given), stacked over the images; each step kept where the stacked cost is lower. The pose's
-    covariance is the robust sandwich over images (each image's score as one draw), unscaled. With each image's
-    ``observations``, its keypoints count beside its outline at the settings' ``keypoint_weight``. None where fewer
+    covariance is the robust sandwich over images (each image's score as one draw), unscaled. None where fewer
     than ``min_images`` images show an outline."""
     s = settings or CameraRefineSettings()
     chosen = [i for i, m in enumerate(masks) if m is not None and np.any(m)]
@@ -429,13 +423,14 @@ def refine_camera(
         small = cv2.resize(masks[i].astype(np.float32), (cam.width, cam.height), interpolation=cv2.INTER_AREA)
         target = _target(small >= 0.5, cam)
         if target is not None:
-            targets.append((np.asarray(qs[i], dtype=np.float64), target, _keypoint_terms(
-                None if observations is None else observations[i], robot, s.keypoint_weight, share)))  # fmt: skip
+            targets.append((np.asarray(qs[i], dtype=np.float64), target))
     if len(targets) < min_images:
         return None
 
+    no_kp = np.zeros((robot.n_keypoints, 2)), np.zeros(robot.n_keypoints)
+
     def problems(T: np.ndarray) -> list[_ContourStep]:
-        built = (_contour_problem(robot, cam, cam, q, T, [], target, *kp) for q, target, kp in targets)
+        built = (_contour_problem(robot, cam, cam, q, T, [], target, *no_kp) for q, target in targets)
         return [p for p in built if p is not None]
 
     def cost(probs: list[_ContourStep], x: np.ndarray) -> float:
@@ -481,18 +476,6 @@ def refine_camera(
     A_inv = np.linalg.pinv(A)
     rms = float(np.sqrt(np.mean(np.concatenate(residuals) ** 2)))
     return CameraRefined(T, A_inv @ B @ A_inv, n, rms, steps)
-
-
-def _keypoint_terms(
-    obs: Observation | None, robot: Robot, weight: float, share: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """An image's keypoints as a contour step takes them in a working camera ``share`` of the user's: their pixels
-    there and their weights (confidence-weighted, summing to ``weight``); zero weights without ``obs``."""
-    if obs is None or weight <= 0:
-        return np.zeros((robot.n_keypoints, 2)), np.zeros(robot.n_keypoints)
-    px = np.asarray(obs.keypoints_px, dtype=np.float64)
-    conf = np.where(np.isfinite(px).all(1), np.asarray(obs.confidence, dtype=np.float64), 0.0)
-    return np.nan_to_num(px) * share, np.sqrt(conf * weight / max(conf.sum(), 1e-9))
 
 
 @dataclass

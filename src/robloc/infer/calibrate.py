@@ -201,8 +201,7 @@ def calibrate(
         covariance = UNCERTAINTY_SCALE**2 * joint.covariance
     outlined = None
     if masks is not None:  # every kept image's silhouette against its mask, one pose for all
-        outlined = refine_camera(robot, T, [qs[i] for i in used], [masks[i] for i in used], intrinsics, silhouettes,
-                                 observations=[observations[i] for i in used])  # fmt: skip
+        outlined = refine_camera(robot, T, [qs[i] for i in used], [masks[i] for i in used], intrinsics, silhouettes)
         if outlined is not None:
             T = outlined.T_cam_base
             covariance = SILHOUETTE_UNCERTAINTY_SCALE**2 * outlined.covariance + silhouette_depth_covariance(T)
