@@ -348,6 +348,15 @@ def test_the_calibrate_command_on_a_bag_finds_a_fixed_camera(frames, tmp_path):
     # the shipped model on these renders: about 3 cm (measured when this test was written)
     assert np.linalg.norm(np.array(cal["translation"]) - T[:3, 3]) < 0.10
     np.testing.assert_allclose(np.array(cal["T_cam_base"])[:3, 3], cal["translation"])
+    assert cal["silhouettes"]["images"] == cal["frames_used"]  # the pose refined against every used image's outline
+    # ... and left out on request: the keypoints' pose, elsewhere
+    args = ["calibrate", str(bag_path), "--joint-states-topic", "/joint_states", "--robot", "ur10",
+            "--out", str(tmp_path / "keypoints.yaml"), "--keypoints-only"]  # fmt: skip
+    out = subprocess.run([sys.executable, "-m", "robloc.cli", *args], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    alone = yaml.safe_load((tmp_path / "keypoints.yaml").read_text())
+    assert alone["silhouettes"] is None and alone["frames_used"] == cal["frames_used"]
+    assert not np.allclose(alone["translation"], cal["translation"], atol=1e-4)
     # image files without intrinsics: one line
     data = Dataset(frames)
     csv_path = tmp_path / "joints.csv"
