@@ -373,6 +373,9 @@ def _contour_problem(
                         w_kp)  # fmt: skip
 
 
+DAMPING_TRIES = 6  # a camera step's damping is raised tenfold at most this many times before it has converged
+
+
 @dataclass(frozen=True)
 class CameraRefineSettings:
     """The stacked silhouette fit of one camera's pose over many images (``refine_camera``; chosen on rendered
@@ -455,7 +458,7 @@ def refine_camera(
             break
         A, scores, _ = normal(probs)
         g, before = np.sum(scores, axis=0), cost(probs, np.zeros(6))
-        for _ in range(6):  # the damping raised until the step lowers the stacked cost
+        for _ in range(DAMPING_TRIES):  # the damping raised until the step lowers the stacked cost
             x = -np.linalg.solve(A + lam * np.diag(np.maximum(np.diag(A), 1e-9)), g)
             if cost(probs, x) < before:
                 lam = max(lam * 0.3, 1e-6)
