@@ -257,3 +257,5 @@ def test_calibrate_refines_the_keypoints_pose_against_the_silhouettes(rng):
     off = [np.linalg.norm(c.T_cam_base[:3, 3] - T[:3, 3]) for c in (keypoints, both)]
     assert off[1] < 0.5 * off[0] and _angle_deg(both.T_cam_base, T) < _angle_deg(keypoints.T_cam_base, T)
     assert both.to_yaml_dict("camera", "base")["silhouettes"]["images"] == 6
+    # the residual is the keypoints' at the pose written: near the truth they are the bias off, 6 px each way
+    assert keypoints.residual_px < both.residual_px and abs(both.residual_px - 6.0 * np.sqrt(2)) < 1.5

@@ -66,7 +66,7 @@ class CalibrationFrame:
 class Calibration:
     robot: str
     T_cam_base: np.ndarray  # (4, 4): base -> camera, from every used image together
-    residual_px: float  # of the joint fit, over its images
+    residual_px: float  # the used images' keypoints' RMS pixel distance from their robot at the calibrated pose
     translation_spread_m: float  # RMS distance of the single-image translations from the joint one
     rotation_spread_deg: float  # RMS angle between the single-image rotations and the joint one
     frames: list[CalibrationFrame] = field(default_factory=list)
@@ -189,7 +189,6 @@ def calibrate(
         T = np.eye(4)
         T[:3, :3] = Rotation.from_matrix(np.stack([frames[i].T_cam_base[:3, :3] for i in used])).mean().as_matrix()
         T[:3, 3] = np.mean([frames[i].T_cam_base[:3, 3] for i in used], axis=0)
-        residual = float(np.sqrt(np.mean([frames[i].residual_px ** 2 for i in used])))
         covariance = UNCERTAINTY_SCALE**2 * pose_covariance([frames[i].T_cam_base for i in used], T)
     else:  # one pose for every image's keypoints, as uncertain as the stacked problem says
         spread = np.unique(np.linspace(0, len(used) - 1, min(JOINT_STARTS, len(used))).round().astype(int))
@@ -197,7 +196,7 @@ def calibrate(
         joint = fit_camera(robot, [observations[i] for i in used], intrinsics, [qs[i] for i in used],
                            outline_weight=outline_weight, with_covariance=True, depth_weight=depth_weight,
                            starts=starts)  # fmt: skip
-        T, residual = joint.T_cam_base, joint.residual_px
+        T = joint.T_cam_base
         covariance = UNCERTAINTY_SCALE**2 * joint.covariance
     outlined = None
     if masks is not None:  # every kept image's silhouette against its mask, one pose for all
@@ -205,6 +204,7 @@ def calibrate(
         if outlined is not None:
             T = outlined.T_cam_base
             covariance = SILHOUETTE_UNCERTAINTY_SCALE**2 * outlined.covariance + silhouette_depth_covariance(T)
+    residual = keypoint_residual(robot, T, [observations[i] for i in used], [qs[i] for i in used], intrinsics)
     t_err = [np.linalg.norm(frames[i].T_cam_base[:3, 3] - T[:3, 3]) for i in used]
     r_err = [np.degrees(Rotation.from_matrix(frames[i].T_cam_base[:3, :3] @ T[:3, :3].T).magnitude()) for i in used]
     return Calibration(
@@ -214,6 +214,20 @@ def calibrate(
         covariance=covariance, silhouette_images=0 if outlined is None else outlined.images,
         silhouette_residual_px=None if outlined is None else outlined.residual_px,
     )  # fmt: skip
+
+
+def keypoint_residual(
+    robot: Robot, T: np.ndarray, observations: list[Observation], qs: list[np.ndarray], intrinsics: Intrinsics
+) -> float:
+    """The images' keypoints' RMS pixel distance (confidence-weighted) from the robot's own keypoints projected
+    at pose ``T`` with each image's joint angles: how well one pose explains every image's keypoints."""
+    num = den = 0.0
+    for obs, q in zip(observations, qs, strict=True):
+        px = intrinsics.project(robot.keypoints(np.asarray(q, dtype=np.float64)) @ T[:3, :3].T + T[:3, 3])
+        d2 = np.sum((px - np.asarray(obs.keypoints_px, dtype=np.float64)) ** 2, axis=-1)
+        c = np.where(np.isfinite(d2), np.asarray(obs.confidence, dtype=np.float64), 0.0)
+        num, den = num + float((c * np.nan_to_num(d2)).sum()), den + float(c.sum())
+    return float(np.sqrt(num / den)) if den > 0 else float("inf")
 
 
 def silhouette_depth_covariance(T: np.ndarray) -> np.ndarray:
