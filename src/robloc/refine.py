@@ -451,11 +451,11 @@ def refine_camera(
 
     from scipy.spatial.transform import Rotation
 
-    T, lam, steps = np.array(T_cam_base, dtype=np.float64), 1e-2, 0
+    T, lam, steps, probs = np.array(T_cam_base, dtype=np.float64), 1e-2, 0, None
     for _ in range(s.iterations):
         probs = problems(T)
         if len(probs) < min_images:
-            break
+            return None
         A, scores, _ = normal(probs)
         g, before = np.sum(scores, axis=0), cost(probs, np.zeros(6))
         for _ in range(DAMPING_TRIES):  # the damping raised until the step lowers the stacked cost
@@ -469,10 +469,11 @@ def refine_camera(
         T = T.copy()
         T[:3, :3] = Rotation.from_rotvec(x[:3]).as_matrix() @ T[:3, :3]
         T[:3, 3] = T[:3, 3] + x[3:]
-        steps += 1
-    probs = problems(T)
-    if len(probs) < min_images:
-        return None
+        steps, probs = steps + 1, None  # drawn at the pose before the step
+    if probs is None:  # the answer's own silhouettes (not drawn yet where the last iteration took a step)
+        probs = problems(T)
+        if len(probs) < min_images:
+            return None
     A, scores, residuals = normal(probs)
     n = len(scores)
     B = sum(np.outer(g, g) for g in scores) * n / max(1, n - 1)
