@@ -170,3 +170,24 @@ def test_crops_beyond_the_image_are_grey_as_inference_sees_them(tmp_path):
 def test_whole_frame_presets_keep_their_meta():
     assert "crop" not in preset_config("freecam").to_dict()  # data sets made before crops keep their bytes
     assert "pad_outside" not in preset_config("lab", crop=160).to_dict()["crop"]  # and crops made before the knob
+
+
+def test_looks_at_tiles_give_one_mask_their_mean_logits_where_they_overlap():
+    """Two crops overlapping in the middle: one says 2 everywhere, the other -1; above 0.25 the mask is the first
+    crop's own pixels, where both see the mean 0.5 is in, above 0.75 the overlap is out; nothing outside both."""
+    from robloc.infer.stages import CloseLook, tiled_mask
+    from robloc.warp import unwarp_logit_map
+
+    user = Intrinsics(fx=500.0, fy=500.0, cx=80.0, cy=60.0, width=160, height=120)
+
+    def look(box: tuple[float, ...], value: float) -> CloseLook:
+        crop = user.crop(box, 20)
+        n = np.zeros(1)
+        return CloseLook(crop, np.array(box), n, n, n, n, np.ones((20, 20), bool), crop_logits=np.full((20, 20), value))
+
+    a, b = look((19.5, 19.5, 79.5, 79.5), 2.0), look((59.5, 19.5, 119.5, 79.5), -1.0)
+    seen = unwarp_logit_map(a.crop_logits, user, a.crop)
+    assert np.isfinite(seen[20:80, 20:80]).all() and np.isnan(seen[:20]).all() and np.isnan(seen[:, 80:]).all()
+    low, high = tiled_mask([a, b], user, 0.25), tiled_mask([a, b], user, 0.75)
+    assert low[20:80, 20:80].all() and not low[:, 80:].any() and not low[:20].any() and not low[80:].any()
+    assert high[20:80, 20:60].all() and not high[20:80, 60:].any()

@@ -523,3 +523,32 @@ def test_the_fit_takes_the_settings_steps_where_the_angles_are_unknown_and_its_o
     assert steps == [4, FIT_ITERATIONS, 7]
     with pytest.raises(InputError, match="fit_iterations must be >= 1"):
         loc.configure(fit_iterations=0)
+
+
+def test_the_fine_mask_looks_at_tiles_of_the_last_crop_in_one_batch(two_stage, frames):
+    """``fine_mask``: without tiles the last look's pixels above the calibration threshold; with tiles one batch of
+    the close look on squares of the last crop (their shares of its side, inside it), their mean logits."""
+    loc = Localiser.load(two_stage)
+    data = Dataset(frames)
+    f = next(f for f in data.frames if f.robot_visible)
+    rgb = data.rgb(f)
+    reading = loc.read(rgb, data.intrinsics)
+    assert reading.robot_found
+    loc.configure(calibration_mask_logit=0.5)
+    np.testing.assert_array_equal(loc.fine_mask(rgb, reading), reading.look.mask(reading.user, 0.5))
+    batches = []
+    forward_close = loc.forward_close
+    loc.forward_close = lambda crops, cameras, **kw: batches.append(cameras) or forward_close(crops, cameras, **kw)
+    loc.configure(calibration_mask_tiles=((0.6, 2),))
+    fine = loc.fine_mask(rgb, reading)
+    assert len(batches) == 1 and len(batches[0]) == 4
+    u0, v0, u1, v1 = reading.look.box
+    side = u1 - u0
+    zoom = loc.close.config.input_size[0] / (0.6 * side)  # each tile's crop camera: 0.6 of the last crop's side
+    np.testing.assert_allclose(batches[0][:, 0], data.intrinsics.fx * zoom, rtol=1e-4)
+    assert fine.shape == reading.mask.shape and fine.any()
+    outside = np.ones_like(fine)
+    outside[max(0, int(np.ceil(v0))) : int(np.ceil(v1)), max(0, int(np.ceil(u0))) : int(np.ceil(u1))] = False
+    assert not fine[outside].any()  # the tiles lie inside the last crop
+    with pytest.raises(InputError, match="calibration_mask_tiles"):
+        loc.configure(calibration_mask_tiles=((1.5, 2),))

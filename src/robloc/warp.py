@@ -78,16 +78,25 @@ def unwarp_mask(mask: np.ndarray, user: Intrinsics, canonical: Intrinsics) -> np
 
 def unwarp_logits(logits: np.ndarray, user: Intrinsics, canonical: Intrinsics, above: float = 0.0) -> np.ndarray:
     """A canonical-camera mask given by its logits (h, w) back in the user's image (H, W), bool: the logits
-    interpolated bilinearly, then ``> above``. Where the user's image is finer than the canonical camera, the edge
-    falls between the canonical pixels instead of on their blocks (mask IoU +0.002 on the validation renders at
-    512x424 against the thresholded mask warped by nearest neighbour). False outside the canonical image."""
+    interpolated bilinearly (``unwarp_logit_map``), then ``> above``. Where the user's image is finer than the
+    canonical camera, the edge falls between the canonical pixels instead of on their blocks (mask IoU +0.002 on
+    the validation renders at 512x424 against the thresholded mask warped by nearest neighbour). False outside
+    the canonical image."""
+    with np.errstate(invalid="ignore"):
+        return unwarp_logit_map(logits, user, canonical) > above
+
+
+def unwarp_logit_map(logits: np.ndarray, user: Intrinsics, canonical: Intrinsics) -> np.ndarray:
+    """A canonical camera's logits (h, w) in the user's image (H, W) float32, interpolated bilinearly; NaN where
+    the canonical image did not see (outside its footprint)."""
     A = canonical_warp(user, canonical)
     out = cv2.warpAffine(np.asarray(logits, np.float32), A, user.size, flags=cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_REPLICATE) > above  # fmt: skip
+                         borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
     # the canonical image's footprint, an axis-aligned rectangle (the map only scales and shifts): the user's pixel
     # centres whose canonical point lies inside [-0.5, size - 0.5), as nearest-neighbour warping takes them
     h, w = logits.shape
     (u0, v0), (u1, v1) = np.ceil(map_pixels(np.array([[-0.5, -0.5], [w - 0.5, h - 0.5]]), A)).astype(np.int64)
-    inside = np.zeros_like(out)
+    inside = np.zeros(out.shape, dtype=bool)
     inside[max(v0, 0) : max(v1, 0), max(u0, 0) : max(u1, 0)] = True
-    return out & inside
+    out[~inside] = np.nan
+    return out

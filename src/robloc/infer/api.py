@@ -41,6 +41,7 @@ from robloc.infer.stages import (
     search_boxes,
     shifted_boxes,
     surest,
+    tiled_mask,
     types_at_boxes,
     voted,
     with_distal,
@@ -538,6 +539,29 @@ class Localiser:
         if not found.robot_found:
             return None
         return found, self._look(self.forward_close, rgb, user, found.box, self.close.config.input_size[0])
+
+    def fine_mask(self, rgb: np.ndarray, reading: Reading, logit: float | None = None) -> np.ndarray | None:
+        """The robot's mask (H, W) bool in the user's image, looked at closer than the answer's: the reading's last
+        crop cut into the squares of the settings' ``calibration_mask_tiles`` (``search_boxes``), each looked at by
+        the close look (one batch, the type branch skipped), their mean logits above ``logit`` (``tiled_mask``);
+        without tiles, the last look's own pixels above it. ``logit``: the settings' ``calibration_mask_logit``,
+        else ``mask_logit``. The reading's own mask where it has no close look's logits; None where it found no
+        robot. What ``robloc calibrate`` refines the camera's pose against."""
+        if not reading.robot_found:
+            return None
+        s = self.settings
+        if logit is None:
+            logit = s.mask_logit if s.calibration_mask_logit is None else s.calibration_mask_logit
+        look = reading.look
+        if look is None or look.crop_logits is None:
+            return reading.mask
+        if not s.calibration_mask_tiles:
+            return look.mask(reading.user, logit)
+        boxes = search_boxes(look.box, s.calibration_mask_tiles)
+        network = self._untyped_close if self._skips_type else self.forward_close
+        looks = look_at_boxes(network, rgb, reading.user, boxes, self.close.config.input_size[0],
+                              (1.0,) * len(boxes), s.min_crop_side_px)  # fmt: skip
+        return tiled_mask(looks, reading.user, logit)
 
     def _look(
         self, network: Any, rgb: np.ndarray, user: Intrinsics, box: np.ndarray, size: int, scale: float | None = None

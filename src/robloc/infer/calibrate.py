@@ -45,10 +45,11 @@ JOINT_STARTS = 8
 # (one close look, one camera), so the plain estimate is too sure; chosen on rendered recordings
 # (benchmarks/calibration_coverage.py) so that the true error lies within 1-sigma in 60-75 % of them
 UNCERTAINTY_SCALE = 2.75
-# ... and the silhouettes' (``robloc.refine.refine_camera``), chosen the same way, with a share of the base's
-# distance along its viewing ray added to the translation's 1-sigma: the close look's masks read the robot a
-# little thinner or fatter in every image alike, which moves the camera along that ray and which no scatter shows
-SILHOUETTE_UNCERTAINTY_SCALE = 11.0
+# ... and the silhouettes' (``robloc.refine.refine_camera``), chosen the same way (the shipped default's masks
+# from tiles, ``Localiser.fine_mask``), with a share of the base's distance along its viewing ray added to the
+# translation's 1-sigma: the close look's masks read the robot a little thinner or fatter in every image alike,
+# which moves the camera along that ray and which no scatter shows
+SILHOUETTE_UNCERTAINTY_SCALE = 13.0
 SILHOUETTE_DEPTH_SIGMA = 0.004
 
 
@@ -258,14 +259,16 @@ def calibrate_images(
     pose refined against every image's silhouette at once (the close look's masks). The robot type: ``robot``,
     or the one the images' type probabilities favour together. An image given as the ``RoblocError`` that
     reading it raised is left out with that reason, said on one line."""
-    readings, qs, sources, reasons = [], [], [], []
+    readings, qs, sources, reasons, masks = [], [], [], [], []
     for rgb, q, source in tqdm(images, total=total, unit="image", desc="reading"):
         if isinstance(rgb, RoblocError):
             print(f"robloc: note: {source} left out: {rgb}", file=sys.stderr)
             readings.append(None)
+            masks.append(None)
             reasons.append(str(rgb))
         else:
             readings.append(loc.read(rgb, intrinsics))
+            masks.append(loc.fine_mask(rgb, readings[-1]) if silhouettes else None)
             reasons.append("")
         qs.append(np.asarray(q, np.float64))
         sources.append(source)
@@ -285,17 +288,7 @@ def calibrate_images(
     return calibrate(load_robot(robot), observations, qs, intrinsics, sources, reasons,
                      outline_weight=loc.settings.outline_weight, evidences=evidences,
                      settings=loc.settings.refine,
-                     masks=[None if r is None else _silhouette_mask(loc, r, intrinsics) for r in found]
-                     if silhouettes else None)  # fmt: skip
-
-
-def _silhouette_mask(loc: Localiser, reading: Any, intrinsics: Intrinsics) -> np.ndarray | None:
-    """The mask a reading's silhouette is refined against: its close look's pixels above the settings'
-    ``calibration_mask_logit`` (the answer's own mask where that is None, or the model has one network)."""
-    logit = loc.settings.calibration_mask_logit
-    if logit is None or reading.look is None:
-        return reading.mask
-    return reading.look.mask(intrinsics, logit)
+                     masks=masks if silhouettes else None)  # fmt: skip
 
 
 def write_calibration(cal: Calibration, out: str | Path, camera_frame: str, base_frame: str) -> Path:

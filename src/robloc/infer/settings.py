@@ -89,6 +89,9 @@ class InferenceSettings:
     # once: ``robloc.refine.refine_camera``): the pixels above this logit, None the answer's mask_logit (docs/ros.md,
     # "Calibrate a fixed camera")
     calibration_mask_logit: float | None = None
+    # ... looked at closer: the last crop cut into squares of (share of its side, squares per axis), each looked at
+    # by the close look, their mean logits thresholded (``Localiser.fine_mask``); () the last look's mask alone
+    calibration_mask_tiles: tuple[tuple[float, int], ...] = ()
     # -- the fit: a close look's keypoint is discounted from this share of its crop's side in the user's pixels
     # (docs/geometry.md, "The fit's robust scale"), and the robot's outline against the mask weighs this much
     # (``robloc.fit``; 0: the keypoints alone)
@@ -119,8 +122,9 @@ class InferenceSettings:
             raise InputError(f"inference setting type_vote_below must be in (0, 1] or null, got {self.type_vote_below}")
         if any(not (np.isfinite(s) and s > 0) for s in self.close_view_scales):
             raise InputError(f"close_view_scales must be positive numbers, got {self.close_view_scales}")
-        if any(not (0 < share <= 1 and n >= 1) for share, n in self.search_tiles):
-            raise InputError(f"search_tiles must be (share in (0, 1], tiles >= 1) pairs, got {self.search_tiles}")
+        for name in ("search_tiles", "calibration_mask_tiles"):
+            if any(not (0 < share <= 1 and n >= 1) for share, n in getattr(self, name)):
+                raise InputError(f"{name} must be (share in (0, 1], tiles >= 1) pairs, got {getattr(self, name)}")
 
     def configured(self, **changes: Any) -> InferenceSettings:
         """These settings with ``changes`` (field names; unknown ones refused in one line)."""

@@ -20,7 +20,7 @@ import numpy as np
 
 from robloc.camera import Intrinsics, points_box, square_box
 from robloc.errors import InputError
-from robloc.warp import canonical_warp, map_pixels, unwarp_logits, unwarp_mask, warp_image
+from robloc.warp import canonical_warp, map_pixels, unwarp_logit_map, unwarp_logits, unwarp_mask, warp_image
 
 # Every knob of this path (how many looks, which views vote, when to search, how a box is cut and grown) is a
 # field of ``robloc.infer.settings.InferenceSettings``, saved with each model; the functions here take them as
@@ -261,6 +261,18 @@ def search_boxes(box: np.ndarray, tiles: tuple[tuple[float, int], ...]) -> list[
         vs = np.linspace(v0 + side / 2, v1 - side / 2, n) if v1 - v0 > side else [(v0 + v1) / 2]
         squares += [np.array([u - side / 2, v - side / 2, u + side / 2, v + side / 2]) for u in us for v in vs]
     return squares
+
+
+def tiled_mask(looks: list[CloseLook], user: Intrinsics, logit: float) -> np.ndarray:
+    """The mask (H, W) bool in the user's image that several looks give together: at each pixel, the mean of the
+    mask logits of the looks whose crops see it (``robloc.warp.unwarp_logit_map``), above ``logit``; False where no
+    crop sees it. Looks at tiles of a crop (``search_boxes``) see the robot's outline with finer pixels than the
+    one look at the whole crop."""
+    maps = np.stack([unwarp_logit_map(look.crop_logits, user, look.crop) for look in looks])
+    seen = np.isfinite(maps)
+    total = np.where(seen, maps, 0.0).sum(axis=0)
+    count = seen.sum(axis=0)
+    return (count > 0) & (total > logit * np.maximum(count, 1))
 
 
 def surest(looks: list[CloseLook], max_edge: float) -> int:
