@@ -45,7 +45,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=12, help="frames per recording")
     ap.add_argument("--model", default="default")
     ap.add_argument("--out", default="out/calcov")
-    ap.add_argument("--scales", type=float, nargs="*", default=[1.0, 2.0, 2.75, 4.0, 8.0, 10.0, 11.0, 12.0, 16.0])
+    ap.add_argument("--scales", type=float, nargs="*", default=[1.0, 2.0, 2.75, 4.0, 8.0, 11.0, 12.0, 13.0, 14.0, 16.0])
     ap.add_argument("--keypoints-only", action="store_true", help="calibrate without the silhouettes' step")
     args = ap.parse_args()
     loc = Localiser.load(args.model, backend="torch")
@@ -73,7 +73,7 @@ def main() -> None:
             depth = silhouette_depth_covariance(cal.T_cam_base) if cal.silhouette_images else np.zeros((6, 6))
             scale = SILHOUETTE_UNCERTAINTY_SCALE if cal.silhouette_images else UNCERTAINTY_SCALE
             raw = (cal.covariance - depth) / scale**2
-            rows.append((seed, name, cal.used, rot, trans, raw, depth))
+            rows.append((seed, name, cal.used, rot, trans, raw, depth, cal.rotation_sigma_deg, cal.translation_sigma_m))
             print(f"seed {seed} {name} ({frames[0].robot}): {cal.used} of {len(frames)} frames used; error "
                   f"{rot:.2f} deg / {100 * trans:.1f} cm; 1-sigma {cal.rotation_sigma_deg:.2f} deg / "
                   f"{100 * cal.translation_sigma_m:.1f} cm")  # fmt: skip
@@ -81,13 +81,17 @@ def main() -> None:
         return
     print(f"\n{len(rows)} recordings; median error {np.median([r[3] for r in rows]):.2f} deg / "
           f"{100 * np.median([r[4] for r in rows]):.1f} cm")  # fmt: skip
+    n = len(rows)
+    print(
+        f"as written: the true error within its 1-sigma in {100 * np.mean([r[3] <= r[7] for r in rows]):.0f} % "
+        f"(rotation), {100 * np.mean([r[4] <= r[8] for r in rows]):.0f} % (translation) of {n} recordings"
+    )
     for scale in args.scales:
         inside_r = inside_t = 0
-        for _, _, _, rot, trans, raw, depth in rows:
+        for _, _, _, rot, trans, raw, depth, _, _ in rows:
             cov = scale**2 * raw + depth
             inside_r += rot <= np.degrees(np.sqrt(np.trace(cov[:3, :3])))
             inside_t += trans <= np.sqrt(np.trace(cov[3:, 3:]))
-        n = len(rows)
         print(f"scale {scale:g}: the true error within 1-sigma in {100 * inside_r / n:.0f} % (rotation), "
               f"{100 * inside_t / n:.0f} % (translation) of {n} recordings")  # fmt: skip
 
