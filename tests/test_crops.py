@@ -172,9 +172,11 @@ def test_whole_frame_presets_keep_their_meta():
     assert "pad_outside" not in preset_config("lab", crop=160).to_dict()["crop"]  # and crops made before the knob
 
 
-def test_looks_at_tiles_give_one_mask_their_mean_logits_where_they_overlap():
-    """Two crops overlapping in the middle: one says 2 everywhere, the other -1; above 0.25 the mask is the first
-    crop's own pixels, where both see the mean 0.5 is in, above 0.75 the overlap is out; nothing outside both."""
+def test_looks_at_tiles_give_one_mask_their_mean_logits_weighted_away_from_their_sides():
+    """Two crops 60 px a side overlapping in x 60-80: one says 2 everywhere, the other -1. Each look weighs by its
+    distance from its own crop's sides, so across the overlap the first's weight falls as the second's rises and the
+    weighted mean crosses 0 at x = 72.8 (2 (79.5 - x) = x - 59.5; a plain mean would be 0.5 all across); what only
+    one crop sees is its own; nothing outside both."""
     from robloc.infer.stages import CloseLook, tiled_mask
     from robloc.warp import unwarp_logit_map
 
@@ -188,6 +190,8 @@ def test_looks_at_tiles_give_one_mask_their_mean_logits_where_they_overlap():
     a, b = look((19.5, 19.5, 79.5, 79.5), 2.0), look((59.5, 19.5, 119.5, 79.5), -1.0)
     seen = unwarp_logit_map(a.crop_logits, user, a.crop)
     assert np.isfinite(seen[20:80, 20:80]).all() and np.isnan(seen[:20]).all() and np.isnan(seen[:, 80:]).all()
-    low, high = tiled_mask([a, b], user, 0.25), tiled_mask([a, b], user, 0.75)
-    assert low[20:80, 20:80].all() and not low[:, 80:].any() and not low[:20].any() and not low[80:].any()
-    assert high[20:80, 20:60].all() and not high[20:80, 60:].any()
+    mask = tiled_mask([a, b], user, 0.0)
+    row = mask[50]
+    assert row[20:72].all() and not row[74:].any() and not row[:20].any()
+    assert not mask[:20].any() and not mask[80:].any()
+    assert tiled_mask([a], user, 1.9)[20:80, 20:80].all()  # one look alone: its own logits wherever it sees

@@ -265,14 +265,19 @@ def search_boxes(box: np.ndarray, tiles: tuple[tuple[float, int], ...]) -> list[
 
 def tiled_mask(looks: list[CloseLook], user: Intrinsics, logit: float) -> np.ndarray:
     """The mask (H, W) bool in the user's image that several looks give together: at each pixel, the mean of the
-    mask logits of the looks whose crops see it (``robloc.warp.unwarp_logit_map``), above ``logit``; False where no
-    crop sees it. Looks at tiles of a crop (``search_boxes``) see the robot's outline with finer pixels than the
-    one look at the whole crop."""
-    maps = np.stack([unwarp_logit_map(look.crop_logits, user, look.crop) for look in looks])
-    seen = np.isfinite(maps)
-    total = np.where(seen, maps, 0.0).sum(axis=0)
-    count = seen.sum(axis=0)
-    return (count > 0) & (total > logit * np.maximum(count, 1))
+    mask logits of the looks whose crops see it (``robloc.warp.unwarp_logit_map``), each weighted by how far the
+    pixel lies from its crop's sides (1 at the centre, 0 on a side: a link a crop cuts is read less surely near the
+    cut), above ``logit``; False where no crop sees it. Looks at tiles of a crop (``search_boxes``) see the robot's
+    outline with finer pixels than the one look at the whole crop."""
+    total = weight = None
+    for look in looks:
+        s = look.crop_logits.shape[0]
+        near = np.minimum(np.arange(s) + 0.5, s - 0.5 - np.arange(s)) / (s / 2)  # 1 / s on a side, 1 in the middle
+        w = np.nan_to_num(unwarp_logit_map(np.minimum.outer(near, near), user, look.crop), nan=0.0)
+        lg = np.nan_to_num(unwarp_logit_map(look.crop_logits, user, look.crop), nan=0.0)
+        total = w * lg if total is None else total + w * lg
+        weight = w if weight is None else weight + w
+    return (weight > 0) & (total > logit * weight)
 
 
 def surest(looks: list[CloseLook], max_edge: float) -> int:
