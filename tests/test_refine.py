@@ -212,7 +212,7 @@ def _perturbed(T, rng, degrees, metres):
 
 
 def test_one_camera_pose_is_refined_against_every_images_silhouette_at_once(rng):
-    from robloc.refine import CameraRefineSettings, refine_camera
+    from robloc.refine import CameraRefineSettings, refine_camera, working_camera, working_mask
 
     robot = load_robot("ur5")
     _, T = _scene(robot, rng)
@@ -233,6 +233,12 @@ def test_one_camera_pose_is_refined_against_every_images_silhouette_at_once(rng)
     assert refine_camera(robot, start, qs, [masks[0], None, masks[2], None, None], K, settings) is None
     with pytest.raises(InputError):
         CameraRefineSettings(width=4)
+    # masks held drawn down (``working_mask``, as calibrate holds a long recording's) give the same answer
+    small = CameraRefineSettings(width=K.width // 2, iterations=3)
+    drawn = [working_mask(m, K, small) for m in masks]
+    assert drawn[0].shape == (working_camera(K, small).height, K.width // 2)
+    np.testing.assert_array_equal(refine_camera(robot, start, qs, drawn, K, small).T_cam_base,
+                                  refine_camera(robot, start, qs, masks, K, small).T_cam_base)  # fmt: skip
 
 
 def test_calibrate_refines_the_keypoints_pose_against_the_silhouettes(rng):

@@ -404,27 +404,41 @@ class CameraRefined:
     steps: int  # the steps kept
 
 
+def working_camera(intrinsics: Intrinsics, settings: CameraRefineSettings | None = None) -> Intrinsics:
+    """The camera ``refine_camera`` works in: the user's drawn down to at most ``settings.width`` pixels wide."""
+    s = settings or CameraRefineSettings()
+    share = min(1.0, s.width / intrinsics.width)
+    return intrinsics.scaled(max(8, round(intrinsics.width * share)), max(8, round(intrinsics.height * share)))
+
+
+def working_mask(mask: np.ndarray, intrinsics: Intrinsics, settings: CameraRefineSettings | None = None) -> np.ndarray:
+    """A mask of the user's image (or one already drawn down) in ``working_camera``'s pixels, bool: its pixels'
+    share (area-averaged) at least a half. What ``refine_camera`` keeps of each image's mask; given it, it keeps it
+    as it is, so a caller holding many images' masks can hold them drawn down."""
+    cam = working_camera(intrinsics, settings)
+    small = cv2.resize(np.asarray(mask, dtype=np.float32), (cam.width, cam.height), interpolation=cv2.INTER_AREA)
+    return small >= 0.5
+
+
 def refine_camera(
     robot: Robot, T_cam_base: np.ndarray, qs: list[np.ndarray], masks: list[np.ndarray | None],
     intrinsics: Intrinsics, settings: CameraRefineSettings | None = None, min_images: int = 3,
 ) -> CameraRefined | None:  # fmt: skip
     """One camera's pose ``T_cam_base`` refined against many images at once: in every image (joint angles ``qs``,
-    the robot's mask ``masks`` in the user's pixels, None where there is none) the robot's silhouette at that pose
-    is drawn, and one Levenberg-Marquardt step moves the pose so that every silhouette's outline lies on its
-    mask's outline (both ways, Cauchy at ``scale_px``: ``_ContourStep``, the contour step of a single image with
-    the joint angles given), stacked over the images; each step kept where the stacked cost is lower. The pose's
-    covariance is the robust sandwich over images (each image's score as one draw), unscaled. None where fewer
-    than ``min_images`` images show an outline."""
+    the robot's mask ``masks`` in the user's pixels or drawn down by ``working_mask``, None where there is none)
+    the robot's silhouette at that pose is drawn, and one Levenberg-Marquardt step moves the pose so that every
+    silhouette's outline lies on its mask's outline (both ways, Cauchy at ``scale_px``: ``_ContourStep``, the
+    contour step of a single image with the joint angles given), stacked over the images; each step kept where the
+    stacked cost is lower. The pose's covariance is the robust sandwich over images (each image's score as one
+    draw), unscaled. None where fewer than ``min_images`` images show an outline."""
     s = settings or CameraRefineSettings()
     chosen = [i for i, m in enumerate(masks) if m is not None and np.any(m)]
     chosen = [chosen[k] for k in np.unique(np.linspace(0, len(chosen) - 1, min(s.max_images, len(chosen))).round()
                                            .astype(int))] if chosen else []  # fmt: skip
-    share = min(1.0, s.width / intrinsics.width)
-    cam = intrinsics.scaled(max(8, round(intrinsics.width * share)), max(8, round(intrinsics.height * share)))
+    cam = working_camera(intrinsics, s)
     targets = []
     for i in chosen:
-        small = cv2.resize(masks[i].astype(np.float32), (cam.width, cam.height), interpolation=cv2.INTER_AREA)
-        target = _target(small >= 0.5, cam)
+        target = _target(working_mask(masks[i], intrinsics, s), cam)
         if target is not None:
             targets.append((np.asarray(qs[i], dtype=np.float64), target))
     if len(targets) < min_images:

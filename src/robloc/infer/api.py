@@ -543,7 +543,8 @@ class Localiser:
     def fine_mask(self, rgb: np.ndarray, reading: Reading, logit: float | None = None) -> np.ndarray | None:
         """The robot's mask (H, W) bool in the user's image, looked at closer than the answer's: the reading's last
         crop cut into the squares of the settings' ``calibration_mask_tiles`` (``search_boxes``), each looked at by
-        the close look (one batch, the type branch skipped), their mean logits above ``logit`` (``tiled_mask``);
+        the close look (one batch, the type branch skipped), their logits' mean (each weighted away from its
+        tile's sides) above ``logit`` (``tiled_mask``);
         without tiles, the last look's own pixels above it. ``logit``: the settings' ``calibration_mask_logit``,
         else ``mask_logit``. The reading's own mask where it has no close look's logits; None where it found no
         robot. What ``robloc calibrate`` refines the camera's pose against."""

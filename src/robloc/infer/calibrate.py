@@ -32,7 +32,7 @@ from robloc.errors import InputError, RoblocError
 from robloc.fileio import atomic_path
 from robloc.fit import CALIBRATION_DEPTH_WEIGHT, OUTLINE_WEIGHT, Observation, TooFewKeypoints, fit_camera
 from robloc.infer.api import Localiser, softmax
-from robloc.refine import CameraRefineSettings, Evidence, RefineSettings, refine, refine_camera
+from robloc.refine import CameraRefineSettings, Evidence, RefineSettings, refine, refine_camera, working_mask
 from robloc.robots import Robot, load_robot
 
 MIN_FRAMES = 3  # fewer usable images than this: no calibration
@@ -256,8 +256,9 @@ def calibrate_images(
     robot: str | None = None, total: int | None = None, silhouettes: bool = True,
 ) -> Calibration:  # fmt: skip
     """Read each (rgb, joint angles, source) with the localiser, then ``calibrate``: with ``silhouettes``, the
-    pose refined against every image's silhouette at once (the close look's masks). The robot type: ``robot``,
-    or the one the images' type probabilities favour together. An image given as the ``RoblocError`` that
+    pose refined against every image's silhouette at once (the masks of ``Localiser.fine_mask``, held drawn
+    down by ``working_mask``). The robot type: ``robot``, or the one the images' type probabilities favour
+    together. An image given as the ``RoblocError`` that
     reading it raised is left out with that reason, said on one line."""
     readings, qs, sources, reasons, masks = [], [], [], [], []
     for rgb, q, source in tqdm(images, total=total, unit="image", desc="reading"):
@@ -268,7 +269,8 @@ def calibrate_images(
             reasons.append(str(rgb))
         else:
             readings.append(loc.read(rgb, intrinsics))
-            masks.append(loc.fine_mask(rgb, readings[-1]) if silhouettes else None)
+            mask = loc.fine_mask(rgb, readings[-1]) if silhouettes else None
+            masks.append(None if mask is None else working_mask(mask, intrinsics))  # held drawn down: a long bag
             reasons.append("")
         qs.append(np.asarray(q, np.float64))
         sources.append(source)

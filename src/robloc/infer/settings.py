@@ -90,7 +90,7 @@ class InferenceSettings:
     # "Calibrate a fixed camera")
     calibration_mask_logit: float | None = None
     # ... looked at closer: the last crop cut into squares of (share of its side, squares per axis), each looked at
-    # by the close look, their mean logits thresholded (``Localiser.fine_mask``); () the last look's mask alone
+    # by the close look, their logits' weighted mean thresholded (``Localiser.fine_mask``); () the last look's mask
     calibration_mask_tiles: tuple[tuple[float, int], ...] = ()
     # -- the fit: a close look's keypoint is discounted from this share of its crop's side in the user's pixels
     # (docs/geometry.md, "The fit's robust scale"), and the robot's outline against the mask weighs this much

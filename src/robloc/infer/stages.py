@@ -268,16 +268,24 @@ def tiled_mask(looks: list[CloseLook], user: Intrinsics, logit: float) -> np.nda
     mask logits of the looks whose crops see it (``robloc.warp.unwarp_logit_map``), each weighted by how far the
     pixel lies from its crop's sides (1 at the centre, 0 on a side: a link a crop cuts is read less surely near the
     cut), above ``logit``; False where no crop sees it. Looks at tiles of a crop (``search_boxes``) see the robot's
-    outline with finer pixels than the one look at the whole crop."""
-    total = weight = None
+    outline with finer pixels than the one look at the whole crop. Worked out only in the window of the user's
+    image that the crops cover (a camera with the user's own pixels there)."""
+    out = np.zeros((user.height, user.width), dtype=bool)
+    boxes = np.stack([look.box for look in looks])
+    c0, r0 = np.clip(np.floor(boxes[:, :2].min(axis=0) + 0.5), 0, [user.width, user.height]).astype(int)
+    c1, r1 = np.clip(np.ceil(boxes[:, 2:].max(axis=0) + 0.5), 0, [user.width, user.height]).astype(int)
+    if c1 <= c0 or r1 <= r0:
+        return out
+    window = user.crop((c0 - 0.5, r0 - 0.5, c1 - 0.5, r1 - 0.5), (int(c1 - c0), int(r1 - r0)))
+    total = weight = 0.0
     for look in looks:
         s = look.crop_logits.shape[0]
         near = np.minimum(np.arange(s) + 0.5, s - 0.5 - np.arange(s)) / (s / 2)  # 1 / s on a side, 1 in the middle
-        w = np.nan_to_num(unwarp_logit_map(np.minimum.outer(near, near), user, look.crop), nan=0.0)
-        lg = np.nan_to_num(unwarp_logit_map(look.crop_logits, user, look.crop), nan=0.0)
-        total = w * lg if total is None else total + w * lg
-        weight = w if weight is None else weight + w
-    return (weight > 0) & (total > logit * weight)
+        w = np.nan_to_num(unwarp_logit_map(np.minimum.outer(near, near), window, look.crop), nan=0.0)
+        total = total + w * np.nan_to_num(unwarp_logit_map(look.crop_logits, window, look.crop), nan=0.0)
+        weight = weight + w
+    out[r0:r1, c0:c1] = (weight > 0) & (total > logit * weight)
+    return out
 
 
 def surest(looks: list[CloseLook], max_edge: float) -> int:
