@@ -31,6 +31,7 @@ from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from robloc.camera import Intrinsics
 from robloc.errors import InputError
@@ -463,8 +464,6 @@ def refine_camera(
             residuals.append(r)
         return A, scores, residuals
 
-    from scipy.spatial.transform import Rotation
-
     T, lam, steps, probs = np.array(T_cam_base, dtype=np.float64), 1e-2, 0, None
     for _ in range(s.iterations):
         probs = problems(T)
@@ -526,8 +525,6 @@ class _ContourStep:
         q[self.free] += x[6:]
         Rf, pf = self.robot.frame_poses(q)
         base = np.einsum("vij,vj->vi", Rf[self.frames], self.local) + pf[self.frames]
-        from scipy.spatial.transform import Rotation
-
         R = Rotation.from_rotvec(x[:3]).as_matrix() @ self.R0
         t = self.t0 + x[3:6]
         return Rf, pf, base, R, t
@@ -611,8 +608,6 @@ def _nearest(points: np.ndarray, pixels: np.ndarray) -> np.ndarray:
 
 def _moved(robot: Robot, fit: FitResult, step: np.ndarray, free: list[int], user: Intrinsics) -> FitResult:
     """``fit`` moved by a local step (rotation vector, translation, free angles), its keypoints recomputed."""
-    from scipy.spatial.transform import Rotation
-
     T = fit.T_cam_base.copy()
     T[:3, :3] = Rotation.from_rotvec(step[:3]).as_matrix() @ T[:3, :3]
     T[:3, 3] = T[:3, 3] + step[3:6]
