@@ -66,10 +66,14 @@ def main() -> None:
                 "recording": name, "images": len(chosen), "used": cal["frames_used"],
                 "rotation_error_deg": rot, "translation_error_cm": 100 * float(np.linalg.norm(T[:3, 3] - truth[:3, 3])),
                 "camera_distance_m": float(np.linalg.norm(truth[:3, 3])), "last_line": run.stdout.strip()[-300:],
+                "silhouette_iou": (cal.get("silhouettes") or {}).get("iou_median"),
+                "doubtful": bool((cal.get("silhouettes") or {}).get("doubtful")),
             })  # fmt: skip
             r = rows[-1]
+            iou = "" if r["silhouette_iou"] is None else f", silhouettes' IoU {r['silhouette_iou']:.2f}"
             print(f"{name}: {r['rotation_error_deg']:.2f} deg / {r['translation_error_cm']:.1f} cm from {r['used']} of "
-                  f"{r['images']} images, camera {r['camera_distance_m']:.2f} m away")  # fmt: skip
+                  f"{r['images']} images, camera {r['camera_distance_m']:.2f} m away{iou}"
+                  + (" (reported doubtful)" if r["doubtful"] else ""))  # fmt: skip
     ok = [r for r in rows if "error" not in r]
     summary = {
         "model": args.model, "data": args.data, "images_per_recording": args.images, "recordings": rows,

@@ -6,9 +6,9 @@ truth in 60-75 % of recordings (a 3D error within the RMS radius of its own Gaus
     MUJOCO_GL=egl .venv/bin/python benchmarks/calibration_coverage.py --seeds 101 102 --frames 12 --out out/calcov
 
 The data sets are generated into --out (kept; generated again only where missing). Prints a row per recording and
-the coverage, and with --scales the coverage each uncertainty scale would give (``calibrate.UNCERTAINTY_SCALE``
-for the keypoints' pose, ``--keypoints-only``; ``SILHOUETTE_UNCERTAINTY_SCALE`` for the silhouettes', its depth
-part, ``SILHOUETTE_DEPTH_SIGMA``, kept as it is).
+the coverage, and with --scales the coverage each uncertainty scale would give (the model's inference setting
+``calibration_sigma_scale`` for the keypoints' pose, ``--keypoints-only``; ``calibration_silhouette_sigma_scale``
+for the silhouettes', its depth part, ``calibration_silhouette_depth_sigma``, kept as it is).
 """
 
 from __future__ import annotations
@@ -23,12 +23,7 @@ from robloc.dataset.format import Dataset
 from robloc.dataset.generate import generate
 from robloc.dataset.presets import preset_config
 from robloc.infer import Localiser
-from robloc.infer.calibrate import (
-    SILHOUETTE_UNCERTAINTY_SCALE,
-    UNCERTAINTY_SCALE,
-    calibrate_images,
-    silhouette_depth_covariance,
-)
+from robloc.infer.calibrate import calibrate_images, silhouette_depth_covariance
 
 
 def recordings(data: Dataset) -> dict[str, list]:
@@ -70,13 +65,17 @@ def main() -> None:
             trans = float(np.linalg.norm(cal.T_cam_base[:3, 3] - truth[:3, 3]))
             # the estimate before the scale chosen with this script (the silhouettes', their depth part apart, where
             # they refined the pose)
-            depth = silhouette_depth_covariance(cal.T_cam_base) if cal.silhouette_images else np.zeros((6, 6))
-            scale = SILHOUETTE_UNCERTAINTY_SCALE if cal.silhouette_images else UNCERTAINTY_SCALE
+            s = loc.settings
+            depth = (silhouette_depth_covariance(cal.T_cam_base, s.calibration_silhouette_depth_sigma)
+                     if cal.silhouette_images else np.zeros((6, 6)))  # fmt: skip
+            scale = s.calibration_silhouette_sigma_scale if cal.silhouette_images else s.calibration_sigma_scale
             raw = (cal.covariance - depth) / scale**2
             rows.append((seed, name, cal.used, rot, trans, raw, depth, cal.rotation_sigma_deg, cal.translation_sigma_m))
             print(f"seed {seed} {name} ({frames[0].robot}): {cal.used} of {len(frames)} frames used; error "
                   f"{rot:.2f} deg / {100 * trans:.1f} cm; 1-sigma {cal.rotation_sigma_deg:.2f} deg / "
-                  f"{100 * cal.translation_sigma_m:.1f} cm")  # fmt: skip
+                  f"{100 * cal.translation_sigma_m:.1f} cm"
+                  + ("" if cal.silhouette_iou is None else f"; silhouettes' IoU {cal.silhouette_iou:.2f}")
+                  + (" (doubtful)" if cal.doubtful else ""))  # fmt: skip
     if not rows:
         return
     print(f"\n{len(rows)} recordings; median error {np.median([r[3] for r in rows]):.2f} deg / "

@@ -229,6 +229,8 @@ def test_one_camera_pose_is_refined_against_every_images_silhouette_at_once(rng)
     # from 2 deg / 4 cm off to within a degree and a centimetre of the camera the masks were drawn from
     assert _angle_deg(out.T_cam_base, T) < 1.0 and np.linalg.norm(out.T_cam_base[:3, 3] - T[:3, 3]) < 0.01
     assert out.covariance.shape == (6, 6) and np.all(np.linalg.eigvalsh(out.covariance) > -1e-12)
+    # each image's agreement at the answer: the silhouette drawn there covers its mask
+    assert out.ious.shape == (5,) and out.ious.min() > 0.9
     # images without a mask take no part; fewer than three with one: nothing to refine
     assert refine_camera(robot, start, qs, [masks[0], None, masks[2], None, None], K, settings) is None
     with pytest.raises(InputError):
@@ -262,6 +264,14 @@ def test_calibrate_refines_the_keypoints_pose_against_the_silhouettes(rng):
     assert keypoints.silhouette_images == 0 and both.silhouette_images == 6
     off = [np.linalg.norm(c.T_cam_base[:3, 3] - T[:3, 3]) for c in (keypoints, both)]
     assert off[1] < 0.5 * off[0] and _angle_deg(both.T_cam_base, T) < _angle_deg(keypoints.T_cam_base, T)
-    assert both.to_yaml_dict("camera", "base")["silhouettes"]["images"] == 6
+    written = both.to_yaml_dict("camera", "base")["silhouettes"]
+    assert written["images"] == 6 and written["iou_median"] > 0.9 and not written["doubtful"]
+    # masks that are not this robot where the keypoints put it (a disc in a corner of every image): the robot
+    # drawn at the answer covers them poorly, and the calibration says it is doubtful
+    v, u = np.mgrid[: K.height, : K.width]
+    discs = [(u - 0.15 * K.width) ** 2 + (v - 0.2 * K.height) ** 2 < (0.1 * K.height) ** 2] * 6
+    wrong = calibrate(robot, observations, qs, K, sources, masks=discs, silhouettes=CameraRefineSettings(width=512))
+    assert wrong.silhouette_iou is not None and wrong.silhouette_iou < 0.3 and wrong.doubtful
+    assert wrong.to_yaml_dict("camera", "base")["silhouettes"]["doubtful"] and not keypoints.doubtful
     # the residual is the keypoints' at the pose written: near the truth they are the bias off, 6 px each way
     assert keypoints.residual_px < both.residual_px and abs(both.residual_px - 6.0 * np.sqrt(2)) < 1.5

@@ -349,6 +349,8 @@ def test_the_calibrate_command_on_a_bag_finds_a_fixed_camera(frames, tmp_path):
     assert np.linalg.norm(np.array(cal["translation"]) - T[:3, 3]) < 0.10
     np.testing.assert_allclose(np.array(cal["T_cam_base"])[:3, 3], cal["translation"])
     assert cal["silhouettes"]["images"] == cal["frames_used"]  # the pose refined against every used image's outline
+    # ... where the robot drawn at the answer covers the images' masks: not doubtful, no warning
+    assert cal["silhouettes"]["iou_median"] > 0.5 and not cal["silhouettes"]["doubtful"] and "warning" not in out.stderr
     # ... and left out on request: the keypoints' pose, elsewhere
     args = ["calibrate", str(bag_path), "--joint-states-topic", "/joint_states", "--robot", "ur10",
             "--out", str(tmp_path / "keypoints.yaml"), "--keypoints-only"]  # fmt: skip

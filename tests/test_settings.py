@@ -66,6 +66,8 @@ def test_a_model_json_from_before_settings_reads_its_gate_mask_and_wrist_flag():
         ({"refine": {"speed": 1}}, "unknown to this robloc"),
         ({"mask_logit": None}, "may not be null"),
         ({"type_vote_below": 1.5}, "type_vote_below must be in"),
+        ({"calibration_min_iou": 1.5}, "calibration_min_iou must be in"),
+        ({"calibration_silhouette_sigma_scale": 0.0}, "calibration_silhouette_sigma_scale must be a number > 0"),
     ],
 )
 def test_bad_saved_settings_are_refused_in_one_line(saved, message):

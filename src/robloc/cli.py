@@ -408,12 +408,18 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
     if args.suggest is not None:
         _suggest_next(cal, camera, args.suggest, Path(args.out))
     t = cal.T_cam_base[:3, 3]
+    s_iou = cal.silhouette_iou
+    covers = "" if s_iou is None else f"; drawn there the robot covers the masks at IoU {s_iou:.2f}"
     print(
         f"{cal.robot}: base at ({t[0]:+.3f}, {t[1]:+.3f}, {t[2]:.3f}) m from {cal.used} of {len(cal.frames)} images, "
         f"1-sigma {100 * cal.translation_sigma_m:.1f} cm / {cal.rotation_sigma_deg:.1f} deg (single images spread "
-        f"{100 * cal.translation_spread_m:.1f} cm / {cal.rotation_spread_deg:.1f} deg); wrote {out}, the robot drawn "
-        f"at it over the images in {sheet}" + (f" and {args.video}" if args.video else "")
+        f"{100 * cal.translation_spread_m:.1f} cm / {cal.rotation_spread_deg:.1f} deg{covers}); wrote {out}, the robot "
+        f"drawn at it over the images in {sheet}" + (f" and {args.video}" if args.video else "")
     )
+    if cal.doubtful:
+        print(f"robloc: warning: the robot drawn at this pose covers its masks poorly (median IoU "
+              f"{cal.silhouette_iou:.2f}): the answer is likely wrong; look at {sheet} (something in front of the "
+              "robot, or another robot type?)", file=sys.stderr)  # fmt: skip
 
 
 def _suggest_next(cal, intrinsics, n: int, out: Path) -> None:

@@ -36,6 +36,7 @@ from scipy.spatial.transform import Rotation
 from robloc.camera import Intrinsics
 from robloc.errors import InputError
 from robloc.fit import FitResult, Observation, TooFewKeypoints, fit_candidates, free_joints
+from robloc.metrics import mask_iou
 from robloc.render.silhouette import silhouette_renderer
 from robloc.robots import Robot
 from robloc.warp import warp_image
@@ -403,6 +404,9 @@ class CameraRefined:
     images: int  # the images whose silhouettes took part
     residual_px: float  # the contour residuals' RMS at the answer (working pixels)
     steps: int  # the steps kept
+    # each image's agreement at the answer: the IoU of the robot's silhouette drawn there with the image's mask
+    # (working pixels), in the order of the images that took part
+    ious: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def working_camera(intrinsics: Intrinsics, settings: CameraRefineSettings | None = None) -> Intrinsics:
@@ -437,18 +441,25 @@ def refine_camera(
     chosen = [chosen[k] for k in np.unique(np.linspace(0, len(chosen) - 1, min(s.max_images, len(chosen))).round()
                                            .astype(int))] if chosen else []  # fmt: skip
     cam = working_camera(intrinsics, s)
-    targets = []
+    targets, kept_masks = [], []
     for i in chosen:
-        target = _target(working_mask(masks[i], intrinsics, s), cam)
+        mask = working_mask(masks[i], intrinsics, s)
+        target = _target(mask, cam)
         if target is not None:
             targets.append((np.asarray(qs[i], dtype=np.float64), target))
+            kept_masks.append(mask)
     if len(targets) < min_images:
         return None
 
     no_kp = np.zeros((robot.n_keypoints, 2)), np.zeros(robot.n_keypoints)
 
+    renderer = silhouette_renderer(robot.name)
+    covers: list[np.ndarray] = []  # each image's silhouette at the pose problems() last drew
+
     def problems(T: np.ndarray) -> list[_ContourStep]:
-        built = (_contour_problem(robot, cam, cam, q, T, [], target, *no_kp) for q, target in targets)
+        covers[:] = [renderer.coverage(renderer.vertices_cam(q, T), cam) for q, _ in targets]
+        built = (_contour_problem(robot, cam, cam, q, T, [], target, *no_kp, cover)
+                 for (q, target), cover in zip(targets, covers, strict=True))  # fmt: skip
         return [p for p in built if p is not None]
 
     def cost(probs: list[_ContourStep], x: np.ndarray) -> float:
@@ -492,7 +503,9 @@ def refine_camera(
     B = sum(np.outer(g, g) for g in scores) * n / max(1, n - 1)
     A_inv = np.linalg.pinv(A)
     rms = float(np.sqrt(np.mean(np.concatenate(residuals) ** 2)))
-    return CameraRefined(T, A_inv @ B @ A_inv, n, rms, steps)
+    # the answer's silhouettes, drawn for its last problems, against each image's mask
+    ious = np.array([mask_iou((c >= 0.5)[None], m[None]) for c, m in zip(covers, kept_masks, strict=True)])
+    return CameraRefined(T, A_inv @ B @ A_inv, n, rms, steps, ious)
 
 
 @dataclass

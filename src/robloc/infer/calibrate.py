@@ -32,6 +32,7 @@ from robloc.errors import InputError, RoblocError
 from robloc.fileio import atomic_path
 from robloc.fit import CALIBRATION_DEPTH_WEIGHT, OUTLINE_WEIGHT, Observation, TooFewKeypoints, fit_camera
 from robloc.infer.api import Localiser, softmax
+from robloc.infer.settings import InferenceSettings
 from robloc.refine import CameraRefineSettings, Evidence, RefineSettings, refine, refine_camera, working_mask
 from robloc.robots import Robot, load_robot
 
@@ -41,16 +42,6 @@ OUTLIER_FLOOR_M = 0.02  # ... but never closer than this: a tight cluster keeps 
 # the stacked fit starts from at most this many of the kept images' own poses, spread evenly over the recording
 # (each start is the whole problem again for the first steps: a bag of hundreds of images would multiply it)
 JOINT_STARTS = 8
-# The stacked fit's (or the refined poses') 1-sigma is scaled by this: the images' errors are not independent
-# (one close look, one camera), so the plain estimate is too sure; chosen on rendered recordings
-# (benchmarks/calibration_coverage.py) so that the true error lies within 1-sigma in 60-75 % of them
-UNCERTAINTY_SCALE = 2.75
-# ... and the silhouettes' (``robloc.refine.refine_camera``), chosen the same way (the shipped default's masks
-# from tiles, ``Localiser.fine_mask``), with a share of the base's distance along its viewing ray added to the
-# translation's 1-sigma: the close look's masks read the robot a little thinner or fatter in every image alike,
-# which moves the camera along that ray and which no scatter shows
-SILHOUETTE_UNCERTAINTY_SCALE = 13.0
-SILHOUETTE_DEPTH_SIGMA = 0.004
 
 
 @dataclass
@@ -74,12 +65,17 @@ class Calibration:
     # (6, 6): the joint pose's covariance, rotation vector (radians) then translation (metres), both in the camera
     # frame (the rotation a left perturbation: R = exp([w]) R_joint): the stacked fit's (``robloc.fit``, images as
     # the independent draws), or with render and compare the refined poses' scatter over their count; each times
-    # UNCERTAINTY_SCALE squared
+    # the settings' calibration_sigma_scale squared (``robloc.infer.settings``)
     covariance: np.ndarray | None = None
     # how many images' silhouettes refined the pose after the keypoints (``robloc.refine.refine_camera``; 0: the
     # keypoints' pose), and their contour residual's RMS there (pixels of the silhouettes' working camera)
     silhouette_images: int = 0
     silhouette_residual_px: float | None = None
+    # ... and how well the robot drawn at the answer covers those images' masks: their IoU's median (None without
+    # silhouettes); under the settings' ``calibration_min_iou`` the answer is doubtful: a pose that explains the
+    # keypoints but not the pixels, as where something stands in front of the robot in every image
+    silhouette_iou: float | None = None
+    doubtful: bool = False
 
     @property
     def rotation_sigma_deg(self) -> float | None:
@@ -113,6 +109,8 @@ class Calibration:
             "silhouettes": {
                 "images": self.silhouette_images,
                 "contour_residual_px": round(float(self.silhouette_residual_px), 3),
+                "iou_median": None if self.silhouette_iou is None else round(float(self.silhouette_iou), 3),
+                "doubtful": self.doubtful,
             }
             if self.silhouette_images
             else None,
@@ -149,13 +147,17 @@ def calibrate(
     evidences: list[Evidence | None] | None = None, settings: RefineSettings | None = None,
     depth_weight: float = CALIBRATION_DEPTH_WEIGHT, from_each_image: bool = True,
     masks: list[np.ndarray | None] | None = None, silhouettes: CameraRefineSettings | None = None,
+    sure: InferenceSettings | None = None,
 ) -> Calibration:  # fmt: skip
     """One ``T_cam_base`` from per-image observations (None: nothing seen, with ``reasons``) and joint angles
     (``outline_weight``: the fit's, ``robloc.fit.fit_camera``). With each image's ``evidences`` (render and
     compare, ``robloc.refine``, with ``settings``), each image's pose is refined against its image, and the joint
     pose is the mean of the refined poses kept (their rotations' chordal mean, their translations' mean). With
     each image's robot ``masks`` (user pixels), that pose is then refined against every kept image's silhouette
-    at once (``robloc.refine.refine_camera``, with ``silhouettes``), and its covariance is that problem's."""
+    at once (``robloc.refine.refine_camera``, with ``silhouettes``), and its covariance is that problem's. How sure
+    it says it is and when it is doubtful: the ``sure`` settings' ``calibration_*`` (the model's; default
+    ``InferenceSettings()``)."""
+    sure = sure or InferenceSettings()
     reasons = reasons or [""] * len(observations)
     evidences = evidences or [None] * len(observations)
     frames = []
@@ -190,7 +192,7 @@ def calibrate(
         T = np.eye(4)
         T[:3, :3] = Rotation.from_matrix(np.stack([frames[i].T_cam_base[:3, :3] for i in used])).mean().as_matrix()
         T[:3, 3] = np.mean([frames[i].T_cam_base[:3, 3] for i in used], axis=0)
-        covariance = UNCERTAINTY_SCALE**2 * pose_covariance([frames[i].T_cam_base for i in used], T)
+        covariance = sure.calibration_sigma_scale**2 * pose_covariance([frames[i].T_cam_base for i in used], T)
     else:  # one pose for every image's keypoints, as uncertain as the stacked problem says
         spread = np.unique(np.linspace(0, len(used) - 1, min(JOINT_STARTS, len(used))).round().astype(int))
         starts = [frames[used[k]].T_cam_base for k in spread] if from_each_image else None
@@ -198,13 +200,16 @@ def calibrate(
                            outline_weight=outline_weight, with_covariance=True, depth_weight=depth_weight,
                            starts=starts)  # fmt: skip
         T = joint.T_cam_base
-        covariance = UNCERTAINTY_SCALE**2 * joint.covariance
+        covariance = sure.calibration_sigma_scale**2 * joint.covariance
     outlined = None
     if masks is not None:  # every kept image's silhouette against its mask, one pose for all
         outlined = refine_camera(robot, T, [qs[i] for i in used], [masks[i] for i in used], intrinsics, silhouettes)
         if outlined is not None:
             T = outlined.T_cam_base
-            covariance = SILHOUETTE_UNCERTAINTY_SCALE**2 * outlined.covariance + silhouette_depth_covariance(T)
+            covariance = sure.calibration_silhouette_sigma_scale**2 * outlined.covariance + silhouette_depth_covariance(
+                T, sure.calibration_silhouette_depth_sigma
+            )
+    iou = None if outlined is None or not len(outlined.ious) else float(np.median(outlined.ious))
     residual = keypoint_residual(robot, T, [observations[i] for i in used], [qs[i] for i in used], intrinsics)
     t_err = [np.linalg.norm(frames[i].T_cam_base[:3, 3] - T[:3, 3]) for i in used]
     r_err = [np.degrees(Rotation.from_matrix(frames[i].T_cam_base[:3, :3] @ T[:3, :3].T).magnitude()) for i in used]
@@ -214,6 +219,7 @@ def calibrate(
         rotation_spread_deg=float(np.sqrt(np.mean(np.square(r_err)))), frames=frames,
         covariance=covariance, silhouette_images=0 if outlined is None else outlined.images,
         silhouette_residual_px=None if outlined is None else outlined.residual_px,
+        silhouette_iou=iou, doubtful=iou is not None and iou < sure.calibration_min_iou,
     )  # fmt: skip
 
 
@@ -231,13 +237,13 @@ def keypoint_residual(
     return float(np.sqrt(num / den)) if den > 0 else float("inf")
 
 
-def silhouette_depth_covariance(T: np.ndarray) -> np.ndarray:
+def silhouette_depth_covariance(T: np.ndarray, share: float) -> np.ndarray:
     """The part (6, 6) of a silhouette-refined pose's covariance that the masks' shared thickness gives: along the
-    camera's ray through the base, ``SILHOUETTE_DEPTH_SIGMA`` of its distance (translation only)."""
+    camera's ray through the base, ``share`` of its distance as its 1-sigma (translation only)."""
     t = np.asarray(T, dtype=np.float64)[:3, 3]
     ray = t / max(float(np.linalg.norm(t)), 1e-9)
     out = np.zeros((6, 6))
-    out[3:, 3:] = (SILHOUETTE_DEPTH_SIGMA * float(np.linalg.norm(t))) ** 2 * np.outer(ray, ray)
+    out[3:, 3:] = (share * float(np.linalg.norm(t))) ** 2 * np.outer(ray, ray)
     return out
 
 
@@ -289,8 +295,8 @@ def calibrate_images(
     evidences = [None if r is None else r.evidence for r in found] if refined else None
     return calibrate(load_robot(robot), observations, qs, intrinsics, sources, reasons,
                      outline_weight=loc.settings.outline_weight, evidences=evidences,
-                     settings=loc.settings.refine,
-                     masks=masks if silhouettes else None)  # fmt: skip
+                     settings=loc.settings.refine, masks=masks if silhouettes else None,
+                     sure=loc.settings)  # fmt: skip
 
 
 def write_calibration(cal: Calibration, out: str | Path, camera_frame: str, base_frame: str) -> Path:

@@ -92,6 +92,17 @@ class InferenceSettings:
     # ... looked at closer: the last crop cut into squares of (share of its side, squares per axis), each looked at
     # by the close look, their logits' weighted mean thresholded (``Localiser.fine_mask``); () the last look's mask
     calibration_mask_tiles: tuple[tuple[float, int], ...] = ()
+    # ... how sure the calibration says it is (docs/ros.md, "Calibrate a fixed camera"): the keypoints' stacked
+    # fit's 1-sigma times calibration_sigma_scale, the silhouettes' times calibration_silhouette_sigma_scale plus,
+    # along the camera's ray through the base, calibration_silhouette_depth_sigma of its distance (this model's masks
+    # read the robot a little thinner or fatter in every image alike); chosen so the true error lies within 1-sigma
+    # in 60-75 % of rendered recordings (benchmarks/calibration_coverage.py)
+    calibration_sigma_scale: float = 2.75
+    calibration_silhouette_sigma_scale: float = 13.0
+    calibration_silhouette_depth_sigma: float = 0.004
+    # ... and a calibration whose robot, drawn at the answer, covers the images' masks under this median IoU is
+    # doubtful (said, and written to the YAML)
+    calibration_min_iou: float = 0.5
     # -- the fit: a close look's keypoint is discounted from this share of its crop's side in the user's pixels
     # (docs/geometry.md, "The fit's robust scale"), and the robot's outline against the mask weighs this much
     # (``robloc.fit``; 0: the keypoints alone)
@@ -105,15 +116,19 @@ class InferenceSettings:
     refine: RefineSettings | None = None
 
     def __post_init__(self) -> None:
-        positive = ("box_scale", "min_crop_side_px", "distal_view_scale", "fit_scale_of_crop")
+        positive = ("box_scale", "min_crop_side_px", "distal_view_scale", "fit_scale_of_crop",
+                    "calibration_sigma_scale", "calibration_silhouette_sigma_scale")  # fmt: skip
         for name in positive:
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise InputError(f"inference setting {name} must be a number > 0, got {getattr(self, name)}")
         at_least_zero = ("found_min_pixels", "search_below", "search_max_edge", "skeleton_band", "grow_tries",
-                         "grow_edge", "grow_keypoint_edge", "grow_share", "outline_weight")  # fmt: skip
+                         "grow_edge", "grow_keypoint_edge", "grow_share", "outline_weight",
+                         "calibration_silhouette_depth_sigma")  # fmt: skip
         for name in at_least_zero:
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise InputError(f"inference setting {name} must be a number >= 0, got {getattr(self, name)}")
+        if not (0 <= self.calibration_min_iou <= 1):
+            raise InputError(f"inference setting calibration_min_iou must be in [0, 1], got {self.calibration_min_iou}")
         if self.fit_iterations < 1:
             raise InputError(f"inference setting fit_iterations must be >= 1, got {self.fit_iterations}")
         if self.close_passes < 1:
