@@ -329,6 +329,7 @@ class _Problem:
         c = np.stack([np.clip(np.asarray(o.confidence, dtype=np.float64), 0.0, 1.0) for o in observations])
         ok = np.isfinite(self.px).all(-1) & np.isfinite(self.z) & (self.z > 0)
         self.c = np.where(ok, c, 0.0)
+        self._sqrt_c = np.sqrt(self.c)[None]  # each keypoint residual's weight, (1, N, K)
         if (self.c > 0).sum() < 3:
             raise TooFewKeypoints("the fit needs at least 3 keypoints with a position, a depth and some confidence")
         self.px = np.where(ok[..., None], self.px, 0.0)
@@ -374,11 +375,11 @@ class _Problem:
     # keypoints' (N*K*3), then, with the outline on, per image its surface points' and its outline's
     def residuals(self, R, t, Rf, pf):
         kp = pf[..., self.robot.keypoint_frames, :]  # (S|1, N|1, K, 3)
-        cam = np.einsum("sij,snkj->snki", R, kp) + t[:, None, None, :]
+        cam = kp @ R.transpose(0, 2, 1)[:, None] + t[:, None, None, :]  # R p + t (matmul: fewer, faster calls)
         z = np.maximum(cam[..., 2], 1e-3)
         u = self.K.fx * cam[..., 0] / z + self.K.cx
         v = self.K.fy * cam[..., 1] / z + self.K.cy
-        w = np.sqrt(self.c)[None]
+        w = self._sqrt_c
         ru = (u - self.px[..., 0]) * w
         rv = (v - self.px[..., 1]) * w
         rz = (z - self.z) * (self.K.fx / self.z) * self.depth_weight * w  # a depth error, in sideways pixels
@@ -391,7 +392,7 @@ class _Problem:
         """The surface points in the base frame (S|1, N|1, P, 3), turned by R (S, N|1, P, 3) and in the camera."""
         base = np.einsum("snpij,pj->snpi", Rf[..., self.surface_frames, :, :], self.surface_local)
         base = base + pf[..., self.surface_frames, :]
-        rp = np.einsum("sij,snpj->snpi", R, base)
+        rp = base @ R.transpose(0, 2, 1)[:, None]
         return base, rp, rp + t[:, None, None, :]
 
     def _outline_terms(self, R, t, Rf, pf, jacobian: bool):
@@ -441,7 +442,7 @@ class _Problem:
 
     def _apply(self, R, t, q, delta):
         """The candidates moved by ``delta`` (S, 6 + free): a rotation increment, a translation, free angles."""
-        dR = _rotation_matrices(delta[:, :3])
+        dR = Rotation.from_rotvec(delta[:, :3]).as_matrix()
         q = q.copy()
         if self.free:
             q[:, self.free] += delta[:, 6:]
@@ -458,10 +459,10 @@ class _Problem:
         """The keypoints' rows of ``jacobian`` (S, N*K*3, n): each residual's (u, v, depth) derivative with respect
         to its camera point, weighted, through ``_rows_jacobian``."""
         kp = pf[..., self.robot.keypoint_frames, :]  # (S|1, N|1, K, 3)
-        rp = np.einsum("sij,snkj->snki", R, kp)
+        rp = kp @ R.transpose(0, 2, 1)[:, None]
         cam = rp + t[:, None, None, :]
         z = np.maximum(cam[..., 2], 1e-3)
-        w = np.sqrt(self.c)[None]  # (1, N, K)
+        w = self._sqrt_c  # (1, N, K)
         S, N, K = len(R), max(cam.shape[1], self.c.shape[0]), self.robot.n_keypoints
         D = np.zeros((S, N, K, 3, 3))  # d residual (u, v, depth) / d camera point, weighted
         fz, gz = self.K.fx / z * w, self.K.fy / z * w
@@ -476,19 +477,22 @@ class _Problem:
         """Residual rows' derivatives (S, N, P, r, 6 + free) with respect to the rotation increment, the translation
         and the free angles, from their derivatives D (S, N, P, r, 3) with respect to camera points at ``points``
         (S|1, N|1, P, 3) in the base frame (``rp``: turned by R), each moved by free joint j where ``free_moved[j]``
-        (J, P, 1) is 1. Written out per block, for few calls per step: a row d gives d . (omega x R p) =
-        omega . (R p x d) for the rotation increment, d for the translation, (R^T d) . (a_j x (p - o_j)) for joint
-        j (its axis a_j through its origin o_j)."""
-        S, N = D.shape[:2]
-        blocks = [_cross(rp[..., None, :], D), D]
+        (J, P, 1) is 1: D times each camera point's own derivatives (3, 6 + free), which are omega x R p =
+        -[R p]x omega for the rotation increment, the identity for the translation and R (a_j x (p - o_j)) for
+        joint j (its axis a_j through its origin o_j)."""
+        S, N, P = D.shape[:3]
+        G = np.zeros((S, N, P, 3, 6 + len(self.free)))
+        x, y, z = rp[..., 0], rp[..., 1], rp[..., 2]
+        G[..., 0, 1], G[..., 0, 2], G[..., 1, 0] = z, -y, -z
+        G[..., 1, 2], G[..., 2, 0], G[..., 2, 1] = x, y, -x
+        G[..., 0, 3] = G[..., 1, 4] = G[..., 2, 5] = 1.0
         if self.free:
             frames = self._free_frames
-            a = np.einsum("snjab,jb->snja", Rf[..., frames, :, :], self._free_axes)  # (S|1, N|1, J, 3)
+            a = (Rf[..., frames, :, :] @ self._free_axes[..., None])[..., 0]  # (S|1, N|1, J, 3)
             d = points[..., None, :, :] - pf[..., frames, None, :]  # (S|1, N|1, J, P, 3)
             v = _cross(a[..., None, :], d) * free_moved  # (S|1, N|1, J, P, 3), 0 where j does not move the point
-            RtD = np.einsum("sab,snkra->snkrb", R, D)  # (S, N, P, r, 3): R^T d per row
-            blocks.append(np.einsum("snkrb,snjkb->snkrj", RtD, np.broadcast_to(v, (S, N, *v.shape[2:]))))
-        return np.concatenate(blocks, -1)
+            G[..., 6:] = R[:, None, None] @ np.moveaxis(v, -3, -1)  # (S, N, P, 3, J)
+        return D @ G
 
     def solve(self, q_starts, iterations, pose=None) -> FitResult:
         """Levenberg-Marquardt from each start (its pose first fitted rigidly to its own arm shape, or ``pose``:
@@ -523,16 +527,20 @@ class _Problem:
             rn = self.residuals(Rn, tn, Rfn, pfn)
             cost_n = self._robust_cost(rn)
             better = cost_n < cost
-            gain = np.where(better, cost - cost_n, 0.0)
-            R[better], t[better], q[better], r[better], cost[better] = (
-                Rn[better], tn[better], qn[better], rn[better], cost_n[better],
-            )  # fmt: skip
-            if self.q_given is None:
-                Rf[better], pf[better] = Rfn[better], pfn[better]
+            if better.all():  # the usual step: every candidate moves (no copies)
+                R, t, q, r, cost = Rn, tn, qn, rn, cost_n
+                if self.q_given is None:
+                    Rf, pf = Rfn, pfn
+            elif better.any():
+                R[better], t[better], q[better], r[better], cost[better] = (
+                    Rn[better], tn[better], qn[better], rn[better], cost_n[better],
+                )  # fmt: skip
+                if self.q_given is None:
+                    Rf[better], pf[better] = Rfn[better], pfn[better]
             lam = np.where(better, lam * 0.3, lam * 10.0).clip(1e-9, 1e7)
             if it == PRUNE_AFTER and len(R) > keep:  # follow only the most promising starts further
                 kept = np.argsort(cost)[:keep]
-                R, t, q, r, cost, lam, gain = R[kept], t[kept], q[kept], r[kept], cost[kept], lam[kept], gain[kept]
+                R, t, q, r, cost, lam = R[kept], t[kept], q[kept], r[kept], cost[kept], lam[kept]
                 if self.q_given is None:
                     Rf, pf = Rf[kept], pf[kept]
             if it == PRUNE_AFTER and (self.depth_weight != self.final_depth_weight or self.outlines):
@@ -581,7 +589,7 @@ class _Problem:
             q_best = np.repeat(self.q_given[:1], len(R), 0)
         else:
             q_best = np.stack([_wrap(qi, self.robot.joint_limits) for qi in q])
-        kp_cam = np.einsum("skj,sij->ski", self.robot.keypoints(q_best), R) + t[:, None, :]
+        kp_cam = self.robot.keypoints(q_best) @ R.transpose(0, 2, 1) + t[:, None, :]
         px = self.K.project(kp_cam)
         res = np.linalg.norm(px - self.px[0], axis=-1)  # (S, K)
         c = np.where(np.isfinite(res), self.c[0], 0.0)  # a fitted point behind the camera has no pixel

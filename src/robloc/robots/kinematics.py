@@ -41,25 +41,38 @@ class KinematicChain:
         return self.frame_names.index(name)
 
     def _constants(self, like: Any) -> tuple:
-        """The chain's constant matrices as arrays of ``like``'s library, dtype and device (cached)."""
+        """The chain's constants as arrays of ``like``'s library, dtype and device (cached): every frame's origin
+        as a homogeneous transform (F, 4, 4), and for a frame with a joint its rotation block's ``R_o K`` and
+        ``R_o K^2`` (K the axis's cross-product matrix; zero without a joint: Rodrigues, R_o exp(q K) = R_o +
+        sin q R_o K + (1 - cos q) R_o K^2), which joint turns each frame (0 without one), and which frames hang
+        from a fixed pose: those the joints do not move have theirs, and the first moving frame of a branch has
+        that pose folded into its own constants, so neither needs a product in ``poses``."""
         key = (type(like), like.dtype, getattr(like, "device", None))
         if key not in self._consts:
             torch = _torch_if_tensor(like)
-            consts = []
-            for f in self.frames:
-                # the origin's rotation and offset, and with a joint the origin times its axis's cross-product
-                # matrix K and K^2 (Rodrigues: R_o exp(q K) = R_o + sin q R_o K + (1 - cos q) R_o K^2)
-                K = _skew(f.axis) if f.axis is not None else None
-                R_o = f.R_parent_frame
-                arrays = [R_o, f.p_parent_frame] + ([R_o @ K, R_o @ K @ K] if K is not None else [])
-                if torch is not None:
-                    arrays = [torch.as_tensor(a, dtype=like.dtype, device=like.device) for a in arrays]
-                else:
-                    arrays = [np.asarray(a, dtype=like.dtype) for a in arrays]
-                # what a step may skip: an origin without a turn, or without an offset
-                consts.append((*arrays, bool(np.array_equal(R_o, np.eye(3))),
-                               not np.any(f.p_parent_frame)))  # fmt: skip
-            self._consts[key] = tuple(consts)
+            F = len(self.frames)
+            T_o, RK, RK2 = np.tile(np.eye(4), (F, 1, 1)), np.zeros((F, 4, 4)), np.zeros((F, 4, 4))
+            fixed: list[np.ndarray | None] = []  # each frame's pose where no joint moves it, else None
+            for i, f in enumerate(self.frames):
+                T_o[i, :3, :3], T_o[i, :3, 3] = f.R_parent_frame, f.p_parent_frame
+                if f.joint >= 0:
+                    K = _skew(f.axis)
+                    RK[i, :3, :3], RK2[i, :3, :3] = f.R_parent_frame @ K, f.R_parent_frame @ K @ K
+                above = np.eye(4) if f.parent < 0 else fixed[f.parent]
+                if above is not None:  # the parent's pose is a constant: folded in
+                    T_o[i], RK[i], RK2[i] = above @ T_o[i], above @ RK[i], above @ RK2[i]
+                fixed.append(T_o[i].copy() if above is not None and f.joint < 0 else None)
+            arrays = [T_o, RK, RK2]
+            if torch is not None:
+                arrays = [torch.as_tensor(a, dtype=like.dtype, device=like.device) for a in arrays]
+            else:
+                arrays = [np.asarray(a, dtype=like.dtype) for a in arrays]
+            joint = [max(f.joint, 0) for f in self.frames]
+            # a frame's pose is its own constants where its parent's is fixed (folded in), or its parent's where
+            # it neither turns nor moves
+            own = [f.parent < 0 or fixed[f.parent] is not None for f in self.frames]
+            same = [f.joint < 0 and bool(np.array_equal(T_o[i], np.eye(4))) for i, f in enumerate(self.frames)]
+            self._consts[key] = (*arrays, joint, own, same)
         return self._consts[key]
 
     def poses(self, q: Any) -> tuple[Any, Any]:
@@ -73,25 +86,19 @@ class KinematicChain:
             q = np.asarray(q, dtype=np.result_type(np.asarray(q).dtype, np.float32))
         if q.shape[-1] != self.n_joints:
             raise ValueError(f"q must have shape (..., {self.n_joints}), got {tuple(q.shape)}")
-        consts = self._constants(q)
-        sin, one_minus_cos = xp.sin(q)[..., None, None], 1 - xp.cos(q)[..., None, None]
-        Rs: list[Any] = []
-        ps: list[Any] = []
-        for f, c in zip(self.frames, consts, strict=True):
-            R_o, p_o, plain_turn, no_offset = c[0], c[1], c[-2], c[-1]
-            if f.joint >= 0:  # the origin's turn, then the joint's about its axis
-                R_o = R_o + sin[..., f.joint, :, :] * c[2] + one_minus_cos[..., f.joint, :, :] * c[3]
-                plain_turn = False
-            if f.parent < 0:
-                R = R_o + 0 * q[..., :1, None]  # broadcast the constant root pose to q's batch shape
-                p = p_o + 0 * q[..., :1]
+        T_o, RK, RK2, joint, own, same = self._constants(q)
+        # every frame relative to its parent at once (..., F, 4, 4): its origin, then its joint's turn (relative
+        # to the base where the parent's pose is fixed)
+        qf = q[..., joint]
+        local = T_o + xp.sin(qf)[..., None, None] * RK + (1 - xp.cos(qf))[..., None, None] * RK2
+        Ts: list[Any] = []
+        for i, f in enumerate(self.frames):
+            if own[i]:
+                Ts.append(local[..., i, :, :])
             else:
-                R_par, p_par = Rs[f.parent], ps[f.parent]
-                R = R_par if plain_turn else R_par @ R_o
-                p = p_par if no_offset else p_par + (R_par @ p_o[..., None])[..., 0]
-            Rs.append(R)
-            ps.append(p)
-        return xp.stack(Rs, -3), xp.stack(ps, -2)
+                Ts.append(Ts[f.parent] if same[i] else Ts[f.parent] @ local[..., i, :, :])
+        T = xp.stack(Ts, -3)
+        return T[..., :3, :3], T[..., :3, 3]
 
 
 def _skew(a: np.ndarray) -> np.ndarray:
