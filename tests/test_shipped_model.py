@@ -224,3 +224,17 @@ def test_with_the_type_given_the_type_votes_views_are_skipped_and_the_answer_is_
     given = loc.predict(rgb, KINECT, robot="ur5")
     np.testing.assert_allclose(given.joint_angles, loc.answer(voted, robot="ur5").joint_angles)
     np.testing.assert_allclose(given.T_cam_base, loc.answer(voted, robot="ur5").T_cam_base)
+
+
+def test_the_default_says_how_far_off_its_fitted_answer_is_likely_to_be(loc):
+    """The shipped default's error model (fitted on its validation renders: docs/geometry.md, "How far off an
+    answer is") gives every fitted answer an expected error; without the fit there is none to give."""
+    from robloc.infer.files import summary_line
+    from robloc.render.sample import render_view
+
+    frame, _ = render_view(load_robot("ur5"), intrinsics=KINECT)
+    p = loc.predict(frame.rgb, KINECT)
+    assert p.expected_error_m is not None and 0.01 < p.expected_error_m < 1.0, p.expected_error_m
+    assert p.to_json()["expected_error_m"] == round(p.expected_error_m, 4)
+    assert "likely off by" in summary_line("x", p)
+    assert loc.predict(frame.rgb, KINECT, fit=False).expected_error_m is None

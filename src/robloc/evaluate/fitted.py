@@ -39,6 +39,8 @@ class Fitted:
     # (N, K, 3) keypoints of the true joint angles at the camera pose fitted from them (DREAM's ADD: PnP with the
     # joint configuration known), NaN where it could not be fitted
     calibration_keypoints: np.ndarray | None = None
+    # (N,) the answer's own expected error (``Prediction.expected_error_m``), NaN where the model has no error model
+    expected_error: np.ndarray | None = None
 
 
 def score_fits(loc, readings: list, progress: bool = True, true_mask=None) -> Fitted:
@@ -54,7 +56,7 @@ def score_fits(loc, readings: list, progress: bool = True, true_mask=None) -> Fi
     failed = 0
     angles = None
     types = np.full(n, -1, np.int64)
-    quality, sil_iou, masks_iou = (np.full(n, np.nan) for _ in range(3))
+    quality, sil_iou, masks_iou, expected = (np.full(n, np.nan) for _ in range(4))
     cal_kp = np.full((n, k, 3), np.nan)
     for i, (frame, reading) in enumerate(tqdm(readings, desc="kinematic fit", unit="frame", disable=not progress)):
         fit = loc.answer(reading)
@@ -69,6 +71,8 @@ def score_fits(loc, readings: list, progress: bool = True, true_mask=None) -> Fi
         kp[i], res[i] = fit.keypoints_cam, fit.fit_residual_px
         if fit.quality is not None:
             quality[i] = fit.quality
+        if fit.expected_error_m is not None:
+            expected[i] = fit.expected_error_m
         if fit.silhouette is not None and true_mask is not None:
             truth = true_mask(frame)[None]
             sil_iou[i], masks_iou[i] = mask_iou(fit.silhouette[None], truth), mask_iou(fit.mask[None], truth)
@@ -85,5 +89,18 @@ def score_fits(loc, readings: list, progress: bool = True, true_mask=None) -> Fi
     if angles is None:
         angles = np.full((n, len(readings[0][0].q) if readings else 0), np.nan)
     return Fitted(
-        kp, kp_type_given, rot, angles, res, cal_rot, cal_t, failed, types, quality, sil_iou, masks_iou, cal_kp
+        kp,
+        kp_type_given,
+        rot,
+        angles,
+        res,
+        cal_rot,
+        cal_t,
+        failed,
+        types,
+        quality,
+        sil_iou,
+        masks_iou,
+        cal_kp,
+        expected,
     )

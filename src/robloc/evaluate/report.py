@@ -147,6 +147,7 @@ def fitted_metrics(fitted: Fitted, ev: Evaluated, keypoint_names: list[str], rob
             **_dream_add(fitted, gt_kp),
         },
         **_refined_metrics(fitted, joint_errors(kp[:, 1:], gt_kp[:, 1:]).mean(1)),
+        **_expected_error_metrics(fitted, joint_errors(kp[:, 1:], gt_kp[:, 1:]).mean(1)),
     }
 
 
@@ -170,6 +171,25 @@ def _refined_metrics(fitted: Fitted, joint_error: np.ndarray) -> dict[str, Any]:
             "quality_rank_correlation": rank_correlation(fitted.quality, joint_error),
             "silhouette_iou": _stats(fitted.silhouette_iou),
             "mask_iou": _stats(fitted.mask_iou),
+        }
+    }
+
+
+def _expected_error_metrics(fitted: Fitted, joint_error: np.ndarray) -> dict[str, Any]:
+    """The answers' own expected errors (the model's error model), where it has one: how well they order the
+    answers by their fitted joints' error (rank correlation, 1: exactly), the median of the true error over the
+    expected one, and the share of answers within a factor of two of it."""
+    x = fitted.expected_error
+    if x is None or not np.isfinite(x).any():
+        return {}
+    ok = np.isfinite(x) & np.isfinite(joint_error) & (x > 0)
+    ratio = joint_error[ok] / x[ok]
+    return {
+        "expected_error": {
+            "expected_error_cm": _stats(x * 100),
+            "rank_correlation": rank_correlation(-x, joint_error),
+            "true_over_expected_median": float(np.median(ratio)) if len(ratio) else None,
+            "within_2x": float(np.mean((ratio > 0.5) & (ratio < 2))) if len(ratio) else None,
         }
     }
 
@@ -405,6 +425,15 @@ def _fitted_lines(metrics: dict[str, Any]) -> list[str]:
             f"error with a rank correlation of {r['quality_rank_correlation']:.2f} (1: exactly); the answer's "
             f"rendered silhouette has an IoU with the true mask of {_pair(r['silhouette_iou'], '')}, the close "
             f"look's mask {_pair(r['mask_iou'], '')} (mean / median, in the image's own pixels).",
+        ]
+    x = f.get("expected_error")
+    if x is not None:
+        lines += [
+            "",
+            f"How far off each answer says it is (`expected_error_m`, {_pair(x['expected_error_cm'], 'cm')}): it "
+            f"orders the answers by their fitted joints' error with a rank correlation of {x['rank_correlation']:.2f}"
+            f" (1: exactly); the true error is {x['true_over_expected_median']:.2f} times the expected one (median), "
+            f"within a factor of two of it in {100 * x['within_2x']:.0f} % of the answers.",
         ]
     return lines
 

@@ -28,6 +28,7 @@ from robloc.errors import InputError, RoblocError
 from robloc.fit import FIT_ITERATIONS, FitResult, Observation, TooFewKeypoints, fit_candidates
 from robloc.images import check_intrinsics, read_image, reduced, reduction
 from robloc.infer.onnx import _cached_onnx, _onnx_session, _part_sessions, graph_parts
+from robloc.infer.quality import answer_features
 from robloc.infer.settings import PRESETS, InferenceSettings, read_settings
 from robloc.infer.stages import (
     CloseLook,
@@ -98,6 +99,9 @@ class Prediction:
     silhouette: np.ndarray | None = None
     quality: float | None = None
     trusted_keypoints: np.ndarray | None = None
+    # how far off the fitted joints are likely to be, their mean error in metres, from what the answer itself shows
+    # (the model's ``error_model``: ``robloc.infer.quality``); None without a fit or without an error model
+    expected_error_m: float | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     def in_camera(self, intrinsics: Intrinsics) -> Prediction:
@@ -159,6 +163,7 @@ class Prediction:
             "intrinsics_assumed": self.intrinsics_assumed,
             "box": None if self.box is None else np.round(self.box, 2).tolist(),
             "quality": None if self.quality is None else round(self.quality, 4),
+            "expected_error_m": None if self.expected_error_m is None else round(self.expected_error_m, 4),
             "trusted_keypoints": None if self.trusted_keypoints is None else self.trusted_keypoints.tolist(),
             "silhouette_fraction": None if self.silhouette is None else round(float(self.silhouette.mean()), 6),
             **self.extra,
@@ -666,7 +671,7 @@ class Localiser:
         robot_type = robot or self.robots[int(probs.argmax())]
         raw_cam = r.keypoints_as(self.robots.index(robot_type))  # depths in the type's metres
         kp_cam, kp_px, q, T, residual = raw_cam, r.keypoints_px, None, None, None
-        silhouette = quality = trusted = None
+        silhouette = quality = trusted = expected = None
         if fit:
             try:
                 refined = None
@@ -689,6 +694,10 @@ class Localiser:
                 if refined is not None:
                     quality, trusted = refined.quality, refined.trusted
                     silhouette = silhouette_renderer(robot_type).render(q, T, r.user)
+                if s.error_model is not None:
+                    side = r.box[2] - r.box[0] if r.box is not None else max(r.user.width, r.user.height)
+                    features = answer_features(residual, side, r.confidence, float(probs.max()), T)
+                    expected = s.error_model.expected_error_m(features)
             except TooFewKeypoints:  # the raw output stands, marked unfitted
                 pass
         return Prediction(
@@ -714,6 +723,7 @@ class Localiser:
             silhouette=silhouette,
             quality=quality,
             trusted_keypoints=trusted,
+            expected_error_m=expected,
         )
 
     def observation(self, r: Reading, type_index: int, with_mask: bool = False) -> Observation:

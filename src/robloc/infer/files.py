@@ -43,6 +43,8 @@ def summary_line(name: str, p: Prediction) -> str:
     if p.quality is not None:
         trusted = f"{int(p.trusted_keypoints.sum())}/{len(p.trusted_keypoints)}"
         fit += f", quality {p.quality:.2f} ({trusted} keypoints trusted)"
+    if p.expected_error_m is not None:
+        fit += f", joints likely off by ~{100 * p.expected_error_m:.0f} cm"
     sure = "given" if p.robot_type_given else f"{100 * p.type_probs[p.robot_type]:.0f} %"
     return (
         f"{name}: {p.robot_type} ({sure}), base at ({b[0]:+.2f}, {b[1]:+.2f}, "

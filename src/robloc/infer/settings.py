@@ -23,6 +23,7 @@ import numpy as np
 
 from robloc.errors import InputError
 from robloc.fit import FIT_ITERATIONS
+from robloc.infer.quality import ErrorModel
 from robloc.infer.stages import Gate
 from robloc.refine import RefineSettings
 
@@ -114,6 +115,10 @@ class InferenceSettings:
     outline_weight: float = 0.0
     # -- render and compare after the fit (``robloc.refine``); None leaves it out
     refine: RefineSettings | None = None
+    # -- how far off a fitted answer is likely to be (``Prediction.expected_error_m``): the model's own, fitted
+    # on its validation renders (``robloc.infer.quality``; docs/geometry.md, "How far off an answer is"); None
+    # gives no estimate
+    error_model: ErrorModel | None = None
 
     def __post_init__(self) -> None:
         positive = ("box_scale", "min_crop_side_px", "distal_view_scale", "fit_scale_of_crop",
@@ -171,7 +176,8 @@ class InferenceSettings:
         """Settings from ``to_json``'s form; a field it lacks (a model saved before the field existed) takes what
         ``ABSENT_MEANS`` says, else today's default; a field this robloc does not know is refused."""
         nested = {"gate": Gate.from_json,
-                  "refine": lambda v: None if v is None else _dataclass_from_json(RefineSettings, v)}  # fmt: skip
+                  "refine": lambda v: None if v is None else _dataclass_from_json(RefineSettings, v),
+                  "error_model": lambda v: None if v is None else _dataclass_from_json(ErrorModel, v)}  # fmt: skip
         if isinstance(d, dict):
             d = {**{k: v for k, v in ABSENT_MEANS.items() if k not in d}, **d}
         return _dataclass_from_json(cls, d, nested)
