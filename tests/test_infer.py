@@ -298,3 +298,28 @@ def test_crops_of_one_zoom_share_one_area_filter_and_are_the_same_pixels():
         crop, _ = crop_camera(b, K, 160, 1.4, 24.0)
         np.testing.assert_array_equal(warp_image(image, K, crop, shrunk=shrunk), warp_image(image, K, crop))
     assert len(shrunk) == 1
+
+
+def test_an_exported_same_padding_is_folded_into_its_convolution(tmp_path):
+    """TensorFlow's "same" padding of a strided convolution exports as a Pad before it; the export folds it into
+    the convolution's own pads (``robloc.infer.onnx._fold_pads``): no Pad is left, the answers are the same."""
+    import onnx
+    import onnxruntime as ort
+    import torch
+
+    from robloc.infer.onnx import _fold_pads
+    from robloc.model.backbone import SameConv2d
+
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(SameConv2d(4, 4, 3, stride=2, groups=4), torch.nn.ReLU(), SameConv2d(4, 2, 5, stride=2))
+    x = torch.rand(1, 4, 21, 16)
+    path = tmp_path / "net.onnx"
+    torch.onnx.export(net.eval(), (x,), str(path), input_names=["x"], opset_version=17, dynamo=False)
+    assert any(n.op_type == "Pad" for n in onnx.load(str(path)).graph.node)  # what the tracer writes
+    _fold_pads(path)
+    graph = onnx.load(str(path)).graph
+    assert not any(n.op_type == "Pad" for n in graph.node)
+    pads = [list(a.ints) for n in graph.node if n.op_type == "Conv" for a in n.attribute if a.name == "pads"]
+    assert pads == [[1, 0, 1, 1], [2, 1, 2, 2]]  # (top, left, bottom, right): an odd extra row or column after
+    got = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]).run(None, {"x": x.numpy()})[0]
+    np.testing.assert_allclose(got, net(x).detach().numpy(), atol=1e-5)

@@ -5,6 +5,7 @@ outputs are asked for, so the looks that read less get graphs that compute less)
 from __future__ import annotations
 
 import copy
+import warnings
 from pathlib import Path
 
 import torch
@@ -18,6 +19,9 @@ from robloc.weights import WEIGHTS_FILE, weights_digest
 # vote's views, whose type alone is read (``CropNet.type_logits``: the trunk to its 1/16 stage and the branch; input
 # ``image`` alone, output ``type_logits``). Under torch the same looks skip the same layers.
 CLOSE_PARTS = ("untyped", "type")
+# How graphs are exported (``export_onnx``), part of a cached export's name: a new way of exporting the same weights
+# is exported anew (2: the pads folded into the convolutions)
+EXPORT_VERSION = 2
 
 
 def graph_parts(model: torch.nn.Module) -> tuple[str, ...]:
@@ -65,12 +69,70 @@ def export_onnx(model: torch.nn.Module, path: str | Path, part: str = "whole") -
 
     path = Path(path)
     with atomic_path(path) as tmp:
-        torch.onnx.export(
-            _Tuple(net), dummy, str(tmp), input_names=inputs, output_names=names,
-            dynamic_axes={**{i: {0: "batch"} for i in inputs}, **{n: {0: "batch"} for n in names}}, opset_version=17,
-            dynamo=False,
-        )  # fmt: skip
+        with warnings.catch_warnings():  # the tracer says the pads became constants: the input size is fixed
+            warnings.filterwarnings("ignore", category=torch.jit.TracerWarning)
+            torch.onnx.export(
+                _Tuple(net), dummy, str(tmp), input_names=inputs, output_names=names,
+                dynamic_axes={**{i: {0: "batch"} for i in inputs}, **{n: {0: "batch"} for n in names}},
+                opset_version=17, dynamo=False,
+            )  # fmt: skip
+        _fold_pads(tmp)
     return path
+
+
+def _fold_pads(path: Path) -> None:
+    """The exported graph at ``path`` with every zero ``Pad`` that feeds one convolution folded into that
+    convolution's own (asymmetric) pads, rewritten in place. TensorFlow's "same" padding of the strided depthwise
+    convolutions (``SameConv2d``) exports as a separate Pad before each, which onnxruntime runs as its own operator
+    (a close-look pass 16-18 % slower; docs/inference.md). The graph is first constant-folded by onnxruntime's
+    basic level (standard operators only), so that the pads are known numbers. Without onnxruntime, left as is."""
+    try:
+        import onnx
+        import onnxruntime as ort
+        from onnx import helper, numpy_helper
+    except ImportError:
+        return
+    options = ort.SessionOptions()
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_BASIC
+    options.log_severity_level = 3  # its notes on initializers it dropped
+    folded = path.with_name(path.stem + "-folded.onnx")
+    options.optimized_model_filepath = str(folded)
+    try:
+        ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+        model = onnx.load(str(folded))
+    finally:
+        folded.unlink(missing_ok=True)
+    graph = model.graph
+    constants = {i.name: numpy_helper.to_array(i) for i in graph.initializer}
+    readers: dict[str, list] = {}
+    for node in graph.node:
+        for name in node.input:
+            readers.setdefault(name, []).append(node)
+    for pad in [n for n in graph.node if n.op_type == "Pad"]:
+        attrs = {a.name: helper.get_attribute_value(a) for a in pad.attribute}
+        if attrs.get("mode", b"constant") not in (b"constant", "constant") or len(pad.input) < 2:
+            continue
+        if pad.input[1] not in constants or len(readers.get(pad.output[0], [])) != 1:
+            continue
+        value = pad.input[2] if len(pad.input) > 2 else ""
+        if value and (value not in constants or constants[value].any()):
+            continue
+        conv, pads = readers[pad.output[0]][0], constants[pad.input[1]].astype(int)
+        rank = len(pads) // 2
+        if conv.op_type != "Conv" or pads[:2].any() or pads[rank : rank + 2].any():
+            continue  # only the spatial sides of a convolution's input
+        own = next((a for a in conv.attribute if a.name == "pads"), None)
+        before = list(helper.get_attribute_value(own)) if own is not None else [0] * (2 * (rank - 2))
+        if own is not None:
+            conv.attribute.remove(own)
+        extra = [*pads[2:rank], *pads[rank + 2 :]]
+        conv.attribute.append(helper.make_attribute("pads", [int(a + b) for a, b in zip(before, extra, strict=True)]))
+        conv.input[0] = pad.input[0]
+        graph.node.remove(pad)
+    used = {name for node in graph.node for name in node.input}
+    for unused in [i for i in graph.initializer if i.name not in used]:  # the folded pads' numbers
+        graph.initializer.remove(unused)
+    onnx.save(model, str(path))
 
 
 def export_graphs(model: torch.nn.Module, path: str | Path) -> list[Path]:
@@ -113,7 +175,7 @@ def _cached_onnx(model: torch.nn.Module, folder: Path) -> Path:
     """The ONNX export of a shipped model, with its parts' (``export_graphs``), made once per weights file (keyed
     by its hash)."""
     digest = weights_digest(folder / WEIGHTS_FILE)[:16]
-    path = cache_root() / "onnx" / f"{digest}.onnx"
+    path = cache_root() / "onnx" / f"{digest}-{EXPORT_VERSION}.onnx"
     if not all(part_path(path, part).is_file() for part in ("whole", *graph_parts(model))):
         path.parent.mkdir(parents=True, exist_ok=True)
         export_graphs(model, path)

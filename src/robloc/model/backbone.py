@@ -85,7 +85,9 @@ class SameConv2d(nn.Conv2d):
         if self.symmetric:
             return super().forward(x)
         k, s = self.kernel_size[0], self.stride[0]
-        h, w = x.shape[-2:]
+        # plain numbers: an exported graph (its input size fixed, ``robloc.infer.onnx``) then pads by constants,
+        # which onnxruntime's export step folds into the convolution
+        h, w = (int(d) for d in x.shape[-2:])
         pad_h = max((-(-h // s) - 1) * s + k - h, 0)
         pad_w = max((-(-w // s) - 1) * s + k - w, 0)
         x = F.pad(x, (pad_w // 2, pad_w - pad_w // 2, pad_h // 2, pad_h - pad_h // 2))
