@@ -43,9 +43,9 @@ def collect(loc: Localiser, root: str) -> tuple[np.ndarray, np.ndarray]:
         p = loc.answer(r)
         if p.T_cam_base is None:
             continue
-        side = r.box[2] - r.box[0] if r.box is not None else max(r.user.width, r.user.height)
-        probs = np.array(list(p.type_probs.values()))
-        rows.append(answer_features(p.fit_residual_px, side, p.keypoint_confidence, probs.max(), p.T_cam_base))
+        size = (p.intrinsics.width, p.intrinsics.height)
+        rows.append(answer_features(p.fit_residual_px, p.box, size, p.keypoint_confidence,
+                                    max(p.type_probs.values()), p.T_cam_base))  # fmt: skip
         errors.append(float(joint_errors(p.keypoints_cam[1:], f.keypoints_cam[1:]).mean()))  # as evaluate scores
     return np.array(rows), np.array(errors)
 

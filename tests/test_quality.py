@@ -14,10 +14,13 @@ from robloc.infer.settings import InferenceSettings
 def test_an_answers_features_are_its_residual_share_confidences_and_depth():
     T = np.eye(4)
     T[2, 3] = 2.0
-    x = answer_features(2.0, 200.0, np.array([0.5, 0.5, 0.5]), 0.9, T)
+    box = np.array([10.0, 20.0, 210.0, 220.0])
+    x = answer_features(2.0, box, (640, 480), np.array([0.5, 0.5, 0.5]), 0.9, T)
     np.testing.assert_allclose(x, [np.log(0.01), 0.0, np.log(9.0), np.log(2.0)])
+    # no crop (a one-network model): the image's longer side
+    assert answer_features(2.0, None, (400, 200), np.full(3, 0.5), 0.9, T)[0] == pytest.approx(np.log(0.005))
     T[2, 3] = -1.0  # a depth behind the camera or a perfect fit do not give infinities
-    assert np.isfinite(answer_features(0.0, 200.0, np.ones(3), 1.0, T)).all()
+    assert np.isfinite(answer_features(0.0, box, (640, 480), np.ones(3), 1.0, T)).all()
 
 
 def test_the_fit_finds_the_log_linear_model_behind_the_errors_and_orders_answers_by_it():

@@ -654,21 +654,6 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
 
 
-def _rotation_matrices(rotvec: np.ndarray) -> np.ndarray:
-    """Rotation matrices (S, 3, 3) of rotation vectors (S, 3) (Rodrigues; the series below 1e-4 rad)."""
-    theta2 = (rotvec**2).sum(-1)
-    theta = np.sqrt(theta2)
-    small = theta < 1e-4
-    safe = np.where(small, 1.0, theta)
-    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)  # sin t / t
-    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / safe**2)  # (1 - cos t) / t^2
-    x, y, z = rotvec[:, 0], rotvec[:, 1], rotvec[:, 2]
-    K = np.zeros((len(rotvec), 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -z, y, -x
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = z, -y, x
-    return np.eye(3) + a[:, None, None] * K + b[:, None, None] * (K @ K)
-
-
 def _wrap(q: np.ndarray, limits: np.ndarray) -> np.ndarray:
     """Angles ``(n_joints,)`` into [-pi, pi), then turned once more where that alone brings one inside its
     joint's limits ``(n_joints, 2)`` (a Panda's joint 6 turns from 0 to 3.75: 3.3, not -3.0)."""

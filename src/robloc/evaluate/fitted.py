@@ -88,19 +88,5 @@ def score_fits(loc, readings: list, progress: bool = True, true_mask=None) -> Fi
             cal_kp[i] = calibration.keypoints_cam
     if angles is None:
         angles = np.full((n, len(readings[0][0].q) if readings else 0), np.nan)
-    return Fitted(
-        kp,
-        kp_type_given,
-        rot,
-        angles,
-        res,
-        cal_rot,
-        cal_t,
-        failed,
-        types,
-        quality,
-        sil_iou,
-        masks_iou,
-        cal_kp,
-        expected,
-    )
+    return Fitted(kp, kp_type_given, rot, angles, res, cal_rot, cal_t, failed, types, quality, sil_iou, masks_iou,
+                  cal_kp, expected)  # fmt: skip

@@ -126,6 +126,7 @@ def fitted_metrics(fitted: Fitted, ev: Evaluated, keypoint_names: list[str], rob
         if fitted.robot_type is not None
         else ev.pred.robot_type
     )
+    joint_error = joint_errors(kp[:, 1:], gt_kp[:, 1:]).mean(1)  # per frame, what the answers' own scores rank
     return {
         "frames_not_fitted": fitted.failed,
         "type_accuracy": float((types == ev.gt.robot_type).mean()),  # what predict returns: the fit may change it
@@ -146,8 +147,8 @@ def fitted_metrics(fitted: Fitted, ev: Evaluated, keypoint_names: list[str], rob
             "translation_error_cm": _stats(fitted.calibration_translation_error_m * 100),
             **_dream_add(fitted, gt_kp),
         },
-        **_refined_metrics(fitted, joint_errors(kp[:, 1:], gt_kp[:, 1:]).mean(1)),
-        **_expected_error_metrics(fitted, joint_errors(kp[:, 1:], gt_kp[:, 1:]).mean(1)),
+        **_refined_metrics(fitted, joint_error),
+        **_expected_error_metrics(fitted, joint_error),
     }
 
 

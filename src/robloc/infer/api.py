@@ -695,8 +695,8 @@ class Localiser:
                     quality, trusted = refined.quality, refined.trusted
                     silhouette = silhouette_renderer(robot_type).render(q, T, r.user)
                 if s.error_model is not None:
-                    side = r.box[2] - r.box[0] if r.box is not None else max(r.user.width, r.user.height)
-                    features = answer_features(residual, side, r.confidence, float(probs.max()), T)
+                    size = (r.user.width, r.user.height)
+                    features = answer_features(residual, r.box, size, r.confidence, float(probs.max()), T)
                     expected = s.error_model.expected_error_m(features)
             except TooFewKeypoints:  # the raw output stands, marked unfitted
                 pass

@@ -55,12 +55,19 @@ def _log_odds(p: float) -> float:
 
 
 def answer_features(
-    residual_px: float, crop_side_px: float, confidence: np.ndarray, type_probability: float, T_cam_base: np.ndarray
+    residual_px: float,
+    box: np.ndarray | None,
+    image_size: tuple[int, int],
+    confidence: np.ndarray,
+    type_probability: float,
+    T_cam_base: np.ndarray,
 ) -> np.ndarray:
-    """``FEATURES`` of a fitted answer: log of the fit's residual as a share of the close look's crop side (the
-    image's longer side for a one-network model), log-odds of the keypoints' mean confidence and of the type's
-    probability, log of the base's depth in the camera (at least 0.1 m)."""
-    share = max(float(residual_px), 1e-3) / max(float(crop_side_px), 1.0)
+    """``FEATURES`` of a fitted answer: log of the fit's residual as a share of the close look's crop side (its
+    ``box``, u0 v0 u1 v1; the image's longer side, ``image_size`` (width, height), for a one-network model without
+    one), log-odds of the keypoints' mean confidence and of the type's probability, log of the base's depth in the
+    camera (at least 0.1 m)."""
+    side = float(box[2] - box[0]) if box is not None else float(max(image_size))
+    share = max(float(residual_px), 1e-3) / max(side, 1.0)
     depth = max(float(np.asarray(T_cam_base)[2, 3]), 0.1)
     c = float(np.mean(np.asarray(confidence, dtype=np.float64)))
     return np.array([np.log(share), _log_odds(c), _log_odds(type_probability), np.log(depth)])
