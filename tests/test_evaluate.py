@@ -12,7 +12,16 @@ from PIL import Image
 
 from robloc.dataset.generate import generate
 from robloc.dataset.presets import preset_config
-from robloc.metrics import add_auc, auc, confusion_matrix, mask_accuracy, mask_iou, pck_auc
+from robloc.metrics import (
+    add_auc,
+    auc,
+    confusion_matrix,
+    line_of_sight_errors,
+    line_of_sight_summary,
+    mask_accuracy,
+    mask_iou,
+    pck_auc,
+)
 from robloc.train.config import TrainConfig
 from robloc.train.loop import train
 
@@ -37,6 +46,21 @@ def test_auc_and_add_on_known_errors():
     assert add_auc(shifted, gt) == pytest.approx(0.5, abs=2e-3)
     assert add_auc(gt + [0.2, 0, 0], gt) == 0.0
     assert auc(np.array([0.0, 0.1]), 0.1) == pytest.approx(0.5, abs=2e-3)  # half the images are right at 0 cm
+
+
+def test_errors_split_along_and_across_the_line_of_sight():
+    gt = np.array([[[0.0, 0.0, 2.0], [0.0, 1.0, 0.0]]])  # (1 frame, 2 points, 3)
+    pred = np.array([[[0.0, 0.0, 2.1], [0.03, 0.96, 0.0]]])  # 10 cm farther; 3 cm across and 4 cm nearer
+    along, across = line_of_sight_errors(pred, gt)
+    assert np.allclose(along, [[0.1, -0.04]]) and np.allclose(across, [[0.0, 0.03]])
+    s = line_of_sight_summary(pred, gt)
+    assert np.isclose(s["along_cm_mean"], 7.0) and np.isclose(s["across_cm_mean"], 1.5)
+    assert np.isclose(s["along_signed_cm_median"], 3.0)  # the frame's mean signed error
+    assert np.isclose(s["along_share"], (0.01 + 0.0016) / (0.01 + 0.0016 + 0.0009))
+    assert np.isclose(s["distance_ratio_median"], (1.05 + np.hypot(0.03, 0.96)) / 2)
+    nan = pred.copy()
+    nan[0, 1] = np.nan  # a point not fitted is left out
+    assert np.isclose(line_of_sight_summary(nan, gt)["along_cm_mean"], 10.0)
 
 
 def test_pck_counts_only_keypoints_in_the_image():
@@ -106,6 +130,8 @@ def test_report_with_every_file(trained, tmp_path):
     assert fitted["gauge_joints"] == ["q1 (shoulder pan)", "q6 (wrist 3)"] and "q1 and q6 do not show" in report
     assert fitted["given_joint_angles"]["rotation_error_deg"]["median"] >= 0
     assert fitted["given_robot_type"]["joint_error_cm"] > 0 and "robot type given" in report
+    los = fitted["given_robot_type"]["line_of_sight"]  # where the type-given fit's error lies
+    assert 0 <= los["along_share"] <= 1 and los["along_cm_mean"] >= 0 and "line of sight" in report
     assert "Raw network output and the kinematic fit" in report
     fails = metrics["failures"]  # the failed keypoints by kind, counted over every keypoint in view
     assert sum(fails["kinds"].values()) == fails["failed"] <= fails["keypoints_in_view"]

@@ -143,3 +143,39 @@ def rotation_errors_deg(R_pred: np.ndarray, R_gt: np.ndarray) -> np.ndarray:
 def angle_errors_deg(q_pred: np.ndarray, q_gt: np.ndarray) -> np.ndarray:
     """Joint angle differences (degrees), wrapped to [0, 180]."""
     return np.degrees(np.abs(np.angle(np.exp(1j * (np.asarray(q_pred) - np.asarray(q_gt))))))
+
+
+def line_of_sight_errors(pred: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each camera-frame point's error split along the camera's line of sight through the true point and across
+    it: (signed along, + where the prediction is farther than the truth; across), both (...,) in metres. One image
+    pins a point's direction far better than its distance, so where an answer's error lies says what limits it."""
+    pred, gt = np.asarray(pred, np.float64), np.asarray(gt, np.float64)
+    ray = gt / np.linalg.norm(gt, axis=-1, keepdims=True)
+    e = pred - gt
+    along = (e * ray).sum(-1)
+    return along, np.linalg.norm(e - along[..., None] * ray, axis=-1)
+
+
+def line_of_sight_summary(pred: np.ndarray, gt: np.ndarray) -> dict[str, float]:
+    """``line_of_sight_errors`` over (N, J, 3) points, per image (mean over its points), in cm: the along and
+    across errors' mean and median, the signed along error's median (the answers' bias in distance), the share of
+    the squared error that lies along the line of sight, and the median ratio of predicted to true distance."""
+    ok = np.isfinite(pred).all(-1) & np.isfinite(gt).all(-1)
+    if not ok.any():
+        return {}
+    along, across = line_of_sight_errors(np.where(ok[..., None], pred, 1.0), np.where(ok[..., None], gt, 1.0))
+    along, across = np.where(ok, along, np.nan), np.where(ok, across, np.nan)
+    frames = ok.any(-1)
+    a = np.nanmean(np.abs(along[frames]), -1) * 100
+    c = np.nanmean(across[frames], -1) * 100
+    s = np.nanmean(along[frames], -1) * 100
+    ratio = np.linalg.norm(pred[ok], axis=-1) / np.linalg.norm(gt[ok], axis=-1)
+    return {
+        "along_cm_mean": float(a.mean()),
+        "along_cm_median": float(np.median(a)),
+        "across_cm_mean": float(c.mean()),
+        "across_cm_median": float(np.median(c)),
+        "along_signed_cm_median": float(np.median(s)),
+        "along_share": float(np.nansum(along[frames] ** 2) / np.nansum(along[frames] ** 2 + across[frames] ** 2)),
+        "distance_ratio_median": float(np.median(ratio)),
+    }

@@ -24,6 +24,7 @@ from robloc.metrics import (
     confusion_matrix,
     distribution_cm,
     joint_errors,
+    line_of_sight_summary,
     mask_iou,
     paper_metrics,
     pck_auc,
@@ -139,6 +140,9 @@ def fitted_metrics(fitted: Fitted, ev: Evaluated, keypoint_names: list[str], rob
         "fit_residual_px": _stats(fitted.residual_px),
         "given_robot_type": {
             "joint_error_cm": float(joint_errors(kp_type_given[:, 1:], gt_kp[:, 1:]).mean() * 100),
+            # per frame, its joints' mean error: the median over frames
+            "joint_error_cm_median": float(np.median(joint_errors(kp_type_given[:, 1:], gt_kp[:, 1:]).mean(1)) * 100),
+            "line_of_sight": line_of_sight_summary(kp_type_given[:, 1:], gt_kp[:, 1:]),
             "base_error_cm": float(base_errors(kp_type_given[:, 0], gt_kp[:, 0]).mean() * 100),
             "add_auc": add_auc(kp_type_given, gt_kp),
         },
@@ -418,6 +422,17 @@ def _fitted_lines(metrics: dict[str, Any]) -> list[str]:
             else "."
         ),
     ]
+    los = (t or {}).get("line_of_sight")
+    if los:
+        lines += [
+            "",
+            f"Fitted with the robot type given, each frame's joints: {_fmt(t['joint_error_cm'], 'cm')} mean, "
+            f"{_fmt(t['joint_error_cm_median'], 'cm')} median; along the camera's line of sight "
+            f"{los['along_cm_mean']:.2f} / {los['along_cm_median']:.2f} cm, across it {los['across_cm_mean']:.2f} / "
+            f"{los['across_cm_median']:.2f} cm (mean / median): {100 * los['along_share']:.0f} % of the squared "
+            f"error lies along it. The fitted joints are {los['along_signed_cm_median']:+.2f} cm farther than the "
+            f"truth (median; distance ratio {los['distance_ratio_median']:.3f}).",
+        ]
     r = f.get("refined")
     if r is not None:
         lines += [
