@@ -425,11 +425,11 @@ class _Problem:
             out.append((r, J))
         return out
 
-    def initial_pose(self, q_start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def initial_pose(self, q_start: np.ndarray, model: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Rigid fits (Kabsch, confidence-weighted) of each start's keypoints (S, n_joints) to the first image's lifted
-        observations: (S, 3, 3), (S, 3)."""
+        observations: (S, 3, 3), (S, 3). ``model``: the starts' keypoints (S, K, 3) in the base frame, where known."""
         lifted = self.K.unproject(self.px[0], self.z[0])
-        model = self.robot.keypoints(q_start)  # (S, K, 3)
+        model = self.robot.keypoints(q_start) if model is None else model  # (S, K, 3)
         w = self.c[0] / self.c[0].sum()
         mu_a, mu_b = np.einsum("k,skc->sc", w, model), w @ lifted
         H = np.einsum("skc,k,kd->scd", model - mu_a[:, None], w, lifted - mu_b)
@@ -502,14 +502,17 @@ class _Problem:
     def solve_all(self, q_starts, iterations, pose=None, keep=KEEP_STARTS) -> list[FitResult]:
         """``solve``'s solutions from every start still followed at the end (``keep`` of them), best first."""
         q = q_starts.astype(np.float64).copy()
-        R, t = self.initial_pose(q) if pose is None else (np.array(pose[0], float), np.array(pose[1], float))
-        if pose is not None:  # a start from an answer is in its basin already: the final weights from the first step
+        Rf, pf = self.poses(q)
+        if pose is None:  # each start's pose fitted rigidly to its own arm shape (its keypoints: the poses' own)
+            R, t = self.initial_pose(q, pf[:, 0, self.robot.keypoint_frames] if self.q_given is None else None)
+        else:
+            R, t = np.array(pose[0], float), np.array(pose[1], float)
+            # a start from an answer is in its basin already: the final weights from the first step
             self.depth_weight = self.final_depth_weight
             self.outline_on = self.outlines is not None
         n = 6 + len(self.free)
         eye = np.eye(n)[None]
         lam = np.full(len(q), 1e-3)
-        Rf, pf = self.poses(q)
         r = self.residuals(R, t, Rf, pf)
         cost = self._robust_cost(r)
         best_cost, stalled, it = np.inf, 0, 0
@@ -588,19 +591,19 @@ class _Problem:
         if self.q_given is not None:
             q_best = np.repeat(self.q_given[:1], len(R), 0)
         else:
-            q_best = np.stack([_wrap(qi, self.robot.joint_limits) for qi in q])
+            q_best = _wrap(q, self.robot.joint_limits)
         kp_cam = self.robot.keypoints(q_best) @ R.transpose(0, 2, 1) + t[:, None, :]
         px = self.K.project(kp_cam)
         res = np.linalg.norm(px - self.px[0], axis=-1)  # (S, K)
-        c = np.where(np.isfinite(res), self.c[0], 0.0)  # a fitted point behind the camera has no pixel
-        out = []
-        for i in range(len(R)):
-            total = c[i].sum()
-            rms = float(np.sqrt((c[i] * np.nan_to_num(res[i]) ** 2).sum() / total)) if total > 0 else float("inf")
-            T = np.eye(4)
-            T[:3, :3], T[:3, 3] = R[i], t[i]
-            out.append(FitResult(q_best[i], T, kp_cam[i], px[i], rms, self.q_given is not None, iterations))
-        return out
+        known = np.isfinite(res)
+        c = np.where(known, self.c[0], 0.0)  # a fitted point behind the camera has no pixel
+        total = c.sum(-1)
+        square = (c * np.where(known, res, 0.0) ** 2).sum(-1)
+        rms = np.where(total > 0, np.sqrt(square / np.where(total > 0, total, 1.0)), np.inf)
+        T = np.tile(np.eye(4), (len(R), 1, 1))
+        T[:, :3, :3], T[:, :3, 3] = R, t
+        given = self.q_given is not None
+        return [FitResult(q_best[i], T[i], kp_cam[i], px[i], float(rms[i]), given, iterations) for i in range(len(R))]
 
     def _scales(self) -> np.ndarray | float:
         """Where the robust loss starts to discount each residual: each image's scale (``Observation.scale_px``,
@@ -655,7 +658,7 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _wrap(q: np.ndarray, limits: np.ndarray) -> np.ndarray:
-    """Angles ``(n_joints,)`` into [-pi, pi), then turned once more where that alone brings one inside its
+    """Angles ``(..., n_joints)`` into [-pi, pi), then turned once more where that alone brings one inside its
     joint's limits ``(n_joints, 2)`` (a Panda's joint 6 turns from 0 to 3.75: 3.3, not -3.0)."""
     q = (q + np.pi) % (2 * np.pi) - np.pi
     low, high = limits.T
