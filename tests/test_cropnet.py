@@ -13,7 +13,7 @@ from robloc.infer import Localiser, export_graphs, export_onnx
 from robloc.model import create_model, load_model, model_config
 from robloc.robots import load_robot
 from robloc.train.config import TrainConfig
-from robloc.train.data import sensor_and_lens
+from robloc.train.data import sensor_and_lens, separable_blur
 from robloc.train.loop import train
 from robloc.train.losses import LossWeights, total_loss
 
@@ -118,6 +118,35 @@ def test_sensor_and_lens_effects_keep_shape_and_range_and_are_off_at_zero():
     assert sensor_and_lens(x, g, 0.0) is x
     y = sensor_and_lens(x, g, 1.0)
     assert y.shape == x.shape and float(y.min()) >= 0 and float(y.max()) <= 1 and not torch.equal(x, y)
+
+
+def test_the_separable_blur_is_the_two_one_channel_convolutions_it_replaces():
+    torch.manual_seed(0)
+    x = torch.rand(3, 3, 20, 24).contiguous(memory_format=torch.channels_last)
+    taps = torch.tensor([0.1, 0.2, 0.4, 0.2, 0.1])
+    flat = x.reshape(9, 1, 20, 24)
+    ref = F.conv2d(F.pad(flat, (2, 2, 0, 0), mode="replicate"), taps.view(1, 1, 1, -1))
+    ref = F.conv2d(F.pad(ref, (0, 0, 2, 2), mode="replicate"), taps.view(1, 1, -1, 1)).view(3, 3, 20, 24)
+    assert torch.allclose(separable_blur(x, taps), ref, atol=1e-6)
+
+
+def test_depthwise_layers_slow_in_bf16_train_in_float32_under_the_autocast_and_nowhere_else():
+    from robloc.model.backbone import SameConv2d
+
+    torch.manual_seed(0)
+    wide = SameConv2d(8, 8, 5, stride=1, groups=8, bias=False)
+    strided = SameConv2d(8, 8, 3, stride=2, groups=8, bias=False)
+    small = SameConv2d(8, 8, 3, stride=1, groups=8, bias=False)
+    full = SameConv2d(8, 8, 5, stride=1, bias=False)
+    x = torch.rand(2, 8, 12, 12, requires_grad=True)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        assert wide(x).dtype == strided(x).dtype == torch.float32
+        assert small(x).dtype == full(x).dtype == torch.bfloat16
+        y = wide(x)
+    assert torch.allclose(y, F.conv2d(x, wide.weight, padding=2, groups=8), atol=1e-6)  # float32's answer
+    y.sum().backward()
+    assert wide.weight.grad is not None and x.grad is not None
+    assert not wide.slow_in_bf16(x)  # no autocast: nothing changes
 
 
 # -- a pretrained backbone --------------------------------------------------------------------------------------

@@ -82,16 +82,29 @@ class SameConv2d(nn.Conv2d):
             self.padding = (k // 2, k // 2)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if self.symmetric:
-            return super().forward(x)
-        k, s = self.kernel_size[0], self.stride[0]
-        # plain numbers: an exported graph (its input size fixed, ``robloc.infer.onnx``) then pads by constants,
-        # which onnxruntime's export step folds into the convolution
-        h, w = (int(d) for d in x.shape[-2:])
-        pad_h = max((-(-h // s) - 1) * s + k - h, 0)
-        pad_w = max((-(-w // s) - 1) * s + k - w, 0)
-        x = F.pad(x, (pad_w // 2, pad_w - pad_w // 2, pad_h // 2, pad_h - pad_h // 2))
+        if not self.symmetric:
+            k, s = self.kernel_size[0], self.stride[0]
+            # plain numbers: an exported graph (its input size fixed, ``robloc.infer.onnx``) then pads by
+            # constants, which onnxruntime's export step folds into the convolution
+            h, w = (int(d) for d in x.shape[-2:])
+            pad_h = max((-(-h // s) - 1) * s + k - h, 0)
+            pad_w = max((-(-w // s) - 1) * s + k - w, 0)
+            x = F.pad(x, (pad_w // 2, pad_w - pad_w // 2, pad_h // 2, pad_h - pad_h // 2))
+        if self.slow_in_bf16(x):
+            with torch.autocast("cpu", enabled=False):
+                return super().forward(x.float())
         return super().forward(x)
+
+    def slow_in_bf16(self, x: torch.Tensor) -> bool:
+        """Whether this is a depthwise convolution that a CPU's bf16 autocast would make slow to train: its
+        backward in bf16 (oneDNN's) takes 3-10 times its float32 backward for a kernel of 5 or a stride of 2
+        (32 crops of 160 px, two cores: the whole close look's step 1.3 -> 0.9 s with these in float32), while
+        3x3 at stride 1 is as fast in either. Such a layer then runs in float32 under the autocast."""
+        if self.groups == 1 or self.groups != self.in_channels or x.device.type != "cpu":
+            return False
+        if not torch.is_autocast_enabled("cpu") or torch.get_autocast_dtype("cpu") != torch.bfloat16:
+            return False
+        return self.kernel_size[0] > 3 or self.stride[0] > 1
 
 
 class MBConv(nn.Module):

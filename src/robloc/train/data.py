@@ -120,10 +120,7 @@ def sensor_and_lens(images: torch.Tensor, generator: torch.Generator, probabilit
     x = torch.arange(-radius, radius + 1, dtype=dtype)
     k1 = torch.exp(-(x**2) / (2 * sigma**2))
     k1 = k1 / k1.sum()
-    flat = images.reshape(b * c, 1, h, w)
-    blurred = F.conv2d(F.pad(flat, (radius, radius, 0, 0), mode="replicate"), k1.view(1, 1, 1, -1))
-    blurred = F.conv2d(F.pad(blurred, (0, 0, radius, radius), mode="replicate"), k1.view(1, 1, -1, 1))
-    images = torch.where(chosen(), blurred.view(b, c, h, w), images)
+    images = torch.where(chosen(), separable_blur(images, k1), images)
     factor = float(1.5 + 2.0 * torch.rand(1, generator=generator))
     small = F.interpolate(images, size=(max(4, round(h / factor)), max(4, round(w / factor))), mode="area")
     images = torch.where(chosen(), F.interpolate(small, size=(h, w), mode="bilinear", align_corners=False), images)
@@ -138,6 +135,21 @@ def sensor_and_lens(images: torch.Tensor, generator: torch.Generator, probabilit
     fill = torch.rand(b, c, 1, 1, generator=generator).to(dtype)
     images = torch.where(block, fill, images)
     return images.clamp_(0, 1).contiguous(memory_format=torch.channels_last)
+
+
+def separable_blur(images: torch.Tensor, taps: torch.Tensor) -> torch.Tensor:
+    """``images`` (B, C, H, W) blurred by the 1D kernel ``taps`` (odd length) along each axis, edges replicated:
+    a sum of shifted copies, which on a CPU is many times faster than a one-channel convolution of the same taps
+    (about 6 against 150 ms for 32 crops of 160 px on two cores)."""
+    r = (len(taps) - 1) // 2
+    out = images.contiguous()
+    for dim, pad in ((3, (r, r, 0, 0)), (2, (0, 0, r, r))):
+        padded = F.pad(out, pad, mode="replicate")
+        size = out.shape[dim]
+        out = padded.narrow(dim, 0, size) * float(taps[0])
+        for i in range(1, len(taps)):
+            out.add_(padded.narrow(dim, i, size), alpha=float(taps[i]))
+    return out
 
 
 def field_of_view_bands(images: torch.Tensor, generator: torch.Generator, probability: float) -> torch.Tensor:
