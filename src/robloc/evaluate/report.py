@@ -128,6 +128,7 @@ def fitted_metrics(fitted: Fitted, ev: Evaluated, keypoint_names: list[str], rob
         else ev.pred.robot_type
     )
     joint_error = joint_errors(kp[:, 1:], gt_kp[:, 1:]).mean(1)  # per frame, what the answers' own scores rank
+    given_type_error = joint_errors(kp_type_given[:, 1:], gt_kp[:, 1:])  # (N, J)
     return {
         "frames_not_fitted": fitted.failed,
         "type_accuracy": float((types == ev.gt.robot_type).mean()),  # what predict returns: the fit may change it
@@ -139,9 +140,9 @@ def fitted_metrics(fitted: Fitted, ev: Evaluated, keypoint_names: list[str], rob
         "gauge_joints": [joint_names[j] for j in robot.gauge_joints],  # not scored: the keypoints do not show them
         "fit_residual_px": _stats(fitted.residual_px),
         "given_robot_type": {
-            "joint_error_cm": float(joint_errors(kp_type_given[:, 1:], gt_kp[:, 1:]).mean() * 100),
+            "joint_error_cm": float(given_type_error.mean() * 100),
             # per frame, its joints' mean error: the median over frames
-            "joint_error_cm_median": float(np.median(joint_errors(kp_type_given[:, 1:], gt_kp[:, 1:]).mean(1)) * 100),
+            "joint_error_cm_median": float(np.median(given_type_error.mean(1)) * 100),
             "line_of_sight": line_of_sight_summary(kp_type_given[:, 1:], gt_kp[:, 1:]),
             "base_error_cm": float(base_errors(kp_type_given[:, 0], gt_kp[:, 0]).mean() * 100),
             "add_auc": add_auc(kp_type_given, gt_kp),
