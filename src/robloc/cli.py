@@ -760,8 +760,8 @@ def _train_parser(sub) -> None:
     p.add_argument("--init", help="start from a trained model's weights (a model folder or a run folder)")
     p.add_argument(
         "--model",
-        help="named model config (robloc.model.MODELS: mocnn, kpnet, cropnet, cropnet_efflite0 and the _tiny "
-        "ones); overrides the config file",
+        help="named model config (robloc.model.MODELS: mocnn, kpnet, cropnet, cropnet_efflite0, cropnet_efflite1 "
+        "and the _tiny ones); overrides the config file",
     )
     p.add_argument("--steps", type=int, help="overrides the config file")
     p.add_argument("--batch-size", type=int, help="overrides the config file")

@@ -112,6 +112,10 @@ MODELS: dict[str, ModelConfig] = {
     "cropnet_efflite0": ModelConfig(
         arch="cropnet", widths={"backbone": "efflite0", "backbone_widths": {"decoder": 48}}, input_size=CROP_SIZE
     ),
+    # deeper: EfficientNet-Lite1 (about 1.3 times the work of a crop)
+    "cropnet_efflite1": ModelConfig(
+        arch="cropnet", widths={"backbone": "efflite1", "backbone_widths": {"decoder": 48}}, input_size=CROP_SIZE
+    ),
     "cropnet_tiny": ModelConfig(
         arch="cropnet",
         widths={"backbone": "plain", "backbone_widths": {"stem": 8, "encoder": (8, 16, 16), "decoder": 8}, "fc": 16},
