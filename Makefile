@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 
-.PHONY: setup demo test test-fast lint format bench bench-speed photos default-finder default-chain default-chain-commands model ship-default ship-paper ablation plain-close cell look wrist type-head backbones compare paper paper-data paper-random paper-recording paper-ccnn protocols families panda-data panda ship-panda calibrate-recordings clean
+.PHONY: setup demo test test-fast lint format bench bench-speed photos default-finder default-chain default-chain-commands model ship-default ship-paper ablation plain-close cell look wrist type-head backbones compare paper paper-data paper-random paper-recording paper-ccnn protocols families families-axes panda-data panda ship-panda calibrate-recordings clean
 
 # torch first, pinned: `pip install torch==2.13.0` takes the CPU build from this machine's disk; any other
 # spec would download a multi-GB CUDA build. The project's own range (<=2.13.0) then keeps what is there.
@@ -366,6 +366,20 @@ families: $(STAMP) photos
 			--data $(FAM_OUT)/realdev --part all --true-boxes --out $(FAM_OUT)/report-$$name-real; fi; \
 	done; $(BIN)/python benchmarks/families_gap.py --in $(FAM_OUT)/val-in --held-out $(FAM_OUT)/val-held \
 		--model $$models shipped=default --out $(FAM_OUT)/gap
+
+# Which kind of unseen content the held-out gap comes from (docs/sim-to-real.md, "Held-out scene families"): one
+# validation set per axis, holding out that axis's families alone (`--held-out-axes`, the rest drawn as on the in
+# side; 150 frames at 1280x720, seed 315, about a minute each), scored from the true boxes with the close looks
+# `make families` trained (FAM_AXES_MODELS: NAME=two-stage folder) beside the all-axes set. Needs `make families`'s
+# validation sets and the photos.
+FAM_AXES = photos support tool lighting clutter camera
+FAM_AXES_MODELS ?= $(foreach r,$(FAM_RUNS),$(firstword $(subst :, ,$(r)))=$(FAM_OUT)/two-stage-$(firstword $(subst :, ,$(r)))) shipped=default
+families-axes: $(STAMP) photos
+	for axis in $(FAM_AXES); do \
+		$(BIN)/robloc generate --preset workcell --size 1280x720 --frames 150 --seed 315 --families held-out \
+			--held-out-axes $$axis --workers 2 $(PHOTOS_FLAG) --out $(FAM_OUT)/val-axis-$$axis || exit 1; done
+	$(BIN)/python benchmarks/families_gap.py --in $(FAM_OUT)/val-in --held-out all=$(FAM_OUT)/val-held \
+		$(foreach a,$(FAM_AXES),$(a)=$(FAM_OUT)/val-axis-$(a)) --model $(FAM_AXES_MODELS) --out $(FAM_OUT)/gap-axes
 
 # The plain close look shipped until session 11 (docs/sim-to-real.md's rows before the pretrained backbone): 40,000
 # robot-centred 160x160 crops of `lab` scenes, trained with configs/experiments/close.toml (about 1.3 h), then on with

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from robloc.dataset.families import AXES, DEFAULT_HELD_OUT, HIGH_CAMERA, Families, parse_held_out
+from robloc.dataset.families import AXES, DEFAULT_HELD_OUT, HIGH_CAMERA, Families, parse_axes, parse_held_out
 from robloc.dataset.presets import PRESETS, GeneratorConfig, preset_config
 from robloc.errors import InputError
 from robloc.render.randomise import TOOLS
@@ -40,6 +40,25 @@ def test_the_two_sides_of_a_workcell_draw_disjoint_supports_tools_lights_clutter
     assert back.to_dict() == held.to_dict()
 
 
+@pytest.mark.parametrize("axis", ["camera", "clutter", "photos"])
+def test_a_held_out_set_of_one_axis_draws_the_in_side_on_every_other(axis):
+    inside = preset_config("workcell", families=Families("in"))
+    held = preset_config("workcell", families=Families("held-out"))
+    one = preset_config("workcell", families=Families("held-out", axes=(axis,)))
+
+    def drawn(cfg):
+        r = cfg.randomisation
+        return {"camera": cfg.camera.elevation, "clutter": r.racks, "photos": cfg.families.values("photos"),
+                "support": r.support_weights, "tool": r.tool_kinds, "lighting": r.window_probability}  # fmt: skip
+
+    a, b, c = drawn(inside), drawn(held), drawn(one)
+    for key in a:
+        assert c[key] == (b[key] if key == axis else a[key]), key
+    assert a[axis] != b[axis]
+    back = GeneratorConfig.from_dict(json.loads(json.dumps(one.to_dict())))
+    assert back.families == one.families and back.to_dict()["families"]["axes"] == [axis]
+
+
 def test_families_never_add_what_a_preset_does_not_draw():
     inside, held = (preset_config("freecam", families=Families(side)) for side in ("in", "held-out"))
     for cfg in (inside, held):  # freecam has no windows, racks or tools: neither side gets them
@@ -62,6 +81,10 @@ def test_data_sets_without_families_keep_their_meta_json():
         (lambda: Families("in", ("camera:level", "camera:high")), "every camera family"),
         (lambda: preset_config("paper", families=Families("in")), "recordings are fixed"),
         (lambda: parse_held_out(" , "), "names no family"),
+        (lambda: Families("held-out", axes=("weather",)), "unknown axis 'weather'"),
+        (lambda: Families("held-out", ("support:cart",), axes=("camera",)), "camera axis holds no family out"),
+        (lambda: Families("in", axes=("camera",)), "give --families held-out"),
+        (lambda: parse_axes(","), "names no axis"),
     ],
 )
 def test_bad_families_are_refused_in_one_line(make, words):
@@ -93,6 +116,9 @@ def test_generate_draws_a_held_out_set_and_refuses_held_out_without_a_side(tmp_p
              str(tmp_path / "x"))  # fmt: skip
     assert r.returncode == 2 and "give --families too" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "x").exists()
+    r = _cli("generate", "--preset", "tiny", "--frames", "3", "--held-out-axes", "camera", "--out",
+             str(tmp_path / "x"))  # fmt: skip
+    assert r.returncode == 2 and "give --families held-out" in r.stderr and "Traceback" not in r.stderr
     r = _cli("generate", "--preset", "tiny", "--frames", "3", "--families", "held-out", "--held-out",
              "support:floor,camera:level", "--out", str(tmp_path / "held"), "--workers", "1")  # fmt: skip
     if r.returncode != 0 and "OpenGL" in r.stderr:
@@ -123,3 +149,21 @@ def test_fourier_style_moves_an_images_colour_toward_a_photos_and_keeps_its_edge
     assert torch.equal(fourier_style(images, spectra, torch.Generator().manual_seed(1), 0.0), images)
     with pytest.raises(InputError, match="give style_photos"):
         TrainConfig(fourier_style=0.5).validate()
+
+
+def test_the_gap_table_gives_a_row_per_held_out_set_and_the_gap_each_way():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "benchmarks" / "families_gap.py"
+    spec = importlib.util.spec_from_file_location("families_gap", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    row = {"in": {"px": 10.0, "iou": 0.8, "joints": 50.0}, "all": {"px": 20.0, "iou": 0.6, "joints": 60.0},
+           "camera": {"px": 11.0, "iou": 0.8, "joints": 40.0}}  # fmt: skip
+    lines = bench.gap_table({"m": row}, ["all", "camera"]).splitlines()
+    assert len(lines) == 4 and "held-out set" in lines[0]
+    assert lines[2] == "| m | all | 10 / 20 / +100 % | 0.8 / 0.6 / +25 % | 50 / 60 / +20 % |"
+    assert lines[3] == "| m | camera | 10 / 11 / +10 % | 0.8 / 0.8 / +0 % | 50 / 40 / -20 % |"
+    one = bench.gap_table({"m": row}, ["all"]).splitlines()  # one set: no set column
+    assert "held-out set" not in one[0] and one[2].startswith("| m | 10 / 20 /")

@@ -64,13 +64,17 @@ def cmd_render(args: argparse.Namespace) -> None:
 
 
 def cmd_generate(args: argparse.Namespace) -> None:
-    from robloc.dataset.families import Families, parse_held_out
+    from robloc.dataset.families import Families, parse_axes, parse_held_out
     from robloc.dataset.generate import generate, parse_shard
     from robloc.dataset.presets import preset_config
 
     if args.held_out is not None and args.families is None:
         raise InputError("--held-out says which families --families in or held-out divides: give --families too")
-    families = Families(args.families, parse_held_out(args.held_out)) if args.families else None
+    if args.held_out_axes is not None and args.families is None:
+        raise InputError("--held-out-axes chooses what the held-out side holds out: give --families held-out")
+    families = None
+    if args.families:
+        families = Families(args.families, parse_held_out(args.held_out), parse_axes(args.held_out_axes))
     cfg = preset_config(args.preset, frames=args.frames, size=_size(args.size) if args.size else None, crop=args.crop,
                         motion=args.motion, no_robot=args.no_robot, focus=args.crop_focus,
                         looks=args.looks, robots=tuple(args.robot or ()), families=families,
@@ -741,6 +745,11 @@ def _generate_parser(sub) -> None:
         "--held-out", metavar="FAMILIES",
         help="with --families: the held-out families, axis:value comma-separated (default: photos:5, support:cart, "
         "tool:screwdriver, tool:column, lighting:windows, clutter:racks, camera:high)",
+    )  # fmt: skip
+    p.add_argument(
+        "--held-out-axes", metavar="AXES",
+        help="with --families held-out: only these axes (comma-separated: photos, support, tool, lighting, clutter, "
+        "camera) draw their held-out families, the rest the in side's: what one kind of unseen content costs",
     )  # fmt: skip
     p.add_argument("--backgrounds", help="folder of photos for backdrops and surface textures")
     p.add_argument("--shard", help="K/N: make only shard K of N (join them with `robloc dataset merge`)")

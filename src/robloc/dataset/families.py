@@ -53,14 +53,24 @@ SIDES = ("in", "held-out")
 @dataclass(frozen=True)
 class Families:
     """Which side of the held-out families a data set is drawn from (``side``: ``in`` or ``held-out``), and
-    which families are held out (``held_out``: ``axis:value`` names from ``AXES``)."""
+    which families are held out (``held_out``: ``axis:value`` names from ``AXES``). ``axes`` (the held-out side
+    only): the axes that draw their held-out families, the others drawing the in side's (empty: every axis), so
+    that one set holds out one kind of content and shows what that kind alone costs a model."""
 
     side: str = "in"
     held_out: tuple[str, ...] = DEFAULT_HELD_OUT
+    axes: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.side not in SIDES:
             raise InputError(f"--families must be one of {', '.join(SIDES)}, got {self.side!r}")
+        for axis in self.axes:
+            if axis not in AXES:
+                raise InputError(f"--held-out-axes: unknown axis {axis!r} (one of {', '.join(AXES)})")
+            if not any(name.partition(":")[0] == axis for name in self.held_out):
+                raise InputError(f"--held-out-axes: the {axis} axis holds no family out")
+        if self.axes and self.side != "held-out":
+            raise InputError("--held-out-axes chooses what the held-out side holds out: give --families held-out")
         for name in self.held_out:
             axis, _, value = name.partition(":")
             if axis not in AXES or value not in AXES[axis]:
@@ -74,7 +84,7 @@ class Families:
         """The families of ``axis`` this side draws from: the held-out ones on the held-out side (all, where the
         axis holds none out), the others on the in side."""
         held = tuple(v for v in AXES[axis] if f"{axis}:{v}" in self.held_out)
-        if self.side == "held-out":
+        if self.side == "held-out" and (not self.axes or axis in self.axes):
             return held or AXES[axis]
         return tuple(v for v in AXES[axis] if v not in held)
 
@@ -133,11 +143,24 @@ class Families:
         return library.subset(keep)
 
     def to_dict(self) -> dict:
-        return {"side": self.side, "held_out": list(self.held_out)}
+        d = {"side": self.side, "held_out": list(self.held_out)}
+        if self.axes:  # data sets drawn before axes were keep their meta.json
+            d["axes"] = list(self.axes)
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> Families:
-        return cls(side=d["side"], held_out=tuple(d["held_out"]))
+        return cls(side=d["side"], held_out=tuple(d["held_out"]), axes=tuple(d.get("axes", ())))
+
+
+def parse_axes(text: str | None) -> tuple[str, ...]:
+    """``--held-out-axes``'s comma-separated axis names (None: every axis)."""
+    if text is None:
+        return ()
+    names = tuple(dict.fromkeys(n.strip() for n in text.split(",") if n.strip()))
+    if not names:
+        raise InputError("--held-out-axes names no axis (comma-separated: " + ", ".join(AXES) + ")")
+    return names
 
 
 def parse_held_out(text: str | None) -> tuple[str, ...]:
