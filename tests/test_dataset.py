@@ -86,6 +86,30 @@ def test_freecam_preset_balanced():
         preset_config("nope")
 
 
+def test_a_free_cameras_elevation_and_roll_can_leave_the_presets_ranges(tmp_path):
+    cfg = preset_config("tiny", frames=3, size=(64, 53), camera={"elevation": (80.0, 88.0), "roll": (30.0, 40.0)})
+    assert cfg.camera.elevation == (80.0, 88.0) and cfg.camera.roll == (30.0, 40.0)
+    assert GeneratorConfig.from_dict(cfg.to_dict()).camera == cfg.camera  # meta.json says what was drawn
+    try:
+        out = generate(cfg, tmp_path / "overhead", progress=False)
+    except RuntimeError as e:  # no OpenGL here
+        pytest.skip(str(e))
+    for frame in Dataset(out).frames:
+        R_base_cam = np.linalg.inv(frame.T_cam_base)[:3, :3]
+        forward, right = R_base_cam[:, 2], R_base_cam[:, 0]
+        assert 80.0 - 1e-6 <= np.degrees(np.arcsin(-forward[2])) <= 88.0 + 1e-6  # looking down from above
+        level = np.cross(forward, [0.0, 0.0, 1.0])
+        level /= np.linalg.norm(level)
+        roll = np.degrees(np.arctan2(right @ np.cross(forward, level), right @ level))
+        assert 30.0 - 1e-6 <= roll <= 40.0 + 1e-6
+    bad_ranges = (({"elevation": (70.0, 95.0)}, "--elevation must be"), ({"roll": (20.0, 10.0)}, "--roll must be"))
+    for bad, words in bad_ranges:
+        with pytest.raises(InputError, match=words):
+            preset_config("workcell", camera=bad)
+    with pytest.raises(InputError, match="stand on tripods"):
+        preset_config("recording", camera={"elevation": (10.0, 20.0)})
+
+
 def test_tiny_dataset_is_complete_and_checks(tiny):
     ds = Dataset(tiny)
     assert len(ds) == 9 and ds.meta["complete"] and ds.meta["image_size"] == [96, 80]

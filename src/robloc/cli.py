@@ -75,10 +75,12 @@ def cmd_generate(args: argparse.Namespace) -> None:
     families = None
     if args.families:
         families = Families(args.families, parse_held_out(args.held_out), parse_axes(args.held_out_axes))
+    camera = {name: tuple(_floats(text, 2, f"--{name} (LOW,HIGH)"))
+              for name, text in (("elevation", args.elevation), ("roll", args.roll)) if text}  # fmt: skip
     cfg = preset_config(args.preset, frames=args.frames, size=_size(args.size) if args.size else None, crop=args.crop,
                         motion=args.motion, no_robot=args.no_robot, focus=args.crop_focus,
                         looks=args.looks, robots=tuple(args.robot or ()), families=families,
-                        recordings=args.recordings)  # fmt: skip
+                        recordings=args.recordings, camera=camera)  # fmt: skip
     shard = parse_shard(args.shard)
     root = generate(
         cfg,
@@ -751,6 +753,12 @@ def _generate_parser(sub) -> None:
         help="with --families held-out: only these axes (comma-separated: photos, support, tool, lighting, clutter, "
         "camera) draw their held-out families, the rest the in side's: what one kind of unseen content costs",
     )  # fmt: skip
+    p.add_argument(
+        "--elevation", metavar="LOW,HIGH",
+        help="a free camera's elevation above the look-at point, degrees (presets: 0,70), for views a preset does "
+        "not draw: 70,88 looks down from overhead, -20,0 up from below",
+    )  # fmt: skip
+    p.add_argument("--roll", metavar="LOW,HIGH", help="a free camera's roll about its axis, degrees (presets: -10,10)")
     p.add_argument("--backgrounds", help="folder of photos for backdrops and surface textures")
     p.add_argument("--shard", help="K/N: make only shard K of N (join them with `robloc dataset merge`)")
     p.add_argument("--overwrite", action="store_true", help="replace a data set made with another config")

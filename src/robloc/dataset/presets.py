@@ -265,6 +265,7 @@ def preset_config(
     robots: tuple[str, ...] | None = None,
     families: Families | None = None,
     recordings: int | None = None,
+    camera: dict[str, tuple[float, float]] | None = None,
 ) -> GeneratorConfig:
     """The named preset, with ``frames`` and ``size`` overriding its defaults; ``crop`` (a side in pixels) makes
     it the close look's data: robot-centred crops of the preset's frames at their camera's ``size`` (``focus``
@@ -272,7 +273,8 @@ def preset_config(
     recording's looks change with every frame (``GeneratorConfig.looks``); ``robots`` (names or description
     files, ``load_robot``) instead of the preset's UR3, UR5 and UR10, each robot's ranges from its description;
     ``families`` one side of the held-out scene families (``Families.apply``); ``recordings`` (recording) how many
-    recordings, the robots taking turns."""
+    recordings, the robots taking turns; ``camera`` a free camera's ranges (``CameraRanges`` fields: elevation,
+    roll, azimuth, distance, each (low, high)) instead of the preset's, for views it does not draw."""
     _check_options(name, frames, crop, motion, focus)
     if recordings is not None and (name != "recording" or recordings < 1):
         raise InputError("--recordings is the recording preset's number of recordings: at least 1"
@@ -304,9 +306,29 @@ def preset_config(
         if not 0.0 <= no_robot <= 1.0:
             raise InputError(f"--no-robot is a share of frames: between 0 and 1, got {no_robot}")
         cfg = replace(cfg, no_robot=float(no_robot))
+    if camera:
+        cfg = replace(cfg, camera=_camera_ranges(cfg, camera))
     if families is not None:
         cfg = families.apply(cfg)
     return cfg
+
+
+CAMERA_LIMITS = {"elevation": (-90.0, 90.0), "roll": (-180.0, 180.0), "azimuth": (-360.0, 720.0),
+                 "distance": (0.2, 20.0)}  # fmt: skip
+
+
+def _camera_ranges(cfg: GeneratorConfig, ranges: dict[str, tuple[float, float]]) -> CameraRanges:
+    """The preset's free-camera ranges with ``ranges`` instead (each checked against ``CAMERA_LIMITS``)."""
+    if cfg.camera_mode != "per_frame":
+        raise InputError(f"--elevation / --roll: the {cfg.preset} preset's cameras stand on tripods; choose "
+                         "freecam, lab, workcell or tiny")  # fmt: skip
+    for name, (lo, hi) in ranges.items():
+        if name not in CAMERA_LIMITS:
+            raise InputError(f"no camera range {name!r} (known: {', '.join(CAMERA_LIMITS)})")
+        a, b = CAMERA_LIMITS[name]
+        if not (a <= lo <= hi <= b):
+            raise InputError(f"--{name} must be LOW,HIGH with {a:g} <= LOW <= HIGH <= {b:g}, got {lo:g},{hi:g}")
+    return replace(cfg.camera, **{k: (float(lo), float(hi)) for k, (lo, hi) in ranges.items()})
 
 
 def _check_options(name: str, frames: int | None, crop: int | None, motion: str | None, focus: str | None) -> None:
