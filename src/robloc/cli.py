@@ -756,9 +756,10 @@ def _generate_parser(sub) -> None:
     p.add_argument(
         "--elevation", metavar="LOW,HIGH",
         help="a free camera's elevation above the look-at point, degrees (presets: 0,70), for views a preset does "
-        "not draw: 70,88 looks down from overhead, -20,0 up from below",
+        "not draw: 70,88 looks down from overhead, --elevation=-20,0 (a negative LOW after '=') up from below",
     )  # fmt: skip
-    p.add_argument("--roll", metavar="LOW,HIGH", help="a free camera's roll about its axis, degrees (presets: -10,10)")
+    p.add_argument("--roll", metavar="LOW,HIGH",
+                   help="a free camera's roll about its axis, degrees (presets: -10,10; --roll=-60,60)")  # fmt: skip
     p.add_argument("--backgrounds", help="folder of photos for backdrops and surface textures")
     p.add_argument("--shard", help="K/N: make only shard K of N (join them with `robloc dataset merge`)")
     p.add_argument("--overwrite", action="store_true", help="replace a data set made with another config")
