@@ -335,7 +335,8 @@ calibrate-recordings: $(STAMP) photos
 
 # Held-out scene families (docs/sim-to-real.md, "Held-out scene families"): close looks trained from the ImageNet
 # weights for the same steps, on `workcell` crops of the in-family side (`--families in`), with and without
-# Fourier-style mixing toward the photos (configs/experiments/close-fourier.toml); each behind the shipped finder,
+# Fourier-style mixing toward the photos (configs/experiments/close-fourier.toml) and on an EfficientNet-Lite1
+# encoder (configs/experiments/close-efflite1.toml); each behind the shipped finder,
 # scored from the true boxes on 1280x720 validation frames of either side (seeds no run trains on) and on real-dev,
 # report only, beside the shipped default. FAM_RUNS="$(FAM_RUNS) $(FAM_CONTROL)" adds a close look trained on crops
 # of every family (the control: what the held-out side reads when it is not unseen). About 25 minutes a run on two
@@ -343,7 +344,8 @@ calibrate-recordings: $(STAMP) photos
 FAM_OUT ?= out/fam
 FAM_STEPS ?= 1200
 FAM_CROPS ?= 10000
-FAM_RUNS ?= in:configs/ship/backbone-efflite0.toml:crops-in fourier:configs/experiments/close-fourier.toml:crops-in
+FAM_RUNS ?= in:configs/ship/backbone-efflite0.toml:crops-in fourier:configs/experiments/close-fourier.toml:crops-in \
+	lite1:configs/experiments/close-efflite1.toml:crops-in
 FAM_CONTROL = all:configs/ship/backbone-efflite0.toml:crops-all
 families: $(STAMP) photos
 	$(BIN)/robloc generate --preset workcell --crop 160 --frames $(FAM_CROPS) --seed 301 --families in --workers 2 \
