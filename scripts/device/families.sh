@@ -17,11 +17,13 @@ t0=$(date +%s)
 rb generate --preset workcell --crop 160 --frames "$FRAMES" --seed 301 --families in --workers "$WORKERS" \
   --backgrounds "$D/photos" --out /tmp/crops-in 2>&1 | tail -n 2
 t1=$(date +%s)
-rb train --data /tmp/crops-in --out /tmp/probe --config configs/ship/backbone-efflite0.toml --steps 40 \
+rb train --data /tmp/crops-in --out /tmp/fam-speed --config configs/ship/backbone-efflite0.toml --steps 40 \
   --batch-size "$BATCH" 2>&1 | tail -n 1
-RATE=$(python3 -c "import csv; r=list(csv.DictReader(open('/tmp/probe/log.csv'))); print(float(r[-1]['images_per_s']))")
+RATE=$(python3 -c "import csv; r=list(csv.DictReader(open('/tmp/fam-speed/log.csv'))); print(float(r[-1]['images_per_s']))")
 STEPS=$(python3 -c "print(max(100, int($RATE * $TRAIN_S / $BATCH)))")
-for run in base:configs/ship/backbone-efflite0.toml fourier:configs/experiments/close-fourier.toml; do
+# RUNS: name:config pairs (lite1:configs/experiments/close-efflite1.toml needs LITES="0 1" in prepare.sh)
+RUNS=${RUNS:-base:configs/ship/backbone-efflite0.toml fourier:configs/experiments/close-fourier.toml}
+for run in $RUNS; do
   name=${run%%:*}; config=${run#*:}
   style=(); [ "$name" = fourier ] && style=(--style-photos "$D/photos")
   rb train --data /tmp/crops-in --out "/tmp/$name" --config "$config" --steps "$STEPS" --batch-size "$BATCH" \
