@@ -153,21 +153,23 @@ class Families:
         return cls(side=d["side"], held_out=tuple(d["held_out"]), axes=tuple(d.get("axes", ())))
 
 
+def _names(text: str, empty: str) -> tuple[str, ...]:
+    """A comma-separated list's names, each once, in order; ``empty``: the error if it names none."""
+    names = tuple(dict.fromkeys(n.strip() for n in text.split(",") if n.strip()))
+    if not names:
+        raise InputError(empty)
+    return names
+
+
 def parse_axes(text: str | None) -> tuple[str, ...]:
     """``--held-out-axes``'s comma-separated axis names (None: every axis)."""
     if text is None:
         return ()
-    names = tuple(dict.fromkeys(n.strip() for n in text.split(",") if n.strip()))
-    if not names:
-        raise InputError("--held-out-axes names no axis (comma-separated: " + ", ".join(AXES) + ")")
-    return names
+    return _names(text, "--held-out-axes names no axis (comma-separated: " + ", ".join(AXES) + ")")
 
 
 def parse_held_out(text: str | None) -> tuple[str, ...]:
     """``--held-out``'s comma-separated ``axis:value`` names (None: the project's ``DEFAULT_HELD_OUT``)."""
     if text is None:
         return DEFAULT_HELD_OUT
-    names = tuple(dict.fromkeys(n.strip() for n in text.split(",") if n.strip()))
-    if not names:
-        raise InputError("--held-out names no family (axis:value, comma-separated)")
-    return names
+    return _names(text, "--held-out names no family (axis:value, comma-separated)")
