@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 
-.PHONY: setup demo test test-fast lint format bench bench-speed photos default-finder default-chain default-chain-commands model ship-default ship-paper ablation plain-close cell look wrist type-head backbones compare paper paper-data paper-random paper-recording paper-ccnn protocols families families-axes panda-data panda ship-panda calibrate-recordings clean
+.PHONY: setup demo test test-fast lint format bench bench-speed photos default-finder default-chain default-close default-chain-commands model ship-default ship-paper ablation plain-close cell look wrist type-head backbones compare paper paper-data paper-random paper-recording paper-ccnn protocols families families-axes panda-data panda ship-panda calibrate-recordings clean
 
 # torch first, pinned: `pip install torch==2.13.0` takes the CPU build from this machine's disk; any other
 # spec would download a multi-GB CUDA build. The project's own range (<=2.13.0) then keeps what is there.
@@ -109,6 +109,9 @@ TYPE_FRAMES ?= 8000
 # CHAIN_STEPS=N: every training of the chain N steps (a try of the recipe, not the shipped schedules)
 CHAIN_STEPS ?=
 STEPS_FLAG = $(if $(CHAIN_STEPS),--steps $(CHAIN_STEPS))
+# CLOSE_MODEL=NAME: the close look's network (robloc.model.MODELS) for its first schedule instead of its config's
+CLOSE_MODEL ?=
+CLOSE_MODEL_FLAG = $(if $(CLOSE_MODEL),--model $(CLOSE_MODEL))
 MODEL_PHOTOS ?= ../shared/backgrounds/grocery
 NO_PHOTOS ?=
 PHOTOS_FLAG = $(if $(NO_PHOTOS),,--backgrounds $(MODEL_PHOTOS))
@@ -153,7 +156,7 @@ FINDER_CHAIN = F1 F2 F3 F4 F5 F6 T1 F7 F8
 # The close look, from the ImageNet weights:
 C1 = generate --preset workcell --crop 160 --frames $(CROP_FRAMES) --seed 21 --workers 2 $(PHOTOS_FLAG) --out $(M)/cell-crops
 C2 = generate --preset workcell --crop 160 --frames $(EMPTY_FRAMES) --seed 25 --no-robot 1 --workers 2 $(PHOTOS_FLAG) --out $(M)/empty-crops
-C3 = train --out $(M)/close-lite-a --data $(M)/cell-crops $(M)/empty-crops --config configs/ship/backbone-efflite0.toml --steps 2240 $(STEPS_FLAG)
+C3 = train --out $(M)/close-lite-a --data $(M)/cell-crops $(M)/empty-crops --config configs/ship/backbone-efflite0.toml --steps 2240 $(STEPS_FLAG) $(CLOSE_MODEL_FLAG)
 C4 = train --out $(M)/close-lite --data $(M)/cell-crops $(M)/empty-crops --init $(M)/close-lite-a --config configs/ship/close-efflite0.toml $(STEPS_FLAG)
 C5 = generate --preset lab --crop 160 --frames $(CROP_FRAMES) --seed 1 --workers 2 $(PHOTOS_FLAG) --out $(M)/lab-crops
 C6 = train --out $(M)/close-lite-b --data $(M)/cell-crops $(M)/lab-crops $(M)/empty-crops --init $(M)/close-lite --config configs/ship/close-efflite0-more.toml $(STEPS_FLAG)
@@ -194,7 +197,8 @@ default-finder: $(STAMP) photos
 	$(call step,$(F7))
 	$(BIN)/robloc $(F8) --command "make default-finder" --chain $(call chain_list,$(FINDER_CHAIN))
 
-default-chain: default-finder
+# The close look's steps, as default-chain and default-close run them
+define close_steps
 	$(call step,$(C1))
 	$(call step,$(C2))
 	$(call step,$(C3))
@@ -217,8 +221,26 @@ default-chain: default-finder
 	$(call step,$(S2))
 	$(if $(HAVE_REALDEV),$(call step,$(R1)))
 	$(if $(HAVE_REALDEV),$(call step,$(R2)))
+endef
+
+default-chain: default-finder
+	$(close_steps)
 	$(BIN)/robloc $(S3) --command "make default-chain" --chain $(call chain_list,$(FINDER_CHAIN) $(CLOSE_CHAIN))
 	@echo "the candidate: $(M)/default (its card: $(M)/default/MODEL_CARD.md); ship it with make ship-default"
+
+# The close look's chain alone, behind a finder already made: FINDER_FROM (a model folder, the shipped default's
+# finder unless told) is copied to $(M)/finder, the test set drawn, then every close-look step above; CLOSE_MODEL
+# names the close look's network for its first schedule (the ones after it continue its weights), e.g.
+#   make default-close MODEL_OUT=out/lite1 CLOSE_MODEL=cropnet_efflite1
+# the shipped recipe on an EfficientNet-Lite1 encoder (docs/sim-to-real.md, "Held-out scene families").
+FINDER_FROM ?= $(SHIPPED)/finder
+default-close: $(STAMP) photos
+	@[ -f "$(FINDER_FROM)/model.json" ] || { echo "make: $(FINDER_FROM) holds no finder model folder (FINDER_FROM=DIR)" >&2; exit 2; }
+	[ -f $(M)/finder/model.json ] || { rm -rf $(M)/finder && mkdir -p $(M) && cp -r $(FINDER_FROM) $(M)/finder; }
+	$(call step,$(T1))
+	$(close_steps)
+	$(BIN)/robloc $(S3) --command "make default-close$(if $(CLOSE_MODEL), CLOSE_MODEL=$(CLOSE_MODEL))" --chain $(call chain_list,T1 $(CLOSE_CHAIN))
+	@echo "the candidate: $(M)/default (its card: $(M)/default/MODEL_CARD.md); ship it with make ship-default SHIP_FROM=$(M)/default"
 
 model: default-chain
 

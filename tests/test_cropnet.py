@@ -199,11 +199,12 @@ def test_a_type_branch_starts_as_the_trunk_and_trained_alone_moves_the_type_and_
     base = dict(model="cropnet_efflite0", steps=2, batch_size=2, val_every=2, checkpoint_every=2)
     tiny = {"input_size": [64, 64], "widths": {"backbone": "efflite0", "backbone_widths": {"pretrained": False}}}
     first = train(TrainConfig.from_dict(dict(base, model_overrides=tiny)), crops, tmp_path / "a", progress=False)
-    branch = {**tiny, "widths": {**tiny["widths"], "type_branch": True}}
+    branch = {"widths": {"type_branch": True}}  # as configs/ship/close-type-branch.toml: the init's widths kept
     cfg = TrainConfig.from_dict(dict(base, lr=1e-2, train_only=["type_blocks", "type_branch_fc"],
                                      model_overrides=branch))  # fmt: skip
     run = train(cfg, crops, tmp_path / "b", init=first / "model", progress=False)
     before, after = load_model(first / "model").eval(), load_model(run).eval()
+    assert after.config.widths == {**before.config.widths, "type_branch": True}
     assert after.type_blocks is not None and before.type_blocks is None
     x, cam = torch.rand(2, 3, 64, 64), torch.tensor([[80.0, 80.0, 31.5, 31.5]] * 2)
     with torch.no_grad():

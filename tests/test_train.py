@@ -20,7 +20,7 @@ from robloc.errors import InputError
 from robloc.metrics import Predictions, Targets, paper_metrics
 from robloc.model import ModelConfig, create_model, load_model, model_config, save_model
 from robloc.train.config import TrainConfig
-from robloc.train.loop import TrainingError, pick_precision, train
+from robloc.train.loop import TrainingError, overridden, pick_precision, train
 from robloc.train.losses import LossWeights, base_loss, joints_loss, mask_loss, total_loss, type_loss
 
 
@@ -33,6 +33,15 @@ def data(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("train") / "tiny"
     generate(preset_config("tiny", frames=12, size=(128, 106)), root, seed=5, progress=False)
     return root
+
+
+def test_overrides_change_only_the_fields_they_name_tables_field_by_field():
+    settings = {"arch": "cropnet", "widths": {"backbone": "efflite1", "backbone_widths": {"decoder": 48}}, "n": 1}
+    out = overridden(settings, {"widths": {"type_branch": True, "backbone_widths": {"decoder": 32}}, "n": 2})
+    widths = {"backbone": "efflite1", "backbone_widths": {"decoder": 32}, "type_branch": True}
+    assert out == {"arch": "cropnet", "n": 2, "widths": widths}
+    assert settings["widths"] == {"backbone": "efflite1", "backbone_widths": {"decoder": 48}}  # not changed in place
+    assert overridden(settings, {"widths": None})["widths"] is None  # a value that is not a table replaces
 
 
 def tiny_cfg(**kw) -> TrainConfig:

@@ -351,7 +351,7 @@ def _build_model(
     robot: ``_robot_of_data``), or a new network of ``cfg.model`` that learns the data's camera and robot."""
     data = datasets[0]
     if init is None:
-        settings = {**model_config(cfg.model).to_dict(), **cfg.model_overrides}
+        settings = overridden(model_config(cfg.model).to_dict(), cfg.model_overrides)
         model_cfg = ModelConfig.from_dict({**settings, **_robot_of_data(settings, datasets, cfg.model_overrides)})
         # the network learns this data's camera: that is the canonical camera inference warps images into
         # (a close-look network: the camera its crops were cut from, for the record)
@@ -363,7 +363,7 @@ def _build_model(
     if not cfg.model_overrides and not carried:
         return model, model.config, []
     # the same weights in a network configured otherwise (say, its depth units, or another robot's keypoints)
-    model_cfg = ModelConfig.from_dict({**model.config.to_dict(), **cfg.model_overrides, **carried})
+    model_cfg = ModelConfig.from_dict({**overridden(model.config.to_dict(), cfg.model_overrides), **carried})
     weights, model = model.state_dict(), create_model(model_cfg)
     like = model.state_dict()
     weights = _widened(weights, like, len(model_cfg.robots))
@@ -379,6 +379,17 @@ def _build_model(
     if hasattr(model, "start_new_layers"):  # new layers that start as copies of trained ones
         model.start_new_layers(sorted(missing))
     return model, model_cfg, sorted({k.rsplit(".", 2)[0] for k in missing})
+
+
+def overridden(settings: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """``settings`` with the fields ``overrides`` name changed and no other: a table in both (a model's ``widths``)
+    is changed field by field, so ``widths = {type_branch = true}`` adds a type branch to whichever backbone the
+    network has."""
+    out = dict(settings)
+    for key, value in overrides.items():
+        both = isinstance(value, dict) and isinstance(out.get(key), dict)
+        out[key] = overridden(out[key], value) if both else value
+    return out
 
 
 def _robot_of_data(settings: dict[str, Any], datasets: list[Dataset], overrides: dict[str, Any]) -> dict[str, Any]:
