@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 
-.PHONY: setup demo test test-fast lint format bench bench-speed photos default-finder default-chain default-close default-chain-commands model ship-default ship-paper ablation plain-close cell look wrist type-head backbones compare paper paper-data paper-random paper-recording paper-ccnn protocols families families-axes panda-data panda ship-panda calibrate-recordings clean
+.PHONY: setup demo test test-fast lint format bench bench-speed photos default-finder default-chain default-close candidate-check default-chain-commands model ship-default ship-paper ablation plain-close cell look wrist type-head backbones compare paper paper-data paper-random paper-recording paper-ccnn protocols families families-axes panda-data panda ship-panda calibrate-recordings clean
 
 # torch first, pinned: `pip install torch==2.13.0` takes the CPU build from this machine's disk; any other
 # spec would download a multi-GB CUDA build. The project's own range (<=2.13.0) then keeps what is there.
@@ -571,6 +571,34 @@ compare: $(STAMP)
 			$(BIN)/robloc evaluate --model $$m --data $(COMPARE_OUT)/realdev --part all --out $(COMPARE_OUT)/$$name-real; \
 			reports="$$reports $(COMPARE_OUT)/$$name-real"; fi; \
 	done; $(BIN)/robloc compare $$reports --out $(COMPARE_OUT)/table.md
+
+# A candidate default beside the shipped one (docs/training.md, "Recipes"), both scored as `robloc predict` runs them:
+# on the validation renders that choose (lab seed 11, freecam seed 13: the chain's gate sets), on the card's seed-7
+# test set, on real-dev (report only; whole and from the true boxes) and, where `make families` and
+# `make calibrate-recordings` made them, on the held-out scene families (from the true boxes) and on fixed-camera
+# recordings (validation seed 43, test seed 41; `robloc calibrate` as a user runs it). One table, check/table.md.
+# Needs the chain's folder (MODEL_OUT: its test and validation sets); about 40 minutes on two cores.
+CANDIDATE ?= $(MODEL_OUT)/default
+CHECK_OUT ?= $(MODEL_OUT)/check
+CHECK_SETS = val-lab val-freecam test
+candidate-check: $(STAMP)
+	@[ -f "$(CANDIDATE)/model.json" ] || { echo "make: $(CANDIDATE) holds no model folder (CANDIDATE=DIR)" >&2; exit 2; }
+	$(if $(HAVE_REALDEV),$(call import_realdev,$(CHECK_OUT)/realdev))
+	set -e; reports=""; for entry in shipped=$(SHIPPED) candidate=$(CANDIDATE); do \
+		name=$${entry%%=*}; m=$${entry#*=}; \
+		for set in $(CHECK_SETS); do [ -f $(CHECK_OUT)/$$name-$$set/metrics.json ] || $(BIN)/robloc evaluate \
+			--model $$m --data $(MODEL_OUT)/$$set --part all --out $(CHECK_OUT)/$$name-$$set; \
+			reports="$$reports $(CHECK_OUT)/$$name-$$set"; done; \
+		if [ -d $(CHECK_OUT)/realdev ]; then for boxes in "" --true-boxes; do \
+			out=$(CHECK_OUT)/$$name-real$${boxes#-}; [ -f $$out/metrics.json ] || $(BIN)/robloc evaluate --model $$m \
+				--data $(CHECK_OUT)/realdev --part all $$boxes --out $$out; reports="$$reports $$out"; done; fi; \
+		for rec in val-recordings-10 recordings-10; do if [ -d $(CAL_OUT)/$$rec ]; then \
+			$(BIN)/python benchmarks/calibrate_recordings.py --model $$m --data $(CAL_OUT)/$$rec --images 30 \
+				--out $(CHECK_OUT)/$$name-calibrate-$$rec.json; fi; done; \
+	done; $(BIN)/robloc compare $$reports --out $(CHECK_OUT)/table.md
+	if [ -d $(FAM_OUT)/val-held ]; then $(BIN)/python benchmarks/families_gap.py --in $(FAM_OUT)/val-in \
+		--held-out all=$(FAM_OUT)/val-held $(foreach a,$(FAM_AXES),$$([ -d $(FAM_OUT)/val-axis-$(a) ] && echo \
+		$(a)=$(FAM_OUT)/val-axis-$(a))) --model shipped=$(SHIPPED) candidate=$(CANDIDATE) --out $(CHECK_OUT)/families; fi
 
 # The paper's reproduction: its nine recordings, its random 80/20 split, its schedule (8000 x 64); and the same
 # schedule trained without one whole recording per robot, scored on those (about 2 x 1.1 h on a 2-core CPU, bf16);
