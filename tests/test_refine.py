@@ -9,7 +9,7 @@ from robloc.camera import Intrinsics, look_at, transform_points
 from robloc.errors import InputError
 from robloc.fit import Observation, fit_robot
 from robloc.refine import Evidence, RefineSettings, compare, refine
-from robloc.render.silhouette import SilhouetteRenderer, _clustered, silhouette_renderer
+from robloc.render.silhouette import SilhouetteRenderer, _clustered, _front_faces_cover, silhouette_renderer
 from robloc.robots import load_robot
 
 K = Intrinsics.kinect_v2()
@@ -61,6 +61,28 @@ def test_the_silhouette_is_where_the_robot_is_and_follows_the_pose(rng):
     T3 = T.copy()
     T3[2, 3] = -5.0
     assert not r.render(q, T3, K).any()
+
+
+def test_back_faces_are_left_out_only_of_closed_links_and_the_silhouette_stays_the_same(rng):
+    import trimesh
+
+    box = trimesh.creation.box((0.2, 0.1, 0.05))
+    v, f = np.asarray(box.vertices), np.asarray(box.faces)
+    assert _front_faces_cover(v, f) and _front_faces_cover(v, f[:, ::-1])  # closed, either winding
+    assert not _front_faces_cover(v, f[:6])  # three sides of it: open, its back faces show
+    for name in ("ur5", "panda"):
+        r = SilhouetteRenderer(load_robot(name))
+        assert 0.5 < r.cullable.mean() <= 1  # most links closed
+        robot, cullable = r.robot, r.cullable.copy()
+        for _ in range(3):
+            q, T = _scene(robot, rng)
+            cam = _crop_camera(robot, q, T)
+            v = r.vertices_cam(q, T)
+            culled = r.coverage(v, cam) >= 0.5
+            r.cullable = np.zeros_like(cullable)
+            every = r.coverage(v, cam) >= 0.5
+            r.cullable = cullable
+            assert (culled & every).sum() >= 0.995 * (culled | every).sum()
 
 
 def test_the_silhouettes_coverage_is_the_finer_fill_averaged_and_undoes_its_fat_edges(rng):

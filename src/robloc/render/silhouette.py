@@ -6,7 +6,9 @@ milliseconds a frame; a silhouette needs only which pixels the robot covers, for
 at a close look's resolution. The visual meshes, decimated to a small triangle budget (a few thousand: edges
 within a fraction of a pixel at 160 px a side), are moved by the forward kinematics, projected, and filled one
 triangle at a time with OpenCV's convex-polygon fill in fixed point (sub-pixel vertices). No depth test is
-needed: a silhouette is the union of every triangle in front of the camera.
+needed: a silhouette is the union of every triangle in front of the camera. Of a closed surface the triangles
+facing the camera alone cover it (those facing away lie behind them), so of each link whose meshes show it (drawn alone
+from 14 directions, its front faces cover what all do) only those are filled: about half the fill's work.
 """
 
 from __future__ import annotations
@@ -27,6 +29,9 @@ CLUSTER_SHARE = 0.012
 NEAR_M = 0.02  # triangles with a vertex nearer the camera than this are left out (no clipping)
 SUPERSAMPLE = 2  # the fill is drawn this many times finer per axis, then averaged into coverage
 _SHIFT = 4  # fixed-point bits for the fill: vertices at 1/16 pixel
+# a link's back faces are left out where, drawn alone from each of 14 directions (the axes and the diagonals),
+# its front faces cover at least this IoU of what all its faces do (a closed, consistently wound surface)
+CULL_MIN_IOU = 0.99
 
 
 class SilhouetteRenderer:
@@ -48,6 +53,12 @@ class SilhouetteRenderer:
         self.local = np.concatenate(verts)  # (V, 3) in each vertex's link frame
         self.frames = np.concatenate(frames)  # (V,) chain frame index
         self.faces = np.concatenate(faces)  # (F, 3)
+        # (F,): its link's back faces may be left out (its meshes together closed: CULL_MIN_IOU)
+        link_of_face = self.frames[self.faces[:, 0]]
+        self.cullable = np.zeros(len(self.faces), bool)
+        for link in np.unique(link_of_face):
+            mine = link_of_face == link
+            self.cullable[mine] = _front_faces_cover(self.local, self.faces[mine])
 
     def vertices_cam(self, q: np.ndarray, T_cam_base: np.ndarray) -> np.ndarray:
         """Every mesh vertex (V, 3) in the camera frame for joint angles ``q`` (n_joints,) and ``T_cam_base``."""
@@ -85,25 +96,61 @@ class SilhouetteRenderer:
     def draw(self, vertices_cam: np.ndarray, camera: Intrinsics) -> np.ndarray:
         """The triangles' fill (H, W) uint8 in ``camera`` (every pixel a triangle touches: a little fat at its
         edges, which ``coverage`` draws finer to undo), from mesh vertices already in the camera frame."""
-        out = np.zeros((camera.height, camera.width), np.uint8)
-        z = vertices_cam[:, 2]
-        zs = np.maximum(z, NEAR_M)
-        u = camera.fx * vertices_cam[:, 0] / zs + camera.cx
-        v = camera.fy * vertices_cam[:, 1] / zs + camera.cy
-        tri_u, tri_v = u[self.faces], v[self.faces]  # (F, 3)
-        keep = (z[self.faces] > NEAR_M).all(1)
-        # only triangles that reach into the image (pixel centres at 0 .. size - 1)
-        keep &= (tri_u.max(1) >= -0.5) & (tri_u.min(1) <= camera.width - 0.5)
-        keep &= (tri_v.max(1) >= -0.5) & (tri_v.min(1) <= camera.height - 0.5)
-        if not keep.any():
-            return out
-        # far outside the image a vertex is pulled in (a fill of a huge triangle is still exact inside it)
-        lim = 8.0 * max(camera.width, camera.height)
-        pts = np.stack([np.clip(tri_u[keep], -lim, lim), np.clip(tri_v[keep], -lim, lim)], -1)
-        pts = np.round(pts * (1 << _SHIFT)).astype(np.int32)
-        for tri in pts:
-            cv2.fillConvexPoly(out, tri, 1, lineType=cv2.LINE_8, shift=_SHIFT)
+        return _fill(vertices_cam, self.faces, camera, self.cullable)
+
+
+def _fill(vertices_cam: np.ndarray, faces: np.ndarray, camera: Intrinsics, cullable: np.ndarray | bool) -> np.ndarray:
+    """Every pixel (H, W) uint8 of ``camera`` the triangles ``faces`` touch, those ``cullable`` that face away
+    from the camera left out."""
+    out = np.zeros((camera.height, camera.width), np.uint8)
+    z = vertices_cam[:, 2]
+    zs = np.maximum(z, NEAR_M)
+    u = camera.fx * vertices_cam[:, 0] / zs + camera.cx
+    v = camera.fy * vertices_cam[:, 1] / zs + camera.cy
+    tri_u, tri_v = u[faces], v[faces]  # (F, 3)
+    keep = (z[faces] > NEAR_M).all(1)
+    # only triangles that reach into the image (pixel centres at 0 .. size - 1)
+    keep &= (tri_u.max(1) >= -0.5) & (tri_u.min(1) <= camera.width - 0.5)
+    keep &= (tri_v.max(1) >= -0.5) & (tri_v.min(1) <= camera.height - 0.5)
+    if np.any(cullable):  # a triangle faces the camera where its normal (the winding's) points toward it
+        a, b, c = (vertices_cam[faces[:, i]] for i in range(3))
+        keep &= ~np.asarray(cullable) | ((np.cross(b - a, c - a) * a).sum(1) < 0)
+    if not keep.any():
         return out
+    # far outside the image a vertex is pulled in (a fill of a huge triangle is still exact inside it)
+    lim = 8.0 * max(camera.width, camera.height)
+    pts = np.stack([np.clip(tri_u[keep], -lim, lim), np.clip(tri_v[keep], -lim, lim)], -1)
+    pts = np.round(pts * (1 << _SHIFT)).astype(np.int32)
+    for tri in pts:
+        cv2.fillConvexPoly(out, tri, 1, lineType=cv2.LINE_8, shift=_SHIFT)
+    return out
+
+
+def _front_faces_cover(vertices: np.ndarray, faces: np.ndarray, size: int = 64) -> bool:
+    """Whether the triangles ``faces`` (of one link's meshes) that face the camera cover what all of them do (IoU
+    >= CULL_MIN_IOU), drawn alone from each of 14 directions: true of a closed, consistently wound surface, false
+    of an open one or one wound inside out, whose back faces must then be drawn too."""
+    if not len(faces):
+        return False
+    vertices = vertices[np.unique(faces)]
+    faces = np.searchsorted(np.unique(faces), faces)
+    centre = (vertices.min(0) + vertices.max(0)) / 2
+    radius = max(float(np.linalg.norm(vertices - centre, axis=1).max()), 1e-6)
+    camera = Intrinsics(size, size, (size - 1) / 2, (size - 1) / 2, size, size)  # 90 deg across, the mesh inside
+    axes = np.eye(3)
+    diagonals = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) / np.sqrt(3)
+    for d in np.concatenate([axes, -axes, diagonals]):
+        up = np.array([0.0, 0.0, 1.0]) if abs(d[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        z = -d  # the camera on the side d looks back at the centre
+        x = np.cross(z, up)
+        x /= np.linalg.norm(x)
+        R = np.stack([x, np.cross(z, x), z])
+        cam = (vertices - (centre + 3 * radius * d)) @ R.T
+        every, front = _fill(cam, faces, camera, False) > 0, _fill(cam, faces, camera, True) > 0
+        union = (every | front).sum()
+        if union and (every & front).sum() / union < CULL_MIN_IOU:
+            return False
+    return True
 
 
 def _clustered(vertices: np.ndarray, faces: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
