@@ -346,12 +346,15 @@ ship-panda:
 # `robloc calibrate` on rendered fixed-camera recordings: the `recording` preset's ten recordings (four of the UR3,
 # three of the UR5 and of the UR10) at 1280x720, 30 frames each, their light drifting and people walking through,
 # with a seed nobody trains on, each calibrated from the command line with the shipped default
-# (benchmarks/calibrate_recordings.py). A few minutes on two cores.
+# (benchmarks/calibrate_recordings.py); and ten more with the validation seed that calibration settings are chosen
+# on (43; `make candidate-check` scores a candidate on both). A few minutes on two cores.
 CAL_OUT ?= out/calibrate-recordings
 CAL_MODEL ?= default
 calibrate-recordings: $(STAMP) photos
 	$(BIN)/robloc generate --preset recording --recordings 10 --frames 300 --size 1280x720 --seed 41 --workers 2 \
 		$(PHOTOS_FLAG) --out $(CAL_OUT)/recordings-10
+	$(BIN)/robloc generate --preset recording --recordings 10 --frames 300 --size 1280x720 --seed 43 --workers 2 \
+		$(PHOTOS_FLAG) --out $(CAL_OUT)/val-recordings-10
 	$(BIN)/python benchmarks/calibrate_recordings.py --model $(CAL_MODEL) --data $(CAL_OUT)/recordings-10 \
 		--images 30 --out $(CAL_OUT)/calibrate-10.json
 
@@ -592,8 +595,8 @@ candidate-check: $(STAMP)
 		if [ -d $(CHECK_OUT)/realdev ]; then for boxes in "" --true-boxes; do \
 			out=$(CHECK_OUT)/$$name-real$${boxes#-}; [ -f $$out/metrics.json ] || $(BIN)/robloc evaluate --model $$m \
 				--data $(CHECK_OUT)/realdev --part all $$boxes --out $$out; reports="$$reports $$out"; done; fi; \
-		for rec in val-recordings-10 recordings-10; do if [ -d $(CAL_OUT)/$$rec ]; then \
-			$(BIN)/python benchmarks/calibrate_recordings.py --model $$m --data $(CAL_OUT)/$$rec --images 30 \
+		for rec in val-recordings-10 recordings-10; do if [ -d $(CAL_OUT)/$$rec ] && \
+			[ ! -f $(CHECK_OUT)/$$name-calibrate-$$rec.json ]; then $(BIN)/python benchmarks/calibrate_recordings.py --model $$m --data $(CAL_OUT)/$$rec --images 30 \
 				--out $(CHECK_OUT)/$$name-calibrate-$$rec.json; fi; done; \
 	done; $(BIN)/robloc compare $$reports --out $(CHECK_OUT)/table.md
 	if [ -d $(FAM_OUT)/val-held ]; then $(BIN)/python benchmarks/families_gap.py --in $(FAM_OUT)/val-in \
