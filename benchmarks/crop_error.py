@@ -20,14 +20,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from robloc.camera import Intrinsics, points_box
+from robloc.camera import points_box
 from robloc.dataset.format import Dataset
 from robloc.infer import Localiser
-
-
-def _crop_px(camera: Intrinsics, points_cam: np.ndarray) -> np.ndarray:
-    """Points in the camera frame (K, 3) in the crop camera's pixels (K, 2)."""
-    return camera.project(np.asarray(points_cam, dtype=np.float64))
 
 
 def measure(loc: Localiser, data: Dataset, frames: int, cell: float) -> dict:
@@ -40,7 +35,7 @@ def measure(loc: Localiser, data: Dataset, frames: int, cell: float) -> dict:
         if r.look is None:
             continue
         native.append(np.median(np.linalg.norm(r.keypoints_px - f.keypoints_px, axis=1)))
-        got, true = _crop_px(r.look.crop, r.look.keypoints_cam), _crop_px(r.look.crop, f.keypoints_cam)
+        got, true = r.look.crop.project(r.look.keypoints_cam), r.look.crop.project(f.keypoints_cam)
         crop.append(np.median(np.linalg.norm(got - true, axis=1)))
         sides.append(r.look.box[2] - r.look.box[0])
         offset = ((got + 0.5) / cell) % 1.0  # 0.5 at a cell's centre (the cells' centres at cell * (i + 0.5) - 0.5)

@@ -18,7 +18,7 @@ from functools import cache
 import cv2
 import numpy as np
 
-from robloc.camera import Intrinsics
+from robloc.camera import Intrinsics, look_at, transform_points
 from robloc.robots import Robot, load_robot
 from robloc.robots.meshes import visual_meshes
 
@@ -132,20 +132,15 @@ def _front_faces_cover(vertices: np.ndarray, faces: np.ndarray, size: int = 64) 
     of an open one or one wound inside out, whose back faces must then be drawn too."""
     if not len(faces):
         return False
-    vertices = vertices[np.unique(faces)]
-    faces = np.searchsorted(np.unique(faces), faces)
+    used = np.unique(faces)
+    vertices, faces = vertices[used], np.searchsorted(used, faces)
     centre = (vertices.min(0) + vertices.max(0)) / 2
     radius = max(float(np.linalg.norm(vertices - centre, axis=1).max()), 1e-6)
     camera = Intrinsics(size, size, (size - 1) / 2, (size - 1) / 2, size, size)  # 90 deg across, the mesh inside
     axes = np.eye(3)
     diagonals = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) / np.sqrt(3)
     for d in np.concatenate([axes, -axes, diagonals]):
-        up = np.array([0.0, 0.0, 1.0]) if abs(d[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-        z = -d  # the camera on the side d looks back at the centre
-        x = np.cross(z, up)
-        x /= np.linalg.norm(x)
-        R = np.stack([x, np.cross(z, x), z])
-        cam = (vertices - (centre + 3 * radius * d)) @ R.T
+        cam = transform_points(look_at(centre + 3 * radius * d, centre), vertices)
         every, front = _fill(cam, faces, camera, False) > 0, _fill(cam, faces, camera, True) > 0
         union = (every | front).sum()
         if union and (every & front).sum() / union < CULL_MIN_IOU:
