@@ -84,3 +84,73 @@ def test_a_setting_changed_by_name_and_an_unknown_name_refused():
         s.preset("slow")
     with pytest.raises(InputError, match="no preset 'fast'"):
         read_settings({"inference": {"default": {}}}, "fast")
+
+
+def _model_copy(tmp_path, name="m"):
+    """A model folder holding only the shipped default's model.json: enough for its settings."""
+    from robloc.weights import shipped_model_dir
+
+    folder = tmp_path / name
+    folder.mkdir()
+    (folder / "model.json").write_text((shipped_model_dir("default") / "model.json").read_text())
+    return folder
+
+
+def test_settings_changed_in_the_presets_named_and_refused_whole_when_bad(tmp_path):
+    from robloc.infer.settings import changed_settings
+
+    top = json.loads((_model_copy(tmp_path) / "model.json").read_text())
+    new = changed_settings(top, {"mask_logit": 0.5, "refine.outline_weight": 2.0}, ["refined"])
+    assert new["inference"]["refined"]["mask_logit"] == 0.5
+    assert new["inference"]["refined"]["refine"]["outline_weight"] == 2.0
+    assert new["inference"]["default"] == top["inference"]["default"]  # the other presets kept as they were
+    assert new["inference"]["refined"]["gate"] == top["inference"]["refined"]["gate"]
+    assert read_settings(new, "refined").mask_logit == 0.5
+    with pytest.raises(InputError, match="no inference setting 'passes'"):
+        changed_settings(top, {"passes": 2})
+    with pytest.raises(InputError, match="no render-and-compare setting 'steps'"):
+        changed_settings(top, {"refine.steps": 2}, ["refined"])
+    with pytest.raises(InputError, match="preset 'default' has no render and compare"):
+        changed_settings(top, {"refine.outline_weight": 2.0})
+    with pytest.raises(InputError, match="close_passes must be >= 1"):
+        changed_settings(top, {"close_passes": 0})
+    with pytest.raises(InputError, match="wrong kind of value"):
+        changed_settings(top, {"calibration_mask_tiles": "four"})
+    with pytest.raises(InputError, match="no inference preset 'slow'"):
+        changed_settings(top, {"mask_logit": 1.0}, ["slow"])
+
+
+def test_robloc_settings_shows_changes_and_copies_a_model(tmp_path, capsys):
+    from robloc.cli import main
+
+    folder = _model_copy(tmp_path)
+    text = (folder / "model.json").read_text()
+    assert main(["settings", str(folder)]) == 0
+    shown = capsys.readouterr().out
+    assert "mask_logit" in shown and "search_below" in shown and "fitted (9 features" in shown
+    assert main(["settings", str(folder), "--set", "search_below=0.2", "--preset", "fast"]) == 0
+    out = capsys.readouterr().out
+    assert "search_below: 0.0 -> 0.2 (fast)" in out
+    saved = json.loads((folder / "model.json").read_text())["inference"]
+    assert saved["fast"]["search_below"] == 0.2 and saved["default"]["search_below"] == 0.4
+    text = (folder / "model.json").read_text()
+    for bad in (["--set", "mask_logit=high"], ["--set", "nope=1"], ["--set", "refine.outline_weight=1"],
+                ["--set", "mask_logit"], ["--fields", "mask_logit"]):  # fmt: skip
+        assert main(["settings", str(folder), *bad]) == 2
+        assert (folder / "model.json").read_text() == text  # refused before anything was written
+    err = capsys.readouterr().err
+    assert err.count("robloc: error:") == 5 and "Traceback" not in err
+    # a shipped model is changed only into a copy
+    assert main(["settings", "default", "--set", "mask_logit=1.0"]) == 2
+    assert "--out DIR" in capsys.readouterr().err
+    other = _model_copy(tmp_path, "other")
+    top = json.loads((other / "model.json").read_text())
+    top["inference"]["refined"]["calibration_min_iou"] = 0.7
+    (other / "model.json").write_text(json.dumps(top))
+    copy = tmp_path / "copy"
+    args = ["settings", str(folder), "--copy-from", str(other), "--fields", "calibration_min_iou", "--out", str(copy)]
+    assert main(args) == 0
+    assert "calibration_min_iou: 0.5 -> 0.7 (refined)" in capsys.readouterr().out
+    assert (folder / "model.json").read_text() == text  # the model kept, its copy changed
+    assert read_settings(json.loads((copy / "model.json").read_text()), "refined").calibration_min_iou == 0.7
+    assert main(args) == 2  # --out names a new folder

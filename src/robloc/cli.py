@@ -9,6 +9,7 @@ import sys
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -509,6 +510,83 @@ def cmd_export(args: argparse.Namespace) -> None:
             print(f"wrote {path}")
 
 
+def cmd_settings(args: argparse.Namespace) -> None:
+    """A model's inference settings shown, or changed (``--set``, ``--copy-from``) in its model.json or in a copy
+    of its folder (``--out``): what a user retunes for a camera or a lab without editing JSON by hand."""
+    import shutil
+
+    from robloc.fileio import write_json
+    from robloc.infer.settings import PRESETS, changed_settings, settings_table, with_settings
+    from robloc.weights import SHIPPED_MODELS, model_folder, read_model_json
+
+    folder = model_folder(args.model)
+    top = read_model_json(folder)
+    if args.fields and not args.copy_from:
+        raise InputError("--fields names what --copy-from MODEL copies")
+    if args.copy_from and not args.fields:
+        raise InputError("--copy-from MODEL needs --fields NAME ... (the settings to copy)")
+    changes = dict(_setting_pair(text) for text in args.set or [])
+    presets = args.preset or list(PRESETS)
+    if not changes and not args.copy_from:
+        if args.out or args.preset:
+            raise InputError("nothing to change: give --set NAME=VALUE or --copy-from MODEL --fields NAME ...")
+        print(f"{folder}:")
+        print(settings_table(top))
+        return
+    new = changed_settings(top, changes, presets) if changes else top
+    if args.copy_from:
+        other = with_settings(read_model_json(model_folder(args.copy_from)))["inference"]
+        for preset in presets:  # each preset takes the other model's same preset's values
+            new = changed_settings(new, {name: other[preset].get(name) for name in args.fields}, [preset])
+    if args.out is None and str(args.model) in SHIPPED_MODELS and not Path(args.model).exists():
+        raise InputError(f"{args.model!r} is a model shipped inside the package: give --out DIR for a copy of it "
+                         "with these settings")  # fmt: skip
+    target = folder
+    if args.out is not None:
+        target = Path(args.out)
+        if target.exists():
+            raise InputError(f"{target} exists: --out names a new folder for the model's copy")
+        partial = target.with_name(target.name + ".partial")
+        shutil.rmtree(partial, ignore_errors=True)
+        shutil.copytree(folder, partial)
+        write_json(partial / "model.json", new)
+        partial.rename(target)
+    else:
+        write_json(target / "model.json", new)
+    before, after = with_settings(top)["inference"], new["inference"]
+    for name in after["default"]:
+        where = [p for p in PRESETS if before[p][name] != after[p][name]]
+        if where:
+            print(f"{name}: {_setting_text(before[where[0]][name])} -> {_setting_text(after[where[0]][name])} "
+                  f"({', '.join(where)})")  # fmt: skip
+    print(f"wrote {target / 'model.json'}")
+    if (target / "MODEL_CARD.md").is_file():
+        _note(
+            "its MODEL_CARD.md was measured with the settings before: measure it again (robloc evaluate, then "
+            "robloc model-card --remeasure)"
+        )
+
+
+def _setting_pair(text: str) -> tuple[str, Any]:
+    """``NAME=VALUE`` of ``--set``: the value as JSON (numbers, true/false, null, lists, objects), else text."""
+    import json
+
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip():
+        raise InputError(f"--set takes NAME=VALUE, got {text!r}")
+    try:
+        return name.strip(), json.loads(value)
+    except json.JSONDecodeError:
+        return name.strip(), value
+
+
+def _setting_text(value: Any) -> str:
+    import json
+
+    text = json.dumps(value, separators=(",", ":"))
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def cmd_model_card(args: argparse.Namespace) -> None:
     from robloc.pipeline.card import write_model_card
 
@@ -948,6 +1026,24 @@ def _stack_parser(sub) -> None:
     p.set_defaults(func=cmd_stack)
 
 
+def _settings_parser(sub) -> None:
+    p = sub.add_parser(
+        "settings", help="show a model's inference settings, or change them in its model.json (or a copy of it)"
+    )
+    p.add_argument("model", help=MODEL_HELP)
+    p.add_argument(
+        "--set", action="append", metavar="NAME=VALUE",
+        help="change one setting (JSON values: 1.5, true, null, [[0.6, 2]]; refine.NAME inside render and "
+        "compare's); again for more",
+    )  # fmt: skip
+    p.add_argument("--preset", action="append", help="change only this preset (default, fast, refined); again for "
+                   "more (default: every preset)")  # fmt: skip
+    p.add_argument("--copy-from", metavar="MODEL", help="take --fields from this model's same presets")
+    p.add_argument("--fields", nargs="+", metavar="NAME", help="with --copy-from: the settings to take")
+    p.add_argument("--out", help="write a copy of the model's folder with the changed settings, the model kept")
+    p.set_defaults(func=cmd_settings)
+
+
 def _bench_parser(sub) -> None:
     p = sub.add_parser("bench", help="latency and throughput of a model, both back ends")
     p.add_argument("--model", help=MODEL_HELP)
@@ -1010,7 +1106,7 @@ def _dataset_import_parser(ds) -> None:
 # one function per command, in the order `robloc --help` lists them
 COMMAND_PARSERS = (_render_parser, _generate_parser, _train_parser, _evaluate_parser, _compare_parser,
                    _predict_parser, _calibrate_parser, _export_parser, _model_card_parser, _stack_parser,
-                   _bench_parser, _dataset_parsers)  # fmt: skip
+                   _bench_parser, _settings_parser, _dataset_parsers)  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:

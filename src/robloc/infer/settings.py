@@ -14,8 +14,10 @@ setting".
 from __future__ import annotations
 
 import dataclasses
+import json
 import types
 import typing
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
@@ -212,6 +214,66 @@ def with_settings(model_json: dict[str, Any], **changes: Any) -> dict[str, Any]:
     what a model.json holds once settings are chosen for it (``robloc stack``, a card written from its records)."""
     presets = {name: read_settings(model_json, name).configured(**changes).to_json() for name in PRESETS}
     return {**model_json, "inference": presets}
+
+
+def changed_settings(
+    model_json: dict[str, Any], changes: dict[str, Any], presets: Sequence[str] = PRESETS
+) -> dict[str, Any]:
+    """``model_json`` with ``changes`` (a field's name, or ``field.name`` inside render and compare's
+    ``refine`` settings, -> its value in plain JSON) made in each of ``presets``, every other setting kept; each
+    preset is read back as ``Localiser.load`` reads it, so a bad value is refused in one line before anything is
+    written (``robloc settings --set``)."""
+    known = {f.name for f in fields(InferenceSettings)}
+    for name in changes:
+        top, _, inner = name.partition(".")
+        if top not in known or (inner and top != "refine"):
+            raise InputError(f"no inference setting {name!r} (known: {', '.join(sorted(known))}; inside refine: "
+                             f"refine.NAME)")  # fmt: skip
+        if inner and inner not in {f.name for f in fields(RefineSettings)}:
+            raise InputError(f"no render-and-compare setting {inner!r} (known: "
+                             f"{', '.join(f.name for f in fields(RefineSettings))})")  # fmt: skip
+    unknown = sorted(set(presets) - set(PRESETS))
+    if unknown:
+        raise InputError(f"no inference preset {unknown[0]!r} (known: {', '.join(PRESETS)})")
+    saved = with_settings(model_json)["inference"]
+    for preset in presets:
+        d = dict(saved[preset])
+        for name, value in changes.items():
+            top, _, inner = name.partition(".")
+            if not inner:
+                d[top] = value
+            elif d.get("refine") is None:
+                raise InputError(f"preset {preset!r} has no render and compare: set refine whole (or on with "
+                                 f"--preset refined) before {name}")  # fmt: skip
+            else:
+                d["refine"] = {**d["refine"], inner: value}
+        try:
+            saved[preset] = InferenceSettings.from_json(d).to_json()
+        except (TypeError, ValueError) as e:  # a value of the wrong kind that the dataclass itself refused
+            raise InputError(f"preset {preset!r}: {e}") from None
+    return {**model_json, "inference": saved}
+
+
+def settings_table(model_json: dict[str, Any]) -> str:
+    """A model's settings as a person reads them: one line a field, its value in every preset (the fitted ones,
+    the gate and the error model, summed up)."""
+    saved = with_settings(model_json)["inference"]
+    lines = [f"{'setting':<36}" + "".join(f"{p:<26}" for p in PRESETS)]
+    for f in fields(InferenceSettings):
+        cells = [_shown(f.name, saved[p][f.name]) for p in PRESETS]
+        if all(c == cells[0] for c in cells):
+            lines.append(f"{f.name:<36}{cells[0]}  (every preset)")
+        else:
+            lines.append(f"{f.name:<36}" + "".join(f"{c:<26}" for c in cells))
+    return "\n".join(lines)
+
+
+def _shown(name: str, value: Any) -> str:
+    if name == "gate" and isinstance(value, dict):
+        return f"fitted ({len(value.get('features') or [])} features, threshold {value.get('threshold')})"
+    if name == "error_model" and isinstance(value, dict):
+        return f"fitted ({', '.join(value.get('features') or [])})"
+    return json.dumps(value, separators=(",", ":"))
 
 
 def _plain(value: Any) -> Any:
