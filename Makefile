@@ -110,7 +110,9 @@ TYPE_FRAMES ?= 8000
 CHAIN_STEPS ?=
 STEPS_FLAG = $(if $(CHAIN_STEPS),--steps $(CHAIN_STEPS))
 # CLOSE_MODEL=NAME: the close look's network (robloc.model.MODELS) for its first schedule instead of its config's
-CLOSE_MODEL ?=
+# (the configs name EfficientNet-Lite0's); the shipped default's is EfficientNet-Lite1's (docs/sim-to-real.md,
+# "Held-out scene families"); CLOSE_MODEL= (empty) the configs' own
+CLOSE_MODEL ?= cropnet_efflite1
 CLOSE_MODEL_FLAG = $(if $(CLOSE_MODEL),--model $(CLOSE_MODEL))
 MODEL_PHOTOS ?= ../shared/backgrounds/grocery
 NO_PHOTOS ?=
@@ -223,9 +225,22 @@ define close_steps
 	$(if $(HAVE_REALDEV),$(call step,$(R2)))
 endef
 
+# The candidate's last settings, after its card: the calibration's masks as the shipped default's (chosen on the
+# validation recordings, docs/ros.md: `robloc settings --copy-from`), and its error model fitted on its own
+# validation renders (docs/geometry.md, "How far off an answer is"; onnxruntime's answers, its graphs written for
+# that and removed after, as the shipped models' are made when first used)
+define finish_candidate
+	$(BIN)/robloc settings $(M)/default --copy-from $(SHIPPED) --fields calibration_mask_logit calibration_mask_tiles
+	$(BIN)/robloc export --model $(M)/default
+	$(BIN)/python benchmarks/error_model.py --model $(M)/default --fit $(M)/val-freecam $(M)/val-lab \
+		--write $(M)/default --out $(M)/default-error-model.json
+	rm -f $(M)/default/finder/model*.onnx $(M)/default/close/model*.onnx
+endef
+
 default-chain: default-finder
 	$(close_steps)
 	$(BIN)/robloc $(S3) --command "make default-chain" --chain $(call chain_list,$(FINDER_CHAIN) $(CLOSE_CHAIN))
+	$(finish_candidate)
 	@echo "the candidate: $(M)/default (its card: $(M)/default/MODEL_CARD.md); ship it with make ship-default"
 
 # The close look's chain alone, behind a finder already made: FINDER_FROM (a model folder, the shipped default's
@@ -240,6 +255,7 @@ default-close: $(STAMP) photos
 	$(call step,$(T1))
 	$(close_steps)
 	$(BIN)/robloc $(S3) --command "make default-close$(if $(CLOSE_MODEL), CLOSE_MODEL=$(CLOSE_MODEL))" --chain $(call chain_list,T1 $(CLOSE_CHAIN))
+	$(finish_candidate)
 	@echo "the candidate: $(M)/default (its card: $(M)/default/MODEL_CARD.md); ship it with make ship-default SHIP_FROM=$(M)/default"
 
 model: default-chain

@@ -46,6 +46,46 @@ def test_half_precision_weights_store_the_named_layers_as_float16_and_load_as_th
     assert any(k.startswith("heatmaps.") for k in full) and any(v.dtype == torch.int64 for v in full.values())
 
 
+def test_a_stages_half_precision_layers_go_to_a_file_of_their_own_and_load_back_with_the_rest(two_stage, tmp_path):
+    """``stage_weights``: the half-precision layers in model-type.safetensors (each file within the repository's
+    limit), the rest in model.safetensors; both recorded, both checked, both loaded; converting again the same."""
+    from safetensors.torch import load
+
+    from robloc.model import stage_weights, write_weights
+    from robloc.weights import TYPE_WEIGHTS_FILE, WEIGHTS_FILE, record_weights
+
+    layers = ("heatmaps.", "mask_out.")
+    full = load_model(two_stage / "close").state_dict()
+    folder = tmp_path / "split"
+    folder.mkdir()
+    (folder / "model.json").write_text((two_stage / "close" / "model.json").read_text())
+    files = stage_weights(two_stage / "close", layers)
+    assert set(files) == {WEIGHTS_FILE, TYPE_WEIGHTS_FILE}
+    assert all(k.startswith(layers) for k in load(files[TYPE_WEIGHTS_FILE]))
+    assert not any(k.startswith(layers) and v.is_floating_point() for k, v in load(files[WEIGHTS_FILE]).items())
+    write_weights(folder, files)
+    record_weights(folder)
+    assert set(json.loads((folder / "model.json").read_text())["sha256"]) == {WEIGHTS_FILE, TYPE_WEIGHTS_FILE}
+    loaded = load_model(folder).state_dict()
+    for k, v in full.items():
+        named = k.startswith(layers) and v.is_floating_point()
+        assert torch.equal(loaded[k], v.half().to(v.dtype) if named else v)
+    again = stage_weights(folder, layers)  # converting again: the same tensors in the same files
+    assert again.keys() == files.keys()
+    for name, data in files.items():
+        a, b = load(again[name]), load(data)
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) and a[k].dtype == b[k].dtype for k in a)
+    write_weights(folder, stage_weights(folder, ()))  # nothing in half precision: the type file goes
+    assert not (folder / TYPE_WEIGHTS_FILE).exists()
+    write_weights(folder, files)
+    (folder / TYPE_WEIGHTS_FILE).unlink()
+    with pytest.raises(InputError, match=r"model-type\.safetensors is missing"):
+        load_model(folder)
+    (folder / TYPE_WEIGHTS_FILE).write_bytes(files[TYPE_WEIGHTS_FILE][:-8] + b"\x00" * 8)
+    with pytest.raises(InputError, match=r"model-type\.safetensors is damaged"):
+        load_model(folder)
+
+
 def test_the_card_of_a_gated_model_carries_its_gate(two_stage, crops, frames, empty_frames, tmp_path):
     from robloc.pipeline.card import write_two_stage_card
     from robloc.pipeline.gate import choose_gate

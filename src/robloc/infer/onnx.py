@@ -12,7 +12,7 @@ import torch
 
 from robloc.errors import InputError
 from robloc.fileio import atomic_path, cache_root
-from robloc.weights import WEIGHTS_FILE, weights_digest
+from robloc.weights import weights_id
 
 # A close look's graphs beside its whole one (``part_path``): "untyped", its looks whose type nobody reads (a first
 # pass, the search's looks: ``CropNet.forward(type_needed=False)``, the type branch skipped), and "type", the type
@@ -174,7 +174,7 @@ def _part_sessions(model: torch.nn.Module, path: str | Path | None) -> dict:
 def _cached_onnx(model: torch.nn.Module, folder: Path) -> Path:
     """The ONNX export of a shipped model, with its parts' (``export_graphs``), made once per weights file (keyed
     by its hash)."""
-    digest = weights_digest(folder / WEIGHTS_FILE)[:16]
+    digest = weights_id(folder)[:16]
     path = cache_root() / "onnx" / f"{digest}-{EXPORT_VERSION}.onnx"
     if not all(part_path(path, part).is_file() for part in ("whole", *graph_parts(model))):
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -27,12 +27,15 @@ from robloc.robots.description import shipped_keypoint_names
 from robloc.weights import (
     MODEL_FORMAT,
     MODEL_VERSION,
+    TYPE_WEIGHTS_FILE,
     WEIGHTS_FILE,
+    WEIGHTS_FILES,
     check_weights,
     model_folder,
     read_model_json,
     record_weights,
     stage_folders,
+    weights_files,
 )
 
 NETWORK_SIZE = (256, 212)
@@ -177,6 +180,41 @@ def half_precision_weights(path: str | Path, layers: tuple[str, ...] = HALF_PREC
     return save(half, metadata=metadata)
 
 
+def stage_weights(folder: str | Path, layers: tuple[str, ...] = HALF_PRECISION_LAYERS) -> dict[str, bytes]:
+    """The weights files a two-stage folder's stage holds, from the model folder ``folder`` (one file or split):
+    ``layers``' floating-point tensors in float16 in ``TYPE_WEIGHTS_FILE`` where the network has any, every
+    other tensor as it is in ``WEIGHTS_FILE``; the metadata kept. Converting twice gives the same tensors."""
+    folder = Path(folder)
+    state: dict[str, torch.Tensor] = {}
+    metadata = None
+    for path in weights_files(folder):
+        try:
+            with safe_open(str(path), framework="pt") as f:
+                metadata = metadata or f.metadata()
+                state.update({k: f.get_tensor(k) for k in f.keys()})  # noqa: SIM118 (safe_open has no __iter__)
+        except (SafetensorError, OSError, ValueError) as e:
+            raise InputError(f"{path} is not a readable safetensors file: {e}") from None
+    if not state:
+        raise InputError(f"{folder} has no {WEIGHTS_FILE}")
+    half = {k: v.to(torch.float16) for k, v in state.items() if v.is_floating_point() and k.startswith(layers)}
+    files = {WEIGHTS_FILE: save({k: v for k, v in state.items() if k not in half}, metadata=metadata)}
+    if half:
+        files[TYPE_WEIGHTS_FILE] = save(half, metadata=metadata)
+    return files
+
+
+def write_weights(folder: str | Path, files: dict[str, bytes]) -> None:
+    """Write ``files`` (a name of ``WEIGHTS_FILES`` -> its bytes) into ``folder``, each atomically, and remove the
+    weights files a network before them left there; its model.json (``record_weights``) comes after."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, data in files.items():
+        with atomic_path(folder / name) as tmp:
+            tmp.write_bytes(data)
+    for name in set(WEIGHTS_FILES) - set(files):
+        (folder / name).unlink(missing_ok=True)
+
+
 def save_two_stage(finder: str | Path, close: str | Path, out: str | Path, extra: dict[str, Any] | None = None) -> Path:
     """A two-stage model folder: ``out/finder`` and ``out/close`` (copies of the two model folders) and a
     ``model.json`` that names them (``robloc.infer.stages``). A two-stage folder given for either (``default``,
@@ -190,10 +228,7 @@ def save_two_stage(finder: str | Path, close: str | Path, out: str | Path, extra
         if stages is not None:
             src = stages[i]
         dst = out / name
-        dst.mkdir(parents=True, exist_ok=True)
-        weights = half_precision_weights(src / "model.safetensors")
-        with atomic_path(dst / "model.safetensors") as tmp:
-            tmp.write_bytes(weights)
+        write_weights(dst, stage_weights(src))
         record_weights(dst, read_model_json(src))  # with its own weights' sha256: the half-precision ones
     write_json(out / "model.json", {"format": MODEL_FORMAT, "version": MODEL_VERSION,
                                     "stages": {"finder": "finder", "close": "close"}, **(extra or {})})  # fmt: skip
@@ -206,12 +241,14 @@ def load_model(path: str | Path, map_location: str = "cpu") -> nn.Module:
     meta = read_model_json(folder)
     model = create_model(ModelConfig.from_dict(meta["config"]))
     check_weights(folder, meta)
-    try:
-        state = load_file(str(folder / WEIGHTS_FILE), device=map_location)
-    except FileNotFoundError:
-        raise InputError(f"{folder} has model.json but no model.safetensors") from None
-    except (SafetensorError, OSError, ValueError) as e:
-        raise InputError(f"{folder / 'model.safetensors'} is corrupt: {e}") from None
+    if not (folder / WEIGHTS_FILE).is_file():
+        raise InputError(f"{folder} has model.json but no model.safetensors")
+    state = {}
+    for path in weights_files(folder):  # the type branch's own file too, where the folder has one
+        try:
+            state.update(load_file(str(path), device=map_location))
+        except (SafetensorError, OSError, ValueError) as e:
+            raise InputError(f"{path} is corrupt: {e}") from None
     try:
         model.load_state_dict(state)
     except RuntimeError as e:

@@ -12,7 +12,7 @@ from typing import Any
 from robloc.errors import InputError
 from robloc.fileio import atomic_path, read_json, write_json
 from robloc.infer.settings import InferenceSettings, with_settings
-from robloc.model import half_precision_weights
+from robloc.model import stage_weights, write_weights
 from robloc.weights import model_folder, read_model_json, record_weights, stage_folders
 
 DEPTH_WORDS = {  # ModelConfig.depth_units
@@ -311,14 +311,9 @@ def write_two_stage_card(
     record, close, close_meta, metrics, train_data, test_data = _records(close_run, report)
     # read everything first: ``finder`` may be the very folder being replaced (the shipped default)
     finder_card = (finder / "MODEL_CARD.md").read_text() if (finder / "MODEL_CARD.md").is_file() else None
-    weights = {  # in half precision, as robloc stack stores the two-stage folder the report scored
-        "finder": half_precision_weights(finder / "model.safetensors"),
-        "close": half_precision_weights(close / "model.safetensors"),
-    }
-    for name, data in weights.items():
-        (out / name).mkdir(parents=True, exist_ok=True)
-        with atomic_path(out / name / "model.safetensors") as tmp:
-            tmp.write_bytes(data)
+    weights = {"finder": stage_weights(finder), "close": stage_weights(close)}  # as robloc stack stores them
+    for name, files in weights.items():
+        write_weights(out / name, files)
     record_weights(out / "finder", _no_absolute_paths(finder_meta))  # the half-precision weights' own sha256
     (out / "model.safetensors").unlink(missing_ok=True)  # a one-network model this folder held before
     if finder_card is not None:

@@ -14,6 +14,11 @@ from robloc.fileio import read_json, write_json
 MODEL_FORMAT = "robloc-model"
 MODEL_VERSION = 1
 WEIGHTS_FILE = "model.safetensors"  # beside model.json, whose "sha256" says what it must hash to
+# A two-stage folder's close look keeps the layers it stores in half precision (its type branch) in a file of their
+# own, so that each file stays within the 20 MB the repository allows one tracked file (an EfficientNet-Lite1 close
+# look whole is 21.5 MB); a network's weights are the tensors of every one of these files present
+TYPE_WEIGHTS_FILE = "model-type.safetensors"
+WEIGHTS_FILES = (WEIGHTS_FILE, TYPE_WEIGHTS_FILE)
 
 
 def weights_digest(path: str | Path) -> str:
@@ -22,22 +27,37 @@ def weights_digest(path: str | Path) -> str:
         return hashlib.file_digest(f, "sha256").hexdigest()
 
 
+def weights_files(folder: str | Path) -> list[Path]:
+    """The weights files of a model folder (``WEIGHTS_FILES``) that are there, in that order."""
+    return [Path(folder) / name for name in WEIGHTS_FILES if (Path(folder) / name).is_file()]
+
+
+def weights_id(folder: str | Path) -> str:
+    """One sha256 for a folder's weights: its one file's, or that of its files' sha256 together."""
+    digests = [weights_digest(p) for p in weights_files(folder)]
+    return digests[0] if len(digests) == 1 else hashlib.sha256(" ".join(digests).encode()).hexdigest()
+
+
 def record_weights(folder: str | Path, meta: dict[str, Any] | None = None) -> None:
-    """Write ``folder/model.json``, ``meta`` (None: the one there) with the sha256 of the weights beside it
-    (``load_model`` checks it): how everything that writes a model folder's weights writes its model.json, last."""
+    """Write ``folder/model.json``, ``meta`` (None: the one there) with the sha256 of each weights file beside it
+    (``load_model`` checks them): how everything that writes a model folder's weights writes its model.json, last."""
     folder = Path(folder)
     meta = read_model_json(folder) if meta is None else meta
-    write_json(folder / "model.json", {**meta, "sha256": {WEIGHTS_FILE: weights_digest(folder / WEIGHTS_FILE)}})
+    write_json(folder / "model.json", {**meta, "sha256": {p.name: weights_digest(p) for p in weights_files(folder)}})
 
 
 def check_weights(folder: Path, meta: dict[str, Any]) -> None:
     """Refuse weights whose sha256 is not the one their model.json records (a download cut short, a disk's
-    damage); folders written before robloc recorded it are taken as they are."""
-    expected = (meta.get("sha256") or {}).get(WEIGHTS_FILE)
-    path = folder / WEIGHTS_FILE
-    if expected is not None and path.is_file() and weights_digest(path) != expected:
-        raise InputError(f"{path} is damaged: its sha256 is not the one {folder / 'model.json'} records; copy or "
-                         "download the model folder again")  # fmt: skip
+    damage), or a weights file it records that is not there; folders written before robloc recorded it are taken
+    as they are."""
+    for name, expected in (meta.get("sha256") or {}).items():
+        path = folder / name
+        if name != WEIGHTS_FILE and not path.is_file():
+            raise InputError(f"{path} is missing: {folder / 'model.json'} records it; copy or download the model "
+                             "folder again")  # fmt: skip
+        if path.is_file() and weights_digest(path) != expected:
+            raise InputError(f"{path} is damaged: its sha256 is not the one {folder / 'model.json'} records; copy "
+                             "or download the model folder again")  # fmt: skip
 
 
 def stage_folders(folder: Path) -> tuple[Path, Path] | None:
