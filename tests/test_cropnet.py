@@ -192,13 +192,6 @@ def test_the_efficientnet_lite0_close_look_trains_with_its_stem_kept(crops, tmp_
     assert not torch.equal(trained.backbone.blocks[3].project.weight, b.blocks[3].project.weight)
 
 
-def test_crops_of_another_size_than_the_close_looks_are_refused_before_training(crops, tmp_path):
-    cfg = TrainConfig.from_dict(dict(model="cropnet_tiny", steps=2, model_overrides={"input_size": [96, 96]}))
-    with pytest.raises(InputError, match="the data's crops are 64x64; the close look takes 96x96"):
-        train(cfg, crops, tmp_path / "run", progress=False)
-    assert not (tmp_path / "run" / "checkpoint.safetensors").exists()
-
-
 @pytest.mark.slow
 def test_a_type_branch_starts_as_the_trunk_and_trained_alone_moves_the_type_and_nothing_else(crops, tmp_path):
     """CropHeadWidths.type_branch: the efflite0 backbone's late blocks and the type head copied; trained alone

@@ -176,13 +176,10 @@ def _check_fit(model_cfg: ModelConfig, data: Dataset) -> None:
     if crop_net != data.is_crops:
         have = "close-look crops" if data.is_crops else "whole frames"
         raise InputError(f"{data.root} holds {have}; a {model_cfg.arch} network needs the other kind")
+    if crop_net:
+        return  # each crop has its own camera, given to the network with it
     w, h = data.meta["image_size"]
     mw, mh = model_cfg.input_size
-    if crop_net:  # each crop has its own camera, given to the network with it; its size must be the network's
-        if (w, h) != (mw, mh):
-            raise InputError(f"the data's crops are {w}x{h}; the close look takes {mw}x{mh} (generate --crop {mw}, "
-                             f"or model_overrides input_size = [{w}, {h}])")  # fmt: skip
-        return
     if abs((w / h) / (mw / mh) - 1) > 0.01:
         raise InputError(f"the data's images are {w}x{h}; the model takes {mw}x{mh}, another aspect ratio")
     ours = Intrinsics.from_dict(model_cfg.intrinsics)
