@@ -167,40 +167,43 @@ HALF_PRECISION_LAYERS = TYPE_BRANCH_LAYERS
 
 def half_precision_weights(path: str | Path, layers: tuple[str, ...] = HALF_PRECISION_LAYERS) -> bytes:
     """The safetensors file ``path`` with the floating-point tensors of ``layers`` (name prefixes) stored as
-    float16, everything else and the metadata kept: what a two-stage model folder holds. ``load_model`` casts them
-    back to the network's float32 (float16's rounding, about 5e-4 of each weight), so whatever scores or gates a
-    two-stage folder scores these very weights. Converting twice gives the same tensors."""
-    try:
-        with safe_open(str(path), framework="pt") as f:
-            metadata = f.metadata()
-            state = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open has no __iter__)
-    except (SafetensorError, OSError, ValueError) as e:
-        raise InputError(f"{path} is not a readable safetensors file: {e}") from None
-    half = {k: v.to(torch.float16) if v.is_floating_point() and k.startswith(layers) else v for k, v in state.items()}
-    return save(half, metadata=metadata)
+    float16, everything else and the metadata kept. ``load_model`` casts them back to the network's float32
+    (float16's rounding, about 5e-4 of each weight), so whatever scores or gates a two-stage folder scores these
+    very weights. Converting twice gives the same tensors. A two-stage folder keeps them apart (``stage_weights``)."""
+    state, metadata = _read_weights(Path(path))
+    return save(_halved(state, layers), metadata=metadata)
 
 
 def stage_weights(folder: str | Path, layers: tuple[str, ...] = HALF_PRECISION_LAYERS) -> dict[str, bytes]:
     """The weights files a two-stage folder's stage holds, from the model folder ``folder`` (one file or split):
-    ``layers``' floating-point tensors in float16 in ``TYPE_WEIGHTS_FILE`` where the network has any, every
-    other tensor as it is in ``WEIGHTS_FILE``; the metadata kept. Converting twice gives the same tensors."""
-    folder = Path(folder)
+    ``layers``' floating-point tensors in float16 (``half_precision_weights``) in ``TYPE_WEIGHTS_FILE`` where the
+    network has any, every other tensor as it is in ``WEIGHTS_FILE``; the metadata kept."""
     state: dict[str, torch.Tensor] = {}
     metadata = None
     for path in weights_files(folder):
-        try:
-            with safe_open(str(path), framework="pt") as f:
-                metadata = metadata or f.metadata()
-                state.update({k: f.get_tensor(k) for k in f.keys()})  # noqa: SIM118 (safe_open has no __iter__)
-        except (SafetensorError, OSError, ValueError) as e:
-            raise InputError(f"{path} is not a readable safetensors file: {e}") from None
+        part, meta = _read_weights(path)
+        state.update(part)
+        metadata = metadata or meta
     if not state:
         raise InputError(f"{folder} has no {WEIGHTS_FILE}")
-    half = {k: v.to(torch.float16) for k, v in state.items() if v.is_floating_point() and k.startswith(layers)}
-    files = {WEIGHTS_FILE: save({k: v for k, v in state.items() if k not in half}, metadata=metadata)}
-    if half:
-        files[TYPE_WEIGHTS_FILE] = save(half, metadata=metadata)
+    halved = _halved(state, layers)
+    typed = {k for k, v in state.items() if v.is_floating_point() and k.startswith(layers)}
+    files = {WEIGHTS_FILE: save({k: v for k, v in halved.items() if k not in typed}, metadata=metadata)}
+    if typed:
+        files[TYPE_WEIGHTS_FILE] = save({k: halved[k] for k in typed}, metadata=metadata)
     return files
+
+
+def _read_weights(path: Path) -> tuple[dict[str, torch.Tensor], dict[str, str] | None]:
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            return {k: f.get_tensor(k) for k in f.keys()}, f.metadata()  # noqa: SIM118 (safe_open has no __iter__)
+    except (SafetensorError, OSError, ValueError) as e:
+        raise InputError(f"{path} is not a readable safetensors file: {e}") from None
+
+
+def _halved(state: dict[str, torch.Tensor], layers: tuple[str, ...]) -> dict[str, torch.Tensor]:
+    return {k: v.to(torch.float16) if v.is_floating_point() and k.startswith(layers) else v for k, v in state.items()}
 
 
 def write_weights(folder: str | Path, files: dict[str, bytes]) -> None:
@@ -218,8 +221,8 @@ def write_weights(folder: str | Path, files: dict[str, bytes]) -> None:
 def save_two_stage(finder: str | Path, close: str | Path, out: str | Path, extra: dict[str, Any] | None = None) -> Path:
     """A two-stage model folder: ``out/finder`` and ``out/close`` (copies of the two model folders) and a
     ``model.json`` that names them (``robloc.infer.stages``). A two-stage folder given for either (``default``,
-    say) gives its own stage of that name. The type branch's weights are stored in half precision
-    (``half_precision_weights``)."""
+    say) gives its own stage of that name. The type branch's weights are stored in half precision, in a file of
+    their own (``stage_weights``)."""
     out = Path(out)
     for i, (name, src) in enumerate((("finder", finder), ("close", close))):
         src = model_folder(src)
