@@ -267,6 +267,10 @@ def test_a_run_folder_records_relative_paths_and_resumes_from_an_old_absolute_re
     record["data"]["path"], record["init"] = str(data.resolve()), str((first / "model").resolve())
     (run / "config.json").write_text(json.dumps(record))
     train(cfg, data, run, resume=True, init=first / "model", progress=False)
+    # a run that started from a pretrained backbone records it; resumed, it starts from its checkpoint instead
+    (run / "config.json").write_text(json.dumps({**record, "pretrained": "ImageNet weights"}))
+    train(cfg, data, run, resume=True, init=first / "model", progress=False)
+    assert json.loads((run / "config.json").read_text())["pretrained"] == "ImageNet weights"
     record["data"]["path"] = str(tmp_path)
     (run / "config.json").write_text(json.dumps(record))
     with pytest.raises(InputError, match="another config or other data"):

@@ -223,7 +223,8 @@ def _prepare_run(out: Path, record: dict[str, Any], resume: bool) -> None:
     cfg_path = out / "config.json"
     if resume:
         old = read_json(cfg_path, f"{out} holds no training run to resume (no config.json)")
-        if _paths_resolved(old) != _paths_resolved(record):
+        # what the backbone started from is the first session's to say: a resumed run starts from its checkpoint
+        if _paths_resolved({**old, "pretrained": None}) != _paths_resolved({**record, "pretrained": None}):
             raise InputError(f"{out} was made with another config or other data: resume it with the same ones")
         return
     if (out / "checkpoint.safetensors").exists() or cfg_path.exists():
