@@ -55,3 +55,23 @@ def test_the_urscript_program_moves_through_each_configuration():
     program = urscript(np.stack([HOME, HOME + 0.1]))
     assert program.startswith("def robloc_calibration_poses():") and program.rstrip().endswith("end")
     assert program.count("movej([") == 2 and "0.30000, -1.20000" in program
+
+
+def test_suggestions_are_written_in_the_controllers_language_only_where_its_description_names_one(tmp_path):
+    import yaml
+
+    from robloc.infer.suggest import write_suggestions
+
+    recorded = HOME + np.random.default_rng(1).normal(0, 0.05, (4, 6))
+    covariance = 4.0 * np.linalg.inv(pose_information(ROBOT, recorded, T, K).sum(0))
+    files = write_suggestions(ROBOT, T, covariance, recorded, K, 2, tmp_path / "calib-next.yaml")
+    written = yaml.safe_load(files.yaml.read_text())
+    assert written["joint_names"] == list(ROBOT.joint_names) and len(written["joint_angles_rad"]) == 2
+    assert files.program == tmp_path / "calib-next.script" and files.program.read_text().count("movej([") == 2
+    panda = load_robot("panda")  # its description names no controller language: the YAML alone
+    q0 = np.mean(panda.sampling_limits, axis=1)
+    recorded = q0 + np.random.default_rng(2).normal(0, 0.05, (4, panda.n_joints))
+    T_panda = look_at(np.array([1.8, -1.2, 1.0]), np.array([0.0, 0.0, 0.4]))
+    covariance = 4.0 * np.linalg.inv(pose_information(panda, recorded, T_panda, K).sum(0))
+    files = write_suggestions(panda, T_panda, covariance, recorded, K, 2, tmp_path / "panda-next.yaml")
+    assert files.program is None and files.yaml.is_file() and not (tmp_path / "panda-next.script").exists()

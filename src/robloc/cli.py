@@ -281,7 +281,9 @@ def cmd_predict(args: argparse.Namespace) -> int:
         if args.robot is not None and args.robot not in loc.robots:
             raise InputError(f"--robot {args.robot!r} is not one this model knows ({', '.join(loc.robots)})")
         if q is not None:
-            _check_joint_angles(q, [args.robot] if args.robot else loc.robots, "--joint-angles")
+            from robloc.robots import check_joint_angles
+
+            check_joint_angles(q, [args.robot] if args.robot else loc.robots, "--joint-angles")
         return loc
 
     fit = not args.no_fit
@@ -319,17 +321,6 @@ def cmd_predict(args: argparse.Namespace) -> int:
     return 2 if errors else 0
 
 
-def _check_joint_angles(q: np.ndarray, robots: Sequence[str], what: str) -> None:
-    """Joint angles a user gave (``(n,)`` or rows ``(N, n)``) for one of ``robots``: their count."""
-    from robloc.robots import load_robot
-
-    joints = {tuple(load_robot(r).joint_names): load_robot(r).name for r in robots}  # each joint list once
-    if q.shape[-1] not in {len(j) for j in joints}:
-        raise InputError(f"{what}: {q.shape[-1]} joint angles given, the robot has "
-                         f"{' or '.join(map(str, sorted({len(j) for j in joints})))} ("
-                         + "; ".join(f"{name}: {', '.join(j)}" for j, name in joints.items()) + ")")  # fmt: skip
-
-
 def cmd_calibrate(args: argparse.Namespace) -> None:
     from robloc.camera import Intrinsics
     from robloc.ros import is_bag
@@ -341,75 +332,27 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
     intrinsics = Intrinsics.from_yaml(args.intrinsics) if args.intrinsics else None
     bag = is_bag(args.input)
     if not bag:  # the CSV and its images are checked before the model is loaded
-        from robloc.dataset.importer import read_joints
+        from robloc.infer.calibrate import joints_table
 
         if intrinsics is None:
             raise InputError("calibrating from image files needs the camera's --intrinsics")
-        rows = read_joints(args.input)  # image files named relative to the CSV
-        base = Path(args.input).parent
-        if not any((base / name).is_file() for name, _ in rows):
-            raise InputError(f"none of the {len(rows)} images {args.input} names is there (looked in {base}/)")
-    from robloc.infer.calibrate import calibrate_images, write_calibration, write_contact_sheet
+        joints_table(args.input)
+    from robloc.infer.calibrate import calibrate_files, write_calibration
     from robloc.robots import load_robot
 
     loc = _localiser(args.model, args.backend, _outline(args), refine=args.refine)
     if args.robot is not None and args.robot not in loc.robots:
         raise InputError(f"--robot {args.robot!r} is not one this model knows ({', '.join(loc.robots)})")
-    camera_frame = args.camera_frame
-    sheet_path = Path(args.sheet) if args.sheet else Path(args.out).with_suffix(".png")
+    sheet = Path(args.sheet) if args.sheet else Path(args.out).with_suffix(".png")
+    how = dict(robot=args.robot, silhouettes=not args.keypoints_only, video=args.video)
     if bag:
-        from robloc.ros.bags import Bag, message_time
-        from robloc.ros.predict import open_inputs, robot_joint_names
+        from robloc.ros.calibrate import calibrate_bag
 
-        opts = _bag_options(args)
-        if opts.joint_states_topic is None:
-            raise InputError("calibrating from a bag needs its joint angles: give --joint-states-topic")
-        with Bag(args.input) as bag:
-            topic, K, states = open_inputs(bag, opts, intrinsics, robot_joint_names(loc, args.robot))
-            timed, seen = [], 0  # one pass, keeping no pixels: which images have a joint state close in time
-            for i, t, msg, _ in bag.chosen(topic, opts.every, opts.start_s, opts.end_s):
-                seen += 1
-                if states.at(message_time(msg, t), opts.joint_tolerance_s) is not None:
-                    timed.append((i, str(msg.header.frame_id)))
-            if not timed:
-                raise InputError(f"no image of {topic} has a joint state within {opts.joint_tolerance_s:g} s")
-            if seen > len(timed):
-                print(f"robloc: note: {seen - len(timed)} images had no joint state within "
-                      f"{opts.joint_tolerance_s:g} s: left out", file=sys.stderr)  # fmt: skip
-            camera_frame = camera_frame or timed[0][1]
-            keep = {i for i, _ in timed}
-
-            def bag_images():
-                return (
-                    (im.rgb, states.at(im.stamp_ns, opts.joint_tolerance_s), f"{topic}:{im.index}")
-                    for im in bag.images(topic, opts.every, opts.start_s, opts.end_s)
-                    if im.index in keep
-                )
-
-            cal = calibrate_images(
-                loc, bag_images(), K, args.robot, total=len(timed), silhouettes=not args.keypoints_only
-            )
-            camera = K
-            sheet = write_contact_sheet(cal, bag_images(), K, sheet_path, video=args.video)
+        run = calibrate_bag(loc, args.input, _bag_options(args), sheet, intrinsics, **how)
     else:
-        from robloc.images import read_image
-
-        _check_joint_angles(np.stack([q for _, q in rows]), [args.robot] if args.robot else loc.robots,
-                            f"joints file {args.input}")  # fmt: skip
-
-        def images():  # one at a time; a file that cannot be read is left out, said so, and the rest go on
-            for name, q in rows:
-                try:
-                    yield read_image(base / name), q, name
-                except InputError as e:
-                    yield e, q, name
-
-        cal = calibrate_images(
-            loc, images(), intrinsics, args.robot, total=len(rows), silhouettes=not args.keypoints_only
-        )
-        camera = intrinsics
-        sheet = write_contact_sheet(cal, images(), intrinsics, sheet_path, video=args.video)
-    camera_frame = camera_frame or "camera"
+        run = calibrate_files(loc, args.input, intrinsics, sheet, **how)
+    cal, camera, sheet = run.calibration, run.intrinsics, run.sheet
+    camera_frame = args.camera_frame or run.camera_frame or "camera"
     base_frame = args.base_frame or load_robot(cal.robot).description.base_frame  # the robot's own base
     out = write_calibration(cal, args.out, camera_frame, base_frame)
     if args.suggest is not None:
@@ -431,34 +374,17 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
 
 def _suggest_next(cal, intrinsics, n: int, out: Path) -> None:
     """``calibrate --suggest N``: the next N joint configurations to record, written beside the calibration."""
-    import yaml
-
-    from robloc.fileio import atomic_path
-    from robloc.infer.suggest import suggest, urscript
+    from robloc.infer.suggest import write_suggestions
     from robloc.robots import load_robot
 
-    robot = load_robot(cal.robot)
     recorded = np.stack([f.q for f in cal.frames if f.used])
-    s = suggest(robot, cal.T_cam_base, cal.covariance, recorded, intrinsics, n)
+    files = write_suggestions(load_robot(cal.robot), cal.T_cam_base, cal.covariance, recorded, intrinsics, n,
+                              out.with_name(out.stem + "-next.yaml"))  # fmt: skip
+    s = files.suggestion
     (r0, t0), (r1, t1) = s.sigmas(s.covariance_now), s.sigmas(s.covariance_after)
-    path = out.with_name(out.stem + "-next.yaml")
-    text = "# robloc calibrate --suggest: record these joint configurations too, then calibrate again\n"
-    text += yaml.safe_dump({
-        "robot": robot.name,
-        "joint_names": list(robot.joint_names),
-        "joint_angles_rad": [[round(float(v), 5) for v in q] for q in s.q],
-        "uncertainty_1sigma": {"now": {"rotation_deg": round(r0, 4), "translation_m": round(t0, 5)},
-                               "predicted_after": {"rotation_deg": round(r1, 4), "translation_m": round(t1, 5)}},
-        "recordable_of_drawn": [s.candidates, s.drawn],
-    }, sort_keys=False, width=200, default_flow_style=None)  # fmt: skip
-    script = path.with_suffix(".script")
-    with atomic_path(path) as tmp:
-        tmp.write_text(text)
-    with atomic_path(script) as tmp:
-        tmp.write_text(urscript(s.q))
-    print(f"{len(s.q)} configurations to record next in {path} (and as URScript movej moves in {script}): "
-          f"1-sigma {100 * t0:.1f} cm / {r0:.2f} deg now, about {100 * t1:.1f} cm / {r1:.2f} deg predicted with "
-          "them")  # fmt: skip
+    also = f" (and as {files.program_kind} in {files.program})" if files.program else ""
+    print(f"{len(s.q)} configurations to record next in {files.yaml}{also}: 1-sigma {100 * t0:.1f} cm / "
+          f"{r0:.2f} deg now, about {100 * t1:.1f} cm / {r1:.2f} deg predicted with them")  # fmt: skip
 
 
 def _bag_options(args: argparse.Namespace):

@@ -34,7 +34,7 @@ from robloc.fit import CALIBRATION_DEPTH_WEIGHT, OUTLINE_WEIGHT, Observation, To
 from robloc.infer.api import Localiser, softmax
 from robloc.infer.settings import InferenceSettings
 from robloc.refine import CameraRefineSettings, Evidence, RefineSettings, refine, refine_camera, working_mask
-from robloc.robots import Robot, load_robot
+from robloc.robots import Robot, check_joint_angles, load_robot
 
 MIN_FRAMES = 3  # fewer usable images than this: no calibration
 OUTLIER_MADS = 4.0  # single-image poses this many (scaled) median deviations from the median are left out
@@ -297,6 +297,53 @@ def calibrate_images(
                      outline_weight=loc.settings.outline_weight, evidences=evidences,
                      settings=loc.settings.refine, masks=masks if silhouettes else None,
                      sure=loc.settings)  # fmt: skip
+
+
+@dataclass
+class CalibrationRun:
+    """A calibration as ``robloc calibrate`` makes it from a recording or image files: the answer, the camera
+    its images came from, the camera's frame where the recording names one, and the contact sheet drawn."""
+
+    calibration: Calibration
+    intrinsics: Intrinsics
+    camera_frame: str | None
+    sheet: Path
+
+
+def joints_table(path: str | Path) -> tuple[Path, list[tuple[str, np.ndarray]]]:
+    """The rows (image name, joint angles) of a joints CSV and the folder its names are relative to: refused
+    (before any model is loaded) where it is malformed or none of the images it names is there."""
+    from robloc.dataset.importer import read_joints
+
+    rows = read_joints(path)  # image files named relative to the CSV
+    base = Path(path).parent
+    if not any((base / name).is_file() for name, _ in rows):
+        raise InputError(f"none of the {len(rows)} images {path} names is there (looked in {base}/)")
+    return base, rows
+
+
+def calibrate_files(
+    loc: Localiser, joints_csv: str | Path, intrinsics: Intrinsics, sheet: str | Path, robot: str | None = None,
+    silhouettes: bool = True, video: str | Path | None = None,
+) -> CalibrationRun:  # fmt: skip
+    """``calibrate_images`` on the image files a joints CSV names (``joints_table``), each with its row's angles; a
+    file that cannot be read is left out, said so, and the rest go on. Draws the contact sheet (``sheet``, a PNG)
+    and, with ``video``, the overlay video (an MP4)."""
+    from robloc.images import read_image
+
+    base, rows = joints_table(joints_csv)
+    check_joint_angles(np.stack([q for _, q in rows]), [robot] if robot else loc.robots, f"joints file {joints_csv}")
+
+    def images():  # one at a time, twice (read, then drawn): a bag-sized folder is never held whole
+        for name, q in rows:
+            try:
+                yield read_image(base / name), q, name
+            except InputError as e:
+                yield e, q, name
+
+    cal = calibrate_images(loc, images(), intrinsics, robot, total=len(rows), silhouettes=silhouettes)
+    drawn = write_contact_sheet(cal, images(), intrinsics, sheet, video=video)
+    return CalibrationRun(cal, intrinsics, None, drawn)
 
 
 def write_calibration(cal: Calibration, out: str | Path, camera_frame: str, base_frame: str) -> Path:

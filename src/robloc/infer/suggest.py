@@ -15,11 +15,14 @@ calibration's, updated with their information (``predicted_covariance``).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+import yaml
 
 from robloc.camera import Intrinsics
 from robloc.errors import InputError
+from robloc.fileio import atomic_path
 from robloc.fit import CALIBRATION_DEPTH_WEIGHT, pose_information
 from robloc.robots import Robot
 
@@ -118,3 +121,44 @@ def urscript(qs: np.ndarray, acceleration: float = 0.5, speed: float = 0.3) -> s
         lines += [f"  movej([{angles}], a={acceleration}, v={speed})", "  sleep(1.0)"]
     lines.append("end")
     return "\n".join(lines) + "\n"
+
+
+PROGRAM_WRITERS = {"urscript": (".script", "URScript movej moves", urscript)}  # a description's ``program``
+
+
+@dataclass
+class SuggestionFiles:
+    suggestion: Suggestion
+    yaml: Path  # the configurations and the predicted 1-sigma
+    program: Path | None  # the same moves in the robot controller's language, where its description names one
+    program_kind: str | None  # what that file holds, in words
+
+
+def write_suggestions(
+    robot: Robot, T_cam_base: np.ndarray, covariance: np.ndarray, recorded: np.ndarray, intrinsics: Intrinsics,
+    n: int, path: str | Path,
+) -> SuggestionFiles:  # fmt: skip
+    """``suggest`` written where a person takes it to the robot: ``path`` (YAML: the joint names, the angles, the
+    1-sigma now and predicted after) and, for a robot whose description names its controller's ``program``, the
+    moves in that language beside it (``urscript``: ``path`` with the suffix ``.script``). Both atomically."""
+    s = suggest(robot, T_cam_base, covariance, recorded, intrinsics, n)
+    (r0, t0), (r1, t1) = s.sigmas(s.covariance_now), s.sigmas(s.covariance_after)
+    path = Path(path)
+    text = "# robloc calibrate --suggest: record these joint configurations too, then calibrate again\n"
+    text += yaml.safe_dump({
+        "robot": robot.name,
+        "joint_names": list(robot.joint_names),
+        "joint_angles_rad": [[round(float(v), 5) for v in q] for q in s.q],
+        "uncertainty_1sigma": {"now": {"rotation_deg": round(r0, 4), "translation_m": round(t0, 5)},
+                               "predicted_after": {"rotation_deg": round(r1, 4), "translation_m": round(t1, 5)}},
+        "recordable_of_drawn": [s.candidates, s.drawn],
+    }, sort_keys=False, width=200, default_flow_style=None)  # fmt: skip
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+    program, kind = None, None
+    if robot.description.program is not None:
+        suffix, kind, writer = PROGRAM_WRITERS[robot.description.program]
+        program = path.with_suffix(suffix)
+        with atomic_path(program) as tmp:
+            tmp.write_text(writer(s.q))
+    return SuggestionFiles(s, path, program, kind)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import warnings
 from collections import deque
+from collections.abc import Sequence
 from functools import cache, cached_property
 from pathlib import Path
 from typing import Any
@@ -30,7 +31,15 @@ ROBOT_PATH_ENV = "ROBLOC_ROBOT_PATH"
 ``<name>.yaml`` there, so that a model or data set made for such a robot names it as it names a UR."""
 _GENERIC_STARTS = 15  # spread starts of the fit beside zero, for a description that gives none
 
-__all__ = ["ROBOT_NAMES", "Robot", "available_descriptions", "load_robot", "remember_descriptions", "warn_if_degrees"]
+__all__ = [
+    "ROBOT_NAMES",
+    "Robot",
+    "available_descriptions",
+    "check_joint_angles",
+    "load_robot",
+    "remember_descriptions",
+    "warn_if_degrees",
+]
 
 
 def warn_if_degrees(q: Any, what: str) -> bool:
@@ -42,6 +51,17 @@ def warn_if_degrees(q: Any, what: str) -> bool:
                       "degrees", RoblocWarning, stacklevel=2)  # fmt: skip
         return True
     return False
+
+
+def check_joint_angles(q: Any, robots: Sequence[str], what: str) -> None:
+    """Joint angles a user gave (``(n,)`` or rows ``(N, n)``) for one of ``robots`` (names): refused, with every
+    robot's joint names, where their count is none of theirs."""
+    joints = {tuple(load_robot(r).joint_names): load_robot(r).name for r in robots}  # each joint list once
+    counts = {len(j) for j in joints}
+    n = np.asarray(q).shape[-1]
+    if n not in counts:
+        raise InputError(f"{what}: {n} joint angles given, the robot has {' or '.join(map(str, sorted(counts)))} ("
+                         + "; ".join(f"{name}: {', '.join(j)}" for j, name in joints.items()) + ")")  # fmt: skip
 
 
 class Robot:

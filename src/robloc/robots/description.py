@@ -84,6 +84,7 @@ class Description:
     tripod_distance: dict[str, tuple[float, float]] | None = None  # metres, per preset name ("default": the rest)
     held_joints: dict[str, float] = field(default_factory=dict)  # joints kept at a value (metres or radians)
     flange_tools: bool = True  # whether presets may mount tools on the tool frame (not where it carries its own)
+    program: str | None = None  # the controller's own language joint moves can be written in ("urscript")
     # what the field has published for this robot, for model cards to print beside their own figures: each a
     # method, its data and source, and measures by robloc's metric names (add_auc, pck_auc, ...)
     published: list[dict[str, Any]] = field(default_factory=list)
@@ -99,6 +100,17 @@ def shipped_keypoint_names(name: str) -> tuple[str, ...]:
     config for that robot predicts by default."""
     spec = yaml.safe_load((DESCRIPTIONS_DIR / f"{name}.yaml").read_text())
     return tuple(k["name"] for k in spec["keypoints"])
+
+
+PROGRAMS = ("urscript",)  # robot languages ``robloc calibrate --suggest`` can write its moves in
+
+
+def _program(spec: dict[str, Any], path: Path) -> str | None:
+    program = spec.get("program")
+    if program is not None and program not in PROGRAMS:
+        raise InputError(f"robot description {path}: program {program!r} is not one robloc writes "
+                         f"({', '.join(PROGRAMS)}); leave it out for none")  # fmt: skip
+    return program
 
 
 def read_description(name_or_path: str | Path) -> Description:
@@ -147,6 +159,7 @@ def read_description(name_or_path: str | Path) -> Description:
         tripod_distance=_distances(spec, path),
         held_joints=_held(spec, joints, joint_names, path),
         flange_tools=bool(spec.get("flange_tools", True)),
+        program=_program(spec, path),
         published=_published(spec, path),
     )
     known = set(links)

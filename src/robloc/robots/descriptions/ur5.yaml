@@ -20,6 +20,7 @@ keypoints:                       # name: URDF frame whose origin is the keypoint
   - {name: flange, frame: tool0}
 tool_frame: tool0                # the flange: where tools are mounted
 elbow_joint: elbow_joint         # the keypoints it turns (wrist 1 .. flange) are the distal ones
+program: urscript                # its controller's language (calibrate --suggest writes movej moves)
 # The pan and the base's yaw are one number to the keypoints (base and shoulder lie on the pan's axis), and the
 # flange lies on wrist 3's axis: the fit holds these at 0 without given angles (robloc.fit).
 gauge_joints: [shoulder_pan_joint, wrist_3_joint]
