@@ -439,10 +439,14 @@ def cmd_export(args: argparse.Namespace) -> None:
 def cmd_settings(args: argparse.Namespace) -> None:
     """A model's inference settings shown, or changed (``--set``, ``--copy-from``) in its model.json or in a copy
     of its folder (``--out``): what a user retunes for a camera or a lab without editing JSON by hand."""
-    import shutil
-
-    from robloc.fileio import write_json
-    from robloc.infer.settings import PRESETS, changed_settings, settings_table, with_settings
+    from robloc.infer.settings import (
+        PRESETS,
+        changed_settings,
+        copied_settings,
+        settings_table,
+        with_settings,
+        write_settings,
+    )
     from robloc.weights import SHIPPED_MODELS, model_folder, read_model_json
 
     folder = model_folder(args.model)
@@ -461,24 +465,11 @@ def cmd_settings(args: argparse.Namespace) -> None:
         return
     new = changed_settings(top, changes, presets) if changes else top
     if args.copy_from:
-        other = with_settings(read_model_json(model_folder(args.copy_from)))["inference"]
-        for preset in presets:  # each preset takes the other model's same preset's values
-            new = changed_settings(new, {name: other[preset].get(name) for name in args.fields}, [preset])
+        new = copied_settings(new, read_model_json(model_folder(args.copy_from)), args.fields, presets)
     if args.out is None and str(args.model) in SHIPPED_MODELS and not Path(args.model).exists():
         raise InputError(f"{args.model!r} is a model shipped inside the package: give --out DIR for a copy of it "
                          "with these settings")  # fmt: skip
-    target = folder
-    if args.out is not None:
-        target = Path(args.out)
-        if target.exists():
-            raise InputError(f"{target} exists: --out names a new folder for the model's copy")
-        partial = target.with_name(target.name + ".partial")
-        shutil.rmtree(partial, ignore_errors=True)
-        shutil.copytree(folder, partial)
-        write_json(partial / "model.json", new)
-        partial.rename(target)
-    else:
-        write_json(target / "model.json", new)
+    target = write_settings(folder, new, args.out)
     before, after = with_settings(top)["inference"], new["inference"]
     for name in after["default"]:
         where = [p for p in PRESETS if before[p][name] != after[p][name]]

@@ -15,10 +15,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 import types
 import typing
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -252,6 +254,37 @@ def changed_settings(
         except (TypeError, ValueError) as e:  # a value of the wrong kind that the dataclass itself refused
             raise InputError(f"preset {preset!r}: {e}") from None
     return {**model_json, "inference": saved}
+
+
+def copied_settings(
+    model_json: dict[str, Any], other_json: dict[str, Any], names: Sequence[str], presets: Sequence[str] | None = None
+) -> dict[str, Any]:
+    """``model_json`` with the settings ``names`` taken from another model's (``other_json``), each preset of
+    ``presets`` (default all) from the other's same preset: a retune made on one model carried to another."""
+    other = with_settings(other_json)["inference"]
+    for preset in presets or list(PRESETS):
+        model_json = changed_settings(model_json, {name: other[preset].get(name) for name in names}, [preset])
+    return model_json
+
+
+def write_settings(folder: str | Path, model_json: dict[str, Any], out: str | Path | None = None) -> Path:
+    """Write ``model_json`` (settings changed) as ``folder``'s own model.json, or with ``out`` into a new folder
+    that is a copy of ``folder`` (copied whole, then renamed into place: never a half copy); returns the folder
+    written."""
+    from robloc.fileio import write_json
+
+    if out is None:
+        write_json(Path(folder) / "model.json", model_json)
+        return Path(folder)
+    target = Path(out)
+    if target.exists():
+        raise InputError(f"{target} exists: --out names a new folder for the model's copy")
+    partial = target.with_name(target.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    shutil.copytree(folder, partial)
+    write_json(partial / "model.json", model_json)
+    partial.rename(target)
+    return target
 
 
 def settings_table(model_json: dict[str, Any]) -> str:
