@@ -555,29 +555,14 @@ def cmd_stack(args: argparse.Namespace) -> None:
 
 
 def _choose_settings(folder: Path, gate_data: list[str]) -> None:
-    """A two-stage folder's "no robot" gate, then its mask threshold (the answers behind that gate), chosen on
-    ``gate_data`` and written into its model.json: the records of the choice (``gate``, ``mask``) and every
-    preset of its inference settings (``robloc.infer.settings``); everything else there is kept."""
-    from robloc.fileio import write_json
-    from robloc.infer import Localiser
-    from robloc.infer.settings import with_settings
-    from robloc.infer.stages import Gate
-    from robloc.pipeline.gate import choose_gate, choose_mask_logit
-    from robloc.weights import read_model_json
+    """``robloc.pipeline.gate.choose_settings``, said in two lines."""
+    from robloc.pipeline.gate import choose_settings
 
-    top = read_model_json(folder)
-    if "stages" not in top:
-        raise InputError(f"{folder} is not a two-stage model folder: a gate is a two-stage model's")
-    gate = choose_gate(Localiser.load(folder), gate_data)
-    top = {**with_settings(top, gate=Gate.from_json(gate)), "gate": gate}
-    write_json(folder / "model.json", top)
+    gate, mask = choose_settings(folder, gate_data)
     said = (f"; 'no robot' on {gate['said_no_robot']} of the {gate['frames_without_robot']} frames without one"
             if gate.get("frames_without_robot") else "")  # fmt: skip
     print(f"'no robot' gate ({', '.join(gate['features'])}) keeps {gate['confirmed']} of the "
           f"{gate['found_by_finder']} robots the finder found{said}")  # fmt: skip
-    # the mask is chosen behind the new gate, on the answers predict will give
-    mask = choose_mask_logit(Localiser.load(folder), gate_data)
-    write_json(folder / "model.json", {**with_settings(top, mask_logit=float(mask["logit"])), "mask": mask})
     iou = mask["mean_iou"][format(mask["logit"], "g")]
     print(f"mask threshold: logit {mask['logit']:g} (mean IoU {iou} on the {mask['robot_frames']} robot frames; "
           f"logit 0: {mask['mean_iou'].get('0')})")  # fmt: skip
@@ -587,18 +572,13 @@ def cmd_bench(args: argparse.Namespace) -> None:
     import tempfile
 
     loc = _localiser(args.model, "torch", fast=args.fast)  # checks the folder before torch loads
-    from robloc.infer import Localiser, benchmark, export_graphs, export_onnx
+    from robloc.infer import benchmark
+    from robloc.infer.bench import exported
 
     backends = ["torch", "onnx"] if args.backend == "both" else [args.backend]
     with tempfile.TemporaryDirectory() as tmp:
         for backend in backends:
-            if backend == "onnx":
-                path = export_onnx(loc.model, Path(tmp) / "model.onnx")
-                close = export_graphs(loc.close, Path(tmp) / "close.onnx")[0] if loc.two_stage else None
-                runner = Localiser(loc.model, backend="onnx", onnx_path=path, close=loc.close, close_onnx_path=close,
-                                   settings=loc.settings, presets=loc.presets)  # fmt: skip
-            else:
-                runner = loc
+            runner = exported(loc, tmp) if backend == "onnx" else loc
             if args.refine:  # "with the kinematic fit" is then with render and compare too
                 runner.make_refined()
             r = benchmark(runner, repeats=args.repeats)

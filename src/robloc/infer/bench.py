@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -11,6 +12,17 @@ import torch
 from robloc.errors import RenderBackendError
 from robloc.infer.api import Localiser
 from robloc.system import cpu_name
+
+
+def exported(loc: Localiser, folder: str | Path) -> Localiser:
+    """``loc`` as onnxruntime runs it: its networks exported into ``folder`` (``robloc.infer.onnx``), its
+    settings and presets the same: what ``bench --backend onnx`` times without a model's own model.onnx."""
+    from robloc.infer.onnx import export_graphs, export_onnx
+
+    path = export_onnx(loc.model, Path(folder) / "model.onnx")
+    close = export_graphs(loc.close, Path(folder) / "close.onnx")[0] if loc.two_stage else None
+    return Localiser(loc.model, backend="onnx", onnx_path=path, close=loc.close, close_onnx_path=close,
+                     settings=loc.settings, presets=loc.presets)  # fmt: skip
 
 
 def _bench_image(loc: Localiser, size: tuple[int, int]) -> tuple[np.ndarray, str]:

@@ -140,3 +140,24 @@ def choose_mask_logit(
     best = min(range(len(logits)), key=lambda i: (-round(float(mean[i]), 12), abs(logits[i])))
     return {"logit": float(logits[best]), "chosen_on": sets, "robot_frames": len(ious),
             "mean_iou": {f"{t:g}": round(float(m), 4) for t, m in zip(logits, mean, strict=True)}}  # fmt: skip
+
+
+def choose_settings(folder: str | Path, gate_data: list[str | Path]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A two-stage folder's "no robot" gate (``choose_gate``), then its mask threshold behind that gate
+    (``choose_mask_logit``, on the answers predict will give), chosen on ``gate_data`` and written into its
+    model.json: the records of the choice (``gate``, ``mask``, returned) and every preset of its inference
+    settings (``robloc.infer.settings``); everything else there is kept."""
+    from robloc.fileio import write_json
+    from robloc.infer.settings import with_settings
+    from robloc.weights import read_model_json
+
+    folder = Path(folder)
+    top = read_model_json(folder)
+    if "stages" not in top:
+        raise InputError(f"{folder} is not a two-stage model folder: a gate is a two-stage model's")
+    gate = choose_gate(Localiser.load(folder), gate_data)
+    top = {**with_settings(top, gate=Gate.from_json(gate)), "gate": gate}
+    write_json(folder / "model.json", top)
+    mask = choose_mask_logit(Localiser.load(folder), gate_data)
+    write_json(folder / "model.json", {**with_settings(top, mask_logit=float(mask["logit"])), "mask": mask})
+    return gate, mask
