@@ -11,6 +11,10 @@ correlation with the joints' error, and the median time of one answer (read apar
 
 Settings are ``RefineSettings`` fields; the first row, "fit", is the keypoint fit alone. Choose on renders
 (several presets and seeds); real photographs only report.
+
+``--true-mask`` puts the TRUE mask (the renderer's, sampled into the same crop camera at the evidence's size) in
+place of the close look's mask probabilities, the keypoints and edges kept: what the solver reaches with perfect
+mask evidence, so the gap between the two runs says how much of the error is the mask and how much the solver.
 """
 
 from __future__ import annotations
@@ -29,9 +33,12 @@ from robloc.metrics import mask_iou, rank_correlation, rotation_errors_deg
 from robloc.refine import Evidence, RefineSettings, refine
 from robloc.render.silhouette import silhouette_renderer
 from robloc.robots import load_robot
+from robloc.warp import warp_image
 
 
-def measure(loc: Localiser, data: Dataset, frames: int, variants: dict[str, dict]) -> dict[str, dict[str, float]]:
+def measure(
+    loc: Localiser, data: Dataset, frames: int, variants: dict[str, dict], true_mask: bool = False
+) -> dict[str, dict[str, float]]:
     settings = {name: RefineSettings(**v) for name, v in variants.items()}
     rows: dict[str, dict[str, list]] = {
         k: {m: [] for m in ["j", "b", "cr", "ct", "iou", "q", "t"]} for k in ["fit", *settings]
@@ -58,6 +65,9 @@ def measure(loc: Localiser, data: Dataset, frames: int, variants: dict[str, dict
                     s = settings[name]
                     obs = loc.observation(r, kind, with_mask=True)
                     ev = Evidence.from_crop(r.look.crop, r.look.crop_logits, rgb, r.user, s.evidence_size)
+                    if true_mask:  # the renderer's mask in the evidence's own camera (0 outside the image)
+                        drawn = warp_image(truth.astype(np.uint8), r.user, ev.camera, nearest=True)
+                        ev = Evidence(ev.camera, drawn.astype(np.float32), ev.edges)
                     out = refine(robot, obs, r.user, ev, settings=s)
                     t = time.perf_counter() - t0
                     fit, quality = out.fit, out.quality
@@ -96,11 +106,12 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--variants", default='{"chosen": {}}', help="JSON: name -> RefineSettings fields")
     ap.add_argument("--backend", default="onnx", choices=["torch", "onnx"])
+    ap.add_argument("--true-mask", action="store_true", help="the true mask as the evidence (the solver's floor)")
     args = ap.parse_args()
     loc = Localiser.load(args.model, backend=args.backend)
     variants = json.loads(args.variants)
     for d in args.data:
-        for name, m in measure(loc, Dataset(d), args.frames, variants).items():
+        for name, m in measure(loc, Dataset(d), args.frames, variants, args.true_mask).items():
             print(f"{d} {name:12s} n={m['frames']} joints {m['joints_cm_mean']:.1f} / {m['joints_cm_median']:.1f} cm, "
                   f"base {m['base_cm_mean']:.1f}, camera from given angles {m['camera_deg_median']:.1f} deg / "
                   f"{m['camera_cm_median']:.1f} cm, silhouette IoU {m['silhouette_iou_median']:.3f}, quality rank "
