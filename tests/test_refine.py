@@ -133,7 +133,10 @@ def test_the_contour_step_on_a_true_mask_sharpens_the_camera_from_given_angles(r
     robot = load_robot("ur5")
     noise = np.random.default_rng(3)
     errors = {"fit": [], "refined": []}
-    settings = RefineSettings(local_step="contour", keypoint_weight=0.05, evidence_size=160)
+    # the contour step alone on a perfect mask: the edge term and the snap to the image's edges (which put the
+    # target up to a pixel outside a perfect outline) left out
+    settings = RefineSettings(local_step="contour", keypoint_weight=0.05, evidence_size=160, edge_weight=0.0,
+                              snap_px=0.0)  # fmt: skip
     for _ in range(8):
         q, T = _scene(robot, rng)
         kp = transform_points(T, robot.keypoints(q))
@@ -172,9 +175,29 @@ def test_a_keypoint_the_answer_does_not_explain_is_untrusted_and_the_quality_fal
     assert worse.quality < out.quality
 
 
+def test_the_contour_target_snaps_to_the_images_edges_near_the_masks_outline():
+    from robloc.refine import _target
+
+    cam = Intrinsics(64, 64, 32.0, 32.0, 64, 64)
+    mask = np.zeros((64, 64), bool)
+    mask[18:46, 18:46] = True  # a mask two pixels fat all round the robot's true square, 20:44
+    edges = np.zeros((64, 64), bool)
+    edges[20, 20:44] = edges[43, 20:44] = edges[20:44, 20] = edges[20:44, 43] = True  # the square's edges
+    edges[5, 5:60] = True  # an edge far from the mask: not taken
+    edges[43, 20:44] = False  # one side without an edge in the image: the mask's own outline kept there
+    snapped, distance = _target(mask, cam, edges, snap_px=3.0)
+    taken = {(int(u), int(v)) for u, v in snapped}
+    assert not any(v == 5 for _, v in taken)  # the far edge
+    assert (30, 20) in taken and (30, 18) not in taken  # the top side on the image's edge
+    assert (30, 45) in taken and (30, 43) not in taken  # the bottom side on the mask's outline (no edge there)
+    plain, _ = _target(mask, cam)
+    assert (30, 18) in {(int(u), int(v)) for u, v in plain}
+    assert distance[20, 30] == 0 and distance[18, 30] == 2
+
+
 def test_refine_settings_refuse_what_cannot_be_weighed():
     for bad in ({"depth_scales": ()}, {"depth_scales": (0.0,)}, {"mask_weight": -1.0}, {"evidence_size": 2},
-                {"keypoint_weight": float("nan")}):  # fmt: skip
+                {"keypoint_weight": float("nan")}, {"snap_px": -1.0}):  # fmt: skip
         with pytest.raises(InputError):
             RefineSettings(**bad)
 

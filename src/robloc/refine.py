@@ -50,13 +50,16 @@ class RefineSettings:
     depth_scales: tuple[float, ...] = (1.0,)  # hypotheses: the close look's depths times each
     hypotheses: int = 6  # the fit's solutions kept per depth scale (its starts followed to the end)
     mask_weight: float = 1.0  # the cost of (1 - soft IoU) with the close look's mask probabilities
-    edge_weight: float = 0.0  # the cost of the two-way edge distance, in units of edge_cap_px
+    edge_weight: float = 1.0  # the cost of the two-way edge distance, in units of edge_cap_px
     keypoint_weight: float = 0.2  # the cost of the keypoints' mean robust cost
     # then the best hypothesis's free joints, one at a time, turned by each of these steps either way (radians,
     # coarse to fine), and its distance by each of depth_steps (shares), a turn kept where it compares better: the
     # arm's other configurations near the keypoints' (a link the keypoints put on the wrong side)
     sweep_steps: tuple[float, ...] = ()
     depth_steps: tuple[float, ...] = ()
+    # ... and the whole robot turned about each of the camera's axes through its keypoints' centre by each of
+    # these steps (radians) either way: the pose's own ambiguities (with the angles given, the only ones)
+    turn_steps: tuple[float, ...] = ()
     # the local step from the best hypothesis: "contour" (the silhouette's outline against the mask's, ``_local``),
     # "outline" (the fit's own outline term against the mask: ``robloc.fit``, ``outline_weight``), "both" (the
     # outline step, then the contour step from where it ends) or "none"
@@ -66,16 +69,19 @@ class RefineSettings:
     outline_scale: float = 1.0  # ... and its robust scale, times the keypoints' (a wider basin above 1)
     local_starts: int = 1  # the local step runs from this many of the best hypotheses
     contour_scale_px: float = 2.0  # where its robust loss starts to discount a contour residual (evidence pixels)
-    evidence_size: int = 80  # the comparison's pixels a side (the crop drawn down to it)
+    evidence_size: int = 160  # the comparison's pixels a side (the crop drawn down to it)
     # the close look's mask as the comparison takes it: its probabilities (None), or its pixels above this logit
-    evidence_logit: float | None = None
+    evidence_logit: float | None = 1.5
     edge_cap_px: float = 4.0  # at evidence_size
+    # the contour step's target: the mask's outline, or (> 0) the image's edges within this many evidence pixels
+    # of it in its place (``_target``)
+    snap_px: float = 3.0
     trust_scales: float = 3.0  # a keypoint farther than this many robust scales from the answer's is untrusted
 
     def __post_init__(self) -> None:
         if not self.depth_scales or any(not (np.isfinite(s) and s > 0) for s in self.depth_scales):
             raise InputError(f"depth_scales must be positive numbers, got {self.depth_scales}")
-        for name in ("mask_weight", "edge_weight", "keypoint_weight", "contour_scale_px", "outline_scale"):
+        for name in ("mask_weight", "edge_weight", "keypoint_weight", "contour_scale_px", "outline_scale", "snap_px"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise InputError(f"{name} must be a number >= 0, got {getattr(self, name)}")
         if self.evidence_size < 8 or self.edge_cap_px <= 0 or self.trust_scales <= 0 or self.contour_scale_px <= 0:
@@ -204,7 +210,7 @@ def refine(
         raise TooFewKeypoints("no hypothesis could be fitted")
     best_cmp, best, best_obs = min(scored, key=lambda x: x[0].cost)
     hypotheses = len(scored)
-    if settings.sweep_steps or settings.depth_steps:
+    if settings.sweep_steps or settings.depth_steps or settings.turn_steps:
         best, best_cmp, n = _sweep(robot, best, best_cmp, evidence, keypoints_only, user, q is None, settings, scale)
         hypotheses += n
     refined = False
@@ -248,17 +254,25 @@ def _sweep(
     scale: float,
 ) -> tuple[FitResult, Comparison, int]:
     """Coarse-to-fine coordinate search from ``start``: each free joint turned by each of ``sweep_steps`` either
-    way, then the robot moved along its viewing ray by each of ``depth_steps``, each change kept where it compares
+    way, then the robot moved along its viewing ray by each of ``depth_steps`` and turned about each camera axis by
+    each of ``turn_steps``, each change kept where it compares
     better (``compare``); the best, its comparison and how many hypotheses were scored."""
     free = free_joints(robot) if angles_free else []
     best, best_cmp, n = start, start_cmp, 0
     moves = [("q", j, d) for d in settings.sweep_steps for j in free] + [("z", 0, d) for d in settings.depth_steps]
+    moves += [("r", axis, d) for d in settings.turn_steps for axis in range(3)]
     for kind, j, d in moves:
         for sign in (1.0, -1.0):
             if kind == "q":
                 q = np.asarray(best.q, dtype=np.float64).copy()
                 q[j] += sign * d
                 T = best.T_cam_base
+            elif kind == "r":  # turned about camera axis j through the keypoints' centre
+                q, T = best.q, best.T_cam_base.copy()
+                turn = Rotation.from_rotvec(sign * d * np.eye(3)[j]).as_matrix()
+                centre = best.keypoints_cam.mean(0)
+                T[:3, :3] = turn @ T[:3, :3]
+                T[:3, 3] = turn @ (T[:3, 3] - centre) + centre
             else:
                 q, T = best.q, best.T_cam_base.copy()
                 T[:3, 3] *= 1.0 + sign * d  # along the ray through the base: nearer or farther
@@ -306,7 +320,8 @@ def _local(
     Analytic derivatives through the kinematics (``_ContourStep.jacobian``); a step is kept only where the
     comparison (``compare``) says the image explains it better."""
     cam = evidence.camera
-    target = _target(evidence.probability >= 0.5, cam)
+    target = _target(evidence.probability >= 0.5, cam, evidence.edges if settings.snap_px > 0 else None,
+                     settings.snap_px)  # fmt: skip
     if target is None:
         return start, start_cmp
     free = free_joints(robot) if angles_free else []
@@ -335,12 +350,26 @@ def _local(
     return current, current_cmp
 
 
-def _target(mask: np.ndarray, cam: Intrinsics) -> tuple[np.ndarray, np.ndarray] | None:
+def _target(
+    mask: np.ndarray, cam: Intrinsics, edges: np.ndarray | None = None, snap_px: float = 0.0
+) -> tuple[np.ndarray, np.ndarray] | None:
     """A mask's outline pixels (B, 2) in ``cam`` (its size) and each pixel's distance to that outline, or None
-    where it has fewer than 8 outline pixels: what a contour step pulls a silhouette's outline toward."""
+    where it has fewer than 8 outline pixels: what a contour step pulls a silhouette's outline toward. With the
+    image's ``edges`` (S, S) bool and ``snap_px`` > 0, the outline is snapped to the image: the edges within
+    ``snap_px`` of the mask's outline take its place, and its pixels with no edge that near are kept (a mask's
+    outline is a few pixels off where an edge in the image is not)."""
     target = _contour(mask)
     if len(target) < 8:
         return None
+    if edges is not None and snap_px > 0:
+        outline = _mask_of(target, cam)
+        to_outline = cv2.distanceTransform(np.ascontiguousarray(1 - outline), cv2.DIST_L2, 3)
+        near = np.ascontiguousarray(edges) & (to_outline <= snap_px)
+        to_edge = cv2.distanceTransform(np.ascontiguousarray(~near, dtype=np.uint8), cv2.DIST_L2, 3)
+        lone = (outline > 0) & (to_edge > snap_px)
+        v, u = np.nonzero(near | lone)
+        if len(u) >= 8:
+            target = np.stack([u, v], -1).astype(np.float64)
     to_target = cv2.distanceTransform(
         np.ascontiguousarray(1 - _mask_of(target, cam), dtype=np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
     ).astype(np.float64)
