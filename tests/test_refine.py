@@ -182,9 +182,9 @@ def test_the_contour_target_snaps_to_the_images_edges_near_the_masks_outline():
     mask = np.zeros((64, 64), bool)
     mask[18:46, 18:46] = True  # a mask two pixels fat all round the robot's true square, 20:44
     edges = np.zeros((64, 64), bool)
-    edges[20, 20:44] = edges[43, 20:44] = edges[20:44, 20] = edges[20:44, 43] = True  # the square's edges
-    edges[5, 5:60] = True  # an edge far from the mask: not taken
-    edges[43, 20:44] = False  # one side without an edge in the image: the mask's own outline kept there
+    # the square's edges but its bottom side (there the mask's own outline is kept), and one far from the mask
+    edges[20, 20:44] = edges[20:44, 20] = edges[20:44, 43] = True
+    edges[5, 5:60] = True
     snapped, distance = _target(mask, cam, edges, snap_px=3.0)
     taken = {(int(u), int(v)) for u, v in snapped}
     assert not any(v == 5 for _, v in taken)  # the far edge

@@ -49,7 +49,7 @@ class RefineSettings:
 
     depth_scales: tuple[float, ...] = (1.0,)  # hypotheses: the close look's depths times each
     hypotheses: int = 6  # the fit's solutions kept per depth scale (its starts followed to the end)
-    mask_weight: float = 1.0  # the cost of (1 - soft IoU) with the close look's mask probabilities
+    mask_weight: float = 1.0  # the cost of (1 - soft IoU) with the close look's mask (``evidence_logit``)
     edge_weight: float = 1.0  # the cost of the two-way edge distance, in units of edge_cap_px
     keypoint_weight: float = 0.2  # the cost of the keypoints' mean robust cost
     # then the best hypothesis's free joints, one at a time, turned by each of these steps either way (radians,
@@ -320,8 +320,7 @@ def _local(
     Analytic derivatives through the kinematics (``_ContourStep.jacobian``); a step is kept only where the
     comparison (``compare``) says the image explains it better."""
     cam = evidence.camera
-    target = _target(evidence.probability >= 0.5, cam, evidence.edges if settings.snap_px > 0 else None,
-                     settings.snap_px)  # fmt: skip
+    target = _target(evidence.probability >= 0.5, cam, evidence.edges, settings.snap_px)
     if target is None:
         return start, start_cmp
     free = free_joints(robot) if angles_free else []

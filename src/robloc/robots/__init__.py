@@ -56,7 +56,8 @@ def warn_if_degrees(q: Any, what: str) -> bool:
 def check_joint_angles(q: Any, robots: Sequence[str], what: str) -> None:
     """Joint angles a user gave (``(n,)`` or rows ``(N, n)``) for one of ``robots`` (names): refused, with every
     robot's joint names, where their count is none of theirs."""
-    joints = {tuple(load_robot(r).joint_names): load_robot(r).name for r in robots}  # each joint list once
+    loaded = [load_robot(r) for r in robots]
+    joints = {tuple(r.joint_names): r.name for r in loaded}  # each joint list once
     counts = {len(j) for j in joints}
     n = np.asarray(q).shape[-1]
     if n not in counts:
