@@ -17,11 +17,19 @@ from safetensors import safe_open
 from robloc.dataset.generate import generate
 from robloc.dataset.presets import preset_config
 from robloc.errors import InputError
-from robloc.metrics import Predictions, Targets, paper_metrics
+from robloc.metrics import Predictions, Targets, mask_false_missed, paper_metrics
 from robloc.model import ModelConfig, create_model, load_model, model_config, save_model
 from robloc.train.config import TrainConfig
 from robloc.train.loop import TrainingError, overridden, pick_precision, train
-from robloc.train.losses import LossWeights, base_loss, joints_loss, mask_loss, total_loss, type_loss
+from robloc.train.losses import (
+    LossWeights,
+    base_loss,
+    joints_loss,
+    mask_loss,
+    outline_band,
+    total_loss,
+    type_loss,
+)
 
 
 def run_cli(*args, timeout=300):
@@ -59,6 +67,34 @@ def test_mask_loss_hand_computed():
     assert mask_loss(logits, gt).item() == pytest.approx(-2 * math.log(0.75), rel=1e-6)
     # an image without robot: only the background term, clipped weight of the empty class harmless
     assert mask_loss(torch.zeros(1, 2, 2), torch.zeros(1, 2, 2)).item() == pytest.approx(math.log(2), rel=1e-6)
+
+
+def test_mask_loss_plain_edges_and_iou_hand_computed():
+    gt = torch.tensor([[[1.0, 0.0], [0.0, 0.0]]])
+    # no class weights: ln 2 on every pixel
+    assert mask_loss(torch.zeros(1, 1, 2, 2), gt, weighting="plain").item() == pytest.approx(math.log(2), rel=1e-6)
+    # a fat mask (every pixel robot at p = 0.75) costs more without the class weights than a thin miss does
+    fat = torch.full((1, 1, 2, 2), math.log(3))
+    thin = torch.full((1, 1, 2, 2), -math.log(3))
+    assert mask_loss(fat, gt, weighting="plain") > mask_loss(thin, gt, weighting="plain")
+    # the paper's weights make the one robot pixel weigh as much as the three others: the two cost the same
+    assert mask_loss(fat, gt).item() == pytest.approx(mask_loss(thin, gt).item(), rel=1e-6)
+    # a 2x2 robot in an 8x8 image: its outline band is the 6x6 square around it, less nothing (all within 2 px)
+    big = torch.zeros(1, 1, 8, 8)
+    big[..., 3:5, 3:5] = 1
+    band = outline_band(big)
+    assert band.sum().item() == 36 and band[0, 0, 1:7, 1:7].min().item() == 1
+    # the band weighs 1 + w on its pixels: at p = 0.5 everywhere, ln 2 * (64 + 36 w) / 64
+    half = torch.zeros(1, 1, 8, 8)
+    got = mask_loss(half, big, weighting="plain", edge_weight=2.0).item()
+    assert got == pytest.approx(math.log(2) * (64 + 72) / 64, rel=1e-6)
+    # soft IoU at p = 0.5 everywhere: intersection 2, union 4 + 32 - 2 = 34; the term 1 - 2/34, on robot images only
+    got = mask_loss(half, big, weighting="plain", iou=1.0).item()
+    assert got == pytest.approx(math.log(2) + 1 - 2 / 34, rel=1e-6)
+    empty = torch.zeros(1, 1, 8, 8)
+    assert mask_loss(half, empty, weighting="plain", iou=1.0).item() == pytest.approx(math.log(2), rel=1e-6)
+    with pytest.raises(ValueError, match="weighting"):
+        mask_loss(half, big, weighting="focal")
 
 
 def test_regression_and_type_losses_hand_computed():
@@ -152,6 +188,12 @@ def test_metrics_on_known_predictions():
     m = paper_metrics(shifted, gt)
     assert m["mask_accuracy"] == 0.75 and m["mask_iou"] == 0.0 and m["type_accuracy"] == 0.0
     assert m["base_error_cm"] == pytest.approx(5.0) and m["joint_error_cm"] == pytest.approx(2.0)
+    # a fat mask: the robot's pixel and two false ones; a thin one: half of a two-pixel robot
+    fat = np.array([[[True, True], [True, False]]])
+    assert mask_false_missed(fat, gt.mask) == pytest.approx((2 / 3, 0.0))
+    two = np.array([[[True, True], [False, False]]])
+    assert mask_false_missed(gt.mask, two) == pytest.approx((0.0, 0.5))
+    assert mask_false_missed(np.zeros((1, 2, 2), bool), np.zeros((1, 2, 2), bool)) == (0.0, 0.0)
 
 
 def test_precision_choice():

@@ -50,6 +50,17 @@ def mask_iou(pred: np.ndarray, gt: np.ndarray) -> float:
     return float(iou.mean())
 
 
+def mask_false_missed(pred: np.ndarray, gt: np.ndarray) -> tuple[float, float]:
+    """How a mask errs, mean over images (N, H, W): the false share (its pixels that are not robot, over its
+    pixels; 0 for an empty mask) and the missed share (robot pixels it leaves out, over the robot's; 0 for an
+    image without one). A fat mask's false share is above its missed share."""
+    p, g = np.asarray(pred, bool), np.asarray(gt, bool)
+    p, g = p.reshape(len(p), -1), g.reshape(len(g), -1)
+    false = (p & ~g).sum(1) / np.maximum(p.sum(1), 1)
+    missed = (g & ~p).sum(1) / np.maximum(g.sum(1), 1)
+    return float(false.mean()), float(missed.mean())
+
+
 def rank_correlation(score: np.ndarray, error: np.ndarray) -> float:
     """Spearman's rank correlation of a quality score with an error, signed so that a score that is high where the
     error is low reads positive (1: it orders the answers exactly as their errors do); NaN with fewer than 3

@@ -25,6 +25,7 @@ from robloc.metrics import (
     distribution_cm,
     joint_errors,
     line_of_sight_summary,
+    mask_false_missed,
     mask_iou,
     paper_metrics,
     pck_auc,
@@ -55,6 +56,9 @@ def compute_metrics(
     m: dict[str, Any] = paper_metrics(pred, gt)
     pred_kp, gt_kp = _keypoints(pred), _keypoints(gt)
     m["add_auc"] = add_auc(pred_kp, gt_kp)
+    robot = gt.mask.reshape(len(gt.mask), -1).any(1)
+    if robot.any():  # how the mask errs, over the frames that show the robot
+        m["mask_false_share"], m["mask_missed_share"] = mask_false_missed(pred.mask[robot], gt.mask[robot])
     frames = [data.frame(int(i)) for i in ev.ids]
     gt_px = np.stack([f.keypoints_px for f in frames])
     in_image = np.stack([f.in_image for f in frames])
@@ -288,7 +292,13 @@ def write_report(
         "",
         "## The field's metrics",
         "",
-        f"- mask IoU {metrics['mask_iou']:.3f}",
+        f"- mask IoU {metrics['mask_iou']:.3f}"
+        + (
+            f" (of its pixels {100 * metrics['mask_false_share']:.1f} % not robot; of the robot's "
+            f"{100 * metrics['mask_missed_share']:.1f} % missed)"
+            if "mask_false_share" in metrics
+            else ""
+        ),
         f"- ADD AUC (all {len(metrics['per_keypoint_cm'])} keypoints, base included; mean 3D distance per image, "
         f"0-10 cm): {metrics['add_auc']:.3f}",
         f"- PCK AUC (2D, keypoints inside the image, 0-20 px at {context['image_size']}): {metrics['pck_auc']:.3f}",

@@ -13,7 +13,7 @@ import yaml
 
 from robloc.errors import InputError
 from robloc.fileio import read_text
-from robloc.train.losses import LossWeights
+from robloc.train.losses import MASK_WEIGHTINGS, LossWeights
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -61,6 +61,11 @@ class TrainConfig:
     style_photos: str = ""
     # images without the robot: their mask loss over this share of their most robot-like pixels (0: all pixels)
     no_robot_pixels: float = 0.0
+    # the mask's loss (train.losses.mask_loss): "balanced" (the paper's class weights) or "plain"; extra weight on
+    # the pixels at the true outline; a soft IoU term's weight
+    mask_weighting: str = "balanced"
+    mask_edge_weight: float = 0.0
+    mask_iou: float = 0.0
     precision: str = "auto"  # auto, fp32, bf16, fp16 (auto: bf16 on CPUs with native bf16 and on CUDA)
     seed: int = 0
     deterministic: bool = False  # torch.use_deterministic_algorithms, for bit-exact resumes
@@ -73,11 +78,16 @@ class TrainConfig:
     # one's; empty: one schedule throughout
     early_schedule: list[int] = field(default_factory=list)
 
+    def mask_options(self) -> dict[str, Any]:
+        """The mask loss's settings, as train.losses.mask_loss takes them."""
+        return {"weighting": self.mask_weighting, "edge_weight": self.mask_edge_weight, "iou": self.mask_iou}
+
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         for key, off in (("backbone_lr", 1.0), ("robot_look", 0.0), ("backdrop", 0.0), ("no_robot_pixels", 0.0),
                          ("train_only", []), ("lr_decay", "exponential"), ("early_schedule", []),
-                         ("fourier_style", 0.0), ("style_photos", "")):  # fmt: skip
+                         ("fourier_style", 0.0), ("style_photos", ""), ("mask_weighting", "balanced"),
+                         ("mask_edge_weight", 0.0), ("mask_iou", 0.0)):  # fmt: skip
             # runs recorded before these knobs resume as they were
             if d[key] == off:
                 del d[key]
@@ -109,6 +119,10 @@ class TrainConfig:
         for name in ("camera_effects", "fov_bands", "robot_look", "backdrop", "no_robot_pixels", "fourier_style"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise InputError(f"{name} is a share of images: between 0 and 1, got {getattr(self, name)}")
+        if self.mask_weighting not in MASK_WEIGHTINGS:
+            raise InputError(f"mask_weighting must be one of {', '.join(MASK_WEIGHTINGS)}, got {self.mask_weighting!r}")
+        if self.mask_edge_weight < 0 or self.mask_iou < 0:
+            raise InputError("mask_edge_weight and mask_iou are weights: 0 or more")
         if self.fourier_style > 0 and not self.style_photos:
             raise InputError("fourier_style takes its statistics from real photos: give style_photos, a folder")
         early = self.early_schedule

@@ -564,7 +564,7 @@ def _step(
         group["lr"] = _lr(cfg, step) * group.get("lr_scale", 1.0)
     with _autocast(env):
         outputs = run_network(net, batch, env.device)
-    losses = total_loss(outputs, batch, cfg.loss_weights, batch["camera"], cfg.no_robot_pixels)
+    losses = total_loss(outputs, batch, cfg.loss_weights, batch["camera"], cfg.no_robot_pixels, cfg.mask_options())
     finite = torch.isfinite(losses["total"]).float()
     if env.world > 1:
         dist.all_reduce(finite, op=dist.ReduceOp.MIN)

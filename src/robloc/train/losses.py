@@ -7,6 +7,7 @@ Shapes: ``mask_logits`` (B, 1, H, W) or (B, H, W), ``mask`` the same with 0/1; `
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -29,8 +30,17 @@ def class_weights(mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return 1.0 / p_fg, 1.0 / p_bg
 
 
+MASK_WEIGHTINGS = ("balanced", "plain")
+
+
 def mask_loss(
-    mask_logits: torch.Tensor, mask: torch.Tensor, present: torch.Tensor | None = None, hardest: float = 0.0
+    mask_logits: torch.Tensor,
+    mask: torch.Tensor,
+    present: torch.Tensor | None = None,
+    hardest: float = 0.0,
+    weighting: str = "balanced",
+    edge_weight: float = 0.0,
+    iou: float = 0.0,
 ) -> torch.Tensor:
     """Eq. 3-4: class-weighted binary cross-entropy, normalised by the pixel count, averaged over the batch.
 
@@ -38,12 +48,34 @@ def mask_loss(
     (-w_fg i_est log(i_gt) - ...), which is infinite wherever the ground truth is 0 or 1; this is the standard
     weighted cross-entropy it means: -w_fg i_gt log(i_est) - w_bg (1 - i_gt) log(1 - i_est), computed from logits
     (log(sigmoid(x)) = -softplus(-x)) for stability.
+
+    Beyond the paper, for a mask that is evidence for render and compare rather than a score of its own:
+    ``weighting="plain"`` drops Eq. 1-2's class weights (which make a missed robot pixel cost P(bg) / P(fg) false
+    ones, so the mask comes out fat); ``edge_weight`` adds that much weight to the pixels within ``EDGE_PX`` of
+    the true outline, where a silhouette's fit is decided; ``iou`` adds that much of a soft IoU loss (1 - the
+    IoU of the probabilities with the truth) over the images that show the robot.
     """
+    if weighting not in MASK_WEIGHTINGS:
+        raise ValueError(f"mask weighting {weighting!r}: one of {', '.join(MASK_WEIGHTINGS)}")
+    if mask_logits.ndim == 3:
+        mask_logits = mask_logits[:, None]
+    truth = mask.reshape(mask_logits.shape).float()
     x = mask_logits.flatten(1).float()
-    y = mask.flatten(1).float()
-    w_fg, w_bg = class_weights(y)
+    y = truth.flatten(1)
+    if weighting == "balanced":
+        w_fg, w_bg = class_weights(y)
+    else:
+        w_fg = w_bg = torch.ones(y.shape[0], device=y.device)
     per_pixel = w_fg[:, None] * y * F.softplus(-x) + w_bg[:, None] * (1 - y) * F.softplus(x)
+    if edge_weight > 0:
+        per_pixel = per_pixel * (1 + edge_weight * outline_band(truth).flatten(1))
     per_image = per_pixel.mean(1)
+    if iou > 0:
+        p = torch.sigmoid(x)
+        inter = (p * y).sum(1)
+        soft_iou = inter / (p.sum(1) + y.sum(1) - inter).clamp(min=1.0)
+        shown = y.sum(1) > 0 if present is None else present > 0
+        per_image = per_image + iou * torch.where(shown, 1 - soft_iou, torch.zeros_like(soft_iou))
     if present is not None and hardest > 0:
         # an image without the robot: the mean over its ``hardest`` share of most robot-like pixels. Over all its
         # pixels (the weighting above) a robot-sized false blob costs a few per cent of the image's loss, so a
@@ -52,6 +84,17 @@ def mask_loss(
         worst = F.softplus(x).topk(k, dim=1).values.mean(1)
         per_image = torch.where(present > 0, per_image, worst)
     return per_image.mean()
+
+
+EDGE_PX = 2  # the outline band's half width, pixels of the mask as trained
+
+
+def outline_band(mask: torch.Tensor) -> torch.Tensor:
+    """1 on the pixels (B, 1, H, W) within ``EDGE_PX`` of a change between robot and background, 0 elsewhere."""
+    k = 2 * EDGE_PX + 1
+    grown = F.max_pool2d(mask, k, stride=1, padding=EDGE_PX)
+    shrunk = -F.max_pool2d(-mask, k, stride=1, padding=EDGE_PX)
+    return grown - shrunk
 
 
 def _over(per_image: torch.Tensor, present: torch.Tensor | None) -> torch.Tensor:
@@ -96,19 +139,21 @@ def total_loss(
     weights: LossWeights | None = None,
     intrinsics: torch.Tensor | None = None,
     no_robot_pixels: float = 0.0,
+    mask_options: dict[str, Any] | None = None,
 ) -> dict[str, torch.Tensor]:
     """Eq. 8: the weighted sum, with each term (``total``, ``mask``, ``joints``, ``base``, ``type``).
 
     Images drawn without the robot (``batch["robot"]`` 0) teach "no robot": an empty mask (over their
     ``no_robot_pixels`` share of most robot-like pixels if > 0; see ``mask_loss``) and no keypoint confident; the
-    terms about the robot itself leave them out."""
+    terms about the robot itself leave them out. ``mask_options``: ``mask_loss``'s ``weighting``, ``edge_weight``
+    and ``iou`` (the paper's class-weighted loss alone if None)."""
     w = weights or LossWeights()
     if "keypoint_depth_by_type" in outputs:  # depths in the robot's own size: scored in the true type's metres
         outputs = in_type(outputs, batch["robot_type"])
     present = batch.get("robot")
     present = None if present is None else present.float()
     terms = {
-        "mask": mask_loss(outputs["mask_logits"], batch["mask"], present, no_robot_pixels),
+        "mask": mask_loss(outputs["mask_logits"], batch["mask"], present, no_robot_pixels, **(mask_options or {})),
         "joints": joints_loss(outputs["joints"], batch["keypoints_cam"][:, 1:], present),
         "base": base_loss(outputs["base"], batch["base_cam"], present),
         "type": type_loss(outputs["type_logits"], batch["robot_type"], present),
