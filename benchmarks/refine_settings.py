@@ -64,7 +64,7 @@ def measure(
                 else:
                     s = settings[name]
                     obs = loc.observation(r, kind, with_mask=True)
-                    ev = Evidence.from_crop(r.look.crop, r.look.crop_logits, rgb, r.user, s.evidence_size)
+                    ev = Evidence.from_crop(r.look.crop, r.look.crop_logits, rgb, r.user, s)
                     if true_mask:  # the renderer's mask in the evidence's own camera (0 outside the image)
                         drawn = warp_image(truth.astype(np.uint8), r.user, ev.camera, nearest=True)
                         ev = Evidence(ev.camera, drawn.astype(np.float32), ev.edges)

@@ -107,7 +107,7 @@ def _evidence_of(robot, q, T, camera, size=160):
     rgb = np.zeros((K.height, K.width, 3), np.uint8)
     full = silhouette_renderer(robot.name).render(q, T, K)
     rgb[full] = 200  # a bright robot on black: its edges are the outline
-    return Evidence.from_crop(camera, logits, rgb, K, size)
+    return Evidence.from_crop(camera, logits, rgb, K, RefineSettings(evidence_size=size))
 
 
 def test_the_true_pose_compares_best(rng):
@@ -320,3 +320,14 @@ def test_calibrate_refines_the_keypoints_pose_against_the_silhouettes(rng):
     assert wrong.to_yaml_dict("camera", "base")["silhouettes"]["doubtful"] and not keypoints.doubtful
     # the residual is the keypoints' at the pose written: near the truth they are the bias off, 6 px each way
     assert keypoints.residual_px < both.residual_px and abs(both.residual_px - 6.0 * np.sqrt(2)) < 1.5
+
+
+def test_the_evidence_takes_the_mask_as_its_settings_say():
+    crop = Intrinsics(fx=100.0, fy=100.0, cx=39.5, cy=39.5, width=80, height=80)
+    logits = np.tile(np.linspace(-4, 4, 80, dtype=np.float32), (80, 1))  # rising left to right
+    rgb = np.zeros((K.height, K.width, 3), np.uint8)
+    sharp = Evidence.from_crop(crop, logits, rgb, K, RefineSettings(evidence_size=80, evidence_logit=1.5))
+    assert set(np.unique(sharp.probability)) == {0.0, 1.0}
+    assert sharp.probability[:, logits[0] > 1.6].min() == 1 and sharp.probability[:, logits[0] < 1.4].max() == 0
+    soft = Evidence.from_crop(crop, logits, rgb, K, RefineSettings(evidence_size=40, evidence_logit=None))
+    assert soft.probability.shape == (40, 40) and 0 < soft.probability.min() < 0.05 and 0.95 < soft.probability.max() < 1

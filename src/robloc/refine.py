@@ -108,11 +108,12 @@ class Evidence:
 
     @classmethod
     def from_crop(
-        cls, crop: Intrinsics, logits: np.ndarray, rgb: np.ndarray, user: Intrinsics, size: int,
-        logit: float | None = None,
-    ) -> Evidence:  # fmt: skip
-        """From a close look's crop camera ``crop``, its mask logits (S, S) and the user's image ``rgb``: the
-        mask's probabilities, or (``logit``) 1 above that logit and 0 below."""
+        cls, crop: Intrinsics, logits: np.ndarray, rgb: np.ndarray, user: Intrinsics, settings: RefineSettings
+    ) -> Evidence:
+        """From a close look's crop camera ``crop``, its mask logits (S, S) and the user's image ``rgb``, as
+        ``settings`` take them (``evidence_size`` a side; the mask's probabilities, or 1 above ``evidence_logit``
+        and 0 below): one construction for ``predict`` and every measurement of it."""
+        size, logit = settings.evidence_size, settings.evidence_logit
         camera = crop.scaled(size, size)
         logits = np.asarray(logits, dtype=np.float32)
         p = (logits > logit).astype(np.float32) if logit is not None else 1.0 / (1.0 + np.exp(-logits))

@@ -518,8 +518,7 @@ class Localiser:
                           look.confidence, look.mask(user, s.mask_logit), look.box, found.mask_pixels,
                           look.keypoints_cam_by_type, look, type_views=len(boxes))  # fmt: skip
         if s.refine is not None and look.crop_logits is not None:  # what render and compare checks against
-            reading.evidence = Evidence.from_crop(look.crop, look.crop_logits, rgb, user, s.refine.evidence_size,
-                                                  s.refine.evidence_logit)  # fmt: skip
+            reading.evidence = Evidence.from_crop(look.crop, look.crop_logits, rgb, user, s.refine)
         return reading, evidence
 
     def find(self, rgb: np.ndarray, intrinsics: Intrinsics | None = None) -> tuple[Found, Intrinsics]:
