@@ -328,6 +328,8 @@ def test_the_evidence_takes_the_mask_as_its_settings_say():
     rgb = np.zeros((K.height, K.width, 3), np.uint8)
     sharp = Evidence.from_crop(crop, logits, rgb, K, RefineSettings(evidence_size=80, evidence_logit=1.5))
     assert set(np.unique(sharp.probability)) == {0.0, 1.0}
-    assert sharp.probability[:, logits[0] > 1.6].min() == 1 and sharp.probability[:, logits[0] < 1.4].max() == 0
+    on = sharp.probability
+    assert on[:, logits[0] > 1.6].min() == 1 and on[:, logits[0] < 1.4].max() == 0
     soft = Evidence.from_crop(crop, logits, rgb, K, RefineSettings(evidence_size=40, evidence_logit=None))
-    assert soft.probability.shape == (40, 40) and 0 < soft.probability.min() < 0.05 and 0.95 < soft.probability.max() < 1
+    p = soft.probability
+    assert p.shape == (40, 40) and 0 < p.min() < 0.05 and 0.95 < p.max() < 1
