@@ -14,7 +14,6 @@ close look's own figures are measured. Thresholds are chosen on validation rende
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +21,7 @@ from tqdm import tqdm
 
 from robloc.camera import points_box
 from robloc.dataset.format import Dataset
+from robloc.fileio import write_json
 from robloc.infer import Localiser
 from robloc.metrics import mask_false_missed, mask_iou
 
@@ -68,7 +68,7 @@ def main() -> None:
                 print(f"{name} {Path(d).name} logit {t:>5s}: IoU {m['iou']:.3f}, false {m['false']:.3f}, "
                       f"missed {m['missed']:.3f}{mark}")  # fmt: skip
     if args.out:
-        Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
+        write_json(args.out, results)
 
 
 if __name__ == "__main__":
