@@ -57,6 +57,17 @@ def tiny_cfg(**kw) -> TrainConfig:
     return TrainConfig.from_dict({**base, **kw})
 
 
+def test_the_mask_loss_settings_are_checked_and_left_out_of_old_records_at_their_defaults():
+    cfg = tiny_cfg(mask_weighting="plain", mask_edge_weight=2.0, mask_iou=0.5)
+    assert cfg.mask_options() == {"weighting": "plain", "edge_weight": 2.0, "iou": 0.5}
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+    assert "mask_weighting" not in tiny_cfg().to_dict()  # a run recorded before them resumes as it was
+    with pytest.raises(InputError, match="mask_weighting"):
+        tiny_cfg(mask_weighting="focal")
+    with pytest.raises(InputError, match="0 or more"):
+        tiny_cfg(mask_iou=-1.0)
+
+
 # -- losses ---------------------------------------------------------------------------------------------------
 def test_mask_loss_hand_computed():
     gt = torch.tensor([[[1.0, 0.0], [0.0, 0.0]]])
