@@ -62,11 +62,11 @@ def mask_loss(
     truth = mask.reshape(mask_logits.shape).float()
     x = mask_logits.flatten(1).float()
     y = truth.flatten(1)
+    missed, false = y * F.softplus(-x), (1 - y) * F.softplus(x)
     if weighting == "balanced":
         w_fg, w_bg = class_weights(y)
-    else:
-        w_fg = w_bg = torch.ones(y.shape[0], device=y.device)
-    per_pixel = w_fg[:, None] * y * F.softplus(-x) + w_bg[:, None] * (1 - y) * F.softplus(x)
+        missed, false = w_fg[:, None] * missed, w_bg[:, None] * false
+    per_pixel = missed + false
     if edge_weight > 0:
         per_pixel = per_pixel * (1 + edge_weight * outline_band(truth).flatten(1))
     per_image = per_pixel.mean(1)
