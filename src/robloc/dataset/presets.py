@@ -238,7 +238,9 @@ def stepped_counts(frames: int, n_joints: int) -> tuple[int, ...]:
     return tuple(k)
 
 
-def stepped_pose(index: int, counts: tuple[int, ...], offsets: np.ndarray, low: np.ndarray, high: np.ndarray):
+def stepped_pose(
+    index: int, counts: tuple[int, ...], offsets: np.ndarray, low: np.ndarray, high: np.ndarray
+) -> np.ndarray:
     """Pose ``index`` of a nested sweep (the first joint the outer loop): grid step per joint in reflected
     order, so that each move turns one joint by one step, as a program that sweeps back and forth does;
     step i of a joint of k steps is at ``low + (high - low) * (i + offset) / k``."""

@@ -10,7 +10,9 @@ hand-eye calibration).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from tqdm import tqdm
@@ -18,6 +20,10 @@ from tqdm import tqdm
 from robloc.fit import free_joints, gauge_fixed
 from robloc.metrics import angle_errors_deg, mask_iou, rotation_errors_deg
 from robloc.robots import load_robot
+
+if TYPE_CHECKING:
+    from robloc.dataset.format import Frame
+    from robloc.infer import Localiser
 
 
 @dataclass
@@ -43,7 +49,9 @@ class Fitted:
     expected_error: np.ndarray | None = None
 
 
-def score_fits(loc, readings: list, progress: bool = True, true_mask=None) -> Fitted:
+def score_fits(
+    loc: Localiser, readings: list, progress: bool = True, true_mask: Callable[[Frame], np.ndarray] | None = None
+) -> Fitted:
     """Fit every frame's reading (``Localiser.answer``, as ``robloc predict`` does) three ways and score each
     against the frame's truth: with the predicted robot type, with the true one (``--robot``), and with the true
     type and joint angles (``--joint-angles``: the camera pose alone). ``readings``: (Frame, Reading) pairs;

@@ -11,8 +11,12 @@ from __future__ import annotations
 import ctypes.util
 import os
 from types import ModuleType
+from typing import TYPE_CHECKING
 
 from robloc.errors import RenderBackendError
+
+if TYPE_CHECKING:
+    import mujoco
 
 # back end -> (shared library name, Debian/Ubuntu packages that provide it)
 _BACKENDS = {
@@ -67,7 +71,7 @@ def import_mujoco() -> ModuleType:
     return mujoco
 
 
-def create_context(width: int, height: int):
+def create_context(width: int, height: int) -> mujoco.GLContext:
     """An offscreen GL context of at least ``width`` x ``height``, made current."""
     backend = configure_backend()
     import_mujoco()

@@ -13,6 +13,7 @@ per robot, never rebuilt. Spare objects are hidden (alpha 0) until used.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -21,6 +22,9 @@ from robloc.render.gl import import_mujoco
 from robloc.robots import Robot
 from robloc.robots.description import rpy_matrix
 from robloc.robots.meshes import DEFAULT_FACE_BUDGET, visual_meshes
+
+if TYPE_CHECKING:
+    import mujoco
 
 ROBOT_PREFIX = "robot/"
 PROP_PREFIX = "prop"
@@ -85,7 +89,7 @@ def _quat(R: np.ndarray) -> list[float]:
     return [w, x, y, z]  # MuJoCo's order
 
 
-def build_spec(robot: Robot, config: SceneConfig, width: int, height: int):
+def build_spec(robot: Robot, config: SceneConfig, width: int, height: int) -> mujoco.MjSpec:
     """An ``MjSpec`` of the robot in the scene, with an offscreen buffer of ``width`` x ``height``."""
     mujoco = import_mujoco()
     spec = mujoco.MjSpec()
@@ -173,7 +177,7 @@ def build_spec(robot: Robot, config: SceneConfig, width: int, height: int):
     return spec
 
 
-def compile_scene(robot: Robot, config: SceneConfig, width: int, height: int):
+def compile_scene(robot: Robot, config: SceneConfig, width: int, height: int) -> mujoco.MjModel:
     """Build and compile the scene. With collision shapes, pairs of links that already touch in the zero pose
     (neighbours whose convex hulls overlap by construction) are excluded, as MoveIt's SRDF does for the URs."""
     mujoco = import_mujoco()

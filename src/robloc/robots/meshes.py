@@ -18,11 +18,17 @@ import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from robloc.fileio import cache_root
 from robloc.robots.description import rpy_matrix
+
+if TYPE_CHECKING:
+    import trimesh
+
+    from robloc.robots import Robot
 
 CACHE_FORMAT = 1
 DEFAULT_FACE_BUDGET = 20_000  # triangles per robot
@@ -39,7 +45,7 @@ class VisualMesh:
     faces: int
 
 
-def _cache_key(robot, face_budget: int) -> str:
+def _cache_key(robot: Robot, face_budget: int) -> str:
     h = hashlib.sha256(f"format={CACHE_FORMAT};budget={face_budget};robot={robot.name}".encode())
     for v in robot.description.visuals:
         if v.shape is not None:  # a URDF primitive: its kind, sizes and colour
@@ -51,7 +57,7 @@ def _cache_key(robot, face_budget: int) -> str:
     return h.hexdigest()[:16]
 
 
-def visual_meshes(robot, face_budget: int = DEFAULT_FACE_BUDGET) -> list[VisualMesh]:
+def visual_meshes(robot: Robot, face_budget: int = DEFAULT_FACE_BUDGET) -> list[VisualMesh]:
     """The robot's visual sub-meshes from the cache, converting the DAE files first if needed."""
     folder = cache_root() / "meshes" / f"{robot.name}-{_cache_key(robot, face_budget)}"
     index = folder / "meshes.json"
@@ -61,7 +67,7 @@ def visual_meshes(robot, face_budget: int = DEFAULT_FACE_BUDGET) -> list[VisualM
     return [VisualMesh(e["link"], folder / e["file"], tuple(e["rgba"]), e["faces"]) for e in entries]
 
 
-def link_vertices(robot, face_budget: int = DEFAULT_FACE_BUDGET) -> dict[str, np.ndarray]:
+def link_vertices(robot: Robot, face_budget: int = DEFAULT_FACE_BUDGET) -> dict[str, np.ndarray]:
     """Every visual vertex of each link, in the link's frame: (N, 3) per link name."""
     import trimesh
 
@@ -71,7 +77,7 @@ def link_vertices(robot, face_budget: int = DEFAULT_FACE_BUDGET) -> dict[str, np
     return {link: np.concatenate(v) for link, v in out.items()}
 
 
-def surface_points(robot, per_link: int, face_budget: int = DEFAULT_FACE_BUDGET) -> dict[int, np.ndarray]:
+def surface_points(robot: Robot, per_link: int, face_budget: int = DEFAULT_FACE_BUDGET) -> dict[int, np.ndarray]:
     """About ``per_link`` points on each link's visual surface (every n-th vertex of its meshes), in the link's
     frame, keyed by the link's chain frame index: the robot's extent where boxes and outlines need it, without the
     cost of every vertex."""
@@ -81,7 +87,7 @@ def surface_points(robot, per_link: int, face_budget: int = DEFAULT_FACE_BUDGET)
     }
 
 
-def _convert(robot, face_budget: int, folder: Path) -> None:
+def _convert(robot: Robot, face_budget: int, folder: Path) -> None:
     import trimesh  # imported here: only the first load of a robot converts meshes
 
     parts = []  # (link, trimesh.Trimesh, rgba)
@@ -126,7 +132,7 @@ def _convert(robot, face_budget: int, folder: Path) -> None:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def primitive_mesh(kind: str, sizes: tuple[float, ...]):
+def primitive_mesh(kind: str, sizes: tuple[float, ...]) -> trimesh.Trimesh:
     """A URDF primitive as a triangle mesh in its own frame (a cylinder along z, centred, as URDF places it)."""
     import trimesh
 

@@ -101,7 +101,9 @@ class Bag:
     def count(self, topic: str) -> int:
         return sum(c.msgcount for c in self._reader.connections if c.topic == topic)
 
-    def messages(self, topic: str, start_ns: int | None = None, stop_ns: int | None = None):
+    def messages(
+        self, topic: str, start_ns: int | None = None, stop_ns: int | None = None
+    ) -> Iterator[tuple[int, Any, str]]:
         connections = [c for c in self._reader.connections if c.topic == topic]
         try:
             for connection, t, raw in self._reader.messages(connections=connections, start=start_ns, stop=stop_ns):
