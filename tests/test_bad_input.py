@@ -20,6 +20,7 @@ import pytest
 from PIL import Image
 
 from robloc.camera import Intrinsics
+from robloc.errors import RoblocWarning
 from robloc.model import create_model, save_model
 
 Q = "0.1,-1.2,1.0,-1.4,-1.6,0.2"  # a UR's six joint angles, radians
@@ -89,6 +90,9 @@ def files(tmp_path_factory) -> dict[str, str]:
     (d / "unnamed.csv").write_text(",0.1,0.2,0.3,0.4,0.5,0.6\n")
     (d / "missing_images.csv").write_text("gone0.png," + Q + "\ngone1.png," + Q + "\n")
     (d / "five.csv").write_text("\n".join(f"shot{i}.png,0.1,0.2,0.3,0.4,0.5" for i in range(3)) + "\n")
+    (d / "short_first.csv").write_text("shot0.png,0.1,0.2,0.3\n" + rows[1] + "\n")  # the first row is the bad one
+    (d / "header_gap.csv").write_text("image,shoulder_pan_joint,shoulder_lift_joint,elbow_joint,wrist_1_joint,"
+                                      "wrist_2_joint,time\n" + rows[0] + "\n")  # fmt: skip
     # model folders, each wrong in one way
     model = d / "model"
     save_model(create_model("mocnn_tiny"), model)
@@ -172,13 +176,24 @@ CASES = [
     ("csv short row", "calibrate {columns.csv} --intrinsics {camera.yaml}", "line 3: 3 columns, need 7"),
     ("csv words", "calibrate {words.csv} --intrinsics {camera.yaml}", "line 3: joint angles must be numbers"),
     ("csv nan", "calibrate {nan.csv} --intrinsics {camera.yaml}", "line 2: joint angles must be finite"),
+    (
+        "csv short first row, robot known",
+        "calibrate {short_first.csv} --intrinsics {camera.yaml} --robot ur10",
+        "line 1: 4 columns, need 7 (image + 6 joint angles: shoulder_pan_joint",
+    ),
+    (
+        "csv header lacks a joint",
+        "calibrate {header_gap.csv} --intrinsics {camera.yaml} --robot ur10",
+        "the header names no column for wrist_3_joint",
+    ),
+    ("calibrate bag in degrees", "calibrate {dir}/nowhere.bag --joint-states-topic /j --degrees", "a bag's joint"),
     ("csv empty", "calibrate {empty.csv} --intrinsics {camera.yaml}", "has no rows"),
     ("csv unnamed image", "calibrate {unnamed.csv} --intrinsics {camera.yaml}", "must name the image"),
     ("csv images missing", "calibrate {missing_images.csv} --intrinsics {camera.yaml}", "none of the 2 images"),
     (
         "csv five joints",
         "calibrate {five.csv} --intrinsics {camera.yaml} --model {model}",
-        "5 joint angles given, the robot has 6",
+        "line 1: 6 columns, need 7 (image + 6 joint angles: shoulder_pan_joint, shoulder_lift_joint,",
     ),
     ("calibrate video not mp4", "calibrate {five.csv} --intrinsics {camera.yaml} --video {dir}/v.avi", "is an MP4"),
     ("calibrate suggest none", "calibrate {five.csv} --intrinsics {camera.yaml} --suggest 0", "at least 1, got 0"),
@@ -290,3 +305,34 @@ def test_a_header_less_joints_csv_keeps_its_first_row(files):
         rows = read_joints(d / name)
         assert [r[0] for r in rows] == ["shot0.png", "shot1.png"], name
         np.testing.assert_allclose(rows[0][1], [float(x) for x in Q.split(",")])
+
+
+def test_a_joints_csv_header_names_its_columns_in_any_order(tmp_path):
+    from robloc.dataset.importer import read_joints
+    from robloc.robots import load_robot
+
+    names = load_robot("ur10").joint_names
+    q = np.array([0.1, -1.2, 1.0, -1.4, -1.6, 0.2])
+    order = [4, 0, 5, 2, 1, 3]
+    # a time stamp first, the images' column in the middle, the joints shuffled and prefixed as a tf_prefix does
+    header = ["stamp"] + [f"ur10_{names[i]}" for i in order[:3]] + ["image"] + [f"ur10_{names[i]}" for i in order[3:]]
+    row = ["12.5"] + [str(q[i]) for i in order[:3]] + ["shot0.png"] + [str(q[i]) for i in order[3:]]
+    path = tmp_path / "named.csv"
+    path.write_text(",".join(header) + "\n" + ",".join(row) + "\n")
+    ((image, angles),) = read_joints(path, joint_names=names)
+    assert image == "shot0.png"
+    np.testing.assert_allclose(angles, q)
+    # the same angles in degrees, with --degrees, read as the same radians
+    degrees = tmp_path / "degrees.csv"
+    degrees.write_text("image," + ",".join(names) + "\nshot0.png," + ",".join(map(str, np.degrees(q).tolist())) + "\n")
+    np.testing.assert_allclose(read_joints(degrees, joint_names=names, degrees=True)[0][1], q)
+    with pytest.warns(RoblocWarning, match="look like degrees|robloc takes radians"):
+        read_joints(degrees, joint_names=names)  # degrees read as radians: questioned
+    radians = tmp_path / "radians.csv"
+    radians.write_text("shot0.png," + ",".join(map(str, q.tolist())) + "\n")
+    with pytest.warns(RoblocWarning, match="look like radians"):
+        read_joints(radians, joint_names=names, degrees=True)
+    # a header of other names (q1..q6) is the joints in the robot's order
+    plain = tmp_path / "plain.csv"
+    plain.write_text("image,q1,q2,q3,q4,q5,q6\nshot0.png," + ",".join(map(str, q.tolist())) + "\n")
+    np.testing.assert_allclose(read_joints(plain, joint_names=names)[0][1], q)

@@ -125,8 +125,9 @@ def cmd_dataset_import(args: argparse.Namespace) -> None:
         from robloc.camera import Intrinsics
         from robloc.ros.dataset import import_bag
 
-        if args.images or args.joints or args.labels:
-            raise InputError("--bag takes its images and joint angles from the bag: no --images, --joints, --labels")
+        if args.images or args.joints or args.labels or args.degrees:
+            raise InputError("--bag takes its images and joint angles (radians) from the bag: no --images, --joints, "
+                             "--labels, --degrees")  # fmt: skip
         if args.robot is None:
             from robloc.robots import ROBOT_NAMES
 
@@ -142,7 +143,7 @@ def cmd_dataset_import(args: argparse.Namespace) -> None:
         raise InputError("an import needs --images and --intrinsics (or --bag)")
     root = import_recording(
         args.robot, args.images, args.joints, args.extrinsics, args.intrinsics, args.out,
-        overwrite=args.overwrite, labels=args.labels,
+        overwrite=args.overwrite, labels=args.labels, degrees=args.degrees,
     )  # fmt: skip
     print(f"imported {args.images} into {root}")
 
@@ -246,6 +247,10 @@ def _localiser(model: str | None, backend: str, outline: float = 0.0, fast: bool
     return loc.configure(outline_weight=outline)
 
 
+JOINTS_CSV_HELP = ("a CSV of image,<joint angles>, a row per image, radians (or --degrees); a header line is optional "
+                   "(a first row of numbers is data) and, where it names the joints, its columns may come in any "
+                   "order, an 'image' column among them")  # fmt: skip
+DEGREES_HELP = "the joints CSV's angles are degrees (robloc takes radians otherwise)"
 REFINE_HELP = ("render and compare after the fit: hypotheses scored against the close look's mask, the best refined "
                "on the robot's silhouette; adds a quality score, the trusted keypoints and the rendered silhouette "
                "(about 0.14 s more an image on two cores; docs/geometry.md)")  # fmt: skip
@@ -331,12 +336,14 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
         raise InputError(f"--video {args.video}: the overlay video is an MP4 (name it .mp4)")
     intrinsics = Intrinsics.from_yaml(args.intrinsics) if args.intrinsics else None
     bag = is_bag(args.input)
+    if bag and args.degrees:
+        raise InputError("--degrees is for a joints CSV: a bag's joint states are radians")
     if not bag:  # the CSV and its images are checked before the model is loaded
         from robloc.infer.calibrate import joints_table
 
         if intrinsics is None:
             raise InputError("calibrating from image files needs the camera's --intrinsics")
-        joints_table(args.input)
+        joints_table(args.input, [args.robot] if args.robot else (), args.degrees)
     from robloc.infer.calibrate import calibrate_files, write_calibration
     from robloc.robots import load_robot
 
@@ -350,7 +357,7 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
 
         run = calibrate_bag(loc, args.input, _bag_options(args), sheet, intrinsics, **how)
     else:
-        run = calibrate_files(loc, args.input, intrinsics, sheet, **how)
+        run = calibrate_files(loc, args.input, intrinsics, sheet, degrees=args.degrees, **how)
     cal, camera, sheet = run.calibration, run.intrinsics, run.sheet
     camera_frame = args.camera_frame or run.camera_frame or "camera"
     base_frame = args.base_frame or load_robot(cal.robot).description.base_frame  # the robot's own base
@@ -838,13 +845,14 @@ def _calibrate_parser(sub) -> None:
         help="a fixed camera's pose relative to the robot base from many images with known joint angles (YAML)",
     )
     p.add_argument(
-        "input", help="a ROS bag (with --joint-states-topic), or a CSV of image,<joint angles> (as dataset import)"
+        "input", help=f"a ROS bag (with --joint-states-topic), or {JOINTS_CSV_HELP[0].lower()}{JOINTS_CSV_HELP[1:]}"
     )
     p.add_argument("--out", required=True, help="the calibration YAML to write")
     p.add_argument("--intrinsics", help="camera_info YAML (needed for image files; a bag's camera_info otherwise)")
     p.add_argument("--model", help=MODEL_HELP)
     p.add_argument("--backend", choices=["torch", "onnx"], default="torch")
     p.add_argument("--robot", help="which robot it is (one of the model's types), if you know")
+    p.add_argument("--degrees", action="store_true", help=DEGREES_HELP)
     p.add_argument("--outline", type=float, default=0.0, metavar="WEIGHT", help=OUTLINE_HELP)
     p.add_argument("--refine", action="store_true", help=REFINE_HELP)
     p.add_argument(
@@ -983,7 +991,8 @@ def _dataset_import_parser(ds) -> None:
     p = ds.add_parser("import", help="make a data set from a real recording (images + joint states + calibration)")
     p.add_argument("--robot", help=f"{ROBOT_HELP} (a labels file says it itself)")
     p.add_argument("--images", help="folder of the recording's images")
-    p.add_argument("--joints", help="CSV: image,<joint angles in radians>, with a header line")
+    p.add_argument("--joints", help=JOINTS_CSV_HELP)
+    p.add_argument("--degrees", action="store_true", help=DEGREES_HELP)
     p.add_argument("--extrinsics", help="YAML with T_cam_base (the robot base in the camera frame), fixed camera")
     p.add_argument(
         "--labels", help="instead of --joints/--extrinsics: JSON with image, robot_type, q, T_cam_base per frame"

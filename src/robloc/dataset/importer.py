@@ -4,7 +4,7 @@ its ground truth (encoders + hand-eye calibration + robot model), into the same 
 from __future__ import annotations
 
 import csv
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +22,7 @@ from robloc.groundtruth import frame_labels
 from robloc.images import image_size, read_image
 from robloc.render.renderer import Renderer
 from robloc.render.scene import SceneConfig
-from robloc.robots import Robot, load_robot, warn_if_degrees
+from robloc.robots import Robot, load_robot, warn_if_degrees, warn_if_radians
 
 
 def read_extrinsics(path: str | Path) -> np.ndarray:
@@ -54,42 +54,113 @@ def read_extrinsics(path: str | Path) -> np.ndarray:
         raise InputError(f"extrinsics file {path}: {e}") from None
 
 
-def read_joints(path: str | Path, n_joints: int | None = None) -> list[tuple[str, np.ndarray]]:
-    """Rows of ``image,<joint angles in radians>`` (``n_joints`` of them; None: as many as the rows have), with or
-    without a header line (a first row whose angles are not all numbers is one); the first column names the image
-    file. A bad row is an error that names its line; angles that look like degrees are warned about."""
+# what a header may call the images' column
+IMAGE_COLUMNS = ("image", "images", "file", "filename", "file_name", "path", "image_file", "frame")
+
+
+def read_joints(
+    path: str | Path, n_joints: int | None = None, joint_names: Sequence[str] | None = None, degrees: bool = False
+) -> list[tuple[str, np.ndarray]]:
+    """Rows of ``image,<joint angles>`` with or without a header line (a first row whose angles are not all numbers
+    is one; a first row of numbers is data). The angles are radians, or degrees with ``degrees``; without a
+    header the first column names the image file and the rest are the joints in the robot's order (``n_joints``
+    of them; None: as many as the rows have). With a header and ``joint_names`` (the robot's), the columns are
+    found by name in any order (``joint_columns``): a column named as in ``IMAGE_COLUMNS`` holds the images (else
+    the first), other columns (a time stamp) are left alone; a header that names none of the joints is taken in
+    the robot's order. A bad row is an error that names its line; angles that look like the other unit are warned
+    about."""
     path = Path(path)
     try:
         with path.open(newline="") as f:
             rows = [(n, r) for n, r in enumerate(csv.reader(f), 1) if any(c.strip() for c in r)]
     except (OSError, UnicodeDecodeError, csv.Error) as e:
         raise InputError(f"cannot read joints file {path}: {getattr(e, 'strerror', None) or e}") from None
+    if joint_names is not None:
+        n_joints = len(joint_names)
+    columns: list[int] | None = None  # the image's column, then each joint's; None: in order, no header
     if rows and _numbers(rows[0][1][1:]) is None:  # a header line
         header = rows.pop(0)[1]
-        if n_joints is None:
-            n_joints = len(header) - 1
-        elif len(header) != n_joints + 1:
-            raise InputError(f"joints file {path}: header has {len(header)} columns, need image + {n_joints} joints")
+        columns = joint_columns(header, joint_names, f"joints file {path}") if joint_names is not None else None
+        if columns is None:  # the joints in the robot's order, the images' column where the header says
+            if n_joints is None:
+                n_joints = len(header) - 1
+            elif len(header) != n_joints + 1:
+                raise InputError(f"joints file {path}: header has {len(header)} columns, need image + {n_joints} "
+                                 "joints (or the joints' names in the header)")  # fmt: skip
+            image = _image_column(header)
+            columns = [image] + [i for i in range(len(header)) if i != image]
     if not rows:
         raise InputError(f"joints file {path} has no rows of image,<joint angles>")
     if n_joints is None:
         n_joints = len(rows[0][1]) - 1
     if n_joints < 1:
         raise InputError(f"joints file {path} line {rows[0][0]}: need an image name and its joint angles")
+    width = len(header) if columns is not None else n_joints + 1
+    columns = columns or list(range(n_joints + 1))
     out = []
     for n, row in rows:
-        if len(row) != n_joints + 1:
-            raise InputError(f"joints file {path} line {n}: {len(row)} columns, need {n_joints + 1} (image + joints)")
-        q = _numbers(row[1:])
+        if len(row) != width:
+            how = ", as the header" if width != n_joints + 1 else (f": {', '.join(joint_names)}" if joint_names else "")
+            raise InputError(f"joints file {path} line {n}: {len(row)} columns, need {width} (image + {n_joints} "
+                             f"joint angles{how})")  # fmt: skip
+        cells = [row[c] for c in columns[1:]]
+        q = _numbers(cells)
         if q is None:
-            raise InputError(f"joints file {path} line {n}: joint angles must be numbers, got {row[1:]}")
+            raise InputError(f"joints file {path} line {n}: joint angles must be numbers, got {cells}")
         if not np.all(np.isfinite(q)):
             raise InputError(f"joints file {path} line {n}: joint angles must be finite")
-        if not row[0].strip():
-            raise InputError(f"joints file {path} line {n}: the first column must name the image")
-        out.append((row[0].strip(), q))
-    warn_if_degrees(np.stack([q for _, q in out]), f"joints file {path}")
+        name = row[columns[0]].strip()
+        if not name:
+            raise InputError(f"joints file {path} line {n}: the image column must name the image")
+        out.append((name, q))
+    table = np.stack([q for _, q in out])
+    if degrees:
+        warn_if_radians(table, f"joints file {path} (--degrees)")
+        return [(name, np.radians(q)) for name, q in out]
+    warn_if_degrees(table, f"joints file {path}")
     return out
+
+
+def joint_columns(header: Sequence[str], joint_names: Sequence[str], what: str) -> list[int] | None:
+    """Where a header's image and each joint's column are (image first, then ``joint_names``'s order), or None
+    where the header names none of the joints (the columns are then taken in order). A joint's column is the one
+    whose name is the joint's, or ends with it after a prefix (``ur10_shoulder_pan_joint``), with or without a
+    ``_joint`` at the end; a joint with no column or several is refused, naming what the header has."""
+    cells = [_joint_key(c) for c in header]
+    found: list[int | None] = []
+    for name in joint_names:
+        key = _joint_key(name)
+        hits = [i for i, c in enumerate(cells) if c == key or c.endswith(("_" + key, "/" + key))]
+        if len(hits) > 1:
+            exact = [i for i in hits if cells[i] == key]
+            hits = exact if len(exact) == 1 else hits
+        if len(hits) > 1:
+            raise InputError(f"{what}: the header has several columns for joint {name} "
+                             f"({', '.join(header[i] for i in hits)})")  # fmt: skip
+        found.append(hits[0] if hits else None)
+    if all(i is None for i in found):
+        return None
+    missing = [n for n, i in zip(joint_names, found, strict=True) if i is None]
+    if missing:
+        raise InputError(f"{what}: the header names no column for {', '.join(missing)} (it has "
+                         f"{', '.join(header)}; the robot's joints: {', '.join(joint_names)})")  # fmt: skip
+    taken = set(found)
+    image = _image_column([c if i not in taken else "" for i, c in enumerate(header)])
+    if image in taken:
+        raise InputError(f"{what}: the header's first column is a joint ({header[image]}): name the images' "
+                         f"column one of {', '.join(IMAGE_COLUMNS)}")  # fmt: skip
+    return [image] + [i for i in found if i is not None]
+
+
+def _image_column(header: Sequence[str]) -> int:
+    """The first column a header calls the images' (``IMAGE_COLUMNS``), else the first."""
+    named = [i for i, c in enumerate(header) if c.strip().lower() in IMAGE_COLUMNS]
+    return named[0] if named else 0
+
+
+def _joint_key(name: str) -> str:
+    key = name.strip().lower()
+    return key[: -len("_joint")] if key.endswith("_joint") else key
 
 
 def _numbers(cells: list[str]) -> np.ndarray | None:
@@ -137,10 +208,11 @@ def import_recording(
     overwrite: bool = False,
     progress: bool = True,
     labels: str | Path | None = None,
+    degrees: bool = False,
 ) -> Path:
     """Build a data set from a real recording: each frame's labels and robot-model mask from its joint angles and
-    the camera pose, given as a joints CSV with one extrinsics file (a fixed camera), or as a labels JSON with
-    both per frame (``read_labels``)."""
+    the camera pose, given as a joints CSV with one extrinsics file (a fixed camera; ``read_joints``, its angles
+    degrees with ``degrees``), or as a labels JSON with both per frame (``read_labels``)."""
     images = Path(images)
     if not images.is_dir():
         raise InputError(f"--images {images} is not a folder")
@@ -158,7 +230,7 @@ def import_recording(
             raise InputError("an import needs --labels, or --robot with --joints and --extrinsics")
         robot = load_robot(robot_name)
         T = read_extrinsics(extrinsics)
-        rows = [(name, q, T) for name, q in read_joints(joints, robot.n_joints)]
+        rows = [(name, q, T) for name, q in read_joints(joints, joint_names=robot.joint_names, degrees=degrees)]
         source = {"images": str(images), "joints": str(joints), "extrinsics": str(extrinsics)}
     for name, q, _ in rows:  # all of it checked before anything is written
         robot.check_q(q)

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import sys
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,7 +34,7 @@ from robloc.fit import CALIBRATION_DEPTH_WEIGHT, OUTLINE_WEIGHT, Observation, To
 from robloc.infer.api import Localiser, softmax
 from robloc.infer.settings import InferenceSettings
 from robloc.refine import CameraRefineSettings, Evidence, RefineSettings, refine, refine_camera, working_mask
-from robloc.robots import Robot, check_joint_angles, load_robot
+from robloc.robots import Robot, check_joint_angles, common_joint_names, load_robot
 
 MIN_FRAMES = 3  # fewer usable images than this: no calibration
 OUTLIER_MADS = 4.0  # single-image poses this many (scaled) median deviations from the median are left out
@@ -310,12 +310,16 @@ class CalibrationRun:
     sheet: Path
 
 
-def joints_table(path: str | Path) -> tuple[Path, list[tuple[str, np.ndarray]]]:
-    """The rows (image name, joint angles) of a joints CSV and the folder its names are relative to: refused
-    (before any model is loaded) where it is malformed or none of the images it names is there."""
+def joints_table(
+    path: str | Path, robots: Sequence[str] = (), degrees: bool = False
+) -> tuple[Path, list[tuple[str, np.ndarray]]]:
+    """The rows (image name, joint angles in radians) of a joints CSV and the folder its names are relative to:
+    refused (before any model is loaded, where ``robots`` are named) where it is malformed or none of the images
+    it names is there. A header's columns are found by the joints' names where ``robots`` share one list of them
+    (``robloc.dataset.importer.read_joints``); ``degrees``: the file's angles are degrees."""
     from robloc.dataset.importer import read_joints
 
-    rows = read_joints(path)  # image files named relative to the CSV
+    rows = read_joints(path, joint_names=common_joint_names(robots), degrees=degrees)  # images relative to the CSV
     base = Path(path).parent
     if not any((base / name).is_file() for name, _ in rows):
         raise InputError(f"none of the {len(rows)} images {path} names is there (looked in {base}/)")
@@ -324,14 +328,14 @@ def joints_table(path: str | Path) -> tuple[Path, list[tuple[str, np.ndarray]]]:
 
 def calibrate_files(
     loc: Localiser, joints_csv: str | Path, intrinsics: Intrinsics, sheet: str | Path, robot: str | None = None,
-    silhouettes: bool = True, video: str | Path | None = None,
+    silhouettes: bool = True, video: str | Path | None = None, degrees: bool = False,
 ) -> CalibrationRun:  # fmt: skip
     """``calibrate_images`` on the image files a joints CSV names (``joints_table``), each with its row's angles; a
     file that cannot be read is left out, said so, and the rest go on. Draws the contact sheet (``sheet``, a PNG)
-    and, with ``video``, the overlay video (an MP4)."""
+    and, with ``video``, the overlay video (an MP4). ``degrees``: the CSV's angles are degrees."""
     from robloc.images import read_image
 
-    base, rows = joints_table(joints_csv)
+    base, rows = joints_table(joints_csv, [robot] if robot else loc.robots, degrees)
     check_joint_angles(np.stack([q for _, q in rows]), [robot] if robot else loc.robots, f"joints file {joints_csv}")
 
     def images():  # one at a time, twice (read, then drawn): a bag-sized folder is never held whole

@@ -36,9 +36,11 @@ __all__ = [
     "Robot",
     "available_descriptions",
     "check_joint_angles",
+    "common_joint_names",
     "load_robot",
     "remember_descriptions",
     "warn_if_degrees",
+    "warn_if_radians",
 ]
 
 
@@ -51,6 +53,24 @@ def warn_if_degrees(q: Any, what: str) -> bool:
                       "degrees", RoblocWarning, stacklevel=2)  # fmt: skip
         return True
     return False
+
+
+def warn_if_radians(q: Any, what: str) -> bool:
+    """Warn (and say True) where joint angles given as degrees look like radians: six or more of them, every one
+    within 2 pi of zero (as radians are; as degrees, a robot within 6.3 degrees of its zero pose in every joint)."""
+    values = np.abs(np.asarray(q, dtype=np.float64))
+    if values.size >= 6 and np.nanmax(values) <= 2 * np.pi + 1e-6:
+        warnings.warn(f"{what}: every joint angle within {2 * np.pi:.2f} of zero: degrees were said, but these "
+                      "look like radians", RoblocWarning, stacklevel=2)  # fmt: skip
+        return True
+    return False
+
+
+def common_joint_names(robots: Sequence[str]) -> list[str] | None:
+    """The joint names every one of ``robots`` (names) shares, in order; None where they differ or none is named
+    (the URs share theirs: a joints table's header can be read for any of them)."""
+    names = {tuple(load_robot(r).joint_names) for r in robots}
+    return list(names.pop()) if len(names) == 1 else None
 
 
 def check_joint_angles(q: Any, robots: Sequence[str], what: str) -> None:
