@@ -11,7 +11,7 @@ from typing import Any
 
 from robloc.errors import InputError, RenderBackendError, RoblocError
 
-__version__ = "0.9.2"
+__version__ = "0.9.3"
 
 __all__ = ["InputError", "Intrinsics", "Localiser", "Prediction", "RenderBackendError", "RoblocError", "__version__"]
 

@@ -96,7 +96,7 @@ def meta_hash(meta: dict[str, Any], leave_out: tuple[str, ...] = ()) -> str:
 
 # Every robloc version that has written data sets. meta.json records the package's version, and so its hash does;
 # what draws the frames is the generator's version, so the same settings under another release are the same frames.
-RELEASES = ("0.1.0", "0.2.0", "0.3.0", "0.4.0", "0.5.0", "0.6.0", "0.7.0", "0.8.0", "0.9.0", "0.9.1", "0.9.2")
+RELEASES = ("0.1.0", "0.2.0", "0.3.0", "0.4.0", "0.5.0", "0.6.0", "0.7.0", "0.8.0", "0.9.0", "0.9.1", "0.9.2", "0.9.3")
 
 
 def same_frames_hashes(meta: dict[str, Any]) -> set[str]:
