@@ -114,6 +114,11 @@ STEPS_FLAG = $(if $(CHAIN_STEPS),--steps $(CHAIN_STEPS))
 # "Held-out scene families"); CLOSE_MODEL= (empty) the configs' own
 CLOSE_MODEL ?= cropnet_efflite1
 CLOSE_MODEL_FLAG = $(if $(CLOSE_MODEL),--model $(CLOSE_MODEL))
+# CLOSE_CROP=N: the close look's crops and input N px a side (the shipped default's 160; 224 read the held-out
+# families better at the same CPU time and costs a third more a pass: docs/sim-to-real.md, "Held-out scene
+# families"); its first schedule takes the size (`train --input-size`), the later ones keep their init's
+CLOSE_CROP ?= 160
+CLOSE_SIZE_FLAG = $(if $(filter-out 160,$(CLOSE_CROP)),--input-size $(CLOSE_CROP))
 MODEL_PHOTOS ?= ../shared/backgrounds/grocery
 NO_PHOTOS ?=
 PHOTOS_FLAG = $(if $(NO_PHOTOS),,--backgrounds $(MODEL_PHOTOS))
@@ -156,11 +161,11 @@ F7 = evaluate --model $(M)/finder3 --data $(M)/test --part all --out $(M)/report
 F8 = model-card --run $(M)/finder3 --report $(M)/report-finder3 --out $(M)/finder
 FINDER_CHAIN = F1 F2 F3 F4 F5 F6 T1 F7 F8
 # The close look, from the ImageNet weights:
-C1 = generate --preset workcell --crop 160 --frames $(CROP_FRAMES) --seed 21 --workers 2 $(PHOTOS_FLAG) --out $(M)/cell-crops
-C2 = generate --preset workcell --crop 160 --frames $(EMPTY_FRAMES) --seed 25 --no-robot 1 --workers 2 $(PHOTOS_FLAG) --out $(M)/empty-crops
-C3 = train --out $(M)/close-lite-a --data $(M)/cell-crops $(M)/empty-crops --config configs/ship/backbone-efflite0.toml --steps 2240 $(STEPS_FLAG) $(CLOSE_MODEL_FLAG)
+C1 = generate --preset workcell --crop $(CLOSE_CROP) --frames $(CROP_FRAMES) --seed 21 --workers 2 $(PHOTOS_FLAG) --out $(M)/cell-crops
+C2 = generate --preset workcell --crop $(CLOSE_CROP) --frames $(EMPTY_FRAMES) --seed 25 --no-robot 1 --workers 2 $(PHOTOS_FLAG) --out $(M)/empty-crops
+C3 = train --out $(M)/close-lite-a --data $(M)/cell-crops $(M)/empty-crops --config configs/ship/backbone-efflite0.toml --steps 2240 $(STEPS_FLAG) $(CLOSE_MODEL_FLAG) $(CLOSE_SIZE_FLAG)
 C4 = train --out $(M)/close-lite --data $(M)/cell-crops $(M)/empty-crops --init $(M)/close-lite-a --config configs/ship/close-efflite0.toml $(STEPS_FLAG)
-C5 = generate --preset lab --crop 160 --frames $(CROP_FRAMES) --seed 1 --workers 2 $(PHOTOS_FLAG) --out $(M)/lab-crops
+C5 = generate --preset lab --crop $(CLOSE_CROP) --frames $(CROP_FRAMES) --seed 1 --workers 2 $(PHOTOS_FLAG) --out $(M)/lab-crops
 C6 = train --out $(M)/close-lite-b --data $(M)/cell-crops $(M)/lab-crops $(M)/empty-crops --init $(M)/close-lite --config configs/ship/close-efflite0-more.toml $(STEPS_FLAG)
 # the validation sets of the gate and the mask threshold
 V1 = generate --preset lab --frames $(VAL_FRAMES) --size $(TEST_SIZE) --seed 11 --no-robot 0.2 --workers 2 $(PHOTOS_FLAG) --out $(M)/val-lab
@@ -174,8 +179,8 @@ N3 = generate --preset lab --frames $(NEG_LAB_FRAMES) --size $(TEST_SIZE) --seed
 N4 = dataset negatives --model $(M)/two-stage-b --data $(M)/neg-frames-cell $(M)/neg-frames-lab --out $(M)/negatives
 C7 = train --out $(M)/close-neg --data $(M)/cell-crops $(M)/lab-crops $(M)/empty-crops $(M)/negatives --init $(M)/close-lite-b --config configs/ship/close-negatives.toml $(STEPS_FLAG)
 # the type branch
-C8 = generate --preset workcell --crop 160 --frames $(TYPE_FRAMES) --seed 21 --workers 2 $(PHOTOS_FLAG) --out $(M)/type-cell-crops
-C9 = generate --preset lab --crop 160 --frames $(TYPE_FRAMES) --seed 1 --workers 2 $(PHOTOS_FLAG) --out $(M)/type-lab-crops
+C8 = generate --preset workcell --crop $(CLOSE_CROP) --frames $(TYPE_FRAMES) --seed 21 --workers 2 $(PHOTOS_FLAG) --out $(M)/type-cell-crops
+C9 = generate --preset lab --crop $(CLOSE_CROP) --frames $(TYPE_FRAMES) --seed 1 --workers 2 $(PHOTOS_FLAG) --out $(M)/type-lab-crops
 C10 = train --out $(M)/close-branch --data $(M)/type-cell-crops $(M)/type-lab-crops --init $(M)/close-neg --config configs/ship/close-type-branch.toml $(STEPS_FLAG)
 # the two stages, their gate, their evaluation and the candidate with its card
 S1 = stack --finder $(M)/finder --close $(M)/close-branch --out $(M)/two-stage --gate-data $(GATE_DATA)

@@ -497,3 +497,21 @@ def test_heatmap_loss_is_least_with_the_peak_on_the_true_pixel():
     garbage = peak(u, v)
     garbage[0, 1] = torch.randn(53, 64) * 50  # the keypoint outside the image does not count
     assert torch.isclose(heatmap_loss(garbage, kp, cam), right)
+
+
+def test_train_input_size_joins_the_configs_model_overrides(crops, tmp_path):
+    """`robloc train --input-size 96` trains the close look at 96 px a side, the config file's other model
+    overrides kept; with --init, the init model's weights at the new size."""
+    from robloc.cli import main
+
+    config = tmp_path / "close.json"
+    config.write_text(json.dumps({"model": "cropnet_tiny", "batch_size": 2, "val_every": 1, "checkpoint_every": 1,
+                                  "augment": 0.0, "model_overrides": {"depth_units": "type"}}))  # fmt: skip
+    args = ["train", "--data", str(crops), "--config", str(config), "--steps", "1", "--input-size", "96"]
+    assert main([*args, "--out", str(tmp_path / "a")]) == 0
+    cfg = load_model(tmp_path / "a").config
+    assert tuple(cfg.input_size) == (96, 96) and cfg.depth_units == "type"
+    args[-1] = "128"
+    assert main([*args, "--out", str(tmp_path / "b"), "--init", str(tmp_path / "a")]) == 0
+    assert tuple(load_model(tmp_path / "b").config.input_size) == (128, 128)
+    assert main([*args[:-1], "100", "--out", str(tmp_path / "c")]) == 2  # not a multiple of 16: refused

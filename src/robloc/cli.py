@@ -167,6 +167,8 @@ def cmd_train(args: argparse.Namespace) -> None:
     for d in args.data:  # before the heavy imports
         if not Path(d).is_dir():
             raise InputError(f"--data {d} is not a folder")
+    from dataclasses import replace
+
     from robloc.train.config import TrainConfig
     from robloc.train.loop import train
 
@@ -183,6 +185,15 @@ def cmd_train(args: argparse.Namespace) -> None:
         if v is not None
     }
     cfg = TrainConfig.from_file(args.config, overrides) if args.config else TrainConfig.from_dict(overrides)
+    if args.input_size is not None:  # merged into the config's other model overrides
+        raw = args.input_size.lower()
+        try:
+            w, h = (int(x) for x in (raw if "x" in raw else f"{raw}x{raw}").split("x"))
+        except ValueError:
+            raise InputError(f"--input-size must look like 224 (a crop's side) or 256x212, got {raw!r}") from None
+        if min(w, h) < 32 or w % 16 or h % 16:
+            raise InputError(f"--input-size {args.input_size}: each side at least 32 px and a multiple of 16")
+        cfg = replace(cfg, model_overrides={**cfg.model_overrides, "input_size": [w, h]})
     run = train(cfg, args.data[0] if len(args.data) == 1 else args.data, args.out, resume=args.resume, init=args.init)
     print(f"trained {cfg.model} for {cfg.steps} steps: {run}/model (best on validation: {run}/best)")
 
@@ -764,6 +775,11 @@ def _train_parser(sub) -> None:
         "and the _tiny ones); overrides the config file",
     )
     p.add_argument("--steps", type=int, help="overrides the config file")
+    p.add_argument(
+        "--input-size", metavar="N|WxH",
+        help="the network's input in pixels (a close look's crop side, e.g. 224; the shipped close look's is 160): "
+        "joins the config file's model_overrides; with --init, the init model's weights at this size",
+    )  # fmt: skip
     p.add_argument("--batch-size", type=int, help="overrides the config file")
     p.add_argument("--seed", type=int, help="overrides the config file")
     p.add_argument(
