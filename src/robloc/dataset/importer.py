@@ -59,44 +59,43 @@ IMAGE_COLUMNS = ("image", "images", "file", "filename", "file_name", "path", "im
 
 
 def read_joints(
-    path: str | Path, n_joints: int | None = None, joint_names: Sequence[str] | None = None, degrees: bool = False
+    path: str | Path, joint_names: Sequence[str] | None = None, degrees: bool = False
 ) -> list[tuple[str, np.ndarray]]:
     """Rows of ``image,<joint angles>`` with or without a header line (a first row whose angles are not all numbers
     is one; a first row of numbers is data). The angles are radians, or degrees with ``degrees``; without a
-    header the first column names the image file and the rest are the joints in the robot's order (``n_joints``
-    of them; None: as many as the rows have). With a header and ``joint_names`` (the robot's), the columns are
-    found by name in any order (``joint_columns``): a column named as in ``IMAGE_COLUMNS`` holds the images (else
-    the first), other columns (a time stamp) are left alone; a header that names none of the joints is taken in
-    the robot's order. A bad row is an error that names its line; angles that look like the other unit are warned
-    about."""
+    header the first column names the image file and the rest are the joints in the robot's order (as many as
+    ``joint_names`` has; None: as many as the rows have). With a header and ``joint_names`` (the robot's), the
+    columns are found by name in any order (``joint_columns``): a column named as in ``IMAGE_COLUMNS`` holds the
+    images (else the first), other columns (a time stamp) are left alone; a header that names none of the joints
+    is taken in the robot's order. A bad row is an error that names its line; angles that look like the other
+    unit are warned about."""
     path = Path(path)
     try:
         with path.open(newline="") as f:
             rows = [(n, r) for n, r in enumerate(csv.reader(f), 1) if any(c.strip() for c in r)]
     except (OSError, UnicodeDecodeError, csv.Error) as e:
         raise InputError(f"cannot read joints file {path}: {getattr(e, 'strerror', None) or e}") from None
-    if joint_names is not None:
-        n_joints = len(joint_names)
-    columns: list[int] | None = None  # the image's column, then each joint's; None: in order, no header
+    n_joints = len(joint_names) if joint_names is not None else None
+    header: list[str] | None = None
+    columns: list[int] | None = None  # the image's column, then each joint's; None: in order (no header)
     if rows and _numbers(rows[0][1][1:]) is None:  # a header line
         header = rows.pop(0)[1]
         columns = joint_columns(header, joint_names, f"joints file {path}") if joint_names is not None else None
         if columns is None:  # the joints in the robot's order, the images' column where the header says
-            if n_joints is None:
-                n_joints = len(header) - 1
-            elif len(header) != n_joints + 1:
+            if n_joints is not None and len(header) != n_joints + 1:
                 raise InputError(f"joints file {path}: header has {len(header)} columns, need image + {n_joints} "
                                  "joints (or the joints' names in the header)")  # fmt: skip
             image = _image_column(header)
             columns = [image] + [i for i in range(len(header)) if i != image]
+        n_joints = len(columns) - 1
     if not rows:
         raise InputError(f"joints file {path} has no rows of image,<joint angles>")
     if n_joints is None:
         n_joints = len(rows[0][1]) - 1
     if n_joints < 1:
         raise InputError(f"joints file {path} line {rows[0][0]}: need an image name and its joint angles")
-    width = len(header) if columns is not None else n_joints + 1
-    columns = columns or list(range(n_joints + 1))
+    width = len(header) if header is not None else n_joints + 1
+    columns = columns or list(range(width))
     out = []
     for n, row in rows:
         if len(row) != width:

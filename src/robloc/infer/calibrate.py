@@ -335,8 +335,9 @@ def calibrate_files(
     and, with ``video``, the overlay video (an MP4). ``degrees``: the CSV's angles are degrees."""
     from robloc.images import read_image
 
-    base, rows = joints_table(joints_csv, [robot] if robot else loc.robots, degrees)
-    check_joint_angles(np.stack([q for _, q in rows]), [robot] if robot else loc.robots, f"joints file {joints_csv}")
+    robots = [robot] if robot else loc.robots
+    base, rows = joints_table(joints_csv, robots, degrees)
+    check_joint_angles(np.stack([q for _, q in rows]), robots, f"joints file {joints_csv}")
 
     def images():  # one at a time, twice (read, then drawn): a bag-sized folder is never held whole
         for name, q in rows:
